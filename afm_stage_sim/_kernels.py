@@ -1,0 +1,236 @@
+"""Compiled inner loops (numba) of the fast forward, inverse and thermal models.
+
+Pure loops over flat arrays; the public, validated API is in
+:mod:`afm_stage_sim.hem` and :mod:`afm_stage_sim.thermal`.  Layout shared by
+the relay kernels:
+
+* ``thr``: ``[alpha sorted ascending (n), beta sorted ascending (n)]`` with
+  ``alpha = Ec - Ee`` (up) and ``beta = -Ec - Ee`` (down) switching fields;
+* ``perm``: the flat kernel index of each sorted threshold, same layout;
+* ``weight``: ``W_ij`` (flat), ``delta``: the kernel states +-1 (int8, flat);
+* ``fs = [E_prev, S]`` with ``S = sum W delta``, ``ist = [ia, jb]`` where
+  ``ia = #{alpha <= E_prev}`` and ``jb = #{beta < E_prev}`` (the walk invariant);
+* ``lin = [phi, offset, P_R]``: ``P = phi E + offset + P_R S``.
+"""
+
+import numpy as np
+from numba import njit
+
+STATUS_EXACT = 0
+STATUS_SWITCHING_FIELD = 1
+STATUS_CLAMPED_LOW = 2
+STATUS_CLAMPED_HIGH = 3
+
+
+@njit(cache=True, nogil=True)
+def _walk(e, n, thr, perm, weight, delta, e_prev, S, ia, jb):
+    # Move the field from e_prev to e, flipping every kernel whose threshold
+    # is crossed (Algorithms 2-4); returns the new (S, ia, jb).
+    if e > e_prev:
+        while ia < n and thr[ia] <= e:
+            r = perm[ia]
+            if delta[r] < 0:
+                delta[r] = 1
+                S += 2.0 * weight[r]
+            ia += 1
+        while jb < n and thr[n + jb] < e:
+            jb += 1
+    elif e < e_prev:
+        while jb > 0 and thr[n + jb - 1] >= e:
+            jb -= 1
+            r = perm[n + jb]
+            if delta[r] > 0:
+                delta[r] = -1
+                S -= 2.0 * weight[r]
+        while ia > 0 and thr[ia - 1] > e:
+            ia -= 1
+    return S, ia, jb
+
+
+@njit(cache=True, nogil=True)
+def relay_forward(E, out, thr, perm, weight, delta, fs, ist, lin):
+    """Forward model over the samples ``E``; writes ``out`` and updates the state."""
+    n = weight.size
+    e_prev = fs[0]
+    S = fs[1]
+    ia = ist[0]
+    jb = ist[1]
+    phi = lin[0]
+    off = lin[1]
+    pr = lin[2]
+    for k in range(E.size):
+        e = E[k]
+        S, ia, jb = _walk(e, n, thr, perm, weight, delta, e_prev, S, ia, jb)
+        e_prev = e
+        out[k] = phi * e + off + pr * S
+    fs[0] = e_prev
+    fs[1] = S
+    ist[0] = ia
+    ist[1] = jb
+
+
+@njit(cache=True, nogil=True)
+def relay_inverse(P, E_out, status, thr, perm, weight, delta, fs, ist, lin, e_lo, e_hi, clamp):
+    """Inverse model (Algorithms 5-7): fields reaching the targets ``P``.
+
+    Between switching events ``P`` is affine in ``E`` with slope ``phi``, so each
+    piece is solved exactly.  A target inside a jump gets the switching field.
+    Returns -1, or the index of the first unreachable target when ``clamp`` is
+    false (the state is then partly advanced; the caller restores it).
+    """
+    n = weight.size
+    e_prev = fs[0]
+    S = fs[1]
+    ia = ist[0]
+    jb = ist[1]
+    phi = lin[0]
+    off = lin[1]
+    pr = lin[2]
+    for k in range(P.size):
+        target = P[k]
+        p_cur = phi * e_prev + off + pr * S
+        st = STATUS_EXACT
+        e = e_prev
+        if target > p_cur:
+            start = e_prev
+            while True:
+                nxt = thr[ia] if ia < n else np.inf
+                if nxt > e_hi:
+                    if target <= phi * e_hi + off + pr * S:
+                        e = max((target - off - pr * S) / phi, start)
+                    else:
+                        e = e_hi
+                        st = STATUS_CLAMPED_HIGH
+                    break
+                if target < phi * nxt + off + pr * S:
+                    e = min(max((target - off - pr * S) / phi, start), np.nextafter(nxt, -np.inf))
+                    break
+                r = perm[ia]
+                if delta[r] < 0:
+                    delta[r] = 1
+                    S += 2.0 * weight[r]
+                ia += 1
+                start = nxt
+                p_at = phi * nxt + off + pr * S
+                if target <= p_at:
+                    e = nxt
+                    if target < p_at:
+                        st = STATUS_SWITCHING_FIELD
+                    break
+        elif target < p_cur:
+            start = e_prev
+            while True:
+                nxt = thr[n + jb - 1] if jb > 0 else -np.inf
+                if nxt < e_lo:
+                    if target >= phi * e_lo + off + pr * S:
+                        e = min((target - off - pr * S) / phi, start)
+                    else:
+                        e = e_lo
+                        st = STATUS_CLAMPED_LOW
+                    break
+                if target > phi * nxt + off + pr * S:
+                    e = max(min((target - off - pr * S) / phi, start), np.nextafter(nxt, np.inf))
+                    break
+                jb -= 1
+                r = perm[n + jb]
+                if delta[r] > 0:
+                    delta[r] = -1
+                    S -= 2.0 * weight[r]
+                start = nxt
+                p_at = phi * nxt + off + pr * S
+                if target >= p_at:
+                    e = nxt
+                    if target > p_at:
+                        st = STATUS_SWITCHING_FIELD
+                    break
+        if st >= STATUS_CLAMPED_LOW and not clamp:
+            fs[0] = e_prev
+            fs[1] = S
+            ist[0] = ia
+            ist[1] = jb
+            return k
+        # Settle every threshold at e itself (ties) and the other pointer.
+        S, ia, jb = _walk(e, n, thr, perm, weight, delta, e_prev, S, ia, jb)
+        e_prev = e
+        E_out[k] = e
+        status[k] = st
+    fs[0] = e_prev
+    fs[1] = S
+    ist[0] = ia
+    ist[1] = jb
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _interp(table, mu, mu0, inv_h):
+    # Linear interpolation on a uniform grid; the caller keeps mu inside it.
+    t = (mu - mu0) * inv_h
+    i = int(t)
+    if i >= table.size - 1:
+        return table[table.size - 1]
+    f = t - i
+    return table[i] + f * (table[i + 1] - table[i])
+
+
+@njit(cache=True, nogil=True)
+def thermal_forward(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta):
+    """Thermally activated kernels (2.9)-(2.14), backward Euler in ``x_+``.
+
+    ``prm = [eta, P_R, beta, tau, mu_quiet]``; ``g_tab`` tabulates
+    ``g(mu) = 1/(sqrt(pi) erfcx(-mu)) - max(-mu, 0)`` on ``[g_meta[0], mu_quiet]``
+    and ``r_tab`` the rate fraction ``r(mu)`` on ``[0, mu_quiet]``.
+    """
+    eta = prm[0]
+    pr = prm[1]
+    beta = prm[2]
+    inv_tau = 1.0 / prm[3]
+    mq = prm[4]
+    inv_eb = 1.0 / (eta * beta)
+    g0 = g_meta[0]
+    g_ih = g_meta[1]
+    r_ih = r_meta[1]
+    n = weight.size
+    for k in range(E.size):
+        e = E[k]
+        h = dt[k]
+        total = 0.0
+        for m in range(n):
+            eloc = e + ee[m]
+            mu_p = (eloc + ec[m]) * inv_eb
+            mu_n = (eloc - ec[m]) * inv_eb
+            xp = x[m]
+            if mu_p > mq and mu_n < -mq:
+                # Both barriers high: rates and well corrections vanish (< 1e-27).
+                total += weight[m] * (eloc / eta + pr * (2.0 * xp - 1.0))
+                continue
+            # Positive well: mean correction and rate to the negative well.
+            if mu_p >= mq:
+                gp = 0.0
+                rp = 0.0
+            else:
+                if mu_p < g0:
+                    z = -mu_p
+                    gp = 0.5 / z - 0.5 / z ** 3 + 1.25 / z ** 5
+                else:
+                    gp = _interp(g_tab, mu_p, g0, g_ih)
+                gp += max(-mu_p, 0.0)
+                rp = 1.0 if mu_p < 0.0 else _interp(r_tab, mu_p, 0.0, r_ih)
+            nm = -mu_n
+            if nm >= mq:
+                gn = 0.0
+                rn = 0.0
+            else:
+                if nm < g0:
+                    z = -nm
+                    gn = 0.5 / z - 0.5 / z ** 3 + 1.25 / z ** 5
+                else:
+                    gn = _interp(g_tab, nm, g0, g_ih)
+                gn += max(-nm, 0.0)
+                rn = 1.0 if nm < 0.0 else _interp(r_tab, nm, 0.0, r_ih)
+            p_pm = rp * inv_tau
+            p_mp = rn * inv_tau
+            xp = (xp + h * p_mp) / (1.0 + h * (p_mp + p_pm))
+            x[m] = xp
+            lin = eloc / eta
+            total += weight[m] * (xp * (pr + lin + beta * gp) + (1.0 - xp) * (-pr + lin - beta * gn))
+        out[k] = total

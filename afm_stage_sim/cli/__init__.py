@@ -1,0 +1,1 @@
+"""Console scripts of afm_stage_sim (thin front ends over the core modules)."""

@@ -1,0 +1,299 @@
+"""Fast forward and inverse HEM without thermal activation (Algorithms 2-7).
+
+The kernel grid of a :class:`~afm_stage_sim.model.HysteresisModel` is a set
+of relays (MODEL_NOTES section 1): kernel ``(i, j)`` switches up when the field
+reaches ``alpha_ij = Ec_i - Ee_j`` and down when it falls to
+``beta_ij = -Ec_i - Ee_j``.  Following the sorted-threshold idea of the thesis's
+Algorithms 2-4 (``epsilon_n``/``epsilon_p`` of (3.11)-(3.12)), both threshold
+sets are sorted once; a field change then visits only the thresholds it
+crosses, so one step costs ``O(log N + flips)`` instead of the ``O(N_i N_j)``
+of Algorithm 1.  Between switching events ``P`` is affine in ``E`` with slope
+``phi`` (3.14), which makes the inverse (Algorithms 5-7) exact: each piece is
+solved in closed form, no step size.  Where a target lies inside a jump the
+thesis's rule applies and the switching field is returned.
+
+The streaming :meth:`RelayHysteresis.step`, the batch :meth:`RelayHysteresis.run`
+and Algorithm 1 (:func:`afm_stage_sim.algorithm1.forward_matrix`) give the same
+polarizations; the first two bit for bit.
+"""
+
+from __future__ import annotations
+
+import base64
+import enum
+from dataclasses import dataclass
+from typing import NamedTuple, Optional, Tuple
+
+import numpy as np
+import numpy.typing as npt
+
+from afm_stage_sim import _kernels
+from afm_stage_sim._validation import as_float_array
+from afm_stage_sim.errors import ModelError, OutOfRangeError, StateError
+from afm_stage_sim.model import HysteresisModel
+
+__all__ = ['InverseStatus', 'InverseResult', 'HysteresisState', 'RelayHysteresis']
+
+_STATE_VERSION = 1
+
+
+class InverseStatus(enum.IntEnum):
+    """How the inverse reached a target polarization."""
+
+    #: ``forward(E) == P`` up to rounding.
+    EXACT = _kernels.STATUS_EXACT
+    #: The target lies inside a switching jump: the switching field is returned.
+    SWITCHING_FIELD = _kernels.STATUS_SWITCHING_FIELD
+    #: Unreachable below the lower field limit: the limit is returned.
+    CLAMPED_LOW = _kernels.STATUS_CLAMPED_LOW
+    #: Unreachable above the upper field limit: the limit is returned.
+    CLAMPED_HIGH = _kernels.STATUS_CLAMPED_HIGH
+
+
+class InverseResult(NamedTuple):
+    """Fields (V/m) and a per-sample :class:`InverseStatus` code array."""
+
+    field: np.ndarray
+    status: np.ndarray
+
+
+@dataclass(frozen=True)
+class HysteresisState:
+    """A saved kernel state of the relay model; restores a run bit for bit.
+
+    Attributes
+    ----------
+    delta : ndarray of int8, shape (N_i, N_j)
+        Kernel orientations ``delta_ij = +-1`` of (2.7).
+    field : float
+        The last applied field ``E`` (V/m).
+    switched_sum : float
+        ``sum_ij W_ij delta_ij`` accumulated as the run went (kept, not
+        recomputed, so a resumed run is identical bit for bit).
+    """
+
+    delta: np.ndarray
+    field: float
+    switched_sum: float
+
+    def to_dict(self) -> dict:
+        """JSON-serializable form (floats as exact hex strings)."""
+        d = np.ascontiguousarray(self.delta, dtype=np.int8)
+        return {'version': _STATE_VERSION, 'kind': 'relay', 'shape': list(d.shape),
+                'field': float(self.field).hex(), 'switched_sum': float(self.switched_sum).hex(),
+                'delta': base64.b64encode(d.tobytes()).decode('ascii')}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> 'HysteresisState':
+        """Inverse of :meth:`to_dict`; raises :class:`StateError` on a bad record."""
+        try:
+            if data.get('kind') != 'relay' or data.get('version') != _STATE_VERSION:
+                raise StateError(f"state record must have kind 'relay' and version "
+                                 f"{_STATE_VERSION}, got {data.get('kind')!r} "
+                                 f"v{data.get('version')!r}")
+            shape = tuple(int(s) for s in data['shape'])
+            delta = np.frombuffer(base64.b64decode(data['delta']), dtype=np.int8).reshape(shape)
+            return cls(delta=delta.copy(), field=float.fromhex(data['field']),
+                       switched_sum=float.fromhex(data['switched_sum']))
+        except StateError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise StateError(f'malformed relay state record: {err}') from err
+
+
+class RelayHysteresis:
+    """Streaming and batch forward/inverse of a relay-kernel HEM.
+
+    Parameters
+    ----------
+    model : HysteresisModel
+        The model (its ``thermal`` part, if any, is ignored here: use
+        :class:`afm_stage_sim.thermal.ThermalHysteresis` for it).
+    state : HysteresisState, optional
+        Start state; default the depoled state (3.4) at ``E = 0``.
+    field_limits : (float, float), optional
+        ``(E_min, E_max)`` for the inverse (V/m); default ``+-(Ec_max + Ee_max)``
+        of the grid, where every kernel is switched.
+
+    Examples
+    --------
+    >>> from afm_stage_sim.model import HysteresisModel
+    >>> m = HysteresisModel.lognormal_normal(eta=1.03e7, Ec_bar=7.58e5, c=0.239,
+    ...                                      b=2.98e10, C=1.42e-12, N_i=24, N_j=24)
+    >>> hem = RelayHysteresis(m)
+    >>> P = hem.run([0.0, 1e6, 2.5e6, 0.0])
+    >>> back = RelayHysteresis(m).inverse(P)
+    >>> bool(abs(back.field[2] - 2.5e6) < 1e-3)
+    True
+    """
+
+    def __init__(self, model: HysteresisModel, state: Optional[HysteresisState] = None, *,
+                 field_limits: Optional[Tuple[float, float]] = None) -> None:
+        if not isinstance(model, HysteresisModel):
+            raise TypeError(f'model must be a HysteresisModel, got {type(model).__name__}')
+        self.model = model
+        alpha = model.up_thresholds.ravel()
+        beta = model.down_thresholds.ravel()
+        pa = np.argsort(alpha, kind='stable')
+        pb = np.argsort(beta, kind='stable')
+        self._thr = np.concatenate([alpha[pa], beta[pb]])
+        self._perm = np.concatenate([pa, pb]).astype(np.int64)
+        self._weight = np.ascontiguousarray(model.kernel_weights.ravel())
+        self._lin = np.array([model.slope, model.offset, model.P_R])
+        self._n = alpha.size
+        if field_limits is None:
+            reach = float(model.coercive_fields.max() + np.abs(model.effective_fields).max())
+            field_limits = (-reach, reach)
+        self.field_limits = field_limits
+        self._delta = np.empty(self._n, dtype=np.int8)
+        self._fs = np.zeros(2)
+        self._ist = np.zeros(2, dtype=np.int64)
+        self._one_in = np.zeros(1)
+        self._one_out = np.zeros(1)
+        self._one_status = np.zeros(1, dtype=np.int8)
+        if state is None:
+            self.reset()
+        else:
+            self.set_state(state)
+
+    # -- state ------------------------------------------------------------------------------
+    @property
+    def field_limits(self) -> Tuple[float, float]:
+        """``(E_min, E_max)`` used by the inverse (V/m)."""
+        return self._limits
+
+    @field_limits.setter
+    def field_limits(self, limits: Tuple[float, float]) -> None:
+        lo, hi = (float(v) for v in as_float_array('field_limits', limits, size=2,
+                                                    error=ModelError))
+        if not lo < hi:
+            raise ModelError(f'field_limits must satisfy E_min < E_max, got ({lo}, {hi})')
+        self._limits = (lo, hi)
+
+    def reset(self) -> None:
+        """Return to the depoled state (3.4) at ``E = 0``."""
+        self.set_state(self.depoled_state(self.model))
+
+    @staticmethod
+    def depoled_state(model: HysteresisModel) -> HysteresisState:
+        """The depoled state (3.4) at ``E = 0``."""
+        delta = model.depoled_state()
+        return HysteresisState(delta=delta, field=0.0,
+                               switched_sum=float((model.kernel_weights * delta).sum()))
+
+    def get_state(self) -> HysteresisState:
+        """A copy of the current state."""
+        return HysteresisState(delta=self._delta.reshape(self.model.shape).copy(),
+                               field=float(self._fs[0]), switched_sum=float(self._fs[1]))
+
+    def set_state(self, state: HysteresisState) -> None:
+        """Restore a state; it must fit the grid and agree with its field.
+
+        Agreement means every kernel with ``alpha <= E`` is up and every kernel
+        with ``beta >= E`` is down (a relay cannot be otherwise at that field).
+        """
+        delta = np.asarray(state.delta)
+        if delta.shape != self.model.shape:
+            raise StateError(f'state has shape {delta.shape}, the model needs {self.model.shape}')
+        if not np.all(np.abs(delta) == 1):
+            raise StateError('state delta entries must be +1 or -1')
+        e = float(state.field)
+        if not np.isfinite(e) or not np.isfinite(state.switched_sum):
+            raise StateError('state field and switched_sum must be finite')
+        flat = delta.ravel()
+        if np.any(flat[self.model.up_thresholds.ravel() <= e] < 0) or \
+                np.any(flat[self.model.down_thresholds.ravel() >= e] > 0):
+            raise StateError(f'state contradicts its field E = {e!r} V/m: kernels past a '
+                             'switching threshold have the wrong orientation')
+        self._delta[:] = flat
+        self._fs[0] = e
+        self._fs[1] = float(state.switched_sum)
+        n = self._n
+        self._ist[0] = np.searchsorted(self._thr[:n], e, side='right')
+        self._ist[1] = np.searchsorted(self._thr[n:], e, side='left')
+
+    @property
+    def field(self) -> float:
+        """The last applied field ``E`` (V/m)."""
+        return float(self._fs[0])
+
+    @property
+    def polarization(self) -> float:
+        """The polarization ``P`` at the current state (C/m^2)."""
+        lin = self._lin
+        return float(lin[0] * self._fs[0] + lin[1] + lin[2] * self._fs[1])
+
+    # -- forward ----------------------------------------------------------------------------
+    def step(self, field: float) -> float:
+        """Apply one field sample ``E`` (V/m); return the polarization (C/m^2)."""
+        e = float(field)
+        if e != e or e in (np.inf, -np.inf):
+            raise ModelError(f'field must be finite, got {field!r}')
+        self._one_in[0] = e
+        _kernels.relay_forward(self._one_in, self._one_out, self._thr, self._perm, self._weight,
+                               self._delta, self._fs, self._ist, self._lin)
+        return float(self._one_out[0])
+
+    def run(self, field: npt.ArrayLike) -> np.ndarray:
+        """Apply a whole field history (V/m); return the polarizations (C/m^2)."""
+        E = as_float_array('field', field, error=ModelError)
+        out = np.empty_like(E)
+        _kernels.relay_forward(E, out, self._thr, self._perm, self._weight, self._delta,
+                               self._fs, self._ist, self._lin)
+        return out
+
+    # -- inverse ----------------------------------------------------------------------------
+    def inverse(self, polarization: npt.ArrayLike, *, out_of_range: str = 'clamp') -> InverseResult:
+        """Fields that produce the target polarizations from the current state.
+
+        The state advances as the forward model would under the returned fields.
+
+        Parameters
+        ----------
+        polarization : array_like
+            Target polarizations (C/m^2).
+        out_of_range : {'clamp', 'raise'}
+            ``'clamp'``: an unreachable target gets the field limit and status
+            ``CLAMPED_LOW``/``CLAMPED_HIGH``.  ``'raise'``: raise
+            :class:`OutOfRangeError` naming the first such sample; the state is
+            then left as it was before the call.
+        """
+        if out_of_range not in ('clamp', 'raise'):
+            raise ModelError(f"out_of_range must be 'clamp' or 'raise', got {out_of_range!r}")
+        P = as_float_array('polarization', polarization, error=ModelError)
+        E = np.empty_like(P)
+        status = np.zeros(P.size, dtype=np.int8)
+        clamp = out_of_range == 'clamp'
+        saved = None if clamp else (self._delta.copy(), self._fs.copy(), self._ist.copy())
+        lo, hi = self._limits
+        bad = _kernels.relay_inverse(P, E, status, self._thr, self._perm, self._weight,
+                                     self._delta, self._fs, self._ist, self._lin, lo, hi, clamp)
+        if bad >= 0:
+            self._delta[:], self._fs[:], self._ist[:] = saved
+            raise OutOfRangeError(
+                f'polarization[{bad}] = {P[bad]!r} C/m^2 is not reachable with fields in '
+                f'[{lo}, {hi}] V/m from the state there; use out_of_range="clamp" to get the '
+                'limit instead')
+        return InverseResult(E, status)
+
+    def inverse_step(self, polarization: float, *,
+                     out_of_range: str = 'clamp') -> Tuple[float, InverseStatus]:
+        """One target polarization (C/m^2) in; ``(field, status)`` out.
+
+        The streaming form of :meth:`inverse`, with the same results and rules.
+        """
+        p = float(polarization)
+        if p != p or p in (np.inf, -np.inf):
+            raise ModelError(f'polarization must be finite, got {polarization!r}')
+        if out_of_range != 'clamp':
+            field, status = self.inverse([p], out_of_range=out_of_range)
+            return float(field[0]), _STATUSES[status[0]]
+        self._one_in[0] = p
+        lo, hi = self._limits
+        _kernels.relay_inverse(self._one_in, self._one_out, self._one_status, self._thr,
+                               self._perm, self._weight, self._delta, self._fs, self._ist,
+                               self._lin, lo, hi, True)
+        return float(self._one_out[0]), _STATUSES[self._one_status[0]]
+
+
+_STATUSES = tuple(InverseStatus)

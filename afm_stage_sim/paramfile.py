@@ -1,0 +1,190 @@
+"""Read ROS 2 parameter files exactly as rcl does, without ROS.
+
+The nodes get their parameters from ``rcl_yaml_param_parser``; the offline
+tools must read the same file the same way.  PyYAML's safe loader does not: it
+reads ``1.03e7`` as a string (YAML 1.1 wants ``1.03e+7``), ``010`` as 8 and
+``yes`` as a bool in a quoted context.  This module composes the YAML node tree
+with PyYAML and types every scalar by rcl's rules (``parse.c: get_value``):
+
+1. quoted scalars are strings;
+2. ``Y y yes Yes YES true True TRUE on On ON`` (and the ``N ... OFF`` forms) are bools;
+3. anything C ``strtol(s, 0)`` reads whole is an int64 (so ``0x1F`` and octal ``010``);
+4. anything ``strtod`` reads whole, or ``.inf``/``.nan`` forms, is a double;
+5. everything else is a string.
+
+Sequences must be homogeneous (rcl refuses mixed arrays).  The layout is
+``[namespace:] node: ros__parameters: {...}``; nested mappings become dotted
+names (``hysteresis: {eta: 1}`` -> ``hysteresis.eta``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from typing import Any, Dict, Optional
+
+import yaml
+
+from afm_stage_sim.errors import ParameterFileError
+
+__all__ = ['load_parameter_file', 'parse_parameters', 'select_node']
+
+_TRUE = {'Y', 'y', 'yes', 'Yes', 'YES', 'true', 'True', 'TRUE', 'on', 'On', 'ON'}
+_FALSE = {'N', 'n', 'no', 'No', 'NO', 'false', 'False', 'FALSE', 'off', 'Off', 'OFF'}
+_SPECIAL_FLOATS = {'.nan': math.nan, '.NaN': math.nan, '.NAN': math.nan,
+                   '.inf': math.inf, '.Inf': math.inf, '.INF': math.inf,
+                   '+.inf': math.inf, '+.Inf': math.inf, '+.INF': math.inf,
+                   '-.inf': -math.inf, '-.Inf': -math.inf, '-.INF': -math.inf}
+# strtol(base 0): optional space and sign, then hex, octal or decimal digits.
+_INT_RE = re.compile(r'\s*[+-]?(0[xX][0-9a-fA-F]+|0[0-7]*|[1-9][0-9]*)')
+# strtod: decimal with optional exponent, hex float, inf/infinity, nan(...).
+_FLOAT_RE = re.compile(
+    r'\s*[+-]?((\d+\.?\d*|\.\d+)([eE][+-]?\d+)?'
+    r'|0[xX]([0-9a-fA-F]+\.?[0-9a-fA-F]*|\.[0-9a-fA-F]+)([pP][+-]?\d+)?'
+    r'|[iI][nN][fF]([iI][nN][iI][tT][yY])?|[nN][aA][nN](\([0-9A-Za-z_]*\))?)')
+_INT64 = (-(2 ** 63), 2 ** 63 - 1)
+
+
+def _scalar(node: yaml.ScalarNode, where: str) -> Any:
+    text = node.value
+    if node.style in ("'", '"'):
+        return text
+    if text == '':
+        raise ParameterFileError(f'{where}: no value at line {node.start_mark.line + 1}')
+    if text in _TRUE:
+        return True
+    if text in _FALSE:
+        return False
+    m = _INT_RE.fullmatch(text)
+    if m:
+        body = text.strip()
+        sign = -1 if body.startswith('-') else 1
+        digits = body.lstrip('+-')
+        if digits[:2] in ('0x', '0X'):
+            value = int(digits, 16)
+        elif len(digits) > 1 and digits[0] == '0':
+            value = int(digits, 8)
+        else:
+            value = int(digits)
+        value *= sign
+        if _INT64[0] <= value <= _INT64[1]:
+            return value
+        # strtol overflows (ERANGE); rcl then tries strtod, which succeeds.
+        return float(value)
+    if text in _SPECIAL_FLOATS:
+        return _SPECIAL_FLOATS[text]
+    if _FLOAT_RE.fullmatch(text):
+        body = text.strip()
+        low = body.lower().lstrip('+-')
+        if low.startswith('0x'):
+            value = float.fromhex(body)
+        elif low.startswith('nan'):
+            value = math.nan
+        else:
+            value = float(body.split('(')[0])
+        # strtod reports ERANGE on overflow (and on underflow to 0 or denormal):
+        # rcl then falls through to a string.
+        if math.isinf(value) and not low.startswith('inf'):
+            return text
+        return value
+    return text
+
+
+def _value(node: yaml.Node, where: str) -> Any:
+    if isinstance(node, yaml.ScalarNode):
+        return _scalar(node, where)
+    if isinstance(node, yaml.SequenceNode):
+        items = [_value(item, f'{where}[{i}]') for i, item in enumerate(node.value)]
+        if any(isinstance(v, (list, dict)) for v in items):
+            raise ParameterFileError(f'{where}: nested sequences are not ROS parameters')
+        kinds = {type(v) for v in items}
+        if len(kinds) > 1:
+            raise ParameterFileError(
+                f'{where}: sequence mixes types {sorted(k.__name__ for k in kinds)}; a ROS '
+                'array parameter holds one type (write 1.0, not 1, in a list of doubles)')
+        return items
+    raise ParameterFileError(f'{where}: unexpected YAML mapping inside a value')
+
+
+def _flatten(node: yaml.MappingNode, prefix: str, out: Dict[str, Any]) -> None:
+    for key_node, val_node in node.value:
+        key = f'{prefix}{key_node.value}'
+        if isinstance(val_node, yaml.MappingNode):
+            _flatten(val_node, key + '.', out)
+        else:
+            out[key] = _value(val_node, key)
+
+
+def _nodes(node: yaml.Node, namespace: str, out: Dict[str, Dict[str, Any]]) -> None:
+    if not isinstance(node, yaml.MappingNode):
+        raise ParameterFileError('a ROS parameter file maps node names to '
+                                 '"ros__parameters:" sections')
+    for key_node, val_node in node.value:
+        name = str(key_node.value)
+        if name == 'ros__parameters':
+            if not isinstance(val_node, yaml.MappingNode):
+                raise ParameterFileError(f'{namespace or "/"}: ros__parameters must be a mapping')
+            params: Dict[str, Any] = {}
+            _flatten(val_node, '', params)
+            out.setdefault(namespace, {}).update(params)
+        else:
+            full = name if name.startswith('/') else f'{namespace}/{name}'
+            _nodes(val_node, full.replace('//', '/'), out)
+
+
+def parse_parameters(text: str, source: str = '<string>') -> Dict[str, Dict[str, Any]]:
+    """Parse parameter-file text; returns ``{node_name: {param: value}}``.
+
+    Node names are as written (``/stage_sim`` or ``/**``), with a leading slash.
+
+    Examples
+    --------
+    >>> parse_parameters('stage_sim:\\n  ros__parameters:\\n    hysteresis:\\n      eta: 1.03e7\\n')
+    {'/stage_sim': {'hysteresis.eta': 10300000.0}}
+    """
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError as err:
+        raise ParameterFileError(f'{source}: malformed YAML: {err}') from err
+    if root is None:
+        raise ParameterFileError(f'{source}: the file is empty; expected '
+                                 '"node_name: ros__parameters: ..."')
+    out: Dict[str, Dict[str, Any]] = {}
+    try:
+        _nodes(root, '', out)
+    except ParameterFileError as err:
+        raise ParameterFileError(f'{source}: {err}') from None
+    if not out:
+        raise ParameterFileError(f'{source}: no "ros__parameters" section found')
+    return out
+
+
+def load_parameter_file(path: str) -> Dict[str, Dict[str, Any]]:
+    """Read a ROS 2 parameter file as rcl does; see :func:`parse_parameters`."""
+    try:
+        with open(os.fspath(path), encoding='utf-8') as fh:
+            text = fh.read()
+    except OSError as err:
+        raise ParameterFileError(f'cannot read parameter file {path}: {err.strerror}') from err
+    return parse_parameters(text, source=str(path))
+
+
+def select_node(params: Dict[str, Dict[str, Any]], node: Optional[str] = None,
+                prefix: str = 'hysteresis.') -> Dict[str, Any]:
+    """Pick one node's parameters.
+
+    With ``node`` (``stage_sim`` or ``/stage_sim``) that section; otherwise the
+    first section that has a parameter starting with ``prefix``.
+    """
+    if node is not None:
+        key = node if node.startswith('/') else f'/{node}'
+        if key not in params:
+            raise ParameterFileError(f'no section for node {key}; the file has '
+                                     f'{", ".join(params)}')
+        return params[key]
+    for section in params.values():
+        if any(k.startswith(prefix) for k in section):
+            return section
+    raise ParameterFileError(f'no node section has "{prefix.rstrip(".")}" parameters; '
+                             f'sections: {", ".join(params)}')

@@ -1,0 +1,249 @@
+"""Thermally activated (rate-dependent) HEM kernels, thesis (2.8)-(2.14).
+
+Implements MODEL_NOTES section 3.  With the piecewise quadratic energy (2.1)
+each well of ``exp(-G V / k T)`` is a Gaussian in ``P`` of width
+``beta = sqrt(2 k T / (eta V))``: the positive well centred at
+``P_R + E_loc/eta`` and cut at ``P_I = P_R - Ec/eta``, the negative at
+``-P_R + E_loc/eta`` cut at ``-P_I`` (the inflection-point simplification the
+thesis cites below (2.14)).  With ``mu_+ = (E_loc + Ec)/(eta beta)`` and
+``mu_- = (E_loc - Ec)/(eta beta)``:
+
+* expected polarizations (2.13), truncated Gaussian means:
+  ``<P_+> = P_R + E_loc/eta + beta g(mu_+)``,
+  ``<P_-> = -P_R + E_loc/eta - beta g(-mu_-)``,
+  ``g(mu) = exp(-mu^2) / (sqrt(pi) erfc(-mu)) = 1 / (sqrt(pi) erfcx(-mu))``;
+* switching rates (2.9)-(2.10):
+  ``p_+- = r(mu_+)/tau``, ``p_-+ = r(-mu_-)/tau`` with
+  ``r(mu) = 1 - erfc(-mu + eps)/erfc(-mu - eps)`` for ``mu >= 0`` and
+  ``r = 1`` past the coercive field;
+* orientation fractions (2.11) by backward Euler (unconditionally stable):
+  ``x_+ <- (x_+ + dt p_-+) / (1 + dt (p_-+ + p_+-))``;
+* kernel output (2.14) ``x_+ <P_+> + (1 - x_+) <P_->``, summed with the
+  kernel weights as in (3.1).
+
+``g`` and ``r`` are tabulated once on a fine uniform ``mu`` grid (the
+precomputation of Braun and Smith, SPIE 2005) from ``scipy.special.erfcx`` and
+``erfc`` -- never a ratio of underflowed numbers -- with the asymptotic series
+of ``erfcx`` beyond the table and an exact zero past ``|mu| = 8``, where both
+terms are below 1e-27.  As ``beta -> 0`` and ``tau -> 0`` the kernels become the
+relays of :mod:`afm_stage_sim.hem`.
+"""
+
+from __future__ import annotations
+
+import base64
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Optional, Tuple
+
+import numpy as np
+import numpy.typing as npt
+from scipy import special
+
+from afm_stage_sim import _kernels
+from afm_stage_sim._validation import as_float_array
+from afm_stage_sim.errors import ModelError, StateError
+from afm_stage_sim.model import HysteresisModel
+
+__all__ = ['well_mean_correction', 'rate_fraction', 'ThermalState', 'ThermalHysteresis',
+           'forward_reference']
+
+#: |mu| beyond which a barrier counts as high (rate and correction < 1e-27).
+MU_QUIET = 8.0
+#: Lower end of the g table; below it the asymptotic series of erfcx is used.
+MU_TABLE_MIN = -30.0
+#: Table spacing in mu; linear-interpolation error < 2e-7 beta.
+MU_STEP = 1e-3
+
+
+def well_mean_correction(mu: npt.ArrayLike) -> np.ndarray:
+    """``g(mu) = 1 / (sqrt(pi) erfcx(-mu))``: truncated-Gaussian mean shift / beta."""
+    with np.errstate(over='ignore'):  # erfcx(-mu) -> inf for large mu: g -> 0, as it should
+        return 1.0 / (np.sqrt(np.pi) * special.erfcx(-np.asarray(mu, dtype=float)))
+
+
+def rate_fraction(mu: npt.ArrayLike, eps: float) -> np.ndarray:
+    """``r(mu)`` of (2.9) at the cut: ``1 - erfc(-mu+eps)/erfc(-mu-eps)``, 1 for mu < 0."""
+    mu = np.asarray(mu, dtype=float)
+    # For mu >= 0 both erfc arguments are <= eps, so neither underflows.
+    safe = np.maximum(mu, 0.0)
+    r = 1.0 - special.erfc(-safe + eps) / special.erfc(-safe - eps)
+    return np.where(mu < 0.0, 1.0, r)
+
+
+@lru_cache(maxsize=8)
+def _tables(eps: float):
+    g_mu = np.arange(MU_TABLE_MIN, MU_QUIET + MU_STEP, MU_STEP)
+    g_tab = well_mean_correction(g_mu) - np.maximum(-g_mu, 0.0)
+    r_mu = np.arange(0.0, MU_QUIET + MU_STEP, MU_STEP)
+    r_tab = rate_fraction(r_mu, eps)
+    return (g_tab, np.array([MU_TABLE_MIN, 1.0 / MU_STEP]),
+            r_tab, np.array([0.0, 1.0 / MU_STEP]))
+
+
+@dataclass(frozen=True)
+class ThermalState:
+    """Saved state of thermally activated kernels.
+
+    Attributes
+    ----------
+    positive_fraction : ndarray, shape (N_i, N_j)
+        ``x_+`` of (2.11) per kernel, in [0, 1].
+    field : float
+        The last applied field (V/m).
+    """
+
+    positive_fraction: np.ndarray
+    field: float
+
+    def to_dict(self) -> dict:
+        """JSON-serializable form (exact)."""
+        x = np.ascontiguousarray(self.positive_fraction, dtype='<f8')
+        return {'version': 1, 'kind': 'thermal', 'shape': list(x.shape),
+                'field': float(self.field).hex(),
+                'positive_fraction': base64.b64encode(x.tobytes()).decode('ascii')}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> 'ThermalState':
+        """Inverse of :meth:`to_dict`."""
+        try:
+            if data.get('kind') != 'thermal' or data.get('version') != 1:
+                raise StateError("state record must have kind 'thermal' and version 1")
+            shape = tuple(int(s) for s in data['shape'])
+            x = np.frombuffer(base64.b64decode(data['positive_fraction']), dtype='<f8')
+            return cls(positive_fraction=x.reshape(shape).copy(),
+                       field=float.fromhex(data['field']))
+        except StateError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise StateError(f'malformed thermal state record: {err}') from err
+
+
+class ThermalHysteresis:
+    """Streaming and batch forward model with thermal activation.
+
+    Parameters
+    ----------
+    model : HysteresisModel
+        Must carry ``thermal`` parameters.
+    state : ThermalState, optional
+        Default: the depoled orientation (3.4), ``x_+ = 1`` where ``Ee_j > 0``.
+
+    Examples
+    --------
+    >>> from afm_stage_sim.model import HysteresisModel, ThermalParameters
+    >>> m = HysteresisModel.lognormal_normal(
+    ...     eta=1.03e7, Ec_bar=7.58e5, c=0.239, b=2.98e10, C=1.42e-12, N_i=8, N_j=8,
+    ...     thermal=ThermalParameters(beta=0.005, tau=1e-3))
+    >>> th = ThermalHysteresis(m)
+    >>> th.run([0.0, 1e6, 2e6], dt=1e-3).shape
+    (3,)
+    """
+
+    def __init__(self, model: HysteresisModel, state: Optional[ThermalState] = None) -> None:
+        if not isinstance(model, HysteresisModel):
+            raise TypeError(f'model must be a HysteresisModel, got {type(model).__name__}')
+        if model.thermal is None:
+            raise ModelError('ThermalHysteresis needs a model with thermal parameters '
+                             '(hysteresis.thermal.enabled: true); use RelayHysteresis otherwise')
+        self.model = model
+        th = model.thermal
+        n_i, n_j = model.shape
+        self._ec = np.ascontiguousarray(np.repeat(model.coercive_fields, n_j))
+        self._ee = np.ascontiguousarray(np.tile(model.effective_fields, n_i))
+        self._weight = np.ascontiguousarray(model.kernel_weights.ravel())
+        self._prm = np.array([model.eta, model.P_R, th.beta, th.tau, MU_QUIET])
+        self._tables = _tables(float(th.eps))
+        self._x = np.empty(n_i * n_j)
+        self._field = 0.0
+        self._one_e = np.zeros(1)
+        self._one_dt = np.zeros(1)
+        self._one_out = np.zeros(1)
+        if state is None:
+            self.reset()
+        else:
+            self.set_state(state)
+
+    def reset(self) -> None:
+        """Depoled state (3.4) at ``E = 0``."""
+        self._x[:] = (self.model.depoled_state().ravel() + 1) // 2
+        self._field = 0.0
+
+    def get_state(self) -> ThermalState:
+        """A copy of the current state."""
+        return ThermalState(self._x.reshape(self.model.shape).copy(), self._field)
+
+    def set_state(self, state: ThermalState) -> None:
+        """Restore a saved state."""
+        x = np.asarray(state.positive_fraction, dtype=float)
+        if x.shape != self.model.shape:
+            raise StateError(f'state has shape {x.shape}, the model needs {self.model.shape}')
+        if not np.all((x >= 0.0) & (x <= 1.0)):
+            raise StateError('positive_fraction entries must lie in [0, 1]')
+        self._x[:] = x.ravel()
+        self._field = float(state.field)
+
+    @property
+    def field(self) -> float:
+        """The last applied field (V/m)."""
+        return self._field
+
+    def _check_dt(self, dt: float) -> float:
+        dt = float(dt)
+        if not np.isfinite(dt) or dt <= 0.0:
+            raise ModelError(f'time step dt must be a finite number > 0 s, got {dt!r}')
+        return dt
+
+    def step(self, field: float, dt: float) -> float:
+        """Advance by ``dt`` (s) at field ``E`` (V/m); return ``P`` (C/m^2)."""
+        e = float(field)
+        if not np.isfinite(e):
+            raise ModelError(f'field must be finite, got {field!r}')
+        self._one_e[0] = e
+        self._one_dt[0] = self._check_dt(dt)
+        _kernels.thermal_forward(self._one_e, self._one_dt, self._one_out, self._ec, self._ee,
+                                 self._weight, self._x, self._prm, *self._tables)
+        self._field = e
+        return float(self._one_out[0])
+
+    def run(self, field: npt.ArrayLike, dt) -> np.ndarray:
+        """Apply a field history (V/m) with a time step ``dt`` (s, scalar or per sample)."""
+        E = as_float_array('field', field, error=ModelError)
+        if np.ndim(dt) == 0:
+            steps = np.full(E.size, self._check_dt(dt))
+        else:
+            steps = as_float_array('dt', dt, size=E.size, error=ModelError)
+            if np.any(steps <= 0):
+                raise ModelError('every time step dt must be > 0 s')
+        out = np.empty_like(E)
+        _kernels.thermal_forward(E, steps, out, self._ec, self._ee, self._weight, self._x,
+                                 self._prm, *self._tables)
+        self._field = float(E[-1])
+        return out
+
+
+def forward_reference(model: HysteresisModel, field: npt.ArrayLike, dt: float,
+                      x0: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
+    """Direct evaluation of the thermal model with scipy (no tables); a test oracle.
+
+    Returns the polarizations and the final ``x_+`` matrix.
+    """
+    th = model.thermal
+    if th is None:
+        raise ModelError('forward_reference needs a model with thermal parameters')
+    E = as_float_array('field', field, error=ModelError)
+    ec = model.coercive_fields[:, None]
+    ee = model.effective_fields[None, :]
+    x = ((model.depoled_state() + 1) // 2).astype(float) if x0 is None else np.array(x0, float)
+    out = np.empty_like(E)
+    for k, e in enumerate(E):
+        eloc = e + ee
+        mu_p = (eloc + ec) / (model.eta * th.beta)
+        mu_n = (eloc - ec) / (model.eta * th.beta)
+        p_pm = rate_fraction(mu_p, th.eps) / th.tau
+        p_mp = rate_fraction(-mu_n, th.eps) / th.tau
+        x = (x + dt * p_mp) / (1.0 + dt * (p_mp + p_pm))
+        P_pos = model.P_R + eloc / model.eta + th.beta * well_mean_correction(mu_p)
+        P_neg = -model.P_R + eloc / model.eta - th.beta * well_mean_correction(-mu_n)
+        out[k] = np.sum(model.kernel_weights * (x * P_pos + (1.0 - x) * P_neg))
+    return out, x

@@ -1,0 +1,45 @@
+"""Shared fixtures: small and thesis-sized models, random reversal-rich inputs."""
+
+import numpy as np
+import pytest
+
+from afm_stage_sim.model import HysteresisModel
+
+PZT5H = dict(eta=1.03e7, Ec_bar=7.58e5, c=0.239, b=2.98e10, C=1.42e-12)
+
+
+def lognormal(n=24, **kw):
+    """The thesis's PZT5H lognormal/normal fit on an n x n grid."""
+    return HysteresisModel.lognormal_normal(N_i=n, N_j=n, **PZT5H, **kw)
+
+
+def general(n=24, seed=0):
+    """General densities with random, symmetric nu_2."""
+    rng = np.random.default_rng(seed)
+    nu_1 = rng.uniform(0.0, 1.0, n) * 1e-6
+    half = rng.uniform(0.0, 1.0, n // 2) * 1e-6
+    nu_2 = np.concatenate([half, half[::-1]])
+    return HysteresisModel.general(eta=9e6, nu_1=nu_1, nu_2=nu_2, N_i=n, N_j=n)
+
+
+def joint(n=24, seed=1):
+    """A random nonnegative joint density (asymmetric on purpose)."""
+    rng = np.random.default_rng(seed)
+    return HysteresisModel.joint(eta=1.1e7, nu=rng.uniform(0, 1, (n, n)) * 1e-12 * 3, N_i=n,
+                                 N_j=n)
+
+
+def reversal_rich_field(n=3000, seed=0, scale=4e6):
+    """Piecewise-linear random field with a reversal every few samples (V/m)."""
+    rng = np.random.default_rng(seed)
+    turns = rng.uniform(-scale, scale, n // 6 + 2)
+    lengths = rng.integers(1, 12, turns.size - 1)
+    pieces = [np.linspace(a, b, k, endpoint=False) for a, b, k in zip(turns[:-1], turns[1:],
+                                                                      lengths)]
+    return np.concatenate(pieces)[:n]
+
+
+@pytest.fixture(params=['lognormal_normal', 'general', 'joint'])
+def any_model(request):
+    """One model of each density family."""
+    return {'lognormal_normal': lognormal, 'general': general, 'joint': joint}[request.param]()
