@@ -232,5 +232,7 @@ def thermal_forward(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_
             xp = (xp + h * p_mp) / (1.0 + h * (p_mp + p_pm))
             x[m] = xp
             lin = eloc / eta
-            total += weight[m] * (xp * (pr + lin + beta * gp) + (1.0 - xp) * (-pr + lin - beta * gn))
+            p_pos = pr + lin + beta * gp
+            p_neg = -pr + lin - beta * gn
+            total += weight[m] * (xp * p_pos + (1.0 - xp) * p_neg)
         out[k] = total

@@ -66,13 +66,13 @@ def as_float_array(
     if bad.size:
         idx = np.unravel_index(bad[0], arr.shape)
         where = ','.join(str(int(i)) for i in idx)
-        raise error(f'{name}[{where}] is {arr.ravel()[bad[0]]}; expected finite numbers')
+        raise error(f'{name}[{where}] is {float(arr.ravel()[bad[0]])}; expected finite numbers')
     if nonnegative:
         neg = np.flatnonzero(arr.ravel() < 0)
         if neg.size:
             idx = np.unravel_index(neg[0], arr.shape)
             where = ','.join(str(int(i)) for i in idx)
-            raise error(f'{name}[{where}] = {arr.ravel()[neg[0]]!r} is negative; '
+            raise error(f'{name}[{where}] = {float(arr.ravel()[neg[0]])!r} is negative; '
                         'densities must be >= 0')
     return arr
 

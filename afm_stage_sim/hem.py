@@ -159,13 +159,13 @@ class RelayHysteresis:
     # -- state ------------------------------------------------------------------------------
     @property
     def field_limits(self) -> Tuple[float, float]:
-        """``(E_min, E_max)`` used by the inverse (V/m)."""
+        """Return ``(E_min, E_max)``, the inverse's field limits in V/m."""
         return self._limits
 
     @field_limits.setter
     def field_limits(self, limits: Tuple[float, float]) -> None:
-        lo, hi = (float(v) for v in as_float_array('field_limits', limits, size=2,
-                                                    error=ModelError))
+        arr = as_float_array('field_limits', limits, size=2, error=ModelError)
+        lo, hi = float(arr[0]), float(arr[1])
         if not lo < hi:
             raise ModelError(f'field_limits must satisfy E_min < E_max, got ({lo}, {hi})')
         self._limits = (lo, hi)
@@ -176,13 +176,13 @@ class RelayHysteresis:
 
     @staticmethod
     def depoled_state(model: HysteresisModel) -> HysteresisState:
-        """The depoled state (3.4) at ``E = 0``."""
+        """Return the depoled state (3.4) at ``E = 0``."""
         delta = model.depoled_state()
         return HysteresisState(delta=delta, field=0.0,
                                switched_sum=float((model.kernel_weights * delta).sum()))
 
     def get_state(self) -> HysteresisState:
-        """A copy of the current state."""
+        """Return a copy of the current state."""
         return HysteresisState(delta=self._delta.reshape(self.model.shape).copy(),
                                field=float(self._fs[0]), switched_sum=float(self._fs[1]))
 
@@ -214,12 +214,12 @@ class RelayHysteresis:
 
     @property
     def field(self) -> float:
-        """The last applied field ``E`` (V/m)."""
+        """Return the last applied field ``E``, in V/m."""
         return float(self._fs[0])
 
     @property
     def polarization(self) -> float:
-        """The polarization ``P`` at the current state (C/m^2)."""
+        """Return the polarization ``P`` of the current state, in C/m^2."""
         lin = self._lin
         return float(lin[0] * self._fs[0] + lin[1] + lin[2] * self._fs[1])
 
@@ -243,7 +243,8 @@ class RelayHysteresis:
         return out
 
     # -- inverse ----------------------------------------------------------------------------
-    def inverse(self, polarization: npt.ArrayLike, *, out_of_range: str = 'clamp') -> InverseResult:
+    def inverse(self, polarization: npt.ArrayLike, *,
+                out_of_range: str = 'clamp') -> InverseResult:
         """Fields that produce the target polarizations from the current state.
 
         The state advances as the forward model would under the returned fields.
@@ -271,7 +272,7 @@ class RelayHysteresis:
         if bad >= 0:
             self._delta[:], self._fs[:], self._ist[:] = saved
             raise OutOfRangeError(
-                f'polarization[{bad}] = {P[bad]!r} C/m^2 is not reachable with fields in '
+                f'polarization[{bad}] = {float(P[bad])!r} C/m^2 is not reachable with fields in '
                 f'[{lo}, {hi}] V/m from the state there; use out_of_range="clamp" to get the '
                 'limit instead')
         return InverseResult(E, status)

@@ -102,11 +102,13 @@ class HysteresisModel:
         w = as_float_array('kernel_weights', self.kernel_weights, ndim=2,
                            nonnegative=True, error=DensityError)
         if w.shape != (ec.size, ee.size):
-            raise ModelError(f'kernel_weights must have shape (N_i, N_j) = ({ec.size}, {ee.size}), '
+            raise ModelError(f'kernel_weights must have shape (N_i, N_j) = '
+                             f'({ec.size}, {ee.size}), '
                              f'got {w.shape}')
         if np.any(ec <= 0):
             raise ModelError('coercive fields must be > 0 (2.18)')
-        for name, arr in (('coercive_fields', ec), ('effective_fields', ee), ('kernel_weights', w)):
+        arrays = (('coercive_fields', ec), ('effective_fields', ee), ('kernel_weights', w))
+        for name, arr in arrays:
             arr = arr.copy()
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -189,12 +191,12 @@ class HysteresisModel:
         return float((self.kernel_weights * self.effective_fields[None, :]).sum()) / self.eta
 
     def depoled_state(self) -> np.ndarray:
-        """The depoled initial kernel state (3.4): ``-1`` where ``Ee_j < 0``, else ``+1``."""
+        """Return the depoled kernel state (3.4): -1 where ``Ee_j < 0``, else +1."""
         row = np.where(self.effective_fields < 0.0, -1, 1).astype(np.int8)
         return np.repeat(row[None, :], self.coercive_fields.size, axis=0)
 
     def with_thermal(self, thermal: Optional[ThermalParameters]) -> 'HysteresisModel':
-        """The same kernel grid and weights with other thermal parameters."""
+        """Return the same kernel grid and weights with other thermal parameters."""
         return HysteresisModel(eta=self.eta, P_R=self.P_R, coercive_fields=self.coercive_fields,
                                effective_fields=self.effective_fields,
                                kernel_weights=self.kernel_weights, density=self.density,

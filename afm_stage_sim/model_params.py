@@ -15,7 +15,7 @@ from typing import Any, Dict, Mapping, Tuple
 import numpy as np
 
 from afm_stage_sim.densities import DENSITY_KINDS
-from afm_stage_sim.errors import DensityError, ModelError, ParameterFileError
+from afm_stage_sim.errors import DensityError, ParameterFileError
 from afm_stage_sim.model import HysteresisModel, ThermalParameters
 
 __all__ = ['ParameterSpec', 'HYSTERESIS_PARAMETERS', 'model_from_parameters',

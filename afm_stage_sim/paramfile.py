@@ -134,14 +134,14 @@ def _nodes(node: yaml.Node, namespace: str, out: Dict[str, Dict[str, Any]]) -> N
 
 
 def parse_parameters(text: str, source: str = '<string>') -> Dict[str, Dict[str, Any]]:
-    """Parse parameter-file text; returns ``{node_name: {param: value}}``.
+    r"""Parse parameter-file text; returns ``{node_name: {param: value}}``.
 
     Node names are as written (``/stage_sim`` or ``/**``), with a leading slash.
 
     Examples
     --------
-    >>> parse_parameters('stage_sim:\\n  ros__parameters:\\n    hysteresis:\\n      eta: 1.03e7\\n')
-    {'/stage_sim': {'hysteresis.eta': 10300000.0}}
+    >>> parse_parameters('stage_sim:\n  ros__parameters:\n    eta: 1.03e7\n')
+    {'/stage_sim': {'eta': 10300000.0}}
     """
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)

@@ -33,7 +33,8 @@ _UNIT_WEIGHTS = np.array([
 ])
 
 
-def composite_gauss_legendre_4(lower: float, upper: float, n: int) -> Tuple[np.ndarray, np.ndarray]:
+def composite_gauss_legendre_4(lower: float, upper: float,
+                               n: int) -> Tuple[np.ndarray, np.ndarray]:
     """Nodes and weights of the composite 4-point Gauss-Legendre rule.
 
     Parameters

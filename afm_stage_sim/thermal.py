@@ -170,7 +170,7 @@ class ThermalHysteresis:
         self._field = 0.0
 
     def get_state(self) -> ThermalState:
-        """A copy of the current state."""
+        """Return a copy of the current state."""
         return ThermalState(self._x.reshape(self.model.shape).copy(), self._field)
 
     def set_state(self, state: ThermalState) -> None:
@@ -185,7 +185,7 @@ class ThermalHysteresis:
 
     @property
     def field(self) -> float:
-        """The last applied field (V/m)."""
+        """Return the last applied field, in V/m."""
         return self._field
 
     def _check_dt(self, dt: float) -> float:

@@ -9,7 +9,7 @@ PZT5H = dict(eta=1.03e7, Ec_bar=7.58e5, c=0.239, b=2.98e10, C=1.42e-12)
 
 
 def lognormal(n=24, **kw):
-    """The thesis's PZT5H lognormal/normal fit on an n x n grid."""
+    """Build the thesis's PZT5H lognormal/normal fit on an n x n grid."""
     return HysteresisModel.lognormal_normal(N_i=n, N_j=n, **PZT5H, **kw)
 
 
@@ -23,7 +23,7 @@ def general(n=24, seed=0):
 
 
 def joint(n=24, seed=1):
-    """A random nonnegative joint density (asymmetric on purpose)."""
+    """Build a random nonnegative joint density (asymmetric on purpose)."""
     rng = np.random.default_rng(seed)
     return HysteresisModel.joint(eta=1.1e7, nu=rng.uniform(0, 1, (n, n)) * 1e-12 * 3, N_i=n,
                                  N_j=n)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from typing import List, Optional
 
@@ -28,6 +29,8 @@ from afm_stage_sim.model_params import model_from_parameters
 from afm_stage_sim.paramfile import load_parameter_file, select_node
 
 __all__ = ['main']
+
+_NEGATIVE_NUMBER = re.compile(r'^-(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$')
 
 
 def _load_model(args: argparse.Namespace) -> HysteresisModel:
@@ -118,6 +121,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--output', required=True)
     p.add_argument('--field-limits', nargs=2, type=float, metavar=('E_MIN', 'E_MAX'),
                    help='field limits in V/m (default: where every kernel is switched)')
+    # Let "-3e6" be a value, not an option (argparse only knows "-3" and "-.5").
+    p._negative_number_matcher = _NEGATIVE_NUMBER
     p.add_argument('--out-of-range', choices=('clamp', 'raise'), default='clamp',
                    help='unreachable targets: clamp to the limits (status column says so) '
                         'or fail')

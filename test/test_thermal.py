@@ -1,0 +1,89 @@
+"""Thermal activation (2.8)-(2.14) per MODEL_NOTES section 3."""
+
+import json
+
+import numpy as np
+import pytest
+
+from afm_stage_sim.errors import ModelError
+from afm_stage_sim.hem import RelayHysteresis
+from afm_stage_sim.model import ThermalParameters
+from afm_stage_sim.thermal import (ThermalHysteresis, ThermalState, forward_reference,
+                                   rate_fraction, well_mean_correction)
+from conftest import lognormal, reversal_rich_field
+
+THERMAL = ThermalParameters(beta=0.005, tau=2e-3, eps=0.1)
+
+
+def test_tabulated_kernels_match_direct_scipy_evaluation():
+    model = lognormal(24, thermal=THERMAL)
+    t = np.arange(1500) * 1e-3
+    E = 2.5e6 * np.sin(2 * np.pi * 1.0 * t)
+    reference, x_ref = forward_reference(model, E, 1e-3)
+    th = ThermalHysteresis(model)
+    np.testing.assert_allclose(th.run(E, 1e-3), reference, rtol=0, atol=1e-8)
+    # x_+ carries the table's interpolation error of the rates (< 1e-6).
+    np.testing.assert_allclose(th.get_state().positive_fraction, x_ref, rtol=0, atol=1e-6)
+
+
+def test_reduces_to_the_relay_model_as_beta_and_tau_vanish():
+    E = reversal_rich_field(2000, seed=4, scale=3e6)
+    relay = RelayHysteresis(lognormal(24)).run(E)
+    errors = []
+    for beta, tau in [(1e-4, 1e-6), (1e-6, 1e-8), (1e-8, 1e-10), (1e-12, 1e-13)]:
+        th = ThermalHysteresis(lognormal(24, thermal=ThermalParameters(beta=beta, tau=tau)))
+        errors.append(np.abs(th.run(E, 1e-3) - relay).max())
+    assert all(later < earlier for earlier, later in zip(errors, errors[1:])), errors
+    assert errors[-1] < 1e-9
+
+
+def test_is_rate_dependent():
+    model = lognormal(24, thermal=THERMAL)
+    areas = []
+    for f in (0.5, 50.0):
+        t = np.arange(4000) / (2000 * f)
+        E = 2.5e6 * np.sin(2 * np.pi * f * t)
+        P = ThermalHysteresis(model).run(E, t[1])
+        cycle = slice(2000, 4000)
+        areas.append(abs(np.trapezoid(P[cycle], E[cycle])))
+    assert areas[1] > 1.05 * areas[0]         # faster drive, wider loop (relaxation lags)
+
+
+def test_extreme_fields_and_huge_steps_stay_finite_and_stable():
+    model = lognormal(24, thermal=THERMAL)
+    th = ThermalHysteresis(model)
+    P = th.run([1e15, -1e15, 3e7, -3e7, 0.0, 1e9], 1e6)
+    assert np.all(np.isfinite(P))
+    x = th.get_state().positive_fraction
+    assert np.all((x >= 0) & (x <= 1))
+    assert np.all(np.isfinite(well_mean_correction([-1e300, -50, 0, 50, 1e300])))
+    assert np.all(np.isfinite(rate_fraction([-1e300, 0, 50, 1e300], 0.1)))
+
+
+def test_state_save_restore_resumes_bit_for_bit():
+    model = lognormal(24, thermal=THERMAL)
+    E = reversal_rich_field(1000, seed=9, scale=3e6)
+    whole = ThermalHysteresis(model).run(E, 1e-4)
+    part = ThermalHysteresis(model)
+    part.run(E[:400], 1e-4)
+    record = json.loads(json.dumps(part.get_state().to_dict()))
+    resumed = ThermalHysteresis(model, ThermalState.from_dict(record))
+    np.testing.assert_array_equal(resumed.run(E[400:], 1e-4), whole[400:])
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'beta': 0.0, 'tau': 1e-3}, 'beta must be a finite number > 0'),
+    ({'beta': 1e-3, 'tau': -1.0}, 'tau must be a finite number > 0'),
+    ({'beta': 1e-3, 'tau': 1e-3, 'eps': float('nan')}, 'eps'),
+])
+def test_bad_thermal_parameters_are_refused(kwargs, match):
+    with pytest.raises(ModelError, match=match):
+        ThermalParameters(**kwargs)
+
+
+def test_bad_time_steps_and_models_are_refused():
+    th = ThermalHysteresis(lognormal(8, thermal=THERMAL))
+    with pytest.raises(ModelError, match='dt must be a finite number > 0'):
+        th.step(0.0, 0.0)
+    with pytest.raises(ModelError, match='needs a model with thermal parameters'):
+        ThermalHysteresis(lognormal(8))
