@@ -83,7 +83,7 @@ def run_benchmark(sizes=(24, 48, 80), batch_samples: int = 1_000_000,
                      'inverse_us': t_inv * 1e6, 'batch_inverse_us': t_batch_inv * 1e6,
                      'thermal_us': t_thermal * 1e6})
     # Batch forward on a long record (the same loop family, finer sampling).
-    _, E_big, _ = loop_family(samples_per_period=max(1000, batch_samples // 12))
+    _, E_big, _ = loop_family(samples_per_period=max(1000, batch_samples // 11))
     E_big = E_big[:batch_samples]
     for row in rows:
         model = _model(int(row['N']))

@@ -19,7 +19,6 @@ polarizations; the first two bit for bit.
 
 from __future__ import annotations
 
-import base64
 import enum
 from dataclasses import dataclass
 from typing import NamedTuple, Optional, Tuple
@@ -27,7 +26,7 @@ from typing import NamedTuple, Optional, Tuple
 import numpy as np
 import numpy.typing as npt
 
-from afm_stage_sim import _kernels
+from afm_stage_sim import _kernels, _records
 from afm_stage_sim._validation import as_float_array
 from afm_stage_sim.errors import ModelError, OutOfRangeError, StateError
 from afm_stage_sim.model import HysteresisModel
@@ -77,28 +76,16 @@ class HysteresisState:
     switched_sum: float
 
     def to_dict(self) -> dict:
-        """JSON-serializable form (floats as exact hex strings)."""
-        d = np.ascontiguousarray(self.delta, dtype=np.int8)
-        return {'version': _STATE_VERSION, 'kind': 'relay', 'shape': list(d.shape),
-                'field': float(self.field).hex(), 'switched_sum': float(self.switched_sum).hex(),
-                'delta': base64.b64encode(d.tobytes()).decode('ascii')}
+        """Return the JSON-serializable form (floats as exact hex strings)."""
+        return _records.encode('relay', _STATE_VERSION,
+                               {'delta': np.asarray(self.delta, dtype=np.int8)},
+                               {'field': self.field, 'switched_sum': self.switched_sum})
 
     @classmethod
     def from_dict(cls, data: dict) -> 'HysteresisState':
         """Inverse of :meth:`to_dict`; raises :class:`StateError` on a bad record."""
-        try:
-            if data.get('kind') != 'relay' or data.get('version') != _STATE_VERSION:
-                raise StateError(f"state record must have kind 'relay' and version "
-                                 f"{_STATE_VERSION}, got {data.get('kind')!r} "
-                                 f"v{data.get('version')!r}")
-            shape = tuple(int(s) for s in data['shape'])
-            delta = np.frombuffer(base64.b64decode(data['delta']), dtype=np.int8).reshape(shape)
-            return cls(delta=delta.copy(), field=float.fromhex(data['field']),
-                       switched_sum=float.fromhex(data['switched_sum']))
-        except StateError:
-            raise
-        except (KeyError, TypeError, ValueError, AttributeError) as err:
-            raise StateError(f'malformed relay state record: {err}') from err
+        return _records.decode(data, 'relay', _STATE_VERSION, {'delta': 'i1'},
+                               ('field', 'switched_sum'), cls)
 
 
 class RelayHysteresis:

@@ -31,7 +31,6 @@ relays of :mod:`afm_stage_sim.hem`.
 
 from __future__ import annotations
 
-import base64
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Optional, Tuple
@@ -40,7 +39,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import special
 
-from afm_stage_sim import _kernels
+from afm_stage_sim import _kernels, _records
 from afm_stage_sim._validation import as_float_array
 from afm_stage_sim.errors import ModelError, StateError
 from afm_stage_sim.model import HysteresisModel
@@ -97,26 +96,14 @@ class ThermalState:
     field: float
 
     def to_dict(self) -> dict:
-        """JSON-serializable form (exact)."""
-        x = np.ascontiguousarray(self.positive_fraction, dtype='<f8')
-        return {'version': 1, 'kind': 'thermal', 'shape': list(x.shape),
-                'field': float(self.field).hex(),
-                'positive_fraction': base64.b64encode(x.tobytes()).decode('ascii')}
+        """Return the JSON-serializable form (exact)."""
+        return _records.encode('thermal', 1, {'positive_fraction': np.asarray(
+            self.positive_fraction, dtype='<f8')}, {'field': self.field})
 
     @classmethod
     def from_dict(cls, data: dict) -> 'ThermalState':
-        """Inverse of :meth:`to_dict`."""
-        try:
-            if data.get('kind') != 'thermal' or data.get('version') != 1:
-                raise StateError("state record must have kind 'thermal' and version 1")
-            shape = tuple(int(s) for s in data['shape'])
-            x = np.frombuffer(base64.b64decode(data['positive_fraction']), dtype='<f8')
-            return cls(positive_fraction=x.reshape(shape).copy(),
-                       field=float.fromhex(data['field']))
-        except StateError:
-            raise
-        except (KeyError, TypeError, ValueError, AttributeError) as err:
-            raise StateError(f'malformed thermal state record: {err}') from err
+        """Inverse of :meth:`to_dict`; raises :class:`StateError` on a bad record."""
+        return _records.decode(data, 'thermal', 1, {'positive_fraction': '<f8'}, ('field',), cls)
 
 
 class ThermalHysteresis:
