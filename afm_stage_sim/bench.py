@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 import tracemalloc
-from typing import Callable, Dict, List
+from typing import Any, Callable, Dict, List
 
 import numpy as np
 
@@ -23,7 +23,7 @@ from afm_stage_sim.waveforms import loop_family
 __all__ = ['run_benchmark', 'format_table']
 
 
-def _best(fn: Callable[[], None], repeat: int = 3) -> float:
+def _best(fn: Callable[[], object], repeat: int = 3) -> float:
     best = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -39,7 +39,7 @@ def _model(n: int) -> HysteresisModel:
 
 
 def run_benchmark(sizes=(24, 48, 80), batch_samples: int = 1_000_000,
-                  quick: bool = False) -> Dict[str, object]:
+                  quick: bool = False) -> Dict[str, Any]:
     """Run the measurements; returns rows per N plus the memory figure."""
     _, E, _ = loop_family(samples_per_period=1000)        # ~11.8k samples at 200 Hz
     dt = 1.0 / 200.0
@@ -100,7 +100,7 @@ def run_benchmark(sizes=(24, 48, 80), batch_samples: int = 1_000_000,
             'stream_samples': int(E.size)}
 
 
-def format_table(result: Dict[str, object]) -> str:
+def format_table(result: Dict[str, Any]) -> str:
     """Markdown table of figures and ratios, then the goals at the largest N."""
     rows = result['rows']
     head = ('| N | Algorithm 1 (us) | streaming fwd (us) | Alg1 / streaming | batch fwd (us) | '

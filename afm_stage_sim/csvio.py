@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import os
 import tempfile
-from typing import Dict, Mapping, Sequence
+from typing import Dict, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -55,7 +55,7 @@ def read_columns(path: str, required: Sequence[str]) -> Dict[str, np.ndarray]:
 
 
 def write_columns(path: str, columns: Mapping[str, np.ndarray], *, overwrite: bool = False,
-                  formats: Mapping[str, str] = None) -> None:
+                  formats: Optional[Mapping[str, str]] = None) -> None:
     """Write columns to ``path`` atomically (temp file + rename): all or nothing.
 
     Refuses to replace an existing file unless ``overwrite``.

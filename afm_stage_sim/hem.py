@@ -257,6 +257,7 @@ class RelayHysteresis:
         bad = _kernels.relay_inverse(P, E, status, self._thr, self._perm, self._weight,
                                      self._delta, self._fs, self._ist, self._lin, lo, hi, clamp)
         if bad >= 0:
+            assert saved is not None        # refusals happen only in 'raise' mode
             self._delta[:], self._fs[:], self._ist[:] = saved
             raise OutOfRangeError(
                 f'polarization[{bad}] = {float(P[bad])!r} C/m^2 is not reachable with fields in '

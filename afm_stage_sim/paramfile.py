@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import sys
 from typing import Any, Dict, Optional
 
 import yaml
@@ -78,16 +79,19 @@ def _scalar(node: yaml.ScalarNode, where: str) -> Any:
         body = text.strip()
         low = body.lower().lstrip('+-')
         if low.startswith('0x'):
-            value = float.fromhex(body)
+            fval = float.fromhex(body)
         elif low.startswith('nan'):
-            value = math.nan
+            fval = math.nan
         else:
-            value = float(body.split('(')[0])
-        # strtod reports ERANGE on overflow (and on underflow to 0 or denormal):
-        # rcl then falls through to a string.
-        if math.isinf(value) and not low.startswith('inf'):
+            fval = float(body.split('(')[0])
+        # strtod reports ERANGE on overflow and on underflow (a nonzero number
+        # that becomes 0 or subnormal); rcl then falls through to a string.
+        mantissa = re.split('[eEpP]', low)[0]
+        underflow = (fval == 0.0 and re.search('[1-9a-f]', mantissa.replace('0x', '')) is not
+                     None) or 0.0 < abs(fval) < sys.float_info.min
+        if (math.isinf(fval) and not low.startswith('inf')) or underflow:
             return text
-        return value
+        return fval
     return text
 
 

@@ -22,7 +22,7 @@ def params(body):
     ('1.03e7', 1.03e7), ('1.03e+7', 1.03e7), ('1e-5', 1e-5), ('.5', 0.5), ('7', 7),
     ('010', 8), ('0x1F', 31), ('-3', -3), ('yes', True), ('Off', False), ("'1.0'", '1.0'),
     ('"true"', 'true'), ('.inf', float('inf')), ('-.Inf', -float('inf')), ('abc', 'abc'),
-    ('1e400', '1e400'), ('[1.0, 2.5e3]', [1.0, 2500.0]),
+    ('1e400', '1e400'), ('1e-400', '1e-400'), ('0.0e-400', 0.0), ('[1.0, 2.5e3]', [1.0, 2500.0]),
 ])
 def test_scalars_are_typed_as_rcl_types_them(text, value):
     assert params(f'x: {text}')['x'] == value

@@ -40,6 +40,9 @@ TRICKY = '''stage_sim:
     g_quoted: '1.0'
     h_list: [1.0, 2.5e3, -4e-2]
     i_str: abc
+    m_under: 1e-400
+    n_over: 1e400
+    o_zero: 0.0e-400
     j_ints: [1, 2, 3]
     ns:
       k_inf: .inf
