@@ -20,8 +20,9 @@ PIP_ROS = [
 setup(
     name=package_name,
     version='0.1.0',
-    packages=find_packages(include=['afm_stage_sim', 'afm_stage_sim.*']),
-    package_data={'afm_stage_sim': ['py.typed']},
+    packages=find_packages(include=['afm_stage_sim', 'afm_stage_sim.*', 'afm_msgs_py',
+                                    'afm_msgs_py.*']),
+    package_data={'afm_stage_sim': ['py.typed'], 'afm_msgs_py': ['py.typed']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -50,6 +51,8 @@ setup(
     entry_points={
         'console_scripts': [
             'afm-hem = afm_stage_sim.cli.hem:main',
+            'stage_sim = afm_stage_sim.nodes.stage_sim:main',
+            'field_source = afm_stage_sim.nodes.field_source:main',
         ],
     },
 )

@@ -20,6 +20,7 @@ polarizations; the first two bit for bit.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from typing import NamedTuple, Optional, Tuple
 
@@ -214,7 +215,7 @@ class RelayHysteresis:
     def step(self, field: float) -> float:
         """Apply one field sample ``E`` (V/m); return the polarization (C/m^2)."""
         e = float(field)
-        if e != e or e in (np.inf, -np.inf):
+        if not math.isfinite(e):
             raise ModelError(f'field must be finite, got {field!r}')
         self._one_in[0] = e
         _kernels.relay_forward(self._one_in, self._one_out, self._thr, self._perm, self._weight,
@@ -272,7 +273,7 @@ class RelayHysteresis:
         The streaming form of :meth:`inverse`, with the same results and rules.
         """
         p = float(polarization)
-        if p != p or p in (np.inf, -np.inf):
+        if not math.isfinite(p):
             raise ModelError(f'polarization must be finite, got {polarization!r}')
         if out_of_range != 'clamp':
             field, status = self.inverse([p], out_of_range=out_of_range)

@@ -10,7 +10,7 @@ flat ``{name: value}`` mapping (from a node or from
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Dict, Mapping, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
@@ -26,12 +26,19 @@ PREFIX = 'hysteresis.'
 
 @dataclass(frozen=True)
 class ParameterSpec:
-    """One parameter: its name, default, description (with unit) and read-only flag."""
+    """One parameter: name, default, description (with unit), read-only flag and range.
+
+    ``low``/``high`` bound numbers (inclusive), ``choices`` strings; nodes put
+    them in the ``ParameterDescriptor`` and refuse values outside them.
+    """
 
     name: str
     default: Any
     description: str
     read_only: bool = True
+    low: Optional[float] = None
+    high: Optional[float] = None
+    choices: Tuple[str, ...] = ()
 
 
 #: The schema; defaults are the thesis's PZT5H lognormal/normal fit (Section 4.1).

@@ -63,3 +63,72 @@ def loop_family(E_max: float = 2.5e6, frequency: float = 0.2,
     E = np.concatenate(pieces + [np.zeros(1)])
     t = np.arange(E.size) / rate
     return t, E, loops
+
+
+#: Waveform kinds of :class:`FieldWaveform`.
+WAVEFORM_KINDS = ('triangle', 'sine', 'loop_family', 'csv', 'constant')
+
+
+class FieldWaveform:
+    """A field waveform ``E(t)`` (V/m) of one of :data:`WAVEFORM_KINDS`.
+
+    * ``triangle``: ``offset + amplitude * tri(f t)``, rising from 0 to 1 and back
+      each period: the 0..E_max triangles of thesis Chapter 7 at 0.279, 2.79,
+      27.9 Hz;
+    * ``sine``: ``offset + amplitude * sin(2 pi f t)``;
+    * ``loop_family``: :func:`loop_family` with ``E_max = amplitude`` at ``f``;
+    * ``csv``: columns ``t,E`` of ``csv_path``, linear between rows, the last
+      value held after the end;
+    * ``constant``: ``offset``.
+
+    After ``duration`` seconds (if > 0) the waveform returns ``offset``.
+
+    Examples
+    --------
+    >>> w = FieldWaveform('triangle', amplitude=2e6, frequency=1.0)
+    >>> [w(t) for t in (0.0, 0.25, 0.5, 1.0)]
+    [0.0, 1000000.0, 2000000.0, 0.0]
+    """
+
+    def __init__(self, kind: str, *, amplitude: float = 0.0, frequency: float = 1.0,
+                 offset: float = 0.0, duration: float = 0.0, csv_path: str = '') -> None:
+        if kind not in WAVEFORM_KINDS:
+            raise ValueError(f'unknown waveform {kind!r}; choose one of '
+                             f'{", ".join(WAVEFORM_KINDS)}')
+        if not np.isfinite(amplitude) or not np.isfinite(offset) or not frequency > 0:
+            raise ValueError('waveform amplitude and offset must be finite and frequency > 0 Hz')
+        self.kind = kind
+        self.amplitude = float(amplitude)
+        self.frequency = float(frequency)
+        self.offset = float(offset)
+        self.duration = float(duration)
+        self._table = None
+        if kind == 'loop_family':
+            t, E, _ = loop_family(E_max=self.amplitude, frequency=self.frequency,
+                                  samples_per_period=4000)
+            self._table = (t, E)
+        elif kind == 'csv':
+            from afm_stage_sim.csvio import read_columns
+            data = read_columns(csv_path, ('t', 'E'))
+            if np.any(np.diff(data['t']) <= 0):
+                raise ValueError(f'{csv_path}: column t must increase strictly')
+            self._table = (data['t'], data['E'])
+
+    def __call__(self, t: float) -> float:
+        """Return ``E(t)`` (V/m) at time ``t`` (s)."""
+        if self.duration > 0 and t >= self.duration:
+            return self.offset
+        if self.kind == 'triangle':
+            phase = (t * self.frequency) % 1.0
+            return self.offset + self.amplitude * (1.0 - abs(2.0 * phase - 1.0))
+        if self.kind == 'sine':
+            return self.offset + self.amplitude * float(np.sin(2.0 * np.pi * self.frequency * t))
+        if self.kind == 'constant':
+            return self.offset
+        assert self._table is not None
+        tt, ee = self._table
+        return float(np.interp(t, tt, ee))
+
+    def sample(self, times: np.ndarray) -> np.ndarray:
+        """Return ``E`` at each of ``times`` (s)."""
+        return np.array([self(float(t)) for t in times])

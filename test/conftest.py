@@ -1,9 +1,17 @@
 """Shared fixtures: small and thesis-sized models, random reversal-rich inputs."""
 
+import os
+
 import numpy as np
 import pytest
 
 from afm_stage_sim.model import HysteresisModel
+
+# One private DDS domain per test run, localhost only (other ROS graphs may be
+# running on this machine); child processes and in-process nodes created in the
+# tests inherit it (rmw reads it at init, after this import).
+os.environ['ROS_DOMAIN_ID'] = str(10 + os.getpid() % 90)
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 PZT5H = dict(eta=1.03e7, Ec_bar=7.58e5, c=0.239, b=2.98e10, C=1.42e-12)
 

@@ -3,10 +3,10 @@
 import os
 
 
-def ros_env(domain_id=None):
-    """Return a copy of os.environ isolated to a per-run ROS_DOMAIN_ID on localhost."""
+def ros_env():
+    """Return a copy of os.environ with the run's ROS_DOMAIN_ID (set in conftest) on localhost."""
     env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(domain_id if domain_id is not None else 100 + os.getpid() % 100)
+    env.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['PYTHONUNBUFFERED'] = '1'
     return env

@@ -1,0 +1,111 @@
+"""Build and read the contract's messages; time as integer nanoseconds.
+
+Stamps are integer nanoseconds ``k * period_ns`` so that matching a command to
+its step is exact (no float round trip).  Readers raise
+:class:`afm_msgs_py.errors.MessageError` for content that breaks the contract.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Dict, Mapping, Sequence, Tuple
+
+from afm_msgs_py.errors import MessageError
+from afm_msgs_py.topics import TRUTH_FIELDS
+
+__all__ = ['stamp_ns', 'set_stamp', 'field_command', 'read_field_command', 'measurement',
+           'read_measurement', 'truth', 'read_truth', 'clock', 'diagnostics']
+
+_NS = 1_000_000_000
+
+
+def stamp_ns(header) -> int:
+    """Return ``header.stamp`` as integer nanoseconds."""
+    return int(header.stamp.sec) * _NS + int(header.stamp.nanosec)
+
+
+def set_stamp(header, ns: int) -> None:
+    """Set ``header.stamp`` from integer nanoseconds (>= 0)."""
+    header.stamp.sec, header.stamp.nanosec = divmod(int(ns), _NS)
+
+
+def field_command(ns: int, field: float):
+    """Return a ``Vector3Stamped`` field command (V/m) for step time ``ns``."""
+    from geometry_msgs.msg import Vector3Stamped
+    msg = Vector3Stamped()
+    set_stamp(msg.header, ns)
+    msg.vector.x = float(field)
+    return msg
+
+
+def read_field_command(msg) -> Tuple[int, float]:
+    """Return ``(stamp_ns, field)``; raise for non-finite or nonzero reserved axes."""
+    e = msg.vector.x
+    if not math.isfinite(e):
+        raise MessageError(f'field command vector.x is {e}; expected a finite field in V/m')
+    if msg.vector.y != 0.0 or msg.vector.z != 0.0:
+        raise MessageError('field command vector.y and vector.z are reserved and must be 0, '
+                           f'got ({msg.vector.y}, {msg.vector.z})')
+    return stamp_ns(msg.header), e
+
+
+def measurement(ns: int, displacement: float, frame_id: str = 'stage'):
+    """Return a ``PointStamped`` measured displacement (m)."""
+    from geometry_msgs.msg import PointStamped
+    msg = PointStamped()
+    set_stamp(msg.header, ns)
+    msg.header.frame_id = frame_id
+    msg.point.x = float(displacement)
+    return msg
+
+
+def read_measurement(msg) -> Tuple[int, float]:
+    """Return ``(stamp_ns, measured displacement)``."""
+    y = msg.point.x
+    if not math.isfinite(y):
+        raise MessageError(f'measurement point.x is {y}; expected a finite displacement in m')
+    return stamp_ns(msg.header), y
+
+
+def truth(ns: int, values: Sequence[float]):
+    """Return a ``JointState`` with ``TRUTH_FIELDS`` and their values."""
+    from sensor_msgs.msg import JointState
+    if len(values) != len(TRUTH_FIELDS):
+        raise MessageError(f'truth needs {len(TRUTH_FIELDS)} values ({", ".join(TRUTH_FIELDS)}),'
+                           f' got {len(values)}')
+    msg = JointState()
+    set_stamp(msg.header, ns)
+    msg.name = list(TRUTH_FIELDS)
+    msg.position = [float(v) for v in values]
+    return msg
+
+
+def read_truth(msg) -> Tuple[int, Dict[str, float]]:
+    """Return ``(stamp_ns, {name: value})``."""
+    if list(msg.name) != list(TRUTH_FIELDS) or len(msg.position) != len(TRUTH_FIELDS):
+        raise MessageError(f'truth message must name {list(TRUTH_FIELDS)}, got {list(msg.name)}')
+    return stamp_ns(msg.header), dict(zip(msg.name, msg.position))
+
+
+def clock(ns: int):
+    """Return a ``rosgraph_msgs/Clock`` at ``ns``."""
+    from rosgraph_msgs.msg import Clock
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(int(ns), _NS)
+    return msg
+
+
+def diagnostics(ns: int, name: str, hardware_id: str, level: int, message: str,
+                values: Mapping[str, object]):
+    """Return a ``DiagnosticArray`` with one status of ``values`` as key-value pairs."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    arr = DiagnosticArray()
+    arr.header.stamp.sec, arr.header.stamp.nanosec = divmod(int(ns), _NS)
+    status = DiagnosticStatus()
+    status.level = bytes([level])
+    status.name = name
+    status.hardware_id = hardware_id
+    status.message = message
+    status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+    arr.status = [status]
+    return arr

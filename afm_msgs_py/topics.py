@@ -1,0 +1,78 @@
+"""The topic contract of the afm_stage graph.
+
+Every message on the control path carries ``header.stamp`` = the simulation
+time ``t_k = k * control_period`` of the step it belongs to, so a command can
+be matched to the measurement it answers.  Names are relative: they resolve
+inside the node's namespace (run two stages under ``/x`` and ``/y``).
+
+=============================  ===============================  ===========================
+topic                          type                             content (SI)
+=============================  ===============================  ===========================
+``stage/field_command`` (in)   ``geometry_msgs/Vector3Stamped``  ``vector.x``: field ``E_k``
+                                                                (V/m) to hold over
+                                                                ``[t_k, t_{k+1})``; ``y``,
+                                                                ``z`` must be 0 (reserved)
+``stage/measurement``          ``geometry_msgs/PointStamped``   ``point.x``: measured
+                                                                displacement ``y_k = u + s +
+                                                                n`` (m); ``y = z = 0``
+``stage/truth``                ``sensor_msgs/JointState``       ``name`` = TRUTH_FIELDS,
+                                                                ``position`` = their values
+                                                                at ``t_k`` (see below)
+``/clock``                     ``rosgraph_msgs/Clock``          simulation time ``t_k``
+``/diagnostics``               ``diagnostic_msgs/               counters: steps, clamps,
+                               DiagnosticArray``                rejected commands, late
+                                                                commands, watchdog trips
+=============================  ===============================  ===========================
+
+Truth fields (``stage/truth``, ``position[i]`` for ``name[i]``):
+``displacement`` (m), ``velocity`` (m/s), ``polarization`` (C/m^2), ``field``
+applied over the step that ended at ``t_k`` (V/m), ``temperature`` drift rise
+(K).  ``velocity`` and ``effort`` arrays of the message are empty.
+
+QoS: control-path topics are reliable, volatile, keep-last 10 (``CONTROL_QOS``);
+``/clock`` is reliable keep-last 1, which the best-effort subscription of
+rclpy's time source accepts; diagnostics are reliable keep-last 10.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Tuple
+
+__all__ = ['TopicSpec', 'FIELD_COMMAND', 'MEASUREMENT', 'TRUTH', 'CLOCK', 'DIAGNOSTICS',
+           'TRUTH_FIELDS', 'ALL_TOPICS', 'CONTROL_QOS_DEPTH']
+
+#: Depth of the keep-last history on the control path.
+CONTROL_QOS_DEPTH = 10
+
+#: Order of the quantities in a ``stage/truth`` message.
+TRUTH_FIELDS: Tuple[str, ...] = ('displacement', 'velocity', 'polarization', 'field',
+                                 'temperature')
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One topic: name, ROS type (``pkg/msg/Type``), meaning and units."""
+
+    name: str
+    type: str
+    description: str
+    depth: int = CONTROL_QOS_DEPTH
+
+    def message_class(self):
+        """Import and return the message class (needs the ROS message packages)."""
+        pkg, _, cls = self.type.split('/')
+        module = __import__(f'{pkg}.msg', fromlist=[cls])
+        return getattr(module, cls)
+
+
+FIELD_COMMAND = TopicSpec('stage/field_command', 'geometry_msgs/msg/Vector3Stamped',
+                          'vector.x: field E_k (V/m) held over [t_k, t_k+1); stamp t_k')
+MEASUREMENT = TopicSpec('stage/measurement', 'geometry_msgs/msg/PointStamped',
+                        'point.x: measured displacement y_k (m) at stamp t_k')
+TRUTH = TopicSpec('stage/truth', 'sensor_msgs/msg/JointState',
+                  'position[i]: TRUTH_FIELDS[i] at stamp t_k (m, m/s, C/m^2, V/m, K)')
+CLOCK = TopicSpec('/clock', 'rosgraph_msgs/msg/Clock', 'simulation time t_k', depth=1)
+DIAGNOSTICS = TopicSpec('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
+                        'counters of each node')
+ALL_TOPICS = (FIELD_COMMAND, MEASUREMENT, TRUTH, CLOCK, DIAGNOSTICS)

@@ -1,0 +1,115 @@
+"""``field_source``: an open-loop field waveform played into the stage.
+
+Answers every ``stage/measurement`` stamped ``t_k`` with the field command
+``E(t_k)`` stamped ``t_k`` (so it drives a lockstep stage step by step and a
+realtime stage as it runs).  The waveform is
+:class:`afm_stage_sim.waveforms.FieldWaveform`: the Chapter 7 triangles, a sine,
+the Figure 4.1 loop family or a CSV.  This is what identification runs are
+recorded from.
+
+Run: ``ros2 run afm_stage field_source --ros-args -p waveform.type:=triangle
+-p waveform.amplitude:=2.5e6 -p waveform.frequency:=2.79``.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import List
+
+import rclpy
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from afm_msgs_py import convert, topics
+from afm_msgs_py.errors import MessageError
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.model_params import ParameterSpec
+from afm_stage_sim.nodes.params import ConfigurationError, declare_schema, schema_values
+from afm_stage_sim.waveforms import WAVEFORM_KINDS, FieldWaveform
+
+__all__ = ['FieldSourceNode', 'main', 'SOURCE_PARAMETERS']
+
+SOURCE_PARAMETERS = (
+    ParameterSpec('waveform.type', 'triangle', 'waveform kind', read_only=False,
+                  choices=WAVEFORM_KINDS),
+    ParameterSpec('waveform.amplitude', 2.5e6, 'amplitude (triangle: peak above offset), V/m',
+                  read_only=False, low=-1e8, high=1e8),
+    ParameterSpec('waveform.frequency', 2.79, 'frequency, Hz', read_only=False, low=1e-6,
+                  high=1e5),
+    ParameterSpec('waveform.offset', 0.0, 'offset, V/m', read_only=False, low=-1e8, high=1e8),
+    ParameterSpec('waveform.duration', 0.0, 'after this many s the field is the offset '
+                  '(0: forever)', read_only=False, low=0.0, high=1e7),
+    ParameterSpec('waveform.csv_path', '', 'CSV file with columns t (s), E (V/m) for type csv',
+                  read_only=False),
+)
+
+
+def _waveform(values) -> FieldWaveform:
+    return FieldWaveform(values['waveform.type'], amplitude=values['waveform.amplitude'],
+                         frequency=values['waveform.frequency'], offset=values['waveform.offset'],
+                         duration=values['waveform.duration'],
+                         csv_path=values['waveform.csv_path'])
+
+
+class FieldSourceNode(Node):
+    """Publishes ``E(t_k)`` for each measurement stamped ``t_k``."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('field_source', **kwargs)
+        declare_schema(self, SOURCE_PARAMETERS)
+        try:
+            self.waveform = _waveform(schema_values(self, SOURCE_PARAMETERS))
+        except (ValueError, AfmStageError) as err:
+            raise ConfigurationError(str(err)) from err
+        self.add_on_set_parameters_callback(self._on_set)
+        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        self._pub = self.create_publisher(topics.FIELD_COMMAND.message_class(),
+                                          topics.FIELD_COMMAND.name, qos)
+        self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
+                                 self._on_measurement, qos)
+
+    def _on_set(self, params: List[Parameter]) -> SetParametersResult:
+        values = schema_values(self, SOURCE_PARAMETERS)
+        values.update({p.name: p.value for p in params})
+        try:
+            waveform = _waveform(values)
+        except (ValueError, AfmStageError, TypeError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        self.waveform = waveform
+        return SetParametersResult(successful=True)
+
+    def _on_measurement(self, msg) -> None:
+        try:
+            ns, _ = convert.read_measurement(msg)
+        except MessageError as err:
+            self.get_logger().warn(f'measurement ignored: {err}', throttle_duration_sec=1.0)
+            return
+        self._pub.publish(convert.field_command(ns, self.waveform(ns * 1e-9)))
+
+
+def main(args=None) -> int:
+    """Run until SIGINT; exit 2 on unusable parameters."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = FieldSourceNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except ConfigurationError as err:
+        print(f'field_source: error: {err}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

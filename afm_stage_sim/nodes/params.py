@@ -1,0 +1,87 @@
+"""Declare a schema of :class:`ParameterSpec` on a node, with descriptors and validation."""
+
+from __future__ import annotations
+
+from typing import Callable, Dict, Iterable, List, Optional
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from afm_stage_sim.model_params import ParameterSpec
+
+__all__ = ['ConfigurationError', 'declare_schema', 'schema_values', 'validating_callback']
+
+
+class ConfigurationError(ValueError):
+    """The node's start-up parameters are unusable; the message says which and why."""
+
+
+def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.choices:
+        desc.additional_constraints = 'one of: ' + ', '.join(spec.choices)
+    scalar = spec.default
+    if isinstance(scalar, bool) or spec.low is None or spec.high is None:
+        return desc
+    if isinstance(scalar, int):
+        desc.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high),
+                                           step=1)]
+    elif isinstance(scalar, float):
+        desc.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
+                                                        to_value=float(spec.high), step=0.0)]
+    return desc
+
+
+def declare_schema(node: Node, specs: Iterable[ParameterSpec]) -> None:
+    """Declare every parameter with its default and descriptor.
+
+    Raises :class:`ConfigurationError` naming the parameter when an override
+    (params file, ``-p``) has the wrong type or is out of range.
+    """
+    for spec in specs:
+        try:
+            node.declare_parameter(spec.name, spec.default, _descriptor(spec))
+        except InvalidParameterTypeException as err:
+            hint = ' (write a decimal point for a double, e.g. 3.0e6)' \
+                if isinstance(spec.default, float) else ''
+            raise ConfigurationError(f'parameter {spec.name} has the wrong type: {err}{hint}; '
+                                     f'expected {type(spec.default).__name__}: '
+                                     f'{spec.description}') from err
+        except (InvalidParameterValueException, ParameterException) as err:
+            raise ConfigurationError(f'parameter {spec.name} is refused: {err}; '
+                                     f'{spec.description}') from err
+
+
+def schema_values(node: Node, specs: Iterable[ParameterSpec]) -> Dict[str, object]:
+    """Return ``{name: value}`` of the schema's current values."""
+    return {spec.name: node.get_parameter(spec.name).value for spec in specs}
+
+
+def validating_callback(
+        check: Callable[[str, object], Optional[str]],
+        cross_check: Optional[Callable[[Dict[str, object]], Optional[str]]] = None,
+        current: Optional[Callable[[], Dict[str, object]]] = None,
+) -> Callable[[List[Parameter]], SetParametersResult]:
+    """Build an on-set-parameters callback that refuses with a reason.
+
+    ``check(name, value)`` returns a reason or ``None`` per parameter;
+    ``cross_check(values)`` sees the current values with the proposed ones
+    applied (e.g. ``E_min < E_max``).
+    """
+    def callback(params: List[Parameter]) -> SetParametersResult:
+        proposed = dict(current() if current else {})
+        for p in params:
+            reason = check(p.name, p.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            proposed[p.name] = p.value
+        if cross_check is not None:
+            reason = cross_check(proposed)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+    return callback

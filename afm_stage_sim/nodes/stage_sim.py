@@ -1,0 +1,263 @@
+"""``stage_sim``: the virtual AFM stage as a ROS 2 node (owns simulation time).
+
+A thin adapter over :class:`afm_stage_sim.stage.Stage`: it declares the
+parameters of :mod:`afm_stage_sim.stage_params` and ``hysteresis.*``, turns
+field commands into :meth:`Stage.advance` calls and publishes the contract of
+:mod:`afm_msgs_py.topics` (measurement, truth, ``/clock``, ``/diagnostics``).
+
+Modes (``mode``):
+
+* ``lockstep``: the measurement ``y_k`` is published stamped ``t_k``; the stage
+  advances one period only when the command stamped ``t_k`` arrives.  Commands
+  with another stamp are rejected and counted.  While waiting, the measurement
+  is re-published every ``lockstep.resend_period`` wall seconds (so a late
+  subscriber gets it).  Once commands have started, a silence longer than
+  ``watchdog.timeout`` wall seconds advances the stage with
+  ``watchdog.safe_field`` (a trip, counted), again after every further timeout.
+* ``realtime``: a wall timer at ``control_period / realtime_factor`` advances
+  with the latest command held (zero-order hold).  The command for ``t_k``
+  arriving after that tick is late (counted); a command older than
+  ``watchdog.timeout`` of simulated time gives ``watchdog.safe_field``.  Ticks
+  that come more than half a period late are counted as overruns.
+
+Run: ``ros2 run afm_stage stage_sim --ros-args --params-file config/stage.yaml``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Dict, List, Optional
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from afm_msgs_py import convert, topics
+from afm_msgs_py.errors import MessageError
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, schema_values,
+                                        validating_callback)
+from afm_stage_sim.stage import StageSample
+from afm_stage_sim.stage_params import (ALL_STAGE_PARAMETERS, check_value, drift_from,
+                                        limits_from, period_ns, sensor_from,
+                                        stage_from_parameters)
+
+__all__ = ['StageSimNode', 'main']
+
+_COUNTERS = ('steps', 'clamped', 'rejected_nonfinite', 'rejected_invalid', 'rejected_stale',
+             'rejected_future', 'late_commands', 'watchdog_trips', 'watchdog_steps', 'overruns',
+             'resends')
+
+
+def _cross_check(values: Dict[str, object]) -> Optional[str]:
+    if not values['amplifier.E_min'] < values['amplifier.E_max']:  # type: ignore[operator]
+        return (f"amplifier.E_min = {values['amplifier.E_min']} must be below amplifier.E_max = "
+                f"{values['amplifier.E_max']} V/m")
+    nyquist = 0.5 / float(values['control_period'])  # type: ignore[arg-type]
+    if not float(values['sensor.noise_corner']) < nyquist:  # type: ignore[arg-type]
+        return (f"sensor.noise_corner = {values['sensor.noise_corner']} Hz must be below the "
+                f'Nyquist frequency {nyquist} Hz')
+    return None
+
+
+class StageSimNode(Node):
+    """The truth stage with a noisy sensor, publishing sim time."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('stage_sim', **kwargs)
+        declare_schema(self, ALL_STAGE_PARAMETERS)
+        values = schema_values(self, ALL_STAGE_PARAMETERS)
+        reason = _cross_check(values)
+        if reason:
+            raise ConfigurationError(reason)
+        try:
+            self._period_ns = period_ns(values)
+            self.stage = stage_from_parameters(values, strict=False)
+        except AfmStageError as err:
+            raise ConfigurationError(str(err)) from err
+        self.add_on_set_parameters_callback(validating_callback(
+            check_value, _cross_check, lambda: schema_values(self, ALL_STAGE_PARAMETERS)))
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.counters = dict.fromkeys(_COUNTERS, 0)
+        self._mode = values['mode']
+        self._decimation = int(values['truth.decimation'])  # type: ignore[call-overload]
+        self._timeout = float(values['watchdog.timeout'])  # type: ignore[arg-type]
+        self._safe_field = float(values['watchdog.safe_field'])  # type: ignore[arg-type]
+        self._tripped = False
+
+        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        self._pub_meas = self.create_publisher(topics.MEASUREMENT.message_class(),
+                                               topics.MEASUREMENT.name, qos)
+        self._pub_truth = self.create_publisher(topics.TRUTH.message_class(),
+                                                topics.TRUTH.name, qos)
+        self._pub_clock = self.create_publisher(
+            topics.CLOCK.message_class(), topics.CLOCK.name,
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
+                                               topics.DIAGNOSTICS.name, qos)
+        self.create_subscription(topics.FIELD_COMMAND.message_class(),
+                                 topics.FIELD_COMMAND.name, self._on_command, qos)
+        self._last_field = 0.0                 # realtime: the held command
+        self._last_command_ns: Optional[int] = None
+        self._got_command = False
+        self._last_progress = time.monotonic()
+        if self._mode == 'lockstep':
+            self.create_timer(float(values['lockstep.resend_period']),  # type: ignore[arg-type]
+                              self._resend)
+            self.create_timer(min(self._timeout / 4.0, 0.05), self._lockstep_watchdog)
+        else:
+            factor = float(values['realtime_factor'])  # type: ignore[arg-type]
+            self._tick_wall = self._period_ns * 1e-9 / factor
+            self._next_tick = time.monotonic() + self._tick_wall
+            self.create_timer(self._tick_wall, self._realtime_tick)
+        self.create_timer(float(values['diagnostics.period']),  # type: ignore[arg-type]
+                          self._publish_diagnostics)
+        self._publish(None)
+        self.get_logger().info(
+            f'stage_sim ready: {self._mode}, period {self._period_ns * 1e-9:g} s, '
+            f'{self.stage.model.density} N={self.stage.model.shape[0]}x'
+            f'{self.stage.model.shape[1]}, thermal '
+            f'{"on" if self.stage.model.thermal else "off"}, rod {self.stage.rod.model}')
+
+    # -- parameters -----------------------------------------------------------------------
+    def _apply_parameters(self, params: List[Parameter]) -> None:
+        values = schema_values(self, ALL_STAGE_PARAMETERS)
+        names = {p.name for p in params}
+        if any(n.startswith('sensor.') for n in names):
+            self.stage.sensor.set_params(sensor_from(values))
+        if any(n.startswith('amplifier.') for n in names):
+            self.stage.set_limits(limits_from(values))
+        if any(n.startswith('drift.') for n in names):
+            self.stage.set_drift(drift_from(values))
+        self._timeout = float(values['watchdog.timeout'])  # type: ignore[arg-type]
+        self._safe_field = float(values['watchdog.safe_field'])  # type: ignore[arg-type]
+
+    # -- stepping -------------------------------------------------------------------------
+    @property
+    def awaiting_ns(self) -> int:
+        """Return the stamp (ns) of the step whose command the stage waits for."""
+        return self.stage.step_index * self._period_ns
+
+    def _publish(self, sample: Optional[StageSample]) -> None:
+        ns = self.awaiting_ns
+        self._pub_clock.publish(convert.clock(ns))
+        stage = self.stage
+        if self.stage.step_index % self._decimation == 0:
+            if sample is None:
+                values = (stage.rod.displacement, stage.rod.velocity, stage._P, stage._field,
+                          stage.temperature)
+            else:
+                values = (sample.displacement, sample.velocity, sample.polarization,
+                          sample.field, sample.temperature)
+            self._pub_truth.publish(convert.truth(ns, values))
+        self._pub_meas.publish(convert.measurement(ns, stage.measurement))
+
+    def _advance(self, field: float) -> None:
+        sample = self.stage.advance(field)
+        self.counters['steps'] += 1
+        if sample.clamped:
+            self.counters['clamped'] += 1
+        self._publish(sample)
+
+    def _on_command(self, msg) -> None:
+        try:
+            stamp, field = convert.read_field_command(msg)
+        except MessageError as err:
+            key = 'rejected_nonfinite' if 'finite' in str(err) else 'rejected_invalid'
+            self.counters[key] += 1
+            self.get_logger().warn(f'command rejected: {err}', throttle_duration_sec=1.0)
+            return
+        if self._mode == 'realtime':
+            if self._last_command_ns is not None and stamp <= self._last_command_ns:
+                self.counters['rejected_stale'] += 1
+                return
+            if stamp < self.awaiting_ns:
+                self.counters['late_commands'] += 1
+            self._last_field = field
+            self._last_command_ns = stamp
+            self._got_command = True
+            return
+        awaiting = self.awaiting_ns
+        if stamp == awaiting:
+            self._got_command = True
+            self._tripped = False
+            self._last_progress = time.monotonic()
+            self._advance(field)
+        elif stamp < awaiting:
+            self.counters['rejected_stale'] += 1
+        else:
+            self.counters['rejected_future'] += 1
+
+    def _resend(self) -> None:
+        if time.monotonic() - self._last_progress >= self.get_parameter(
+                'lockstep.resend_period').value:
+            self.counters['resends'] += 1
+            self._publish(None)
+
+    def _lockstep_watchdog(self) -> None:
+        if not self._got_command or time.monotonic() - self._last_progress < self._timeout:
+            return
+        if not self._tripped:
+            self.counters['watchdog_trips'] += 1
+            self._tripped = True
+            self.get_logger().warn(f'no command for {self._timeout} s: applying safe field '
+                                   f'{self._safe_field} V/m')
+        self.counters['watchdog_steps'] += 1
+        self._last_progress = time.monotonic()
+        self._advance(self._safe_field)
+
+    def _realtime_tick(self) -> None:
+        now = time.monotonic()
+        if now - self._next_tick > 0.5 * self._tick_wall:
+            self.counters['overruns'] += 1
+        self._next_tick = max(self._next_tick + self._tick_wall, now)
+        field = self._last_field
+        stale = self._last_command_ns is None or \
+            self.awaiting_ns - self._last_command_ns > self._timeout * 1e9
+        if self._got_command and self._last_command_ns != self.awaiting_ns:
+            self.counters['late_commands'] += 1
+        if self._got_command and stale:
+            if not self._tripped:
+                self.counters['watchdog_trips'] += 1
+                self._tripped = True
+            self.counters['watchdog_steps'] += 1
+            field = self._safe_field
+        elif self._got_command:
+            self._tripped = False
+        self._advance(field)
+
+    def _publish_diagnostics(self) -> None:
+        level = 1 if self._tripped else 0
+        values: Dict[str, object] = dict(self.counters)
+        values.update(mode=self._mode, sim_time=f'{self.awaiting_ns * 1e-9:.6f}')
+        self._pub_diag.publish(convert.diagnostics(
+            self.awaiting_ns, f'{self.get_name()}: counters', 'afm_stage', level,
+            'watchdog tripped: safe field applied' if self._tripped else 'ok', values))
+
+
+def main(args=None) -> int:
+    """Run the node until SIGINT; exit 2 with a message on unusable parameters."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = StageSimNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except ConfigurationError as err:
+        print(f'stage_sim: error: {err}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

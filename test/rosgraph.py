@@ -1,0 +1,127 @@
+"""Helpers for tests that run real ROS 2 processes: start, drive, stop by PID."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from afm_msgs_py import convert, topics
+
+BIN = Path(sys.executable).parent
+
+
+class Processes:
+    """Processes started by a test; stopped by their own PIDs (SIGINT, then SIGKILL)."""
+
+    def __init__(self):
+        """Start with none."""
+        self.procs = []
+
+    def start(self, executable, *args):
+        """Start ``BIN/executable`` with ``args``; stdout/stderr captured."""
+        proc = subprocess.Popen([str(BIN / executable), *args], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+        self.procs.append(proc)
+        return proc
+
+    def interrupt(self, proc, timeout=15.0):
+        """SIGINT ``proc``; return (returncode, stdout, stderr)."""
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=timeout)
+        return proc.returncode, out, err
+
+    def stop_all(self):
+        """Stop whatever is still running."""
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.communicate(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.communicate()
+
+
+class Driver:
+    """An in-process node that answers measurements with field commands and records."""
+
+    def __init__(self, answer=None, name='test_driver'):
+        """``answer(k, stamp_ns) -> field or None``; None leaves the step unanswered."""
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = Node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = self.node.create_publisher(topics.FIELD_COMMAND.message_class(),
+                                              topics.FIELD_COMMAND.name, qos)
+        self.measurements = {}
+        self.truth = {}
+        self.diagnostics = []
+        self.answer = answer
+        self.period_ns = None
+        self.node.create_subscription(topics.MEASUREMENT.message_class(),
+                                      topics.MEASUREMENT.name, self._on_measurement, qos)
+        self.node.create_subscription(topics.TRUTH.message_class(), topics.TRUTH.name,
+                                      self._on_truth, qos)
+        self.node.create_subscription(topics.DIAGNOSTICS.message_class(),
+                                      topics.DIAGNOSTICS.name, self._on_diag, qos)
+
+    def _on_measurement(self, msg):
+        ns, y = convert.read_measurement(msg)
+        self.measurements[ns] = y
+        if self.answer is not None and self.period_ns:
+            field = self.answer(ns // self.period_ns, ns)
+            if field is not None:
+                self.pub.publish(convert.field_command(ns, field))
+
+    def _on_truth(self, msg):
+        ns, values = convert.read_truth(msg)
+        self.truth[ns] = values
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            if status.name.startswith('stage_sim'):
+                self.diagnostics.append({kv.key: kv.value for kv in status.values})
+
+    def spin_until(self, predicate, timeout=30.0):
+        """Spin until ``predicate()`` is true; fail after ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise TimeoutError('condition not met in time')
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def send(self, stamp_ns, field, y=0.0):
+        """Publish one raw field command."""
+        msg = convert.field_command(stamp_ns, 0.0)
+        msg.vector.x = field
+        msg.vector.y = y
+        self.pub.publish(msg)
+
+    def set_parameters(self, node_name, **values):
+        """Call ``/<node>/set_parameters``; return the results (successful, reason)."""
+        from rcl_interfaces.srv import SetParameters
+        client = self.node.create_client(SetParameters, f'/{node_name}/set_parameters')
+        self.spin_until(lambda: client.service_is_ready(), 20)
+        req = SetParameters.Request()
+        req.parameters = [Parameter(k.replace('__', '.'), value=v).to_parameter_msg()
+                          for k, v in values.items()]
+        future = client.call_async(req)
+        self.spin_until(future.done, 20)
+        self.node.destroy_client(client)
+        return future.result().results
+
+    def close(self):
+        """Destroy the node and its context."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)

@@ -1,0 +1,175 @@
+"""The stage_sim node as a real process: lockstep, offline equality, reconfiguration."""
+
+import math
+
+import numpy as np
+import pytest
+
+from afm_stage_sim.paramfile import load_parameter_file, select_node
+from afm_stage_sim.stage import run_open_loop
+from afm_stage_sim.stage_params import stage_from_parameters
+from afm_stage_sim.waveforms import FieldWaveform
+from rosgraph import Driver, Processes
+
+pytestmark = pytest.mark.ros
+
+PERIOD_NS = 100_000
+PARAMS = '''stage_sim:
+  ros__parameters:
+    control_period: 1.0e-4
+    sensor:
+      line_amplitude: 2.0e-8
+      noise_rms: 1.0e-8
+      seed: 5
+    watchdog:
+      timeout: 5.0
+      safe_field: 1.0e5
+    hysteresis:
+      N_i: 24
+      N_j: 24
+'''
+
+
+@pytest.fixture
+def params_file(tmp_path):
+    """Write a small-grid stage configuration with noise on."""
+    path = tmp_path / 'stage.yaml'
+    path.write_text(PARAMS)
+    return str(path)
+
+
+@pytest.fixture
+def procs():
+    """Track the processes of this test; stop them at the end."""
+    p = Processes()
+    yield p
+    p.stop_all()
+
+
+def sine_field(k, _ns=None):
+    """Return the test's field sequence: a 50 Hz sine of 2.5 MV/m."""
+    return 2.5e6 * math.sin(2 * math.pi * 50.0 * k * 1e-4)
+
+
+def drive(params_file, procs, steps):
+    """Run the stage for ``steps`` lockstep steps; return measurements by step."""
+    stage = procs.start('stage_sim', '--ros-args', '--params-file', params_file)
+    driver = Driver(answer=lambda k, ns: sine_field(k) if k < steps else None)
+    driver.period_ns = PERIOD_NS
+    try:
+        driver.spin_until(lambda: steps * PERIOD_NS in driver.measurements, 60)
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(stage)
+    assert rc == 0, err
+    assert 'Traceback' not in err
+    return np.array([driver.measurements[k * PERIOD_NS] for k in range(steps + 1)])
+
+
+def test_lockstep_equals_the_offline_run_and_repeats(params_file, procs):
+    steps = 400
+    first = drive(params_file, procs, steps)
+    offline = run_open_loop(
+        stage_from_parameters(select_node(load_parameter_file(params_file), 'stage_sim')),
+        [sine_field(k) for k in range(steps)])
+    np.testing.assert_allclose(first, offline.measurement, rtol=0, atol=1e-12 * 40e-6)
+    assert np.ptp(first) > 10e-6                     # it really moved
+    second = drive(params_file, procs, steps)
+    np.testing.assert_array_equal(first, second)
+
+
+def test_live_reconfiguration_is_validated_and_the_node_keeps_running(params_file, procs):
+    procs.start('stage_sim', '--ros-args', '--params-file', params_file)
+    driver = Driver(answer=lambda k, ns: 0.0 if k < 5 else None)
+    driver.period_ns = PERIOD_NS
+    try:
+        driver.spin_until(lambda: 5 * PERIOD_NS in driver.measurements, 60)
+        ok = driver.set_parameters('stage_sim', sensor__noise_rms=5e-8)
+        assert ok[0].successful, ok[0].reason
+        bad = driver.set_parameters('stage_sim', sensor__noise_rms=-1.0)
+        assert not bad[0].successful and 'out of range' in bad[0].reason
+        assert 'sensor.noise_rms' in bad[0].reason
+        cross = driver.set_parameters('stage_sim', amplifier__E_min=5.0e6)
+        assert not cross[0].successful and 'must be below amplifier.E_max' in cross[0].reason
+        read_only = driver.set_parameters('stage_sim', mode='realtime')
+        assert not read_only[0].successful and 'read-only' in read_only[0].reason
+        typed = driver.set_parameters('stage_sim', amplifier__E_max='high')
+        assert not typed[0].successful
+        # Still stepping after the refusals.
+        driver.answer = lambda k, ns: 0.0 if k < 10 else None
+        driver.send(5 * PERIOD_NS, 0.0)
+        driver.spin_until(lambda: 10 * PERIOD_NS in driver.measurements, 30)
+    finally:
+        driver.close()
+
+
+def test_bad_commands_are_counted_and_the_watchdog_applies_the_safe_field(params_file, procs):
+    # A short wall-clock timeout: a slow peer would trip it, so only this test uses it.
+    procs.start('stage_sim', '--ros-args', '--params-file', params_file, '-p',
+                'diagnostics.period:=0.1', '-p', 'watchdog.timeout:=0.3')
+    driver = Driver(answer=lambda k, ns: 2.0e6 if k < 3 else None)
+    driver.period_ns = PERIOD_NS
+    try:
+        driver.spin_until(lambda: 3 * PERIOD_NS in driver.measurements, 60)
+        driver.send(3 * PERIOD_NS, float('nan'))           # non-finite: rejected
+        driver.send(1 * PERIOD_NS, 1.0e6)                  # stale stamp: rejected
+        driver.send(3 * PERIOD_NS, 1.0e6, y=1.0)           # reserved axis used: rejected
+        # Then silence: after 0.3 s the stage steps with the safe field.
+        driver.spin_until(lambda: 4 * PERIOD_NS in driver.truth, 10)
+        assert driver.truth[4 * PERIOD_NS]['field'] == 1.0e5
+        driver.spin_until(lambda: driver.diagnostics and
+                          int(driver.diagnostics[-1]['watchdog_trips']) >= 1 and
+                          int(driver.diagnostics[-1]['rejected_nonfinite']) >= 1, 10)
+        last = driver.diagnostics[-1]
+        assert int(last['rejected_stale']) >= 1
+        assert int(last['rejected_invalid']) >= 1
+    finally:
+        driver.close()
+
+
+@pytest.mark.parametrize('override, message', [
+    ('sensor.noise_rms:=-1.0', 'sensor.noise_rms'),
+    ('amplifier.E_max:=3000000', 'write a decimal point'),
+    ('hysteresis.density:=gaussian', 'choose one of lognormal_normal, general, joint'),
+])
+def test_unusable_parameters_exit_2_with_the_reason(params_file, procs, override, message):
+    proc = procs.start('stage_sim', '--ros-args', '--params-file', params_file, '-p', override)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    assert message in err
+    assert 'Traceback' not in err
+
+
+def test_field_source_drives_the_stage_like_the_offline_engine(params_file, procs, tmp_path):
+    steps = 300
+    procs.start('stage_sim', '--ros-args', '--params-file', params_file)
+    source = procs.start('field_source', '--ros-args', '-p', 'waveform.type:=triangle', '-p',
+                         'waveform.amplitude:=2.0e6', '-p', 'waveform.frequency:=27.9')
+    driver = Driver()
+    try:
+        driver.spin_until(lambda: steps * PERIOD_NS in driver.measurements, 60)
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(source)
+    assert rc == 0, err
+    wave = FieldWaveform('triangle', amplitude=2.0e6, frequency=27.9)
+    offline = run_open_loop(
+        stage_from_parameters(select_node(load_parameter_file(params_file), 'stage_sim')),
+        [wave(k * 1e-4) for k in range(steps)])
+    got = np.array([driver.measurements[k * PERIOD_NS] for k in range(steps + 1)])
+    np.testing.assert_allclose(got, offline.measurement, rtol=0, atol=1e-12 * 40e-6)
+
+
+def test_realtime_mode_runs_on_the_wall_clock(params_file, procs):
+    procs.start('stage_sim', '--ros-args', '--params-file', params_file, '-p', 'mode:=realtime',
+                '-p', 'control_period:=0.002', '-p', 'diagnostics.period:=0.2')
+    procs.start('field_source', '--ros-args', '-p', 'waveform.type:=sine')
+    driver = Driver()
+    try:
+        driver.spin_until(lambda: len(driver.measurements) > 200, 60)
+        driver.spin_until(lambda: driver.diagnostics and
+                          int(driver.diagnostics[-1]['steps']) > 200, 30)
+    finally:
+        driver.close()
+    stamps = sorted(driver.measurements)
+    assert all(b - a == 2_000_000 for a, b in zip(stamps[-100:], stamps[-99:]))
