@@ -17,13 +17,16 @@ $(STAMP): setup.py setup.cfg package.xml
 demo: venv
 	mkdir -p bags/demo
 	$(BIN)/afm-hem loops --params config/pzt5h_lognormal.yaml --output bags/demo/loops.png --force
+	$(BIN)/afm-open-loop-demo --params config/stage.yaml --duration 1.0 --output bags/demo
 	$(BIN)/afm-hem bench
+	$(BIN)/afm-stage-bench
 
 test: venv
 	$(BIN)/python -m pytest -q
 
 bench: venv
 	$(BIN)/afm-hem bench
+	$(BIN)/afm-stage-bench
 
 lint: venv
 	$(BIN)/python -m pytest -q test/test_flake8.py test/test_pep257.py

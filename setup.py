@@ -53,6 +53,8 @@ setup(
             'afm-hem = afm_stage_sim.cli.hem:main',
             'stage_sim = afm_stage_sim.nodes.stage_sim:main',
             'field_source = afm_stage_sim.nodes.field_source:main',
+            'afm-stage-bench = afm_stage_sim.nodes.stage_bench:main',
+            'afm-open-loop-demo = afm_stage_sim.nodes.open_loop_demo:main',
         ],
     },
 )

@@ -200,7 +200,7 @@ def thermal_forward(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_
             mu_n = (eloc - ec[m]) * inv_eb
             xp = x[m]
             if mu_p > mq and mu_n < -mq:
-                # Both barriers high: rates and well corrections vanish (< 1e-27).
+                # Both barriers high: rates and well corrections vanish.
                 total += weight[m] * (eloc / eta + pr * (2.0 * xp - 1.0))
                 continue
             # Positive well: mean correction and rate to the negative well.
@@ -236,3 +236,121 @@ def thermal_forward(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_
             p_neg = -pr + lin - beta * gn
             total += weight[m] * (xp * p_pos + (1.0 - xp) * p_neg)
         out[k] = total
+
+
+@njit(cache=True, nogil=True)
+def _thermal_wake(r, weight, ee, x, pos, active, ist, agg):
+    # Move a frozen kernel back to the active list, taking its share out of the sums.
+    if pos[r] < 0:
+        na = ist[2]
+        active[na] = r
+        pos[r] = na
+        ist[2] = na + 1
+        w = weight[r]
+        agg[0] -= w
+        agg[1] -= w * ee[r]
+        agg[2] -= w * (2.0 * x[r] - 1.0)
+
+
+@njit(cache=True, nogil=True)
+def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
+                           thr, perm, up_k, dn_k, pos, active, ist, agg):
+    """:func:`thermal_forward` visiting only kernels that can change.
+
+    A kernel is *frozen* when nothing in it can move: both barriers high
+    (``dn_k < E < up_k``), or fully positive (``x_+ == 1``) with the positive
+    barrier high (``E > dn_k``), or fully negative (``x_+ == 0``) with the
+    negative barrier high (``E < up_k``).  Its output is then
+    ``w (E_loc/eta + P_R (2 x_+ - 1))`` and sits in three running sums
+    ``agg = [sum w, sum w Ee, sum w (2 x_+ - 1)]``.  ``up_k``/``dn_k`` are the
+    fields ``Ec - Ee - d`` and ``-Ec - Ee + d`` with ``d`` a little more than
+    ``mu_quiet eta beta``; a field crossing them (sorted in ``thr``/``perm`` as
+    for the relays, pointers ``ist[0:2]``) wakes the kernel, and an active
+    kernel freezes as soon as its condition holds.  Same results as the dense
+    loop up to summation order.
+    """
+    eta = prm[0]
+    pr = prm[1]
+    beta = prm[2]
+    inv_tau = 1.0 / prm[3]
+    mq = prm[4]
+    inv_eb = 1.0 / (eta * beta)
+    g0 = g_meta[0]
+    g_ih = g_meta[1]
+    r_ih = r_meta[1]
+    n = weight.size
+    for k in range(E.size):
+        e = E[k]
+        h = dt[k]
+        e_prev = agg[3]
+        ia = ist[0]
+        jb = ist[1]
+        if e > e_prev:
+            while ia < n and thr[ia] <= e:
+                _thermal_wake(perm[ia], weight, ee, x, pos, active, ist, agg)
+                ia += 1
+            while jb < n and thr[n + jb] < e:
+                jb += 1
+        elif e < e_prev:
+            while jb > 0 and thr[n + jb - 1] >= e:
+                jb -= 1
+                _thermal_wake(perm[n + jb], weight, ee, x, pos, active, ist, agg)
+            while ia > 0 and thr[ia - 1] > e:
+                ia -= 1
+        ist[0] = ia
+        ist[1] = jb
+        agg[3] = e
+        total = 0.0
+        i = 0
+        while i < ist[2]:
+            m = active[i]
+            eloc = e + ee[m]
+            mu_p = (eloc + ec[m]) * inv_eb
+            mu_n = (eloc - ec[m]) * inv_eb
+            xp = x[m]
+            if mu_p >= mq:
+                gp = 0.0
+                rp = 0.0
+            else:
+                if mu_p < g0:
+                    z = -mu_p
+                    gp = 0.5 / z - 0.5 / z ** 3 + 1.25 / z ** 5
+                else:
+                    gp = _interp(g_tab, mu_p, g0, g_ih)
+                gp += max(-mu_p, 0.0)
+                rp = 1.0 if mu_p < 0.0 else _interp(r_tab, mu_p, 0.0, r_ih)
+            nm = -mu_n
+            if nm >= mq:
+                gn = 0.0
+                rn = 0.0
+            else:
+                if nm < g0:
+                    z = -nm
+                    gn = 0.5 / z - 0.5 / z ** 3 + 1.25 / z ** 5
+                else:
+                    gn = _interp(g_tab, nm, g0, g_ih)
+                gn += max(-nm, 0.0)
+                rn = 1.0 if nm < 0.0 else _interp(r_tab, nm, 0.0, r_ih)
+            p_pm = rp * inv_tau
+            p_mp = rn * inv_tau
+            xp = (xp + h * p_mp) / (1.0 + h * (p_mp + p_pm))
+            x[m] = xp
+            above = e > dn_k[m]
+            below = e < up_k[m]
+            if (above and (below or xp == 1.0)) or (below and xp == 0.0):
+                w = weight[m]
+                agg[0] += w
+                agg[1] += w * ee[m]
+                agg[2] += w * (2.0 * xp - 1.0)
+                last = active[ist[2] - 1]
+                active[i] = last
+                pos[last] = i
+                pos[m] = -1
+                ist[2] -= 1
+                continue
+            lin = eloc / eta
+            p_pos = pr + lin + beta * gp
+            p_neg = -pr + lin - beta * gn
+            total += weight[m] * (xp * p_pos + (1.0 - xp) * p_neg)
+            i += 1
+        out[k] = total + (e * agg[0] + agg[1]) / eta + pr * agg[2]

@@ -24,9 +24,14 @@ thesis cites below (2.14)).  With ``mu_+ = (E_loc + Ec)/(eta beta)`` and
 ``g`` and ``r`` are tabulated once on a fine uniform ``mu`` grid (the
 precomputation of Braun and Smith, SPIE 2005) from ``scipy.special.erfcx`` and
 ``erfc`` -- never a ratio of underflowed numbers -- with the asymptotic series
-of ``erfcx`` beyond the table and an exact zero past ``|mu| = 8``, where both
-terms are below 1e-27.  As ``beta -> 0`` and ``tau -> 0`` the kernels become the
-relays of :mod:`afm_stage_sim.hem`.
+of ``erfcx`` beyond the table and an exact zero past ``|mu| = 6``, where the
+rate fraction is 0 in double precision and the mean shift below 1e-16 beta.
+Only kernels that can change are visited each step (the sparse loop of
+:func:`afm_stage_sim._kernels.thermal_forward_sparse`): a kernel whose barriers
+are both high, or that is fully switched with the barrier behind it high, is
+frozen into three running sums until the field crosses its wake-up field.
+As ``beta -> 0`` and ``tau -> 0`` the kernels become the relays of
+:mod:`afm_stage_sim.hem`.
 """
 
 from __future__ import annotations
@@ -47,8 +52,9 @@ from afm_stage_sim.model import HysteresisModel
 __all__ = ['well_mean_correction', 'rate_fraction', 'ThermalState', 'ThermalHysteresis',
            'forward_reference']
 
-#: |mu| beyond which a barrier counts as high (rate and correction < 1e-27).
-MU_QUIET = 8.0
+#: |mu| beyond which a barrier counts as high: there r(mu) is exactly 0 in double
+#: precision and g(mu) < 1e-16 (checked in the tests).
+MU_QUIET = 6.0
 #: Lower end of the g table; below it the asymptotic series of erfcx is used.
 MU_TABLE_MIN = -30.0
 #: Table spacing in mu; linear-interpolation error < 2e-7 beta.
@@ -94,16 +100,30 @@ class ThermalState:
 
     positive_fraction: np.ndarray
     field: float
+    frozen_sums: Optional[Tuple[float, float, float]] = None
+    active: Optional[np.ndarray] = None
 
     def to_dict(self) -> dict:
         """Return the JSON-serializable form (exact)."""
-        return _records.encode('thermal', 1, {'positive_fraction': np.asarray(
-            self.positive_fraction, dtype='<f8')}, {'field': self.field})
+        arrays = {'positive_fraction': np.asarray(self.positive_fraction, dtype='<f8')}
+        floats = {'field': self.field}
+        if self.frozen_sums is not None and self.active is not None:
+            arrays['active'] = np.asarray(self.active, dtype='<i8')
+            floats.update(zip(('sum_w', 'sum_w_ee', 'sum_w_x'), self.frozen_sums))
+        return _records.encode('thermal', 1, arrays, floats)
 
     @classmethod
     def from_dict(cls, data: dict) -> 'ThermalState':
         """Inverse of :meth:`to_dict`; raises :class:`StateError` on a bad record."""
-        return _records.decode(data, 'thermal', 1, {'positive_fraction': '<f8'}, ('field',), cls)
+        if 'active' not in data:
+            return _records.decode(data, 'thermal', 1, {'positive_fraction': '<f8'},
+                                   ('field',), cls)
+
+        def build(positive_fraction, active, field, sum_w, sum_w_ee, sum_w_x):
+            return cls(positive_fraction, field, (sum_w, sum_w_ee, sum_w_x), active)
+        return _records.decode(data, 'thermal', 1, {'positive_fraction': '<f8',
+                                                    'active': '<i8'},
+                               ('field', 'sum_w', 'sum_w_ee', 'sum_w_x'), build)
 
 
 class ThermalHysteresis:
@@ -141,8 +161,22 @@ class ThermalHysteresis:
         self._weight = np.ascontiguousarray(model.kernel_weights.ravel())
         self._prm = np.array([model.eta, model.P_R, th.beta, th.tau, MU_QUIET])
         self._tables = _tables(float(th.eps))
-        self._x = np.empty(n_i * n_j)
-        self._field = 0.0
+        n = n_i * n_j
+        # Wake-up fields of the sparse kernel: a kernel's barriers are high
+        # (|mu| > MU_QUIET) inside (dn_k, up_k); the margin covers rounding.
+        reach = MU_QUIET * model.eta * th.beta
+        margin = 1e-9 * reach + 1e-12 * (np.abs(self._ec) + np.abs(self._ee))
+        self._up_k = self._ec - self._ee - reach - margin
+        self._dn_k = -self._ec - self._ee + reach + margin
+        pu = np.argsort(self._up_k, kind='stable')
+        pd = np.argsort(self._dn_k, kind='stable')
+        self._thr = np.concatenate([self._up_k[pu], self._dn_k[pd]])
+        self._perm = np.concatenate([pu, pd]).astype(np.int64)
+        self._pos = np.full(n, -1, dtype=np.int64)
+        self._active = np.zeros(n, dtype=np.int64)
+        self._ist = np.zeros(3, dtype=np.int64)     # [ia, jb, n_active]
+        self._agg = np.zeros(4)                      # [sum w, sum w Ee, sum w (2x-1), E]
+        self._x = np.empty(n)
         self._one_e = np.zeros(1)
         self._one_dt = np.zeros(1)
         self._one_out = np.zeros(1)
@@ -153,12 +187,18 @@ class ThermalHysteresis:
 
     def reset(self) -> None:
         """Depoled state (3.4) at ``E = 0``."""
-        self._x[:] = (self.model.depoled_state().ravel() + 1) // 2
-        self._field = 0.0
+        x = ((self.model.depoled_state() + 1) // 2).astype(float)
+        self.set_state(ThermalState(x, 0.0))
+
+    @property
+    def _field(self) -> float:
+        return float(self._agg[3])
 
     def get_state(self) -> ThermalState:
-        """Return a copy of the current state."""
-        return ThermalState(self._x.reshape(self.model.shape).copy(), self._field)
+        """Return a copy of the current state (with the sparse bookkeeping, for exact resume)."""
+        return ThermalState(self._x.reshape(self.model.shape).copy(), self._field,
+                            (float(self._agg[0]), float(self._agg[1]), float(self._agg[2])),
+                            self._pos.reshape(self.model.shape).copy())
 
     def set_state(self, state: ThermalState) -> None:
         """Restore a saved state."""
@@ -167,8 +207,44 @@ class ThermalHysteresis:
             raise StateError(f'state has shape {x.shape}, the model needs {self.model.shape}')
         if not np.all((x >= 0.0) & (x <= 1.0)):
             raise StateError('positive_fraction entries must lie in [0, 1]')
+        e = float(state.field)
+        if not np.isfinite(e):
+            raise StateError('state field must be finite')
         self._x[:] = x.ravel()
-        self._field = float(state.field)
+        n = self._x.size
+        if state.active is not None and state.frozen_sums is not None:
+            pos = np.asarray(state.active, dtype=np.int64).ravel()
+            n_active = int(np.sum(pos >= 0))
+            if pos.size != n or sorted(pos[pos >= 0].tolist()) != list(range(n_active)):
+                raise StateError('state active positions are not a permutation prefix')
+            self._pos[:] = pos
+            self._active[:n_active] = np.argsort(np.where(pos >= 0, pos, n))[:n_active]
+            self._agg[:3] = state.frozen_sums
+        else:
+            frozen = self._frozen_at(e, self._x)
+            self._pos[:] = -1
+            idx = np.flatnonzero(~frozen)
+            n_active = idx.size
+            self._active[:n_active] = idx
+            self._pos[idx] = np.arange(n_active)
+            w = self._weight[frozen]
+            self._agg[0] = w.sum()
+            self._agg[1] = (w * self._ee[frozen]).sum()
+            self._agg[2] = (w * (2.0 * self._x[frozen] - 1.0)).sum()
+        self._agg[3] = e
+        self._ist[0] = np.searchsorted(self._thr[:n], e, side='right')
+        self._ist[1] = np.searchsorted(self._thr[n:], e, side='left')
+        self._ist[2] = n_active
+
+    def _frozen_at(self, e: float, x: np.ndarray) -> np.ndarray:
+        above = e > self._dn_k
+        below = e < self._up_k
+        return (above & (below | (x == 1.0))) | (below & (x == 0.0))
+
+    @property
+    def active_kernels(self) -> int:
+        """Return how many kernels the last step had to evaluate (the rest were frozen)."""
+        return int(self._ist[2])
 
     @property
     def field(self) -> float:
@@ -188,10 +264,15 @@ class ThermalHysteresis:
             raise ModelError(f'field must be finite, got {field!r}')
         self._one_e[0] = e
         self._one_dt[0] = self._check_dt(dt)
-        _kernels.thermal_forward(self._one_e, self._one_dt, self._one_out, self._ec, self._ee,
-                                 self._weight, self._x, self._prm, *self._tables)
-        self._field = e
+        self._forward(self._one_e, self._one_dt, self._one_out)
         return float(self._one_out[0])
+
+    def _forward(self, E: np.ndarray, steps: np.ndarray, out: np.ndarray) -> None:
+        g_tab, g_meta, r_tab, r_meta = self._tables
+        _kernels.thermal_forward_sparse(E, steps, out, self._ec, self._ee, self._weight, self._x,
+                                        self._prm, g_tab, g_meta, r_tab, r_meta, self._thr,
+                                        self._perm, self._up_k, self._dn_k, self._pos,
+                                        self._active, self._ist, self._agg)
 
     def run(self, field: npt.ArrayLike, dt) -> np.ndarray:
         """Apply a field history (V/m) with a time step ``dt`` (s, scalar or per sample)."""
@@ -203,9 +284,21 @@ class ThermalHysteresis:
             if np.any(steps <= 0):
                 raise ModelError('every time step dt must be > 0 s')
         out = np.empty_like(E)
+        self._forward(E, steps, out)
+        return out
+
+    def run_dense(self, field: npt.ArrayLike, dt: float) -> np.ndarray:
+        """Apply a field history evaluating every kernel every step (the reference loop).
+
+        Same model as :meth:`run`; kept to check the sparse bookkeeping and to
+        measure what it saves.  The sparse bookkeeping is rebuilt afterwards.
+        """
+        E = as_float_array('field', field, error=ModelError)
+        steps = np.full(E.size, self._check_dt(dt))
+        out = np.empty_like(E)
         _kernels.thermal_forward(E, steps, out, self._ec, self._ee, self._weight, self._x,
                                  self._prm, *self._tables)
-        self._field = float(E[-1])
+        self.set_state(ThermalState(self._x.reshape(self.model.shape).copy(), float(E[-1])))
         return out
 
 

@@ -33,10 +33,14 @@ def test_colcon_build_installs_console_scripts_in_lib_package(tmp_path):
                           cwd=ws, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     install = ws / 'install' / 'afm_stage'
+    for name in ('afm-hem', 'stage_sim', 'field_source', 'afm-stage-bench',
+                 'afm-open-loop-demo'):
+        exe = install / 'lib' / 'afm_stage' / name
+        assert exe.is_file() and os.access(exe, os.X_OK), name
     script = install / 'lib' / 'afm_stage' / 'afm-hem'
-    assert script.is_file() and os.access(script, os.X_OK)
     assert (install / 'share' / 'afm_stage' / 'package.xml').is_file()
     assert (install / 'share' / 'afm_stage' / 'config' / 'pzt5h_lognormal.yaml').is_file()
+    assert (install / 'share' / 'afm_stage' / 'config' / 'stage.yaml').is_file()
     assert (install / 'share' / 'ament_index' / 'resource_index' / 'packages' /
             'afm_stage').is_file()
     site = next((install / 'lib').glob('python3*/site-packages'))

@@ -173,3 +173,17 @@ def test_realtime_mode_runs_on_the_wall_clock(params_file, procs):
         driver.close()
     stamps = sorted(driver.measurements)
     assert all(b - a == 2_000_000 for a, b in zip(stamps[-100:], stamps[-99:]))
+
+
+def test_open_loop_demo_runs_the_graph_and_matches_offline(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+    out = tmp_path / 'demo'
+    proc = subprocess.run([str(Path(sys.executable).with_name('afm-open-loop-demo')),
+                           '--duration', '0.05', '--output', str(out)], capture_output=True,
+                          text=True, timeout=180, cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'max |y difference| = 0 m' in proc.stdout
+    assert (out / 'open_loop.png').read_bytes()[:4] == b'\x89PNG'
+    assert (out / 'open_loop.csv').read_text().startswith('t,E,P,u,y')

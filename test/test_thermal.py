@@ -49,6 +49,25 @@ def test_is_rate_dependent():
     assert areas[1] > 1.05 * areas[0]         # faster drive, wider loop (relaxation lags)
 
 
+def test_sparse_loop_equals_the_dense_loop_and_skips_frozen_kernels():
+    model = lognormal(48, thermal=THERMAL)
+    E = np.concatenate([reversal_rich_field(1500, seed=8, scale=3e6),
+                        2.5e6 * np.sin(2 * np.pi * np.arange(3000) / 1000)])
+    sparse = ThermalHysteresis(model)
+    dense = ThermalHysteresis(model)
+    np.testing.assert_allclose(sparse.run(E, 1e-4), dense.run_dense(E, 1e-4), rtol=0,
+                               atol=1e-13)
+    np.testing.assert_allclose(sparse.get_state().positive_fraction,
+                               dense.get_state().positive_fraction, rtol=0, atol=1e-15)
+    assert sparse.active_kernels < 0.5 * 48 * 48
+
+
+def test_barriers_past_mu_quiet_contribute_nothing():
+    from afm_stage_sim.thermal import MU_QUIET
+    assert rate_fraction(np.array([MU_QUIET]), THERMAL.eps)[0] == 0.0
+    assert well_mean_correction([MU_QUIET])[0] < 1e-16
+
+
 def test_extreme_fields_and_huge_steps_stay_finite_and_stable():
     model = lognormal(24, thermal=THERMAL)
     th = ThermalHysteresis(model)

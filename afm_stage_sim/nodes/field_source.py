@@ -18,6 +18,7 @@ from typing import List
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -66,10 +67,13 @@ class FieldSourceNode(Node):
             raise ConfigurationError(str(err)) from err
         self.add_on_set_parameters_callback(self._on_set)
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-        self._pub = self.create_publisher(topics.FIELD_COMMAND.message_class(),
-                                          topics.FIELD_COMMAND.name, qos)
-        self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
-                                 self._on_measurement, qos)
+        # No QoS-event handlers on the per-step topics (polled on every wake-up).
+        self._pub = self.create_publisher(
+            topics.FIELD_COMMAND.message_class(), topics.FIELD_COMMAND.name, qos,
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+        self.create_subscription(
+            topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name, self._on_measurement,
+            qos, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values = schema_values(self, SOURCE_PARAMETERS)

@@ -30,6 +30,7 @@ import time
 from typing import Dict, List, Optional
 
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -89,17 +90,23 @@ class StageSimNode(Node):
         self._tripped = False
 
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        # No QoS-event handlers on the per-step topics: each one is polled by the
+        # executor on every wake-up (profiled: ~20% of a lockstep step).
+        lean = PublisherEventCallbacks(use_default_callbacks=False)
         self._pub_meas = self.create_publisher(topics.MEASUREMENT.message_class(),
-                                               topics.MEASUREMENT.name, qos)
+                                               topics.MEASUREMENT.name, qos,
+                                               event_callbacks=lean)
         self._pub_truth = self.create_publisher(topics.TRUTH.message_class(),
-                                                topics.TRUTH.name, qos)
+                                                topics.TRUTH.name, qos, event_callbacks=lean)
         self._pub_clock = self.create_publisher(
             topics.CLOCK.message_class(), topics.CLOCK.name,
-            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE), event_callbacks=lean)
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
         self.create_subscription(topics.FIELD_COMMAND.message_class(),
-                                 topics.FIELD_COMMAND.name, self._on_command, qos)
+                                 topics.FIELD_COMMAND.name, self._on_command, qos,
+                                 event_callbacks=SubscriptionEventCallbacks(
+                                     use_default_callbacks=False))
         self._last_field = 0.0                 # realtime: the held command
         self._last_command_ns: Optional[int] = None
         self._got_command = False

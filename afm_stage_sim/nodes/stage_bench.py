@@ -1,0 +1,151 @@
+"""``afm-stage-bench``: speed of the virtual stage, measured side by side in one run.
+
+* lockstep round trips per second between ``stage_sim`` and ``field_source``
+  (a minimal responder), each in its own process, read from the stage's own
+  ``/diagnostics`` step counter (the listener adds no per-step traffic);
+* the offline open-loop engine's steps per second (same :class:`Stage`);
+
+both at N = 80 with thermal activation off and on.  DDS runs on a private
+``ROS_DOMAIN_ID`` on localhost; the processes started here are stopped by PID.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from afm_stage_sim.paramfile import parse_parameters, select_node
+from afm_stage_sim.stage import run_open_loop
+from afm_stage_sim.stage_params import stage_from_parameters
+
+__all__ = ['main']
+
+_CONFIG = '''stage_sim:
+  ros__parameters:
+    control_period: 1.0e-4
+    diagnostics:
+      period: 0.5
+    sensor:
+      line_amplitude: 2.0e-8
+      noise_rms: 1.0e-8
+    watchdog:
+      timeout: 30.0
+    hysteresis:
+      N_i: 80
+      N_j: 80
+      thermal:
+        enabled: {thermal}
+'''
+
+
+def _offline(thermal: bool, steps: int) -> float:
+    params = select_node(parse_parameters(_CONFIG.format(thermal=str(thermal).lower())))
+    stage = stage_from_parameters(params)
+    t = np.arange(steps) * stage.period
+    fields = 2.5e6 * (1.0 - np.abs(2.0 * ((2.79 * t) % 1.0) - 1.0))
+    run_open_loop(stage, fields[:100])                  # warm up (JIT, caches)
+    t0 = time.perf_counter()
+    run_open_loop(stage, fields)
+    return steps / (time.perf_counter() - t0)
+
+
+def _lockstep(thermal: bool, seconds: float, env: Dict[str, str]) -> float:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from afm_msgs_py import topics
+    bindir = Path(sys.executable).parent
+    with tempfile.NamedTemporaryFile('w', suffix='.yaml', delete=False) as fh:
+        fh.write(_CONFIG.format(thermal=str(thermal).lower()))
+        path = fh.name
+    procs: List[subprocess.Popen] = []
+    samples: List[tuple] = []
+    context = rclpy.Context()
+    try:
+        procs.append(subprocess.Popen([str(bindir / 'stage_sim'), '--ros-args', '--params-file',
+                                       path], env=env, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.PIPE))
+        procs.append(subprocess.Popen([str(bindir / 'field_source')], env=env,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+        rclpy.init(context=context)
+        node = Node('stage_bench', context=context)
+
+        def on_diag(msg) -> None:
+            for status in msg.status:
+                if status.name.startswith('stage_sim'):
+                    steps = int({kv.key: kv.value for kv in status.values}['steps'])
+                    samples.append((time.monotonic(), steps))
+
+        node.create_subscription(topics.DIAGNOSTICS.message_class(), topics.DIAGNOSTICS.name,
+                                 on_diag, QoSProfile(depth=10,
+                                                     reliability=ReliabilityPolicy.RELIABLE))
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + 60.0
+        first: Optional[tuple] = None
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+            if first is None and samples and samples[-1][1] > 1000:
+                first = samples[-1]
+            if first is not None and samples[-1][0] - first[0] >= seconds:
+                break
+        if first is None or samples[-1] is first:
+            raise RuntimeError('the stage did not run; is ROS 2 installed (make venv)?')
+        last = samples[-1]
+        executor.shutdown()
+        node.destroy_node()
+        return (last[1] - first[1]) / (last[0] - first[0])
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+        rclpy.try_shutdown(context=context)
+        os.unlink(path)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Print the table; exit 1 if the stage could not be run."""
+    parser = argparse.ArgumentParser(prog='afm-stage-bench', description=__doc__.split('\n')[0])
+    parser.add_argument('--seconds', type=float, default=5.0, help='lockstep measuring time')
+    parser.add_argument('--steps', type=int, default=20000, help='offline steps per case')
+    args = parser.parse_args(argv)
+    env = dict(os.environ)
+    env.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    rows = []
+    for thermal in (False, True):
+        offline = _offline(thermal, args.steps if not thermal else max(2000, args.steps // 4))
+        try:
+            lockstep = _lockstep(thermal, args.seconds, env)
+        except RuntimeError as err:
+            print(f'afm-stage-bench: error: {err}', file=sys.stderr)
+            return 1
+        rows.append((thermal, lockstep, offline))
+    print('| N = 80 | lockstep steps/s (2 processes) | goal | offline steps/s | goal |')
+    print('|---|---|---|---|---|')
+    for thermal, lockstep, offline in rows:
+        print(f"| thermal {'on' if thermal else 'off'} | {lockstep:,.0f} | "
+              f"{'PASS' if lockstep >= 1000 else 'FAIL'} >= 1000 | {offline:,.0f} | "
+              f"{'PASS' if offline >= 50000 else 'FAIL'} >= 50,000 |")
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
