@@ -21,8 +21,9 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(include=['afm_stage_sim', 'afm_stage_sim.*', 'afm_msgs_py',
-                                    'afm_msgs_py.*']),
-    package_data={'afm_stage_sim': ['py.typed'], 'afm_msgs_py': ['py.typed']},
+                                    'afm_msgs_py.*', 'afm_controllers', 'afm_controllers.*']),
+    package_data={'afm_stage_sim': ['py.typed'], 'afm_msgs_py': ['py.typed'],
+                  'afm_controllers': ['py.typed']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -36,6 +37,8 @@ setup(
         'numba>=0.58',
         'pyyaml>=6',
         'matplotlib>=3.6',
+        'control>=0.10',
+        'slycot>=0.6',
     ],
     extras_require={
         'pip-ros': PIP_ROS,

@@ -9,5 +9,6 @@ from ament_pep257.main import main
 def test_pep257():
     # numpydoc docstrings: summary on the first line (D212 style, not D213), as
     # python-control writes them, and no blank line after the last section.
-    rc = main(argv=['--add-ignore', 'D213', 'D413', '--', 'afm_stage_sim', 'afm_msgs_py', 'test'])
+    rc = main(argv=['--add-ignore', 'D213', 'D413', '--', 'afm_stage_sim', 'afm_msgs_py',
+                    'afm_controllers', 'test'])
     assert rc == 0, 'Found code style errors / warnings'

@@ -1,0 +1,87 @@
+"""The inverse filter between controller and stage (thesis Figure 5.3).
+
+The controller's command ``u`` is in polarization units (C/m^2); the filter
+turns it into the field ``E`` (V/m) for the stage:
+
+* ``model``: the HEM inverse (Algorithms 5-7, :class:`RelayHysteresis.inverse`)
+  of an *identified* model -- ``P(E) ~ u`` and what it gets wrong is the
+  disturbance ``d`` of Figure 5.3(b);
+* ``linear``: linear scaling ``E = u * E_max / P_max`` -- the hysteresis and
+  constitutive nonlinearity pass through as ``d`` (Figure 5.3(a));
+* ``none``: ``E = u`` as given (for plants driven in field units).
+
+Output fields are clamped to ``[E_min, E_max]`` and clamps are counted.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+from afm_controllers.errors import ControllerError
+from afm_stage_sim.hem import InverseStatus, RelayHysteresis
+from afm_stage_sim.model import HysteresisModel
+
+__all__ = ['FILTER_KINDS', 'InverseFilter']
+
+FILTER_KINDS = ('model', 'linear', 'none')
+
+
+class InverseFilter:
+    """Polarization command in, field out.
+
+    Parameters
+    ----------
+    kind : {'model', 'linear', 'none'}
+    model : HysteresisModel, optional
+        The identified model (``kind='model'``); its thermal part is not used.
+    E_min, E_max : float
+        Output field limits (V/m).
+    P_max : float
+        ``linear``: the polarization reached at ``E_max`` (C/m^2), i.e. the
+        nominal travel divided by the rod's static gain.
+
+    Examples
+    --------
+    >>> f = InverseFilter('linear', E_min=-3e6, E_max=3e6, P_max=0.375)
+    >>> f.step(0.1875)
+    1500000.0
+    """
+
+    def __init__(self, kind: str, model: Optional[HysteresisModel] = None, *,
+                 E_min: float = -3.0e6, E_max: float = 3.0e6, P_max: float = 0.375) -> None:
+        if kind not in FILTER_KINDS:
+            raise ControllerError(f'unknown filter.type {kind!r}; choose one of '
+                                  f'{", ".join(FILTER_KINDS)}')
+        if not (math.isfinite(E_min) and math.isfinite(E_max) and E_min < E_max):
+            raise ControllerError(f'filter field limits need E_min < E_max, got {E_min}, {E_max}')
+        if not (math.isfinite(P_max) and P_max > 0):
+            raise ControllerError(f'filter.P_max must be > 0 C/m^2, got {P_max!r}')
+        self.kind = kind
+        self.E_min, self.E_max = float(E_min), float(E_max)
+        self.P_max = float(P_max)
+        self.clamp_count = 0
+        self._hem: Optional[RelayHysteresis] = None
+        if kind == 'model':
+            if model is None:
+                raise ControllerError("filter.type 'model' needs an identified model "
+                                      '(filter.model_params)')
+            self._hem = RelayHysteresis(model, field_limits=(self.E_min, self.E_max))
+
+    def step(self, u: float) -> float:
+        """Return the field (V/m) for the command ``u`` (C/m^2)."""
+        if not math.isfinite(u):
+            raise ControllerError(f'filter input must be finite, got {u!r}')
+        if self._hem is not None:
+            field, status = self._hem.inverse_step(u)
+            if status in (InverseStatus.CLAMPED_LOW, InverseStatus.CLAMPED_HIGH):
+                self.clamp_count += 1
+            return field
+        field = u * self.E_max / self.P_max if self.kind == 'linear' else u
+        if field > self.E_max:
+            self.clamp_count += 1
+            return self.E_max
+        if field < self.E_min:
+            self.clamp_count += 1
+            return self.E_min
+        return field

@@ -1,0 +1,65 @@
+"""The offline closed-loop engine: the loop of Figure 6.1 in one process, no DDS.
+
+One step ``k`` (ARCHITECTURE "Data flow"): ``r_k`` from the reference, ``y_k``
+from the stage's sensor, ``e_k = r_k - y_k``, ``u_k`` from the controller (PI
+family or a discretized H2/H-infinity design, C/m^2), ``E_k`` from the inverse
+filter (V/m), then the stage holds ``E_k`` over ``[t_k, t_{k+1})``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from afm_controllers.inverse_filter import InverseFilter
+from afm_controllers.reference import Reference
+from afm_stage_sim.stage import Stage
+
+__all__ = ['Controller', 'ClosedLoopRun', 'run_closed_loop', 'tracking_errors']
+
+
+class Controller(Protocol):
+    """Anything with ``step(error) -> command``."""
+
+    def step(self, error: float) -> float:
+        """Return the command (C/m^2) for an error (m)."""
+
+
+class ClosedLoopRun(NamedTuple):
+    """Per-step arrays of a closed-loop run (SI units)."""
+
+    time: np.ndarray
+    reference: np.ndarray
+    measurement: np.ndarray
+    displacement: np.ndarray
+    command: np.ndarray
+    field: np.ndarray
+
+
+def run_closed_loop(stage: Stage, controller: Controller, inverse_filter: InverseFilter,
+                    reference: Reference, steps: int) -> ClosedLoopRun:
+    """Run ``steps`` control periods; arrays hold the values at ``t_k``, k = 0..steps-1."""
+    out = {name: np.empty(steps) for name in ClosedLoopRun._fields}
+    dt = stage.period
+    for k in range(steps):
+        t = stage.step_index * dt
+        r = reference(t)
+        y = stage.measurement
+        u = controller.step(r - y)
+        field = inverse_filter.step(u)
+        out['time'][k] = t
+        out['reference'][k] = r
+        out['measurement'][k] = y
+        out['displacement'][k] = stage.rod.displacement
+        out['command'][k] = u
+        out['field'][k] = field
+        stage.advance(field)
+    return ClosedLoopRun(**out)
+
+
+def tracking_errors(run: ClosedLoopRun, after: float = 0.0):
+    """Return ``(rms, max)`` of ``r - u`` (true displacement, m) for ``t >= after``."""
+    sel = run.time >= after
+    err = run.reference[sel] - run.displacement[sel]
+    return float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err)))

@@ -1,0 +1,295 @@
+"""H2 and H-infinity design of thesis Chapter 6 with python-control + slycot.
+
+The generalized plant (6.1)-(6.4) is assembled from the lumped-rod design plant
+``P(s) = (gamma_r/m) / (s^2 + (c/m) s + k/m)`` (polarization to displacement,
+(3.64)) and the weights of Section 6.1 (:class:`Weights`):
+
+    e     = W_r r - P (W_d d + u) - W_n n - W_s s
+    e_hat = W_e e,     u_hat = W_u u
+
+with exogenous inputs ``w = [r, d, n, s]``, control ``u``, regulated outputs
+``z = [e_hat, u_hat]`` and measurement ``e``.  Before synthesis the standing
+assumptions (i)-(v) after (6.30) are checked -- ``(A, B2)`` stabilizable,
+``(C2, A)`` detectable, ``D12`` full column rank, ``D21`` full row rank, no
+imaginary-axis zeros of ``G12``/``G21`` (sampled along the axis) -- and for H2
+``D11 = 0``; the first failure is reported by name (:class:`AssumptionError`).
+Synthesis (``control.hinfsyn`` = SLICOT SB10AD, ``control.h2syn`` = SB10HD)
+runs in a child process with a time limit (a rank-deficient problem can make
+SB10AD loop for ever).  Lengths are scaled to micrometres inside the design
+(``length_scale``) so the plant gain is O(100), and the result is converted
+back to SI: the controller maps the error in m to a command in C/m^2.  The
+result reports gamma or the closed-loop H2 norm, the closed-loop poles, the
+controller order, SLICOT's Riccati condition estimates, and notes on anything
+scaled or shifted.  Designs are cached by their parameters.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import warnings
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import List, Tuple
+
+import control
+import numpy as np
+from scipy import signal
+
+from afm_controllers.errors import AssumptionError, DesignError, SynthesisTimeout
+from afm_controllers.statespace import StateSpaceController
+
+__all__ = ['BandPass', 'Butterworth', 'Weights', 'PlantParameters', 'Design',
+           'generalized_plant', 'check_assumptions', 'design', 'RCOND_WARN']
+
+#: Riccati condition estimates below this make a design suspect (reported).
+RCOND_WARN = 1e-8
+
+
+@dataclass(frozen=True)
+class BandPass:
+    """Chebyshev type-I band-pass weight: ``order`` poles between ``low`` and ``high`` Hz."""
+
+    order: int = 6
+    low: float = 55.0
+    high: float = 65.0
+    ripple_db: float = 1.0
+    gain: float = 1.0
+
+    def system(self) -> control.StateSpace:
+        """Return the weight as a continuous state-space system."""
+        if self.order % 2 or self.order < 2:
+            raise DesignError(f'band-pass weight order must be even and >= 2, got {self.order}')
+        if not 0 < self.low < self.high:
+            raise DesignError(f'band-pass weight needs 0 < low < high Hz, got {self.low}, '
+                              f'{self.high}')
+        b, a = signal.cheby1(self.order // 2, self.ripple_db,
+                             [2 * np.pi * self.low, 2 * np.pi * self.high], 'bandpass',
+                             analog=True)
+        return control.ss(control.tf(self.gain * b, a))
+
+
+@dataclass(frozen=True)
+class Butterworth:
+    """Butterworth weight: ``kind`` 'lowpass' or 'highpass' at ``corner`` Hz."""
+
+    order: int = 2
+    corner: float = 150.0
+    kind: str = 'highpass'
+    gain: float = 1.0
+
+    def system(self) -> control.StateSpace:
+        """Return the weight as a continuous state-space system."""
+        if self.kind not in ('lowpass', 'highpass') or self.order < 1 or self.corner <= 0:
+            raise DesignError(f'Butterworth weight needs kind lowpass|highpass, order >= 1 and '
+                              f'corner > 0 Hz; got {self.kind}, {self.order}, {self.corner}')
+        b, a = signal.butter(self.order, 2 * np.pi * self.corner, self.kind, analog=True)
+        return control.ss(control.tf(self.gain * b, a))
+
+
+@dataclass(frozen=True)
+class Weights:
+    """The six weights of Section 6.1.
+
+    Defaults are the thesis's shapes and values except ``W_u``: the thesis's
+    ``5e-6`` is in its own units; here the command is in C/m^2 and lengths in
+    micrometres, where ``W_u = 5e-6`` lets the design use gains the stage's
+    +-0.37 C/m^2 cannot deliver (measured: the loop sits at its limits and
+    tracks to ~200 um RMS), while ``W_u = 1`` tracks the 0.25 Hz reference to
+    ~0.1 um RMS on the nonlinear stage without saturating.
+    """
+
+    Ws: BandPass = BandPass(6, 55.0, 65.0)
+    Wn: Butterworth = Butterworth(2, 150.0, 'highpass')
+    Wr: BandPass = BandPass(6, 0.125, 0.375)
+    Wd: Butterworth = Butterworth(2, 10.0, 'lowpass')
+    gamma_e: float = 10.0
+    eps_e: float = 1e-8
+    Wu: float = 1.0
+
+
+@dataclass(frozen=True)
+class PlantParameters:
+    """Lumped-rod design plant ``m u'' + c u' + k u = gamma_r P`` (SI)."""
+
+    m: float = 0.0505
+    c: float = 123.0
+    k: float = 3.0e7
+    gamma_r: float = 3243.0
+
+    @classmethod
+    def from_rod(cls, rod) -> 'PlantParameters':
+        """Return the plant of an :class:`afm_stage_sim.rod.RodParameters`."""
+        m, c, k, g = rod.lumped
+        return cls(m, c, k, g)
+
+
+@dataclass(frozen=True)
+class Design:
+    """A finished design (continuous controller in SI units) and its report."""
+
+    kind: str
+    controller: control.StateSpace
+    performance: float                 # gamma (hinf) or closed-loop H2 norm (h2)
+    closed_loop_poles: np.ndarray
+    rcond: Tuple[float, ...]
+    notes: List[str] = field(default_factory=list)
+
+    @property
+    def order(self) -> int:
+        """Return the controller order."""
+        return int(self.controller.nstates)
+
+    @property
+    def well_conditioned(self) -> bool:
+        """Return whether every Riccati condition estimate is above RCOND_WARN."""
+        return bool(all(r > RCOND_WARN for r in self.rcond)) if self.rcond else True
+
+    def discretize(self, dt: float, *, u_min: float = -0.37,
+                   u_max: float = 0.37) -> StateSpaceController:
+        """Return the controller discretized (Tustin) at the loop period ``dt``."""
+        d = control.c2d(self.controller, dt, method='tustin')
+        return StateSpaceController(d.A, d.B, d.C, d.D, dt, u_min=u_min, u_max=u_max)
+
+    def summary(self) -> str:
+        """Return one line: kind, performance, order, stability, conditioning."""
+        stable = bool(np.all(np.real(self.closed_loop_poles) < 0))
+        name = 'gamma' if self.kind == 'hinf' else 'H2 norm'
+        rc = min(self.rcond) if self.rcond else float('nan')
+        return (f'{self.kind}: {name} = {self.performance:.4g}, order {self.order}, closed loop '
+                f'{"stable" if stable else "UNSTABLE"}, min rcond {rc:.2g}'
+                f'{"" if self.well_conditioned else " (ill-conditioned: check on the stage)"}')
+
+
+def _labelled(sys: control.StateSpace, inp: str, out: str) -> control.StateSpace:
+    sys = control.ss(sys)
+    sys.input_labels = [inp]
+    sys.output_labels = [out]
+    return sys
+
+
+def generalized_plant(plant: PlantParameters, weights: Weights,
+                      length_scale: float = 1e6) -> control.StateSpace:
+    """Return ``G`` of (6.1)-(6.4): inputs ``[r, d, n, s, u]``, outputs ``[e_hat, u_hat, e]``.
+
+    Lengths (``r``, ``n``, ``s``, ``e``) are in units of ``1/length_scale`` m.
+    """
+    P = control.ss(control.tf([plant.gamma_r / plant.m * length_scale],
+                              [1.0, plant.c / plant.m, plant.k / plant.m]))
+    We = control.ss(control.tf([weights.gamma_e], [1.0, weights.eps_e]))
+    Wu = control.ss([], [], [], [[weights.Wu]])
+    parts = [_labelled(P, 'up', 'y'), _labelled(We, 'e', 'e_hat'), _labelled(Wu, 'u', 'u_hat'),
+             _labelled(weights.Wr.system(), 'r', 'rw'), _labelled(weights.Wd.system(), 'd', 'dw'),
+             _labelled(weights.Wn.system(), 'n', 'nw'), _labelled(weights.Ws.system(), 's', 'sw'),
+             control.summing_junction(inputs=['dw', 'u'], output='up'),
+             control.summing_junction(inputs=['rw', '-y', '-nw', '-sw'], output='e')]
+    return control.interconnect(parts, inplist=['r', 'd', 'n', 's', 'u'],
+                                outlist=['e_hat', 'u_hat', 'e'])
+
+
+def check_assumptions(G: control.StateSpace, kind: str, nmeas: int = 1,
+                      ncon: int = 1) -> None:
+    """Raise :class:`AssumptionError` naming the first standing assumption that fails."""
+    A, B, C, D = G.A, G.B, G.C, G.D
+    n = A.shape[0]
+    nw = B.shape[1] - ncon
+    nz = C.shape[0] - nmeas
+    B1, B2 = B[:, :nw], B[:, nw:]
+    C1, C2 = C[:nz], C[nz:]
+    D11, D12, D21 = D[:nz, :nw], D[:nz, nw:], D[nz:, :nw]
+    tol = 1e-9
+    for lam in np.linalg.eigvals(A):
+        if lam.real >= -tol * max(1.0, abs(lam)):
+            if np.linalg.matrix_rank(np.hstack([A - lam * np.eye(n), B2])) < n:
+                raise AssumptionError(f'(i) (A, B2) is not stabilizable: mode {lam:.3g} is '
+                                      'uncontrollable from u')
+            if np.linalg.matrix_rank(np.vstack([A - lam * np.eye(n), C2])) < n:
+                raise AssumptionError(f'(i) (C2, A) is not detectable: mode {lam:.3g} is '
+                                      'unobservable from e')
+    if np.linalg.matrix_rank(D12) < ncon:
+        raise AssumptionError('(ii) D12 does not have full column rank: give W_u a nonzero '
+                              'feedthrough')
+    if np.linalg.matrix_rank(D21) < nmeas:
+        raise AssumptionError('(iii) D21 does not have full row rank: some measurement noise '
+                              'weight (W_n or W_s) needs a nonzero feedthrough')
+    for w in np.logspace(-3, 6, 91):
+        s = 1j * w
+        m12 = np.block([[A - s * np.eye(n), B2], [C1, D12]])
+        if np.linalg.matrix_rank(m12) < n + ncon:
+            raise AssumptionError(f'(iv) G12 loses rank at s = j{w:.3g}: a zero on the '
+                                  'imaginary axis')
+        m21 = np.block([[A - s * np.eye(n), B1], [C2, D21]])
+        if np.linalg.matrix_rank(m21) < n + nmeas:
+            raise AssumptionError(f'(v) G21 loses rank at s = j{w:.3g}: a zero on the '
+                                  'imaginary axis')
+    if kind == 'h2' and np.any(np.abs(D11) > 0):
+        raise AssumptionError('h2syn needs D11 = 0: the regulated outputs must not feed '
+                              'through from the exogenous inputs')
+
+
+def _synthesize(conn, kind: str, A, B, C, D) -> None:
+    try:
+        G = control.ss(A, B, C, D)
+        if kind == 'hinf':
+            K, CL, gamma, rcond = control.hinfsyn(G, 1, 1)
+            conn.send(('ok', (K.A, K.B, K.C, K.D), float(gamma), tuple(float(r) for r in rcond),
+                       CL.poles()))
+        else:
+            K = control.h2syn(G, 1, 1)
+            CL = G.lft(K)
+            with warnings.catch_warnings():
+                # A weight pole at the axis makes the norm infinite; reported in the notes.
+                warnings.simplefilter('ignore', UserWarning)
+                norm = float(control.norm(CL, 2))
+            conn.send(('ok', (K.A, K.B, K.C, K.D), norm, (), CL.poles()))
+    except Exception as err:  # noqa: B902 -- any SLICOT failure goes back as text
+        conn.send(('error', f'{type(err).__name__}: {err}'))
+    finally:
+        conn.close()
+
+
+def _run_with_timeout(kind: str, G: control.StateSpace, timeout: float):
+    ctx = mp.get_context('fork')
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_synthesize, args=(child, kind, G.A, G.B, G.C, G.D), daemon=True)
+    proc.start()
+    child.close()
+    if not parent.poll(timeout):
+        proc.kill()
+        proc.join()
+        raise SynthesisTimeout(f'{kind} synthesis did not return within {timeout} s')
+    result = parent.recv()
+    proc.join()
+    if result[0] == 'error':
+        raise DesignError(f'{kind} synthesis failed: {result[1]}')
+    return result[1:]
+
+
+@lru_cache(maxsize=32)
+def design(kind: str, plant: PlantParameters = PlantParameters(),
+           weights: Weights = Weights(), *, length_scale: float = 1e6,
+           min_pole: float = 0.0, timeout: float = 60.0) -> Design:
+    """Design an H2 (``'h2'``) or H-infinity (``'hinf'``) controller.
+
+    ``min_pole`` (rad/s): if the ``W_e`` pole ``eps_e`` is closer to the axis,
+    it is moved to ``min_pole`` and a note says so.  Cached by all arguments.
+    """
+    if kind not in ('h2', 'hinf'):
+        raise DesignError(f"unknown design {kind!r}; choose 'h2' or 'hinf'")
+    notes = [f'lengths scaled to {1 / length_scale:g} m inside the design']
+    if weights.eps_e < min_pole:
+        notes.append(f'W_e pole moved from {weights.eps_e:g} to {min_pole:g} rad/s')
+        weights = Weights(weights.Ws, weights.Wn, weights.Wr, weights.Wd, weights.gamma_e,
+                          min_pole, weights.Wu)
+    G = generalized_plant(plant, weights, length_scale)
+    check_assumptions(G, kind)
+    (Ak, Bk, Ck, Dk), performance, rcond, poles = _run_with_timeout(kind, G, timeout)
+    # Back to SI: the controller input e was in 1/length_scale m.
+    K = control.ss(Ak, Bk * length_scale, Ck, Dk * length_scale)
+    result = Design(kind, K, performance, np.asarray(poles), rcond, notes)
+    if not np.isfinite(performance):
+        notes.append('closed-loop norm is infinite: a weight pole on or next to the imaginary '
+                     f'axis (W_e at -{weights.eps_e:g} rad/s) stays in the closed loop')
+    if not result.well_conditioned:
+        notes.append(f'Riccati condition estimate {min(rcond):.2g} < {RCOND_WARN:g}: simulate '
+                     'the closed loop on the nonlinear stage before trusting it')
+    return result

@@ -1,0 +1,133 @@
+"""Controllers of Chapters 5-6: laws, design checks, inverse filter, closed loop offline."""
+
+import numpy as np
+import pytest
+
+from afm_controllers.errors import AssumptionError, ControllerError, SynthesisTimeout
+from afm_controllers.inverse_filter import InverseFilter
+from afm_controllers.loop import run_closed_loop, tracking_errors
+from afm_controllers.pi import PIController, PIGains
+from afm_controllers.reference import Reference
+from afm_controllers.robust import Butterworth, Weights, design, generalized_plant
+from afm_controllers.robust import PlantParameters, check_assumptions
+from afm_stage_sim.hem import RelayHysteresis
+from afm_stage_sim.model_params import model_from_parameters
+from afm_stage_sim.stage_params import stage_from_parameters
+
+DT = 1e-4
+FILTER_MODEL = model_from_parameters({'hysteresis.N_i': 24, 'hysteresis.N_j': 24})
+
+
+def noisy_stage():
+    """Build the default truth stage (N = 80) with 60 Hz and high-frequency noise."""
+    return stage_from_parameters({'sensor.line_amplitude': 2e-8, 'sensor.noise_rms': 1e-8})
+
+
+def crcs(frequency, t1=0.05, t2=0.15, t3=0.2):
+    """Build the constant-ramp-constant-sine reference of Sections 5.2 / 6.2 (m)."""
+    return Reference('crcs', r0=0.0, r1=15e-6, t1=t1, t2=t2, t3=t3, amplitude=10e-6,
+                     frequency=frequency)
+
+
+@pytest.mark.parametrize('law, error, expected', [
+    ('onoff', 1e-9, 0.37), ('onoff', -1e-9, -0.37),
+    ('p', 2e-5, 0.1 + 300 * 2e-5), ('p', 5e-4, 0.37), ('p', -5e-4, -0.37),
+])
+def test_on_off_and_proportional_laws(law, error, expected):
+    ctl = PIController(PIGains(law=law, u0=0.1), DT)
+    assert ctl.step(error) == pytest.approx(expected)
+
+
+def test_pi_integrates_and_does_not_wind_up_while_saturated():
+    ctl = PIController(PIGains(Kc=300.0, Ti=1e-4), DT)
+    for _ in range(10000):
+        ctl.step(5e-5)                       # a large persistent error: saturates high
+    assert ctl.output == 0.37
+    assert ctl.integral < 0.37 + 1e-12       # the integral stopped at the limit
+    # The error reverses: the output leaves the limit at once, not after unwinding.
+    assert ctl.step(-1e-5) < 0.37
+
+
+def test_gain_changes_are_bumpless():
+    ctl = PIController(PIGains(), DT)
+    for _ in range(50):
+        last = ctl.step(2e-6)
+    ctl.set_gains(PIGains(Kc=150.0, Ti=2e-4))
+    assert ctl.step(2e-6) == pytest.approx(last, rel=0.01)
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'law': 'pid'}, "unknown controller law 'pid'; choose one of pi, p, onoff"),
+    ({'Kc': -1.0}, 'Kc must be a finite number > 0'),
+    ({'u_min': 0.5}, 'u_min = 0.5 must be below u_max'),
+])
+def test_bad_gains_are_refused(kwargs, match):
+    with pytest.raises(ControllerError, match=match):
+        PIGains(**kwargs)
+
+
+def test_references():
+    r = crcs(1.0)
+    assert [r(t) for t in (0.0, 0.1, 0.18)] == pytest.approx([0.0, 7.5e-6, 15e-6])
+    assert r(0.2 + 0.25) == pytest.approx(25e-6)
+    tri = Reference('triangle', amplitude=20e-6, frequency=2.0)
+    assert tri(0.25) == pytest.approx(20e-6) and tri(0.5) == pytest.approx(0.0)
+    with pytest.raises(ControllerError, match='choose one of crcs'):
+        Reference('square')
+
+
+def test_model_inverse_filter_makes_the_model_linear():
+    filt = InverseFilter('model', FILTER_MODEL)
+    model = RelayHysteresis(FILTER_MODEL)
+    targets = 0.3 * np.sin(np.linspace(0, 6 * np.pi, 500))
+    achieved = [model.step(filt.step(u)) for u in targets]
+    # Exact between switches; inside a jump the switching field overshoots by at
+    # most one kernel's jump 2 P_R W (the inversion error d of Figure 5.3(b)).
+    jump = 2 * FILTER_MODEL.P_R * FILTER_MODEL.kernel_weights.max()
+    assert np.max(np.abs(np.array(achieved) - targets)) <= jump + 1e-12
+    with pytest.raises(ControllerError, match="filter.type 'model' needs"):
+        InverseFilter('model')
+    lin = InverseFilter('linear', E_max=3e6, P_max=0.375)
+    assert lin.step(1.0) == 3e6 and lin.clamp_count == 1
+
+
+def test_standing_assumptions_are_checked_by_name():
+    with pytest.raises(AssumptionError, match=r'\(ii\) D12'):
+        check_assumptions(generalized_plant(PlantParameters(), Weights(Wu=0.0)), 'hinf')
+    quiet = Weights(Wn=Butterworth(2, 150.0, 'lowpass'))      # no feedthrough in W_n, W_s
+    with pytest.raises(AssumptionError, match=r'\(iii\) D21'):
+        check_assumptions(generalized_plant(PlantParameters(), quiet), 'hinf')
+
+
+def test_synthesis_has_a_time_limit():
+    with pytest.raises(SynthesisTimeout, match='did not return within'):
+        design('hinf', weights=Weights(gamma_e=11.0), timeout=1e-3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('kind', ['hinf', 'h2'])
+def test_designs_are_stable_reported_and_track_on_the_nonlinear_stage(kind):
+    d = design(kind)
+    assert np.all(np.real(d.closed_loop_poles) < 0)
+    assert d.order == 19 and d.notes and kind in d.summary()
+    assert design(kind) is d                                    # cached
+    ctl = d.discretize(DT)
+    ref = crcs(0.25, t1=0.5, t2=1.5, t3=2.0)
+    run = run_closed_loop(noisy_stage(), ctl, InverseFilter('model', FILTER_MODEL), ref,
+                          int(6.0 / DT))
+    rms, worst = tracking_errors(run, after=3.0)
+    # The worst error is set by the filter model's largest kernel jump (the
+    # inversion error d): 3.4 um at N = 24 in displacement.
+    jump = 2 * FILTER_MODEL.kernel_weights.max() * noisy_stage().rod.params.static_gain
+    assert rms < 0.5e-6 and worst < jump + 1e-6 and ctl.saturated_steps == 0
+
+
+def test_pi_tracks_at_1_hz_and_lags_at_10_hz_with_both_filters():
+    for kind in ('model', 'linear'):
+        results = []
+        for f in (1.0, 10.0):
+            run = run_closed_loop(noisy_stage(), PIController(PIGains(), DT),
+                                  InverseFilter(kind, FILTER_MODEL), crcs(f), int(1.4 / DT))
+            results.append(tracking_errors(run, after=0.4))
+        assert results[0][0] < 0.5e-6, (kind, results)         # 1 Hz: well under 1 um RMS
+        assert results[1][0] > 3 * results[0][0], (kind, results)   # 10 Hz: visible lag
