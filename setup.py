@@ -58,6 +58,8 @@ setup(
             'field_source = afm_stage_sim.nodes.field_source:main',
             'afm-stage-bench = afm_stage_sim.nodes.stage_bench:main',
             'afm-open-loop-demo = afm_stage_sim.nodes.open_loop_demo:main',
+            'afm-sim = afm_controllers.cli.sim:main',
+            'afm-fidelity = afm_controllers.cli.fidelity:main',
         ],
     },
 )

@@ -8,7 +8,7 @@ filter (V/m), then the stage holds ``E_k`` over ``[t_k, t_{k+1})``.
 
 from __future__ import annotations
 
-from typing import NamedTuple, Protocol
+from typing import NamedTuple, Optional, Protocol
 
 import numpy as np
 
@@ -37,9 +37,14 @@ class ClosedLoopRun(NamedTuple):
     field: np.ndarray
 
 
-def run_closed_loop(stage: Stage, controller: Controller, inverse_filter: InverseFilter,
-                    reference: Reference, steps: int) -> ClosedLoopRun:
-    """Run ``steps`` control periods; arrays hold the values at ``t_k``, k = 0..steps-1."""
+def run_closed_loop(stage: Stage, controller: Controller,
+                    inverse_filter: Optional[InverseFilter], reference: Reference,
+                    steps: int) -> ClosedLoopRun:
+    """Run ``steps`` control periods; arrays hold the values at ``t_k``, k = 0..steps-1.
+
+    ``inverse_filter=None`` is the thesis's no-disturbance case: the command
+    drives the rod as a polarization, with no filter and no hysteresis.
+    """
     out = {name: np.empty(steps) for name in ClosedLoopRun._fields}
     dt = stage.period
     for k in range(steps):
@@ -47,14 +52,17 @@ def run_closed_loop(stage: Stage, controller: Controller, inverse_filter: Invers
         r = reference(t)
         y = stage.measurement
         u = controller.step(r - y)
-        field = inverse_filter.step(u)
+        field = inverse_filter.step(u) if inverse_filter is not None else float('nan')
         out['time'][k] = t
         out['reference'][k] = r
         out['measurement'][k] = y
         out['displacement'][k] = stage.rod.displacement
         out['command'][k] = u
         out['field'][k] = field
-        stage.advance(field)
+        if inverse_filter is None:
+            stage.advance_polarization(u)
+        else:
+            stage.advance(field)
     return ClosedLoopRun(**out)
 
 

@@ -1,7 +1,8 @@
 """A discrete-time state-space controller, the form H2 / H-infinity designs run in.
 
 ``x_{k+1} = A x_k + B e_k``, ``u_k = C x_k + D e_k`` at the loop period, the
-output clamped to ``[u_min, u_max]`` (C/m^2).  :meth:`StateSpaceController.
+output clamped to ``[u_min, u_max]`` (C/m^2); while it is clamped the state is
+held (anti-windup by conditional update).  :meth:`StateSpaceController.
 match_output` sets the state so the first output equals a given value -- the
 bumpless hand-over when a new design replaces a running controller.
 """
@@ -71,11 +72,10 @@ class StateSpaceController:
         if not math.isfinite(e):
             raise ControllerError(f'tracking error must be finite, got {error!r}')
         u = float(self._c @ self.x) + self._d * e
+        if u > self.u_max or u < self.u_min:
+            # Anti-windup: hold the state while the output is at a limit, so an
+            # unreachable demand cannot grow it without bound.
+            self.saturated_steps += 1
+            return self.u_max if u > self.u_max else self.u_min
         self.x = self.A @ self.x + self._b * e
-        if u > self.u_max:
-            self.saturated_steps += 1
-            return self.u_max
-        if u < self.u_min:
-            self.saturated_steps += 1
-            return self.u_min
         return u

@@ -197,10 +197,25 @@ class Stage:
             P = self.hysteresis.step(e, self.period)  # type: ignore[call-arg]
         else:
             P = self.hysteresis.step(e)  # type: ignore[call-arg]
+        return self._drive(P, e, clamped)
+
+    def advance_polarization(self, polarization: float) -> StageSample:
+        """Drive the rod with ``P`` (C/m^2) directly for one period, no hysteresis.
+
+        The thesis's "no disturbance d" case (Section 5.2): the inverse filter
+        and the forward polarization model are both removed.  ``field`` in the
+        sample is NaN.
+        """
+        P = float(polarization)
+        if not math.isfinite(P):
+            raise ModelError(f'polarization command must be finite, got {polarization!r}')
+        return self._drive(P, math.nan, False)
+
+    def _drive(self, P: float, e: float, clamped: bool) -> StageSample:
         drive = P
         if self.drift.enabled:
             d = self.drift
-            power = abs(e * (P - self._P) / self.period)
+            power = abs(e * (P - self._P) / self.period) if math.isfinite(e) else 0.0
             a = self.period / d.time_constant
             self.temperature = (self.temperature + a * d.heating * power) / (1.0 + a)
             drive = P * (1.0 + d.coefficient * self.temperature)

@@ -18,7 +18,8 @@ from afm_stage_sim.rod import INTEGRATORS, RodParameters
 from afm_stage_sim.sensor import SensorParameters
 from afm_stage_sim.stage import AmplifierLimits, DriftParameters, Stage
 
-__all__ = ['STAGE_PARAMETERS', 'ALL_STAGE_PARAMETERS', 'check_value', 'sensor_from',
+__all__ = ['STAGE_PARAMETERS', 'ALL_STAGE_PARAMETERS', 'check_value', 'check_against',
+           'sensor_from',
            'drift_from', 'limits_from', 'stage_from_parameters', 'MODES']
 
 MODES = ('lockstep', 'realtime')
@@ -108,11 +109,9 @@ def _type_name(value: Any) -> str:
     return 'array of doubles'
 
 
-def check_value(name: str, value: Any) -> Optional[str]:
-    """Return why ``value`` is not acceptable for ``name``, or ``None`` if it is."""
-    spec = _SPECS.get(name)
-    if spec is None:
-        return f'unknown parameter {name}'
+def check_against(spec: ParameterSpec, value: Any) -> Optional[str]:
+    """Return why ``value`` does not fit ``spec`` (type, choices, range), or ``None``."""
+    name = spec.name
     want = _type_name(spec.default)
     got = _type_name(value) if not isinstance(value, (list, tuple)) else 'array of doubles'
     if want == 'double' and got == 'integer':
@@ -130,6 +129,14 @@ def check_value(name: str, value: Any) -> Optional[str]:
             if spec.low is not None and v < spec.low or spec.high is not None and v > spec.high:
                 return f'{name} = {v!r} is outside [{spec.low}, {spec.high}] ({spec.description})'
     return None
+
+
+def check_value(name: str, value: Any) -> Optional[str]:
+    """Return why ``value`` is not acceptable for ``name``, or ``None`` if it is."""
+    spec = _SPECS.get(name)
+    if spec is None:
+        return f'unknown parameter {name}'
+    return check_against(spec, value)
 
 
 def _get(params: Mapping[str, Any], name: str) -> Any:

@@ -131,3 +131,25 @@ def test_pi_tracks_at_1_hz_and_lags_at_10_hz_with_both_filters():
             results.append(tracking_errors(run, after=0.4))
         assert results[0][0] < 0.5e-6, (kind, results)         # 1 Hz: well under 1 um RMS
         assert results[1][0] > 3 * results[0][0], (kind, results)   # 10 Hz: visible lag
+
+
+def test_afm_sim_runs_the_shipped_closed_loop_and_refuses_bad_input(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    exe = str(Path(sys.executable).with_name('afm-sim'))
+    out = tmp_path / 'run.csv'
+    proc = subprocess.run([exe, '--params', 'config/closed_loop.yaml', '--controller', 'pi',
+                           '--duration', '0.3', '--after', '0.25', '--output', str(out)],
+                          capture_output=True, text=True, cwd=root, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert 'tracking error after 0.25 s' in proc.stdout
+    assert out.read_text().startswith('t,r,y,u_true,command,field')
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('controller:\n  ros__parameters:\n    controller:\n      type: pid\n')
+    proc = subprocess.run([exe, '--params', str(bad), '--output', str(tmp_path / 'x.csv')],
+                          capture_output=True, text=True, cwd=root, timeout=120)
+    assert proc.returncode == 2
+    assert "unknown controller.type 'pid'; choose one of pi, p, onoff, h2, hinf" in proc.stderr
+    assert not (tmp_path / 'x.csv').exists()

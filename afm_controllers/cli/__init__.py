@@ -1,0 +1,1 @@
+"""Console scripts of afm_controllers: ``afm-sim`` and ``afm-fidelity``."""

@@ -1,0 +1,118 @@
+"""``afm-fidelity``: the numerical examples of thesis Chapters 5 and 6, regenerated.
+
+Runs each case offline on the truth stage of ``--params`` (sensor noise on)
+and writes ``OUTPUT/fidelity.md`` (the table) and one PNG per case (reference
+vs displacement, and tracking error), then prints the table.  Cases:
+
+* Figs. 5.4-5.5: P and PI at 1 Hz without disturbance (no filter, no hysteresis);
+* Figs. 5.6-5.9: PI at 1 and 10 Hz with ``d`` from inversion error (model
+  filter) and from uncompensated hysteresis (linear filter);
+* Figs. 6.6-6.11: H2 and H-infinity at 0.25 Hz with the three disturbance
+  cases (model filter, linear filter, none).
+
+Errors are of the true displacement after the transient (1 Hz and 10 Hz: from
+0.4 s; 0.25 Hz: from 3 s).  Goal: < 2 um max for the model-inverse cases at
+1 Hz (PI) and 0.25 Hz (H2, H-infinity).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import List, Optional
+
+from afm_controllers.cli.sim import load_closed_loop
+from afm_controllers.errors import ControllerError
+from afm_controllers.loop import run_closed_loop, tracking_errors
+from afm_controllers.params import make_controller, make_filter
+from afm_controllers.reference import Reference
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.stage_params import stage_from_parameters
+
+__all__ = ['main', 'CASES']
+
+#: (figure, controller, filter, frequency Hz) -- filter 'none' = no disturbance d.
+CASES = (
+    ('5.4', 'p', 'none', 1.0), ('5.5', 'pi', 'none', 1.0),
+    ('5.6', 'pi', 'model', 1.0), ('5.7', 'pi', 'linear', 1.0),
+    ('5.8', 'pi', 'model', 10.0), ('5.9', 'pi', 'linear', 10.0),
+    ('6.6', 'h2', 'model', 0.25), ('6.7', 'h2', 'linear', 0.25), ('6.8', 'h2', 'none', 0.25),
+    ('6.9', 'hinf', 'model', 0.25), ('6.10', 'hinf', 'linear', 0.25),
+    ('6.11', 'hinf', 'none', 0.25),
+)
+_D = {'model': 'd from inversion error', 'linear': 'd from uncompensated hysteresis',
+      'none': 'no d'}
+
+
+def _reference(frequency: float) -> Reference:
+    if frequency >= 1.0:
+        return Reference('crcs', r0=0.0, r1=15e-6, t1=0.05, t2=0.15, t3=0.2, amplitude=10e-6,
+                         frequency=frequency)
+    return Reference('crcs', r0=0.0, r1=15e-6, t1=0.5, t2=1.5, t3=2.0, amplitude=10e-6,
+                     frequency=frequency)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run all cases; exit 2 on bad input."""
+    parser = argparse.ArgumentParser(prog='afm-fidelity', description=__doc__.split('\n')[0])
+    parser.add_argument('--params', default='config/closed_loop.yaml')
+    parser.add_argument('--output', default='docs/fidelity')
+    args = parser.parse_args(argv)
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    try:
+        sec = load_closed_loop(args.params)
+        out = Path(args.output)
+        out.mkdir(parents=True, exist_ok=True)
+        rows = []
+        for fig, kind, filt, freq in CASES:
+            t0 = time.monotonic()
+            stage = stage_from_parameters(sec['stage_sim'])
+            controller, _ = make_controller(dict(sec['controller'], control_period=stage.period,
+                                                 **{'controller.type': kind}))
+            inverse = None if filt == 'none' else make_filter(dict(sec['inverse_filter'],
+                                                                   **{'filter.type': filt}))
+            ref = _reference(freq)
+            duration, after = (1.4, 0.4) if freq >= 1.0 else (6.0, 3.0)
+            run = run_closed_loop(stage, controller, inverse, ref, int(round(duration /
+                                                                             stage.period)))
+            rms, worst = tracking_errors(run, after)
+            goal = filt == 'model' and ((kind == 'pi' and freq == 1.0) or kind in ('h2', 'hinf'))
+            rows.append((fig, kind, _D[filt], freq, rms, worst, goal, time.monotonic() - t0))
+            f, ax = plt.subplots(2, 1, figsize=(8, 5.5), dpi=90, sharex=True)
+            ax[0].plot(run.time, run.reference * 1e6, 'k--', lw=1, label='reference r')
+            ax[0].plot(run.time, run.displacement * 1e6, lw=1, label='displacement u')
+            ax[0].set_ylabel('um')
+            ax[0].legend(fontsize=8)
+            ax[1].plot(run.time, (run.reference - run.displacement) * 1e6, lw=0.8)
+            ax[1].set_ylabel('error r - u (um)')
+            ax[1].set_xlabel('t (s)')
+            ax[0].set_title(f'Fig. {fig}: {kind.upper()} at {freq:g} Hz, {_D[filt]}')
+            for a in ax:
+                a.grid(alpha=0.3)
+            f.tight_layout()
+            f.savefig(out / f'fig_{fig.replace(".", "_")}.png')
+            plt.close(f)
+    except (AfmStageError, ControllerError) as err:
+        print(f'afm-fidelity: error: {err}', file=sys.stderr)
+        return 2
+    lines = ['| thesis fig. | controller | disturbance | f (Hz) | RMS error (um) | max error (um) '
+             '| goal < 2 um | run (s) |', '|---|---|---|---|---|---|---|---|']
+    for fig, kind, d, freq, rms, worst, goal, secs in rows:
+        mark = ('met' if worst < 2e-6 else '**not met**') if goal else ''
+        lines.append(f'| {fig} | {kind} | {d} | {freq:g} | {rms * 1e6:.3f} | {worst * 1e6:.3f} | '
+                     f'{mark} | {secs:.1f} |')
+    table = '\n'.join(lines)
+    (out / 'fidelity.md').write_text(
+        f'# Chapters 5-6 on the virtual stage\n\nGenerated by `afm-fidelity --params '
+        f'{args.params}`.\n\n{table}\n')
+    print(table)
+    print(f'wrote {out / "fidelity.md"} and {len(rows)} plots')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,52 @@
+# The closed loop of Figure 6.1: truth stage, controller, inverse filter, reference.
+# Read by the nodes (--params-file) and by `afm-sim` / `afm-fidelity` alike.
+stage_sim:
+  ros__parameters:
+    mode: lockstep
+    control_period: 1.0e-4      # s
+    sensor:
+      line_amplitude: 2.0e-8    # m, 60 Hz noise s
+      noise_rms: 1.0e-8         # m, noise n above 150 Hz
+      seed: 1
+    watchdog:
+      timeout: 5.0              # s of wall time
+    hysteresis:                 # the truth: N = 80 with thermal activation
+      density: lognormal_normal
+      eta: 1.03e7
+      P_R: 1.0
+      Ec_bar: 7.58e5
+      c: 0.239
+      b: 2.98e10
+      C: 1.42e-12
+      N_i: 80
+      N_j: 80
+      Ec_max: 4.0e6
+      Ee_max: 6.0e5
+      thermal:
+        enabled: true
+        beta: 0.005             # C/m^2
+        tau: 1.0e-3             # s
+controller:
+  ros__parameters:
+    controller:
+      type: hinf                # pi | p | onoff | h2 | hinf
+      Kc: 300.0                 # C/m^2 per m
+      Ti: 1.0e-4                # s
+    weights:
+      Wu: 1.0
+inverse_filter:
+  ros__parameters:
+    filter:
+      type: model               # model | linear | none
+      model_params: config/filter_lognormal_n24.yaml
+reference:
+  ros__parameters:
+    reference:
+      kind: crcs
+      r0: 0.0                   # m
+      r1: 15.0e-6               # m
+      t1: 0.5                   # s
+      t2: 1.5                   # s
+      t3: 2.0                   # s
+      amplitude: 10.0e-6        # m
+      frequency: 0.25           # Hz

@@ -1,0 +1,20 @@
+# The inverse filter's model until identification exists: the thesis's second
+# PZT5H lognormal/normal fit (eta = 8.94e6, c = 0.237, b = 3.24e10, C = 1.35e-12)
+# on a coarse N = 24 grid, rate independent -- deliberately not the truth
+# stage's own parameters, grid or thermal activation.
+inverse_filter:
+  ros__parameters:
+    hysteresis:
+      density: lognormal_normal
+      eta: 8.94e6
+      P_R: 1.0
+      Ec_bar: 7.58e5
+      c: 0.237
+      b: 3.24e10
+      C: 1.35e-12
+      N_i: 24
+      N_j: 24
+      Ec_max: 4.0e6
+      Ee_max: 6.0e5
+      thermal:
+        enabled: false
