@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo test bench lint clean
+.PHONY: venv demo test bench fidelity lint clean
 
 venv: $(STAMP)
 
@@ -27,6 +27,10 @@ test: venv
 bench: venv
 	$(BIN)/afm-hem bench
 	$(BIN)/afm-stage-bench
+	$(BIN)/afm-loop-bench
+
+fidelity: venv
+	$(BIN)/afm-fidelity --params config/closed_loop.yaml --output docs/fidelity
 
 lint: venv
 	$(BIN)/python -m pytest -q test/test_flake8.py test/test_pep257.py

@@ -46,9 +46,10 @@ def run_closed_loop(stage: Stage, controller: Controller,
     drives the rod as a polarization, with no filter and no hysteresis.
     """
     out = {name: np.empty(steps) for name in ClosedLoopRun._fields}
-    dt = stage.period
+    # Time from integer nanoseconds, as the nodes compute it from their stamps.
+    period_ns = int(round(stage.period * 1e9))
     for k in range(steps):
-        t = stage.step_index * dt
+        t = stage.step_index * period_ns * 1e-9
         r = reference(t)
         y = stage.measurement
         u = controller.step(r - y)

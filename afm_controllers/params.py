@@ -18,7 +18,8 @@ from afm_stage_sim.model_params import ParameterSpec
 
 __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'REFERENCE_PARAMETERS', 'gains_from', 'weights_from', 'plant_from',
-           'make_controller', 'make_filter', 'make_reference', 'check_value']
+           'make_controller', 'make_filter', 'make_reference', 'check_value',
+           'default_filter_model']
 
 CONTROLLER_TYPES = LAWS + ('h2', 'hinf')
 _P = ParameterSpec
@@ -79,8 +80,8 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
 FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('filter.type', 'model', 'model (HEM inverse) | linear (scaling) | none (Fig. 5.3)',
        read_only=False, choices=FILTER_KINDS),
-    _P('filter.model_params', '', 'parameter file of the identified model (hysteresis.*)',
-       read_only=False),
+    _P('filter.model_params', '', 'parameter file of the identified model (hysteresis.*); '
+       'empty: the shipped config/filter_lognormal_n24.yaml', read_only=False),
     _P('filter.model_node', '', 'node section of that file (empty: the first with '
        'hysteresis parameters)', read_only=False),
     _P('filter.E_min', -3.0e6, 'lowest output field, V/m', read_only=False, low=-1e8,
@@ -173,6 +174,20 @@ def make_controller(p: Mapping[str, Any]):
     return ctl, result.summary()
 
 
+def default_filter_model() -> str:
+    """Return the shipped filter model file (installed share/ or the source tree)."""
+    from pathlib import Path
+    name = 'filter_lognormal_n24.yaml'
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        installed = Path(get_package_share_directory('afm_stage')) / 'config' / name
+        if installed.is_file():
+            return str(installed)
+    except (ImportError, LookupError, ValueError, OSError):  # not in an ament prefix
+        pass
+    return str(Path(__file__).resolve().parents[1] / 'config' / name)
+
+
 def make_filter(p: Mapping[str, Any]) -> InverseFilter:
     """Return the inverse filter of a flat mapping (loads the identified model file)."""
     kind = _get(p, 'filter.type')
@@ -180,10 +195,7 @@ def make_filter(p: Mapping[str, Any]) -> InverseFilter:
     if kind == 'model':
         from afm_stage_sim.model_params import model_from_parameters
         from afm_stage_sim.paramfile import load_parameter_file, select_node
-        path = _get(p, 'filter.model_params')
-        if not path:
-            raise ControllerError("filter.type 'model' needs filter.model_params, the "
-                                  'parameter file of the identified model')
+        path = _get(p, 'filter.model_params') or default_filter_model()
         node = _get(p, 'filter.model_node') or None
         model = model_from_parameters(select_node(load_parameter_file(path), node))
         model = model.with_thermal(None)

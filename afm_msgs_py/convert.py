@@ -13,7 +13,8 @@ from typing import Dict, Mapping, Sequence, Tuple
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.topics import TRUTH_FIELDS
 
-__all__ = ['stamp_ns', 'set_stamp', 'field_command', 'read_field_command', 'measurement',
+__all__ = ['stamp_ns', 'set_stamp', 'field_command', 'read_field_command', 'vector_x',
+           'read_vector_x', 'measurement',
            'read_measurement', 'truth', 'read_truth', 'clock', 'diagnostics']
 
 _NS = 1_000_000_000
@@ -49,6 +50,21 @@ def read_field_command(msg) -> Tuple[int, float]:
     return stamp_ns(msg.header), e
 
 
+def vector_x(ns: int, value: float):
+    """Return a ``Vector3Stamped`` carrying ``value`` in ``vector.x`` (the command topics)."""
+    return field_command(ns, value)
+
+
+def read_vector_x(msg, what: str = 'command') -> Tuple[int, float]:
+    """Return ``(stamp_ns, vector.x)``; raise for non-finite or nonzero reserved axes."""
+    v = msg.vector.x
+    if not math.isfinite(v):
+        raise MessageError(f'{what} vector.x is {v}; expected a finite number')
+    if msg.vector.y != 0.0 or msg.vector.z != 0.0:
+        raise MessageError(f'{what} vector.y and vector.z are reserved and must be 0')
+    return stamp_ns(msg.header), v
+
+
 def measurement(ns: int, displacement: float, frame_id: str = 'stage'):
     """Return a ``PointStamped`` measured displacement (m)."""
     from geometry_msgs.msg import PointStamped
@@ -59,11 +75,11 @@ def measurement(ns: int, displacement: float, frame_id: str = 'stage'):
     return msg
 
 
-def read_measurement(msg) -> Tuple[int, float]:
-    """Return ``(stamp_ns, measured displacement)``."""
+def read_measurement(msg, what: str = 'measurement') -> Tuple[int, float]:
+    """Return ``(stamp_ns, point.x)`` of a displacement (measurement or reference, m)."""
     y = msg.point.x
     if not math.isfinite(y):
-        raise MessageError(f'measurement point.x is {y}; expected a finite displacement in m')
+        raise MessageError(f'{what} point.x is {y}; expected a finite displacement in m')
     return stamp_ns(msg.header), y
 
 

@@ -22,6 +22,11 @@ topic                          type                             content (SI)
 ``/diagnostics``               ``diagnostic_msgs/               counters: steps, clamps,
                                DiagnosticArray``                rejected commands, late
                                                                 commands, watchdog trips
+``controller/reference``       ``geometry_msgs/PointStamped``   ``point.x``: reference
+                                                                ``r_k`` (m) for stamp ``t_k``
+``controller/command``         ``geometry_msgs/Vector3Stamped``  ``vector.x``: controller
+                                                                output ``u_k`` (C/m^2,
+                                                                polarization units)
 =============================  ===============================  ===========================
 
 Truth fields (``stage/truth``, ``position[i]`` for ``name[i]``):
@@ -40,7 +45,7 @@ from dataclasses import dataclass
 from typing import Tuple
 
 __all__ = ['TopicSpec', 'FIELD_COMMAND', 'MEASUREMENT', 'TRUTH', 'CLOCK', 'DIAGNOSTICS',
-           'TRUTH_FIELDS', 'ALL_TOPICS', 'CONTROL_QOS_DEPTH']
+           'REFERENCE', 'COMMAND', 'TRUTH_FIELDS', 'ALL_TOPICS', 'CONTROL_QOS_DEPTH']
 
 #: Depth of the keep-last history on the control path.
 CONTROL_QOS_DEPTH = 10
@@ -75,4 +80,8 @@ TRUTH = TopicSpec('stage/truth', 'sensor_msgs/msg/JointState',
 CLOCK = TopicSpec('/clock', 'rosgraph_msgs/msg/Clock', 'simulation time t_k', depth=1)
 DIAGNOSTICS = TopicSpec('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
                         'counters of each node')
-ALL_TOPICS = (FIELD_COMMAND, MEASUREMENT, TRUTH, CLOCK, DIAGNOSTICS)
+REFERENCE = TopicSpec('controller/reference', 'geometry_msgs/msg/PointStamped',
+                      'point.x: reference displacement r_k (m) at stamp t_k')
+COMMAND = TopicSpec('controller/command', 'geometry_msgs/msg/Vector3Stamped',
+                    'vector.x: controller output u_k in polarization units (C/m^2), stamp t_k')
+ALL_TOPICS = (FIELD_COMMAND, MEASUREMENT, TRUTH, CLOCK, DIAGNOSTICS, REFERENCE, COMMAND)

@@ -120,6 +120,18 @@ class Driver:
         self.node.destroy_client(client)
         return future.result().results
 
+    def get_parameters(self, node_name, *names):
+        """Call ``/<node>/get_parameters``; return the values."""
+        from rcl_interfaces.srv import GetParameters
+        client = self.node.create_client(GetParameters, f'/{node_name}/get_parameters')
+        self.spin_until(lambda: client.service_is_ready(), 30)
+        future = client.call_async(GetParameters.Request(names=list(names)))
+        self.spin_until(future.done, 20)
+        self.node.destroy_client(client)
+        return [Parameter.from_parameter_msg(
+            type('P', (), {'name': n, 'value': v})()).value
+            for n, v in zip(names, future.result().values)]
+
     def close(self):
         """Destroy the node and its context."""
         self.executor.shutdown()

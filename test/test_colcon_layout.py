@@ -16,7 +16,7 @@ def tracked_files():
     """List the files a clean clone has (git ls-files), so the build sees no local clutter."""
     out = subprocess.run(['git', 'ls-files'], cwd=ROOT, capture_output=True, text=True,
                          check=True).stdout.split()
-    return [f for f in out if not f.startswith(('test/', 'bags/', '.ci/'))]
+    return [f for f in out if not f.startswith(('test/', 'bags/', '.ci/', 'docs/'))]
 
 
 @pytest.mark.ros
@@ -34,7 +34,8 @@ def test_colcon_build_installs_console_scripts_in_lib_package(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     install = ws / 'install' / 'afm_stage'
     for name in ('afm-hem', 'stage_sim', 'field_source', 'afm-stage-bench',
-                 'afm-open-loop-demo'):
+                 'afm-open-loop-demo', 'controller', 'inverse_filter', 'reference', 'afm-sim',
+                 'afm-fidelity', 'afm-closed-loop', 'afm-loop-bench'):
         exe = install / 'lib' / 'afm_stage' / name
         assert exe.is_file() and os.access(exe, os.X_OK), name
     script = install / 'lib' / 'afm_stage' / 'afm-hem'

@@ -85,3 +85,44 @@ def validating_callback(
                 return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
     return callback
+
+
+def spin_node(factory, name: str, args=None) -> int:
+    """Run ``factory()`` on a SingleThreadedExecutor until SIGINT (the nodes' ``main``).
+
+    Exit status 0 on a clean stop, 2 (with one line on stderr) when the node's
+    parameters are unusable.
+    """
+    import sys
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except ConfigurationError as err:
+        print(f'{name}: error: {err}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def lean_events():
+    """Return (publisher, subscription) event callbacks with no QoS-event handlers.
+
+    The executor polls every event handler on each wake-up; on per-step topics
+    that costs ~15% of a lockstep step (profiled), so they are left out there.
+    """
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+    return (PublisherEventCallbacks(use_default_callbacks=False),
+            SubscriptionEventCallbacks(use_default_callbacks=False))

@@ -27,7 +27,7 @@ from afm_stage_sim.paramfile import parse_parameters, select_node
 from afm_stage_sim.stage import run_open_loop
 from afm_stage_sim.stage_params import stage_from_parameters
 
-__all__ = ['main']
+__all__ = ['main', 'measure_graph']
 
 _CONFIG = '''stage_sim:
   ros__parameters:
@@ -58,26 +58,32 @@ def _offline(thermal: bool, steps: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def _lockstep(thermal: bool, seconds: float, env: Dict[str, str]) -> float:
+def measure_graph(commands: List[List[str]], config: str, seconds: float,
+                  env: Dict[str, str]) -> float:
+    """Return the stage's lockstep steps per second with ``commands`` running.
+
+    ``commands`` are argv lists; ``{config}`` in them is replaced by a file
+    holding ``config``.  Measured over ``seconds`` of wall time.
+
+    The rate comes from the stage's own ``/diagnostics`` step counter, so the
+    listener adds no per-step traffic.  Processes are stopped by PID.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from afm_msgs_py import topics
-    bindir = Path(sys.executable).parent
     with tempfile.NamedTemporaryFile('w', suffix='.yaml', delete=False) as fh:
-        fh.write(_CONFIG.format(thermal=str(thermal).lower()))
+        fh.write(config)
         path = fh.name
     procs: List[subprocess.Popen] = []
     samples: List[tuple] = []
     context = rclpy.Context()
     try:
-        procs.append(subprocess.Popen([str(bindir / 'stage_sim'), '--ros-args', '--params-file',
-                                       path], env=env, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.PIPE))
-        procs.append(subprocess.Popen([str(bindir / 'field_source')], env=env,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+        for argv in commands:
+            procs.append(subprocess.Popen([a.replace('{config}', path) for a in argv], env=env,
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
         rclpy.init(context=context)
         node = Node('stage_bench', context=context)
 
@@ -92,16 +98,16 @@ def _lockstep(thermal: bool, seconds: float, env: Dict[str, str]) -> float:
                                                      reliability=ReliabilityPolicy.RELIABLE))
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        deadline = time.monotonic() + 60.0
+        deadline = time.monotonic() + 90.0
         first: Optional[tuple] = None
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
-            if first is None and samples and samples[-1][1] > 1000:
+            if first is None and samples and samples[-1][1] > 500:
                 first = samples[-1]
             if first is not None and samples[-1][0] - first[0] >= seconds:
                 break
         if first is None or samples[-1] is first:
-            raise RuntimeError('the stage did not run; is ROS 2 installed (make venv)?')
+            raise RuntimeError('the graph did not run; is ROS 2 installed (make venv)?')
         last = samples[-1]
         executor.shutdown()
         node.destroy_node()
@@ -117,6 +123,13 @@ def _lockstep(thermal: bool, seconds: float, env: Dict[str, str]) -> float:
                     proc.wait()
         rclpy.try_shutdown(context=context)
         os.unlink(path)
+
+
+def _lockstep(thermal: bool, seconds: float, env: Dict[str, str]) -> float:
+    bindir = Path(sys.executable).parent
+    return measure_graph([[str(bindir / 'stage_sim'), '--ros-args', '--params-file', '{config}'],
+                          [str(bindir / 'field_source')]],
+                         _CONFIG.format(thermal=str(thermal).lower()), seconds, env)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

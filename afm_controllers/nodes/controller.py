@@ -1,0 +1,178 @@
+"""``controller``: PI, P, on/off, H2 or H-infinity control of the stage.
+
+Pairs ``stage/measurement`` ``y_k`` with ``controller/reference`` ``r_k`` by
+stamp and publishes ``controller/command`` ``u_k = K(r_k - y_k)`` (C/m^2)
+stamped ``t_k``.  Changing ``controller.type``, gains, weights or the plant
+live is validated first (ranges; for H2/H-infinity the standing assumptions
+of the new generalized plant), refused with the reason if invalid, and
+otherwise designed off the control path in a worker thread; the new controller
+takes over bumplessly (matched to the last output) at the next step once it
+is ready.  A synthesis that fails leaves the running controller in place and
+is reported in the log and in ``/diagnostics``.
+
+Run: ``ros2 run afm_stage controller --ros-args --params-file config/closed_loop.yaml``.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from typing import Dict, List, Optional
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from afm_controllers.errors import ControllerError
+from afm_controllers.params import (CONTROLLER_PARAMETERS, check_value, make_controller,
+                                    plant_from, weights_from)
+from afm_controllers.pi import PIController
+from afm_controllers.robust import check_assumptions, generalized_plant
+from afm_msgs_py import convert, topics
+from afm_msgs_py.errors import MessageError
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, lean_events,
+                                        schema_values, spin_node)
+
+__all__ = ['ControllerNode', 'main']
+
+_NAMES = [s.name for s in CONTROLLER_PARAMETERS]
+
+
+class ControllerNode(Node):
+    """Closes the loop: measurement and reference in, command out."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('controller', **kwargs)
+        declare_schema(self, CONTROLLER_PARAMETERS)
+        try:
+            self.controller, report = make_controller(self._values())
+        except (ControllerError, AfmStageError) as err:
+            raise ConfigurationError(str(err)) from err
+        self.get_logger().info(f'controller ready: {report}')
+        self.counters: Dict[str, int] = dict(steps=0, rejected=0, designs=0, design_failures=0)
+        self.last_design = report
+        self._pending: Optional[object] = None
+        self._lock = threading.Lock()
+        self._last_u = 0.0
+        self._done = -1                         # stamp of the last step taken
+        self._y: Dict[int, float] = {}
+        self._r: Dict[int, float] = {}
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._after_set)
+        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        pub_events, sub_events = lean_events()
+        self._pub = self.create_publisher(topics.COMMAND.message_class(), topics.COMMAND.name,
+                                          qos, event_callbacks=pub_events)
+        self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
+                                 self._on_measurement, qos, event_callbacks=sub_events)
+        self.create_subscription(topics.REFERENCE.message_class(), topics.REFERENCE.name,
+                                 self._on_reference, qos, event_callbacks=sub_events)
+        self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
+                                               topics.DIAGNOSTICS.name, qos)
+        self.create_timer(1.0, self._diagnostics)
+
+    def _values(self, changes: Optional[Dict[str, object]] = None) -> Dict[str, object]:
+        values = schema_values(self, CONTROLLER_PARAMETERS)
+        values.update(changes or {})
+        return values
+
+    # -- live changes ---------------------------------------------------------------------
+    def _on_set(self, params: List[Parameter]) -> SetParametersResult:
+        changes = {}
+        for p in params:
+            if p.name not in _NAMES:
+                continue
+            reason = check_value(p.name, p.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            changes[p.name] = p.value
+        values = self._values(changes)
+        kind = str(values['controller.type'])
+        try:
+            if kind in ('h2', 'hinf'):
+                scale = float(values['design.length_scale'])  # type: ignore[arg-type]
+                G = generalized_plant(plant_from(values), weights_from(values), scale)
+                check_assumptions(G, kind)
+            u_min, u_max = values['controller.u_min'], values['controller.u_max']
+            if not u_min < u_max:  # type: ignore[operator]
+                raise ControllerError('controller.u_min must be below controller.u_max')
+        except (ControllerError, AfmStageError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def _after_set(self, params: List[Parameter]) -> None:
+        if not any(p.name in _NAMES for p in params):
+            return
+        values = self._values()
+        threading.Thread(target=self._design, args=(values,), daemon=True).start()
+
+    def _design(self, values: Dict[str, object]) -> None:
+        try:
+            new, report = make_controller(values)
+        except (ControllerError, AfmStageError) as err:
+            self.counters['design_failures'] += 1
+            self.get_logger().error(f'new design failed, keeping the running controller: {err}')
+            return
+        with self._lock:
+            self._pending = new
+        self.counters['designs'] += 1
+        self.last_design = report
+        self.get_logger().info(f'new controller ready, switching bumplessly: {report}')
+
+    # -- control path ---------------------------------------------------------------------
+    def _on_measurement(self, msg) -> None:
+        try:
+            ns, y = convert.read_measurement(msg)
+        except MessageError:
+            self.counters['rejected'] += 1
+            return
+        self._y[ns] = y
+        self._try_step(ns)
+
+    def _on_reference(self, msg) -> None:
+        try:
+            ns, r = convert.read_measurement(msg, 'reference')
+        except MessageError:
+            self.counters['rejected'] += 1
+            return
+        self._r[ns] = r
+        self._try_step(ns)
+
+    def _try_step(self, ns: int) -> None:
+        if ns <= self._done or ns not in self._y or ns not in self._r:
+            # Each step once: a re-published measurement must not step the state again.
+            return
+        self._done = ns
+        error = self._r.pop(ns) - self._y.pop(ns)
+        for store in (self._y, self._r):          # forget steps that will never pair
+            for old in [k for k in store if k < ns]:
+                del store[old]
+        if self._pending is not None:
+            with self._lock:
+                new, self._pending = self._pending, None
+            if isinstance(new, PIController):
+                new.integral = self._last_u
+                new.output = self._last_u
+            else:
+                new.match_output(self._last_u, error)  # type: ignore[attr-defined]
+            self.controller = new
+        u = self.controller.step(error)
+        self._last_u = u
+        self.counters['steps'] += 1
+        self._pub.publish(convert.vector_x(ns, u))
+
+    def _diagnostics(self) -> None:
+        values: Dict[str, object] = dict(self.counters, controller=self.last_design)
+        self._pub_diag.publish(convert.diagnostics(0, f'{self.get_name()}: counters',
+                                                   'afm_stage', 0, 'ok', values))
+
+
+def main(args=None) -> int:
+    """Run until SIGINT; exit 2 on unusable parameters."""
+    return spin_node(ControllerNode, 'controller', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,91 @@
+"""``inverse_filter``: controller command (C/m^2) in, field command (V/m) out.
+
+``filter.type`` = ``model`` (the HEM inverse of the identified model in
+``filter.model_params``), ``linear`` (scaling) or ``none`` -- Figure 5.3.  Each
+``controller/command`` stamped ``t_k`` becomes ``stage/field_command`` stamped
+``t_k``.  Live changes rebuild the filter (its state restarts); a change that
+cannot be built is refused with the reason.
+
+Run: ``ros2 run afm_stage inverse_filter --ros-args --params-file config/closed_loop.yaml``.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Dict, List
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from afm_controllers.errors import ControllerError
+from afm_controllers.params import FILTER_PARAMETERS, check_value, make_filter
+from afm_msgs_py import convert, topics
+from afm_msgs_py.errors import MessageError
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, lean_events,
+                                        schema_values, spin_node)
+
+__all__ = ['InverseFilterNode', 'main']
+
+
+class InverseFilterNode(Node):
+    """Maps polarization commands to fields through the model inverse."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('inverse_filter', **kwargs)
+        declare_schema(self, FILTER_PARAMETERS)
+        try:
+            self.filter = make_filter(schema_values(self, FILTER_PARAMETERS))
+        except (ControllerError, AfmStageError) as err:
+            raise ConfigurationError(str(err)) from err
+        self.rejected = 0
+        self._done = -1
+        self._last_field = 0.0
+        self.add_on_set_parameters_callback(self._on_set)
+        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        pub_events, sub_events = lean_events()
+        self._pub = self.create_publisher(topics.FIELD_COMMAND.message_class(),
+                                          topics.FIELD_COMMAND.name, qos,
+                                          event_callbacks=pub_events)
+        self.create_subscription(topics.COMMAND.message_class(), topics.COMMAND.name,
+                                 self._on_command, qos, event_callbacks=sub_events)
+
+    def _on_set(self, params: List[Parameter]) -> SetParametersResult:
+        values: Dict[str, object] = schema_values(self, FILTER_PARAMETERS)
+        for p in params:
+            reason = check_value(p.name, p.value) if p.name.startswith('filter.') else None
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            values[p.name] = p.value
+        try:
+            new = make_filter(values)
+        except (ControllerError, AfmStageError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        self.filter = new
+        return SetParametersResult(successful=True)
+
+    def _on_command(self, msg) -> None:
+        try:
+            ns, u = convert.read_vector_x(msg, 'controller command')
+        except MessageError as err:
+            self.rejected += 1
+            self.get_logger().warn(f'command rejected: {err}', throttle_duration_sec=1.0)
+            return
+        if ns <= self._done:
+            # The model inverse has state: a duplicate must not advance it again.
+            self._pub.publish(convert.field_command(ns, self._last_field))
+            return
+        self._done = ns
+        self._last_field = self.filter.step(u)
+        self._pub.publish(convert.field_command(ns, self._last_field))
+
+
+def main(args=None) -> int:
+    """Run until SIGINT; exit 2 on unusable parameters."""
+    return spin_node(InverseFilterNode, 'inverse_filter', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

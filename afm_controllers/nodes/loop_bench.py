@@ -1,0 +1,108 @@
+"""``afm-loop-bench``: closed-loop speed, measured side by side in one run.
+
+* lockstep steps/s with stage, reference, controller and inverse filter as four
+  processes, and with all four composed in one process (``afm-closed-loop``);
+* the offline engine's steps/s (``run_closed_loop``);
+* H-infinity synthesis time with the thesis's weights;
+
+for the PI and H-infinity controllers with the model-inverse filter, on the
+truth stage at N = 80 (thermal activation off, so the loop, not the plant, is
+what is measured).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from typing import List, Optional
+
+from afm_controllers.loop import run_closed_loop
+from afm_controllers.params import make_controller, make_filter, make_reference
+from afm_controllers.robust import design
+from afm_stage_sim.nodes.stage_bench import measure_graph
+from afm_stage_sim.paramfile import parse_parameters
+from afm_stage_sim.stage_params import stage_from_parameters
+
+__all__ = ['main']
+
+_ROOT = Path(__file__).resolve().parents[2]
+_CONFIG = '''stage_sim:
+  ros__parameters:
+    diagnostics:
+      period: 0.5
+    sensor:
+      line_amplitude: 2.0e-8
+      noise_rms: 1.0e-8
+    watchdog:
+      timeout: 30.0
+controller:
+  ros__parameters:
+    controller:
+      type: {kind}
+inverse_filter:
+  ros__parameters:
+    filter:
+      type: model
+      model_params: {root}/config/filter_lognormal_n24.yaml
+'''
+
+
+def _offline(kind: str, steps: int) -> float:
+    sec = {k.lstrip('/'): v for k, v in parse_parameters(
+        _CONFIG.format(kind=kind, root=_ROOT)).items()}
+    stage = stage_from_parameters(sec['stage_sim'])
+    ctl, _ = make_controller(dict(sec['controller'], control_period=stage.period))
+    filt = make_filter(sec['inverse_filter'])
+    ref = make_reference({})
+    run_closed_loop(stage, ctl, filt, ref, 100)
+    t0 = time.perf_counter()
+    run_closed_loop(stage, ctl, filt, ref, steps)
+    return steps / (time.perf_counter() - t0)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Print the table; exit 1 if a graph could not be run."""
+    parser = argparse.ArgumentParser(prog='afm-loop-bench', description=__doc__.split('\n')[0])
+    parser.add_argument('--seconds', type=float, default=5.0)
+    parser.add_argument('--steps', type=int, default=20000)
+    args = parser.parse_args(argv)
+    env = dict(os.environ)
+    env.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    bindir = Path(sys.executable).parent
+    design.cache_clear()
+    t0 = time.perf_counter()
+    design('hinf')
+    synthesis = time.perf_counter() - t0
+    rows = []
+    for kind in ('pi', 'hinf'):
+        config = _CONFIG.format(kind=kind, root=_ROOT)
+        four = [[str(bindir / exe), '--ros-args', '--params-file', '{config}']
+                for exe in ('inverse_filter', 'controller', 'reference', 'stage_sim')]
+        try:
+            separate = measure_graph(four, config, args.seconds, env)
+        except RuntimeError as err:
+            print(f'afm-loop-bench: error: {kind}, four processes: {err}', file=sys.stderr)
+            return 1
+        try:
+            composed = measure_graph([[str(bindir / 'afm-closed-loop'), '--ros-args',
+                                       '--params-file', '{config}']], config, args.seconds, env)
+        except RuntimeError as err:
+            print(f'afm-loop-bench: error: {kind}, composed: {err}', file=sys.stderr)
+            return 1
+        rows.append((kind, separate, composed, _offline(kind, args.steps)))
+    print('| controller (model filter, N = 80) | 4 processes steps/s (goal >= 1000) | '
+          'composed, 1 process (goal >= 3000) | offline engine (goal >= 50,000) |')
+    print('|---|---|---|---|')
+    for kind, separate, composed, offline in rows:
+        print(f'| {kind} | {separate:,.0f} | {composed:,.0f} | {offline:,.0f} |')
+    print(f'\nH-infinity synthesis with the thesis weights: {synthesis:.2f} s (goal < 5 s)')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

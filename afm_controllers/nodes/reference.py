@@ -1,0 +1,77 @@
+"""``reference``: the reference trajectory ``r(t)`` (m), stamped with sim time.
+
+For each ``stage/measurement`` stamped ``t_k`` it publishes
+``controller/reference`` ``r(t_k)`` stamped ``t_k`` (so it follows the stage in
+lockstep and in real time alike).  Kinds: constant-ramp-constant-sine,
+triangle, sine, step, CSV.  Live changes are validated and refused with a reason.
+
+Run: ``ros2 run afm_stage reference --ros-args --params-file config/closed_loop.yaml``.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Dict, List
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from afm_controllers.errors import ControllerError
+from afm_controllers.params import REFERENCE_PARAMETERS, check_value, make_reference
+from afm_msgs_py import convert, topics
+from afm_msgs_py.errors import MessageError
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, lean_events,
+                                        schema_values, spin_node)
+
+__all__ = ['ReferenceNode', 'main']
+
+
+class ReferenceNode(Node):
+    """Publishes ``r(t_k)`` for each measurement stamped ``t_k``."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('reference', **kwargs)
+        declare_schema(self, REFERENCE_PARAMETERS)
+        try:
+            self.reference = make_reference(schema_values(self, REFERENCE_PARAMETERS))
+        except (ControllerError, AfmStageError) as err:
+            raise ConfigurationError(str(err)) from err
+        self.add_on_set_parameters_callback(self._on_set)
+        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        pub_events, sub_events = lean_events()
+        self._pub = self.create_publisher(topics.REFERENCE.message_class(),
+                                          topics.REFERENCE.name, qos, event_callbacks=pub_events)
+        self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
+                                 self._on_measurement, qos, event_callbacks=sub_events)
+
+    def _on_set(self, params: List[Parameter]) -> SetParametersResult:
+        values: Dict[str, object] = schema_values(self, REFERENCE_PARAMETERS)
+        for p in params:
+            reason = check_value(p.name, p.value) if p.name.startswith('reference.') else None
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            values[p.name] = p.value
+        try:
+            self.reference = make_reference(values)
+        except (ControllerError, AfmStageError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def _on_measurement(self, msg) -> None:
+        try:
+            ns, _ = convert.read_measurement(msg)
+        except MessageError:
+            return
+        self._pub.publish(convert.measurement(ns, self.reference(ns * 1e-9), frame_id='reference'))
+
+
+def main(args=None) -> int:
+    """Run until SIGINT; exit 2 on unusable parameters."""
+    return spin_node(ReferenceNode, 'reference', args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,126 @@
+"""The closed loop as four ROS 2 processes: equal to the offline engine, live redesign."""
+
+import numpy as np
+import pytest
+
+from afm_controllers.cli.sim import load_closed_loop
+from afm_controllers.loop import run_closed_loop
+from afm_controllers.params import make_controller, make_filter, make_reference
+from afm_stage_sim.stage_params import stage_from_parameters
+from rosgraph import Driver, Processes
+
+pytestmark = pytest.mark.ros
+
+PERIOD_NS = 100_000
+CONFIG = '''stage_sim:
+  ros__parameters:
+    sensor:
+      line_amplitude: 2.0e-8
+      noise_rms: 1.0e-8
+      seed: 3
+    watchdog:
+      timeout: 10.0
+    hysteresis:
+      N_i: 40
+      N_j: 40
+controller:
+  ros__parameters:
+    controller:
+      type: pi
+inverse_filter:
+  ros__parameters:
+    filter:
+      type: model
+      model_params: {root}/config/filter_lognormal_n24.yaml
+reference:
+  ros__parameters:
+    reference:
+      kind: crcs
+      t1: 0.005
+      t2: 0.015
+      t3: 0.02
+      frequency: 20.0
+'''
+
+
+@pytest.fixture
+def config(tmp_path):
+    """Write the closed-loop configuration of these tests."""
+    from pathlib import Path
+    path = tmp_path / 'closed_loop.yaml'
+    path.write_text(CONFIG.format(root=Path(__file__).resolve().parents[1]))
+    return str(path)
+
+
+@pytest.fixture
+def procs():
+    """Track this test's processes; stop them at the end."""
+    p = Processes()
+    yield p
+    p.stop_all()
+
+
+def start_graph(procs, config):
+    """Start the four nodes of Figure 6.1 as separate processes."""
+    for exe in ('inverse_filter', 'controller', 'reference', 'stage_sim'):
+        procs.start(exe, '--ros-args', '--params-file', config)
+
+
+def test_four_process_loop_equals_the_offline_engine(config, procs):
+    steps = 600
+    start_graph(procs, config)
+    driver = Driver()
+    try:
+        driver.spin_until(lambda: steps * PERIOD_NS in driver.measurements, 90)
+    finally:
+        driver.close()
+    sec = load_closed_loop(config)
+    stage = stage_from_parameters(sec['stage_sim'])
+    controller, _ = make_controller(dict(sec['controller'], control_period=stage.period))
+    offline = run_closed_loop(stage, controller, make_filter(sec['inverse_filter']),
+                              make_reference(sec['reference']), steps)
+    got = np.array([driver.measurements[k * PERIOD_NS] for k in range(steps)])
+    np.testing.assert_allclose(got, offline.measurement, rtol=0, atol=1e-12 * 40e-6)
+    assert np.ptp(got) > 5e-6
+
+
+def test_live_redesign_is_validated_and_switches_bumplessly(config, procs):
+    start_graph(procs, config)
+    driver = Driver()
+    try:
+        driver.spin_until(lambda: 200 * PERIOD_NS in driver.measurements, 90)
+        assert driver.set_parameters('controller', weights__Wu=0.0)[0].successful   # pi: unused
+        refused = driver.set_parameters('controller', controller__type='hinf')
+        assert not refused[0].successful and '(ii) D12' in refused[0].reason
+        assert driver.set_parameters('controller', weights__Wu=1.0)[0].successful
+        bad = driver.set_parameters('controller', controller__type='pid')
+        assert not bad[0].successful and 'must be one of pi, p, onoff, h2, hinf' in bad[0].reason
+        ok = driver.set_parameters('controller', controller__type='hinf')
+        assert ok[0].successful, ok[0].reason
+        seen = len(driver.measurements)
+        driver.spin_until(lambda: len(driver.measurements) > seen + 3000, 90)
+        stamps = sorted(driver.measurements)[-2000:]
+        y = np.array([driver.measurements[s] for s in stamps])
+        assert np.all(np.isfinite(y)) and np.max(np.abs(y)) < 45e-6   # still tracking
+    finally:
+        driver.close()
+
+
+@pytest.mark.parametrize('exe, node, name, value', [
+    ('controller', 'controller', 'controller.type', 'pi'),
+    ('inverse_filter', 'inverse_filter', 'filter.type', 'model'),
+    ('reference', 'reference', 'reference.kind', 'crcs'),
+    ('stage_sim', 'stage_sim', 'mode', 'lockstep'),
+    ('field_source', 'field_source', 'waveform.type', 'triangle'),
+])
+def test_every_node_starts_with_its_defaults_alone_and_stops_cleanly(procs, exe, node, name,
+                                                                     value):
+    proc = procs.start(exe)
+    driver = Driver()
+    try:
+        assert driver.get_parameters(node, name) == [value]
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+    assert 'Traceback' not in err
