@@ -1,8 +1,11 @@
 """``reference``: the reference trajectory ``r(t)`` (m), stamped with sim time.
 
 For each ``stage/measurement`` stamped ``t_k`` it publishes
-``controller/reference`` ``r(t_k)`` stamped ``t_k`` (so it follows the stage in
-lockstep and in real time alike).  Kinds: constant-ramp-constant-sine,
+``controller/reference`` ``r(t_{k+1})`` stamped ``t_{k+1}`` -- one step ahead,
+so the reference is already waiting when the next measurement reaches the
+controller and is off the loop's critical path -- and ``r(t_k)`` whenever that
+has not gone out yet (the first steps, before the period is known).  It follows the stage
+in lockstep and in real time alike.  Kinds: constant-ramp-constant-sine,
 triangle, sine, step, CSV.  Live changes are validated and refused with a reason.
 
 Run: ``ros2 run afm_stage reference --ros-args --params-file config/closed_loop.yaml``.
@@ -11,7 +14,7 @@ Run: ``ros2 run afm_stage reference --ros-args --params-file config/closed_loop.
 from __future__ import annotations
 
 import sys
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -40,6 +43,9 @@ class ReferenceNode(Node):
         except (ControllerError, AfmStageError) as err:
             raise ConfigurationError(str(err)) from err
         self.add_on_set_parameters_callback(self._on_set)
+        self._period_ns: Optional[int] = None
+        self._last_seen: Optional[int] = None
+        self._published = -1                    # last stamp a reference went out for
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         pub_events, sub_events = lean_events()
         self._pub = self.create_publisher(topics.REFERENCE.message_class(),
@@ -65,7 +71,21 @@ class ReferenceNode(Node):
             ns, _ = convert.read_measurement(msg)
         except MessageError:
             return
-        self._pub.publish(convert.measurement(ns, self.reference(ns * 1e-9), frame_id='reference'))
+        # The step is learnt from consecutive stamps (no second copy of the
+        # stage's period to fall out of step with it).
+        if self._last_seen is not None and ns > self._last_seen:
+            self._period_ns = ns - self._last_seen
+        self._last_seen = ns
+        self._publish(ns)
+        if self._period_ns is not None:
+            self._publish(ns + self._period_ns)
+
+    def _publish(self, ns: int) -> None:
+        if ns <= self._published:
+            return
+        self._published = ns
+        self._pub.publish(convert.measurement(ns, self.reference(ns * 1e-9),
+                                              frame_id='reference'))
 
 
 def main(args=None) -> int:
