@@ -247,8 +247,18 @@ def _synthesize(conn, kind: str, A, B, C, D) -> None:
         conn.close()
 
 
+def _context():
+    # Not 'fork': a node process has DDS and BLAS threads, and a forked child can
+    # deadlock on a lock one of them held (seen: hinfsyn never returned inside the
+    # controller node).  The fork server is a clean single-threaded process that
+    # has already imported python-control, so each synthesis still starts fast.
+    ctx = mp.get_context('forkserver')
+    ctx.set_forkserver_preload(['control', 'slycot', 'afm_controllers.robust'])
+    return ctx
+
+
 def _run_with_timeout(kind: str, G: control.StateSpace, timeout: float):
-    ctx = mp.get_context('fork')
+    ctx = _context()
     parent, child = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_synthesize, args=(child, kind, G.A, G.B, G.C, G.D), daemon=True)
     proc.start()

@@ -46,21 +46,16 @@ class ControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('controller', **kwargs)
         declare_schema(self, CONTROLLER_PARAMETERS)
-        try:
-            self.controller, report = make_controller(self._values())
-        except (ControllerError, AfmStageError) as err:
-            raise ConfigurationError(str(err)) from err
-        self.get_logger().info(f'controller ready: {report}')
-        self.counters: Dict[str, int] = dict(steps=0, rejected=0, designs=0, design_failures=0)
-        self.last_design = report
+        self.counters: Dict[str, int] = dict(steps=0, measurements=0, references=0, repeats=0,
+                                             rejected=0, designs=0, design_failures=0)
         self._pending: Optional[object] = None
         self._lock = threading.Lock()
         self._last_u = 0.0
         self._done = -1                         # stamp of the last step taken
         self._y: Dict[int, float] = {}
         self._r: Dict[int, float] = {}
-        self.add_on_set_parameters_callback(self._on_set)
-        self.add_post_set_parameters_callback(self._after_set)
+        self.last_design = ''
+        # Endpoints before the (seconds-long) first design, so discovery runs meanwhile.
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         pub_events, sub_events = lean_events()
         self._pub = self.create_publisher(topics.COMMAND.message_class(), topics.COMMAND.name,
@@ -72,6 +67,17 @@ class ControllerNode(Node):
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
         self.create_timer(1.0, self._diagnostics)
+        # Validate now (exit 2 on bad parameters); synthesize off the executor so the
+        # node answers its services at once and nothing blocks the DDS side for seconds.
+        reason = self._on_set([]).reason
+        if reason:
+            raise ConfigurationError(reason)
+        self.controller: Optional[object] = None
+        self._startup_error: Optional[str] = None
+        threading.Thread(target=self._first_design, args=(self._values(),), daemon=True).start()
+        self.create_timer(0.1, self._check_startup)
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._after_set)
 
     def _values(self, changes: Optional[Dict[str, object]] = None) -> Dict[str, object]:
         values = schema_values(self, CONTROLLER_PARAMETERS)
@@ -108,6 +114,20 @@ class ControllerNode(Node):
         values = self._values()
         threading.Thread(target=self._design, args=(values,), daemon=True).start()
 
+    def _first_design(self, values: Dict[str, object]) -> None:
+        try:
+            controller, report = make_controller(values)
+        except (ControllerError, AfmStageError) as err:
+            self._startup_error = str(err)
+            return
+        self.last_design = report
+        self.controller = controller
+        self.get_logger().info(f'controller ready: {report}')
+
+    def _check_startup(self) -> None:
+        if self._startup_error is not None:
+            raise ConfigurationError(self._startup_error)
+
     def _design(self, values: Dict[str, object]) -> None:
         try:
             new, report = make_controller(values)
@@ -129,6 +149,7 @@ class ControllerNode(Node):
             self.counters['rejected'] += 1
             return
         self._y[ns] = y
+        self.counters['measurements'] += 1
         self._try_step(ns)
 
     def _on_reference(self, msg) -> None:
@@ -138,11 +159,22 @@ class ControllerNode(Node):
             self.counters['rejected'] += 1
             return
         self._r[ns] = r
+        self.counters['references'] += 1
         self._try_step(ns)
 
     def _try_step(self, ns: int) -> None:
-        if ns <= self._done or ns not in self._y or ns not in self._r:
-            # Each step once: a re-published measurement must not step the state again.
+        if self.controller is None:
+            return                              # first design still running: stage re-sends
+        if ns == self._done:
+            # A re-published measurement (the stage is still waiting: our command
+            # may have been sent before the filter was listening): repeat the
+            # answer without stepping the controller state again.
+            self._y.pop(ns, None)
+            self._r.pop(ns, None)
+            self.counters['repeats'] += 1
+            self._pub.publish(convert.vector_x(ns, self._last_u))
+            return
+        if ns < self._done or ns not in self._y or ns not in self._r:
             return
         self._done = ns
         error = self._r.pop(ns) - self._y.pop(ns)
@@ -158,7 +190,7 @@ class ControllerNode(Node):
             else:
                 new.match_output(self._last_u, error)  # type: ignore[attr-defined]
             self.controller = new
-        u = self.controller.step(error)
+        u = self.controller.step(error)  # type: ignore[attr-defined]
         self._last_u = u
         self.counters['steps'] += 1
         self._pub.publish(convert.vector_x(ns, u))

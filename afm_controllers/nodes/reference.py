@@ -72,18 +72,21 @@ class ReferenceNode(Node):
         except MessageError:
             return
         # The step is learnt from consecutive stamps (no second copy of the
-        # stage's period to fall out of step with it).
+        # stage's period to fall out of step with it).  A re-published
+        # measurement means a peer may have missed the answer (a controller
+        # that started late): answer it again.
+        resend = ns == self._last_seen
         if self._last_seen is not None and ns > self._last_seen:
             self._period_ns = ns - self._last_seen
         self._last_seen = ns
-        self._publish(ns)
+        self._publish(ns, force=resend)
         if self._period_ns is not None:
-            self._publish(ns + self._period_ns)
+            self._publish(ns + self._period_ns, force=resend)
 
-    def _publish(self, ns: int) -> None:
-        if ns <= self._published:
+    def _publish(self, ns: int, force: bool = False) -> None:
+        if ns <= self._published and not force:
             return
-        self._published = ns
+        self._published = max(self._published, ns)
         self._pub.publish(convert.measurement(ns, self.reference(ns * 1e-9),
                                               frame_id='reference'))
 

@@ -105,7 +105,7 @@ def spin_node(factory, name: str, args=None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
-    except ConfigurationError as err:
+    except ConfigurationError as err:     # at start-up, or raised by a start-up check timer
         print(f'{name}: error: {err}', file=sys.stderr)
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
