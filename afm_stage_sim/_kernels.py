@@ -268,6 +268,10 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
     for the relays, pointers ``ist[0:2]``) wakes the kernel, and an active
     kernel freezes as soon as its condition holds.  Same results as the dense
     loop up to summation order.
+
+    The per-kernel update is written out again here rather than shared with
+    :func:`thermal_forward` through a helper: measured, a numba helper returning
+    a tuple doubled the time per sample (22 -> 44 us at N = 80).
     """
     eta = prm[0]
     pr = prm[1]

@@ -16,10 +16,8 @@ from __future__ import annotations
 import sys
 from typing import List
 
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -28,7 +26,8 @@ from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.model_params import ParameterSpec
-from afm_stage_sim.nodes.params import ConfigurationError, declare_schema, schema_values
+from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, schema_values,
+                                        spin_node)
 from afm_stage_sim.waveforms import WAVEFORM_KINDS, FieldWaveform
 
 __all__ = ['FieldSourceNode', 'main', 'SOURCE_PARAMETERS']
@@ -95,24 +94,8 @@ class FieldSourceNode(Node):
 
 
 def main(args=None) -> int:
-    """Run until SIGINT; exit 2 on unusable parameters."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = FieldSourceNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except ConfigurationError as err:
-        print(f'field_source: error: {err}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the node until SIGINT; exit 2 with a message on unusable parameters."""
+    return spin_node(FieldSourceNode, 'field_source', args)
 
 
 if __name__ == '__main__':

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -20,6 +19,8 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 import numpy as np
+
+from afm_stage_sim.nodes.params import stop_processes
 
 __all__ = ['main']
 
@@ -71,14 +72,7 @@ def _record(params: str, amplitude: float, frequency: float, duration: float,
         executor.shutdown()
         node.destroy_node()
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+        stop_processes(procs)
         rclpy.try_shutdown(context=context)
     return {ns: rows[ns] + (measured[ns],) for ns in sorted(rows) if ns <= last_ns and
             ns in measured}

@@ -126,3 +126,17 @@ def lean_events():
     from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
     return (PublisherEventCallbacks(use_default_callbacks=False),
             SubscriptionEventCallbacks(use_default_callbacks=False))
+
+
+def stop_processes(procs, timeout: float = 10.0) -> None:
+    """Stop processes this program started, by PID: SIGINT, then SIGKILL after ``timeout``."""
+    import signal
+    import subprocess
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()

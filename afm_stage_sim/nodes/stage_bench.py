@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -23,6 +22,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
+from afm_stage_sim.nodes.params import stop_processes
 from afm_stage_sim.paramfile import parse_parameters, select_node
 from afm_stage_sim.stage import run_open_loop
 from afm_stage_sim.stage_params import stage_from_parameters
@@ -113,14 +113,7 @@ def measure_graph(commands: List[List[str]], config: str, seconds: float,
         node.destroy_node()
         return (last[1] - first[1]) / (last[0] - first[0])
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+        stop_processes(procs)
         rclpy.try_shutdown(context=context)
         os.unlink(path)
 

@@ -29,9 +29,7 @@ import sys
 import time
 from typing import Dict, List, Optional
 
-import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -40,7 +38,7 @@ from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, schema_values,
-                                        validating_callback)
+                                        spin_node, validating_callback)
 from afm_stage_sim.stage import StageSample
 from afm_stage_sim.stage_params import (ALL_STAGE_PARAMETERS, check_value, drift_from,
                                         limits_from, period_ns, sensor_from,
@@ -247,23 +245,7 @@ class StageSimNode(Node):
 
 def main(args=None) -> int:
     """Run the node until SIGINT; exit 2 with a message on unusable parameters."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = StageSimNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except ConfigurationError as err:
-        print(f'stage_sim: error: {err}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(StageSimNode, 'stage_sim', args)
 
 
 if __name__ == '__main__':
