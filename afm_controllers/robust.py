@@ -14,9 +14,10 @@ assumptions (i)-(v) after (6.30) are checked -- ``(A, B2)`` stabilizable,
 imaginary-axis zeros of ``G12``/``G21`` (sampled along the axis) -- and for H2
 ``D11 = 0``; the first failure is reported by name (:class:`AssumptionError`).
 Synthesis (``control.hinfsyn`` = SLICOT SB10AD, ``control.h2syn`` = SB10HD)
-runs in a child process with a time limit (a rank-deficient problem can make
-SB10AD loop for ever).  Lengths are scaled to micrometres inside the design
-(``length_scale``) so the plant gain is O(100), and the result is converted
+runs in a separate interpreter (:mod:`afm_controllers._synth`) with a time
+limit (a rank-deficient problem can make SB10AD loop for ever).  Lengths are
+scaled to micrometres inside the design (``length_scale``) so the plant gain
+is O(100), and the result is converted
 back to SI: the controller maps the error in m to a command in C/m^2.  The
 result reports gamma or the closed-loop H2 norm, the closed-loop poles, the
 controller order, SLICOT's Riccati condition estimates, and notes on anything
@@ -25,8 +26,9 @@ scaled or shifted.  Designs are cached by their parameters.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import warnings
+import pickle
+import subprocess
+import sys
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import List, Tuple
@@ -226,49 +228,23 @@ def check_assumptions(G: control.StateSpace, kind: str, nmeas: int = 1,
                               'through from the exogenous inputs')
 
 
-def _synthesize(conn, kind: str, A, B, C, D) -> None:
-    try:
-        G = control.ss(A, B, C, D)
-        if kind == 'hinf':
-            K, CL, gamma, rcond = control.hinfsyn(G, 1, 1)
-            conn.send(('ok', (K.A, K.B, K.C, K.D), float(gamma), tuple(float(r) for r in rcond),
-                       CL.poles()))
-        else:
-            K = control.h2syn(G, 1, 1)
-            CL = G.lft(K)
-            with warnings.catch_warnings():
-                # A weight pole at the axis makes the norm infinite; reported in the notes.
-                warnings.simplefilter('ignore', UserWarning)
-                norm = float(control.norm(CL, 2))
-            conn.send(('ok', (K.A, K.B, K.C, K.D), norm, (), CL.poles()))
-    except Exception as err:  # noqa: B902 -- any SLICOT failure goes back as text
-        conn.send(('error', f'{type(err).__name__}: {err}'))
-    finally:
-        conn.close()
-
-
-def _context():
-    # Not 'fork': a node process has DDS and BLAS threads, and a forked child can
-    # deadlock on a lock one of them held (seen: hinfsyn never returned inside the
-    # controller node).  The fork server is a clean single-threaded process that
-    # has already imported python-control, so each synthesis still starts fast.
-    ctx = mp.get_context('forkserver')
-    ctx.set_forkserver_preload(['control', 'slycot', 'afm_controllers.robust'])
-    return ctx
-
-
 def _run_with_timeout(kind: str, G: control.StateSpace, timeout: float):
-    ctx = _context()
-    parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_synthesize, args=(child, kind, G.A, G.B, G.C, G.D), daemon=True)
-    proc.start()
-    child.close()
-    if not parent.poll(timeout):
-        proc.kill()
-        proc.join()
-        raise SynthesisTimeout(f'{kind} synthesis did not return within {timeout} s')
-    result = parent.recv()
-    proc.join()
+    # A separate interpreter, not a fork: a node process has DDS and BLAS threads
+    # and a forked child can deadlock on a lock one of them held (seen: hinfsyn
+    # never returned inside the controller node); it also keeps SB10AD's possible
+    # endless loop killable.
+    request = pickle.dumps((kind, G.A, G.B, G.C, G.D))
+    try:
+        proc = subprocess.run([sys.executable, '-m', 'afm_controllers._synth'], input=request,
+                              capture_output=True, timeout=timeout, check=False)
+    except subprocess.TimeoutExpired as err:
+        raise SynthesisTimeout(f'{kind} synthesis did not return within {timeout} s') from err
+    try:
+        result = pickle.loads(proc.stdout)
+    except (pickle.UnpicklingError, EOFError, ValueError) as err:
+        tail = proc.stderr.decode(errors='replace').strip().splitlines()[-1:] or ['no output']
+        raise DesignError(f'{kind} synthesis process failed (exit {proc.returncode}): '
+                          f'{tail[0]}') from err
     if result[0] == 'error':
         raise DesignError(f'{kind} synthesis failed: {result[1]}')
     return result[1:]

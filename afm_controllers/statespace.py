@@ -12,10 +12,29 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from afm_controllers.errors import ControllerError
 
 __all__ = ['StateSpaceController']
+
+
+@njit(cache=True, nogil=True)
+def _step(A, b, c, d, x, xn, e, u_min, u_max):
+    # u = c x + d e; if inside the limits, x <- A x + b e (else hold x).
+    n = x.size
+    u = d * e
+    for i in range(n):
+        u += c[i] * x[i]
+    if u > u_max or u < u_min:
+        return u
+    for i in range(n):
+        acc = b[i] * e
+        for j in range(n):
+            acc += A[i, j] * x[j]
+        xn[i] = acc
+    x[:] = xn
+    return u
 
 
 class StateSpaceController:
@@ -46,8 +65,10 @@ class StateSpaceController:
         self.dt = float(dt)
         self.u_min, self.u_max = float(u_min), float(u_max)
         self.x = np.zeros(n)
-        self._b = B[:, 0]
-        self._c = C[0]
+        self._xn = np.zeros(n)
+        self.A = np.ascontiguousarray(A)
+        self._b = np.ascontiguousarray(B[:, 0])
+        self._c = np.ascontiguousarray(C[0])
         self._d = float(D[0, 0])
         self.saturated_steps = 0
 
@@ -64,18 +85,19 @@ class StateSpaceController:
         """Choose the least-norm state with ``C x + D e = u`` (bumpless switch-in)."""
         c = self._c
         norm = float(c @ c)
-        self.x = c * ((u - self._d * error) / norm) if norm > 0 else np.zeros_like(self.x)
+        self.x[:] = c * ((u - self._d * error) / norm) if norm > 0 else 0.0
 
     def step(self, error: float) -> float:
         """Return the command ``u_k`` (C/m^2) for the error ``e_k`` (m)."""
         e = float(error)
         if not math.isfinite(e):
             raise ControllerError(f'tracking error must be finite, got {error!r}')
-        u = float(self._c @ self.x) + self._d * e
+        # One compiled call (measured: 3 numpy products cost ~4 us a step at order 19).
+        u = _step(self.A, self._b, self._c, self._d, self.x, self._xn, e, self.u_min,
+                  self.u_max)
         if u > self.u_max or u < self.u_min:
-            # Anti-windup: hold the state while the output is at a limit, so an
+            # Anti-windup: the state was held while the output is at a limit, so an
             # unreachable demand cannot grow it without bound.
             self.saturated_steps += 1
             return self.u_max if u > self.u_max else self.u_min
-        self.x = self.A @ self.x + self._b * e
         return u

@@ -124,3 +124,26 @@ def test_every_node_starts_with_its_defaults_alone_and_stops_cleanly(procs, exe,
     rc, _, err = procs.interrupt(proc)
     assert rc == 0, err
     assert 'Traceback' not in err
+
+
+def test_composed_loop_with_the_local_bus_equals_the_offline_engine(config, procs):
+    # The composed loop does not wait for outside listeners, so the test node
+    # sees a stretch of the run, not its start; each stamp seen is compared.
+    proc = procs.start('afm-closed-loop', '--ros-args', '--params-file', config)
+    driver = Driver()
+    try:
+        driver.spin_until(lambda: len(driver.measurements) >= 500, 90)
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+    seen = sorted(driver.measurements)
+    steps = seen[-1] // PERIOD_NS + 1
+    sec = load_closed_loop(config)
+    stage = stage_from_parameters(sec['stage_sim'])
+    controller, _ = make_controller(dict(sec['controller'], control_period=stage.period))
+    offline = run_closed_loop(stage, controller, make_filter(sec['inverse_filter']),
+                              make_reference(sec['reference']), steps)
+    got = np.array([driver.measurements[ns] for ns in seen])
+    expected = offline.measurement[[ns // PERIOD_NS for ns in seen]]
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * 40e-6)

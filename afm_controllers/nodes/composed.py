@@ -1,17 +1,27 @@
 """``afm-closed-loop``: stage, reference, controller and inverse filter in one process.
 
-The four nodes of the closed loop composed on one ``SingleThreadedExecutor``
-(the intra-process mode of the brief: no inter-process hops, same topics, same
-parameter file -- each node reads its own section).  Run:
-``afm-closed-loop --ros-args --params-file config/closed_loop.yaml``.
+The four nodes of the closed loop composed on one ``SingleThreadedExecutor``,
+each reading its own section of the parameter file.  rclpy has no
+intra-process transport, so by default (``--local-bus``, on) the control-path
+topics between the four nodes are delivered by direct calls: every message is
+still published on DDS (recorders and observers see the same topics), but the
+local subscriptions are served from a queue that one guard-condition callback
+drains in batches, instead of one executor wake-up per message (profiled: the
+wake-up dominates a lockstep step).  ``--no-local-bus`` composes them on DDS
+only.  The stage then takes no commands from outside the process.
+
+Run: ``afm-closed-loop [--no-local-bus] --ros-args --params-file config/closed_loop.yaml``.
 """
 
 from __future__ import annotations
 
 import sys
+from collections import defaultdict, deque
+from typing import Callable, Deque, Dict, List, Tuple
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
 
 from afm_controllers.nodes.controller import ControllerNode
 from afm_controllers.nodes.inverse_filter import InverseFilterNode
@@ -19,17 +29,75 @@ from afm_controllers.nodes.reference import ReferenceNode
 from afm_stage_sim.nodes.params import ConfigurationError
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
-__all__ = ['main']
+__all__ = ['LocalBus', 'main']
+
+#: Topics between the composed nodes (fully qualified, default namespace).
+LOCAL_TOPICS = ('/stage/measurement', '/controller/reference', '/controller/command',
+                '/stage/field_command')
+
+
+class LocalBus:
+    """Deliver in-process messages of ``topics`` by direct calls, drained in batches."""
+
+    def __init__(self, node: Node, topics=LOCAL_TOPICS, batch: int = 500) -> None:
+        self.topics = set(topics)
+        self.batch = batch
+        self.handlers: Dict[str, List[Callable]] = defaultdict(list)
+        self.queue: Deque[Tuple[str, object]] = deque()
+        self._scheduled = False
+        self._guard = node.create_guard_condition(self._drain)
+
+    def attach(self, nodes: List[Node]) -> None:
+        """Move the nodes' local subscriptions onto the bus and wrap their publishers."""
+        for node in nodes:
+            for sub in list(node.subscriptions):
+                if sub.topic_name in self.topics:
+                    self.handlers[sub.topic_name].append(sub.callback)
+                    node.destroy_subscription(sub)
+        for node in nodes:
+            for pub in list(node.publishers):
+                if pub.topic_name in self.topics:
+                    self._wrap(pub)
+
+    def _wrap(self, pub) -> None:
+        dds_publish = pub.publish
+        name = pub.topic_name
+
+        def publish(msg) -> None:
+            dds_publish(msg)
+            self.queue.append((name, msg))
+            if not self._scheduled:
+                self._scheduled = True
+                self._guard.trigger()
+        pub.publish = publish
+
+    def _drain(self) -> None:
+        self._scheduled = False
+        for _ in range(self.batch):
+            if not self.queue:
+                return
+            name, msg = self.queue.popleft()
+            for handler in self.handlers[name]:
+                handler(msg)
+        if self.queue:
+            # Give timers and parameter services a turn, then continue.
+            self._scheduled = True
+            self._guard.trigger()
 
 
 def main(args=None) -> int:
     """Run the composed loop until SIGINT; exit 2 on unusable parameters."""
-    rclpy.init(args=args)
-    nodes = []
+    argv = list(sys.argv[1:] if args is None else args)
+    local = '--no-local-bus' not in argv
+    argv = [a for a in argv if a not in ('--local-bus', '--no-local-bus')]
+    rclpy.init(args=['afm-closed-loop'] + argv)
+    nodes: List[Node] = []
     try:
         # Downstream nodes first, so the stage's first measurement finds them.
         for factory in (InverseFilterNode, ControllerNode, ReferenceNode, StageSimNode):
             nodes.append(factory())
+        if local:
+            LocalBus(nodes[0]).attach(nodes)
         executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)

@@ -88,18 +88,22 @@ def main(argv: Optional[List[str]] = None) -> int:
         except RuntimeError as err:
             print(f'afm-loop-bench: error: {kind}, four processes: {err}', file=sys.stderr)
             return 1
-        try:
-            composed = measure_graph([[str(bindir / 'afm-closed-loop'), '--ros-args',
-                                       '--params-file', '{config}']], config, args.seconds, env)
-        except RuntimeError as err:
-            print(f'afm-loop-bench: error: {kind}, composed: {err}', file=sys.stderr)
-            return 1
-        rows.append((kind, separate, composed, _offline(kind, args.steps)))
+        composed = []
+        for flag in ('--local-bus', '--no-local-bus'):
+            try:
+                composed.append(measure_graph(
+                    [[str(bindir / 'afm-closed-loop'), flag, '--ros-args', '--params-file',
+                      '{config}']], config, args.seconds, env))
+            except RuntimeError as err:
+                print(f'afm-loop-bench: error: {kind}, composed {flag}: {err}', file=sys.stderr)
+                return 1
+        rows.append((kind, separate, composed[0], composed[1], _offline(kind, args.steps)))
     print('| controller (model filter, N = 80) | 4 processes steps/s (goal >= 1000) | '
-          'composed, 1 process (goal >= 3000) | offline engine (goal >= 50,000) |')
-    print('|---|---|---|---|')
-    for kind, separate, composed, offline in rows:
-        print(f'| {kind} | {separate:,.0f} | {composed:,.0f} | {offline:,.0f} |')
+          'composed, local bus (goal >= 3000) | composed, DDS only | offline engine '
+          '(goal >= 50,000) |')
+    print('|---|---|---|---|---|')
+    for kind, separate, local, dds, offline in rows:
+        print(f'| {kind} | {separate:,.0f} | {local:,.0f} | {dds:,.0f} | {offline:,.0f} |')
     print(f'\nH-infinity synthesis with the thesis weights: {synthesis:.2f} s (goal < 5 s)')
     return 0
 
