@@ -51,3 +51,12 @@ def reversal_rich_field(n=3000, seed=0, scale=4e6):
 def any_model(request):
     """One model of each density family."""
     return {'lognormal_normal': lognormal, 'general': general, 'joint': joint}[request.param]()
+
+
+@pytest.fixture
+def procs():
+    """Track the ROS processes a test starts; stop them (by PID) at the end."""
+    from rosgraph import Processes
+    p = Processes()
+    yield p
+    p.stop_all()

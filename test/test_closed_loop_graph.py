@@ -7,7 +7,7 @@ from afm_controllers.cli.sim import load_closed_loop
 from afm_controllers.loop import run_closed_loop
 from afm_controllers.params import make_controller, make_filter, make_reference
 from afm_stage_sim.stage_params import stage_from_parameters
-from rosgraph import Driver, Processes
+from rosgraph import Driver
 
 pytestmark = pytest.mark.ros
 
@@ -50,14 +50,6 @@ def config(tmp_path):
     path = tmp_path / 'closed_loop.yaml'
     path.write_text(CONFIG.format(root=Path(__file__).resolve().parents[1]))
     return str(path)
-
-
-@pytest.fixture
-def procs():
-    """Track this test's processes; stop them at the end."""
-    p = Processes()
-    yield p
-    p.stop_all()
 
 
 def start_graph(procs, config):

@@ -9,7 +9,7 @@ from afm_stage_sim.paramfile import load_parameter_file, select_node
 from afm_stage_sim.stage import run_open_loop
 from afm_stage_sim.stage_params import stage_from_parameters
 from afm_stage_sim.waveforms import FieldWaveform
-from rosgraph import Driver, Processes
+from rosgraph import Driver
 
 pytestmark = pytest.mark.ros
 
@@ -36,14 +36,6 @@ def params_file(tmp_path):
     path = tmp_path / 'stage.yaml'
     path.write_text(PARAMS)
     return str(path)
-
-
-@pytest.fixture
-def procs():
-    """Track the processes of this test; stop them at the end."""
-    p = Processes()
-    yield p
-    p.stop_all()
 
 
 def sine_field(k, _ns=None):
