@@ -99,7 +99,8 @@ def _typed(name: str, value: Any) -> Any:
         if not isinstance(value, str):
             raise ParameterFileError(f'{name} must be a string, got {value!r}')
     elif isinstance(default, list):
-        if not isinstance(value, (list, tuple, np.ndarray)):
+        if not isinstance(value, (list, tuple, np.ndarray)) or any(
+                isinstance(v, (bool, str)) for v in value):
             raise ParameterFileError(f'{name} must be a list of numbers, got {value!r}')
         value = [float(v) for v in value]
     return value

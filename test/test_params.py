@@ -94,6 +94,8 @@ def test_written_parameter_files_read_back_to_the_same_model(kind):
     ('hysteresis:\n  density: general', DensityError, "density 'general' needs hysteresis.nu_1"),
     ('hysteresis:\n  density: joint\n  c: 0.2\n  nu: [1.0]', ParameterFileError,
      "hysteresis.c not used by density 'joint'"),
+    ('hysteresis:\n  density: joint\n  nu: [a, b]', ParameterFileError,
+     r'hysteresis.nu must be a list of numbers'),
     ('hysteresis:\n  thermal:\n    tau: 1.0', ParameterFileError,
      'hysteresis.thermal.tau given but hysteresis.thermal.enabled is false'),
 ])
