@@ -75,7 +75,7 @@ class ControllerNode(Node):
         self.controller: Optional[object] = None
         self._startup_error: Optional[str] = None
         threading.Thread(target=self._first_design, args=(self._values(),), daemon=True).start()
-        self.create_timer(0.1, self._check_startup)
+        self._startup_timer = self.create_timer(0.1, self._check_startup)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._after_set)
 
@@ -127,6 +127,8 @@ class ControllerNode(Node):
     def _check_startup(self) -> None:
         if self._startup_error is not None:
             raise ConfigurationError(self._startup_error)
+        if self.controller is not None:
+            self._startup_timer.cancel()       # one wake-up less per 0.1 s from now on
 
     def _design(self, values: Dict[str, object]) -> None:
         try:

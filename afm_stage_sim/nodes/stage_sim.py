@@ -148,9 +148,12 @@ class StageSimNode(Node):
 
     def _publish(self, sample: Optional[StageSample]) -> None:
         ns = self.awaiting_ns
-        self._pub_clock.publish(convert.clock(ns))
         stage = self.stage
-        if self.stage.step_index % self._decimation == 0:
+        # The measurement first: it is what the loop waits for, so its peers can
+        # work while the clock and truth go out (they carry the same stamp).
+        self._pub_meas.publish(convert.measurement(ns, stage.measurement))
+        self._pub_clock.publish(convert.clock(ns))
+        if stage.step_index % self._decimation == 0:
             if sample is None:
                 values = (stage.rod.displacement, stage.rod.velocity, stage._P, stage._field,
                           stage.temperature)
@@ -158,7 +161,6 @@ class StageSimNode(Node):
                 values = (sample.displacement, sample.velocity, sample.polarization,
                           sample.field, sample.temperature)
             self._pub_truth.publish(convert.truth(ns, values))
-        self._pub_meas.publish(convert.measurement(ns, stage.measurement))
 
     def _advance(self, field: float) -> None:
         sample = self.stage.advance(field)
