@@ -156,9 +156,7 @@ class Stage:
         self._measurement = self.sensor.measure(self.rod.displacement, 0)
 
     def _initial_polarization(self) -> float:
-        if self._thermal:
-            return 0.0
-        return self.hysteresis.polarization  # type: ignore[union-attr]
+        return self.hysteresis.polarization
 
     @property
     def time(self) -> float:

@@ -242,6 +242,22 @@ class ThermalHysteresis:
         return (above & (below | (x == 1.0))) | (below & (x == 0.0))
 
     @property
+    def polarization(self) -> float:
+        """Return ``P`` (C/m^2) of the current state at the last field, (2.14) summed as (3.1).
+
+        Evaluated directly (scipy, no tables) without advancing the state; for
+        reporting, e.g. before the first step.
+        """
+        model, th = self.model, self.model.thermal
+        assert th is not None
+        eloc = self._field + self._ee
+        mu_p = (eloc + self._ec) / (model.eta * th.beta)
+        mu_n = (eloc - self._ec) / (model.eta * th.beta)
+        p_pos = model.P_R + eloc / model.eta + th.beta * well_mean_correction(mu_p)
+        p_neg = -model.P_R + eloc / model.eta - th.beta * well_mean_correction(-mu_n)
+        return float(np.sum(self._weight * (self._x * p_pos + (1.0 - self._x) * p_neg)))
+
+    @property
     def active_kernels(self) -> int:
         """Return how many kernels the last step had to evaluate (the rest were frozen)."""
         return int(self._ist[2])

@@ -106,3 +106,12 @@ def test_bad_time_steps_and_models_are_refused():
         th.step(0.0, 0.0)
     with pytest.raises(ModelError, match='needs a model with thermal parameters'):
         ThermalHysteresis(lognormal(8))
+
+
+def test_polarization_of_the_start_state_matches_the_relay_model():
+    from conftest import joint
+    relay = joint(24)                         # asymmetric: P(0) of the depoled state is not 0
+    thermal = relay.with_thermal(ThermalParameters(beta=1e-9, tau=1e-9))
+    expected = RelayHysteresis(relay).polarization
+    assert abs(expected) > 1e-3
+    assert ThermalHysteresis(thermal).polarization == pytest.approx(expected, abs=1e-9)
