@@ -15,6 +15,7 @@ from afm_controllers.pi import LAWS, PIController, PIGains
 from afm_controllers.reference import REFERENCE_KINDS, Reference
 from afm_controllers.robust import BandPass, Butterworth, PlantParameters, Weights, design
 from afm_stage_sim.model_params import ParameterSpec
+from afm_stage_sim.stage_params import check_against
 
 __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'REFERENCE_PARAMETERS', 'gains_from', 'weights_from', 'plant_from',
@@ -116,7 +117,6 @@ _SPECS = {s.name: s for s in CONTROLLER_PARAMETERS + FILTER_PARAMETERS + REFEREN
 
 def check_value(name: str, value: Any) -> Optional[str]:
     """Return why ``value`` is not acceptable for ``name``, or ``None``."""
-    from afm_stage_sim.stage_params import check_against
     spec = _SPECS.get(name)
     if spec is None:
         return f'unknown parameter {name}'

@@ -61,7 +61,7 @@ class StateSpaceController:
             raise ControllerError('controller matrices must be finite')
         if not u_min < u_max:
             raise ControllerError(f'u_min = {u_min} must be below u_max = {u_max}')
-        self.A, self.B, self.C, self.D = A, B, C, D
+        self.B, self.C, self.D = B, C, D
         self.dt = float(dt)
         self.u_min, self.u_max = float(u_min), float(u_max)
         self.x = np.zeros(n)

@@ -164,6 +164,16 @@ class Stage:
         return self.step_index * self.period
 
     @property
+    def polarization(self) -> float:
+        """Return the polarization ``P`` of the last step (C/m^2)."""
+        return self._P
+
+    @property
+    def field(self) -> float:
+        """Return the field applied over the last step (V/m; NaN when driven by P)."""
+        return self._field
+
+    @property
     def measurement(self) -> float:
         """Return the current measurement ``y_k`` (m)."""
         return self._measurement
@@ -253,8 +263,8 @@ def run_open_loop(stage: Stage, fields: npt.ArrayLike) -> OpenLoopRun:
     out['measurement'][0] = stage.measurement
     out['displacement'][0] = stage.rod.displacement
     out['velocity'][0] = stage.rod.velocity
-    out['polarization'][0] = stage._P
-    out['field'][0] = stage._field
+    out['polarization'][0] = stage.polarization
+    out['field'][0] = stage.field
     out['temperature'][0] = stage.temperature
     advance = stage.advance
     for k, e in enumerate(E, start=1):

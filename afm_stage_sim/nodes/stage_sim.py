@@ -155,8 +155,8 @@ class StageSimNode(Node):
         self._pub_clock.publish(convert.clock(ns))
         if stage.step_index % self._decimation == 0:
             if sample is None:
-                values = (stage.rod.displacement, stage.rod.velocity, stage._P, stage._field,
-                          stage.temperature)
+                values = (stage.rod.displacement, stage.rod.velocity, stage.polarization,
+                          stage.field, stage.temperature)
             else:
                 values = (sample.displacement, sample.velocity, sample.polarization,
                           sample.field, sample.temperature)
