@@ -20,7 +20,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-numba</exec_depend>
-  <!-- python-control and slycot: pip packages (control, slycot), no rosdep key -->
+  <exec_depend>python3-zstandard</exec_depend>
+  <!-- python-control, slycot, mcap, rosbags, lz4: pip packages, no rosdep key -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -35,12 +35,19 @@ class ClosedLoopRun(NamedTuple):
     displacement: np.ndarray
     command: np.ndarray
     field: np.ndarray
+    velocity: np.ndarray
+    polarization: np.ndarray
+    temperature: np.ndarray
+    clamped: np.ndarray
 
 
 def run_closed_loop(stage: Stage, controller: Controller,
                     inverse_filter: Optional[InverseFilter], reference: Reference,
                     steps: int) -> ClosedLoopRun:
     """Run ``steps`` control periods; arrays hold the values at ``t_k``, k = 0..steps-1.
+
+    ``field[k]`` (and ``clamped[k]``: it was outside the amplifier limits) is
+    the command held over ``[t_k, t_{k+1})``; the state arrays are at ``t_k``.
 
     ``inverse_filter=None`` is the thesis's no-disturbance case: the command
     drives the rod as a polarization, with no filter and no hysteresis.
@@ -60,10 +67,14 @@ def run_closed_loop(stage: Stage, controller: Controller,
         out['displacement'][k] = stage.rod.displacement
         out['command'][k] = u
         out['field'][k] = field
+        out['velocity'][k] = stage.rod.velocity
+        out['polarization'][k] = stage.polarization
+        out['temperature'][k] = stage.temperature
         if inverse_filter is None:
             stage.advance_polarization(u)
+            out['clamped'][k] = 0.0
         else:
-            stage.advance(field)
+            out['clamped'][k] = stage.advance(field).clamped
     return ClosedLoopRun(**out)
 
 

@@ -1,7 +1,15 @@
 """Exceptions raised by :mod:`afm_msgs_py`."""
 
-__all__ = ['MessageError']
+__all__ = ['MessageError', 'BagError', 'BagExistsError']
 
 
 class MessageError(ValueError):
     """A message's content breaks the topic contract (non-finite, wrong shape, bad stamp)."""
+
+
+class BagError(ValueError):
+    """A bag cannot be written or read: missing, corrupt, truncated, or lacking a topic."""
+
+
+class BagExistsError(BagError, FileExistsError):
+    """The output bag folder exists already; bags are never overwritten."""

@@ -200,7 +200,10 @@ def _fmt(value: Any) -> str:
     if isinstance(value, list):
         return '[' + ', '.join(_fmt(v) for v in value) + ']'
     if isinstance(value, str):
-        return value
+        # Quoted: rcl reads a quoted scalar as a string whatever it looks like.
+        return "'" + value.replace("'", "''") + "'"
+    if not isinstance(value, int):
+        raise TypeError(f'cannot write {value!r} as a ROS parameter value')
     return str(value)
 
 

@@ -92,6 +92,12 @@ STAGE_PARAMETERS = (
                   low=0.01, high=3600.0),
     ParameterSpec('truth.decimation', 1, 'publish stage/truth every n-th step', low=1,
                   high=1000000),
+    ParameterSpec('start.measurement_subscribers', 0, 'the first measurement goes out only '
+                  'once stage/measurement has this many matched subscriptions (a launch '
+                  'script sets it so the recorder misses nothing)', low=0, high=1000),
+    ParameterSpec('start.truth_subscribers', 0, 'likewise for stage/truth', low=0, high=1000),
+    ParameterSpec('run.duration', 0.0, 'simulated time after which the stage stops and the '
+                  'node exits with status 0, s (0: run until stopped)', low=0.0, high=1.0e7),
 )
 ALL_STAGE_PARAMETERS = STAGE_PARAMETERS + HYSTERESIS_PARAMETERS
 _SPECS = {spec.name: spec for spec in ALL_STAGE_PARAMETERS}

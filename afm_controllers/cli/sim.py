@@ -2,8 +2,11 @@
 
 Reads the same parameter file as the nodes (sections ``stage_sim``,
 ``controller``, ``inverse_filter``, ``reference``), runs the loop for
-``--duration`` simulated seconds and writes a CSV (t, r, y, u_true, command,
-field), then prints the tracking errors after ``--after`` seconds.
+``--duration`` simulated seconds and writes the run as a bag (``--bag``: the
+same topics, types and stamps as a recording of the ROS graph, log time =
+simulated time, the parameters stored) and/or a CSV (``--output``: t, r, y,
+u_true, command, field), then prints the tracking errors after ``--after``
+seconds.
 ``--filter none`` is the thesis's no-disturbance case (no filter, no
 hysteresis).  Exit 2 on bad input, with a message.
 """
@@ -11,14 +14,20 @@ hysteresis).  Exit 2 on bad input, with a message.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Dict, List, Optional
+
+import numpy as np
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop import run_closed_loop, tracking_errors
 from afm_controllers.params import (CONTROLLER_TYPES, make_controller, make_filter,
                                     make_reference)
+from afm_msgs_py.bag.runs import write_run
+from afm_msgs_py.errors import BagError
 from afm_stage_sim.csvio import write_columns
+from afm_stage_sim.model_params import format_parameter_file
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.paramfile import load_parameter_file
 from afm_stage_sim.stage_params import stage_from_parameters
@@ -43,9 +52,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--duration', type=float, default=6.0, help='simulated seconds')
     parser.add_argument('--after', type=float, default=3.0,
                         help='errors are measured from this time on, s')
-    parser.add_argument('--output', required=True, help='CSV of the run')
-    parser.add_argument('--force', action='store_true', help='overwrite the output')
+    parser.add_argument('--output', help='CSV of the run')
+    parser.add_argument('--force', action='store_true', help='overwrite the CSV')
+    parser.add_argument('--bag', help='bag folder to write the run to (must not exist)')
+    parser.add_argument('--decimation', type=int, default=1,
+                        help='write every n-th step to the bag (small reference bags)')
     args = parser.parse_args(argv)
+    if not args.output and not args.bag:
+        parser.error('give --bag DIR and/or --output FILE.csv')
+    if args.bag and os.path.exists(args.bag):
+        print(f'afm-sim: error: bag {args.bag} exists already; choose a new folder',
+              file=sys.stderr)
+        return 2
     try:
         sec = load_closed_loop(args.params)
         stage = stage_from_parameters(sec['stage_sim'])
@@ -63,17 +81,36 @@ def main(argv: Optional[List[str]] = None) -> int:
             raise ControllerError(f'--duration must be at least one control period '
                                   f'({stage.period} s)')
         run = run_closed_loop(stage, controller, inverse, reference, steps)
-        write_columns(args.output, {'t': run.time, 'r': run.reference, 'y': run.measurement,
-                                    'u_true': run.displacement, 'command': run.command,
-                                    'field': run.field}, overwrite=args.force)
-    except (AfmStageError, ControllerError, FileExistsError) as err:
+        if args.output:
+            write_columns(args.output, {'t': run.time, 'r': run.reference,
+                                        'y': run.measurement, 'u_true': run.displacement,
+                                        'command': run.command, 'field': run.field},
+                          overwrite=args.force)
+        if args.bag:
+            _write_bag(args.bag, run, sec, ctl_params, filt_params, args.decimation)
+    except (AfmStageError, ControllerError, BagError, FileExistsError) as err:
         print(f'afm-sim: error: {err}', file=sys.stderr)
         return 2
     rms, worst = tracking_errors(run, args.after)
     print(report)
+    wrote = ' and '.join(p for p in (args.bag, args.output) if p)
     print(f'tracking error after {args.after} s: RMS {rms * 1e6:.3f} um, max {worst * 1e6:.3f} um;'
-          f' wrote {args.output}')
+          f' wrote {wrote}')
     return 0
+
+
+def _write_bag(path: str, run, sections: Dict[str, Dict[str, object]],
+               ctl_params: Dict[str, object], filt_params: Dict[str, object],
+               decimation: int) -> None:
+    """Write the run as a contract bag with the effective parameters of each node."""
+    effective = dict(sections, controller=ctl_params, inverse_filter=filt_params)
+    effective['controller'] = {k: v for k, v in ctl_params.items() if k != 'control_period'}
+    parameters = {f'/{node}': format_parameter_file(node, values)
+                  for node, values in effective.items()}
+    clamps = int(np.sum(run.clamped))
+    counters = {'stage_sim': {'steps': len(run.time), 'clamped': clamps, 'late_commands': 0,
+                              'engine': 'offline'}}
+    write_run(path, run._asdict(), parameters, counters, decimation=decimation)
 
 
 if __name__ == '__main__':

@@ -20,13 +20,14 @@ from collections import defaultdict, deque
 from typing import Callable, Deque, Dict, List, Tuple
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from afm_controllers.nodes.controller import ControllerNode
 from afm_controllers.nodes.inverse_filter import InverseFilterNode
 from afm_controllers.nodes.reference import ReferenceNode
-from afm_stage_sim.nodes.params import ConfigurationError
+from afm_stage_sim.nodes.params import ConfigurationError, RunFinished
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
 __all__ = ['LocalBus', 'main']
@@ -105,8 +106,11 @@ def main(args=None) -> int:
     except ConfigurationError as err:
         print(f'afm-closed-loop: error: {err}', file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except (KeyboardInterrupt, ExternalShutdownException, RunFinished):
         pass
+    except RCLError:
+        if rclpy.ok():          # else: SIGINT shut the context down under a callback
+            raise
     finally:
         for node in nodes:
             node.destroy_node()

@@ -51,6 +51,8 @@ class InverseFilterNode(Node):
                                           event_callbacks=pub_events)
         self.create_subscription(topics.COMMAND.message_class(), topics.COMMAND.name,
                                  self._on_command, qos, event_callbacks=sub_events)
+        self.get_logger().info(f'inverse_filter ready: {self.filter.kind}, field limits '
+                               f'[{self.filter.E_min:g}, {self.filter.E_max:g}] V/m')
 
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values: Dict[str, object] = schema_values(self, FILTER_PARAMETERS)

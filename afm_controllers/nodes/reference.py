@@ -52,6 +52,7 @@ class ReferenceNode(Node):
                                           topics.REFERENCE.name, qos, event_callbacks=pub_events)
         self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
                                  self._on_measurement, qos, event_callbacks=sub_events)
+        self.get_logger().info('reference ready')
 
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values: Dict[str, object] = schema_values(self, REFERENCE_PARAMETERS)

@@ -73,6 +73,7 @@ class FieldSourceNode(Node):
         self.create_subscription(
             topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name, self._on_measurement,
             qos, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        self.get_logger().info('field_source ready')
 
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values = schema_values(self, SOURCE_PARAMETERS)

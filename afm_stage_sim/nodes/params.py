@@ -13,11 +13,16 @@ from rclpy.parameter import Parameter
 
 from afm_stage_sim.model_params import ParameterSpec
 
-__all__ = ['ConfigurationError', 'declare_schema', 'schema_values', 'validating_callback']
+__all__ = ['ConfigurationError', 'RunFinished', 'declare_schema', 'schema_values',
+           'validating_callback']
 
 
 class ConfigurationError(ValueError):
     """The node's start-up parameters are unusable; the message says which and why."""
+
+
+class RunFinished(Exception):
+    """Raised from a callback when the node's run is complete; ``spin_node`` exits 0."""
 
 
 def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
@@ -96,6 +101,7 @@ def spin_node(factory, name: str, args=None) -> int:
     import sys
 
     import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=args)
@@ -108,8 +114,13 @@ def spin_node(factory, name: str, args=None) -> int:
     except ConfigurationError as err:     # at start-up, or raised by a start-up check timer
         print(f'{name}: error: {err}', file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except (KeyboardInterrupt, ExternalShutdownException, RunFinished):
         pass
+    except RCLError:
+        # SIGINT shuts the context down under a running callback; its publish then
+        # fails.  That is a clean stop, not a crash.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

@@ -20,6 +20,13 @@ Modes (``mode``):
   ``watchdog.timeout`` of simulated time gives ``watchdog.safe_field``.  Ticks
   that come more than half a period late are counted as overruns.
 
+The first measurement goes out once ``stage/measurement`` and ``stage/truth``
+have ``start.measurement_subscribers`` and ``start.truth_subscribers`` matched
+subscriptions (default 0: at once), so a recorder started with the graph
+sees step 0.  With ``run.duration`` > 0 the node publishes its final diagnostics after the
+step that reaches that simulated time, waits until its subscribers have
+acknowledged every sample, and exits with status 0 (the launch scripts' end).
+
 Run: ``ros2 run afm_stage stage_sim --ros-args --params-file config/stage.yaml``.
 """
 
@@ -30,6 +37,7 @@ import time
 from typing import Dict, List, Optional
 
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -37,8 +45,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, schema_values,
-                                        spin_node, validating_callback)
+from afm_stage_sim.nodes.params import (ConfigurationError, RunFinished, declare_schema,
+                                        schema_values, spin_node, validating_callback)
 from afm_stage_sim.stage import StageSample
 from afm_stage_sim.stage_params import (ALL_STAGE_PARAMETERS, check_value, drift_from,
                                         limits_from, period_ns, sensor_from,
@@ -86,6 +94,8 @@ class StageSimNode(Node):
         self._timeout = float(values['watchdog.timeout'])  # type: ignore[arg-type]
         self._safe_field = float(values['watchdog.safe_field'])  # type: ignore[arg-type]
         self._tripped = False
+        duration = float(values['run.duration'])  # type: ignore[arg-type]
+        self._last_step = int(round(duration * 1e9 / self._period_ns)) if duration > 0 else None
 
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         # No QoS-event handlers on the per-step topics: each one is polled by the
@@ -120,12 +130,28 @@ class StageSimNode(Node):
             self.create_timer(self._tick_wall, self._realtime_tick)
         self.create_timer(float(values['diagnostics.period']),  # type: ignore[arg-type]
                           self._publish_diagnostics)
-        self._publish(None)
+        self._need = (int(values['start.measurement_subscribers']),  # type: ignore[call-overload]
+                      int(values['start.truth_subscribers']))  # type: ignore[call-overload]
+        self._started = False
+        self._first_step_wall: Optional[float] = None
+        self._start_timer = self.create_timer(0.01, self._start_when_subscribed)
+        self._start_when_subscribed()
         self.get_logger().info(
             f'stage_sim ready: {self._mode}, period {self._period_ns * 1e-9:g} s, '
             f'{self.stage.model.density} N={self.stage.model.shape[0]}x'
             f'{self.stage.model.shape[1]}, thermal '
             f'{"on" if self.stage.model.thermal else "off"}, rod {self.stage.rod.model}')
+
+    def _start_when_subscribed(self) -> None:
+        if self._started:
+            return
+        if self._pub_meas.get_subscription_count() < self._need[0] or \
+                self._pub_truth.get_subscription_count() < self._need[1]:
+            return
+        self._started = True
+        self.destroy_timer(self._start_timer)
+        self._last_progress = time.monotonic()
+        self._publish(None)
 
     # -- parameters -----------------------------------------------------------------------
     def _apply_parameters(self, params: List[Parameter]) -> None:
@@ -163,11 +189,28 @@ class StageSimNode(Node):
             self._pub_truth.publish(convert.truth(ns, values))
 
     def _advance(self, field: float) -> None:
+        if self._first_step_wall is None:
+            self._first_step_wall = time.monotonic()
         sample = self.stage.advance(field)
         self.counters['steps'] += 1
         if sample.clamped:
             self.counters['clamped'] += 1
         self._publish(sample)
+        if self._last_step is not None and self.stage.step_index >= self._last_step:
+            self._finish()
+
+    def _finish(self) -> None:
+        # Final counters, then wait until every subscriber has the last samples
+        # (a recorder must not lose the end of the run), then leave spin.
+        self._publish_diagnostics()
+        for pub in (self._pub_meas, self._pub_truth, self._pub_clock, self._pub_diag):
+            pub.wait_for_all_acked(Duration(seconds=2.0))
+        wall = time.monotonic() - (self._first_step_wall or time.monotonic())
+        steps = self.stage.step_index
+        self.get_logger().info(f'run complete: {steps} steps ({self.awaiting_ns * 1e-9:g} s '
+                               f'simulated) in {wall:.2f} s wall, '
+                               f'{steps / wall if wall > 0 else 0.0:.0f} steps/s')
+        raise RunFinished()
 
     def _on_command(self, msg) -> None:
         try:
@@ -199,7 +242,7 @@ class StageSimNode(Node):
             self.counters['rejected_future'] += 1
 
     def _resend(self) -> None:
-        if time.monotonic() - self._last_progress >= self.get_parameter(
+        if self._started and time.monotonic() - self._last_progress >= self.get_parameter(
                 'lockstep.resend_period').value:
             self.counters['resends'] += 1
             self._publish(None)
@@ -217,6 +260,8 @@ class StageSimNode(Node):
         self._advance(self._safe_field)
 
     def _realtime_tick(self) -> None:
+        if not self._started:
+            return
         now = time.monotonic()
         if now - self._next_tick > 0.5 * self._tick_wall:
             self.counters['overruns'] += 1

@@ -1,0 +1,166 @@
+"""``afm-compare``: compare recorded runs the way the thesis compares experiments.
+
+``afm-compare BAG [BAG ...] [--output DIR]`` reads each bag (a recording of
+the ROS graph or a bag of ``afm-sim``) and prints one table row per run: RMS
+and max tracking error after the transient, the residual (4.1) / Table 7.1
+over the run, the measured error, control effort, time in saturation, clamps,
+late and rejected commands, watchdog trips (see :mod:`afm_controllers.metrics`).
+With ``--output`` it also writes PNG plots (reference vs displacement, error,
+field; runs overlaid) and ``report.md``.  Exit 2 with one line on a missing,
+corrupt or unsuitable bag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple
+
+from afm_controllers.errors import ControllerError
+from afm_controllers.metrics import RunMetrics, as_row, run_metrics
+from afm_msgs_py.bag.runs import RunSeries, read_run
+from afm_msgs_py.errors import BagError
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.paramfile import parse_parameters
+
+__all__ = ['main', 'label_of', 'markdown_table']
+
+_PLOTS = ('tracking.png', 'error.png', 'field.png')
+
+
+def _node_params(run: RunSeries, node: str) -> Dict[str, object]:
+    text = run.parameters.get(f'/{node}')
+    if not text:
+        return {}
+    try:
+        return parse_parameters(text).get(f'/{node}', {})
+    except AfmStageError:
+        return {}
+
+
+def label_of(run: RunSeries) -> str:
+    """Return ``controller / filter`` from the run's stored parameters, else its folder."""
+    ctl = _node_params(run, 'controller').get('controller.type')
+    filt = _node_params(run, 'inverse_filter').get('filter.type')
+    name = Path(run.source).name
+    return f'{name} ({ctl} / {filt})' if ctl and filt else name
+
+
+def _limits(run: RunSeries) -> Tuple[float, float]:
+    stage = _node_params(run, 'stage_sim')
+    return (float(stage.get('amplifier.E_min', -3.0e6)),  # type: ignore[arg-type]
+            float(stage.get('amplifier.E_max', 3.0e6)))  # type: ignore[arg-type]
+
+
+def markdown_table(rows: Sequence[Dict[str, str]]) -> str:
+    """Return rows (dicts with the same keys) as a Markdown table."""
+    def cell(text: str) -> str:
+        return text.replace('|', '\\|')
+    keys = list(rows[0])
+    lines = ['| ' + ' | '.join(cell(k) for k in keys) + ' |',
+             '|' + '|'.join('---' for _ in keys) + '|']
+    lines += ['| ' + ' | '.join(cell(r[k]) for k in keys) + ' |' for r in rows]
+    return '\n'.join(lines)
+
+
+def _text_table(rows: Sequence[Dict[str, str]]) -> str:
+    keys = list(rows[0])
+    widths = [max(len(k), *(len(r[k]) for r in rows)) for k in keys]
+    fmt = '  '.join(f'{{:<{w}}}' if i == 0 else f'{{:>{w}}}' for i, w in enumerate(widths))
+    return '\n'.join([fmt.format(*keys)] + [fmt.format(*(r[k] for k in keys)) for r in rows])
+
+
+def _plot(runs: List[RunSeries], labels: List[str], out: Path, after: float) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    specs = (('tracking.png', 'displacement (um)'), ('error.png', 'error r - u (um)'),
+             ('field.png', 'field command E (MV/m)'))
+    for name, ylabel in specs:
+        fig, ax = plt.subplots(figsize=(9, 4), dpi=100)
+        for i, (run, label) in enumerate(zip(runs, labels)):
+            if name == 'tracking.png':
+                if i == 0:
+                    ax.plot(run.time, run.reference * 1e6, 'k--', lw=1.0, label='reference r')
+                ax.plot(run.time, run.displacement * 1e6, lw=0.9, label=f'u: {label}')
+            elif name == 'error.png':
+                ax.plot(run.time, (run.reference - run.displacement) * 1e6, lw=0.7, label=label)
+            else:
+                ax.plot(run.time, run.field / 1e6, lw=0.7, label=label)
+        ax.axvline(after, color='0.6', lw=0.8, ls=':')
+        ax.set_xlabel('t (s)')
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / name)
+        plt.close(fig)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run; exit 0, or 2 with a message."""
+    parser = argparse.ArgumentParser(prog='afm-compare', description=__doc__.split('\n')[0])
+    parser.add_argument('bags', nargs='+', metavar='BAG', help='bag folders to compare')
+    parser.add_argument('--output', help='folder for the plots and report.md')
+    parser.add_argument('--after', type=float, default=2.0,
+                        help='errors are measured from this simulated time on, s (default 2)')
+    parser.add_argument('--until', type=float, help='... up to this time, s (default: the end)')
+    parser.add_argument('--namespace', default='', help='namespace of the recorded graph')
+    parser.add_argument('--labels', nargs='+', help='one label per bag (default: from the '
+                        "bag's parameters)")
+    parser.add_argument('--force', action='store_true', help='overwrite an existing report')
+    args = parser.parse_args(argv)
+    if args.labels and len(args.labels) != len(args.bags):
+        parser.error(f'--labels needs one label per bag ({len(args.bags)}), got '
+                     f'{len(args.labels)}')
+    if args.output and not args.force and (Path(args.output) / 'report.md').exists():
+        print(f'afm-compare: error: {args.output}/report.md exists; use --force or a new '
+              'folder', file=sys.stderr)
+        return 2
+    runs: List[RunSeries] = []
+    rows: List[Dict[str, str]] = []
+    figures: List[RunMetrics] = []
+    try:
+        for bag in args.bags:
+            runs.append(read_run(bag, args.namespace))
+        labels = args.labels or [label_of(r) for r in runs]
+        for run, label in zip(runs, labels):
+            m = run_metrics(run.time, run.reference, run.displacement, run.measurement,
+                            run.field, run.command, after=args.after, until=args.until,
+                            limits=_limits(run), counters=run.counters)
+            figures.append(m)
+            rows.append(as_row(label, m))
+    except (BagError, ControllerError) as err:
+        print(f'afm-compare: error: {err}', file=sys.stderr)
+        return 2
+    window = f't >= {args.after:g} s' + (f', t <= {args.until:g} s' if args.until else '')
+    print(f'tracking error e = r - u (true displacement) for {window}; R (4.1) over the run')
+    print(_text_table(rows))
+    for run in runs:
+        if not run.complete:
+            print(f'note: {run.source} was cut short (recorder killed); read up to its last '
+                  'flushed chunk')
+    if args.output:
+        out = Path(args.output)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            _plot(runs, labels, out, args.after)
+            report = ['# Run comparison', '', f'Window: {window}; tracking error e = r - u '
+                      '(reference minus true displacement); R (4.1) = RMS of e over the run.',
+                      '', markdown_table(rows), '']
+            report += [f'![{name}]({name})' for name in _PLOTS]
+            report += ['', 'Runs:', ''] + [f'- `{r.source}`: {lab}' for r, lab in
+                                           zip(runs, labels)]
+            (out / 'report.md').write_text('\n'.join(report) + '\n', encoding='utf-8')
+        except OSError as err:
+            print(f'afm-compare: error: cannot write {out}: {err}', file=sys.stderr)
+            return 2
+        print(f'wrote {os.path.join(args.output, "report.md")} and '
+              + ', '.join(os.path.join(args.output, p) for p in _PLOTS))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""The bag folder's ``metadata.yaml`` in rosbag2's version-9 layout.
+
+Written when the bag opens and again at every flush (atomically: a temporary
+file renamed over the old one), so a recorder killed with SIGKILL leaves a
+folder that still describes what its ``.mcap`` holds up to the last flush.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Sequence
+
+import yaml
+
+__all__ = ['VERSION', 'TopicRecord', 'bag_information', 'write_metadata', 'read_metadata']
+
+#: rosbag2 metadata version written (Jazzy's).
+VERSION = 9
+
+
+class TopicRecord:
+    """One topic's metadata and running message count."""
+
+    __slots__ = ('name', 'type', 'qos_yaml', 'type_hash', 'count')
+
+    def __init__(self, name: str, type_name: str, qos_yaml: str, type_hash: str) -> None:
+        self.name, self.type, self.qos_yaml, self.type_hash = name, type_name, qos_yaml, type_hash
+        self.count = 0
+
+
+def bag_information(file_name: str, topics: Sequence[TopicRecord], start_ns: int, end_ns: int,
+                    custom_data: Optional[Mapping[str, str]] = None,
+                    compression: str = '') -> Dict[str, object]:
+    """Return the ``rosbag2_bagfile_information`` mapping."""
+    count = sum(t.count for t in topics)
+    duration = max(0, end_ns - start_ns) if count else 0
+    start = start_ns if count else 0
+    entries: List[Dict[str, object]] = [{
+        'topic_metadata': {
+            'name': t.name, 'type': t.type, 'serialization_format': 'cdr',
+            'offered_qos_profiles': yaml.safe_load(t.qos_yaml) if t.qos_yaml else [],
+            'type_description_hash': t.type_hash,
+        },
+        'message_count': t.count,
+    } for t in topics]
+    return {
+        'version': VERSION,
+        'storage_identifier': 'mcap',
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': count,
+        'topics_with_message_count': entries,
+        # Compression is per MCAP chunk (storage level), not rosbag2 file/message mode.
+        'compression_format': '',
+        'compression_mode': '',
+        'relative_file_paths': [file_name],
+        'files': [{'path': file_name, 'starting_time': {'nanoseconds_since_epoch': start},
+                   'duration': {'nanoseconds': duration}, 'message_count': count}],
+        'custom_data': dict(custom_data or {}),
+        'ros_distro': 'jazzy',
+    }
+
+
+def write_metadata(folder: Path, information: Mapping[str, object]) -> None:
+    """Write ``folder/metadata.yaml`` atomically."""
+    tmp = folder / '.metadata.yaml.tmp'
+    with open(tmp, 'w', encoding='utf-8') as f:
+        yaml.safe_dump({'rosbag2_bagfile_information': dict(information)}, f,
+                       default_flow_style=False, sort_keys=False)
+    os.replace(tmp, folder / 'metadata.yaml')
+
+
+def read_metadata(folder: Path) -> Optional[Dict[str, object]]:
+    """Return the ``rosbag2_bagfile_information`` mapping, or ``None`` without a file."""
+    path = folder / 'metadata.yaml'
+    if not path.exists():
+        return None
+    with open(path, encoding='utf-8') as f:
+        data = yaml.safe_load(f)
+    if not isinstance(data, dict) or 'rosbag2_bagfile_information' not in data:
+        return None
+    return dict(data['rosbag2_bagfile_information'])

@@ -1,0 +1,249 @@
+"""Read a bag folder (or a bare ``.mcap``), complete or cut short by a kill.
+
+The reader streams the MCAP file record by record with the ``mcap`` library's
+:class:`mcap.stream_reader.StreamReader`, so a file without summary and footer
+(its recorder was killed) reads up to its last complete chunk, and
+:attr:`BagReader.complete` says which case it is.  Messages come in file order
+(the order they were recorded).  Decoding uses the ``rosbags`` CDR
+deserializer of the Jazzy type store.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Optional, Union
+
+from afm_msgs_py.bag import metadata as meta
+from afm_msgs_py.bag.schemas import typestore
+from afm_msgs_py.bag.writer import PARAMETERS_METADATA
+from afm_msgs_py.errors import BagError
+
+__all__ = ['BagReader', 'RecordedMessage', 'stamp_of', 'x_after_header']
+
+_STAMP = struct.Struct('<iI')
+
+
+class RecordedMessage(NamedTuple):
+    """One recorded message: topic, type, log and publish times (ns), CDR bytes."""
+
+    topic: str
+    type: str
+    log_time: int
+    publish_time: int
+    data: bytes
+
+
+def stamp_of(data: bytes) -> int:
+    """Return ``header.stamp`` (ns) of a CDR message whose first field is a Header.
+
+    Every stamped type of the contract (``*Stamped``, ``JointState``,
+    ``rosgraph_msgs/Clock``) starts with the stamp right after the 4-byte CDR
+    encapsulation, so it is read without decoding the message.
+    """
+    if len(data) < 12 or data[1] not in (0, 1):
+        raise BagError('message is too short or not CDR-encoded; expected a stamped message')
+    fmt = _STAMP if data[1] == 1 else struct.Struct('>iI')
+    sec, nsec = fmt.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+_DOUBLE = {1: struct.Struct('<d'), 0: struct.Struct('>d')}
+_UINT = {1: struct.Struct('<I'), 0: struct.Struct('>I')}
+
+
+def x_after_header(data: bytes) -> float:
+    """Return the first float64 after the Header of a CDR message (``point.x``, ``vector.x``).
+
+    ``PointStamped`` and ``Vector3Stamped`` are ``Header`` (stamp, ``frame_id``
+    string) followed by three doubles; CDR aligns the first double to 8 bytes of
+    the payload after the string.  Reading it directly is ~10x faster than a
+    full decode (profiled: decoding was a third of ``afm-compare``'s time); the
+    tests check it against the ``rosbags`` deserializer.
+    """
+    little = data[1]
+    if len(data) < 24 or little not in (0, 1):
+        raise BagError('message is too short or not CDR-encoded; expected a stamped message')
+    length, = _UINT[little].unpack_from(data, 12)
+    end = 12 + length                              # payload offset after the string
+    offset = 4 + ((end + 7) // 8) * 8
+    if offset + 8 > len(data):
+        raise BagError('message is too short for a stamped 3-vector')
+    return _DOUBLE[little].unpack_from(data, offset)[0]
+
+
+def _truncation_errors() -> tuple:
+    from mcap.exceptions import McapError
+    errors: List[type] = [McapError, struct.error, EOFError, ValueError, RuntimeError]
+    try:
+        import zstandard
+        errors.append(zstandard.ZstdError)
+    except ImportError:     # pragma: no cover - zstandard is a dependency
+        pass
+    return tuple(errors)
+
+
+class BagReader:
+    """A recorded bag.
+
+    Parameters
+    ----------
+    path : str or Path
+        A rosbag2 bag folder (``metadata.yaml`` + ``.mcap``) or an ``.mcap`` file.
+
+    Raises
+    ------
+    BagError
+        The path is missing, holds no MCAP file, or the file is not MCAP.
+    """
+
+    def __init__(self, path: Union[str, Path]) -> None:
+        self.path = Path(path)
+        if not self.path.exists():
+            raise BagError(f'bag {self.path} does not exist')
+        if self.path.is_dir():
+            self.metadata = meta.read_metadata(self.path)
+            listed = (self.metadata or {}).get('relative_file_paths')
+            files = [self.path / str(f) for f in (listed if isinstance(listed, list) else [])]
+            files = [f for f in files if f.exists()] or sorted(self.path.glob('*.mcap'))
+            if not files:
+                raise BagError(f'bag folder {self.path} holds no .mcap file; expected a rosbag2 '
+                               'bag folder with metadata.yaml and <name>_0.mcap')
+            self.file = files[0]
+        else:
+            self.metadata = None
+            self.file = self.path
+        self.topics: Dict[str, str] = {}
+        self.counts: Dict[str, int] = {}
+        self.qos: Dict[str, str] = {}
+        self.records: Dict[str, List[Dict[str, str]]] = {}
+        self.profile = ''
+        self.complete = False
+        self.problem: Optional[str] = None
+        if not self._read_summary():
+            for _ in self._scan(None, with_data=False):
+                pass
+
+    def _read_summary(self) -> bool:
+        """Take topics, counts and metadata from a complete file's summary; False if none."""
+        from mcap.exceptions import McapError
+        from mcap.reader import SeekingReader
+        try:
+            with open(self.file, 'rb') as f:
+                reader = SeekingReader(f)
+                summary = reader.get_summary()
+                if summary is None or summary.statistics is None:
+                    return False
+                self.profile = reader.get_header().profile
+                for channel_id, channel in summary.channels.items():
+                    schema = summary.schemas.get(channel.schema_id)
+                    self.topics.setdefault(channel.topic, schema.name if schema else '')
+                    self.counts[channel.topic] = self.counts.get(channel.topic, 0) + \
+                        summary.statistics.channel_message_counts.get(channel_id, 0)
+                    self.qos.setdefault(channel.topic,
+                                        channel.metadata.get('offered_qos_profiles', ''))
+                for record in reader.iter_metadata():
+                    self.records.setdefault(record.name, []).append(dict(record.metadata))
+        except (McapError, struct.error, EOFError, ValueError, OSError):
+            self.topics.clear()
+            self.counts.clear()
+            self.qos.clear()
+            self.records.clear()
+            return False
+        self.complete = True
+        return True
+
+    # -- scanning -------------------------------------------------------------------------
+    def _scan(self, wanted: Optional[Iterable[str]],
+              with_data: bool = True) -> Iterator[RecordedMessage]:
+        from mcap.exceptions import InvalidMagic
+        from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
+        from mcap.stream_reader import StreamReader
+
+        wanted_set = set(wanted) if wanted is not None else None
+        schemas: Dict[int, str] = {}
+        channels: Dict[int, tuple] = {}
+        first = not with_data
+        with open(self.file, 'rb') as f:
+            reader = StreamReader(f, record_size_limit=1 << 30)
+            try:
+                for record in reader.records:
+                    if isinstance(record, Message):
+                        topic, type_name = channels[record.channel_id]
+                        if first:
+                            self.counts[topic] = self.counts.get(topic, 0) + 1
+                        elif wanted_set is None or topic in wanted_set:
+                            yield RecordedMessage(topic, type_name, record.log_time,
+                                                  record.publish_time, record.data)
+                    elif isinstance(record, Channel):
+                        type_name = schemas.get(record.schema_id, '')
+                        channels[record.id] = (record.topic, type_name)
+                        if first:
+                            self.topics.setdefault(record.topic, type_name)
+                            self.counts.setdefault(record.topic, 0)
+                            self.qos.setdefault(record.topic, record.metadata.get(
+                                'offered_qos_profiles', ''))
+                    elif isinstance(record, Schema):
+                        schemas[record.id] = record.name
+                    elif isinstance(record, Metadata) and first:
+                        self.records.setdefault(record.name, []).append(dict(record.metadata))
+                    elif isinstance(record, Header) and first:
+                        self.profile = record.profile
+                    elif isinstance(record, Footer) and first:
+                        self.complete = True
+            except InvalidMagic as err:
+                raise BagError(f'{self.file} is not an MCAP file ({err}); expected a bag '
+                               'written by the recorder, afm-sim or rosbag2 (mcap storage)') \
+                    from err
+            except _truncation_errors() as err:
+                # A killed recorder leaves a partial last chunk: keep what precedes it.
+                if first:
+                    self.problem = (f'{self.file.name} ends early ({type(err).__name__}): the '
+                                    'recording was cut short; messages up to the last '
+                                    'complete chunk are read')
+        if first and not self.complete and self.problem is None:
+            self.problem = f'{self.file.name} has no footer: the recording was cut short'
+
+    def messages(self, topics: Optional[Iterable[str]] = None) -> Iterator[RecordedMessage]:
+        """Yield the recorded messages, all or those of some topics, in file order."""
+        if topics is not None:
+            topics = list(topics)
+            missing = [t for t in topics if t not in self.topics]
+            if missing:
+                raise BagError(f'bag {self.path} has no topic {", ".join(missing)}; it has: '
+                               f'{", ".join(sorted(self.topics)) or "none"}')
+        return self._scan(topics)
+
+    def decode(self, message: RecordedMessage) -> Any:
+        """Return the message decoded (a ``rosbags`` dataclass with the ROS field names)."""
+        try:
+            return typestore().deserialize_cdr(message.data, message.type)
+        except Exception as err:  # rosbags raises several types for bad bytes
+            raise BagError(f'cannot decode a {message.type} message on {message.topic}: '
+                           f'{err}') from err
+
+    @property
+    def message_count(self) -> int:
+        """Return the number of readable messages."""
+        return sum(self.counts.values())
+
+    def parameters(self) -> Dict[str, str]:
+        """Return ``{node: params-file YAML}`` of the run, as the recorder stored it."""
+        out: Dict[str, str] = {}
+        for record in self.records.get(PARAMETERS_METADATA, []):
+            out.update(record)
+        return out
+
+    def describe(self) -> str:
+        """Return a ``ros2 bag info``-like summary."""
+        lines = [f'bag:      {self.path}', f'file:     {self.file.name} (profile '
+                 f'{self.profile or "?"}, {"complete" if self.complete else "CUT SHORT"})',
+                 f'messages: {self.message_count}']
+        if self.problem:
+            lines.append(f'note:     {self.problem}')
+        for topic in sorted(self.topics):
+            lines.append(f'  {topic:<28} {self.topics[topic]:<38} {self.counts[topic]:>8}')
+        params = self.parameters()
+        if params:
+            lines.append(f'parameters of: {", ".join(sorted(params))}')
+        return '\n'.join(lines)

@@ -1,0 +1,180 @@
+"""A closed-loop run as arrays, to and from a bag of the topic contract.
+
+:func:`write_run` turns the offline engine's per-step arrays into the
+messages the ROS graph publishes (same topics, types, stamps ``t_k``; log time
+= simulated time), so one reader serves both engines.  :func:`read_run`
+aligns a bag's contract topics on the truth's stamps: ``reference``,
+``measurement``, ``command`` and ``field`` (the field command held over
+``[t_k, t_{k+1})``) at ``t_k``; messages re-sent with the same stamp count once;
+a missing value is NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field as dc_field
+from pathlib import Path
+from typing import Dict, Mapping, Optional, Union
+
+import numpy as np
+
+from afm_msgs_py import topics
+from afm_msgs_py.bag.qos import profile
+from afm_msgs_py.bag.reader import BagReader, stamp_of, x_after_header
+from afm_msgs_py.bag.schemas import typestore
+from afm_msgs_py.bag.writer import BagWriter
+from afm_msgs_py.errors import BagError
+
+__all__ = ['RunSeries', 'write_run', 'read_run', 'RUN_ARRAYS']
+
+_NS = 1_000_000_000
+#: The arrays ``write_run`` takes (SI units, one value per step ``t_k``).
+RUN_ARRAYS = ('time', 'reference', 'measurement', 'displacement', 'velocity', 'polarization',
+              'field', 'temperature', 'command')
+
+
+@dataclass
+class RunSeries:
+    """One run's aligned samples (SI units) with its counters and parameters."""
+
+    source: str
+    time: np.ndarray
+    reference: np.ndarray
+    measurement: np.ndarray
+    displacement: np.ndarray
+    polarization: np.ndarray
+    command: np.ndarray
+    field: np.ndarray
+    counters: Dict[str, Dict[str, str]] = dc_field(default_factory=dict)
+    parameters: Dict[str, str] = dc_field(default_factory=dict)
+    complete: bool = True
+
+
+def _abs(namespace: str, name: str) -> str:
+    if name.startswith('/'):
+        return name
+    ns = namespace.rstrip('/')
+    return f'{ns}/{name}' if ns else f'/{name}'
+
+
+def write_run(path: Union[str, Path], arrays: Mapping[str, np.ndarray],
+              parameters: Optional[Mapping[str, str]] = None,
+              counters: Optional[Mapping[str, Mapping[str, object]]] = None,
+              decimation: int = 1, namespace: str = '') -> int:
+    """Write a run's arrays as a contract bag; return the number of messages.
+
+    ``decimation`` keeps every n-th step (small reference bags); ``counters``
+    become one final ``/diagnostics`` message per node.
+    """
+    missing = [name for name in RUN_ARRAYS if name not in arrays]
+    if missing:
+        raise BagError(f'write_run needs the arrays {", ".join(missing)}')
+    n = len(arrays['time'])
+    if any(len(arrays[name]) != n for name in RUN_ARRAYS):
+        raise BagError('write_run: every array must have one value per step; lengths are '
+                       + ', '.join(f'{k}={len(arrays[k])}' for k in RUN_ARRAYS))
+    if decimation < 1:
+        raise BagError(f'decimation = {decimation} must be >= 1')
+    store = typestore()
+    T = store.types
+    Time, Header = T['builtin_interfaces/msg/Time'], T['std_msgs/msg/Header']
+    Point, Vector3 = T['geometry_msgs/msg/Point'], T['geometry_msgs/msg/Vector3']
+    PointStamped, Vector3Stamped = (T['geometry_msgs/msg/PointStamped'],
+                                    T['geometry_msgs/msg/Vector3Stamped'])
+    JointState = T['sensor_msgs/msg/JointState']
+    names = {spec: _abs(namespace, spec.name) for spec in topics.ALL_TOPICS}
+    empty = np.zeros(0)
+
+    def header(ns: int):
+        sec, nsec = divmod(ns, _NS)
+        return Header(stamp=Time(sec=sec, nanosec=nsec), frame_id='')
+
+    def ser(msg, spec) -> bytes:
+        return bytes(store.serialize_cdr(msg, spec.type))
+
+    with BagWriter(path) as bag:
+        for spec in (topics.MEASUREMENT, topics.TRUTH, topics.REFERENCE, topics.COMMAND,
+                     topics.FIELD_COMMAND, topics.DIAGNOSTICS):
+            bag.add_topic(names[spec], spec.type, [profile(depth=spec.depth)])
+        for node, text in (parameters or {}).items():
+            bag.set_parameters(node, text)
+        last_ns = 0
+        for k in range(0, n, decimation):
+            ns = int(round(float(arrays['time'][k]) * _NS))
+            last_ns = ns
+            h = header(ns)
+            bag.write(names[topics.MEASUREMENT], ser(PointStamped(header=h, point=Point(
+                x=float(arrays['measurement'][k]), y=0.0, z=0.0)), topics.MEASUREMENT), ns)
+            truth = np.array([arrays[q][k] for q in topics.TRUTH_FIELDS], dtype=float)
+            bag.write(names[topics.TRUTH], ser(JointState(
+                header=h, name=list(topics.TRUTH_FIELDS), position=truth, velocity=empty,
+                effort=empty), topics.TRUTH), ns)
+            bag.write(names[topics.REFERENCE], ser(PointStamped(header=h, point=Point(
+                x=float(arrays['reference'][k]), y=0.0, z=0.0)), topics.REFERENCE), ns)
+            bag.write(names[topics.COMMAND], ser(Vector3Stamped(header=h, vector=Vector3(
+                x=float(arrays['command'][k]), y=0.0, z=0.0)), topics.COMMAND), ns)
+            bag.write(names[topics.FIELD_COMMAND], ser(Vector3Stamped(header=h, vector=Vector3(
+                x=float(arrays['field'][k]), y=0.0, z=0.0)), topics.FIELD_COMMAND), ns)
+        for node, values in (counters or {}).items():
+            bag.write(names[topics.DIAGNOSTICS], _diagnostics(store, last_ns, node, values),
+                      last_ns)
+        return bag.message_count
+
+
+def _diagnostics(store, ns: int, node: str, values: Mapping[str, object]) -> bytes:
+    T = store.types
+    sec, nsec = divmod(ns, _NS)
+    status = T['diagnostic_msgs/msg/DiagnosticStatus'](
+        level=0, name=f'{node}: counters', message='ok',
+        hardware_id='afm_stage',
+        values=[T['diagnostic_msgs/msg/KeyValue'](key=str(k), value=str(v))
+                for k, v in values.items()])
+    msg = T['diagnostic_msgs/msg/DiagnosticArray'](
+        header=T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
+            sec=sec, nanosec=nsec), frame_id=''), status=[status])
+    return bytes(store.serialize_cdr(msg, topics.DIAGNOSTICS.type))
+
+
+def read_run(path: Union[str, Path], namespace: str = '') -> RunSeries:
+    """Return the run recorded in a bag (ROS graph or offline engine) as aligned arrays."""
+    reader = BagReader(path)
+    names = {spec: _abs(namespace, spec.name) for spec in topics.ALL_TOPICS}
+    needed = (topics.TRUTH, topics.REFERENCE, topics.FIELD_COMMAND)
+    absent = [names[s] for s in needed if reader.counts.get(names[s], 0) == 0]
+    if absent:
+        raise BagError(f'bag {path} has no messages on {", ".join(absent)}; a closed-loop '
+                       'run needs the truth, the reference and the field command (it has: '
+                       f'{", ".join(t for t in sorted(reader.topics) if reader.counts[t])})')
+    picks = [names[s] for s in (topics.REFERENCE, topics.MEASUREMENT, topics.COMMAND,
+                                topics.FIELD_COMMAND)]
+    columns: Dict[str, Dict[int, float]] = {name: {} for name in picks}
+    truth: Dict[int, tuple] = {}
+    counters: Dict[str, Dict[str, str]] = {}
+    wanted = [t for t in list(picks) + [names[topics.TRUTH], names[topics.DIAGNOSTICS]]
+              if reader.counts.get(t, 0)]
+    for msg in reader.messages(wanted):          # one pass over the file
+        if msg.topic == names[topics.DIAGNOSTICS]:
+            for status in reader.decode(msg).status:
+                counters[status.name.split(':')[0]] = {kv.key: kv.value for kv in status.values}
+            continue
+        ns = stamp_of(msg.data)
+        if msg.topic == names[topics.TRUTH]:
+            if ns not in truth:                   # re-sent samples count once
+                decoded = reader.decode(msg)
+                values = dict(zip(decoded.name, decoded.position))
+                truth[ns] = (values.get('displacement', np.nan),
+                             values.get('polarization', np.nan))
+        elif ns not in columns[msg.topic]:
+            columns[msg.topic][ns] = x_after_header(msg.data)
+    grid = sorted(truth)
+
+    def column(spec) -> np.ndarray:
+        values = columns[names[spec]]
+        return np.array([values.get(ns, np.nan) for ns in grid], dtype=float)
+
+    return RunSeries(
+        source=str(path), time=np.array(grid, dtype=np.int64) * 1e-9,
+        reference=column(topics.REFERENCE), measurement=column(topics.MEASUREMENT),
+        displacement=np.array([truth[ns][0] for ns in grid], dtype=float),
+        polarization=np.array([truth[ns][1] for ns in grid], dtype=float),
+        command=column(topics.COMMAND), field=column(topics.FIELD_COMMAND),
+        counters=counters, parameters=reader.parameters(), complete=reader.complete)

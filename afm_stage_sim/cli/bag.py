@@ -1,0 +1,100 @@
+"""``afm-bag``: look into and repair recorded bags.
+
+``afm-bag info BAG`` prints topics, types, counts, whether the file is
+complete and whose parameters it holds.  ``afm-bag params BAG --output
+FILE.yaml`` writes the run's stored parameters as one params file (pass it to
+the nodes or the launch scripts to repeat the run).  ``afm-bag reindex BAG``
+rewrites a bag cut short by a killed recorder into a complete one (summary,
+footer, metadata.yaml), like ``ros2 bag reindex``.  Exit 2 with one line on a
+missing, corrupt or unusable bag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import yaml
+
+from afm_msgs_py.bag import BagReader, BagWriter
+from afm_msgs_py.bag.metadata import read_metadata, write_metadata
+from afm_msgs_py.errors import BagError
+
+__all__ = ['main', 'reindex']
+
+
+def reindex(path: str) -> int:
+    """Rewrite a cut-short bag as a complete one in place; return its message count."""
+    reader = BagReader(path)
+    if reader.complete:
+        raise BagError(f'bag {path} is complete already; nothing to reindex')
+    folder = Path(path)
+    if not folder.is_dir():
+        raise BagError(f'{path} is a bare .mcap file; reindex works on bag folders')
+    staging = folder.parent / f'.{folder.name}.reindex'
+    if staging.exists():
+        shutil.rmtree(staging)
+    try:
+        with BagWriter(staging) as out:
+            for topic, type_name in reader.topics.items():
+                qos = yaml.safe_load(reader.qos.get(topic) or '[]') or None
+                out.add_topic(topic, type_name, qos)
+            for node, text in reader.parameters().items():
+                out.set_parameters(node, text)
+            for msg in reader.messages():
+                out.write(msg.topic, msg.data, msg.log_time, msg.publish_time)
+            count = out.message_count
+        new_file = staging / f'{staging.name}_0.mcap'
+        os.replace(new_file, reader.file)
+        # Keep the original file name in metadata.yaml.
+        info = read_metadata(staging) or {}
+        info['relative_file_paths'] = [reader.file.name]
+        entries = info.get('files')
+        for entry in entries if isinstance(entries, list) else []:
+            entry['path'] = reader.file.name
+        write_metadata(folder, info)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return count
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run; exit 0, or 2 with a message."""
+    parser = argparse.ArgumentParser(prog='afm-bag', description=__doc__.split('\n')[0])
+    sub = parser.add_subparsers(dest='command', required=True)
+    sub.add_parser('info', help='topics, counts, completeness').add_argument('bag')
+    p = sub.add_parser('params', help="write the run's parameters as a params file")
+    p.add_argument('bag')
+    p.add_argument('--output', required=True, help='params file to write (must not exist)')
+    sub.add_parser('reindex', help='make a cut-short bag complete').add_argument('bag')
+    args = parser.parse_args(argv)
+    try:
+        if args.command == 'info':
+            print(BagReader(args.bag).describe())
+        elif args.command == 'params':
+            params = BagReader(args.bag).parameters()
+            if not params:
+                raise BagError(f'bag {args.bag} holds no node parameters (recorded without '
+                               'the recorder, or no node answered its parameter services)')
+            if os.path.exists(args.output):
+                raise BagError(f'{args.output} exists; choose a new file name')
+            with open(args.output, 'x', encoding='utf-8') as f:
+                f.write('# parameters of the recorded run ' + args.bag + '\n')
+                for node in sorted(params):
+                    f.write(params[node])
+            print(f'wrote {args.output} ({", ".join(sorted(params))})')
+        else:
+            count = reindex(args.bag)
+            print(f'reindexed {args.bag}: {count} messages, complete')
+    except (BagError, OSError) as err:
+        print(f'afm-bag: error: {err}', file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,114 @@
+# Shared by the launch scripts: find the executables, start nodes with their logs,
+# wait for a log line, stop everything this script started (by PID) and report.
+# Sourced, not run.
+
+AFM_REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+
+afm_find_bin() {
+    # The executables: $AFM_BIN, a colcon install (lib/afm_stage), PATH, or the repo's .venv.
+    if [[ -n "${AFM_BIN:-}" ]]; then echo "$AFM_BIN"; return; fi
+    if [[ -n "${COLCON_PREFIX_PATH:-}" && -x "${COLCON_PREFIX_PATH%%:*}/afm_stage/lib/afm_stage/stage_sim" ]]; then
+        echo "${COLCON_PREFIX_PATH%%:*}/afm_stage/lib/afm_stage"; return
+    fi
+    if [[ -x "$AFM_REPO/.venv/bin/stage_sim" ]]; then echo "$AFM_REPO/.venv/bin"; return; fi
+    if command -v stage_sim >/dev/null 2>&1; then dirname "$(command -v stage_sim)"; return; fi
+    echo "error: cannot find the afm_stage executables (run 'make venv', or set AFM_BIN)" >&2
+    return 1
+}
+
+afm_private_dds() {
+    # A private DDS domain on this host unless the caller chose one (--domain-id / env).
+    export ROS_DOMAIN_ID="${AFM_DOMAIN_ID:-$(( 100 + $$ % 100 ))}"
+    export ROS_AUTOMATIC_DISCOVERY_RANGE="${AFM_DISCOVERY_RANGE:-LOCALHOST}"
+}
+
+declare -a AFM_PIDS=() AFM_NAMES=()
+AFM_LOGS=""
+AFM_FAILED=0
+
+afm_start() {
+    # afm_start NAME EXECUTABLE ARGS...: start a node in the background, output to its log.
+    local name="$1"; shift
+    "$@" >"$AFM_LOGS/$name.log" 2>&1 &
+    AFM_PIDS+=("$!"); AFM_NAMES+=("$name")
+}
+
+afm_pid() {
+    local i
+    for i in "${!AFM_NAMES[@]}"; do
+        if [[ "${AFM_NAMES[$i]}" == "$1" ]]; then echo "${AFM_PIDS[$i]}"; return; fi
+    done
+}
+
+afm_wait_line() {
+    # afm_wait_line NAME REGEX TIMEOUT_S: wait until NAME's log matches REGEX; fail if it dies.
+    local name="$1" regex="$2" timeout="$3" pid waited=0
+    pid="$(afm_pid "$name")"
+    until grep -qE "$regex" "$AFM_LOGS/$name.log" 2>/dev/null; do
+        if ! kill -0 "$pid" 2>/dev/null; then
+            echo "error: $name exited before '$regex'; its log:" >&2
+            tail -n 20 "$AFM_LOGS/$name.log" >&2
+            return 1
+        fi
+        if (( waited >= timeout * 10 )); then
+            echo "error: $name did not report '$regex' within $timeout s; its log:" >&2
+            tail -n 20 "$AFM_LOGS/$name.log" >&2
+            return 1
+        fi
+        sleep 0.1; waited=$(( waited + 1 ))
+    done
+}
+
+afm_stop() {
+    # afm_stop NAME...: SIGINT, wait up to 15 s, then SIGKILL; record non-zero exits.
+    local name pid status i
+    for name in "$@"; do
+        pid="$(afm_pid "$name")"
+        [[ -n "$pid" ]] || continue
+        if kill -0 "$pid" 2>/dev/null; then
+            kill -INT "$pid" 2>/dev/null || true
+            for (( i = 0; i < 150; i++ )); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
+            if kill -0 "$pid" 2>/dev/null; then
+                echo "warning: $name did not stop on SIGINT; killing it" >&2
+                kill -KILL "$pid" 2>/dev/null || true
+            fi
+        fi
+        status=0; wait "$pid" 2>/dev/null || status=$?
+        if (( status != 0 && status != 130 )); then
+            echo "error: $name exited with status $status; its log ends:" >&2
+            tail -n 10 "$AFM_LOGS/$name.log" >&2
+            AFM_FAILED=1
+        fi
+        afm_forget "$name"
+    done
+}
+
+afm_forget() {
+    local i
+    for i in "${!AFM_NAMES[@]}"; do
+        if [[ "${AFM_NAMES[$i]}" == "$1" ]]; then unset 'AFM_PIDS[i]' 'AFM_NAMES[i]'; fi
+    done
+    AFM_PIDS=("${AFM_PIDS[@]}"); AFM_NAMES=("${AFM_NAMES[@]}")
+}
+
+afm_stop_all() {
+    # Everything still running, newest first (the recorder, started first, stops last).
+    local i
+    for (( i = ${#AFM_NAMES[@]} - 1; i >= 0; i-- )); do afm_stop "${AFM_NAMES[$i]}"; done
+}
+
+afm_keep_logs() {
+    # afm_keep_logs DIR: copy the node logs next to the run (DIR/logs).
+    if [[ -n "$1" && -d "$1" ]]; then mkdir -p "$1/logs" && cp "$AFM_LOGS"/*.log "$1/logs/"; fi
+}
+
+afm_setup() {
+    AFM_LOGS="$(mktemp -d "${TMPDIR:-/tmp}/afm_launch.XXXXXX")"
+    trap 'echo "interrupted: stopping the graph" >&2; afm_stop_all; afm_cleanup; exit 130' INT TERM
+    trap 'afm_stop_all; afm_cleanup' EXIT
+}
+
+afm_cleanup() {
+    [[ -n "$AFM_LOGS" && -d "$AFM_LOGS" ]] && rm -rf "$AFM_LOGS"
+    AFM_LOGS=""
+}
