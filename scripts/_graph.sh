@@ -112,3 +112,86 @@ afm_cleanup() {
     [[ -n "$AFM_LOGS" && -d "$AFM_LOGS" ]] && rm -rf "$AFM_LOGS"
     AFM_LOGS=""
 }
+
+# -- options every launch script takes --------------------------------------------------
+RECORD=1 BAG="" DURATION="4.0" TIMEOUT=180 PARAMS=""
+AFM_COMMON_USAGE="  --bag DIR          bag folder to record into (must not exist)
+  --no-record        run without the recorder (benchmarks)
+  --duration T       simulated seconds to run (default 4.0)
+  --params FILE      params file of the nodes
+  --domain-id N      ROS_DOMAIN_ID (default: a private one; env AFM_DOMAIN_ID)
+  --discovery-range  ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST; env AFM_DISCOVERY_RANGE)
+  --timeout S        wall seconds each node may take to come up (default 180)"
+
+afm_common_option() {
+    # Consume one common option; AFM_SHIFT = words used (0: not a common option).
+    AFM_SHIFT=2
+    case "$1" in
+        --bag) BAG="${2:?--bag needs a folder}" ;;
+        --no-record) RECORD=0; AFM_SHIFT=1 ;;
+        --duration) DURATION="${2:?--duration needs seconds}" ;;
+        --params) PARAMS="${2:?--params needs a file}" ;;
+        --domain-id) AFM_DOMAIN_ID="${2:?--domain-id needs a number}" ;;
+        --discovery-range) AFM_DISCOVERY_RANGE="${2:?--discovery-range needs a value}" ;;
+        --timeout) TIMEOUT="${2:?--timeout needs seconds}" ;;
+        *) AFM_SHIFT=0 ;;
+    esac
+}
+
+afm_check_common() {
+    if (( RECORD )); then
+        [[ -n "$BAG" ]] || { echo "error: --bag DIR (or --no-record) is required" >&2; return 2; }
+        [[ ! -e "$BAG" ]] || { echo "error: bag $BAG exists already; choose a new folder" >&2; return 2; }
+    fi
+    [[ -f "$PARAMS" ]] || { echo "error: params file $PARAMS not found" >&2; return 2; }
+    if ! [[ "$DURATION" =~ ^[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?$ ]] || ! awk "BEGIN{exit !($DURATION > 0)}"; then
+        echo "error: --duration must be a positive number of seconds, got '$DURATION'" >&2; return 2
+    fi
+    [[ "$DURATION" == *.* || "$DURATION" == *[eE]* ]] || DURATION="$DURATION.0"
+    [[ "$TIMEOUT" =~ ^[0-9]+$ ]] || { echo "error: --timeout must be whole seconds, got '$TIMEOUT'" >&2; return 2; }
+    if [[ -n "${AFM_DOMAIN_ID:-}" ]] && ! [[ "$AFM_DOMAIN_ID" =~ ^[0-9]+$ && "$AFM_DOMAIN_ID" -le 232 ]]; then
+        echo "error: --domain-id must be 0..232, got '$AFM_DOMAIN_ID'" >&2; return 2
+    fi
+    return 0
+}
+
+afm_start_recorder() {
+    # The recorder first, so it is subscribed before anything publishes.
+    if (( RECORD )); then
+        afm_start recorder "$BIN/recorder" --ros-args -p "output:=$BAG" ${AFM_RECORDER_ARGS:-}
+        afm_wait_line recorder 'recorder ready' "$TIMEOUT"
+    fi
+}
+
+afm_wait_recorder_sees() {
+    # afm_wait_recorder_sees TOPIC...: the recorder has discovered a publisher on each.
+    local topic
+    (( RECORD )) || return 0
+    for topic in "$@"; do afm_wait_line recorder "publishers on $topic\$" "$TIMEOUT"; done
+}
+
+afm_run_until_stage_ends() {
+    # Wait for stage_sim to end its run while watching the others; then stop them all.
+    local stage_pid name
+    stage_pid="$(afm_pid stage_sim)"
+    echo "running ${DURATION} s of simulated time ..."
+    while kill -0 "$stage_pid" 2>/dev/null; do
+        for name in "${AFM_NAMES[@]}"; do
+            [[ "$name" == stage_sim ]] && continue
+            if ! kill -0 "$(afm_pid "$name")" 2>/dev/null; then
+                echo "error: $name stopped during the run; its log ends:" >&2
+                tail -n 10 "$AFM_LOGS/$name.log" >&2
+                AFM_FAILED=1
+                break 2
+            fi
+        done
+        sleep 0.2
+    done
+    afm_stop stage_sim
+    afm_stop_all
+    grep -h 'run complete' "$AFM_LOGS/stage_sim.log" | sed 's/.*\]: //' || true
+    if (( RECORD )); then
+        grep -h 'recorder closed' "$AFM_LOGS/recorder.log" | sed 's/.*\]: //' || true
+        afm_keep_logs "$BAG"
+    fi
+}

@@ -32,7 +32,8 @@ from afm_msgs_py.bag import BagWriter, qos as bag_qos
 from afm_msgs_py.bag.writer import COMPRESSIONS
 from afm_msgs_py.errors import BagError
 from afm_stage_sim.model_params import ParameterSpec, format_parameter_file
-from afm_stage_sim.nodes.params import ConfigurationError, declare_schema, schema_values
+from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, lean_events,
+                                        schema_values)
 
 __all__ = ['RecorderNode', 'RECORDER_PARAMETERS', 'DEFAULT_TOPICS', 'main']
 
@@ -54,6 +55,9 @@ RECORDER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     ParameterSpec('flush_period', 0.5, 'longest wall time between chunk flushes, s (bounds '
                   'what a SIGKILL loses)', low=0.01, high=10.0),
     ParameterSpec('depth', 1000, 'subscription history depth, messages', low=1, high=100000),
+    ParameterSpec('batch_period', 0.02, 'wall seconds a woken recorder lets messages '
+                  'collect before taking them all (fewer wake-ups, less CPU taken from the '
+                  'loop; 0: take each at once)', low=0.0, high=0.1),
     ParameterSpec('discovery_period', 0.5, 'wall seconds between graph scans for topics and '
                   'nodes', low=0.05, high=10.0),
     ParameterSpec('parameters.nodes', [''], 'nodes whose parameters are stored ([""]: every '
@@ -115,6 +119,7 @@ class RecorderNode(Node):
         except BagError as err:
             raise ConfigurationError(str(err)) from err
         self._depth = int(values['depth'])  # type: ignore[call-overload]
+        self._batch_period = float(values['batch_period'])  # type: ignore[arg-type]
         wanted_nodes = [n for n in values['parameters.nodes'] if n]  # type: ignore[attr-defined]
         self._wanted_nodes: Optional[Set[str]] = set(wanted_nodes) if wanted_nodes else None
         self._pending: Dict[str, str] = {}        # topic -> type still waiting for a subscription
@@ -122,6 +127,7 @@ class RecorderNode(Node):
         self._asked: Set[str] = set()             # nodes whose parameters were requested
         self._parameter_clients: List[object] = []
         self._seen_publishers: Set[str] = set()
+        self._raw_subs: List[Tuple[str, object]] = []
         self.received = 0
         for name in values['topics']:  # type: ignore[attr-defined]
             full = self.resolve_topic_name(name)
@@ -159,10 +165,33 @@ class RecorderNode(Node):
         def on_message(data: bytes, topic: str = topic) -> None:
             self.received += 1
             self.bag.write(topic, data, time.time_ns())
+            if self._batch_period > 0.0:
+                time.sleep(self._batch_period)
+            self._drain()
 
-        self.create_subscription(msg_class, topic, on_message,
-                                 QoSProfile(depth=self._depth, reliability=reliability), raw=True)
+        sub = self.create_subscription(msg_class, topic, on_message,
+                                       QoSProfile(depth=self._depth, reliability=reliability),
+                                       raw=True, event_callbacks=lean_events()[1])
+        self._raw_subs.append((topic, sub))
         self._subscribed.add(topic)
+
+    def _drain(self, limit: int = 5000) -> None:
+        # Take everything queued on every topic in this one wake-up (after letting
+        # batch_period of messages collect): the executor's per-message wake-up is
+        # what a recorder spends its time on (profiled: ~75%), and it competes for
+        # the cores with the loop it records.  DDS keeps queueing meanwhile (depth).
+        taken = 0
+        while taken < limit:
+            before = taken
+            for topic, sub in self._raw_subs:
+                with sub.handle:
+                    info = sub.handle.take_message(sub.msg_type, True)
+                if info is not None:
+                    self.received += 1
+                    taken += 1
+                    self.bag.write(topic, info[0], time.time_ns())
+            if taken == before:
+                return
 
     def _discover(self) -> None:
         graph = dict((name, types) for name, types in self.get_topic_names_and_types())
