@@ -268,8 +268,12 @@ def main(args=None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    # Handlers first: a signal during start-up must still finalize the bag.  They
+    # only set a flag; a timer raises out of spin (works on any executor).
+    stopping: List[bool] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stopping.append(True))
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
     try:
         node = RecorderNode()
     except ConfigurationError as err:
@@ -279,17 +283,12 @@ def main(args=None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
 
-    stopping: List[bool] = []
-
     def check_stop() -> None:
         if stopping:
             stop_timer.cancel()         # the drain below must not stop again
             raise _Stop()
 
-    # The handler only sets a flag; a timer raises out of spin (works on any executor).
     stop_timer = node.create_timer(0.05, check_stop)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stopping.append(True))
     try:
         executor.spin()
     except _Stop:

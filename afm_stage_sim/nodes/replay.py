@@ -52,6 +52,8 @@ REPLAY_PARAMETERS = (
                   low=1e-3, high=1e3),
     ParameterSpec('start_offset', 0.0, 'skip this much of the bag from its first message, s '
                   '(pace time)', low=0.0, high=1e7),
+    ParameterSpec('delay', 0.0, 'wall seconds to wait before playing (lets subscribers be '
+                  'discovered), s', low=0.0, high=3600.0),
     ParameterSpec('loop', False, 'start again at the end (pace time only)'),
     ParameterSpec('clock', False, 'publish /clock with the bag timeline (pace time)'),
     ParameterSpec('clock_frequency', 100.0, '/clock publication rate, Hz of wall time',
@@ -97,6 +99,7 @@ class ReplayNode(Node):
         self.rate = float(v['rate'])  # type: ignore[arg-type]
         self.loop = bool(v['loop'])
         self.offset_ns = int(float(v['start_offset']) * 1e9)  # type: ignore[arg-type]
+        self._delay_ns = int(float(v['delay']) * 1e9)  # type: ignore[arg-type]
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         self._pubs = {t: self.create_publisher(_message_class(self.reader.topics[t]), t, qos)
                       for t in names}
@@ -133,7 +136,8 @@ class ReplayNode(Node):
         if first is None:
             raise ConfigurationError('the bag has no messages to replay')
         self._bag_zero = first.log_time + self.offset_ns
-        self._wall_zero = time.monotonic_ns()
+        self._wall_zero = time.monotonic_ns() + self._delay_ns
+        self._delay_ns = 0                       # a loop starts again at once
 
     def _peek(self) -> Optional[RecordedMessage]:
         if not self._ahead:
@@ -144,9 +148,11 @@ class ReplayNode(Node):
         return self._ahead[0]
 
     def _bag_now(self) -> int:
-        return self._bag_zero + int((time.monotonic_ns() - self._wall_zero) * self.rate)
+        return self._bag_zero + int(max(0, time.monotonic_ns() - self._wall_zero) * self.rate)
 
     def _tick(self) -> None:
+        if time.monotonic_ns() < self._wall_zero:       # still in the start delay
+            return
         now = self._bag_now()
         while True:
             msg = self._peek()

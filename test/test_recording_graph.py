@@ -1,0 +1,324 @@
+"""Runs as experiments: launch scripts, the recorder, replay -- real processes on DDS."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from afm_msgs_py.bag import BagReader, BagWriter
+from afm_msgs_py.bag.reader import stamp_of
+from afm_msgs_py.bag.runs import read_run
+from afm_msgs_py.bag.schemas import typestore
+from afm_stage_sim.paramfile import load_parameter_file, parse_parameters, select_node
+
+pytestmark = pytest.mark.ros
+
+REPO = Path(__file__).resolve().parent.parent
+SCRIPTS = REPO / 'scripts'
+ENV = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent),
+           AFM_DOMAIN_ID=os.environ['ROS_DOMAIN_ID'])
+
+
+def children_of(pid):
+    """PIDs whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in os.listdir('/proc'):
+        if entry.isdigit():
+            try:
+                with open(f'/proc/{entry}/stat') as f:
+                    fields = f.read().rsplit(')', 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def alive(pid):
+    """Whether ``pid`` runs (and is no zombie)."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+class Script:
+    """A launch script run as a user would, with its node PIDs collected."""
+
+    def __init__(self, name, *args):
+        """Start ``scripts/name args``."""
+        self.proc = subprocess.Popen(['bash', str(SCRIPTS / name), *args], env=ENV,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.output = ''
+        self.nodes = set()
+
+    def wait_for(self, text, timeout=240):
+        """Read output until ``text``; collect the script's children meanwhile."""
+        deadline = time.monotonic() + timeout
+        while text not in self.output:
+            assert time.monotonic() < deadline, self.output
+            line = self.proc.stdout.readline()
+            assert line or self.proc.poll() is None, self.output
+            self.output += line
+        self.nodes |= {p for p in children_of(self.proc.pid)}
+
+    def finish(self, timeout=300):
+        """Wait for the end; return the exit status."""
+        rest, _ = self.proc.communicate(timeout=timeout)
+        self.output += rest
+        return self.proc.returncode
+
+    def orphans(self):
+        """Node processes of this script still running after it ended."""
+        return [p for p in self.nodes if alive(p)]
+
+
+@pytest.fixture(scope='module')
+def open_loop_bag(tmp_path_factory):
+    """A 0.3 s triangle run recorded by the open-loop launch script."""
+    bag = tmp_path_factory.mktemp('ol') / 'triangle'
+    run = Script('launch_open_loop.sh', '--bag', str(bag), '--duration', '0.3',
+                 '--amplitude', '2.5e6', '--frequency', '2.79',
+                 '--params', str(REPO / 'config' / 'stage.yaml'))
+    run.wait_for('running')
+    assert run.finish() == 0, run.output
+    assert run.orphans() == [], run.output
+    return bag
+
+
+def test_open_loop_script_records_every_step_read_back_by_two_independent_readers(
+        open_loop_bag):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.rosbag2 import Reader
+    ours = BagReader(open_loop_bag)
+    assert ours.complete
+    with Reader(open_loop_bag) as rb:
+        theirs = [(c.topic, t, bytes(d)) for c, t, d in rb.messages()]
+    with open(ours.file, 'rb') as f:
+        decoded = [(c.topic, m.log_time, m.data, obj) for _, c, m, obj in
+                   make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+    mine = [(m.topic, m.log_time, m.data) for m in ours.messages()]
+    assert sorted(mine) == sorted(theirs) == sorted(d[:3] for d in decoded)
+    stamps = sorted({obj.header.stamp.sec * 10**9 + obj.header.stamp.nanosec
+                     for topic, _, _, obj in decoded if topic == '/stage/truth'})
+    assert stamps == [k * 100_000 for k in range(3001)], 'a step was not recorded'
+
+
+def test_the_recorded_open_loop_run_equals_the_offline_engine(open_loop_bag):
+    from afm_stage_sim.stage import run_open_loop
+    from afm_stage_sim.stage_params import stage_from_parameters
+    from afm_stage_sim.waveforms import FieldWaveform
+    reader = BagReader(open_loop_bag)
+    truth = {}
+    for msg in reader.messages(['/stage/truth']):
+        d = reader.decode(msg)
+        truth.setdefault(stamp_of(msg.data), dict(zip(d.name, d.position))['displacement'])
+    params = select_node(load_parameter_file(str(REPO / 'config' / 'stage.yaml')), 'stage_sim')
+    wave = FieldWaveform('triangle', amplitude=2.5e6, frequency=2.79)
+    offline = run_open_loop(stage_from_parameters(params),
+                            [wave(k * 1e-4) for k in range(3000)])
+    recorded = np.array([truth[k * 100_000] for k in range(3001)])
+    np.testing.assert_allclose(recorded, offline.displacement, rtol=0, atol=1e-18)
+
+
+def test_the_bag_holds_each_nodes_parameters_and_reproduces_the_run(open_loop_bag):
+    params = BagReader(open_loop_bag).parameters()
+    assert {'/stage_sim', '/field_source'} <= set(params)
+    stage = parse_parameters(params['/stage_sim'])['/stage_sim']
+    assert stage['control_period'] == 1e-4 and stage['run.duration'] == 0.3
+    assert parse_parameters(params['/field_source'])['/field_source'][
+        'waveform.frequency'] == 2.79
+
+
+def test_replay_feeds_the_recorded_commands_into_a_new_stage(open_loop_bag, tmp_path):
+    out = tmp_path / 'again'
+    run = Script('replay.sh', '--bag', str(open_loop_bag), '--into-stage',
+                 str(REPO / 'config' / 'stage.yaml'), '--record', str(out))
+    run.wait_for('feeding')
+    assert run.finish() == 0, run.output
+    assert run.orphans() == []
+    first, again = (BagReader(b) for b in (open_loop_bag, out))
+
+    def displacement(reader):
+        values = {}
+        for msg in reader.messages(['/stage/truth']):
+            d = reader.decode(msg)
+            values.setdefault(stamp_of(msg.data), d.position[0])
+        return values
+    a, b = displacement(first), displacement(again)
+    assert len(b) >= 3001
+    assert all(a[k] == b[k] for k in a), 'the same commands into the same stage differ'
+
+
+def test_closed_loop_script_recording_equals_the_offline_engine(tmp_path):
+    from afm_controllers.cli.sim import load_closed_loop
+    from afm_controllers.loop import run_closed_loop
+    from afm_controllers.params import make_controller, make_filter, make_reference
+    from afm_stage_sim.stage_params import stage_from_parameters
+    bag = tmp_path / 'pi'
+    run = Script('launch_closed_loop.sh', '--bag', str(bag), '--controller', 'pi',
+                 '--duration', '0.1')
+    run.wait_for('running')
+    assert run.finish() == 0, run.output
+    assert run.orphans() == []
+    assert 'run complete: 1000 steps' in run.output
+    recorded = read_run(bag)
+    sec = load_closed_loop(str(REPO / 'config' / 'closed_loop.yaml'))
+    stage = stage_from_parameters(sec['stage_sim'])
+    controller, _ = make_controller(dict(sec['controller'], control_period=stage.period,
+                                         **{'controller.type': 'pi'}))
+    offline = run_closed_loop(stage, controller, make_filter(sec['inverse_filter']),
+                              make_reference(sec['reference']), 1000)
+    n = 1000
+    np.testing.assert_allclose(recorded.displacement[:n], offline.displacement, rtol=0,
+                               atol=1e-12 * 40e-6)
+    np.testing.assert_array_equal(recorded.reference[:n], offline.reference)
+    assert np.all(np.isfinite(recorded.command[:n])) and np.all(np.isfinite(recorded.field[:n]))
+    params = BagReader(bag).parameters()
+    assert {'/stage_sim', '/controller', '/inverse_filter', '/reference'} <= set(params)
+    assert "type: 'pi'" in params['/controller']
+
+
+def test_ctrl_c_stops_the_whole_graph_and_keeps_the_recording(tmp_path):
+    bag = tmp_path / 'stopped'
+    run = Script('launch_closed_loop.sh', '--bag', str(bag), '--controller', 'pi',
+                 '--duration', '100')
+    run.wait_for('running')
+    reader_deadline = time.monotonic() + 60
+    while not (bag / 'metadata.yaml').exists() or BagReader(bag).counts.get(
+            '/stage/truth', 0) < 200:
+        assert time.monotonic() < reader_deadline, 'the loop did not run'
+        time.sleep(0.5)      # polling the bag on disk: the script offers no other signal
+    run.proc.send_signal(signal.SIGINT)
+    assert run.finish(timeout=90) == 130, run.output
+    assert 'interrupted: stopping the graph' in run.output
+    assert run.orphans() == [], run.output
+    reader = BagReader(bag)
+    assert reader.complete, 'the recorder did not finalize its bag on Ctrl-C'
+    assert reader.counts['/stage/truth'] >= 200
+
+
+def test_a_killed_recorder_loses_at_most_about_a_second(procs, tmp_path):
+    bag = tmp_path / 'killed'
+    recorder = procs.start('recorder', '--ros-args', '-p', f'output:={bag}')
+    procs.start('field_source', '--ros-args', '-p', 'waveform.type:=sine')
+    procs.start('stage_sim', '--ros-args', '-p', 'start.measurement_subscribers:=2',
+                '-p', 'start.truth_subscribers:=1')
+    deadline = time.monotonic() + 120
+    while not (bag / 'metadata.yaml').exists() or BagReader(bag).counts.get(
+            '/stage/truth', 0) < 500:
+        assert time.monotonic() < deadline and recorder.poll() is None, 'no recording'
+        time.sleep(0.5)      # polling the bag on disk, as above
+    time.sleep(2.0)          # a recording that runs on for a while before the kill
+    killed_at = time.time_ns()
+    recorder.send_signal(signal.SIGKILL)
+    recorder.wait()
+    reader = BagReader(bag)
+    assert not reader.complete and 'cut short' in reader.describe().lower()
+    times = [m.log_time for m in reader.messages(['/stage/truth'])]
+    assert killed_at - times[-1] < 1.2e9, f'{(killed_at - times[-1]) / 1e9:.2f} s were lost'
+    stamps = sorted({stamp_of(m.data) for m in reader.messages(['/stage/truth'])})
+    assert stamps == [k * 100_000 for k in range(len(stamps))]
+
+
+def test_sigterm_finalizes_the_bag(procs, tmp_path):
+    bag = tmp_path / 'termed'
+    recorder = procs.start('recorder', '--ros-args', '-p', f'output:={bag}')
+    deadline = time.monotonic() + 60
+    while not (bag / 'metadata.yaml').exists():
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    recorder.send_signal(signal.SIGTERM)
+    recorder.communicate(timeout=30)
+    assert recorder.returncode == 0
+    assert BagReader(bag).complete
+
+
+def timed_bag(folder):
+    """Eleven references 0.1 s apart (bag time)."""
+    store = typestore()
+    T = store.types
+    with BagWriter(folder) as bag:
+        bag.add_topic('/controller/reference', 'geometry_msgs/msg/PointStamped')
+        for k in range(11):
+            msg = T['geometry_msgs/msg/PointStamped'](
+                header=T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
+                    sec=0, nanosec=k * 1000), frame_id=''),
+                point=T['geometry_msgs/msg/Point'](x=float(k), y=0.0, z=0.0))
+            bag.write('/controller/reference', bytes(store.serialize_cdr(
+                msg, 'geometry_msgs/msg/PointStamped')), 5 * 10**9 + k * 10**8)
+
+
+def listen(proc, want_clock=False, timeout=60.0):
+    """Receive references (and /clock) until ``proc`` ends; return arrivals."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from geometry_msgs.msg import PointStamped
+    from rosgraph_msgs.msg import Clock
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    got, clock = [], []
+    try:
+        node = Node('replay_listener', context=context)
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        node.create_subscription(PointStamped, '/controller/reference',
+                                 lambda m: got.append((time.monotonic(), m.point.x)), qos)
+        node.create_subscription(Clock, '/clock', lambda m: clock.append(
+            m.clock.sec * 10**9 + m.clock.nanosec), QoSProfile(depth=10))
+        from rclpy.executors import SingleThreadedExecutor
+        ex = SingleThreadedExecutor(context=context)
+        ex.add_node(node)
+        deadline = time.monotonic() + timeout
+        while proc.poll() is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        for _ in range(20):
+            ex.spin_once(timeout_sec=0.02)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    return got, clock
+
+
+def test_replay_keeps_the_recorded_timing_scaled_by_the_rate(procs, tmp_path):
+    timed_bag(tmp_path / 't')
+    # delay: the listener has time to be discovered before the first message.
+    proc = procs.start('replay', '--ros-args', '-p', f'bag:={tmp_path / "t"}',
+                       '-p', 'rate:=0.5', '-p', 'clock:=true', '-p', 'delay:=3.0')
+    got, clock = listen(proc)
+    assert proc.returncode == 0
+    assert [x for _, x in got] == [float(k) for k in range(11)]
+    # 0.1 s of bag time between messages at rate 0.5: 0.2 s of wall time each.
+    span = got[-1][0] - got[0][0]
+    assert 1.6 < span < 2.6, span
+    assert clock and all(5 * 10**9 <= c <= 6.1 * 10**9 for c in clock)
+
+
+def test_replay_start_offset_skips_the_beginning(procs, tmp_path):
+    timed_bag(tmp_path / 't')
+    proc = procs.start('replay', '--ros-args', '-p', f'bag:={tmp_path / "t"}',
+                       '-p', 'start_offset:=0.55', '-p', 'delay:=3.0')
+    got, _ = listen(proc)
+    assert proc.returncode == 0
+    assert [x for _, x in got] == [6.0, 7.0, 8.0, 9.0, 10.0]
+
+
+@pytest.mark.parametrize('args, match', [
+    (['-p', 'bag:=/nonexistent/bag'], 'does not exist'),
+    (['-p', 'bag:=BAG', '-p', "topics:=['/stage/truth']"], 'has no topic /stage/truth'),
+    ([], 'parameter bag is required'),
+])
+def test_replay_refuses_a_bad_bag_with_one_line(procs, tmp_path, args, match):
+    timed_bag(tmp_path / 't')
+    proc = procs.start('replay', '--ros-args',
+                       *[a.replace('BAG', str(tmp_path / 't')) for a in args])
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    assert match in err and err.strip().count('\n') == 0, err
