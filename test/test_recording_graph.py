@@ -25,7 +25,7 @@ ENV = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent),
 
 
 def children_of(pid):
-    """PIDs whose parent is ``pid`` (from /proc)."""
+    """Return the process ids whose parent is ``pid`` (from /proc)."""
     out = []
     for entry in os.listdir('/proc'):
         if entry.isdigit():
@@ -81,7 +81,7 @@ class Script:
 
 @pytest.fixture(scope='module')
 def open_loop_bag(tmp_path_factory):
-    """A 0.3 s triangle run recorded by the open-loop launch script."""
+    """Record a 0.3 s triangle run with the open-loop launch script."""
     bag = tmp_path_factory.mktemp('ol') / 'triangle'
     run = Script('launch_open_loop.sh', '--bag', str(bag), '--duration', '0.3',
                  '--amplitude', '2.5e6', '--frequency', '2.79',

@@ -26,6 +26,7 @@ from typing import Dict, List, Optional, Set, Tuple
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
 
 from afm_msgs_py import topics
 from afm_msgs_py.bag import BagWriter, qos as bag_qos
@@ -127,7 +128,7 @@ class RecorderNode(Node):
         self._asked: Set[str] = set()             # nodes whose parameters were requested
         self._parameter_clients: List[object] = []
         self._seen_publishers: Set[str] = set()
-        self._raw_subs: List[Tuple[str, object]] = []
+        self._raw_subs: List[Tuple[str, Subscription]] = []
         self.received = 0
         for name in values['topics']:  # type: ignore[attr-defined]
             full = self.resolve_topic_name(name)
