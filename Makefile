@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo test bench fidelity lint clean
+.PHONY: venv demo test bench fidelity bags lint clean
 
 venv: $(STAMP)
 
@@ -14,12 +14,9 @@ $(STAMP): setup.py setup.cfg package.xml
 	$(BIN)/pip install --quiet -e '.[pip-ros,dev]'
 	touch $(STAMP)
 
+# The main job: H-infinity + model inverse on the ROS graph, recorded, compared.
 demo: venv
-	mkdir -p bags/demo
-	$(BIN)/afm-hem loops --params config/pzt5h_lognormal.yaml --output bags/demo/loops.png --force
-	$(BIN)/afm-open-loop-demo --params config/stage.yaml --duration 1.0 --output bags/demo
-	$(BIN)/afm-hem bench
-	$(BIN)/afm-stage-bench
+	AFM_BIN=$(BIN) bash scripts/demo.sh
 
 test: venv
 	$(BIN)/python -m pytest -q
@@ -28,6 +25,11 @@ bench: venv
 	$(BIN)/afm-hem bench
 	$(BIN)/afm-stage-bench
 	$(BIN)/afm-loop-bench
+	$(BIN)/afm-record-bench
+
+# Regenerate the committed reference bags (refuses to overwrite: remove them first).
+bags: venv
+	AFM_BIN=$(BIN) bash scripts/make_reference_bags.sh
 
 fidelity: venv
 	$(BIN)/afm-fidelity --params config/closed_loop.yaml --output docs/fidelity

@@ -74,6 +74,7 @@ setup(
             'replay = afm_stage_sim.nodes.replay:main',
             'afm-bag = afm_stage_sim.cli.bag:main',
             'afm-compare = afm_controllers.cli.compare:main',
+            'afm-record-bench = afm_stage_sim.nodes.record_bench:main',
         ],
     },
 )

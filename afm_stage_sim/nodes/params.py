@@ -108,6 +108,10 @@ def spin_node(factory, name: str, args=None) -> int:
     node = None
     try:
         node = factory()
+        # A periodic wake-up: a SIGINT that shut the context down while the wait
+        # set was being rebuilt can leave spin() waiting with nothing to wake it
+        # (seen: ~1 in 4 SIGINTs to an idle node hung until SIGKILL).
+        node.create_timer(0.25, lambda: None)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
