@@ -11,12 +11,24 @@ turns it into the field ``E`` (V/m) for the stage:
 * ``none``: ``E = u`` as given (for plants driven in field units).
 
 Output fields are clamped to ``[E_min, E_max]`` and clamps are counted.
+
+Jumps of the model (beyond the thesis).  A quadrature model's ``P(E)`` jumps
+where kernels switch; a command inside a jump has no field, and Algorithm 7
+answers with the switching field ``E*`` -- after which the model sits on the far
+side of the jump, so the next command a little *below* asks for a reversal
+through the whole jump (``eta`` times the jump: 0.9 MV/m for the N = 24 model,
+measured), which made the closed loop chatter across ``E*``.  The filter
+therefore holds ``E*`` while the command stays inside that jump, and when it
+leaves on the side it came from, takes the jump's kernels as not switched (the
+model state just short of ``E*``), so a small change of command stays a small
+change of field.  Leaving on the far side continues normally.  Measured
+(H-infinity, 0.25 Hz reference, N = 24 filter): maximum error 4.5 -> 0.9 um.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Optional, Tuple
 
 from afm_controllers.errors import ControllerError
 from afm_stage_sim.hem import InverseStatus, RelayHysteresis
@@ -67,16 +79,42 @@ class InverseFilter:
                 raise ControllerError("filter.type 'model' needs an identified model "
                                       '(filter.model_params)')
             self._hem = RelayHysteresis(model, field_limits=(self.E_min, self.E_max))
+        self._hold: Optional[Tuple[float, float, float, int]] = None
+        self.hold_steps = 0
+
+    def _model_step(self, u: float) -> float:
+        hem = self._hem
+        assert hem is not None
+        if self._hold is not None:
+            e_star, before, after, direction = self._hold
+            if min(before, after) <= u <= max(before, after):
+                self.hold_steps += 1
+                return e_star
+            self._hold = None
+            if (u - before) * (after - before) < 0.0:
+                # Back out on the side it came from: the jump's kernels are taken
+                # as not switched (the state just short of E*), so a small change
+                # of u is a small change of field, not a reversal through the jump.
+                hem.undo_switching(direction)
+        e_prev = hem.field
+        field, status = hem.inverse_step(u)
+        if status in (InverseStatus.CLAMPED_LOW, InverseStatus.CLAMPED_HIGH):
+            self.clamp_count += 1
+        elif status == InverseStatus.SWITCHING_FIELD:
+            # u lies inside the jump at the switching field E*: the model has no
+            # field for it.  Hold E* while u stays inside that jump.
+            direction = 1 if field > e_prev else -1
+            after = hem.polarization
+            before = after - direction * hem.switching_jump(direction)
+            self._hold = (field, before, after, direction)
+        return field
 
     def step(self, u: float) -> float:
         """Return the field (V/m) for the command ``u`` (C/m^2)."""
         if not math.isfinite(u):
             raise ControllerError(f'filter input must be finite, got {u!r}')
         if self._hem is not None:
-            field, status = self._hem.inverse_step(u)
-            if status in (InverseStatus.CLAMPED_LOW, InverseStatus.CLAMPED_HIGH):
-                self.clamp_count += 1
-            return field
+            return self._model_step(u)
         field = u * self.E_max / self.P_max if self.kind == 'linear' else u
         if field > self.E_max:
             self.clamp_count += 1

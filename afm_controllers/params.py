@@ -82,7 +82,7 @@ FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('filter.type', 'model', 'model (HEM inverse) | linear (scaling) | none (Fig. 5.3)',
        read_only=False, choices=FILTER_KINDS),
     _P('filter.model_params', '', 'parameter file of the identified model (hysteresis.*); '
-       'empty: the shipped config/filter_lognormal_n24.yaml', read_only=False),
+       'empty: the shipped config/filter_lognormal_n48.yaml', read_only=False),
     _P('filter.model_node', '', 'node section of that file (empty: the first with '
        'hysteresis parameters)', read_only=False),
     _P('filter.E_min', -3.0e6, 'lowest output field, V/m', read_only=False, low=-1e8,
@@ -177,7 +177,7 @@ def make_controller(p: Mapping[str, Any]):
 def default_filter_model() -> str:
     """Return the shipped filter model file (installed share/ or the source tree)."""
     from pathlib import Path
-    name = 'filter_lognormal_n24.yaml'
+    name = 'filter_lognormal_n48.yaml'
     try:
         from ament_index_python.packages import get_package_share_directory
         installed = Path(get_package_share_directory('afm_stage')) / 'config' / name

@@ -156,9 +156,12 @@ class Design:
         """Return one line: kind, performance, order, stability, conditioning."""
         stable = bool(np.all(np.real(self.closed_loop_poles) < 0))
         name = 'gamma' if self.kind == 'hinf' else 'H2 norm'
-        rc = min(self.rcond) if self.rcond else float('nan')
-        return (f'{self.kind}: {name} = {self.performance:.4g}, order {self.order}, closed loop '
-                f'{"stable" if stable else "UNSTABLE"}, min rcond {rc:.2g}'
+        # h2syn returns no Riccati condition estimates; say so rather than 'nan'.
+        rc = f'min rcond {min(self.rcond):.2g}' if self.rcond else 'rcond not reported by h2syn'
+        infinite = '' if np.isfinite(self.performance) else \
+            ' (infinite: a direct feedthrough or a pole on the axis in the closed loop)'
+        return (f'{self.kind}: {name} = {self.performance:.4g}{infinite}, order {self.order}, '
+                f'closed loop {"stable" if stable else "UNSTABLE"}, {rc}'
                 f'{"" if self.well_conditioned else " (ill-conditioned: check on the stage)"}')
 
 

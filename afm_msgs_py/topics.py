@@ -44,8 +44,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Tuple
 
-__all__ = ['TopicSpec', 'FIELD_COMMAND', 'MEASUREMENT', 'TRUTH', 'CLOCK', 'DIAGNOSTICS',
-           'REFERENCE', 'COMMAND', 'TRUTH_FIELDS', 'ALL_TOPICS', 'CONTROL_QOS_DEPTH']
+__all__ = ['TopicSpec', 'message_class', 'FIELD_COMMAND', 'MEASUREMENT', 'TRUTH', 'CLOCK',
+           'DIAGNOSTICS', 'REFERENCE', 'COMMAND', 'TRUTH_FIELDS', 'ALL_TOPICS',
+           'CONTROL_QOS_DEPTH']
 
 #: Depth of the keep-last history on the control path.
 CONTROL_QOS_DEPTH = 10
@@ -66,9 +67,13 @@ class TopicSpec:
 
     def message_class(self):
         """Import and return the message class (needs the ROS message packages)."""
-        pkg, _, cls = self.type.split('/')
-        module = __import__(f'{pkg}.msg', fromlist=[cls])
-        return getattr(module, cls)
+        return message_class(self.type)
+
+
+def message_class(type_name: str):
+    """Import and return the class of a ``pkg/msg/Type`` message."""
+    pkg, _, cls = type_name.split('/')
+    return getattr(__import__(f'{pkg}.msg', fromlist=[cls]), cls)
 
 
 FIELD_COMMAND = TopicSpec('stage/field_command', 'geometry_msgs/msg/Vector3Stamped',

@@ -211,6 +211,43 @@ class RelayHysteresis:
         lin = self._lin
         return float(lin[0] * self._fs[0] + lin[1] + lin[2] * self._fs[1])
 
+    def _at_threshold(self, direction: int) -> np.ndarray:
+        """Flat indices of the kernels whose up (``direction`` > 0) or down threshold is E."""
+        n, e = self._n, self._fs[0]
+        thr = self._thr[:n] if direction > 0 else self._thr[n:]
+        lo, hi = np.searchsorted(thr, e, side='left'), np.searchsorted(thr, e, side='right')
+        return self._perm[:n][lo:hi] if direction > 0 else self._perm[n:][lo:hi]
+
+    def switching_jump(self, direction: int) -> float:
+        """Return the polarization jump (C/m^2, >= 0) of the kernels switching at E itself.
+
+        ``direction`` > 0: the kernels whose up threshold ``alpha`` is the current
+        field (switched up on arriving there from below); < 0: the down ones.
+        """
+        idx = self._at_threshold(direction)
+        return float(2.0 * self._lin[2] * self._weight[idx].sum())
+
+    def undo_switching(self, direction: int) -> float:
+        """Take back the switching at the current field; return the polarization then.
+
+        After an inverse step answered with the switching field ``E*``
+        (``InverseStatus.SWITCHING_FIELD``), the kernels at ``E*`` have switched.
+        This flips them back and leaves the state just short of ``E*`` (one ulp
+        back towards where the field came from), as if the field had stopped
+        there.  ``direction`` is the sign of the motion that reached ``E*``.
+        """
+        idx = self._at_threshold(direction)
+        sign = 1 if direction > 0 else -1
+        flipped = idx[self._delta[idx] == sign]
+        self._delta[flipped] = -sign
+        self._fs[1] -= 2.0 * sign * float(self._weight[flipped].sum())
+        e = math.nextafter(float(self._fs[0]), -math.inf if sign > 0 else math.inf)
+        self._fs[0] = e
+        n = self._n
+        self._ist[0] = np.searchsorted(self._thr[:n], e, side='right')
+        self._ist[1] = np.searchsorted(self._thr[n:], e, side='left')
+        return self.polarization
+
     # -- forward ----------------------------------------------------------------------------
     def step(self, field: float) -> float:
         """Apply one field sample ``E`` (V/m); return the polarization (C/m^2)."""

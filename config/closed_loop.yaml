@@ -38,7 +38,7 @@ inverse_filter:
   ros__parameters:
     filter:
       type: model               # model | linear | none
-      model_params: config/filter_lognormal_n24.yaml
+      model_params: config/filter_lognormal_n48.yaml
 reference:
   ros__parameters:
     reference:

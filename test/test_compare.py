@@ -106,3 +106,10 @@ def test_run_metrics_names_what_is_wrong(kwargs, match):
     arrays.update(kwargs)
     with pytest.raises(ControllerError, match=match):
         run_metrics(**arrays, after=after)
+
+
+def test_afm_sim_refuses_a_window_outside_the_run(tmp_path, capsys):
+    assert sim.main(['--params', PARAMS, '--controller', 'pi', '--duration', '0.1',
+                     '--after', '0.2', '--bag', str(tmp_path / 'b')]) == 2
+    assert '--after = 0.2 s must lie in [0, --duration = 0.1 s)' in capsys.readouterr().err
+    assert not (tmp_path / 'b').exists()

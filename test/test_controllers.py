@@ -10,7 +10,7 @@ from afm_controllers.pi import PIController, PIGains
 from afm_controllers.reference import Reference
 from afm_controllers.robust import Butterworth, Weights, design, generalized_plant
 from afm_controllers.robust import PlantParameters, check_assumptions
-from afm_stage_sim.hem import RelayHysteresis
+from afm_stage_sim.hem import InverseStatus, RelayHysteresis
 from afm_stage_sim.model_params import model_from_parameters
 from afm_stage_sim.stage_params import stage_from_parameters
 
@@ -89,6 +89,33 @@ def test_model_inverse_filter_makes_the_model_linear():
         InverseFilter('model')
     lin = InverseFilter('linear', E_max=3e6, P_max=0.375)
     assert lin.step(1.0) == 3e6 and lin.clamp_count == 1
+
+
+def test_a_command_inside_a_jump_holds_the_switching_field_and_backs_out_smoothly():
+    filt, raw = InverseFilter('model', FILTER_MODEL), RelayHysteresis(FILTER_MODEL)
+    jump = 2 * FILTER_MODEL.P_R * FILTER_MODEL.kernel_weights.max()
+    # Ramp up until the model answers a command with a switching field.
+    for u in np.linspace(0.0, 0.4, 4000):
+        e = filt.step(u)
+        e_raw, status = raw.inverse_step(u)
+        assert e == e_raw
+        if status == InverseStatus.SWITCHING_FIELD:
+            break
+    else:
+        pytest.fail('the ramp met no jump')
+    e_star = e
+    # Inside the jump the field stays at E* ...
+    assert filt.step(u + 1e-9) == e_star and filt.hold_steps == 1
+    # ... and a command a little below the jump is a small step down, where the
+    # bare inverse reverses through the whole jump (eta times its height).
+    below = u - 1e-4
+    e_raw, _ = raw.inverse_step(below)
+    e_filt = filt.step(below)
+    eta = FILTER_MODEL.eta
+    assert e_star - e_filt <= eta * 2e-4
+    assert e_star - e_raw > 0.5 * eta * min(jump, 0.01)
+    # Leaving on the far side continues the ascending branch.
+    assert filt.step(u + jump + 1e-3) > e_star
 
 
 def test_standing_assumptions_are_checked_by_name():

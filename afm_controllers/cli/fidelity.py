@@ -10,9 +10,12 @@ vs displacement, and tracking error), then prints the table.  Cases:
 * Figs. 6.6-6.11: H2 and H-infinity at 0.25 Hz with the three disturbance
   cases (model filter, linear filter, none).
 
+* beyond the thesis: H-infinity with the model inverse at 10 Hz.
+
 Errors are of the true displacement after the transient (1 Hz and 10 Hz: from
-0.4 s; 0.25 Hz: from 3 s).  Goal: < 2 um max for the model-inverse cases at
-1 Hz (PI) and 0.25 Hz (H2, H-infinity).
+0.4 s; 0.25 Hz: from 3 s).  Goals (max error): < 0.2 um for the model-inverse
+cases at 1 Hz (PI) and 0.25 Hz (H2, H-infinity) -- the thesis reached < 2 um --
+and < 1 um for H-infinity with the model inverse at 10 Hz.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from afm_controllers.reference import Reference
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.stage_params import stage_from_parameters
 
-__all__ = ['main', 'CASES']
+__all__ = ['main', 'CASES', 'GOALS']
 
 #: (figure, controller, filter, frequency Hz) -- filter 'none' = no disturbance d.
 CASES = (
@@ -40,8 +43,11 @@ CASES = (
     ('5.8', 'pi', 'model', 10.0), ('5.9', 'pi', 'linear', 10.0),
     ('6.6', 'h2', 'model', 0.25), ('6.7', 'h2', 'linear', 0.25), ('6.8', 'h2', 'none', 0.25),
     ('6.9', 'hinf', 'model', 0.25), ('6.10', 'hinf', 'linear', 0.25),
-    ('6.11', 'hinf', 'none', 0.25),
+    ('6.11', 'hinf', 'none', 0.25), ('(6.9 at 10 Hz)', 'hinf', 'model', 10.0),
 )
+#: Maximum-error goals (m) by (controller, filter, frequency).
+GOALS = {('pi', 'model', 1.0): 0.2e-6, ('h2', 'model', 0.25): 0.2e-6,
+         ('hinf', 'model', 0.25): 0.2e-6, ('hinf', 'model', 10.0): 1.0e-6}
 _D = {'model': 'd from inversion error', 'linear': 'd from uncompensated hysteresis',
       'none': 'no d'}
 
@@ -80,7 +86,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             run = run_closed_loop(stage, controller, inverse, ref, int(round(duration /
                                                                              stage.period)))
             rms, worst = tracking_errors(run, after)
-            goal = filt == 'model' and ((kind == 'pi' and freq == 1.0) or kind in ('h2', 'hinf'))
+            goal = GOALS.get((kind, filt, freq))
             rows.append((fig, kind, _D[filt], freq, rms, worst, goal, time.monotonic() - t0))
             f, ax = plt.subplots(2, 1, figsize=(8, 5.5), dpi=90, sharex=True)
             ax[0].plot(run.time, run.reference * 1e6, 'k--', lw=1, label='reference r')
@@ -94,15 +100,17 @@ def main(argv: Optional[List[str]] = None) -> int:
             for a in ax:
                 a.grid(alpha=0.3)
             f.tight_layout()
-            f.savefig(out / f'fig_{fig.replace(".", "_")}.png')
+            name = fig.strip('()').replace(' at ', '_').replace(' ', '').replace('.', '_')
+            f.savefig(out / f'fig_{name}.png')
             plt.close(f)
     except (AfmStageError, ControllerError) as err:
         print(f'afm-fidelity: error: {err}', file=sys.stderr)
         return 2
     lines = ['| thesis fig. | controller | disturbance | f (Hz) | RMS error (um) | max error (um) '
-             '| goal < 2 um | run (s) |', '|---|---|---|---|---|---|---|---|']
+             '| goal (max) | run (s) |', '|---|---|---|---|---|---|---|---|']
     for fig, kind, d, freq, rms, worst, goal, secs in rows:
-        mark = ('met' if worst < 2e-6 else '**not met**') if goal else ''
+        mark = '' if goal is None else \
+            f'< {goal * 1e6:g} um: ' + ('met' if worst < goal else '**not met**')
         lines.append(f'| {fig} | {kind} | {d} | {freq:g} | {rms * 1e6:.3f} | {worst * 1e6:.3f} | '
                      f'{mark} | {secs:.1f} |')
     table = '\n'.join(lines)

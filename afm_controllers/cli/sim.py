@@ -77,6 +77,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         inverse = None if filt_params.get('filter.type') == 'none' else make_filter(filt_params)
         reference = make_reference(sec['reference'])
         steps = int(round(args.duration / stage.period))
+        if not 0.0 <= args.after < args.duration:
+            raise ControllerError(f'--after = {args.after} s must lie in [0, --duration = '
+                                  f'{args.duration} s): errors are measured from then on')
         if steps < 1:
             raise ControllerError(f'--duration must be at least one control period '
                                   f'({stage.period} s)')

@@ -46,7 +46,7 @@ inverse_filter:
   ros__parameters:
     filter:
       type: model
-      model_params: {root}/config/filter_lognormal_n24.yaml
+      model_params: {root}/config/filter_lognormal_n48.yaml
 '''
 
 

@@ -45,7 +45,7 @@ def _offline_bag_speed(folder: Path) -> tuple:
     from afm_msgs_py.bag.runs import RUN_ARRAYS, read_run, write_run
     n = 20000
     arrays = {name: np.linspace(0.0, 1.0, n) for name in RUN_ARRAYS}
-    arrays['time'] = np.arange(n) * 1e-4
+    arrays['time'] = np.arange(n, dtype=np.float64) * 1e-4
     t0 = time.perf_counter()
     count = write_run(folder / 'offline', arrays)
     write = count / (time.perf_counter() - t0)

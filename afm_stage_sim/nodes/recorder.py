@@ -86,12 +86,6 @@ def _parameter_value(value) -> object:
             }.get(kind, lambda: None)()
 
 
-def _message_class(type_name: str):
-    """Import the message class of ``pkg/msg/Type``."""
-    pkg, _, cls = type_name.split('/')
-    return getattr(__import__(f'{pkg}.msg', fromlist=[cls]), cls)
-
-
 def parameters_yaml(node_name: str, values: Dict[str, object]) -> str:
     """Return a ROS params-file text of one node (unset parameters left out)."""
     return format_parameter_file(node_name, {k: v for k, v in values.items() if v is not None})
@@ -152,7 +146,7 @@ class RecorderNode(Node):
 
     def _subscribe(self, topic: str, type_name: str) -> None:
         try:
-            msg_class = _message_class(type_name)
+            msg_class = topics.message_class(type_name)
             self.bag.add_topic(topic, type_name, self._offered_qos(topic) or None)
         except (BagError, AttributeError, ModuleNotFoundError, ValueError) as err:
             self.get_logger().warn(f'not recording {topic}: {err}')

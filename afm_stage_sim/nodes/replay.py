@@ -65,11 +65,6 @@ REPLAY_PARAMETERS = (
 )
 
 
-def _message_class(type_name: str):
-    pkg, _, cls = type_name.split('/')
-    return getattr(__import__(f'{pkg}.msg', fromlist=[cls]), cls)
-
-
 class ReplayNode(Node):
     """Publish a bag's messages; see the module docstring."""
 
@@ -101,7 +96,8 @@ class ReplayNode(Node):
         self.offset_ns = int(float(v['start_offset']) * 1e9)  # type: ignore[arg-type]
         self._delay_ns = int(float(v['delay']) * 1e9)  # type: ignore[arg-type]
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-        self._pubs = {t: self.create_publisher(_message_class(self.reader.topics[t]), t, qos)
+        self._pubs = {t: self.create_publisher(topics.message_class(self.reader.topics[t]), t,
+                                               qos)
                       for t in names}
         self.published = 0
         self._pace = v['pace']
