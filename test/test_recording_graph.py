@@ -322,3 +322,37 @@ def test_replay_refuses_a_bad_bag_with_one_line(procs, tmp_path, args, match):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 2
     assert match in err and err.strip().count('\n') == 0, err
+
+
+def test_the_composed_loop_records_in_process_and_equals_the_offline_engine(procs, tmp_path):
+    from afm_controllers.cli.sim import load_closed_loop
+    from afm_controllers.loop import run_closed_loop
+    from afm_controllers.params import make_controller, make_filter, make_reference
+    from afm_stage_sim.stage_params import stage_from_parameters
+    bag = tmp_path / 'composed'
+    config = str(REPO / 'config' / 'closed_loop.yaml')
+    proc = procs.start('afm-closed-loop', '--record', str(bag), '--ros-args', '--params-file',
+                       config, '-p', 'controller.type:=pi', '-p', 'run.duration:=0.1')
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert f'to {bag}' in err
+    reader = BagReader(bag)
+    assert reader.complete and reader.profile == 'ros2'
+    assert "type: 'pi'" in reader.parameters()['/controller']
+    recorded = read_run(bag)
+    sec = load_closed_loop(config)
+    stage = stage_from_parameters(sec['stage_sim'])
+    controller, _ = make_controller(dict(sec['controller'], control_period=stage.period,
+                                         **{'controller.type': 'pi'}))
+    offline = run_closed_loop(stage, controller, make_filter(sec['inverse_filter']),
+                              make_reference(sec['reference']), 1000)
+    np.testing.assert_allclose(recorded.displacement[:1000], offline.displacement, rtol=0,
+                               atol=1e-12 * 40e-6)
+    np.testing.assert_array_equal(recorded.field[:1000], offline.field)
+    assert len(recorded.time) == 1001
+
+
+def test_the_composed_loop_refuses_an_existing_bag(procs, tmp_path):
+    proc = procs.start('afm-closed-loop', '--record', str(tmp_path))
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and 'exists already' in err

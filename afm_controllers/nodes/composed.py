@@ -10,14 +10,24 @@ drains in batches, instead of one executor wake-up per message (profiled: the
 wake-up dominates a lockstep step).  ``--no-local-bus`` composes them on DDS
 only.  The stage then takes no commands from outside the process.
 
-Run: ``afm-closed-loop [--no-local-bus] --ros-args --params-file config/closed_loop.yaml``.
+``--record BAG`` records the loop's topics (the contract but ``/clock``) from
+inside the process: each publish hands its fields to a
+:class:`afm_msgs_py.bag.spool.BagSpool`, whose writer process serializes and
+writes them, so recording costs the loop little (``afm-record-bench``); the
+nodes' parameters are stored as well.  The bag is finalized on SIGINT and at
+the end of ``run.duration``.
+
+Run: ``afm-closed-loop [--no-local-bus] [--record BAG] --ros-args --params-file
+config/closed_loop.yaml``.
 """
 
 from __future__ import annotations
 
+import os
 import sys
+import time
 from collections import defaultdict, deque
-from typing import Callable, Deque, Dict, List, Tuple
+from typing import Callable, Deque, Dict, List, Optional, Tuple
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
@@ -25,9 +35,12 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from afm_controllers.nodes.controller import ControllerNode
+from afm_msgs_py import topics
+from afm_msgs_py.bag.spool import BagSpool, fields_of
 from afm_controllers.nodes.inverse_filter import InverseFilterNode
 from afm_controllers.nodes.reference import ReferenceNode
 from afm_stage_sim.nodes.params import ConfigurationError, RunFinished
+from afm_stage_sim.model_params import format_parameter_file
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
 __all__ = ['LocalBus', 'main']
@@ -86,19 +99,76 @@ class LocalBus:
             self._guard.trigger()
 
 
+#: Recorded by ``--record``: the contract but /clock (its stamps are the measurement's).
+RECORDED_TOPICS = {t.name if t.name.startswith('/') else '/' + t.name: t.type
+                   for t in topics.ALL_TOPICS if t is not topics.CLOCK}
+
+
+def attach_spool(nodes: List[Node], path: str) -> BagSpool:
+    """Record the composed nodes' published topics into ``path`` through a spool."""
+    parameters = {}
+    for node in nodes:
+        # Parameter objects (typed as values in rclpy's stubs).
+        values = {name: getattr(p, 'value', p)
+                  for name, p in node.get_parameters_by_prefix('').items()}
+        parameters[node.get_fully_qualified_name()] = format_parameter_file(
+            node.get_name(), {k: v for k, v in values.items() if v is not None})
+    spool = BagSpool(path, RECORDED_TOPICS, parameters)
+    for node in nodes:
+        for pub in list(node.publishers):
+            if pub.topic_name in RECORDED_TOPICS:
+                _record_publisher(pub, spool)
+    nodes[0].create_timer(0.5, spool.flush)
+    return spool
+
+
+def _record_publisher(pub, spool: BagSpool) -> None:
+    publish = pub.publish
+    name = pub.topic_name
+    type_name = RECORDED_TOPICS[name]
+
+    def recorded(msg) -> None:
+        publish(msg)
+        spool.capture(name, time.time_ns(), fields_of(msg, type_name))
+    pub.publish = recorded
+
+
+def _take_option(argv: List[str], flag: str) -> Optional[str]:
+    if flag not in argv:
+        return None
+    i = argv.index(flag)
+    if i + 1 >= len(argv) or argv[i + 1].startswith('-'):
+        raise ConfigurationError(f'{flag} needs a bag folder')
+    value = argv[i + 1]
+    del argv[i:i + 2]
+    return value
+
+
 def main(args=None) -> int:
     """Run the composed loop until SIGINT; exit 2 on unusable parameters."""
     argv = list(sys.argv[1:] if args is None else args)
     local = '--no-local-bus' not in argv
     argv = [a for a in argv if a not in ('--local-bus', '--no-local-bus')]
+    try:
+        record = _take_option(argv, '--record')
+    except ConfigurationError as err:
+        print(f'afm-closed-loop: error: {err}', file=sys.stderr)
+        return 2
+    if record and os.path.exists(record):
+        print(f'afm-closed-loop: error: bag {record} exists already; choose a new folder',
+              file=sys.stderr)
+        return 2
     rclpy.init(args=['afm-closed-loop'] + argv)
     nodes: List[Node] = []
+    spool: Optional[BagSpool] = None
     try:
         # Downstream nodes first, so the stage's first measurement finds them.
         for factory in (InverseFilterNode, ControllerNode, ReferenceNode, StageSimNode):
             nodes.append(factory())
         if local:
             LocalBus(nodes[0]).attach(nodes)
+        if record:
+            spool = attach_spool(nodes, record)
         executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
@@ -112,6 +182,10 @@ def main(args=None) -> int:
         if rclpy.ok():          # else: SIGINT shut the context down under a callback
             raise
     finally:
+        if spool is not None:
+            spool.close()
+            print(f'afm-closed-loop: recorded {spool.captured} messages to {record}',
+                  file=sys.stderr)
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -1,11 +1,12 @@
 """``afm-record-bench``: what recording costs the lockstep loop, side by side in one run.
 
 For PI and H-infinity (model-inverse filter, the truth stage of
-``config/closed_loop.yaml``), runs ``scripts/launch_closed_loop.sh`` for
-``--duration`` simulated seconds without and with the recorder, and prints the
-loop's steps/s (from the stage's own count and wall time), their ratio, and
-whether the bag holds every step.  Then the offline side: writing a run as a
-bag and reading it back (messages/s).
+``config/closed_loop.yaml``), runs ``scripts/launch_closed_loop.sh`` (four
+processes + the recorder) and ``afm-closed-loop`` (composed; ``--record``
+spools to a writer process) for ``--duration`` simulated seconds without and
+with recording, and prints the loop's steps/s (from the stage's own count and
+wall time), their ratio, and whether the bag holds every step.  Then the
+offline side: writing a run as a bag and reading it back (messages/s).
 """
 
 from __future__ import annotations
@@ -41,6 +42,23 @@ def _launch(controller: str, duration: float, bag: Optional[Path]) -> tuple:
     return int(match.group(1)), float(match.group(3))
 
 
+def _composed(controller: str, duration: float, bag: Optional[Path]) -> tuple:
+    exe = Path(sys.executable).parent / 'afm-closed-loop'
+    args = [str(exe)] + (['--record', str(bag)] if bag else []) + [
+        '--ros-args', '--params-file', str(_ROOT / 'config' / 'closed_loop.yaml'),
+        '-p', f'controller.type:={controller}', '-p', f'run.duration:={duration!r}']
+    env = dict(os.environ)
+    env.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=1800,
+                          cwd=str(_ROOT))
+    match = _RATE.search(proc.stderr)
+    if proc.returncode != 0 or not match:
+        raise RuntimeError(f'{controller}: composed run failed ({proc.returncode}): '
+                           f'{proc.stderr[-800:]}')
+    return int(match.group(1)), float(match.group(3))
+
+
 def _offline_bag_speed(folder: Path) -> tuple:
     from afm_msgs_py.bag.runs import RUN_ARRAYS, read_run, write_run
     n = 20000
@@ -62,21 +80,23 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     from afm_msgs_py.bag import BagReader
     from afm_msgs_py.bag.reader import stamp_of
-    rows = []
+    rows: List[tuple] = []
     with tempfile.TemporaryDirectory() as tmp:
-        for controller in ('pi', 'hinf'):
-            try:
-                _, bare = _launch(controller, args.duration, None)
-                steps, recorded = _launch(controller, args.duration, Path(tmp) / controller)
-            except RuntimeError as err:
-                print(f'afm-record-bench: error: {err}', file=sys.stderr)
-                return 1
-            reader = BagReader(Path(tmp) / controller)
-            truth = len({stamp_of(m.data) for m in reader.messages(['/stage/truth'])})
-            rows.append((controller, bare, recorded, truth, steps))
+        for mode, run in (('4 processes + recorder', _launch), ('composed, --record', _composed)):
+            for controller in ('pi', 'hinf'):
+                bag = Path(tmp) / f'{controller}_{len(rows)}'
+                try:
+                    _, bare = run(controller, args.duration, None)
+                    steps, recorded = run(controller, args.duration, bag)
+                except RuntimeError as err:
+                    print(f'afm-record-bench: error: {err}', file=sys.stderr)
+                    return 1
+                reader = BagReader(bag)
+                truth = len({stamp_of(m.data) for m in reader.messages(['/stage/truth'])})
+                rows.append((f'{mode}: {controller}', bare, recorded, truth, steps))
         write, read = _offline_bag_speed(Path(tmp))
-    print('| controller (model filter, truth N = 80, thermal on) | 4 processes, no recorder '
-          'steps/s | with recorder steps/s | ratio | steps in the bag / steps + 1 |')
+    print('| graph: controller (model filter, truth N = 80, thermal on) | not recorded steps/s '
+          '| recorded steps/s | ratio | steps in the bag / steps + 1 |')
     print('|---|---|---|---|---|')
     for controller, bare, recorded, truth, steps in rows:
         print(f'| {controller} | {bare:,.0f} | {recorded:,.0f} | {recorded / bare:.2f} | '
