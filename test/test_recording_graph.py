@@ -356,3 +356,36 @@ def test_the_composed_loop_refuses_an_existing_bag(procs, tmp_path):
     proc = procs.start('afm-closed-loop', '--record', str(tmp_path))
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 2 and 'exists already' in err
+
+
+def test_the_recorder_takes_topics_by_name_and_by_regex(procs, tmp_path):
+    bag = tmp_path / 'selected'
+    recorder = procs.start('recorder', '--ros-args', '-p', f'output:={bag}',
+                           '-p', "topics:=['stage/measurement']",
+                           '-p', 'topics_regex:=^/stage/tru', '-p', 'discovery_period:=0.1')
+    procs.start('field_source', '--ros-args', '-p', 'waveform.type:=sine')
+    stage = procs.start('stage_sim', '--ros-args', '-p', 'start.measurement_subscribers:=2',
+                        '-p', 'run.duration:=0.2')
+    stage.communicate(timeout=120)
+    assert stage.returncode == 0
+    recorder.send_signal(signal.SIGINT)
+    recorder.communicate(timeout=60)
+    reader = BagReader(bag)
+    assert reader.complete
+    assert set(reader.topics) == {'/stage/measurement', '/stage/truth'}
+    assert reader.counts['/stage/measurement'] >= 2001
+    assert reader.counts['/stage/truth'] > 0      # subscribed once discovered
+
+
+def test_replay_loops_until_stopped(procs, tmp_path):
+    timed_bag(tmp_path / 't')
+    proc = procs.start('replay', '--ros-args', '-p', f'bag:={tmp_path / "t"}',
+                       '-p', 'rate:=5.0', '-p', 'loop:=true', '-p', 'delay:=3.0')
+    import threading
+    stopper = threading.Timer(7.0, proc.send_signal, args=(signal.SIGINT,))
+    stopper.start()             # a wall-time stop: looping has no end of its own
+    got, _ = listen(proc, timeout=30.0)
+    stopper.cancel()
+    assert proc.returncode == 0
+    values = [x for _, x in got]
+    assert values.count(0.0) >= 2 and values.count(10.0) >= 2, values
