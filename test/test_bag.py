@@ -261,3 +261,18 @@ def test_afm_bag_params_writes_a_params_file_and_refuses_to_overwrite(tmp_path, 
     assert 'exists' in capsys.readouterr().err
     assert bag_cli.main(['info', str(tmp_path / 'missing')]) == 2
     assert 'does not exist' in capsys.readouterr().err
+
+
+def test_a_namespaced_run_is_read_by_namespace_or_by_topic_names(tmp_path):
+    from afm_msgs_py.bag.runs import ROLES
+    arrays = run_arrays()
+    write_run(tmp_path / 'ns', arrays, namespace='/x')
+    by_namespace = read_run(tmp_path / 'ns', namespace='x')
+    np.testing.assert_array_equal(by_namespace.reference, arrays['reference'])
+    names = {role: f'/x/{spec.name}' for role, spec in ROLES.items()}
+    by_names = read_run(tmp_path / 'ns', topic_names=names)
+    np.testing.assert_array_equal(by_names.field, arrays['field'])
+    with pytest.raises(BagError, match="unknown topic role 'pose'"):
+        read_run(tmp_path / 'ns', topic_names={'pose': '/x'})
+    with pytest.raises(BagError, match='has no messages on /stage/truth'):
+        read_run(tmp_path / 'ns')

@@ -113,3 +113,13 @@ def test_afm_sim_refuses_a_window_outside_the_run(tmp_path, capsys):
                      '--after', '0.2', '--bag', str(tmp_path / 'b')]) == 2
     assert '--after = 0.2 s must lie in [0, --duration = 0.1 s)' in capsys.readouterr().err
     assert not (tmp_path / 'b').exists()
+
+
+def test_compare_reads_roles_from_other_topics_and_refuses_bad_roles(pi_bags, capsys):
+    bag = str(pi_bags['model'][0])
+    assert compare.main([bag, '--after', '0.3', '--topic', 'truth=/stage/truth']) == 0
+    assert compare.main([bag, '--after', '0.3', '--topic', 'reference=/nope']) == 2
+    assert 'has no messages on /nope' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        compare.main([bag, '--topic', 'pose=/x'])
+    assert exc.value.code == 2

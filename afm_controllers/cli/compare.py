@@ -20,7 +20,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.metrics import RunMetrics, as_row, run_metrics
-from afm_msgs_py.bag.runs import RunSeries, read_run
+from afm_msgs_py.bag.runs import ROLES, RunSeries, read_run
 from afm_msgs_py.errors import BagError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.paramfile import parse_parameters
@@ -108,6 +108,9 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='errors are measured from this simulated time on, s (default 2)')
     parser.add_argument('--until', type=float, help='... up to this time, s (default: the end)')
     parser.add_argument('--namespace', default='', help='namespace of the recorded graph')
+    parser.add_argument('--topic', action='append', default=[], metavar='ROLE=TOPIC',
+                        help='read a role from another topic; roles: ' + ', '.join(ROLES)
+                        + ' (e.g. --topic truth=/x/stage/truth)')
     parser.add_argument('--labels', nargs='+', help='one label per bag (default: from the '
                         "bag's parameters)")
     parser.add_argument('--force', action='store_true', help='overwrite an existing report')
@@ -115,6 +118,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.labels and len(args.labels) != len(args.bags):
         parser.error(f'--labels needs one label per bag ({len(args.bags)}), got '
                      f'{len(args.labels)}')
+    overrides: Dict[str, str] = {}
+    for item in args.topic:
+        role, sep, name = item.partition('=')
+        if not sep or role not in ROLES or not name:
+            parser.error(f'--topic {item!r}: expected ROLE=TOPIC with ROLE one of '
+                         f'{", ".join(ROLES)}')
+        overrides[role] = name
     if args.output and not args.force and (Path(args.output) / 'report.md').exists():
         print(f'afm-compare: error: {args.output}/report.md exists; use --force or a new '
               'folder', file=sys.stderr)
@@ -124,7 +134,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     figures: List[RunMetrics] = []
     try:
         for bag in args.bags:
-            runs.append(read_run(bag, args.namespace))
+            runs.append(read_run(bag, args.namespace, overrides))
         labels = args.labels or [label_of(r) for r in runs]
         for run, label in zip(runs, labels):
             m = run_metrics(run.time, run.reference, run.displacement, run.measurement,

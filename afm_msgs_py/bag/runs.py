@@ -24,7 +24,7 @@ from afm_msgs_py.bag.schemas import typestore
 from afm_msgs_py.bag.writer import BagWriter
 from afm_msgs_py.errors import BagError
 
-__all__ = ['RunSeries', 'write_run', 'read_run', 'RUN_ARRAYS']
+__all__ = ['RunSeries', 'write_run', 'read_run', 'RUN_ARRAYS', 'ROLES']
 
 _NS = 1_000_000_000
 #: The arrays ``write_run`` takes (SI units, one value per step ``t_k``).
@@ -52,8 +52,8 @@ class RunSeries:
 def _abs(namespace: str, name: str) -> str:
     if name.startswith('/'):
         return name
-    ns = namespace.rstrip('/')
-    return f'{ns}/{name}' if ns else f'/{name}'
+    ns = namespace.strip('/')
+    return f'/{ns}/{name}' if ns else f'/{name}'
 
 
 def write_run(path: Union[str, Path], arrays: Mapping[str, np.ndarray],
@@ -134,10 +134,25 @@ def _diagnostics(store, ns: int, node: str, values: Mapping[str, object]) -> byt
     return bytes(store.serialize_cdr(msg, topics.DIAGNOSTICS.type))
 
 
-def read_run(path: Union[str, Path], namespace: str = '') -> RunSeries:
-    """Return the run recorded in a bag (ROS graph or offline engine) as aligned arrays."""
+#: The roles ``read_run`` reads, and the contract topic of each.
+ROLES = {'truth': topics.TRUTH, 'reference': topics.REFERENCE, 'measurement': topics.MEASUREMENT,
+         'command': topics.COMMAND, 'field': topics.FIELD_COMMAND,
+         'diagnostics': topics.DIAGNOSTICS}
+
+
+def read_run(path: Union[str, Path], namespace: str = '',
+             topic_names: Optional[Mapping[str, str]] = None) -> RunSeries:
+    """Return the run recorded in a bag (ROS graph or offline engine) as aligned arrays.
+
+    ``namespace`` prefixes the contract's relative names; ``topic_names`` maps a
+    role of :data:`ROLES` to another topic (e.g. ``{'truth': '/x/stage/truth'}``).
+    """
     reader = BagReader(path)
     names = {spec: _abs(namespace, spec.name) for spec in topics.ALL_TOPICS}
+    for role, name in (topic_names or {}).items():
+        if role not in ROLES:
+            raise BagError(f'unknown topic role {role!r}; roles are {", ".join(ROLES)}')
+        names[ROLES[role]] = name if name.startswith('/') else '/' + name
     needed = (topics.TRUTH, topics.REFERENCE, topics.FIELD_COMMAND)
     absent = [names[s] for s in needed if reader.counts.get(names[s], 0) == 0]
     if absent:
