@@ -138,6 +138,19 @@ afm_common_option() {
     esac
 }
 
+afm_parse_options() {
+    # afm_parse_options OWN_OPTION_FUNCTION ARGS...: the script's own options first
+    # (its function sets AFM_SHIFT like afm_common_option), then the common ones.
+    local own="$1"; shift
+    while (( $# )); do
+        case "$1" in -h|--help) usage; exit 0 ;; esac
+        "$own" "$@"
+        (( AFM_SHIFT )) || afm_common_option "$@"
+        (( AFM_SHIFT )) || { echo "error: unknown argument '$1'" >&2; usage >&2; exit 2; }
+        shift "$AFM_SHIFT"
+    done
+}
+
 afm_check_common() {
     if (( RECORD )); then
         [[ -n "$BAG" ]] || { echo "error: --bag DIR (or --no-record) is required" >&2; return 2; }

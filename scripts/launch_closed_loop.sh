@@ -19,16 +19,15 @@ USAGE
 }
 
 CONTROLLER="" FILTER="" PARAMS="$AFM_REPO/config/closed_loop.yaml"
-while (( $# )); do
+own_option() {
+    AFM_SHIFT=2
     case "$1" in
-        --controller) CONTROLLER="${2:?--controller needs a type}"; shift 2 ;;
-        --filter) FILTER="${2:?--filter needs a type}"; shift 2 ;;
-        -h|--help) usage; exit 0 ;;
-        *) afm_common_option "$@"
-           (( AFM_SHIFT )) || { echo "error: unknown argument '$1'" >&2; usage >&2; exit 2; }
-           shift "$AFM_SHIFT" ;;
+        --controller) CONTROLLER="${2:?--controller needs a type}" ;;
+        --filter) FILTER="${2:?--filter needs a type}" ;;
+        *) AFM_SHIFT=0 ;;
     esac
-done
+}
+afm_parse_options own_option "$@"
 afm_check_common || exit 2
 case "$CONTROLLER" in ""|pi|p|onoff|h2|hinf) ;; *) echo "error: --controller must be pi, p, onoff, h2 or hinf, got '$CONTROLLER'" >&2; exit 2 ;; esac
 case "$FILTER" in ""|model|linear|none) ;; *) echo "error: --filter must be model, linear or none, got '$FILTER'" >&2; exit 2 ;; esac

@@ -23,19 +23,18 @@ USAGE
 }
 
 WAVEFORM=triangle AMPLITUDE=2.5e6 FREQUENCY=2.79 OFFSET=0.0 CSV="" PARAMS="$AFM_REPO/config/stage.yaml"
-while (( $# )); do
+own_option() {
+    AFM_SHIFT=2
     case "$1" in
-        --waveform) WAVEFORM="${2:?--waveform needs a kind}"; shift 2 ;;
-        --amplitude) AMPLITUDE="${2:?--amplitude needs V/m}"; shift 2 ;;
-        --frequency) FREQUENCY="${2:?--frequency needs Hz}"; shift 2 ;;
-        --offset) OFFSET="${2:?--offset needs V/m}"; shift 2 ;;
-        --csv) CSV="${2:?--csv needs a file}"; shift 2 ;;
-        -h|--help) usage; exit 0 ;;
-        *) afm_common_option "$@"
-           (( AFM_SHIFT )) || { echo "error: unknown argument '$1'" >&2; usage >&2; exit 2; }
-           shift "$AFM_SHIFT" ;;
+        --waveform) WAVEFORM="${2:?--waveform needs a kind}" ;;
+        --amplitude) AMPLITUDE="${2:?--amplitude needs V/m}" ;;
+        --frequency) FREQUENCY="${2:?--frequency needs Hz}" ;;
+        --offset) OFFSET="${2:?--offset needs V/m}" ;;
+        --csv) CSV="${2:?--csv needs a file}" ;;
+        *) AFM_SHIFT=0 ;;
     esac
-done
+}
+afm_parse_options own_option "$@"
 afm_check_common || exit 2
 as_double() {  # rcl reads 3e6 as a string: give every number a decimal point
     if ! [[ "$2" =~ ^[-+]?[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?$ ]]; then
