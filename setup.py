@@ -75,6 +75,7 @@ setup(
             'afm-bag = afm_stage_sim.cli.bag:main',
             'afm-compare = afm_controllers.cli.compare:main',
             'afm-record-bench = afm_stage_sim.nodes.record_bench:main',
+            'afm-identify = afm_stage_sim.cli.identify:main',
         ],
     },
 )

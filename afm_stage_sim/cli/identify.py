@@ -1,0 +1,148 @@
+"""``afm-identify``: fit a hysteresis model to field/polarization data (thesis Section 3.3).
+
+``afm-identify --input DATA.csv --density lognormal_normal|general|joint --N 24
+--output FILE.yaml`` reads the CSV columns ``t`` (s), ``E`` (V/m), ``P`` (C/m^2)
+-- or ``--bag BAG``, the ``stage/truth`` field and polarization of a recorded
+run -- fits the model with :mod:`afm_stage_sim.identify` and writes a parameter
+file that the inverse filter (``filter.model_params``), ``stage_sim`` and
+``afm-hem --params`` read, with the fit report in its header.  ``--plot
+FILE.png`` draws data and model.  Exit 0 on a converged fit, 1 if the solver
+did not converge (the file is still written, marked so), 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import List, Optional, Tuple
+
+import numpy as np
+
+from afm_stage_sim.errors import AfmStageError, InputDataError
+from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
+
+__all__ = ['main', 'load_bag']
+
+DENSITIES = ('lognormal_normal', 'general', 'joint')
+
+
+def load_bag(path: str) -> Tuple[np.ndarray, np.ndarray]:
+    """Return ``(E, P)`` from the recorded ``stage/truth`` of a bag (every stamp once)."""
+    from afm_msgs_py.bag import BagReader
+    from afm_msgs_py.bag.reader import stamp_of
+    from afm_msgs_py.errors import BagError
+    try:
+        reader = BagReader(path)
+        topic = next((t for t in reader.topics if t.endswith('/stage/truth')), None)
+        if topic is None or reader.counts.get(topic, 0) == 0:
+            raise InputDataError(f'bag {path} has no stage/truth messages; identification '
+                                 'needs the recorded field and polarization of the truth')
+        rows: dict = {}
+        for msg in reader.messages([topic]):
+            ns = stamp_of(msg.data)
+            if ns not in rows:
+                d = reader.decode(msg)
+                values = dict(zip(d.name, d.position))
+                rows[ns] = (values.get('field', np.nan), values.get('polarization', np.nan))
+    except BagError as err:
+        raise InputDataError(str(err)) from err
+    data = np.array([rows[k] for k in sorted(rows)][1:])   # the first has no applied field
+    return data[:, 0], data[:, 1]
+
+
+def _plot(path: str, E: np.ndarray, P: np.ndarray, model) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    from afm_stage_sim.hem import RelayHysteresis
+    pred = RelayHysteresis(model).run(E)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4), dpi=100)
+    ax[0].plot(E / 1e6, P, '.', ms=2, label='data')
+    ax[0].plot(E / 1e6, pred, lw=0.8, label='model')
+    ax[0].set_xlabel('field E (MV/m)')
+    ax[0].set_ylabel('polarization P (C/m$^2$)')
+    ax[0].legend(fontsize=8)
+    im = ax[1].imshow(model.kernel_weights.T, origin='lower', aspect='auto',
+                      extent=[0, model.coercive_fields.max() / 1e6,
+                              model.effective_fields.min() / 1e6,
+                              model.effective_fields.max() / 1e6])
+    ax[1].set_xlabel('coercive field Ec (MV/m)')
+    ax[1].set_ylabel('effective field Ee (MV/m)')
+    ax[1].set_title('identified kernel weights')
+    fig.colorbar(im, ax=ax[1])
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run one fit; see the module docstring for the exit status."""
+    from afm_stage_sim import identify
+    from afm_stage_sim.csvio import read_columns
+    parser = argparse.ArgumentParser(prog='afm-identify', description=__doc__.split('\n')[0])
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument('--input', help='CSV with columns t, E, P')
+    source.add_argument('--bag', help='recorded bag (stage/truth field and polarization)')
+    parser.add_argument('--density', required=True, choices=DENSITIES)
+    parser.add_argument('--N', type=int, default=24, help='quadrature nodes per direction '
+                        '(a multiple of 4)')
+    parser.add_argument('--Ec-max', type=float, default=4.0e6, help='coercive-field range, V/m')
+    parser.add_argument('--Ee-max', type=float, default=6.0e5, help='effective-field range, V/m')
+    parser.add_argument('--regularize', action='store_true',
+                        help='joint: Tikhonov (3.31), alpha by GCV unless --alpha')
+    parser.add_argument('--alpha', type=float, help='joint: this Tikhonov alpha')
+    parser.add_argument('--decimate', type=int, default=1, help='use every n-th sample')
+    parser.add_argument('--node', default='inverse_filter', help='node name of the output file')
+    parser.add_argument('--output', required=True, help='parameter file to write')
+    parser.add_argument('--plot', help='PNG of data vs model and the identified weights')
+    parser.add_argument('--force', action='store_true', help='overwrite the output')
+    args = parser.parse_args(argv)
+    if args.density != 'joint' and (args.regularize or args.alpha is not None):
+        parser.error('--regularize and --alpha apply to --density joint only')
+    if args.decimate < 1:
+        parser.error(f'--decimate must be >= 1, got {args.decimate}')
+    if os.path.exists(args.output) and not args.force:
+        print(f'afm-identify: error: {args.output} exists; use --force to overwrite',
+              file=sys.stderr)
+        return 2
+    try:
+        if args.input:
+            cols = read_columns(args.input, ('t', 'E', 'P'))
+            E, P = cols['E'], cols['P']
+        else:
+            E, P = load_bag(args.bag)
+        E, P = identify.check_data(E[::args.decimate], P[::args.decimate])
+        common = dict(N=args.N, Ec_max=args.Ec_max, Ee_max=args.Ee_max)
+        if args.density == 'lognormal_normal':
+            fit = identify.fit_lognormal_normal(E, P, **common)
+            arrays = {}
+        elif args.density == 'general':
+            fit = identify.fit_general(E, P, **common)
+            arrays = {'nu_1': fit.parameters['nu_1'], 'nu_2': fit.parameters['nu_2']}
+        else:
+            fit = identify.fit_joint(E, P, regularize=args.regularize, alpha=args.alpha,
+                                     **common)
+            arrays = {'nu': fit.parameters['nu']}
+    except (AfmStageError, OSError) as err:
+        print(f'afm-identify: error: {err}', file=sys.stderr)
+        return 2
+    report = (f'identified by afm-identify from {args.input or args.bag} ({E.size} samples)\n'
+              f'density {args.density}, N = {args.N}: residual (4.1) R = {fit.residual:.4g} '
+              f'C/m^2, {"converged" if fit.converged else "NOT CONVERGED"} after '
+              f'{fit.evaluations} evaluations ({fit.message})')
+    if 'alpha' in fit.parameters:
+        report += f'\nTikhonov alpha = {fit.parameters["alpha"]:.4g}'
+    params = model_to_parameters(fit.model, **arrays)
+    with open(args.output, 'w', encoding='utf-8') as f:
+        f.write(format_parameter_file(args.node, params, header=report))
+    if args.plot:
+        _plot(args.plot, E, P, fit.model)
+    print(report)
+    print(f'eta = {fit.model.eta:.6g} V m/C; wrote {args.output}')
+    return 0 if fit.converged else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,143 @@
+"""Identification (thesis Section 3.3): the fits recover models from their own data."""
+
+import numpy as np
+import pytest
+
+from afm_stage_sim import identify
+from afm_stage_sim.cli import identify as identify_cli
+from afm_stage_sim.csvio import write_columns
+from afm_stage_sim.errors import InputDataError
+from afm_stage_sim.hem import RelayHysteresis
+from afm_stage_sim.model import HysteresisModel
+from afm_stage_sim.model_params import model_from_parameters
+from afm_stage_sim.paramfile import load_parameter_file, select_node
+from conftest import PZT5H, reversal_rich_field
+
+
+def loops(n=1200):
+    """Major loop with biased minor loops inside (a reversal-rich field), V/m."""
+    t = np.linspace(0.0, 1.0, n)
+    return 3.0e6 * np.sin(2 * np.pi * 3 * t) * (0.4 + 0.6 * np.abs(np.sin(2 * np.pi * 0.7 * t)))
+
+
+def test_the_reused_kernel_states_predict_exactly_what_the_fast_model_computes(any_model):
+    E = reversal_rich_field(1500)
+    grid = identify._grid(24, 24, 4.0e6, 6.0e5, any_model.P_R)
+    reg = identify._Regressor(grid, E)
+    direct = RelayHysteresis(any_model).run(E)
+    np.testing.assert_allclose(reg.predict(any_model.kernel_weights.ravel(), any_model.eta),
+                               direct, rtol=1e-12, atol=1e-13)
+
+
+def test_lognormal_normal_fit_recovers_the_parameters_from_a_distant_guess():
+    truth = HysteresisModel.lognormal_normal(N_i=16, N_j=16, **PZT5H)
+    E = loops()
+    P = RelayHysteresis(truth).run(E)
+    guess = dict(eta=8e6, Ec_bar=6.5e5, c=0.3, b=4e10, C=1e-12)
+    fit = identify.fit_lognormal_normal(E, P, N=16, guess=guess)
+    assert fit.converged and fit.residual < 1e-10
+    for name, value in PZT5H.items():
+        assert fit.parameters[name] == pytest.approx(value, rel=1e-6), name
+
+
+def test_lognormal_normal_fit_on_noisy_data_leaves_the_noise_as_residual():
+    truth = HysteresisModel.lognormal_normal(N_i=16, N_j=16, **PZT5H)
+    E = loops()
+    noise = 1e-3 * np.random.default_rng(0).standard_normal(E.size)
+    fit = identify.fit_lognormal_normal(E, RelayHysteresis(truth).run(E) + noise, N=16)
+    assert fit.converged
+    assert fit.residual == pytest.approx(np.sqrt(np.mean(noise ** 2)), rel=0.05)
+    assert fit.parameters['Ec_bar'] == pytest.approx(PZT5H['Ec_bar'], rel=0.02)
+
+
+def test_general_fit_matches_its_data_with_nonnegative_symmetric_densities():
+    truth = HysteresisModel.lognormal_normal(N_i=12, N_j=12, **PZT5H)
+    E = loops(900)
+    P = RelayHysteresis(truth).run(E)
+    fit = identify.fit_general(E, P, N=12)
+    assert fit.converged and fit.residual < 1e-6 * np.ptp(P)
+    nu_1, nu_2 = fit.parameters['nu_1'], fit.parameters['nu_2']
+    assert np.all(nu_1 >= 0) and np.all(nu_2 >= 0)
+    np.testing.assert_array_equal(nu_2, nu_2[::-1])
+    assert identify.residual(fit.model, E, P) == pytest.approx(fit.residual, abs=1e-12)
+
+
+def test_joint_fit_and_its_tikhonov_variant():
+    truth = HysteresisModel.lognormal_normal(N_i=8, N_j=8, **PZT5H)
+    E = loops(600)
+    P = RelayHysteresis(truth).run(E)
+    plain = identify.fit_joint(E, P, N=8)
+    assert plain.converged and plain.residual < 1e-9
+    assert np.all(plain.parameters['nu'] >= 0)
+    tik = identify.fit_joint(E, P, N=8, regularize=True)
+    assert tik.converged and tik.parameters['alpha'] > 0
+    assert tik.residual < 1e-3 * np.ptp(P)
+    assert identify.residual(tik.model, E, P) == pytest.approx(tik.residual, rel=1e-6)
+
+
+@pytest.mark.parametrize('E, P, match', [
+    (np.arange(30.0), np.arange(29.0), 'field E has 30 samples but polarization P has 29'),
+    (np.sin(np.arange(5.0)), np.zeros(5), '5 samples are too few'),
+    (np.linspace(0, 1, 40), np.zeros(40), 'the field has no reversal'),
+    (np.r_[np.sin(np.arange(39.0)), np.nan], np.zeros(40), 'field E'),
+])
+def test_unusable_data_is_refused_with_the_reason(E, P, match):
+    with pytest.raises(InputDataError, match=match):
+        identify.check_data(E, P)
+
+
+def test_joint_fit_refuses_a_problem_too_large_to_form(monkeypatch):
+    monkeypatch.setattr(identify, 'JOINT_MAX_ELEMENTS', 1000)
+    with pytest.raises(identify.IdentificationError, match='exceed the dense joint fit'):
+        identify.fit_joint(loops(600), np.zeros(600), N=8)
+
+
+def test_afm_identify_writes_a_file_the_inverse_filter_reads(tmp_path, capsys):
+    from afm_controllers.params import make_filter
+    truth = HysteresisModel.lognormal_normal(N_i=16, N_j=16, **PZT5H)
+    E = loops()
+    csv = tmp_path / 'data.csv'
+    write_columns(str(csv), {'t': np.arange(E.size) * 1e-3, 'E': E,
+                             'P': RelayHysteresis(truth).run(E)})
+    out = tmp_path / 'fit.yaml'
+    assert identify_cli.main(['--input', str(csv), '--density', 'lognormal_normal', '--N', '16',
+                              '--output', str(out), '--plot', str(tmp_path / 'fit.png')]) == 0
+    assert 'converged' in capsys.readouterr().out
+    text = out.read_text()
+    assert text.startswith('# identified by afm-identify') and 'residual (4.1)' in text
+    model = model_from_parameters(select_node(load_parameter_file(str(out))))
+    assert model.eta == pytest.approx(PZT5H['eta'], rel=1e-6)
+    filt = make_filter({'filter.type': 'model', 'filter.model_params': str(out)})
+    assert np.isfinite(filt.step(0.1))
+    assert (tmp_path / 'fit.png').read_bytes()[:4] == b'\x89PNG'
+    assert identify_cli.main(['--input', str(csv), '--density', 'joint', '--output',
+                              str(out)]) == 2                      # exists: no overwrite
+    assert 'exists' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('args, match', [
+    (['--input', 'NOFILE', '--density', 'joint'], 'cannot read'),
+    (['--bag', 'NOBAG', '--density', 'joint'], 'does not exist'),
+])
+def test_afm_identify_refuses_missing_input_with_one_line(tmp_path, capsys, args, match):
+    args = [a.replace('NOFILE', str(tmp_path / 'none.csv')).replace('NOBAG', str(tmp_path / 'b'))
+            for a in args]
+    assert identify_cli.main(args + ['--output', str(tmp_path / 'x.yaml')]) == 2
+    err = capsys.readouterr().err
+    assert match in err and err.count('\n') == 1
+    assert not (tmp_path / 'x.yaml').exists()
+
+
+def test_afm_identify_reads_the_truth_of_a_bag(tmp_path):
+    from afm_msgs_py.bag.runs import RUN_ARRAYS, write_run
+    truth = HysteresisModel.lognormal_normal(N_i=16, N_j=16, **PZT5H)
+    E = loops(800)
+    P = RelayHysteresis(truth).run(E)
+    # The truth at t_k carries the field applied over the step that ended at t_k.
+    arrays = {name: np.zeros(E.size + 1) for name in RUN_ARRAYS}
+    arrays['time'] = np.arange(E.size + 1) * 1e-4
+    arrays['field'][1:], arrays['polarization'][1:] = E, P
+    write_run(tmp_path / 'run', arrays)
+    got_E, got_P = identify_cli.load_bag(str(tmp_path / 'run'))
+    np.testing.assert_array_equal(got_E, E)
+    np.testing.assert_array_equal(got_P, P)
