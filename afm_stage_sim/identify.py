@@ -224,13 +224,14 @@ def fit_lognormal_normal(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N
 
 def fit_general(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 80,
                 Ec_max: float = 4.0e6, Ee_max: float = 6.0e5, P_R: float = 1.0,
-                eta: float = 1.0e7, max_evaluations: int = 200) -> FitResult:
+                eta: float = 1.0e7, max_evaluations: int = 200,
+                warm_sweeps: int = 20) -> FitResult:
     """Fit general densities ``nu_1``, symmetric ``nu_2`` and ``eta`` (3.15), ``nu >= 0``.
 
     The product ``nu_1 nu_2`` fixes only their product; the result is scaled so
     that ``max nu_2 = 1``.
     """
-    from scipy.optimize import least_squares
+    from scipy.optimize import least_squares, nnls
     E, P = check_data(field, polarization)
     grid = _grid(N, N, Ec_max, Ee_max, P_R)
     reg = _Regressor(grid, E)
@@ -248,22 +249,38 @@ def fit_general(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 8
         W = np.outer(v * nu1, w * nu2).ravel()
         return reg.predict(W, 1.0 / inv_eta) - P
 
+    def d_nu1(inv_eta: float, b: np.ndarray) -> np.ndarray:
+        # dP/dnu1_i = v_i sum_j b_j a_ij,k  (P is linear in nu_1 for fixed nu_2)
+        return v[None, :] * (inv_eta * (E[:, None] * b.sum() + b @ ee) +
+                             P_R * np.einsum('kij,j->ki', D, b))
+
+    def d_nu2_half(inv_eta: float, a: np.ndarray) -> np.ndarray:
+        # dP/dnu2_j = w_j sum_i a_i a_ij,k, folded for the symmetric nu_2 (2.19)
+        j2 = w[None, :] * (inv_eta * (E[:, None] + ee[None, :]) * a.sum() +
+                           P_R * np.einsum('kij,i->kj', D, a))
+        return j2[:, :half] + j2[:, ::-1][:, :half]
+
     def jac(x: np.ndarray) -> np.ndarray:
         inv_eta, nu1, nu2 = unpack(x)
         a, b = v * nu1, w * nu2                      # W_ij = a_i b_j
         d_inv_eta = E * (a.sum() * b.sum()) + a.sum() * (b @ ee)
-        # dP/dnu1_i = v_i sum_j b_j a_ij,k ;  dP/dnu2_j = w_j sum_i a_i a_ij,k
-        j1 = v[None, :] * (inv_eta * (E[:, None] * b.sum() + b @ ee) +
-                           P_R * np.einsum('kij,j->ki', D, b))
-        j2 = w[None, :] * (inv_eta * (E[:, None] + ee[None, :]) * a.sum() +
-                           P_R * np.einsum('kij,i->kj', D, a))
-        j2_half = j2[:, :half] + j2[:, ::-1][:, :half]   # nu_2 symmetric (2.19)
-        return np.column_stack([d_inv_eta, j1, j2_half])
+        return np.column_stack([d_inv_eta, d_nu1(inv_eta, b), d_nu2_half(inv_eta, a)])
 
-    # Start from the lognormal/normal shapes of the thesis's fit.
-    nu1_0 = np.exp(-(np.log(grid.coercive_fields / 7.5e5) / 0.5) ** 2) * 1.4e-12
-    nu2_0 = np.exp(-ee ** 2 / 3.0e10)[:half]
-    x0 = np.concatenate([[1.0 / eta], nu1_0, nu2_0])
+    # Start from the lognormal/normal shapes of the thesis's fit, improved by a few
+    # sweeps of alternating nonnegative least squares (P is linear in nu_1 for fixed
+    # nu_2 and the other way round): the trust-region solver then needs far fewer
+    # iterations, each of which costs an SVD of the Jacobian (profiled: 60%).
+    inv_eta = 1.0 / eta
+    nu1 = np.exp(-(np.log(grid.coercive_fields / 7.5e5) / 0.5) ** 2) * 1.4e-12
+    nu2h = np.exp(-ee ** 2 / 3.0e10)[:half]
+    for _ in range(warm_sweeps):
+        nu2 = np.concatenate([nu2h, nu2h[::-1]])
+        nu1 = nnls(d_nu1(inv_eta, w * nu2), P, maxiter=50 * N)[0]
+        nu2h = nnls(d_nu2_half(inv_eta, v * nu1), P, maxiter=50 * N)[0]
+        W = np.outer(v * nu1, w * np.concatenate([nu2h, nu2h[::-1]])).ravel()
+        lin = E * W.sum() + W @ reg.ee
+        inv_eta = max(float(lin @ (P - P_R * (reg.states @ W)) / (lin @ lin)), 1e-12 / eta)
+    x0 = np.concatenate([[inv_eta], nu1, nu2h])
     scale = np.concatenate([[1.0 / eta], np.full(N, 1.4e-12), np.ones(half)])
     sol = least_squares(fun, x0, jac=jac, bounds=(0.0, np.inf), method='trf',
                         x_scale=scale, max_nfev=max_evaluations, tr_solver=TR_SOLVER)
