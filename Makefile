@@ -26,6 +26,7 @@ bench: venv
 	$(BIN)/afm-stage-bench
 	$(BIN)/afm-loop-bench
 	$(BIN)/afm-record-bench
+	$(BIN)/afm-identify-bench
 
 # Regenerate the committed reference bags (refuses to overwrite: remove them first).
 bags: venv

@@ -76,6 +76,7 @@ setup(
             'afm-compare = afm_controllers.cli.compare:main',
             'afm-record-bench = afm_stage_sim.nodes.record_bench:main',
             'afm-identify = afm_stage_sim.cli.identify:main',
+            'afm-identify-bench = afm_stage_sim.identify_bench:main',
         ],
     },
 )
