@@ -115,18 +115,29 @@ class Driver:
         req = SetParameters.Request()
         req.parameters = [Parameter(k.replace('__', '.'), value=v).to_parameter_msg()
                           for k, v in values.items()]
-        future = client.call_async(req)
-        self.spin_until(future.done, 20)
+        future = self._call(client, req)
         self.node.destroy_client(client)
         return future.result().results
+
+    def _call(self, client, request, attempts=5, wait=5.0):
+        """Call a service, re-sending if unanswered: a request sent while the
+        response path is still being matched can be lost (a known DDS race)."""
+        for _ in range(attempts):
+            future = client.call_async(request)
+            try:
+                self.spin_until(future.done, wait)
+                return future
+            except TimeoutError:
+                client.remove_pending_request(future)
+        raise TimeoutError(f'{getattr(client, "srv_name", "service")} did not answer '
+                           f'{attempts} requests')
 
     def get_parameters(self, node_name, *names):
         """Call ``/<node>/get_parameters``; return the values."""
         from rcl_interfaces.srv import GetParameters
         client = self.node.create_client(GetParameters, f'/{node_name}/get_parameters')
         self.spin_until(lambda: client.service_is_ready(), 30)
-        future = client.call_async(GetParameters.Request(names=list(names)))
-        self.spin_until(future.done, 20)
+        future = self._call(client, GetParameters.Request(names=list(names)))
         self.node.destroy_client(client)
         return [Parameter.from_parameter_msg(
             type('P', (), {'name': n, 'value': v})()).value

@@ -24,6 +24,7 @@ import sys
 import time
 from typing import Dict, List, Optional, Set, Tuple
 
+from rclpy.client import Client
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
@@ -119,8 +120,9 @@ class RecorderNode(Node):
         self._wanted_nodes: Optional[Set[str]] = set(wanted_nodes) if wanted_nodes else None
         self._pending: Dict[str, str] = {}        # topic -> type still waiting for a subscription
         self._subscribed: Set[str] = set()
-        self._asked: Set[str] = set()             # nodes whose parameters were requested
-        self._parameter_clients: List[object] = []
+        # node -> (when asked, clients) until its parameters are stored
+        self._asked: Dict[str, Tuple[float, Client, Client]] = {}
+        self._stored: Set[str] = set()
         self._seen_publishers: Set[str] = set()
         self._raw_subs: List[Tuple[str, Subscription]] = []
         self.received = 0
@@ -215,8 +217,16 @@ class RecorderNode(Node):
         me = self.get_fully_qualified_name()
         for name, namespace in self.get_node_names_and_namespaces():
             fqn = (namespace.rstrip('/') + '/' + name) if namespace != '/' else '/' + name
-            if fqn == me or fqn in self._asked or name.startswith('_'):
+            if fqn == me or fqn in self._stored or name.startswith('_'):
                 continue
+            asked = self._asked.get(fqn)
+            if asked is not None:
+                # A request sent while the response path was still being matched can be
+                # lost (a DDS race): ask again after a while, with fresh clients.
+                if time.monotonic() - asked[0] < 3.0:
+                    continue
+                for client in asked[1:]:
+                    self.destroy_client(client)
             if self._wanted_nodes is not None and fqn not in self._wanted_nodes and \
                     name not in self._wanted_nodes:
                 continue
@@ -224,9 +234,8 @@ class RecorderNode(Node):
             if not lister.service_is_ready():
                 self.destroy_client(lister)
                 continue
-            self._asked.add(fqn)
             getter = self.create_client(GetParameters, f'{fqn}/get_parameters')
-            self._parameter_clients += [lister, getter]
+            self._asked[fqn] = (time.monotonic(), lister, getter)
             future = lister.call_async(ListParameters.Request())
             future.add_done_callback(lambda f, fqn=fqn, name=name, getter=getter:
                                      self._on_list(f, fqn, name, getter))
@@ -239,6 +248,9 @@ class RecorderNode(Node):
             lambda f: self._on_get(f, fqn, name, names))
 
     def _on_get(self, future, fqn: str, name: str, names: List[str]) -> None:
+        if fqn in self._stored:          # an answer to a repeated request
+            return
+        self._stored.add(fqn)
         values = {n: _parameter_value(v) for n, v in zip(names, future.result().values)}
         self.bag.set_parameters(fqn, parameters_yaml(name, values))
         self.get_logger().info(f'stored the parameters of {fqn} ({len(values)})')
