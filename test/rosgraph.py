@@ -120,8 +120,11 @@ class Driver:
         return future.result().results
 
     def _call(self, client, request, attempts=5, wait=5.0):
-        """Call a service, re-sending if unanswered: a request sent while the
-        response path is still being matched can be lost (a known DDS race)."""
+        """Call a service, re-sending if unanswered.
+
+        A request sent while the response path is still being matched can be
+        lost (a known DDS race).
+        """
         for _ in range(attempts):
             future = client.call_async(request)
             try:
