@@ -389,3 +389,13 @@ def test_replay_loops_until_stopped(procs, tmp_path):
     assert proc.returncode == 0
     values = [x for _, x in got]
     assert values.count(0.0) >= 2 and values.count(10.0) >= 2, values
+
+
+def test_replay_refuses_a_type_this_installation_lacks(procs, tmp_path):
+    with BagWriter(tmp_path / 'odom') as bag:      # nav_msgs is not among the installed types
+        bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        bag.write('/odom', b'\x00\x01\x00\x00', 1)   # never published: refused at start-up
+    proc = procs.start('replay', '--ros-args', '-p', f'bag:={tmp_path / "odom"}')
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    assert 'nav_msgs/msg/Odometry is not installed' in err and 'Traceback' not in err

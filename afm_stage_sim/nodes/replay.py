@@ -12,7 +12,8 @@ Two ways of pacing (``pace``):
   changed parameters, paced by its ``stage/measurement``; or a recorded
   ``controller/reference`` into another controller).
 
-Messages are published serialized, as recorded (never decoded).  Use
+Messages are published serialized, as recorded (never decoded), with the
+contract's QoS (reliable, keep-last 10).  Use
 ``--ros-args -r old:=new`` to remap a recorded topic.  The node exits 0 at the
 end of the bag (unless looping) and 2 with one line on a missing, corrupt or
 truncated bag or an unknown topic.
@@ -96,9 +97,15 @@ class ReplayNode(Node):
         self.offset_ns = int(float(v['start_offset']) * 1e9)  # type: ignore[arg-type]
         self._delay_ns = int(float(v['delay']) * 1e9)  # type: ignore[arg-type]
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-        self._pubs = {t: self.create_publisher(topics.message_class(self.reader.topics[t]), t,
-                                               qos)
-                      for t in names}
+        self._pubs = {}
+        for t in names:
+            try:
+                msg_class = topics.message_class(self.reader.topics[t])
+            except (ModuleNotFoundError, AttributeError, ValueError) as err:
+                raise ConfigurationError(f'cannot publish {t}: its type '
+                                         f'{self.reader.topics[t]} is not installed here '
+                                         f'({err}); leave it out with -p topics:=[...]') from err
+            self._pubs[t] = self.create_publisher(msg_class, t, qos)
         self.published = 0
         self._pace = v['pace']
         if self._pace == 'topic':
