@@ -19,12 +19,11 @@ from typing import List, Optional, Tuple
 
 import numpy as np
 
+from afm_stage_sim.densities import DENSITY_KINDS
 from afm_stage_sim.errors import AfmStageError, InputDataError
 from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
 
 __all__ = ['main', 'load_bag']
-
-DENSITIES = ('lognormal_normal', 'general', 'joint')
 
 
 def load_bag(path: str) -> Tuple[np.ndarray, np.ndarray]:
@@ -85,7 +84,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument('--input', help='CSV with columns t, E, P')
     source.add_argument('--bag', help='recorded bag (stage/truth field and polarization)')
-    parser.add_argument('--density', required=True, choices=DENSITIES)
+    parser.add_argument('--density', required=True, choices=DENSITY_KINDS)
     parser.add_argument('--N', type=int, default=24, help='quadrature nodes per direction '
                         '(a multiple of 4)')
     parser.add_argument('--Ec-max', type=float, default=4.0e6, help='coercive-field range, V/m')
