@@ -43,6 +43,7 @@ setup(
         'rosbags>=0.10',
         'zstandard>=0.22',
         'lz4>=4',
+        'tqdm>=4.60',
     ],
     extras_require={
         'pip-ros': PIP_ROS,

@@ -42,20 +42,27 @@ def main(argv: Optional[List[str]] = None) -> int:
                                      description=__doc__.split('\n')[0])
     parser.parse_args(argv)
     E, P = loop_data()
-    cases = [('lognormal/normal', 80, lambda: identify.fit_lognormal_normal(E, P, N=80)),
-             ('general', 80, lambda: identify.fit_general(E, P, N=80)),
-             ('joint', 24, lambda: identify.fit_joint(E, P, N=24)),
-             ('joint + Tikhonov (GCV)', 24,
-              lambda: identify.fit_joint(E, P, N=24, regularize=True))]
+    cases = [('lognormal/normal', 80, None, lambda: identify.fit_lognormal_normal(E, P, N=80)),
+             ('general', 80, 20.0, lambda: identify.fit_general(E, P, N=80)),
+             ('joint', 24, None, lambda: identify.fit_joint(E, P, N=24)),
+             ('joint + Tikhonov (GCV)', 24, None,
+              lambda: identify.fit_joint(E, P, N=24, regularize=True)),
+             ('joint', 48, None, lambda: identify.fit_joint(E, P, N=48)),
+             ('joint + Tikhonov (GCV)', 48, None,
+              lambda: identify.fit_joint(E, P, N=48, regularize=True)),
+             ('joint + Tikhonov (GCV)', 80, 60.0,
+              lambda: identify.fit_joint(E, P, N=80, regularize=True))]
     print(f'{E.size} samples (7 loops), noise 1e-4 C/m^2\n')
-    print('| density | N | time (s) | residual (4.1) (C/m^2) | converged | peak RSS (MB) |')
-    print('|---|---|---|---|---|---|')
-    for name, n, fit in cases:
+    print('| density | N | time (s) | goal (s) | time / goal | residual (4.1) (C/m^2) | '
+          'converged | peak RSS (MB) |')
+    print('|---|---|---|---|---|---|---|---|')
+    for name, n, goal, fit in cases:
         t0 = time.perf_counter()
         result = fit()
         secs = time.perf_counter() - t0
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        print(f'| {name} | {n} | {secs:.1f} | {result.residual:.3g} | '
+        target = f'< {goal:.0f} | {secs / goal:.2f}' if goal else '- | -'
+        print(f'| {name} | {n} | {secs:.1f} | {target} | {result.residual:.3g} | '
               f'{"yes" if result.converged else "NO"} | {peak:.0f} |', flush=True)
     return 0
 

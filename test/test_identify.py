@@ -88,7 +88,8 @@ def test_unusable_data_is_refused_with_the_reason(E, P, match):
 
 def test_joint_fit_refuses_a_problem_too_large_to_form(monkeypatch):
     monkeypatch.setattr(identify, 'JOINT_MAX_ELEMENTS', 1000)
-    with pytest.raises(identify.IdentificationError, match='exceed the dense joint fit'):
+    with pytest.raises(identify.IdentificationError,
+                       match='distinct kernel states x 64 kernels exceed the joint fit'):
         identify.fit_joint(loops(600), np.zeros(600), N=8)
 
 
@@ -141,3 +142,60 @@ def test_afm_identify_reads_the_truth_of_a_bag(tmp_path):
     got_E, got_P = identify_cli.load_bag(str(tmp_path / 'run'))
     np.testing.assert_array_equal(got_E, E)
     np.testing.assert_array_equal(got_P, P)
+
+
+def test_the_compressed_data_give_the_same_sum_of_squares_as_the_samples():
+    E = loops(900)
+    P = np.random.default_rng(3).standard_normal(E.size) * 0.1
+    reg = identify._Regressor(identify._grid(16, 16, 4.0e6, 6.0e5, 1.0), E, P)
+    assert reg.D.shape[0] < E.size                   # samples share states: fewer rows
+    W = np.random.default_rng(4).random(256) * 1e-3
+    r = reg.compressed(W, 1.1e7) - reg.h
+    assert r @ r + reg.const == pytest.approx(np.sum((reg.predict(W, 1.1e7) - P) ** 2),
+                                              rel=1e-10)
+
+
+def test_the_svd_reduction_keeps_the_objective_for_every_eta():
+    E = loops(900)
+    P = RelayHysteresis(HysteresisModel.lognormal_normal(N_i=16, N_j=16, **PZT5H)).run(E)
+    reg = identify._Regressor(identify._grid(16, 16, 4.0e6, 6.0e5, 1.0), E, P)
+    scale = reg.quad * 1e-12
+    reduced = identify._ReducedJoint(reg, scale, rcond=1e-9)
+    assert reduced.rank < 256
+    lost = reg.h @ reg.h - reduced.g @ reduced.g
+    theta = np.random.default_rng(5).random(256)
+    for eta in (3e6, 1e7, 5e7):
+        full = reg.rows(eta) @ (scale * theta) - reg.h
+        part = reduced.matrix(eta) @ theta - reduced.g
+        assert part @ part + lost == pytest.approx(full @ full, rel=1e-8)
+
+
+def test_the_dual_tikhonov_solver_finds_the_nonnegative_ridge_solution():
+    from scipy.optimize import nnls
+    rng = np.random.default_rng(6)
+    K, h, alpha = rng.standard_normal((30, 50)), rng.standard_normal(30), 0.3
+    theta, z = identify._tikhonov_nonnegative(K, h, alpha)
+    expected = nnls(np.vstack([K, np.sqrt(alpha) * np.eye(50)]), np.r_[h, np.zeros(50)])[0]
+    np.testing.assert_allclose(theta, expected, atol=1e-8)
+    np.testing.assert_allclose(z, h - K @ theta, atol=1e-8)   # the dual variable is the residual
+
+
+def test_joint_fit_with_eta_given_keeps_it_and_reports_progress():
+    truth = HysteresisModel.lognormal_normal(N_i=8, N_j=8, **PZT5H)
+    E = loops(600)
+    calls = []
+    fit = identify.fit_joint(E, RelayHysteresis(truth).run(E), N=8, eta=PZT5H['eta'],
+                             progress=lambda done, total, what: calls.append(what))
+    assert fit.model.eta == PZT5H['eta'] and fit.message == 'eta fixed'
+    assert fit.residual < 1e-9 and fit.parameters['rank'] <= 64
+    assert calls and 'joint N=8' in calls[0]
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'alpha': -1.0}, 'alpha must be a finite number >= 0'),
+    ({'eta': 0.0}, r'eta must be a finite number > 0 \(V m/C\)'),
+    ({'rcond': 2.0}, r'rcond must lie in \(0, 1\)'),
+])
+def test_joint_fit_refuses_bad_settings(kwargs, match):
+    with pytest.raises(identify.IdentificationError, match=match):
+        identify.fit_joint(loops(600), np.zeros(600), N=8, **kwargs)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import List, Optional, Tuple
+from typing import Any, List, Optional, Tuple
 
 import numpy as np
 
@@ -76,6 +76,25 @@ def _plot(path: str, E: np.ndarray, P: np.ndarray, model) -> None:
     plt.close(fig)
 
 
+class _ProgressBar:
+    """A tqdm bar on stderr fed by the fits' progress callback (off when not a terminal)."""
+
+    def __init__(self) -> None:
+        self._bar: Any = None
+
+    def __call__(self, done: int, total: int, what: str) -> None:
+        from tqdm import tqdm
+        if self._bar is None:
+            self._bar = tqdm(total=total or None, unit='solve' if not total else 'eval',
+                             disable=None, leave=False, file=sys.stderr)
+        self._bar.set_description(what, refresh=False)
+        self._bar.update(done - self._bar.n if done > self._bar.n else 1)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Run one fit; see the module docstring for the exit status."""
     from afm_stage_sim import identify
@@ -92,14 +111,22 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--regularize', action='store_true',
                         help='joint: Tikhonov (3.31), alpha by GCV unless --alpha')
     parser.add_argument('--alpha', type=float, help='joint: this Tikhonov alpha')
+    parser.add_argument('--eta', type=float, help='joint: fix eta (V m/C) instead of searching')
+    parser.add_argument('--rcond', type=float, default=1e-7,
+                        help='joint: singular values below rcond x the largest are dropped '
+                        '(3.27)')
     parser.add_argument('--decimate', type=int, default=1, help='use every n-th sample')
     parser.add_argument('--node', default='inverse_filter', help='node name of the output file')
     parser.add_argument('--output', required=True, help='parameter file to write')
     parser.add_argument('--plot', help='PNG of data vs model and the identified weights')
     parser.add_argument('--force', action='store_true', help='overwrite the output')
     args = parser.parse_args(argv)
-    if args.density != 'joint' and (args.regularize or args.alpha is not None):
-        parser.error('--regularize and --alpha apply to --density joint only')
+    joint_only = [name for name, given in (('--regularize', args.regularize),
+                                           ('--alpha', args.alpha is not None),
+                                           ('--eta', args.eta is not None),
+                                           ('--rcond', args.rcond != 1e-7)) if given]
+    if args.density != 'joint' and joint_only:
+        parser.error(f'{", ".join(joint_only)} apply to --density joint only')
     if args.decimate < 1:
         parser.error(f'--decimate must be >= 1, got {args.decimate}')
     if os.path.exists(args.output) and not args.force:
@@ -113,7 +140,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         else:
             E, P = load_bag(args.bag)
         E, P = identify.check_data(E[::args.decimate], P[::args.decimate])
-        common = dict(N=args.N, Ec_max=args.Ec_max, Ee_max=args.Ee_max)
+        bar = _ProgressBar()
+        common = dict(N=args.N, Ec_max=args.Ec_max, Ee_max=args.Ee_max, progress=bar)
         if args.density == 'lognormal_normal':
             fit = identify.fit_lognormal_normal(E, P, **common)
             arrays = {}
@@ -122,8 +150,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             arrays = {'nu_1': fit.parameters['nu_1'], 'nu_2': fit.parameters['nu_2']}
         else:
             fit = identify.fit_joint(E, P, regularize=args.regularize, alpha=args.alpha,
-                                     **common)
+                                     eta=args.eta, rcond=args.rcond, **common)
             arrays = {'nu': fit.parameters['nu']}
+        bar.close()
     except (AfmStageError, OSError) as err:
         print(f'afm-identify: error: {err}', file=sys.stderr)
         return 2
@@ -131,8 +160,10 @@ def main(argv: Optional[List[str]] = None) -> int:
               f'density {args.density}, N = {args.N}: residual (4.1) R = {fit.residual:.4g} '
               f'C/m^2, {"converged" if fit.converged else "NOT CONVERGED"} after '
               f'{fit.evaluations} evaluations ({fit.message})')
-    if 'alpha' in fit.parameters:
-        report += f'\nTikhonov alpha = {fit.parameters["alpha"]:.4g}'
+    if args.density == 'joint':
+        report += (f'\nSVD reduction (3.25)-(3.30): rank {fit.parameters["rank"]} of '
+                   f'{args.N ** 2} kernels; Tikhonov alpha = {fit.parameters["alpha"]:.4g}'
+                   f'{" (GCV)" if args.regularize and args.alpha is None else ""}')
     params = model_to_parameters(fit.model, **arrays)
     with open(args.output, 'w', encoding='utf-8') as f:
         f.write(format_parameter_file(args.node, params, header=report))
