@@ -11,7 +11,7 @@ import numpy as np
 
 from afm_stage_sim.errors import InputDataError
 
-__all__ = ['read_columns', 'write_columns']
+__all__ = ['read_columns', 'write_columns', 'write_text']
 
 
 def read_columns(path: str, required: Sequence[str]) -> Dict[str, np.ndarray]:
@@ -73,7 +73,18 @@ def write_columns(path: str, columns: Mapping[str, np.ndarray], *, overwrite: bo
             cols = [np.asarray(columns[n]) for n in names]
             for row in zip(*cols):
                 writer.writerow([format(v, formats.get(n, '.17g')) for n, v in zip(names, row)])
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)                # mkstemp's 0600 is not what a user expects
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)
         raise
+
+
+def write_text(path: str, text: str) -> None:
+    """Write a text file (a report) atomically: a reader never sees half of it."""
+    tmp = path + '.tmp'
+    with open(tmp, 'w', encoding='utf-8') as fh:
+        fh.write(text)
+    os.replace(tmp, path)

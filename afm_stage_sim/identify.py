@@ -43,6 +43,7 @@ from afm_stage_sim.model import HysteresisModel
 
 __all__ = ['FitResult', 'IdentificationError', 'kernel_states', 'check_data', 'residual',
            'fit_lognormal_normal', 'fit_general', 'fit_joint', 'gcv_alpha',
+           'polarization_from_displacement',
            'JOINT_MAX_ELEMENTS']
 
 #: Trust-region sub-solver of the general fit: 'exact' spends 60% of an N = 80 fit in SVDs
@@ -132,6 +133,45 @@ def check_data(field: npt.ArrayLike, polarization: npt.ArrayLike,
     return E, P
 
 
+def _samples_used(use: Optional[npt.ArrayLike], size: int) -> Optional[np.ndarray]:
+    """Validate ``use``: a boolean mask over the samples, or None for all."""
+    if use is None:
+        return None
+    mask = np.asarray(use)
+    if mask.dtype != bool or mask.shape != (size,):
+        raise InputDataError(f'use must be a boolean mask of the {size} samples, got dtype '
+                             f'{mask.dtype} and shape {mask.shape}')
+    if mask.sum() < 20:
+        raise InputDataError(f'use selects {int(mask.sum())} samples; give at least 20')
+    return mask
+
+
+def polarization_from_displacement(displacement: npt.ArrayLike, period: float, *,
+                                   rod: Tuple[float, ...], window: int = 31) -> np.ndarray:
+    """Return ``P`` (C/m^2) that drove a lumped rod to the displacement record (m).
+
+    Inverts (3.63): ``P = (m u'' + c u' + k u) / gamma_r`` with ``rod = (m, c,
+    k, gamma_r)`` (:attr:`afm_stage_sim.rod.RodParameters.lumped`) and the
+    derivatives from a Savitzky-Golay filter (cubic, ``window`` samples,
+    :func:`scipy.signal.savgol_filter`) -- the dynamic data path, for records
+    where inertia and damping matter; far below the resonance it reduces to the
+    quasi-static ``P = u k / gamma_r``.
+    """
+    from scipy.signal import savgol_filter
+    u = as_float_array('displacement', displacement, error=InputDataError)
+    if not (np.isfinite(period) and period > 0.0):
+        raise InputDataError(f'the sample period must be > 0 s, got {period!r}')
+    if len(rod) != 4 or not all(np.isfinite(rod)) or rod[2] <= 0.0 or rod[3] == 0.0:
+        raise InputDataError(f'rod must be (m kg, c N s/m, k N/m > 0, gamma_r N m^2/C != 0), '
+                             f'got {rod!r}')
+    if u.size < window:
+        raise InputDataError(f'{u.size} samples are fewer than the derivative window {window}')
+    m, c, k, gamma_r = rod
+    du = savgol_filter(u, window, 3, deriv=1, delta=period)
+    ddu = savgol_filter(u, window, 3, deriv=2, delta=period)
+    return (m * ddu + c * du + k * u) / gamma_r
+
+
 def residual(model: HysteresisModel, field: npt.ArrayLike, polarization: npt.ArrayLike) -> float:
     """Return R of (4.1) for a model on field/polarization data, in C/m^2."""
     from afm_stage_sim.hem import RelayHysteresis
@@ -156,10 +196,13 @@ class _Regressor:
     """
 
     def __init__(self, grid: HysteresisModel, E: np.ndarray,
-                 P: Optional[np.ndarray] = None) -> None:
+                 P: Optional[np.ndarray] = None, use: Optional[np.ndarray] = None) -> None:
         self.grid = grid
-        self.E = E
         self.states = kernel_states(grid, E)                            # int8, samples x kernels
+        if use is not None:                     # the history runs over all; the fit sees these
+            E, self.states = E[use], self.states[use]
+            P = None if P is None else P[use]
+        self.E = E
         self.ee = np.tile(grid.effective_fields, grid.shape[0])         # Ee of each kernel
         self.quad = np.outer(*_quadrature_weights(grid)).ravel()        # v_i w_j
         self.P_R = grid.P_R
@@ -184,6 +227,12 @@ class _Regressor:
         if P is not None:
             self.h = np.append(root * np.bincount(group, P) / count, unit @ P)
             self.const = max(float(P @ P - self.h @ self.h), 0.0)
+
+    @property
+    def samples(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Return the fitted samples ``(E, P)`` (those selected by ``use``)."""
+        assert self.P is not None, 'built without data'
+        return self.E, self.P
 
     def predict(self, weights: np.ndarray, eta: float) -> np.ndarray:
         """Return ``P_k`` of every sample for flat kernel weights ``W`` and ``eta``."""
@@ -224,7 +273,7 @@ def _grid(N_i: int, N_j: int, Ec_max: float, Ee_max: float, P_R: float) -> Hyste
 def fit_lognormal_normal(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 80,
                          Ec_max: float = 4.0e6, Ee_max: float = 6.0e5, P_R: float = 1.0,
                          guess: Optional[Dict[str, float]] = None,
-                         max_evaluations: int = 200,
+                         max_evaluations: int = 200, use: Optional[npt.ArrayLike] = None,
                          progress: Optional[Progress] = None) -> FitResult:
     """Fit ``eta, Ec_bar, c, b, C`` of (2.16)-(2.17) by least squares (3.15).
 
@@ -240,7 +289,8 @@ def fit_lognormal_normal(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N
                                   'lognormal/normal parameters are eta, Ec_bar, c, b, C')
     start.update(guess or {})
     grid = _grid(N, N, Ec_max, Ee_max, P_R)
-    reg = _Regressor(grid, E, P)
+    reg = _Regressor(grid, E, P, _samples_used(use, E.size))
+    E, P = reg.samples
     ec = np.repeat(grid.coercive_fields, N)
     ee = reg.ee
     names = ('eta', 'Ec_bar', 'c', 'b', 'C')
@@ -284,7 +334,8 @@ def fit_lognormal_normal(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N
 def fit_general(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 80,
                 Ec_max: float = 4.0e6, Ee_max: float = 6.0e5, P_R: float = 1.0,
                 eta: float = 1.0e7, max_evaluations: int = 200,
-                warm_sweeps: int = 20, progress: Optional[Progress] = None) -> FitResult:
+                warm_sweeps: int = 20, use: Optional[npt.ArrayLike] = None,
+                progress: Optional[Progress] = None) -> FitResult:
     """Fit general densities ``nu_1``, symmetric ``nu_2`` and ``eta`` (3.15), ``nu >= 0``.
 
     The product ``nu_1 nu_2`` fixes only their product; the result is scaled so
@@ -293,7 +344,8 @@ def fit_general(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 8
     from scipy.optimize import least_squares, nnls
     E, P = check_data(field, polarization)
     grid = _grid(N, N, Ec_max, Ee_max, P_R)
-    reg = _Regressor(grid, E, P)
+    reg = _Regressor(grid, E, P, _samples_used(use, E.size))
+    E, P = reg.samples
     v, w = _quadrature_weights(grid)
     half = N // 2
     D = reg.D.reshape(-1, N, N)                      # compressed rows, P_R included
@@ -331,13 +383,19 @@ def fit_general(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 8
         d_inv_eta = f_rows * (a.sum() * b.sum()) + o_rows * (a.sum() * (b @ ee))
         return np.column_stack([d_inv_eta, d_nu1(inv_eta, b), d_nu2_half(inv_eta, a)])
 
-    # Start from the lognormal/normal shapes of the thesis's fit, improved by a few
+    # Start from a lognormal/normal fit (2.16)-(2.17) to the same data -- a product
+    # density the general one contains, so the general fit can only improve on it;
+    # from the thesis's fixed PZT5H shapes instead, a material with wider interaction
+    # fields ended in a local minimum twice as far from its data (measured).  A few
     # sweeps of alternating nonnegative least squares (P is linear in nu_1 for fixed
-    # nu_2 and the other way round): the trust-region solver then needs far fewer
-    # iterations, each of which costs an SVD of the Jacobian (profiled: 60%).
-    inv_eta = 1.0 / eta
-    nu1 = np.exp(-(np.log(grid.coercive_fields / 7.5e5) / 0.5) ** 2) * 1.4e-12
-    nu2h = np.exp(-ee ** 2 / 3.0e10)[:half]
+    # nu_2 and the other way round) follow: the trust-region solver then needs far
+    # fewer iterations, each of which costs an SVD of the Jacobian (profiled: 60%).
+    start = fit_lognormal_normal(field, polarization, N=N, Ec_max=Ec_max, Ee_max=Ee_max,
+                                 P_R=P_R, guess={'eta': eta}, use=use).parameters
+    inv_eta = 1.0 / start['eta']
+    nu1 = start['C'] * np.exp(-(np.log(grid.coercive_fields / start['Ec_bar']) /
+                                (2.0 * start['c'])) ** 2)
+    nu2h = np.exp(-ee ** 2 / start['b'])[:half]
     for _ in range(warm_sweeps):
         nu2 = np.concatenate([nu2h, nu2h[::-1]])
         nu1 = nnls(d_nu1(inv_eta, w * nu2), h, maxiter=50 * N)[0]
@@ -512,10 +570,14 @@ def fit_joint(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 24,
               Ec_max: float = 4.0e6, Ee_max: float = 6.0e5, P_R: float = 1.0,
               regularize: bool = False, alpha: Optional[float] = None,
               eta: Optional[float] = None, eta_bounds: Tuple[float, float] = (1.0e6, 1.0e8),
-              rcond: float = 1e-7, progress: Optional[Progress] = None) -> FitResult:
+              rcond: float = 1e-7, use: Optional[npt.ArrayLike] = None,
+              progress: Optional[Progress] = None) -> FitResult:
     """Fit a joint density ``nu >= 0`` (3.24), optionally Tikhonov-regularized (3.31).
 
-    The data are compressed exactly (:class:`_Regressor`).  Without
+    ``use`` (all three fits): a boolean mask of the samples the objective
+    sees; the model still runs over the whole field history (a record's
+    conditioning, or earlier runs on the same stage).  The data are compressed
+    exactly (:class:`_Regressor`).  Without
     regularization the problem is reduced by the SVD (3.25)-(3.30) (singular
     values below ``rcond`` times the largest dropped; ``parameters['rank']``)
     and solved by :func:`scipy.optimize.nnls`; with it, by the dual of (3.31)
@@ -546,7 +608,8 @@ def fit_joint(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 24,
     if not 0.0 < rcond < 1.0:
         raise IdentificationError(f'rcond must lie in (0, 1), got {rcond!r}')
     grid = _grid(N, N, Ec_max, Ee_max, P_R)
-    reg = _Regressor(grid, E, P)
+    reg = _Regressor(grid, E, P, _samples_used(use, E.size))
+    E, P = reg.samples
     if reg.D.size > JOINT_MAX_ELEMENTS:
         raise IdentificationError(
             f'{reg.D.shape[0] - 1} distinct kernel states x {N * N} kernels exceed the joint '
@@ -583,9 +646,9 @@ def fit_joint(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 24,
     bounds = tuple(np.log(eta_bounds))
     if eta is None:
         # The coarse grid places eta quickly; the fine grid only refines it.
-        coarse = fit_joint(E, P, N=24, Ec_max=Ec_max, Ee_max=Ee_max, P_R=P_R,
+        coarse = fit_joint(field, polarization, N=24, Ec_max=Ec_max, Ee_max=Ee_max, P_R=P_R,
                            regularize=regularize, alpha=alpha, eta_bounds=eta_bounds,
-                           rcond=rcond, progress=progress) if N > 24 else None
+                           rcond=rcond, use=use, progress=progress) if N > 24 else None
         if regularize and alpha is None:
             eta0 = coarse.parameters['eta'] if coarse else float(np.sqrt(np.prod(eta_bounds)))
             a_used = gcv_alpha(reduced.matrix(eta0), reduced.g,

@@ -199,3 +199,15 @@ def test_joint_fit_with_eta_given_keeps_it_and_reports_progress():
 def test_joint_fit_refuses_bad_settings(kwargs, match):
     with pytest.raises(identify.IdentificationError, match=match):
         identify.fit_joint(loops(600), np.zeros(600), N=8, **kwargs)
+
+
+def test_a_fit_on_part_of_a_record_keeps_the_history_of_the_whole():
+    truth = HysteresisModel.lognormal_normal(N_i=16, N_j=16, **PZT5H)
+    E = loops(900)
+    P = RelayHysteresis(truth).run(E)
+    use = np.arange(E.size) >= 450                  # only the second half enters the objective
+    P_spoiled = np.where(use, P, 0.0)               # the first half's data are not used at all
+    fit = identify.fit_joint(E, P_spoiled, N=16, eta=PZT5H['eta'], use=use)
+    assert fit.residual < 1e-8                      # exact: the states came from the whole history
+    with pytest.raises(InputDataError, match='use must be a boolean mask of the 900 samples'):
+        identify.fit_general(E, P, N=8, use=np.ones(10, dtype=bool))
