@@ -78,6 +78,8 @@ setup(
             'afm-record-bench = afm_stage_sim.nodes.record_bench:main',
             'afm-identify = afm_stage_sim.cli.identify:main',
             'afm-identify-bench = afm_stage_sim.identify_bench:main',
+            'afm-table41 = afm_stage_sim.cli.table41:main',
+            'afm-chapter7 = afm_controllers.cli.chapter7:main',
         ],
     },
 )

@@ -1,10 +1,10 @@
-"""``afm-identify-bench``: time and memory of the estimators on the Figure 4.1 loop family.
+"""``afm-identify-bench``: time and memory of the estimators on the seven-loop data.
 
-Data: the seven loops of :func:`afm_stage_sim.waveforms.loop_family` (0.2 Hz,
-500 samples a period) through a general-density truth at N = 80 (lognormal and
-normal shapes on the nodes, the thesis's PZT5H values), plus 1e-4 C/m^2 of
-Gaussian measurement noise.  Prints one row per fit: seconds, residual (4.1),
-convergence, and the process's peak resident memory after it.
+Data: the shipped PZT5H-like data set of :mod:`afm_stage_sim.table41` (the
+seven loops of Figure 4.1 at 0.2 Hz, 5,876 samples, a two-population joint
+density truth at N = 120, 1e-3 C/m^2 noise).  Prints one row per fit: seconds,
+the goal and the ratio to it, residual (4.1), convergence, and the process's
+peak resident memory after it.
 """
 
 from __future__ import annotations
@@ -15,25 +15,10 @@ import sys
 import time
 from typing import List, Optional
 
-import numpy as np
-
 from afm_stage_sim import identify
-from afm_stage_sim.hem import RelayHysteresis
-from afm_stage_sim.model import HysteresisModel
-from afm_stage_sim.waveforms import loop_family
+from afm_stage_sim.table41 import seven_loop_data
 
-__all__ = ['main', 'loop_data']
-
-
-def loop_data(noise: float = 1e-4, seed: int = 1):
-    """Return ``(E, P)`` of the seven-loop data set described in the module docstring."""
-    _, E, _ = loop_family(samples_per_period=500)
-    ec, _, ee, _ = HysteresisModel.grid(80, 80, 4.0e6, 6.0e5)
-    truth = HysteresisModel.general(
-        eta=1.03e7, nu_1=np.exp(-(np.log(ec / 7.58e5) / (2 * 0.239)) ** 2) * 1.42e-12,
-        nu_2=np.exp(-ee ** 2 / 2.98e10), N_i=80, N_j=80)
-    P = RelayHysteresis(truth).run(E)
-    return E, P + noise * np.random.default_rng(seed).standard_normal(E.size)
+__all__ = ['main']
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -41,7 +26,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='afm-identify-bench',
                                      description=__doc__.split('\n')[0])
     parser.parse_args(argv)
-    E, P = loop_data()
+    data = seven_loop_data()
+    E, P = data['E'], data['P']
     cases = [('lognormal/normal', 80, None, lambda: identify.fit_lognormal_normal(E, P, N=80)),
              ('general', 80, 20.0, lambda: identify.fit_general(E, P, N=80)),
              ('joint', 24, None, lambda: identify.fit_joint(E, P, N=24)),
@@ -52,7 +38,7 @@ def main(argv: Optional[List[str]] = None) -> int:
               lambda: identify.fit_joint(E, P, N=48, regularize=True)),
              ('joint + Tikhonov (GCV)', 80, 60.0,
               lambda: identify.fit_joint(E, P, N=80, regularize=True))]
-    print(f'{E.size} samples (7 loops), noise 1e-4 C/m^2\n')
+    print(f'{E.size} samples (7 loops), noise 1e-3 C/m^2\n')
     print('| density | N | time (s) | goal (s) | time / goal | residual (4.1) (C/m^2) | '
           'converged | peak RSS (MB) |')
     print('|---|---|---|---|---|---|---|---|')

@@ -6,12 +6,13 @@ import matplotlib
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 from afm_stage_sim.hem import RelayHysteresis  # noqa: E402
 from afm_stage_sim.model import HysteresisModel  # noqa: E402
 from afm_stage_sim.waveforms import loop_family  # noqa: E402
 
-__all__ = ['plot_loop_family']
+__all__ = ['plot_loop_family', 'plot_fit']
 
 _LABELS = ['major loop', 'Rayleigh loop'] + [f'biased minor loop {i}' for i in range(1, 6)]
 
@@ -32,6 +33,38 @@ def plot_loop_family(model: HysteresisModel, path: str, E_max: float = 2.5e6) ->
     ax.set_title(f'HEM loop family ({model.density}, N = {model.shape[0]}x{model.shape[1]})')
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc='upper left')
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_fit(path: str, E: np.ndarray, P: np.ndarray, model: HysteresisModel,
+             title: str = '') -> None:
+    """Figures 4.2-4.13 style: data vs model (left) and the identified density (right).
+
+    The density is ``nu(Ec_i, Ee_j) = W_ij / (v_i w_j)`` at the quadrature nodes.
+    """
+    pred = RelayHysteresis(model).run(E)
+    n_i, n_j = model.shape
+    _, v, _, w = HysteresisModel.grid(n_i, n_j, float(model.extra.get('Ec_max', 4.0e6)),
+                                      float(model.extra.get('Ee_max', 6.0e5)))
+    nu = model.kernel_weights / np.outer(v, w)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4), dpi=90)
+    ax[0].plot(E / 1e6, P, '.', ms=1.5, color='0.55', label='data')
+    ax[0].plot(E / 1e6, pred, lw=0.8, color='C3', label='model')
+    ax[0].set_xlabel('field E (MV/m)')
+    ax[0].set_ylabel('polarization P (C/m$^2$)')
+    ax[0].legend(fontsize=8)
+    ax[0].grid(alpha=0.3)
+    im = ax[1].pcolormesh(model.coercive_fields / 1e6, model.effective_fields / 1e6,
+                          nu.T * 1e12, shading='nearest')
+    ax[1].set_xlabel('coercive field Ec (MV/m)')
+    ax[1].set_ylabel('effective field Ee (MV/m)')
+    ax[1].set_title(f'density nu ({model.density}, N = {n_i}), 1e-12 m$^2$/V$^2$',
+                    fontsize=9)
+    fig.colorbar(im, ax=ax[1])
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -50,32 +50,6 @@ def load_bag(path: str) -> Tuple[np.ndarray, np.ndarray]:
     return data[:, 0], data[:, 1]
 
 
-def _plot(path: str, E: np.ndarray, P: np.ndarray, model) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
-    from afm_stage_sim.hem import RelayHysteresis
-    pred = RelayHysteresis(model).run(E)
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4), dpi=100)
-    ax[0].plot(E / 1e6, P, '.', ms=2, label='data')
-    ax[0].plot(E / 1e6, pred, lw=0.8, label='model')
-    ax[0].set_xlabel('field E (MV/m)')
-    ax[0].set_ylabel('polarization P (C/m$^2$)')
-    ax[0].legend(fontsize=8)
-    im = ax[1].imshow(model.kernel_weights.T, origin='lower', aspect='auto',
-                      extent=[0, model.coercive_fields.max() / 1e6,
-                              model.effective_fields.min() / 1e6,
-                              model.effective_fields.max() / 1e6])
-    ax[1].set_xlabel('coercive field Ec (MV/m)')
-    ax[1].set_ylabel('effective field Ee (MV/m)')
-    ax[1].set_title('identified kernel weights')
-    fig.colorbar(im, ax=ax[1])
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
 class _ProgressBar:
     """A tqdm bar on stderr fed by the fits' progress callback (off when not a terminal)."""
 
@@ -168,7 +142,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     with open(args.output, 'w', encoding='utf-8') as f:
         f.write(format_parameter_file(args.node, params, header=report))
     if args.plot:
-        _plot(args.plot, E, P, fit.model)
+        from afm_stage_sim.plots import plot_fit
+        plot_fit(args.plot, E, P, fit.model)
     print(report)
     print(f'eta = {fit.model.eta:.6g} V m/C; wrote {args.output}')
     return 0 if fit.converged else 1

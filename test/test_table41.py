@@ -1,0 +1,87 @@
+"""Table 4.1 (thesis Section 4.1): the shipped data set and the fits of its rows."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from afm_stage_sim import table41
+from afm_stage_sim.cli import table41 as table41_cli
+from afm_stage_sim.csvio import read_columns, write_columns
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / 'data' / 'pzt5h_seven_loops.csv'
+
+
+@pytest.fixture(scope='module')
+def data():
+    return table41.seven_loop_data()
+
+
+def test_the_shipped_data_set_is_what_the_documented_truth_makes(data):
+    shipped = read_columns(str(SHIPPED), ('t', 'E', 'P', 'loop'))
+    for name in ('E', 'P', 'loop'):
+        np.testing.assert_allclose(shipped[name], data[name], rtol=1e-15, atol=0)
+    np.testing.assert_allclose(shipped['t'], data['t'], atol=1e-6)
+    # Figure 4.1's shape: seven loops, the minor loops biased (their mean field is not 0).
+    means = [np.mean(data['E'][data['loop'] == n]) for n in range(1, 8)]
+    assert abs(means[0]) < 1e3 and abs(means[1]) < 1e3 and min(means[3:]) > 1e5
+
+
+def test_no_product_of_densities_represents_the_truth_but_the_joint_density_does(data):
+    rows = {r.label: r for r in table41.fit_table(
+        data['E'], data['P'], data['loop'],
+        labels=['lognormal/normal, N = 80', 'joint nu, N = 24'])}
+    lognormal, joint = rows['lognormal/normal, N = 80'], rows['joint nu, N = 24']
+    noise = table41.TRUTH['noise']
+    assert lognormal.converged and joint.converged
+    assert lognormal.residuals[3] > 4 * noise              # two populations: not one lognormal
+    assert joint.residuals[3] < 0.5 * lognormal.residuals[3]
+    for row in (lognormal, joint):                          # predicting unseen loops is harder
+        assert row.residuals[1] > row.residuals[0]
+
+
+@pytest.mark.slow
+def test_the_thesis_orderings_hold_general_beats_lognormal_and_tikhonov_rescues_n48(data):
+    rows = {r.label: r for r in table41.fit_table(
+        data['E'], data['P'], data['loop'],
+        labels=['lognormal/normal, N = 80', 'general nu_1, nu_2, N = 80',
+                'joint nu, N = 48', 'joint nu regularized, N = 48'])}
+    general, lognormal = rows['general nu_1, nu_2, N = 80'], rows['lognormal/normal, N = 80']
+    assert all(g < ln for g, ln in zip(general.residuals, lognormal.residuals))
+    plain, tikhonov = rows['joint nu, N = 48'], rows['joint nu regularized, N = 48']
+    # Column (b): identified on two loops, predicting all seven -- where ill-posedness shows.
+    assert tikhonov.residuals[1] < 0.85 * plain.residuals[1]
+
+
+def test_afm_table41_writes_the_table_beside_the_thesis_and_refuses_to_overwrite(
+        tmp_path, capsys):
+    out = tmp_path / 'table'
+    argv = ['fit', '--input', str(SHIPPED), '--output', str(out), '--rows', 'joint nu, N = 24']
+    assert table41_cli.main(argv) == 0
+    text = (out / 'table.md').read_text()
+    assert '| joint nu, N = 24 |' in text and '(0.0028)' in text   # the thesis's (d)
+    assert (out / 'joint_nu_n_24.png').stat().st_size > 10_000
+    assert table41_cli.main(argv) == 2
+    assert 'exists; refusing to overwrite' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('args, match', [
+    (['fit', '--rows', 'joint, N = 7'], 'unknown row joint, N = 7; the rows are: lognormal'),
+    (['fit', '--no-loop'], r'missing column\(s\) loop'),
+    (['data'], 'exists; refusing to overwrite'),
+])
+def test_afm_table41_refuses_bad_input_with_one_line(tmp_path, capsys, args, match):
+    if args[0] == 'data':
+        argv = ['data', '--output', str(SHIPPED)]
+    elif '--no-loop' in args:
+        csv = tmp_path / 'noloop.csv'
+        write_columns(str(csv), {'t': np.arange(50.0), 'E': np.sin(np.arange(50.0)),
+                                 'P': np.zeros(50)})
+        argv = ['fit', '--input', str(csv), '--output', str(tmp_path / 'o')]
+    else:
+        argv = ['fit', '--input', str(SHIPPED), '--output', str(tmp_path / 'o')] + args[1:]
+    assert table41_cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith('afm-table41: error: ') and err.count('\n') == 1
+    assert __import__('re').search(match, err)
