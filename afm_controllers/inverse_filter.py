@@ -109,6 +109,21 @@ class InverseFilter:
             self._hold = (field, before, after, direction)
         return field
 
+    @property
+    def model_polarization(self) -> float:
+        """Return the model's polarization in its current state (C/m^2; 0 without a model)."""
+        return self._hem.polarization if self._hem is not None else 0.0
+
+    def follow(self, fields) -> None:
+        """Advance the model through fields the stage got without the filter (V/m).
+
+        For an open-loop experiment that conditions the stage with a known field
+        history first: the model's kernel states then match the stage's.
+        """
+        if self._hem is not None:
+            self._hem.run(fields)
+            self._hold = None
+
     def step(self, u: float) -> float:
         """Return the field (V/m) for the command ``u`` (C/m^2)."""
         if not math.isfinite(u):

@@ -1,0 +1,189 @@
+"""``afm-chapter7``: the thesis's open-loop inverse experiment (Chapter 7) on the virtual stage.
+
+``afm-chapter7 --params config/chapter7.yaml --output DIR`` runs
+:func:`afm_controllers.open_loop.run_experiment` on the ``stage_sim`` section's
+truth stage (drift on): the identification runs are written as bags
+(``DIR/bags/identification_*Hz``) and identification reads them back; the
+identified models go to ``DIR/model_*Hz.yaml`` (files ``filter.model_params``
+reads); ``DIR/table.md`` holds Table 7.1 beside the thesis's, with the fits,
+the travel and Figure 7.7's repeatability; one figure per case (like Figures
+7.1-7.6) and ``repeatability.png`` (Figure 7.7).  Refuses an existing
+``DIR/table.md`` without ``--force``.  Exit 0, 1 if a fit did not converge,
+2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from afm_controllers.errors import ControllerError
+from afm_msgs_py.errors import BagError
+from afm_stage_sim.errors import AfmStageError
+
+__all__ = ['main']
+
+#: Model / linear residual ratio the issue asks for in every case.
+GOAL_RATIO = 0.10
+
+
+def _figure(path: str, case, title: str) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    model, linear = case.runs['model'], case.runs['linear']
+    t = model['time'] - model['time'][0]
+    fig, ax = plt.subplots(2, 2, figsize=(10, 6), dpi=80, sharex=True)
+    ax[0, 0].plot(t, model['reference'] * 1e6, 'k', lw=1, label='desired')
+    ax[0, 0].plot(t, model['measurement'] * 1e6, 'C0', lw=0.8, label='model inverse')
+    ax[0, 0].plot(t, linear['measurement'] * 1e6, 'C3', lw=0.8, label='linear scaling')
+    ax[0, 0].set_ylabel('displacement (um)')
+    ax[0, 0].legend(fontsize=7)
+    ax[0, 1].plot(t, model['field'] / 1e6, 'C0', lw=0.8, label='model inverse')
+    ax[0, 1].plot(t, linear['field'] / 1e6, 'C3', lw=0.8, label='linear scaling')
+    ax[0, 1].set_ylabel('field E (MV/m)')
+    ax[0, 1].legend(fontsize=7)
+    for axis, run, colour, label in ((ax[1, 0], model, 'C0', 'model inverse'),
+                                     (ax[1, 1], linear, 'C3', 'linear scaling')):
+        axis.plot(t, (run['measurement'] - run['reference']) * 1e6, colour, lw=0.8)
+        axis.set_ylabel(f'error, {label} (um)')
+        axis.set_xlabel('time (s)')
+        axis.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _repeatability(path: str, experiment) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from afm_controllers.open_loop import IDENTIFICATION_RUNS
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4), dpi=80)
+    for axis, index, repeat, res in zip(ax, (0, 2), experiment.repeats,
+                                        experiment.repeat_residuals):
+        frequency = IDENTIFICATION_RUNS[index][0]
+        before = experiment.identification[index]
+        last = int(round(1.0 / (frequency * (before['time'][1] - before['time'][0]))))
+        axis.plot(before['field'][-last:] / 1e6, before['measurement'][-last:] * 1e6, 'C0',
+                  lw=0.8, label='before the experiment')
+        axis.plot(repeat['field'][-last:] / 1e6, repeat['measurement'][-last:] * 1e6, 'C3',
+                  lw=0.8, label='after it')
+        axis.set_title(f'{frequency} Hz: R = {res * 1e6:.3f} um', fontsize=9)
+        axis.set_xlabel('field E (MV/m)')
+        axis.set_ylabel('displacement (um)')
+        axis.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _table(experiment) -> str:
+    from afm_controllers.open_loop import THESIS_TABLE_71
+    lines = ['| frequency (Hz) | amplitude (um) | model R (um) | linear R (um) | ratio | '
+             f'ratio <= {GOAL_RATIO} | thesis: amplitude, model, linear, ratio |',
+             '|---|---|---|---|---|---|---|']
+    for case, (f, a, m, lin) in zip(experiment.cases, THESIS_TABLE_71):
+        lines.append(f'| {case.frequency} | {case.amplitude * 1e6:.2f} | '
+                     f'{case.model_residual * 1e6:.4f} | {case.linear_residual * 1e6:.4f} | '
+                     f'{case.ratio:.3f} | {"met" if case.ratio <= GOAL_RATIO else "NOT met"} | '
+                     f'{a:.2f}, {m:.4f}, {lin:.4f}, {m / lin:.3f} |')
+    return '\n'.join(lines)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run the experiment; see the module docstring for the exit status."""
+    parser = argparse.ArgumentParser(prog='afm-chapter7', description=__doc__.split('\n')[0])
+    parser.add_argument('--params', required=True, help='parameter file with a stage_sim '
+                        'section (the truth stage; e.g. config/chapter7.yaml)')
+    parser.add_argument('--output', required=True, help='directory for bags, models, table')
+    parser.add_argument('--N', type=int, default=64, help='quadrature nodes of the identified '
+                        'general densities (a multiple of 4)')
+    parser.add_argument('--Ee-max', type=float, default=1.2e6,
+                        help='effective-field range of the identified model, V/m')
+    parser.add_argument('--dynamic', action='store_true',
+                        help='invert the lumped rod ODE for P instead of P = y / gain')
+    parser.add_argument('--force', action='store_true', help='replace an existing output')
+    args = parser.parse_args(argv)
+    from afm_controllers.open_loop import run_experiment
+    from afm_msgs_py.bag.runs import read_run, write_run
+    from afm_stage_sim.csvio import write_text
+    from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
+    from afm_stage_sim.paramfile import load_parameter_file, select_node
+    from afm_stage_sim.stage_params import stage_from_parameters
+    table_path = os.path.join(args.output, 'table.md')
+    try:
+        if os.path.exists(table_path) and not args.force:
+            raise FileExistsError(f'{table_path} exists; refusing to overwrite it (use --force)')
+        params = select_node(load_parameter_file(args.params), 'stage_sim')
+        stage = stage_from_parameters(params)
+        E_max = stage.limits.E_max
+        bags = os.path.join(args.output, 'bags')
+        if os.path.isdir(bags):
+            shutil.rmtree(bags)                      # --force given (or no table yet)
+        os.makedirs(bags)
+
+        def record(name: str, arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
+            path = os.path.join(bags, name)
+            text = format_parameter_file('stage_sim', params)
+            write_run(path, arrays, {'/stage_sim': text},
+                      {'stage_sim': {'steps': len(arrays['time']), 'engine': 'offline'}})
+            run = read_run(path)
+            return {'time': run.time, 'field': run.field, 'measurement': run.measurement}
+
+        experiment = run_experiment(stage, E_max=E_max, N=args.N, dynamic=args.dynamic,
+                                    Ee_max=args.Ee_max, record=record,
+                                    progress=lambda text: print(text, '...', file=sys.stderr,
+                                                                flush=True))
+    except (AfmStageError, ControllerError, BagError, OSError) as err:
+        print(f'afm-chapter7: error: {err}', file=sys.stderr)
+        return 2
+    fits = []
+    for frequency, fit in experiment.fits.items():
+        name = f'model_{frequency:g}Hz.yaml'
+        header = (f'identified by afm-chapter7 from bags/identification_{frequency:g}Hz: '
+                  f'general densities, N = {args.N}, residual (4.1) {fit.residual:.4g} C/m^2, '
+                  f'{"converged" if fit.converged else "NOT CONVERGED"}')
+        with open(os.path.join(args.output, name), 'w', encoding='utf-8') as fh:
+            fh.write(format_parameter_file('inverse_filter', model_to_parameters(
+                fit.model, nu_1=fit.parameters['nu_1'], nu_2=fit.parameters['nu_2']),
+                header=header))
+        fits.append(f'- {frequency} Hz: residual (4.1) {fit.residual:.4g} C/m^2 '
+                    f'({fit.residual * 1e6 * stage.rod.params.static_gain:.3f} um), '
+                    f'{"converged" if fit.converged else "NOT converged"} -> [{name}]({name})')
+    figures = []
+    for case in experiment.cases:
+        name = f'case_{case.frequency:g}Hz_{case.amplitude * 1e6:.2f}um.png'
+        _figure(os.path.join(args.output, name), case,
+                f'{case.frequency} Hz, {case.amplitude * 1e6:.2f} um: model R = '
+                f'{case.model_residual * 1e6:.3f} um, linear R = '
+                f'{case.linear_residual * 1e6:.3f} um')
+        figures.append(f'- [{name}]({name})')
+    _repeatability(os.path.join(args.output, 'repeatability.png'), experiment)
+    table = _table(experiment)
+    repeat = ', '.join(f'{f} Hz R = {r * 1e6:.3f} um' for f, r in
+                       zip((0.279, 27.9), experiment.repeat_residuals))
+    text = (f'# Table 7.1 on the virtual stage ({os.path.basename(args.params)})\n\n'
+            f'Travel (0 -> {E_max / 1e6:g} MV/m, first 0.279 Hz run): '
+            f'{experiment.travel * 1e6:.2f} um; amplitudes = the thesis\'s as fractions of its '
+            '48.02 um. Residual R = RMS of measured minus desired displacement over the two '
+            'tracked periods.\n\n'
+            f'{table}\n\nIdentified models (one per frequency: the truth has thermal '
+            'activation, a rate-independent model fits one rate):\n\n' + '\n'.join(fits) +
+            f'\n\nRepeatability (Figure 7.7, drift on; the thesis: 1.51 and 1.97): {repeat}. '
+            f'Stack temperature rise at the end: {stage.temperature:.3f} K.\n\n'
+            'Figures: [repeatability](repeatability.png)\n\n' + '\n'.join(figures) + '\n')
+    write_text(table_path, text)
+    print(table)
+    print(f'wrote {table_path}')
+    return 0 if all(f.converged for f in experiment.fits.values()) else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
