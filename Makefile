@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo test bench fidelity bags table41 chapter7 lint clean
+.PHONY: venv demo test bench fidelity bags table41 chapter7 adaptive lint clean
 
 venv: $(STAMP)
 
@@ -35,12 +35,16 @@ bags: venv
 fidelity: venv
 	$(BIN)/afm-fidelity --params config/closed_loop.yaml --output docs/fidelity
 
-# Table 4.1 on the shipped seven-loop data (about 4 minutes), and Chapter 7 (about 1 minute).
+# Table 4.1 on the shipped seven-loop data (about 4 minutes), Chapter 7 (about 2 minutes) and
+# the fixed against the adaptive inverse on a drifting stage (about 15 s).
 table41: venv
 	$(BIN)/afm-table41 fit --input data/pzt5h_seven_loops.csv --output docs/table41 --force
 
 chapter7: venv
 	$(BIN)/afm-chapter7 --params config/chapter7.yaml --output docs/chapter7 --force
+
+adaptive: venv
+	$(BIN)/afm-adaptive --params config/chapter7.yaml --output docs/adaptive --heating 1e-5 --force
 
 lint: venv
 	$(BIN)/python -m pytest -q test/test_flake8.py test/test_pep257.py

@@ -80,6 +80,7 @@ setup(
             'afm-identify-bench = afm_stage_sim.identify_bench:main',
             'afm-table41 = afm_stage_sim.cli.table41:main',
             'afm-chapter7 = afm_controllers.cli.chapter7:main',
+            'afm-adaptive = afm_controllers.cli.adaptive:main',
         ],
     },
 )

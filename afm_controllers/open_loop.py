@@ -36,6 +36,7 @@ import numpy as np
 
 from afm_controllers.inverse_filter import InverseFilter
 from afm_stage_sim import identify
+from afm_stage_sim.model import HysteresisModel
 from afm_stage_sim.stage import Stage, run_open_loop
 
 __all__ = ['IDENTIFICATION_RUNS', 'CASES', 'THESIS_TABLE_71', 'THESIS_TRAVEL', 'triangle',
@@ -133,6 +134,7 @@ class Case:
     model_residual: float
     linear_residual: float
     runs: Dict[str, Dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
+    adaptive_residual: Optional[float] = None
 
     @property
     def ratio(self) -> float:
@@ -192,8 +194,12 @@ class Experiment:
     repeat_residuals: List[float]
 
 
+#: An extra tracking method run after each case: (stage, model, frequency, amplitude) -> R.
+Tracker = Callable[[Stage, HysteresisModel, float, float], float]
+
+
 def run_experiment(stage: Stage, *, E_max: float, N: int = 64, dynamic: bool = False,
-                   Ee_max: float = 1.2e6,
+                   Ee_max: float = 1.2e6, adaptive: Optional[Tracker] = None,
                    record: Optional[Callable[[str, Dict[str, np.ndarray]],
                                              Dict[str, np.ndarray]]] = None,
                    progress: Optional[Callable[[str], None]] = None) -> Experiment:
@@ -229,6 +235,10 @@ def run_experiment(stage: Stage, *, E_max: float, N: int = 64, dynamic: bool = F
         say(f'tracking {fraction * travel * 1e6:.2f} um at {frequency} Hz')
         cases.append(track(stage, fits[frequency].model, frequency, fraction * travel,
                            E_max=E_max, travel=travel, gain=gain))
+        if adaptive is not None:
+            say('... and with the adaptive inverse')
+            cases[-1].adaptive_residual = adaptive(stage, fits[frequency].model, frequency,
+                                                   fraction * travel)
     repeats, repeat_residuals = [], []
     for index in (0, 2):
         frequency, periods = IDENTIFICATION_RUNS[index]

@@ -87,13 +87,20 @@ def _repeatability(path: str, experiment) -> None:
 def _table(experiment) -> str:
     from afm_controllers.open_loop import THESIS_TABLE_71
     lines = ['| frequency (Hz) | amplitude (um) | model R (um) | linear R (um) | ratio | '
-             f'ratio <= {GOAL_RATIO} | thesis: amplitude, model, linear, ratio |',
-             '|---|---|---|---|---|---|---|']
+             f'ratio <= {GOAL_RATIO} | adaptive R (um) | adaptive ratio | '
+             'thesis: amplitude, model, linear, ratio |',
+             '|---|---|---|---|---|---|---|---|---|']
     for case, (f, a, m, lin) in zip(experiment.cases, THESIS_TABLE_71):
+        if case.adaptive_residual is None:
+            adaptive = '- | -'
+        else:
+            ratio = case.adaptive_residual / case.linear_residual
+            adaptive = (f'{case.adaptive_residual * 1e6:.4f} | {ratio:.3f} '
+                        f'({"met" if ratio <= GOAL_RATIO else "NOT met"})')
         lines.append(f'| {case.frequency} | {case.amplitude * 1e6:.2f} | '
                      f'{case.model_residual * 1e6:.4f} | {case.linear_residual * 1e6:.4f} | '
                      f'{case.ratio:.3f} | {"met" if case.ratio <= GOAL_RATIO else "NOT met"} | '
-                     f'{a:.2f}, {m:.4f}, {lin:.4f}, {m / lin:.3f} |')
+                     f'{adaptive} | {a:.2f}, {m:.4f}, {lin:.4f}, {m / lin:.3f} |')
     return '\n'.join(lines)
 
 
@@ -109,6 +116,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='effective-field range of the identified model, V/m')
     parser.add_argument('--dynamic', action='store_true',
                         help='invert the lumped rod ODE for P instead of P = y / gain')
+    parser.add_argument('--no-adaptive', action='store_true',
+                        help='skip the adaptive inverse (one learning run per case)')
     parser.add_argument('--force', action='store_true', help='replace an existing output')
     args = parser.parse_args(argv)
     from afm_controllers.open_loop import run_experiment
@@ -137,8 +146,10 @@ def main(argv: Optional[List[str]] = None) -> int:
             run = read_run(path)
             return {'time': run.time, 'field': run.field, 'measurement': run.measurement}
 
+        from afm_controllers.adaptive import track_adaptive
         experiment = run_experiment(stage, E_max=E_max, N=args.N, dynamic=args.dynamic,
                                     Ee_max=args.Ee_max, record=record,
+                                    adaptive=None if args.no_adaptive else track_adaptive,
                                     progress=lambda text: print(text, '...', file=sys.stderr,
                                                                 flush=True))
     except (AfmStageError, ControllerError, BagError, OSError) as err:
