@@ -101,7 +101,7 @@ def seven_loop_data(noise: float = TRUTH['noise'],
     Examples
     --------
     >>> data = seven_loop_data()
-    >>> data['E'].size, sorted(set(data['loop'].astype(int)))
+    >>> data['E'].size, sorted(int(n) for n in set(data['loop']))
     (5876, [0, 1, 2, 3, 4, 5, 6, 7])
     """
     t, E, loops = loop_family(samples_per_period=500)
