@@ -9,20 +9,25 @@ Section 7.1's design, step by step, on one truth stage whose drift (Figure
    (:func:`identify_from_runs`): the lumped rod (3.63)-(3.68) turns
    displacement into polarization, quasi-statically ``P = y / (gamma_r / k)``
    or by inverting its ODE (:func:`afm_stage_sim.identify.polarization_from_displacement`),
-   then general densities (3.15) are fitted -- as the thesis does in Chapter 4.
+   then general densities (3.15) are fitted -- as the thesis does in Chapter 4 --
+   one model per rate (each fitted on its run, with the runs before it as
+   history): the truth has thermal activation, and a rate-independent model
+   fits one rate at a time.
 3. **Track** the triangle displacements of Table 7.1 (:data:`CASES`: the
    thesis's amplitudes as fractions of its 48.02 um travel, applied to this
    stage's travel) open loop, once with the model inverse and once with linear
    scaling ``E = (u_d - u_0) E_max / travel`` (the travel measured in the
    first 0.279 Hz run, as a manufacturer's specification would state it).
    Before each run the stage is conditioned by one triangle ``0 -> E_max ->
-   0`` -- which wipes out the history below ``E_max`` -- and the filter's model
-   follows the same fields, so model and stage start from matching states; the
-   desired displacement rises from the displacement ``u_0`` that conditioning
-   leaves, and the model is asked for the same rise in polarization.
+   0`` -- which wipes out the history below ``E_max`` -- and held at 0 for
+   :data:`SETTLE_STEPS` periods; the filter's model follows the same fields,
+   so model and stage start from matching states; the desired displacement
+   rises from the displacement ``u_0`` that conditioning leaves, and the model
+   is asked for the same rise in polarization.
 4. **Residual** of each run: ``R = [mean (y_k - u_d,k)^2]^(1/2)`` over the
    tracking samples (um), for the model and for linear scaling, and their
-   ratio (the thesis: 0.14-0.36).
+   ratio (the thesis: 0.14-0.36); optionally also with an ``adaptive``
+   tracker (:func:`afm_controllers.adaptive.track_adaptive`).
 5. **Repeat** the 0.279 Hz and 27.9 Hz identification runs after the
    experiment and report how far they moved (Figure 7.7: R = 1.51 and 1.97).
 """

@@ -211,3 +211,23 @@ def test_a_fit_on_part_of_a_record_keeps_the_history_of_the_whole():
     assert fit.residual < 1e-8                      # exact: the states came from the whole history
     with pytest.raises(InputDataError, match='use must be a boolean mask of the 900 samples'):
         identify.fit_general(E, P, N=8, use=np.ones(10, dtype=bool))
+
+
+def test_the_dynamic_data_path_recovers_the_polarization_that_drove_the_rod():
+    from afm_stage_sim.rod import Rod, RodParameters
+    params, period = RodParameters(), 1e-5
+    rod = Rod(params, period, substeps=10)
+    t = np.arange(4000) * period
+    P = 0.3 * np.sin(2 * np.pi * 1000.0 * t)          # 1 kHz: a quarter of the resonance
+    u = np.array([rod.step(p) for p in P])
+    # u[k] is the displacement after P[k] was held over [t_k, t_k+1): the hold acts as
+    # a half-period delay, so the polarization that explains u[k] is the sine at t_k + dt/2.
+    held = 0.3 * np.sin(2 * np.pi * 1000.0 * (t + period / 2))
+    dynamic = identify.polarization_from_displacement(u, period, rod=params.lumped)
+    quasi_static = u / params.static_gain
+    inner = slice(1000, 3000)
+    err_dynamic = np.sqrt(np.mean((dynamic[inner] - held[inner]) ** 2))
+    err_static = np.sqrt(np.mean((quasi_static[inner] - held[inner]) ** 2))
+    assert err_dynamic < 0.1 * err_static           # measured: 0.001 against 0.016 C/m^2
+    with pytest.raises(InputDataError, match='rod must be'):
+        identify.polarization_from_displacement(u, period, rod=(1.0, 0.0, -1.0, 1.0))
