@@ -129,6 +129,19 @@ def test_afm_identify_refuses_missing_input_with_one_line(tmp_path, capsys, args
     assert not (tmp_path / 'x.yaml').exists()
 
 
+@pytest.mark.parametrize('args, match', [
+    (['--input', 'd.csv', '--density', 'general', '--signal', 'displacement'],
+     '--signal displacement and --dynamic apply to --bag input'),
+    (['--bag', 'b', '--density', 'general', '--dynamic'], '--dynamic needs --signal displacement'),
+    (['--input', 'd.csv', '--density', 'general', '--eta', '1e7'],
+     '--eta apply to --density joint only'),
+])
+def test_afm_identify_refuses_options_that_do_not_go_together(tmp_path, capsys, args, match):
+    with pytest.raises(SystemExit) as exit_info:
+        identify_cli.main(args + ['--output', str(tmp_path / 'x.yaml')])
+    assert exit_info.value.code == 2 and match in capsys.readouterr().err
+
+
 def test_afm_identify_reads_the_truth_of_a_bag(tmp_path):
     from afm_msgs_py.bag.runs import RUN_ARRAYS, write_run
     truth = HysteresisModel.lognormal_normal(N_i=16, N_j=16, **PZT5H)
@@ -231,3 +244,26 @@ def test_the_dynamic_data_path_recovers_the_polarization_that_drove_the_rod():
     assert err_dynamic < 0.1 * err_static           # measured: 0.001 against 0.016 C/m^2
     with pytest.raises(InputDataError, match='rod must be'):
         identify.polarization_from_displacement(u, period, rod=(1.0, 0.0, -1.0, 1.0))
+
+
+def test_afm_identify_fits_the_measured_displacement_through_the_recorded_rod(tmp_path, capsys):
+    from afm_controllers.open_loop import drive, triangle
+    from afm_msgs_py.bag.runs import write_run
+    from afm_stage_sim.model_params import format_parameter_file
+    from afm_stage_sim.stage_params import stage_from_parameters
+    params = {'hysteresis.N_i': 32, 'hysteresis.N_j': 32, 'hysteresis.Ec_bar': 5.0e5,
+              'hysteresis.b': 1.5e11, 'hysteresis.Ee_max': 1.1e6, 'hysteresis.C': 3.2e-12,
+              'amplifier.E_min': 0.0, 'amplifier.E_max': 3.0e6}
+    stage = stage_from_parameters(params)
+    arrays = drive(stage, triangle(2.79, 3.0e6, 3, stage.period))
+    write_run(tmp_path / 'run', arrays, {'/stage_sim': format_parameter_file('stage_sim', params)})
+    write_run(tmp_path / 'bare', arrays)
+    out = tmp_path / 'fit.yaml'
+    assert identify_cli.main(['--bag', str(tmp_path / 'run'), '--signal', 'displacement',
+                              '--density', 'lognormal_normal', '--N', '32', '--Ee-max', '1.2e6',
+                              '--output', str(out)]) == 0
+    fitted = model_from_parameters(select_node(load_parameter_file(str(out)), 'inverse_filter'))
+    assert fitted.extra['Ec_bar'] == pytest.approx(5.0e5, rel=0.05)
+    assert identify_cli.main(['--bag', str(tmp_path / 'bare'), '--signal', 'displacement',
+                              '--density', 'general', '--output', str(tmp_path / 'x.yaml')]) == 2
+    assert 'holds no stage_sim parameters' in capsys.readouterr().err

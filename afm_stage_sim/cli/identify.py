@@ -3,9 +3,11 @@
 ``afm-identify --input DATA.csv --density lognormal_normal|general|joint --N 24
 --output FILE.yaml`` reads the CSV columns ``t`` (s), ``E`` (V/m), ``P`` (C/m^2)
 -- or ``--bag BAG``, the ``stage/truth`` field and polarization of a recorded
-run -- fits the model with :mod:`afm_stage_sim.identify` and writes a parameter
-file that the inverse filter (``filter.model_params``), ``stage_sim`` and
-``afm-hem --params`` read, with the fit report in its header.  ``--plot
+run, or with ``--signal displacement [--dynamic]`` its field commands and
+measured displacement through the recorded rod -- fits the model with
+:mod:`afm_stage_sim.identify` and writes a parameter file that the inverse
+filter (``filter.model_params``), ``stage_sim`` and ``afm-hem --params`` read,
+with the fit report in its header.  ``--plot
 FILE.png`` draws data and model.  Exit 0 on a converged fit, 1 if the solver
 did not converge (the file is still written, marked so), 2 on bad input.
 """
@@ -23,7 +25,7 @@ from afm_stage_sim.densities import DENSITY_KINDS
 from afm_stage_sim.errors import AfmStageError, InputDataError
 from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
 
-__all__ = ['main', 'load_bag']
+__all__ = ['main', 'load_bag', 'load_bag_displacement']
 
 
 def load_bag(path: str) -> Tuple[np.ndarray, np.ndarray]:
@@ -69,6 +71,41 @@ class _ProgressBar:
             self._bar.close()
 
 
+def load_bag_displacement(path: str, dynamic: bool = False) -> Tuple[np.ndarray, np.ndarray]:
+    """Return ``(E, P)`` from a bag's field commands and measured displacement.
+
+    ``P`` comes through the lumped rod of the bag's recorded ``stage_sim``
+    parameters: ``y / (gamma_r / k)``, or with ``dynamic`` its ODE inverted
+    (:func:`afm_stage_sim.identify.polarization_from_displacement`).  The field
+    held over ``[t_k, t_k+1)`` pairs with the displacement at ``t_k+1``.
+    """
+    from afm_msgs_py.bag.runs import read_run
+    from afm_msgs_py.errors import BagError
+    from afm_stage_sim.identify import polarization_from_displacement
+    from afm_stage_sim.paramfile import parse_parameters, select_node
+    from afm_stage_sim.stage_params import stage_from_parameters
+    try:
+        run = read_run(path)
+    except BagError as err:
+        raise InputDataError(str(err)) from err
+    text = next((t for node, t in run.parameters.items() if node.endswith('stage_sim')), None)
+    if text is None:
+        raise InputDataError(f'bag {path} holds no stage_sim parameters; the displacement '
+                             'needs the rod they describe (record with the recorder, which '
+                             'stores every node\'s parameters)')
+    rod = stage_from_parameters(select_node(parse_parameters(text, path), 'stage_sim'),
+                                strict=False).rod.params
+    E, y = run.field[:-1], run.measurement[1:]
+    keep = np.isfinite(E) & np.isfinite(y)
+    if keep.sum() < 2:
+        raise InputDataError(f'bag {path} has no field commands with measurements after them')
+    E, y = E[keep], y[keep]
+    if dynamic:
+        period = float(np.median(np.diff(run.time)))
+        return E, polarization_from_displacement(y, period, rod=rod.lumped)
+    return E, y / rod.static_gain
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Run one fit; see the module docstring for the exit status."""
     from afm_stage_sim import identify
@@ -77,6 +114,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument('--input', help='CSV with columns t, E, P')
     source.add_argument('--bag', help='recorded bag (stage/truth field and polarization)')
+    parser.add_argument('--signal', choices=('polarization', 'displacement'),
+                        default='polarization', help='--bag: fit the truth\'s polarization, '
+                        'or the measured displacement through the recorded rod')
+    parser.add_argument('--dynamic', action='store_true',
+                        help='--signal displacement: invert the rod ODE, not P = y / gain')
     parser.add_argument('--density', required=True, choices=DENSITY_KINDS)
     parser.add_argument('--N', type=int, default=24, help='quadrature nodes per direction '
                         '(a multiple of 4)')
@@ -101,6 +143,10 @@ def main(argv: Optional[List[str]] = None) -> int:
                                            ('--rcond', args.rcond != 1e-7)) if given]
     if args.density != 'joint' and joint_only:
         parser.error(f'{", ".join(joint_only)} apply to --density joint only')
+    if (args.signal == 'displacement' or args.dynamic) and not args.bag:
+        parser.error('--signal displacement and --dynamic apply to --bag input')
+    if args.dynamic and args.signal != 'displacement':
+        parser.error('--dynamic needs --signal displacement')
     if args.decimate < 1:
         parser.error(f'--decimate must be >= 1, got {args.decimate}')
     if os.path.exists(args.output) and not args.force:
@@ -111,6 +157,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.input:
             cols = read_columns(args.input, ('t', 'E', 'P'))
             E, P = cols['E'], cols['P']
+        elif args.signal == 'displacement':
+            E, P = load_bag_displacement(args.bag, dynamic=args.dynamic)
         else:
             E, P = load_bag(args.bag)
         E, P = identify.check_data(E[::args.decimate], P[::args.decimate])
