@@ -32,12 +32,12 @@ from typing import Callable, List, Optional
 import numpy as np
 
 from afm_controllers.inverse_filter import InverseFilter
-from afm_controllers.open_loop import (SETTLE_STEPS, TRACKING_PERIODS, drive, identify_from_runs,
+from afm_controllers.open_loop import (TRACKING_PERIODS, condition, drive, identify_from_runs,
                                        triangle)
 from afm_stage_sim import identify
 from afm_stage_sim.hem import RelayHysteresis
 from afm_stage_sim.model import HysteresisModel
-from afm_stage_sim.stage import Stage, run_open_loop
+from afm_stage_sim.stage import Stage
 
 __all__ = ['AdaptiveInverse', 'AdaptiveRun', 'run_adaptive', 'track_adaptive']
 
@@ -70,7 +70,7 @@ class AdaptiveInverse:
         self.update_seconds: List[float] = []
         self.fits: List[identify.FitResult] = []
 
-    def condition(self, fields: np.ndarray) -> None:
+    def follow(self, fields: np.ndarray) -> None:
         """Follow the conditioning fields the stage got (through ``E_max``); swap if ready."""
         if self._pending is not None and self._pending.done():
             self._swap(self._pending.result())
@@ -148,13 +148,7 @@ class AdaptiveRun:
 
 def _track(stage: Stage, inverse, frequency: float, amplitude: float, gain: float,
            E_max: float) -> float:
-    fields = np.r_[triangle(frequency, E_max, 1, stage.period), np.zeros(SETTLE_STEPS)]
-    run_open_loop(stage, fields)
-    if isinstance(inverse, AdaptiveInverse):
-        inverse.condition(fields)
-    else:
-        inverse.follow(fields)
-    u0 = stage.measurement
+    u0 = condition(stage, frequency, E_max, inverse)
     rise = triangle(frequency, amplitude, TRACKING_PERIODS, stage.period)
     base = inverse.model_polarization
     measured = np.empty(rise.size)

@@ -35,7 +35,7 @@ Section 7.1's design, step by step, on one truth stage whose drift (Figure
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -45,7 +45,8 @@ from afm_stage_sim.model import HysteresisModel
 from afm_stage_sim.stage import Stage, run_open_loop
 
 __all__ = ['IDENTIFICATION_RUNS', 'CASES', 'THESIS_TABLE_71', 'THESIS_TRAVEL', 'triangle',
-           'drive', 'identify_from_runs', 'track', 'Case', 'Experiment', 'run_experiment']
+           'drive', 'condition', 'identify_from_runs', 'track', 'Case', 'Experiment',
+           'run_experiment']
 
 #: Identification runs: (frequency Hz, periods).
 IDENTIFICATION_RUNS: Tuple[Tuple[float, int], ...] = ((0.279, 2), (2.79, 4), (27.9, 10))
@@ -151,9 +152,11 @@ class Case:
 SETTLE_STEPS = 50
 
 
-def _condition(stage: Stage, frequency: float, E_max: float,
-               inverse: Optional[InverseFilter]) -> float:
-    """Drive one triangle 0 -> E_max -> 0, then 0; return the displacement left (m)."""
+def condition(stage: Stage, frequency: float, E_max: float, inverse: Optional[Any]) -> float:
+    """Drive one triangle 0 -> E_max -> 0, then 0; return the displacement left (m).
+
+    ``inverse`` (anything with ``follow(fields)``) follows the same fields.
+    """
     fields = np.r_[triangle(frequency, E_max, 1, stage.period), np.zeros(SETTLE_STEPS)]
     run_open_loop(stage, fields)
     if inverse is not None:
@@ -169,7 +172,7 @@ def track(stage: Stage, model, frequency: float, amplitude: float, *, E_max: flo
     for kind in ('model', 'linear'):
         inverse = InverseFilter('model', model, E_min=0.0, E_max=E_max) \
             if kind == 'model' else None
-        u0 = _condition(stage, frequency, E_max, inverse)
+        u0 = condition(stage, frequency, E_max, inverse)
         rise = triangle(frequency, amplitude, TRACKING_PERIODS, stage.period)
         desired = u0 + rise
         if inverse is not None:
@@ -248,7 +251,7 @@ def run_experiment(stage: Stage, *, E_max: float, N: int = 64, dynamic: bool = F
     for index in (0, 2):
         frequency, periods = IDENTIFICATION_RUNS[index]
         say(f'repeating the {frequency} Hz identification run')
-        _condition(stage, IDENTIFICATION_RUNS[0][0], E_max, None)
+        condition(stage, IDENTIFICATION_RUNS[0][0], E_max, None)
         run = drive(stage, triangle(frequency, E_max, periods, stage.period))
         repeats.append(run)
         # The last period of each: the first one of the first run poled the stage.
