@@ -14,11 +14,13 @@ from afm_stage_sim.errors import InputDataError
 __all__ = ['read_columns', 'write_columns', 'write_text']
 
 
-def read_columns(path: str, required: Sequence[str]) -> Dict[str, np.ndarray]:
+def read_columns(path: str, required: Sequence[str],
+                 optional: Sequence[str] = ()) -> Dict[str, np.ndarray]:
     """Read a CSV with a header row; return the ``required`` columns as float arrays.
 
-    Raises :class:`InputDataError` for a missing file or column, an empty
-    table, and any cell that is not a finite number (naming its line).
+    ``optional`` columns are returned too when the header has them.  Raises
+    :class:`InputDataError` for a missing file or column, an empty table, and
+    any cell that is not a finite number (naming its line).
     """
     try:
         with open(path, newline='', encoding='utf-8') as fh:
@@ -37,10 +39,11 @@ def read_columns(path: str, required: Sequence[str]) -> Dict[str, np.ndarray]:
                              f'{",".join(header) or "nothing"}, expected {",".join(required)}')
     if len(rows) < 2:
         raise InputDataError(f'{path}: no data rows after the header')
-    idx = [header.index(c) for c in required]
-    out = {c: np.empty(len(rows) - 1) for c in required}
+    wanted = list(required) + [c for c in optional if c in header and c not in required]
+    idx = [header.index(c) for c in wanted]
+    out = {c: np.empty(len(rows) - 1) for c in wanted}
     for line, row in enumerate(rows[1:], start=2):
-        for col, i in zip(required, idx):
+        for col, i in zip(wanted, idx):
             try:
                 value = float(row[i])
             except (IndexError, ValueError):

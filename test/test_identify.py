@@ -267,3 +267,15 @@ def test_afm_identify_fits_the_measured_displacement_through_the_recorded_rod(tm
     assert identify_cli.main(['--bag', str(tmp_path / 'bare'), '--signal', 'displacement',
                               '--density', 'general', '--output', str(tmp_path / 'x.yaml')]) == 2
     assert 'holds no stage_sim parameters' in capsys.readouterr().err
+
+
+def test_afm_identify_reports_the_residual_of_each_loop_the_csv_numbers(tmp_path, capsys):
+    from pathlib import Path
+    shipped = Path(__file__).resolve().parents[1] / 'data' / 'pzt5h_seven_loops.csv'
+    out = tmp_path / 'fit.yaml'
+    assert identify_cli.main(['--input', str(shipped), '--density', 'lognormal_normal',
+                              '--N', '24', '--output', str(out)]) == 0
+    header = out.read_text().split('inverse_filter:')[0]
+    line = next(x for x in header.splitlines() if 'residual (4.1) per loop' in x)
+    values = [float(part.split(': ')[1]) for part in line.split('C/m^2): ')[1].split(', ')]
+    assert len(values) == 7 and all(0.0 < v < 0.05 for v in values)

@@ -7,7 +7,8 @@ run, or with ``--signal displacement [--dynamic]`` its field commands and
 measured displacement through the recorded rod -- fits the model with
 :mod:`afm_stage_sim.identify` and writes a parameter file that the inverse
 filter (``filter.model_params``), ``stage_sim`` and ``afm-hem --params`` read,
-with the fit report in its header.  ``--plot
+with the fit report in its header (the residual of each loop when the CSV has a
+``loop`` column numbering them, 0 for history).  ``--plot
 FILE.png`` draws data and model.  Exit 0 on a converged fit, 1 if the solver
 did not converge (the file is still written, marked so), 2 on bad input.
 """
@@ -50,6 +51,15 @@ def load_bag(path: str) -> Tuple[np.ndarray, np.ndarray]:
         raise InputDataError(str(err)) from err
     data = np.array([rows[k] for k in sorted(rows)][1:])   # the first has no applied field
     return data[:, 0], data[:, 1]
+
+
+def _loop_residuals(model, E: np.ndarray, P: np.ndarray, loops: np.ndarray) -> str:
+    """Return the residual (4.1) of each numbered loop (a CSV's ``loop`` column; 0 = history)."""
+    from afm_stage_sim.hem import RelayHysteresis
+    error = RelayHysteresis(model).run(E) - P
+    parts = [f'loop {int(n)}: {np.sqrt(np.mean(error[loops == n] ** 2)):.4g}'
+             for n in np.unique(loops) if n > 0]
+    return 'residual (4.1) per loop (C/m^2): ' + ', '.join(parts)
 
 
 class _ProgressBar:
@@ -153,10 +163,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'afm-identify: error: {args.output} exists; use --force to overwrite',
               file=sys.stderr)
         return 2
+    loops = None
     try:
         if args.input:
-            cols = read_columns(args.input, ('t', 'E', 'P'))
+            cols = read_columns(args.input, ('t', 'E', 'P'), optional=('loop',))
             E, P = cols['E'], cols['P']
+            loops = cols.get('loop')
+            if loops is not None:
+                loops = loops[::args.decimate]
         elif args.signal == 'displacement':
             E, P = load_bag_displacement(args.bag, dynamic=args.dynamic)
         else:
@@ -186,6 +200,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         report += (f'\nSVD reduction (3.25)-(3.30): rank {fit.parameters["rank"]} of '
                    f'{args.N ** 2} kernels; Tikhonov alpha = {fit.parameters["alpha"]:.4g}'
                    f'{" (GCV)" if args.regularize and args.alpha is None else ""}')
+    if loops is not None:
+        report += '\n' + _loop_residuals(fit.model, E, P, loops)
     params = model_to_parameters(fit.model, **arrays)
     with open(args.output, 'w', encoding='utf-8') as f:
         f.write(format_parameter_file(args.node, params, header=report))
