@@ -27,7 +27,7 @@ from __future__ import annotations
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Callable, List, Optional
+from typing import Callable, List, Optional, Tuple
 
 import numpy as np
 
@@ -35,6 +35,7 @@ from afm_controllers.inverse_filter import InverseFilter
 from afm_controllers.open_loop import (TRACKING_PERIODS, condition, drive, identify_from_runs,
                                        triangle)
 from afm_stage_sim import identify
+from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hem import RelayHysteresis
 from afm_stage_sim.model import HysteresisModel
 from afm_stage_sim.stage import Stage
@@ -68,7 +69,8 @@ class AdaptiveInverse:
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='afm-adaptive')
         self._pending: Optional[Future] = None
         self.update_seconds: List[float] = []
-        self.fits: List[identify.FitResult] = []
+        self.fits: List[identify.FitResult] = []      # the accepted ones
+        self.refusals: List[str] = []
 
     def follow(self, fields: np.ndarray) -> None:
         """Follow the conditioning fields the stage got (through ``E_max``); swap if ready."""
@@ -104,29 +106,38 @@ class AdaptiveInverse:
         self._pending = self._worker.submit(self._fit, fields, measured, self._conditioning)
 
     def _fit(self, fields: np.ndarray, measured: np.ndarray,
-             skip: int) -> identify.FitResult:
+             skip: int) -> Tuple[Optional[identify.FitResult], str]:
+        """Return the new fit and '' if it is accepted, else (fit or None, the reason)."""
         t0 = time.perf_counter()
         use = np.zeros(fields.size, dtype=bool)
         use[skip:] = True
-        fit = identify.fit_general(fields, measured / self.gain, N=self.N, Ee_max=self.Ee_max,
-                                   use=use)
+        try:
+            fit = identify.fit_general(fields, measured / self.gain, N=self.N,
+                                       Ee_max=self.Ee_max, use=use)
+        except (AfmStageError, ValueError) as err:     # an update never stops the inverse
+            return None, f'update failed: {err}'
+        finally:
+            self.update_seconds.append(time.perf_counter() - t0)
         # Acceptance: the new model must explain the window better than the running one
         # (a solver that stopped at its evaluation limit has usually still improved it).
         running = RelayHysteresis(self.model).run(fields)[use] - measured[use] / self.gain
-        fit.converged = fit.residual < float(np.sqrt(np.mean(running ** 2)))
-        self.update_seconds.append(time.perf_counter() - t0)
-        return fit
+        old = float(np.sqrt(np.mean(running ** 2)))
+        if not fit.residual < old:
+            return fit, f'refused: residual {fit.residual:.4g} >= running model {old:.4g} C/m^2'
+        return fit, ''
 
     def wait(self) -> None:
         """Block until the running fit (if any) has finished."""
         if self._pending is not None:
             self._pending.result()
 
-    def _swap(self, fit: identify.FitResult) -> None:
-        self.fits.append(fit)
+    def _swap(self, outcome: Tuple[Optional[identify.FitResult], str]) -> None:
+        fit, refusal = outcome
         self._pending = None
-        if not fit.converged:
-            return                            # keep the old model: a worse fit is refused
+        if fit is None or refusal:
+            self.refusals.append(refusal)     # keep the running model
+            return
+        self.fits.append(fit)
         self.model = fit.model
         self.filter = InverseFilter('model', fit.model, E_min=0.0, E_max=self.E_max)
 

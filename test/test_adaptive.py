@@ -1,5 +1,6 @@
 """The adaptive model inverse (the thesis's Chapter 8 future work) on a drifting stage."""
 
+import numpy as np
 import pytest
 
 from afm_controllers import adaptive
@@ -20,17 +21,17 @@ def test_the_adaptive_inverse_keeps_the_accuracy_the_fixed_one_loses_to_drift(tm
     assert len(result.update_seconds) == 5 and max(result.update_seconds) < 30.0
 
 
-def test_a_failed_update_keeps_the_running_model():
+def test_an_update_that_fails_or_fits_worse_keeps_the_running_model():
     params = select_node(load_parameter_file('config/chapter7.yaml'), 'stage_sim')
     model = stage_from_parameters(params).model
-    inverse = adaptive.AdaptiveInverse(model, gain=1e-4, E_max=3e6)
+    inverse = adaptive.AdaptiveInverse(model, gain=1e-4, E_max=3e6, N=16)
     before = inverse.filter
-
-    class NotConverged:
-        converged = False
-        model = None
-    inverse._swap(NotConverged())
+    inverse.follow(np.zeros(5))
+    inverse.start_update()                      # nothing observed: the fit cannot run
+    inverse.wait()
+    inverse.follow(np.zeros(5))                 # the swap point: the failure is kept out
     assert inverse.filter is before and inverse.model is model
+    assert inverse.refusals and inverse.refusals[0].startswith('update failed: ')
     inverse.close()
 
 
