@@ -32,8 +32,8 @@ from typing import Callable, List, Optional, Tuple
 import numpy as np
 
 from afm_controllers.inverse_filter import InverseFilter
-from afm_controllers.open_loop import (TRACKING_PERIODS, condition, drive, identify_from_runs,
-                                       triangle)
+from afm_controllers.open_loop import (TRACKING_PERIODS, ahead, condition, drive,
+                                       identify_from_runs, triangle)
 from afm_stage_sim import identify
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hem import RelayHysteresis
@@ -161,9 +161,8 @@ def _track(stage: Stage, inverse, frequency: float, amplitude: float, gain: floa
            E_max: float) -> float:
     u0 = condition(stage, frequency, E_max, inverse)
     rise = triangle(frequency, amplitude, TRACKING_PERIODS, stage.period)
-    base = inverse.model_polarization
     measured = np.empty(rise.size)
-    for k, target in enumerate(np.r_[rise[1:], rise[-1]] / gain + base):
+    for k, target in enumerate(ahead(rise) / gain + inverse.model_polarization):
         measured[k] = stage.measurement
         sample = stage.advance(inverse.step(target))
         if isinstance(inverse, AdaptiveInverse):

@@ -45,7 +45,7 @@ from afm_stage_sim.model import HysteresisModel
 from afm_stage_sim.stage import Stage, run_open_loop
 
 __all__ = ['IDENTIFICATION_RUNS', 'CASES', 'THESIS_TABLE_71', 'THESIS_TRAVEL', 'triangle',
-           'drive', 'condition', 'identify_from_runs', 'track', 'Case', 'Experiment',
+           'drive', 'condition', 'ahead', 'identify_from_runs', 'track', 'Case', 'Experiment',
            'run_experiment']
 
 #: Identification runs: (frequency Hz, periods).
@@ -164,6 +164,15 @@ def condition(stage: Stage, frequency: float, E_max: float, inverse: Optional[An
     return stage.measurement
 
 
+def ahead(rise: np.ndarray) -> np.ndarray:
+    """Return the desired rise shifted one step earlier, the last value repeated.
+
+    ``field[k]``, held over ``[t_k, t_k+1)``, should produce the displacement
+    desired at ``t_k+1``.
+    """
+    return np.r_[rise[1:], rise[-1]]
+
+
 def track(stage: Stage, model, frequency: float, amplitude: float, *, E_max: float,
           travel: float, gain: float) -> Case:
     """Track a triangle displacement of ``amplitude`` (m) open loop, model then linear."""
@@ -176,13 +185,10 @@ def track(stage: Stage, model, frequency: float, amplitude: float, *, E_max: flo
         rise = triangle(frequency, amplitude, TRACKING_PERIODS, stage.period)
         desired = u0 + rise
         if inverse is not None:
-            base = inverse.model_polarization
-            # One step ahead: field[k] is held over [t_k, t_{k+1}) and should
-            # produce the displacement desired at t_{k+1}.
-            target = np.r_[rise[1:], rise[-1]] / gain + base
+            target = ahead(rise) / gain + inverse.model_polarization
             fields = np.array([inverse.step(p) for p in target])
         else:
-            fields = np.clip(np.r_[rise[1:], rise[-1]] * E_max / travel, 0.0, E_max)
+            fields = np.clip(ahead(rise) * E_max / travel, 0.0, E_max)
         run = drive(stage, fields, desired)
         runs[kind] = run
         residuals[kind] = float(np.sqrt(np.mean((run['measurement'] - desired) ** 2)))
