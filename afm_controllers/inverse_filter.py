@@ -5,14 +5,17 @@ turns it into the field ``E`` (V/m) for the stage:
 
 * ``model``: the HEM inverse (Algorithms 5-7, :class:`RelayHysteresis.inverse`)
   of an *identified* model -- ``P(E) ~ u`` and what it gets wrong is the
-  disturbance ``d`` of Figure 5.3(b);
+  disturbance ``d`` of Figure 5.3(b).  A model with thermal activation
+  (2.8)-(2.14) is inverted with it, one step of the loop period per command
+  (:meth:`afm_stage_sim.thermal.ThermalHysteresis.inverse_step`): the filter then
+  follows the stage's relaxation and rate dependence too;
 * ``linear``: linear scaling ``E = u * E_max / P_max`` -- the hysteresis and
   constitutive nonlinearity pass through as ``d`` (Figure 5.3(a));
 * ``none``: ``E = u`` as given (for plants driven in field units).
 
 Output fields are clamped to ``[E_min, E_max]`` and clamps are counted.
 
-Jumps of the model (beyond the thesis).  A quadrature model's ``P(E)`` jumps
+Jumps of the relay model (beyond the thesis).  A quadrature model's ``P(E)`` jumps
 where kernels switch; a command inside a jump has no field, and Algorithm 7
 answers with the switching field ``E*`` -- after which the model sits on the far
 side of the jump, so the next command a little *below* asks for a reversal
@@ -33,6 +36,7 @@ from typing import Optional, Tuple
 from afm_controllers.errors import ControllerError
 from afm_stage_sim.hem import InverseStatus, RelayHysteresis
 from afm_stage_sim.model import HysteresisModel
+from afm_stage_sim.thermal import ThermalHysteresis
 
 __all__ = ['FILTER_KINDS', 'InverseFilter']
 
@@ -46,12 +50,15 @@ class InverseFilter:
     ----------
     kind : {'model', 'linear', 'none'}
     model : HysteresisModel, optional
-        The identified model (``kind='model'``); its thermal part is not used.
+        The identified model (``kind='model'``); with thermal parameters it is
+        inverted rate dependently, one step of ``period`` per command.
     E_min, E_max : float
         Output field limits (V/m).
     P_max : float
         ``linear``: the polarization reached at ``E_max`` (C/m^2), i.e. the
         nominal travel divided by the rod's static gain.
+    period : float
+        The loop period (s): the time step of a thermal model.
 
     Examples
     --------
@@ -61,7 +68,8 @@ class InverseFilter:
     """
 
     def __init__(self, kind: str, model: Optional[HysteresisModel] = None, *,
-                 E_min: float = -3.0e6, E_max: float = 3.0e6, P_max: float = 0.375) -> None:
+                 E_min: float = -3.0e6, E_max: float = 3.0e6, P_max: float = 0.375,
+                 period: float = 1.0e-4) -> None:
         if kind not in FILTER_KINDS:
             raise ControllerError(f'unknown filter.type {kind!r}; choose one of '
                                   f'{", ".join(FILTER_KINDS)}')
@@ -69,16 +77,23 @@ class InverseFilter:
             raise ControllerError(f'filter field limits need E_min < E_max, got {E_min}, {E_max}')
         if not (math.isfinite(P_max) and P_max > 0):
             raise ControllerError(f'filter.P_max must be > 0 C/m^2, got {P_max!r}')
+        if not (math.isfinite(period) and period > 0):
+            raise ControllerError(f'filter period must be > 0 s, got {period!r}')
         self.kind = kind
         self.E_min, self.E_max = float(E_min), float(E_max)
         self.P_max = float(P_max)
+        self.period = float(period)
         self.clamp_count = 0
         self._hem: Optional[RelayHysteresis] = None
+        self._thermal: Optional[ThermalHysteresis] = None
         if kind == 'model':
             if model is None:
                 raise ControllerError("filter.type 'model' needs an identified model "
                                       '(filter.model_params)')
-            self._hem = RelayHysteresis(model, field_limits=(self.E_min, self.E_max))
+            if model.thermal is not None:
+                self._thermal = ThermalHysteresis(model, field_limits=(self.E_min, self.E_max))
+            else:
+                self._hem = RelayHysteresis(model, field_limits=(self.E_min, self.E_max))
         self._hold: Optional[Tuple[float, float, float, int]] = None
         self.hold_steps = 0
 
@@ -110,8 +125,15 @@ class InverseFilter:
         return field
 
     @property
+    def rate_dependent(self) -> bool:
+        """Return whether the filter inverts a thermal (rate-dependent) model."""
+        return self._thermal is not None
+
+    @property
     def model_polarization(self) -> float:
         """Return the model's polarization in its current state (C/m^2; 0 without a model)."""
+        if self._thermal is not None:
+            return self._thermal.polarization
         return self._hem.polarization if self._hem is not None else 0.0
 
     def follow(self, fields) -> None:
@@ -120,7 +142,9 @@ class InverseFilter:
         For an open-loop experiment that conditions the stage with a known field
         history first: the model's kernel states then match the stage's.
         """
-        if self._hem is not None:
+        if self._thermal is not None:
+            self._thermal.run(fields, self.period)
+        elif self._hem is not None:
             self._hem.run(fields)
             self._hold = None
 
@@ -128,6 +152,11 @@ class InverseFilter:
         """Return the field (V/m) for the command ``u`` (C/m^2)."""
         if not math.isfinite(u):
             raise ControllerError(f'filter input must be finite, got {u!r}')
+        if self._thermal is not None:
+            field, status = self._thermal.inverse_step(u, self.period)
+            if status in (InverseStatus.CLAMPED_LOW, InverseStatus.CLAMPED_HIGH):
+                self.clamp_count += 1
+            return field
         if self._hem is not None:
             return self._model_step(u)
         field = u * self.E_max / self.P_max if self.kind == 'linear' else u

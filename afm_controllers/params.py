@@ -91,6 +91,8 @@ FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        high=1e8),
     _P('filter.P_max', 0.375, 'linear filter: polarization at E_max, C/m^2', read_only=False,
        low=1e-9, high=10.0),
+    _P('control_period', 1.0e-4, 'loop period, s (the stage\'s control_period): the time step '
+       'of a model with thermal activation', low=1e-6, high=1.0),
 )
 
 REFERENCE_PARAMETERS: Tuple[ParameterSpec, ...] = (
@@ -198,10 +200,10 @@ def make_filter(p: Mapping[str, Any]) -> InverseFilter:
         path = _get(p, 'filter.model_params') or default_filter_model()
         node = _get(p, 'filter.model_node') or None
         model = model_from_parameters(select_node(load_parameter_file(path), node))
-        model = model.with_thermal(None)
     return InverseFilter(kind, model, E_min=float(_get(p, 'filter.E_min')),
                          E_max=float(_get(p, 'filter.E_max')),
-                         P_max=float(_get(p, 'filter.P_max')))
+                         P_max=float(_get(p, 'filter.P_max')),
+                         period=float(_get(p, 'control_period')))
 
 
 def make_reference(p: Mapping[str, Any]) -> Reference:

@@ -254,7 +254,7 @@ def _thermal_wake(r, weight, ee, x, pos, active, ist, agg):
 
 @njit(cache=True, nogil=True)
 def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
-                           thr, perm, up_k, dn_k, pos, active, ist, agg):
+                           thr, perm, up_k, dn_k, pos, active, ist, agg, keep, rows):
     """:func:`thermal_forward` visiting only kernels that can change.
 
     A kernel is *frozen* when nothing in it can move: both barriers high
@@ -268,6 +268,11 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
     for the relays, pointers ``ist[0:2]``) wakes the kernel, and an active
     kernel freezes as soon as its condition holds.  Same results as the dense
     loop up to summation order.
+
+    ``keep`` (ascending sample indices, may be empty) selects samples whose
+    per-kernel outputs ``x_+ <P_+> + (1 - x_+) <P_->`` (2.14), unweighted, are
+    written to ``rows[keep position, kernel]`` -- the regressors of the thermal
+    identification, which are linear in the weights for fixed ``eta, beta, tau``.
 
     The per-kernel update is written out again here rather than shared with
     :func:`thermal_forward` through a helper: measured, a numba helper returning
@@ -283,9 +288,11 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
     g_ih = g_meta[1]
     r_ih = r_meta[1]
     n = weight.size
+    kp = 0
     for k in range(E.size):
         e = E[k]
         h = dt[k]
+        record = kp < keep.size and keep[kp] == k
         e_prev = agg[3]
         ia = ist[0]
         jb = ist[1]
@@ -355,6 +362,221 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
             lin = eloc / eta
             p_pos = pr + lin + beta * gp
             p_neg = -pr + lin - beta * gn
-            total += weight[m] * (xp * p_pos + (1.0 - xp) * p_neg)
+            kout = xp * p_pos + (1.0 - xp) * p_neg
+            total += weight[m] * kout
+            if record:
+                rows[kp, m] = kout
             i += 1
         out[k] = total + (e * agg[0] + agg[1]) / eta + pr * agg[2]
+        if record:
+            for m in range(n):
+                if pos[m] < 0:
+                    rows[kp, m] = (e + ee[m]) / eta + pr * (2.0 * x[m] - 1.0)
+            kp += 1
+
+
+@njit(cache=True, nogil=True, inline='always')
+def _thermal_output(e, h, xm, ecm, eem, eta, pr, beta, inv_tau, mq, inv_eb,
+                    g_tab, g0, g_ih, r_tab, r_ih):
+    # One kernel's output (2.14) after a step of h at field e from x_+ = xm,
+    # without writing the state (the inverse's trial steps).  The forward loops
+    # keep their own copy of this update: sharing it there as an inlined helper
+    # returning (x_+, output) doubled their time per sample (measured: 1.8 -> 3.8
+    # us at N = 24, 12.9 -> 26.5 us at N = 64).
+    eloc = e + eem
+    mu_p = (eloc + ecm) * inv_eb
+    mu_n = (eloc - ecm) * inv_eb
+    if mu_p >= mq:
+        gp = 0.0
+        rp = 0.0
+    else:
+        if mu_p < g0:
+            z = -mu_p
+            gp = 0.5 / z - 0.5 / z ** 3 + 1.25 / z ** 5
+        else:
+            gp = _interp(g_tab, mu_p, g0, g_ih)
+        gp += max(-mu_p, 0.0)
+        rp = 1.0 if mu_p < 0.0 else _interp(r_tab, mu_p, 0.0, r_ih)
+    nm = -mu_n
+    if nm >= mq:
+        gn = 0.0
+        rn = 0.0
+    else:
+        if nm < g0:
+            z = -nm
+            gn = 0.5 / z - 0.5 / z ** 3 + 1.25 / z ** 5
+        else:
+            gn = _interp(g_tab, nm, g0, g_ih)
+        gn += max(-nm, 0.0)
+        rn = 1.0 if nm < 0.0 else _interp(r_tab, nm, 0.0, r_ih)
+    p_pm = rp * inv_tau
+    p_mp = rn * inv_tau
+    xp = (xm + h * p_mp) / (1.0 + h * (p_mp + p_pm))
+    lin = eloc / eta
+    return xp * (pr + lin + beta * gp) + (1.0 - xp) * (-pr + lin - beta * gn)
+
+
+@njit(cache=True, nogil=True)
+def _thermal_trial(e, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
+                   thr, perm, pos, active, ist, agg):
+    # P after one step of h at field e from the current sparse state, which is
+    # left as it is: the active kernels, the frozen ones the move from the last
+    # field would wake (a contiguous run of the sorted wake-up fields), and the
+    # frozen sums without those.
+    eta = prm[0]
+    pr = prm[1]
+    beta = prm[2]
+    inv_tau = 1.0 / prm[3]
+    mq = prm[4]
+    inv_eb = 1.0 / (eta * beta)
+    g0 = g_meta[0]
+    g_ih = g_meta[1]
+    r_ih = r_meta[1]
+    n = weight.size
+    s0 = agg[0]
+    s1 = agg[1]
+    s2 = agg[2]
+    total = 0.0
+    e_prev = agg[3]
+    if e > e_prev:
+        ia = ist[0]
+        while ia < n and thr[ia] <= e:
+            r = perm[ia]
+            if pos[r] < 0:
+                w = weight[r]
+                s0 -= w
+                s1 -= w * ee[r]
+                s2 -= w * (2.0 * x[r] - 1.0)
+                total += w * _thermal_output(e, h, x[r], ec[r], ee[r], eta, pr, beta, inv_tau,
+                                             mq, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
+            ia += 1
+    elif e < e_prev:
+        jb = ist[1]
+        while jb > 0 and thr[n + jb - 1] >= e:
+            jb -= 1
+            r = perm[n + jb]
+            if pos[r] < 0:
+                w = weight[r]
+                s0 -= w
+                s1 -= w * ee[r]
+                s2 -= w * (2.0 * x[r] - 1.0)
+                total += w * _thermal_output(e, h, x[r], ec[r], ee[r], eta, pr, beta, inv_tau,
+                                             mq, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
+    for i in range(ist[2]):
+        m = active[i]
+        total += weight[m] * _thermal_output(e, h, x[m], ec[m], ee[m], eta, pr, beta, inv_tau,
+                                             mq, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
+    return total + (e * s0 + s1) / eta + pr * s2
+
+
+@njit(cache=True, nogil=True)
+def thermal_inverse_sparse(P, dt, E_out, status, trials, ec, ee, weight, x, prm, g_tab, g_meta,
+                           r_tab, r_meta, thr, perm, up_k, dn_k, pos, active, ist, agg,
+                           e_lo, e_hi, p_tol, e_tol):
+    """Inverse of one thermal step per target: the field ``E_k`` with ``P(E_k) = P_k``.
+
+    For a step of ``dt`` from a given state, ``P`` is strictly increasing in
+    ``E`` (both well means and ``x_+`` increase with it), so each target has at
+    most one field, found in ``[e_lo, e_hi]`` by bracketing from the last
+    field (steps growing fourfold from the reversible-slope estimate) and the
+    Illinois variant of regula falsi (bisection when it stalls), to ``|P(E) -
+    P_k| <= p_tol``.  ``P`` jumps where a kernel's switching rate jumps to
+    ``1/tau`` past its coercive field (2.9); a target inside such a jump ends
+    with a bracket narrower than ``e_tol`` and gets the nearer side and status
+    ``SWITCHING_FIELD``.  Trial steps leave the state untouched
+    (:func:`_thermal_trial`), then the step is taken at ``E_k``.  An unreachable
+    target gets the limit and a clamped status.  ``trials[k]`` counts the trial
+    steps.
+    """
+    eta = prm[0]
+    one_e = np.empty(1)
+    one_dt = np.empty(1)
+    one_out = np.empty(1)
+    no_keep = np.empty(0, dtype=np.int64)
+    no_rows = np.empty((0, 0))
+    for k in range(P.size):
+        h = dt[k]
+        target = P[k]
+        e0 = agg[3]
+        count = 1
+        f0 = _thermal_trial(e0, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
+                            thr, perm, pos, active, ist, agg) - target
+        st = STATUS_EXACT
+        e = e0
+        if abs(f0) > p_tol:
+            # Reversible slope sum(W)/eta: a first guess of the distance.
+            slope = weight.sum() / eta
+            d = abs(f0) / slope
+            side = -1.0 if f0 > 0.0 else 1.0
+            limit = e_lo if f0 > 0.0 else e_hi
+            a = e0
+            fa = f0
+            b = e0
+            fb = f0
+            bracketed = False
+            while True:
+                b = e0 + side * d
+                if (side > 0.0 and b >= limit) or (side < 0.0 and b <= limit):
+                    b = limit
+                fb = _thermal_trial(b, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab,
+                                    r_meta, thr, perm, pos, active, ist, agg) - target
+                count += 1
+                if fb * fa <= 0.0:
+                    bracketed = True
+                    break
+                if b == limit:
+                    break
+                a = b
+                fa = fb
+                d *= 4.0
+            if not bracketed:
+                e = limit
+                st = STATUS_CLAMPED_LOW if side < 0.0 else STATUS_CLAMPED_HIGH
+            else:
+                e = b
+                if abs(fb) > p_tol:
+                    # Illinois: regula falsi, halving the weight of a retained end
+                    # (ga, gb: the weights; fa, fb: the true values); bisection
+                    # when two steps in a row do not halve the bracket -- P jumps
+                    # where a kernel's rate jumps to 1/tau past its coercive field.
+                    ga = fa
+                    gb = fb
+                    slow = 0
+                    met = False
+                    while abs(b - a) > e_tol and count < 200:
+                        width = abs(b - a)
+                        if slow >= 2:
+                            c = 0.5 * (a + b)
+                        else:
+                            c = b - gb * (b - a) / (gb - ga)
+                        fc = _thermal_trial(c, h, ec, ee, weight, x, prm, g_tab, g_meta,
+                                            r_tab, r_meta, thr, perm, pos, active, ist,
+                                            agg) - target
+                        count += 1
+                        if abs(fc) <= p_tol:
+                            e = c
+                            met = True
+                            break
+                        if fc * fb < 0.0:
+                            a = b
+                            fa = fb
+                            ga = gb
+                        else:
+                            ga *= 0.5
+                        b = c
+                        fb = fc
+                        gb = fc
+                        slow = slow + 1 if abs(b - a) > 0.5 * width else 0
+                    if not met:
+                        # A jump at the bracket: the nearer side, as the relay
+                        # inverse returns the switching field.
+                        e = b if abs(fb) <= abs(fa) else a
+                        st = STATUS_SWITCHING_FIELD
+        one_e[0] = e
+        one_dt[0] = h
+        thermal_forward_sparse(one_e, one_dt, one_out, ec, ee, weight, x, prm, g_tab, g_meta,
+                               r_tab, r_meta, thr, perm, up_k, dn_k, pos, active, ist, agg,
+                               no_keep, no_rows)
+        E_out[k] = e
+        status[k] = st
+        trials[k] = count

@@ -89,7 +89,32 @@ class HysteresisState:
                                ('field', 'switched_sum'), cls)
 
 
-class RelayHysteresis:
+class FieldLimited:
+    """The field limits ``(E_min, E_max)`` (V/m) of an inverse, validated once."""
+
+    _limits: Tuple[float, float]
+
+    @staticmethod
+    def default_limits(model: HysteresisModel) -> Tuple[float, float]:
+        """Return ``+-(Ec_max + Ee_max)`` of the grid, where every kernel is switched."""
+        reach = float(model.coercive_fields.max() + np.abs(model.effective_fields).max())
+        return (-reach, reach)
+
+    @property
+    def field_limits(self) -> Tuple[float, float]:
+        """Return ``(E_min, E_max)``, the inverse's field limits in V/m."""
+        return self._limits
+
+    @field_limits.setter
+    def field_limits(self, limits: Tuple[float, float]) -> None:
+        arr = as_float_array('field_limits', limits, size=2, error=ModelError)
+        lo, hi = float(arr[0]), float(arr[1])
+        if not lo < hi:
+            raise ModelError(f'field_limits must satisfy E_min < E_max, got ({lo}, {hi})')
+        self._limits = (lo, hi)
+
+
+class RelayHysteresis(FieldLimited):
     """Streaming and batch forward/inverse of a relay-kernel HEM.
 
     Parameters
@@ -129,10 +154,7 @@ class RelayHysteresis:
         self._weight = np.ascontiguousarray(model.kernel_weights.ravel())
         self._lin = np.array([model.slope, model.offset, model.P_R])
         self._n = alpha.size
-        if field_limits is None:
-            reach = float(model.coercive_fields.max() + np.abs(model.effective_fields).max())
-            field_limits = (-reach, reach)
-        self.field_limits = field_limits
+        self.field_limits = self.default_limits(model) if field_limits is None else field_limits
         self._delta = np.empty(self._n, dtype=np.int8)
         self._fs = np.zeros(2)
         self._ist = np.zeros(2, dtype=np.int64)
@@ -145,19 +167,6 @@ class RelayHysteresis:
             self.set_state(state)
 
     # -- state ------------------------------------------------------------------------------
-    @property
-    def field_limits(self) -> Tuple[float, float]:
-        """Return ``(E_min, E_max)``, the inverse's field limits in V/m."""
-        return self._limits
-
-    @field_limits.setter
-    def field_limits(self, limits: Tuple[float, float]) -> None:
-        arr = as_float_array('field_limits', limits, size=2, error=ModelError)
-        lo, hi = float(arr[0]), float(arr[1])
-        if not lo < hi:
-            raise ModelError(f'field_limits must satisfy E_min < E_max, got ({lo}, {hi})')
-        self._limits = (lo, hi)
-
     def reset(self) -> None:
         """Return to the depoled state (3.4) at ``E = 0``."""
         self.set_state(self.depoled_state(self.model))

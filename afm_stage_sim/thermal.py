@@ -32,6 +32,17 @@ are both high, or that is fully switched with the barrier behind it high, is
 frozen into three running sums until the field crosses its wake-up field.
 As ``beta -> 0`` and ``tau -> 0`` the kernels become the relays of
 :mod:`afm_stage_sim.hem`.
+
+Inverse (beyond the thesis, whose Algorithms 5-7 invert the relay model): for
+one backward-Euler step of ``dt`` from a given state, ``P`` is strictly
+increasing in ``E``, so each target polarization has at most one field;
+:meth:`ThermalHysteresis.inverse` finds it by bracketing and the Illinois
+regula falsi on trial steps that leave the state untouched
+(:func:`afm_stage_sim._kernels.thermal_inverse_sparse`), then takes the step.
+``P`` is continuous but where a kernel's switching rate jumps from
+``r(0)/tau`` to ``1/tau`` at its coercive field (2.9): a step jumps there by
+at most ``2 P_R W_ij min(1, dt/tau)``, and a target inside that jump gets the
+nearer side with status ``SWITCHING_FIELD``, as in the relay inverse.
 """
 
 from __future__ import annotations
@@ -46,7 +57,8 @@ from scipy import special
 
 from afm_stage_sim import _kernels, _records
 from afm_stage_sim._validation import as_float_array
-from afm_stage_sim.errors import ModelError, StateError
+from afm_stage_sim.errors import ModelError, OutOfRangeError, StateError
+from afm_stage_sim.hem import FieldLimited, InverseResult, InverseStatus
 from afm_stage_sim.model import HysteresisModel
 
 __all__ = ['well_mean_correction', 'rate_fraction', 'ThermalState', 'ThermalHysteresis',
@@ -126,7 +138,7 @@ class ThermalState:
                                ('field', 'sum_w', 'sum_w_ee', 'sum_w_x'), build)
 
 
-class ThermalHysteresis:
+class ThermalHysteresis(FieldLimited):
     """Streaming and batch forward model with thermal activation.
 
     Parameters
@@ -135,6 +147,9 @@ class ThermalHysteresis:
         Must carry ``thermal`` parameters.
     state : ThermalState, optional
         Default: the depoled orientation (3.4), ``x_+ = 1`` where ``Ee_j > 0``.
+    field_limits : (float, float), optional
+        ``(E_min, E_max)`` for the inverse (V/m); default ``+-(Ec_max + Ee_max)``
+        of the grid.
 
     Examples
     --------
@@ -143,11 +158,14 @@ class ThermalHysteresis:
     ...     eta=1.03e7, Ec_bar=7.58e5, c=0.239, b=2.98e10, C=1.42e-12, N_i=8, N_j=8,
     ...     thermal=ThermalParameters(beta=0.005, tau=1e-3))
     >>> th = ThermalHysteresis(m)
-    >>> th.run([0.0, 1e6, 2e6], dt=1e-3).shape
-    (3,)
+    >>> P = th.run([0.0, 1e6, 2e6], dt=1e-3)
+    >>> back = ThermalHysteresis(m).inverse(P, dt=1e-3)
+    >>> bool(abs(back.field[2] - 2e6) < 1.0)
+    True
     """
 
-    def __init__(self, model: HysteresisModel, state: Optional[ThermalState] = None) -> None:
+    def __init__(self, model: HysteresisModel, state: Optional[ThermalState] = None, *,
+                 field_limits: Optional[Tuple[float, float]] = None) -> None:
         if not isinstance(model, HysteresisModel):
             raise TypeError(f'model must be a HysteresisModel, got {type(model).__name__}')
         if model.thermal is None:
@@ -180,6 +198,13 @@ class ThermalHysteresis:
         self._one_e = np.zeros(1)
         self._one_dt = np.zeros(1)
         self._one_out = np.zeros(1)
+        self._one_status = np.zeros(1, dtype=np.int8)
+        self._one_trials = np.zeros(1, dtype=np.int64)
+        self._no_keep = np.empty(0, dtype=np.int64)
+        self._no_rows = np.empty((0, 0))
+        self.field_limits = self.default_limits(model) if field_limits is None else field_limits
+        #: Trial steps of the last inverse call, per sample (for the benchmark).
+        self.trials = np.zeros(0, dtype=np.int64)
         if state is None:
             self.reset()
         else:
@@ -283,25 +308,100 @@ class ThermalHysteresis:
         self._forward(self._one_e, self._one_dt, self._one_out)
         return float(self._one_out[0])
 
-    def _forward(self, E: np.ndarray, steps: np.ndarray, out: np.ndarray) -> None:
+    def _forward(self, E: np.ndarray, steps: np.ndarray, out: np.ndarray,
+                 keep: Optional[np.ndarray] = None, rows: Optional[np.ndarray] = None) -> None:
         g_tab, g_meta, r_tab, r_meta = self._tables
         _kernels.thermal_forward_sparse(E, steps, out, self._ec, self._ee, self._weight, self._x,
                                         self._prm, g_tab, g_meta, r_tab, r_meta, self._thr,
                                         self._perm, self._up_k, self._dn_k, self._pos,
-                                        self._active, self._ist, self._agg)
+                                        self._active, self._ist, self._agg,
+                                        self._no_keep if keep is None else keep,
+                                        self._no_rows if rows is None else rows)
+
+    def _steps(self, dt, size: int) -> np.ndarray:
+        if np.ndim(dt) == 0:
+            return np.full(size, self._check_dt(dt))
+        steps = as_float_array('dt', dt, size=size, error=ModelError)
+        if np.any(steps <= 0):
+            raise ModelError('every time step dt must be > 0 s')
+        return steps
 
     def run(self, field: npt.ArrayLike, dt) -> np.ndarray:
         """Apply a field history (V/m) with a time step ``dt`` (s, scalar or per sample)."""
         E = as_float_array('field', field, error=ModelError)
-        if np.ndim(dt) == 0:
-            steps = np.full(E.size, self._check_dt(dt))
-        else:
-            steps = as_float_array('dt', dt, size=E.size, error=ModelError)
-            if np.any(steps <= 0):
-                raise ModelError('every time step dt must be > 0 s')
         out = np.empty_like(E)
-        self._forward(E, steps, out)
+        self._forward(E, self._steps(dt, E.size), out)
         return out
+
+    def kernel_outputs(self, field: npt.ArrayLike, dt, keep: npt.ArrayLike) -> np.ndarray:
+        """Apply a field history; return each kernel's output (2.14) at samples ``keep``.
+
+        Row ``q`` holds, for sample ``keep[q]``, the unweighted outputs
+        ``x_+ <P_+> + (1 - x_+) <P_->`` of every kernel (flat, ``r = i N_j + j``),
+        so ``rows @ kernel_weights.ravel()`` is the model's ``P`` there: for fixed
+        ``eta, beta, tau`` the model is linear in its weights (what
+        :mod:`afm_stage_sim.identify_thermal` fits).
+        """
+        E = as_float_array('field', field, error=ModelError)
+        idx = np.asarray(keep, dtype=np.int64)
+        if idx.ndim != 1 or (idx.size and (idx[0] < 0 or idx[-1] >= E.size
+                                           or np.any(np.diff(idx) <= 0))):
+            raise ModelError(f'keep must be ascending sample indices in [0, {E.size}), '
+                             f'got {idx.size} entries')
+        rows = np.empty((idx.size, self._x.size))
+        self._forward(E, self._steps(dt, E.size), np.empty_like(E), idx, rows)
+        return rows
+
+    def inverse(self, polarization: npt.ArrayLike, dt, *,
+                out_of_range: str = 'clamp') -> InverseResult:
+        """Fields that produce the target polarizations, one step of ``dt`` (s) each.
+
+        The state advances as the forward model would under the returned
+        fields.  ``out_of_range``: ``'clamp'`` gives an unreachable target the
+        field limit and status ``CLAMPED_LOW``/``CLAMPED_HIGH``; ``'raise'``
+        raises :class:`OutOfRangeError` naming the first one and leaves the state
+        as it was.  A reachable target is met to 1e-12 C/m^2 (status ``EXACT``)
+        unless it lies inside a rate jump (module docstring; ``SWITCHING_FIELD``).
+        """
+        if out_of_range not in ('clamp', 'raise'):
+            raise ModelError(f"out_of_range must be 'clamp' or 'raise', got {out_of_range!r}")
+        P = as_float_array('polarization', polarization, error=ModelError)
+        steps = self._steps(dt, P.size)
+        saved = self.get_state() if out_of_range == 'raise' else None
+        E = np.empty_like(P)
+        status = np.zeros(P.size, dtype=np.int8)
+        self.trials = np.zeros(P.size, dtype=np.int64)
+        self._inverse(P, steps, E, status, self.trials)
+        if saved is not None and np.any(status >= InverseStatus.CLAMPED_LOW):
+            bad = int(np.flatnonzero(status >= InverseStatus.CLAMPED_LOW)[0])
+            self.set_state(saved)
+            raise OutOfRangeError(
+                f'polarization[{bad}] = {float(P[bad])!r} C/m^2 is not reachable in one step '
+                f'with fields in [{self._limits[0]}, {self._limits[1]}] V/m')
+        return InverseResult(E, status)
+
+    def inverse_step(self, polarization: float, dt: float) -> Tuple[float, InverseStatus]:
+        """One target polarization (C/m^2) in, one step of ``dt`` (s); ``(field, status)`` out."""
+        p = float(polarization)
+        if not np.isfinite(p):
+            raise ModelError(f'polarization must be finite, got {polarization!r}')
+        self._one_e[0] = p
+        self._one_dt[0] = self._check_dt(dt)
+        self._inverse(self._one_e, self._one_dt, self._one_out, self._one_status,
+                      self._one_trials)
+        return float(self._one_out[0]), InverseStatus(int(self._one_status[0]))
+
+    def _inverse(self, P: np.ndarray, steps: np.ndarray, E: np.ndarray, status: np.ndarray,
+                 trials: np.ndarray) -> None:
+        g_tab, g_meta, r_tab, r_meta = self._tables
+        lo, hi = self._limits
+        # Tolerances: the target met to 1e-12 C/m^2, or (inside a rate jump) a
+        # bracket of 1e-12 of the field range -- both far below sensor resolution.
+        _kernels.thermal_inverse_sparse(P, steps, E, status, trials, self._ec, self._ee,
+                                        self._weight, self._x, self._prm, g_tab, g_meta, r_tab,
+                                        r_meta, self._thr, self._perm, self._up_k, self._dn_k,
+                                        self._pos, self._active, self._ist, self._agg, lo, hi,
+                                        1e-12, 1e-12 * (hi - lo))
 
     def run_dense(self, field: npt.ArrayLike, dt: float) -> np.ndarray:
         """Apply a field history evaluating every kernel every step (the reference loop).
@@ -310,7 +410,7 @@ class ThermalHysteresis:
         measure what it saves.  The sparse bookkeeping is rebuilt afterwards.
         """
         E = as_float_array('field', field, error=ModelError)
-        steps = np.full(E.size, self._check_dt(dt))
+        steps = self._steps(float(dt), E.size)
         out = np.empty_like(E)
         _kernels.thermal_forward(E, steps, out, self._ec, self._ee, self._weight, self._x,
                                  self._prm, *self._tables)

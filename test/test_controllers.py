@@ -91,6 +91,32 @@ def test_model_inverse_filter_makes_the_model_linear():
     assert lin.step(1.0) == 3e6 and lin.clamp_count == 1
 
 
+def test_thermal_model_inverse_filter_meets_every_command_of_its_rate_dependent_model(tmp_path):
+    from afm_controllers.params import make_filter
+    from afm_stage_sim.model import ThermalParameters
+    from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
+    from afm_stage_sim.thermal import ThermalHysteresis
+    thermal_model = FILTER_MODEL.with_thermal(ThermalParameters(beta=0.005, tau=1e-3))
+    path = tmp_path / 'thermal_filter.yaml'
+    path.write_text(format_parameter_file('inverse_filter', model_to_parameters(thermal_model)))
+    # The model's thermal part is honoured, stepped with the loop period.
+    filt = make_filter({'filter.type': 'model', 'filter.model_params': str(path),
+                        'control_period': 1e-4})
+    assert filt.rate_dependent and filt.period == 1e-4
+    model = ThermalHysteresis(thermal_model)
+    targets = 0.3 * np.sin(np.linspace(0, 6 * np.pi, 800))
+    achieved = np.array([model.step(filt.step(u), 1e-4) for u in targets])
+    # Met to rounding but inside a rate jump (2.9): at most 2 P_R W min(1, dt/tau).
+    miss = np.abs(achieved - targets)
+    jump = 2 * FILTER_MODEL.P_R * FILTER_MODEL.kernel_weights.max() * min(1.0, 1e-4 / 1e-3)
+    assert miss.max() <= jump
+    assert np.mean(miss < 1e-12) > 0.5, np.mean(miss < 1e-12)
+    assert filt.model_polarization == pytest.approx(achieved[-1], abs=1e-3)
+    assert filt.step(5.0) == 3e6 and filt.clamp_count == 1
+    with pytest.raises(ControllerError, match='filter period must be > 0 s'):
+        InverseFilter('model', thermal_model, period=0.0)
+
+
 def test_a_command_inside_a_jump_holds_the_switching_field_and_backs_out_smoothly():
     filt, raw = InverseFilter('model', FILTER_MODEL), RelayHysteresis(FILTER_MODEL)
     jump = 2 * FILTER_MODEL.P_R * FILTER_MODEL.kernel_weights.max()

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from afm_stage_sim.errors import ModelError
-from afm_stage_sim.hem import RelayHysteresis
+from afm_stage_sim.errors import ModelError, OutOfRangeError
+from afm_stage_sim.hem import InverseStatus, RelayHysteresis
 from afm_stage_sim.model import ThermalParameters
 from afm_stage_sim.thermal import (ThermalHysteresis, ThermalState, forward_reference,
                                    rate_fraction, well_mean_correction)
@@ -115,3 +115,61 @@ def test_polarization_of_the_start_state_matches_the_relay_model():
     expected = RelayHysteresis(relay).polarization
     assert abs(expected) > 1e-3
     assert ThermalHysteresis(thermal).polarization == pytest.approx(expected, abs=1e-9)
+
+
+def test_inverse_recovers_the_field_of_every_step_and_meets_every_target():
+    model = lognormal(24, thermal=THERMAL)
+    E = np.clip(reversal_rich_field(3000, seed=8, scale=2.5e6), -3e6, 3e6)
+    P = ThermalHysteresis(model).run(E, 1e-4)
+    inverse = ThermalHysteresis(model, field_limits=(-3e6, 3e6))
+    result = inverse.inverse(P, 1e-4)
+    assert np.all(result.status == InverseStatus.EXACT)
+    np.testing.assert_allclose(result.field, E, rtol=0, atol=1e-3)   # V/m
+    # The state advanced as the forward model under those fields would.
+    np.testing.assert_allclose(ThermalHysteresis(model).run(result.field, 1e-4), P,
+                               rtol=0, atol=1e-12)
+    assert 1 < inverse.trials.mean() < 10
+
+
+def test_inverse_step_equals_the_batch_inverse():
+    model = lognormal(16, thermal=THERMAL)
+    E = 1e6 * np.sin(np.linspace(0, 9, 400)) + 5e5
+    P = ThermalHysteresis(model).run(E, 1e-3)
+    batch = ThermalHysteresis(model).inverse(P, 1e-3).field
+    stream = ThermalHysteresis(model)
+    fields = [stream.inverse_step(p, 1e-3)[0] for p in P]
+    np.testing.assert_array_equal(fields, batch)
+
+
+def test_inverse_clamps_unreachable_targets_or_raises_and_keeps_the_state():
+    model = lognormal(16, thermal=THERMAL)
+    th = ThermalHysteresis(model, field_limits=(0.0, 1e6))
+    field, status = th.inverse_step(10.0, 1e-3)
+    assert (field, status) == (1e6, InverseStatus.CLAMPED_HIGH)
+    field, status = th.inverse_step(-10.0, 1e-3)
+    assert (field, status) == (0.0, InverseStatus.CLAMPED_LOW)
+    before = th.get_state()
+    with pytest.raises(OutOfRangeError, match=r'polarization\[1\] = 10.0 C/m\^2 is not reach'):
+        th.inverse([th.polarization, 10.0], 1e-3, out_of_range='raise')
+    np.testing.assert_array_equal(th.get_state().positive_fraction, before.positive_fraction)
+    assert th.field == before.field
+    with pytest.raises(ModelError, match="out_of_range must be 'clamp' or 'raise'"):
+        th.inverse([0.0], 1e-3, out_of_range='ignore')
+    with pytest.raises(ModelError, match='polarization must be finite'):
+        th.inverse_step(float('nan'), 1e-3)
+    with pytest.raises(ModelError, match='E_min < E_max'):
+        ThermalHysteresis(model, field_limits=(1.0, 0.0))
+
+
+def test_kernel_outputs_are_the_regressors_of_the_model():
+    model = lognormal(16, thermal=THERMAL)
+    E = reversal_rich_field(1500, seed=2, scale=2.5e6)
+    keep = np.arange(3, 1500, 7)
+    rows = ThermalHysteresis(model).kernel_outputs(E, 1e-3, keep)
+    P = ThermalHysteresis(model).run(E, 1e-3)
+    assert rows.shape == (keep.size, 256)
+    np.testing.assert_allclose(rows @ model.kernel_weights.ravel(), P[keep], rtol=0, atol=1e-12)
+    with pytest.raises(ModelError, match='keep must be ascending sample indices'):
+        ThermalHysteresis(model).kernel_outputs(E, 1e-3, [5, 3])
+    with pytest.raises(ModelError, match=r'in \[0, 1500\)'):
+        ThermalHysteresis(model).kernel_outputs(E, 1e-3, [1500])

@@ -80,6 +80,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             controller, _ = make_controller(dict(sec['controller'], control_period=stage.period,
                                                  **{'controller.type': kind}))
             inverse = None if filt == 'none' else make_filter(dict(sec['inverse_filter'],
+                                                                   control_period=stage.period,
                                                                    **{'filter.type': filt}))
             ref = _reference(freq)
             duration, after = (1.4, 0.4) if freq >= 1.0 else (6.0, 3.0)

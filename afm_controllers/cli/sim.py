@@ -71,7 +71,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.controller:
             ctl_params['controller.type'] = args.controller
         controller, report = make_controller(ctl_params)
-        filt_params = dict(sec['inverse_filter'])
+        filt_params = dict(sec['inverse_filter'], control_period=stage.period)
         if args.filter:
             filt_params['filter.type'] = args.filter
         inverse = None if filt_params.get('filter.type') == 'none' else make_filter(filt_params)
@@ -107,7 +107,8 @@ def _write_bag(path: str, run, sections: Dict[str, Dict[str, object]],
                decimation: int) -> None:
     """Write the run as a contract bag with the effective parameters of each node."""
     effective = dict(sections, controller=ctl_params, inverse_filter=filt_params)
-    effective['controller'] = {k: v for k, v in ctl_params.items() if k != 'control_period'}
+    for node in ('controller', 'inverse_filter'):   # the stage's period, not theirs
+        effective[node] = {k: v for k, v in effective[node].items() if k != 'control_period'}
     parameters = {f'/{node}': format_parameter_file(node, values)
                   for node, values in effective.items()}
     clamps = int(np.sum(run.clamped))

@@ -55,7 +55,7 @@ def _offline(kind: str, steps: int) -> float:
         _CONFIG.format(kind=kind, root=_ROOT)).items()}
     stage = stage_from_parameters(sec['stage_sim'])
     ctl, _ = make_controller(dict(sec['controller'], control_period=stage.period))
-    filt = make_filter(sec['inverse_filter'])
+    filt = make_filter(dict(sec['inverse_filter'], control_period=stage.period))
     ref = make_reference({})
     run_closed_loop(stage, ctl, filt, ref, 100)
     t0 = time.perf_counter()
