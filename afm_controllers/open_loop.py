@@ -41,11 +41,13 @@ import numpy as np
 
 from afm_controllers.inverse_filter import InverseFilter
 from afm_stage_sim import identify
+from afm_stage_sim.identify_thermal import fit_thermal
 from afm_stage_sim.model import HysteresisModel
 from afm_stage_sim.stage import Stage, run_open_loop
 
 __all__ = ['IDENTIFICATION_RUNS', 'CASES', 'THESIS_TABLE_71', 'THESIS_TRAVEL', 'triangle',
-           'drive', 'condition', 'ahead', 'identify_from_runs', 'track', 'Case', 'Experiment',
+           'drive', 'condition', 'ahead', 'identify_from_runs', 'identify_thermal_from_runs',
+           'track_model', 'track', 'Case', 'Experiment',
            'run_experiment']
 
 #: Identification runs: (frequency Hz, periods).
@@ -131,6 +133,36 @@ def identify_from_runs(runs: Sequence[Tuple[np.ndarray, np.ndarray, np.ndarray]]
                                 progress=progress)
 
 
+def identify_thermal_from_runs(runs: Sequence[Tuple[np.ndarray, np.ndarray, np.ndarray]],
+                               gain: float, *, N: int = 24,
+                               dynamic: Optional[Tuple[float, ...]] = None,
+                               samples_per_period: int = 2000, Ec_max: float = 4.0e6,
+                               Ee_max: float = 1.2e6,
+                               progress: Optional[identify.Progress] = None) -> identify.FitResult:
+    """Fit one thermally activated model (2.8)-(2.14) to all recorded runs at once.
+
+    Unlike :func:`identify_from_runs` the runs keep their sampling rate (the
+    relaxation ODE steps with it); about ``samples_per_period`` samples per
+    triangle period of each run enter the objective, so every rate weighs alike.
+    """
+    fields, polarizations, periods, used = [], [], [], []
+    for t, E, y in runs:
+        period = float(np.median(np.diff(t)))
+        P = identify.polarization_from_displacement(y, period, rod=dynamic) \
+            if dynamic is not None else y / gain
+        turns = max(1, int(np.sum(np.diff(np.sign(np.diff(E))) != 0)))
+        step = max(1, int(E.size / max(turns / 2.0, 1.0) / samples_per_period))
+        fields.append(E[:-1])
+        polarizations.append(P[1:])
+        periods.append(np.full(E.size - 1, period))
+        mask = np.zeros(E.size - 1, dtype=bool)
+        mask[::step] = True
+        used.append(mask)
+    return fit_thermal(np.concatenate(fields), np.concatenate(polarizations),
+                       np.concatenate(periods), N=N, Ec_max=Ec_max, Ee_max=Ee_max,
+                       use=np.concatenate(used), progress=progress)
+
+
 @dataclass
 class Case:
     """One tracking case of Table 7.1 on the virtual stage (SI units, residuals in m)."""
@@ -141,6 +173,14 @@ class Case:
     linear_residual: float
     runs: Dict[str, Dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
     adaptive_residual: Optional[float] = None
+    thermal_residual: Optional[float] = None
+
+    @property
+    def thermal_ratio(self) -> Optional[float]:
+        """Return thermal model / linear residual, if the thermal model was tracked."""
+        if self.thermal_residual is None:
+            return None
+        return self.thermal_residual / self.linear_residual
 
     @property
     def ratio(self) -> float:
@@ -173,25 +213,37 @@ def ahead(rise: np.ndarray) -> np.ndarray:
     return np.r_[rise[1:], rise[-1]]
 
 
+def track_model(stage: Stage, model: Optional[HysteresisModel], frequency: float,
+                amplitude: float, *, E_max: float, travel: float,
+                gain: float) -> Tuple[Dict[str, np.ndarray], float]:
+    """Track a triangle of ``amplitude`` (m) with the model inverse, or linear scaling.
+
+    ``model=None``: linear scaling.  A model with thermal parameters is inverted
+    rate dependently (one step of the stage's period per sample).  Returns the
+    run and its residual (m).
+    """
+    inverse = None if model is None else InverseFilter('model', model, E_min=0.0, E_max=E_max,
+                                                       period=stage.period)
+    u0 = condition(stage, frequency, E_max, inverse)
+    rise = triangle(frequency, amplitude, TRACKING_PERIODS, stage.period)
+    desired = u0 + rise
+    if inverse is not None:
+        target = ahead(rise) / gain + inverse.model_polarization
+        fields = np.array([inverse.step(p) for p in target])
+    else:
+        fields = np.clip(ahead(rise) * E_max / travel, 0.0, E_max)
+    run = drive(stage, fields, desired)
+    return run, float(np.sqrt(np.mean((run['measurement'] - desired) ** 2)))
+
+
 def track(stage: Stage, model, frequency: float, amplitude: float, *, E_max: float,
           travel: float, gain: float) -> Case:
     """Track a triangle displacement of ``amplitude`` (m) open loop, model then linear."""
     runs = {}
     residuals = {}
-    for kind in ('model', 'linear'):
-        inverse = InverseFilter('model', model, E_min=0.0, E_max=E_max) \
-            if kind == 'model' else None
-        u0 = condition(stage, frequency, E_max, inverse)
-        rise = triangle(frequency, amplitude, TRACKING_PERIODS, stage.period)
-        desired = u0 + rise
-        if inverse is not None:
-            target = ahead(rise) / gain + inverse.model_polarization
-            fields = np.array([inverse.step(p) for p in target])
-        else:
-            fields = np.clip(ahead(rise) * E_max / travel, 0.0, E_max)
-        run = drive(stage, fields, desired)
-        runs[kind] = run
-        residuals[kind] = float(np.sqrt(np.mean((run['measurement'] - desired) ** 2)))
+    for kind, which in (('model', model), ('linear', None)):
+        runs[kind], residuals[kind] = track_model(stage, which, frequency, amplitude,
+                                                  E_max=E_max, travel=travel, gain=gain)
     return Case(frequency, amplitude, residuals['model'], residuals['linear'], runs)
 
 
@@ -200,6 +252,7 @@ class Experiment:
     """Everything the experiment measured (SI units)."""
 
     fits: Dict[float, identify.FitResult]
+    thermal_fit: Optional[identify.FitResult]
     travel: float
     E_max: float
     cases: List[Case]
@@ -214,6 +267,7 @@ Tracker = Callable[[Stage, HysteresisModel, float, float], float]
 
 def run_experiment(stage: Stage, *, E_max: float, N: int = 64, dynamic: bool = False,
                    Ee_max: float = 1.2e6, adaptive: Optional[Tracker] = None,
+                   thermal_N: Optional[int] = None,
                    record: Optional[Callable[[str, Dict[str, np.ndarray]],
                                              Dict[str, np.ndarray]]] = None,
                    progress: Optional[Callable[[str], None]] = None) -> Experiment:
@@ -222,7 +276,9 @@ def run_experiment(stage: Stage, *, E_max: float, N: int = 64, dynamic: bool = F
     ``record(name, arrays)`` is called with every identification run and
     returns the ``time``, ``field`` and ``measurement`` arrays identification
     uses -- the command line writes the run as a bag and returns what it reads
-    back from it.
+    back from it.  ``thermal_N``: also fit one thermally activated model at that
+    quadrature size to all runs (:func:`identify_thermal_from_runs`) and track
+    every case with its rate-dependent inverse.
     """
     say = progress or (lambda text: None)
     gain = stage.rod.params.static_gain
@@ -244,11 +300,22 @@ def run_experiment(stage: Stage, *, E_max: float, N: int = 64, dynamic: bool = F
         say(f'identifying general densities from the {frequency} Hz run')
         fits[frequency] = identify_from_runs(runs, gain, which=which, N=N, dynamic=rod,
                                              Ee_max=Ee_max)
+    thermal_fit = None
+    if thermal_N is not None:
+        say(f'identifying one thermally activated model (N = {thermal_N}) from all runs')
+        thermal_fit = identify_thermal_from_runs(runs, gain, N=thermal_N, dynamic=rod,
+                                                 Ee_max=Ee_max)
     cases = []
     for frequency, fraction in CASES:
         say(f'tracking {fraction * travel * 1e6:.2f} um at {frequency} Hz')
         cases.append(track(stage, fits[frequency].model, frequency, fraction * travel,
                            E_max=E_max, travel=travel, gain=gain))
+        if thermal_fit is not None:
+            say('... and with the thermal model inverse')
+            run, cases[-1].thermal_residual = track_model(
+                stage, thermal_fit.model, frequency, fraction * travel, E_max=E_max,
+                travel=travel, gain=gain)
+            cases[-1].runs['thermal'] = run
         if adaptive is not None:
             say('... and with the adaptive inverse')
             cases[-1].adaptive_residual = adaptive(stage, fits[frequency].model, frequency,
@@ -264,4 +331,4 @@ def run_experiment(stage: Stage, *, E_max: float, N: int = 64, dynamic: bool = F
         last = int(round(1.0 / (frequency * stage.period)))
         before, after = ident[index]['measurement'][-last:], run['measurement'][-last:]
         repeat_residuals.append(float(np.sqrt(np.mean((after - before) ** 2))))
-    return Experiment(fits, travel, E_max, cases, ident, repeats, repeat_residuals)
+    return Experiment(fits, thermal_fit, travel, E_max, cases, ident, repeats, repeat_residuals)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Optional
+
 import matplotlib
 
 matplotlib.use('Agg')
@@ -39,12 +41,19 @@ def plot_loop_family(model: HysteresisModel, path: str, E_max: float = 2.5e6) ->
 
 
 def plot_fit(path: str, E: np.ndarray, P: np.ndarray, model: HysteresisModel,
-             title: str = '') -> None:
+             title: str = '', dt: Optional[np.ndarray] = None) -> None:
     """Figures 4.2-4.13 style: data vs model (left) and the identified density (right).
 
     The density is ``nu(Ec_i, Ee_j) = W_ij / (v_i w_j)`` at the quadrature nodes.
+    A model with thermal activation runs with the time steps ``dt`` (s).
     """
-    pred = RelayHysteresis(model).run(E)
+    if model.thermal is not None:
+        from afm_stage_sim.thermal import ThermalHysteresis
+        if dt is None:
+            raise ValueError('plot_fit: a model with thermal activation needs the time steps dt')
+        pred = ThermalHysteresis(model).run(E, dt)
+    else:
+        pred = RelayHysteresis(model).run(E)
     n_i, n_j = model.shape
     _, v, _, w = HysteresisModel.grid(n_i, n_j, float(model.extra.get('Ec_max', 4.0e6)),
                                       float(model.extra.get('Ee_max', 6.0e5)))

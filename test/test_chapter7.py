@@ -50,20 +50,28 @@ def test_per_run_identification_recovers_a_rate_independent_stage(tmp_path):
 def test_afm_chapter7_records_identifies_and_tracks_with_the_model_inverse(tmp_path, capsys):
     from rosbags.highlevel import AnyReader
     out = tmp_path / 'chapter7'
-    argv = ['--params', str(small_params(tmp_path)), '--output', str(out), '--N', '32']
+    argv = ['--params', str(small_params(tmp_path)), '--output', str(out), '--N', '32',
+            '--thermal-N', '16']
     assert chapter7.main(argv) == 0
     for frequency in ('0.279', '2.79', '27.9'):
         with AnyReader([out / 'bags' / f'identification_{frequency}Hz']) as reader:
             assert reader.message_count > 1000       # an independent reader sees the run
         model = model_from_parameters(select_node(load_parameter_file(
             str(out / f'model_{frequency}Hz.yaml')), 'inverse_filter'))
-        assert model.density == 'general'
+        assert model.density == 'general' and model.thermal is None
+    thermal = model_from_parameters(select_node(load_parameter_file(
+        str(out / 'model_thermal.yaml')), 'inverse_filter'))
+    assert thermal.thermal is not None and thermal.shape == (16, 16)
     text = (out / 'table.md').read_text()
     assert '40.56, 0.7934, 3.1425' in text                     # the thesis's first column
     rows = [line.split('|') for line in text.splitlines() if line.startswith('| 0.279 |')
             or line.startswith('| 2.79 |')]
     assert len(rows) == 4
     assert all(float(row[5]) < 0.3 for row in rows)            # model beats linear >= 3x there
+    rows = [line.split('|') for line in text.splitlines() if line.startswith('| 27.9 |')]
+    # One thermal model for all rates beats linear scaling at 27.9 Hz too, where the
+    # rate-independent model is not much better than linear (ratio ~0.8).
+    assert len(rows) == 2 and all(float(row[8].split()[0]) < 0.3 for row in rows)
     assert 'Repeatability' in text and (out / 'repeatability.png').stat().st_size > 10_000
     assert chapter7.main(argv) == 2                            # no overwrite without --force
     assert 'refusing to overwrite' in capsys.readouterr().err

@@ -5,7 +5,9 @@
 truth stage (drift on): the identification runs are written as bags
 (``DIR/bags/identification_*Hz``) and identification reads them back; the
 identified models go to ``DIR/model_*Hz.yaml`` (files ``filter.model_params``
-reads); ``DIR/table.md`` holds Table 7.1 beside the thesis's, with the fits,
+reads), and one model with thermal activation fitted to all three runs to
+``DIR/model_thermal.yaml`` (``--thermal-N``; its inverse is rate dependent);
+``DIR/table.md`` holds Table 7.1 beside the thesis's, with the fits,
 the travel and Figure 7.7's repeatability; one figure per case (like Figures
 7.1-7.6) and ``repeatability.png`` (Figure 7.7).  Refuses an existing
 ``DIR/table.md`` without ``--force``.  Exit 0, 1 if a fit did not converge,
@@ -37,21 +39,27 @@ def _figure(path: str, case, title: str) -> None:
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     model, linear = case.runs['model'], case.runs['linear']
+    shown = [(model, 'C0', 'model inverse'), (linear, 'C3', 'linear scaling')]
+    if 'thermal' in case.runs:
+        shown.insert(1, (case.runs['thermal'], 'C2', 'thermal model inverse'))
     t = model['time'] - model['time'][0]
     fig, ax = plt.subplots(2, 2, figsize=(10, 6), dpi=80, sharex=True)
     ax[0, 0].plot(t, model['reference'] * 1e6, 'k', lw=1, label='desired')
-    ax[0, 0].plot(t, model['measurement'] * 1e6, 'C0', lw=0.8, label='model inverse')
-    ax[0, 0].plot(t, linear['measurement'] * 1e6, 'C3', lw=0.8, label='linear scaling')
+    for run, colour, label in shown:
+        ax[0, 0].plot(t, run['measurement'] * 1e6, colour, lw=0.8, label=label)
+        ax[0, 1].plot(t, run['field'] / 1e6, colour, lw=0.8, label=label)
     ax[0, 0].set_ylabel('displacement (um)')
     ax[0, 0].legend(fontsize=7)
-    ax[0, 1].plot(t, model['field'] / 1e6, 'C0', lw=0.8, label='model inverse')
-    ax[0, 1].plot(t, linear['field'] / 1e6, 'C3', lw=0.8, label='linear scaling')
     ax[0, 1].set_ylabel('field E (MV/m)')
     ax[0, 1].legend(fontsize=7)
-    for axis, run, colour, label in ((ax[1, 0], model, 'C0', 'model inverse'),
-                                     (ax[1, 1], linear, 'C3', 'linear scaling')):
-        axis.plot(t, (run['measurement'] - run['reference']) * 1e6, colour, lw=0.8)
-        axis.set_ylabel(f'error, {label} (um)')
+    for run, colour, label in shown[:-1]:
+        ax[1, 0].plot(t, (run['measurement'] - run['reference']) * 1e6, colour, lw=0.8,
+                      label=label)
+    ax[1, 0].set_ylabel('error, model inverses (um)')
+    ax[1, 0].legend(fontsize=7)
+    ax[1, 1].plot(t, (linear['measurement'] - linear['reference']) * 1e6, 'C3', lw=0.8)
+    ax[1, 1].set_ylabel('error, linear scaling (um)')
+    for axis in ax[1]:
         axis.set_xlabel('time (s)')
         axis.grid(alpha=0.3)
     fig.suptitle(title, fontsize=10)
@@ -86,21 +94,25 @@ def _repeatability(path: str, experiment) -> None:
 
 def _table(experiment) -> str:
     from afm_controllers.open_loop import THESIS_TABLE_71
-    lines = ['| frequency (Hz) | amplitude (um) | model R (um) | linear R (um) | ratio | '
-             f'ratio <= {GOAL_RATIO} | adaptive R (um) | adaptive ratio | '
-             'thesis: amplitude, model, linear, ratio |',
-             '|---|---|---|---|---|---|---|---|---|']
+    lines = ['| frequency (Hz) | amplitude (um) | linear R (um) | model R (um) | ratio | '
+             f'ratio <= {GOAL_RATIO} | thermal model R (um) | thermal ratio | '
+             'adaptive R (um) | adaptive ratio | thesis: amplitude, model, linear, ratio |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
+
+    def column(residual: Optional[float], linear: float) -> str:
+        if residual is None:
+            return '- | -'
+        ratio = residual / linear
+        verdict = 'met' if ratio <= GOAL_RATIO else 'NOT met'
+        return f'{residual * 1e6:.4f} | {ratio:.3f} ({verdict})'
+
     for case, (f, a, m, lin) in zip(experiment.cases, THESIS_TABLE_71):
-        if case.adaptive_residual is None:
-            adaptive = '- | -'
-        else:
-            ratio = case.adaptive_residual / case.linear_residual
-            adaptive = (f'{case.adaptive_residual * 1e6:.4f} | {ratio:.3f} '
-                        f'({"met" if ratio <= GOAL_RATIO else "NOT met"})')
         lines.append(f'| {case.frequency} | {case.amplitude * 1e6:.2f} | '
-                     f'{case.model_residual * 1e6:.4f} | {case.linear_residual * 1e6:.4f} | '
+                     f'{case.linear_residual * 1e6:.4f} | {case.model_residual * 1e6:.4f} | '
                      f'{case.ratio:.3f} | {"met" if case.ratio <= GOAL_RATIO else "NOT met"} | '
-                     f'{adaptive} | {a:.2f}, {m:.4f}, {lin:.4f}, {m / lin:.3f} |')
+                     f'{column(case.thermal_residual, case.linear_residual)} | '
+                     f'{column(case.adaptive_residual, case.linear_residual)} | '
+                     f'{a:.2f}, {m:.4f}, {lin:.4f}, {m / lin:.3f} |')
     return '\n'.join(lines)
 
 
@@ -116,10 +128,15 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='effective-field range of the identified model, V/m')
     parser.add_argument('--dynamic', action='store_true',
                         help='invert the lumped rod ODE for P instead of P = y / gain')
+    parser.add_argument('--thermal-N', type=int, default=32,
+                        help='quadrature nodes of the one thermally activated model fitted to '
+                        'all runs (a multiple of 4; 0: none)')
     parser.add_argument('--no-adaptive', action='store_true',
                         help='skip the adaptive inverse (one learning run per case)')
     parser.add_argument('--force', action='store_true', help='replace an existing output')
     args = parser.parse_args(argv)
+    if args.thermal_N < 0:
+        parser.error(f'--thermal-N must be >= 0, got {args.thermal_N}')
     from afm_controllers.open_loop import run_experiment
     from afm_msgs_py.bag.runs import read_run, write_run
     from afm_stage_sim.csvio import write_text
@@ -149,6 +166,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         from afm_controllers.adaptive import track_adaptive
         experiment = run_experiment(stage, E_max=E_max, N=args.N, dynamic=args.dynamic,
                                     Ee_max=args.Ee_max, record=record,
+                                    thermal_N=args.thermal_N or None,
                                     adaptive=None if args.no_adaptive else track_adaptive,
                                     progress=lambda text: print(text, '...', file=sys.stderr,
                                                                 flush=True))
@@ -168,6 +186,21 @@ def main(argv: Optional[List[str]] = None) -> int:
         fits.append(f'- {frequency} Hz: residual (4.1) {fit.residual:.4g} C/m^2 '
                     f'({fit.residual * 1e6 * stage.rod.params.static_gain:.3f} um), '
                     f'{"converged" if fit.converged else "NOT converged"} -> [{name}]({name})')
+    thermal = experiment.thermal_fit
+    if thermal is not None:
+        th = thermal.model.thermal
+        assert th is not None
+        summary = (f'general densities with thermal activation, N = {args.thermal_N}, from all '
+                   f'three runs: residual (4.1) {thermal.residual:.4g} C/m^2 (rate-independent '
+                   f'start {thermal.parameters["start_residual"]:.4g}), eta = '
+                   f'{thermal.model.eta:.4g} V m/C, beta = {th.beta:.4g} C/m^2, tau = '
+                   f'{th.tau:.4g} s, {"converged" if thermal.converged else "NOT converged"}')
+        with open(os.path.join(args.output, 'model_thermal.yaml'), 'w', encoding='utf-8') as fh:
+            fh.write(format_parameter_file('inverse_filter', model_to_parameters(
+                thermal.model, nu_1=thermal.parameters['nu_1'],
+                nu_2=thermal.parameters['nu_2']), header='identified by afm-chapter7: ' + summary))
+        fits.append(f'- one model for all rates: {summary} -> '
+                    '[model_thermal.yaml](model_thermal.yaml)')
     figures = []
     for case in experiment.cases:
         name = f'case_{case.frequency:g}Hz_{case.amplitude * 1e6:.2f}um.png'
@@ -185,15 +218,17 @@ def main(argv: Optional[List[str]] = None) -> int:
             f'{experiment.travel * 1e6:.2f} um; amplitudes = the thesis\'s as fractions of its '
             '48.02 um. Residual R = RMS of measured minus desired displacement over the two '
             'tracked periods.\n\n'
-            f'{table}\n\nIdentified models (one per frequency: the truth has thermal '
-            'activation, a rate-independent model fits one rate):\n\n' + '\n'.join(fits) +
+            f'{table}\n\nIdentified models (rate independent: one per frequency -- the truth '
+            'has thermal activation and such a model fits one rate; with thermal activation: '
+            'one for all, inverted rate dependently):\n\n' + '\n'.join(fits) +
             f'\n\nRepeatability (Figure 7.7, drift on; the thesis: 1.51 and 1.97): {repeat}. '
             f'Stack temperature rise at the end: {stage.temperature:.3f} K.\n\n'
             'Figures: [repeatability](repeatability.png)\n\n' + '\n'.join(figures) + '\n')
     write_text(table_path, text)
     print(table)
     print(f'wrote {table_path}')
-    return 0 if all(f.converged for f in experiment.fits.values()) else 1
+    converged = all(f.converged for f in experiment.fits.values())
+    return 0 if converged and (thermal is None or thermal.converged) else 1
 
 
 if __name__ == '__main__':

@@ -5,8 +5,11 @@
 -- or ``--bag BAG``, the ``stage/truth`` field and polarization of a recorded
 run, or with ``--signal displacement [--dynamic]`` its field commands and
 measured displacement through the recorded rod -- fits the model with
-:mod:`afm_stage_sim.identify` and writes a parameter file that the inverse
-filter (``filter.model_params``), ``stage_sim`` and ``afm-hem --params`` read,
+:mod:`afm_stage_sim.identify` (``--thermal``: general densities with thermal
+activation, ``eta``, ``beta`` and ``tau``, :mod:`afm_stage_sim.identify_thermal`,
+the time steps from the CSV's ``t`` or the bag's stamps) and writes a parameter
+file that the inverse filter (``filter.model_params``), ``stage_sim`` and
+``afm-hem --params`` read,
 with the fit report in its header (the residual of each loop when the CSV has a
 ``loop`` column numbering them, 0 for history).  ``--plot
 FILE.png`` draws data and model.  Exit 0 on a converged fit, 1 if the solver
@@ -26,7 +29,7 @@ from afm_stage_sim.densities import DENSITY_KINDS
 from afm_stage_sim.errors import AfmStageError, InputDataError
 from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
 
-__all__ = ['main', 'load_bag', 'load_bag_displacement']
+__all__ = ['main', 'load_bag', 'load_bag_displacement', 'bag_period', 'time_steps']
 
 
 def load_bag(path: str) -> Tuple[np.ndarray, np.ndarray]:
@@ -116,6 +119,45 @@ def load_bag_displacement(path: str, dynamic: bool = False) -> Tuple[np.ndarray,
     return E, y / rod.static_gain
 
 
+def bag_period(path: str) -> float:
+    """Return the median sample period (s) of a recorded run."""
+    from afm_msgs_py.bag.runs import read_run
+    from afm_msgs_py.errors import BagError
+    try:
+        run = read_run(path)
+    except BagError as err:
+        raise InputDataError(str(err)) from err
+    period = float(np.median(np.diff(run.time))) if run.time.size > 1 else 0.0
+    if not period > 0.0:
+        raise InputDataError(f'bag {path} has no two samples apart in time')
+    return period
+
+
+def time_steps(t: np.ndarray) -> np.ndarray:
+    """Return the step ``dt_k = t_k - t_k-1`` (s) ending at each sample (the first repeats)."""
+    if t.size < 2:
+        raise InputDataError('the time column needs at least two samples')
+    steps = np.diff(t)
+    if not np.all(steps > 0.0):
+        k = int(np.flatnonzero(~(steps > 0.0))[0]) + 1
+        raise InputDataError(f'time t must increase from sample to sample; t[{k}] = {t[k]!r} '
+                             f'follows t[{k - 1}] = {t[k - 1]!r}')
+    return np.r_[steps[0], steps]
+
+
+def _fit_rate_independent(identify: Any, args: argparse.Namespace, E: np.ndarray,
+                          P: np.ndarray, common: dict) -> Tuple[Any, dict]:
+    """Return the fit of ``--density`` and the density arrays its parameter file needs."""
+    if args.density == 'lognormal_normal':
+        return identify.fit_lognormal_normal(E, P, **common), {}
+    if args.density == 'general':
+        fit = identify.fit_general(E, P, **common)
+        return fit, {'nu_1': fit.parameters['nu_1'], 'nu_2': fit.parameters['nu_2']}
+    fit = identify.fit_joint(E, P, regularize=args.regularize, alpha=args.alpha, eta=args.eta,
+                             rcond=args.rcond, **common)
+    return fit, {'nu': fit.parameters['nu']}
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Run one fit; see the module docstring for the exit status."""
     from afm_stage_sim import identify
@@ -141,6 +183,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--rcond', type=float, default=1e-7,
                         help='joint: singular values below rcond x the largest are dropped '
                         '(3.27)')
+    parser.add_argument('--thermal', action='store_true',
+                        help='general densities with thermal activation (2.8)-(2.14): also '
+                        'fit eta, beta and tau; --decimate then thins the objective only')
+    parser.add_argument('--beta', type=float, default=5e-3,
+                        help='--thermal: start value of beta, C/m^2')
+    parser.add_argument('--tau', type=float, default=1e-3,
+                        help='--thermal: start value of tau, s')
     parser.add_argument('--decimate', type=int, default=1, help='use every n-th sample')
     parser.add_argument('--node', default='inverse_filter', help='node name of the output file')
     parser.add_argument('--output', required=True, help='parameter file to write')
@@ -157,6 +206,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error('--signal displacement and --dynamic apply to --bag input')
     if args.dynamic and args.signal != 'displacement':
         parser.error('--dynamic needs --signal displacement')
+    if args.thermal and args.density != 'general':
+        parser.error('--thermal fits general densities: give --density general')
+    if not args.thermal and (args.beta != 5e-3 or args.tau != 1e-3):
+        parser.error('--beta and --tau apply to --thermal only')
     if args.decimate < 1:
         parser.error(f'--decimate must be >= 1, got {args.decimate}')
     if os.path.exists(args.output) and not args.force:
@@ -168,46 +221,56 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.input:
             cols = read_columns(args.input, ('t', 'E', 'P'), optional=('loop',))
             E, P = cols['E'], cols['P']
+            steps = time_steps(cols['t']) if args.thermal else None
             loops = cols.get('loop')
-            if loops is not None:
+            if loops is not None and not args.thermal:
                 loops = loops[::args.decimate]
-        elif args.signal == 'displacement':
-            E, P = load_bag_displacement(args.bag, dynamic=args.dynamic)
         else:
-            E, P = load_bag(args.bag)
-        E, P = identify.check_data(E[::args.decimate], P[::args.decimate])
+            if args.signal == 'displacement':
+                E, P = load_bag_displacement(args.bag, dynamic=args.dynamic)
+            else:
+                E, P = load_bag(args.bag)
+            steps = np.full(E.size, bag_period(args.bag)) if args.thermal else None
         bar = _ProgressBar()
         common = dict(N=args.N, Ec_max=args.Ec_max, Ee_max=args.Ee_max, progress=bar)
-        if args.density == 'lognormal_normal':
-            fit = identify.fit_lognormal_normal(E, P, **common)
-            arrays = {}
-        elif args.density == 'general':
-            fit = identify.fit_general(E, P, **common)
+        if args.thermal:
+            # The relaxation ODE steps with the sampling: decimation thins the objective.
+            from afm_stage_sim.identify_thermal import fit_thermal
+            E, P = identify.check_data(E, P)
+            use = np.zeros(E.size, dtype=bool)
+            use[::args.decimate] = True
+            assert steps is not None
+            fit = fit_thermal(E, P, steps, beta=args.beta, tau=args.tau, use=use, **common)
             arrays = {'nu_1': fit.parameters['nu_1'], 'nu_2': fit.parameters['nu_2']}
         else:
-            fit = identify.fit_joint(E, P, regularize=args.regularize, alpha=args.alpha,
-                                     eta=args.eta, rcond=args.rcond, **common)
-            arrays = {'nu': fit.parameters['nu']}
+            E, P = identify.check_data(E[::args.decimate], P[::args.decimate])
+            fit, arrays = _fit_rate_independent(identify, args, E, P, common)
         bar.close()
     except (AfmStageError, OSError) as err:
         print(f'afm-identify: error: {err}', file=sys.stderr)
         return 2
     report = (f'identified by afm-identify from {args.input or args.bag} ({E.size} samples)\n'
-              f'density {args.density}, N = {args.N}: residual (4.1) R = {fit.residual:.4g} '
+              f'density {args.density}{" with thermal activation" if args.thermal else ""}, '
+              f'N = {args.N}: residual (4.1) R = {fit.residual:.4g} '
               f'C/m^2, {"converged" if fit.converged else "NOT CONVERGED"} after '
               f'{fit.evaluations} evaluations ({fit.message})')
     if args.density == 'joint':
         report += (f'\nSVD reduction (3.25)-(3.30): rank {fit.parameters["rank"]} of '
                    f'{args.N ** 2} kernels; Tikhonov alpha = {fit.parameters["alpha"]:.4g}'
                    f'{" (GCV)" if args.regularize and args.alpha is None else ""}')
-    if loops is not None:
+    if args.thermal:
+        th = fit.model.thermal
+        assert th is not None
+        report += (f'\nthermal activation: beta = {th.beta:.4g} C/m^2, tau = {th.tau:.4g} s '
+                   f'(rate-independent start: R = {fit.parameters["start_residual"]:.4g})')
+    elif loops is not None:
         report += '\n' + _loop_residuals(fit.model, E, P, loops)
     params = model_to_parameters(fit.model, **arrays)
     with open(args.output, 'w', encoding='utf-8') as f:
         f.write(format_parameter_file(args.node, params, header=report))
     if args.plot:
         from afm_stage_sim.plots import plot_fit
-        plot_fit(args.plot, E, P, fit.model)
+        plot_fit(args.plot, E, P, fit.model, dt=steps)
     print(report)
     print(f'eta = {fit.model.eta:.6g} V m/C; wrote {args.output}')
     return 0 if fit.converged else 1
