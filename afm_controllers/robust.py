@@ -271,7 +271,9 @@ def design(kind: str, plant: PlantParameters = PlantParameters(),
                           min_pole, weights.Wu)
     G = generalized_plant(plant, weights, length_scale)
     check_assumptions(G, kind)
-    (Ak, Bk, Ck, Dk), performance, rcond, poles = _run_with_timeout(kind, G, timeout)
+    synthesis = _run_with_timeout(kind, G, timeout)
+    (Ak, Bk, Ck, Dk), performance, rcond, poles, synth_notes = synthesis
+    notes.extend(synth_notes)
     # Back to SI: the controller input e was in 1/length_scale m.
     K = control.ss(Ak, Bk * length_scale, Ck, Dk * length_scale)
     result = Design(kind, K, performance, np.asarray(poles), rcond, notes)
