@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo test bench fidelity bags table41 chapter7 adaptive lint clean
+.PHONY: venv demo test bench fidelity filter-model bags table41 chapter7 adaptive lint clean
 
 venv: $(STAMP)
 
@@ -34,6 +34,12 @@ bags: venv
 
 fidelity: venv
 	$(BIN)/afm-fidelity --params config/closed_loop.yaml --output docs/fidelity
+
+# The closed loop's inverse-filter model, identified from open-loop runs of its truth
+# stage at three rates (about 2 minutes).
+filter-model: venv
+	$(BIN)/afm-identify-stage --params config/closed_loop.yaml \
+		--output config/filter_thermal_n24.yaml --force
 
 # Table 4.1 on the shipped seven-loop data (about 4 minutes), Chapter 7 (about 2 minutes) and
 # the fixed against the adaptive inverse on a drifting stage (about 15 s).

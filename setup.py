@@ -81,6 +81,7 @@ setup(
             'afm-table41 = afm_stage_sim.cli.table41:main',
             'afm-chapter7 = afm_controllers.cli.chapter7:main',
             'afm-adaptive = afm_controllers.cli.adaptive:main',
+            'afm-identify-stage = afm_controllers.cli.identify_stage:main',
         ],
     },
 )

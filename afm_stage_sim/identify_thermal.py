@@ -81,17 +81,26 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
         several rates joined end to end.
     N : int
         Quadrature points per axis (``N_i = N_j = N``).
+    Ec_max, Ee_max : float
+        Coercive- and effective-field ranges of the grid (V/m).
+    P_R : float
+        Remanence ``P_R`` of (2.1) (C/m^2), held.
     beta, tau : float
-        Start values (C/m^2, s); ``eps`` (the switching window of (2.9), in
-        units of ``beta``) is held.
+        Start values (C/m^2, s).
     free_eta : bool
         Fit ``eta`` too.  By default it is held at the rate-independent start's
         value: the data determine the thermal field width ``eta beta`` (V/m)
         and ``tau`` well, ``eta`` apart hardly (measured on the Chapter 7 runs:
         free, it ended at 1.0e7, 3.7e7 and its 1e10 bound for N = 24, 32, 16,
         with equally good fits).
+    eps : float
+        The switching window of (2.9) in units of ``beta``, held.
     use : array_like of bool, optional
         The samples that enter the objective; the whole history runs.
+    max_evaluations : int
+        Outer evaluations (each an inner density fit) before giving up.
+    progress : callable, optional
+        ``progress(done, total, what)`` after each outer evaluation.
 
     Returns
     -------

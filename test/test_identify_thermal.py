@@ -28,7 +28,7 @@ def triangle(frequency, periods, amplitude):
 
 @pytest.fixture(scope='module')
 def two_rates():
-    """A 1 Hz and a 20 Hz triangle record of the thermal truth, every 4th sample fitted."""
+    """Return a 1 Hz and a 20 Hz triangle record of the thermal truth, every 4th sample used."""
     E = np.concatenate([triangle(1.0, 2, 3e6), triangle(20.0, 4, 3e6)])
     P = ThermalHysteresis(TRUTH).run(E, DT)
     use = np.zeros(E.size, dtype=bool)

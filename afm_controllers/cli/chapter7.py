@@ -20,9 +20,7 @@ import argparse
 import os
 import shutil
 import sys
-from typing import Dict, List, Optional
-
-import numpy as np
+from typing import List, Optional
 
 from afm_controllers.errors import ControllerError
 from afm_msgs_py.errors import BagError
@@ -137,8 +135,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     if args.thermal_N < 0:
         parser.error(f'--thermal-N must be >= 0, got {args.thermal_N}')
+    from afm_controllers.cli._runbags import bag_recorder
     from afm_controllers.open_loop import run_experiment
-    from afm_msgs_py.bag.runs import read_run, write_run
     from afm_stage_sim.csvio import write_text
     from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
     from afm_stage_sim.paramfile import load_parameter_file, select_node
@@ -155,17 +153,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             shutil.rmtree(bags)                      # --force given (or no table yet)
         os.makedirs(bags)
 
-        def record(name: str, arrays: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
-            path = os.path.join(bags, name)
-            text = format_parameter_file('stage_sim', params)
-            write_run(path, arrays, {'/stage_sim': text},
-                      {'stage_sim': {'steps': len(arrays['time']), 'engine': 'offline'}})
-            run = read_run(path)
-            return {'time': run.time, 'field': run.field, 'measurement': run.measurement}
-
         from afm_controllers.adaptive import track_adaptive
         experiment = run_experiment(stage, E_max=E_max, N=args.N, dynamic=args.dynamic,
-                                    Ee_max=args.Ee_max, record=record,
+                                    Ee_max=args.Ee_max, record=bag_recorder(bags, params),
                                     thermal_N=args.thermal_N or None,
                                     adaptive=None if args.no_adaptive else track_adaptive,
                                     progress=lambda text: print(text, '...', file=sys.stderr,

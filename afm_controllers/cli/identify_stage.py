@@ -1,0 +1,107 @@
+"""``afm-identify-stage``: identify an inverse-filter model from open-loop runs of a stage.
+
+``afm-identify-stage --params config/closed_loop.yaml --output FILE.yaml`` drives
+the ``stage_sim`` section's truth stage open loop with Chapter 7's
+identification runs (triangles ``0 -> E_max -> 0`` at 0.279, 2.79 and 27.9 Hz,
+:data:`afm_controllers.open_loop.IDENTIFICATION_RUNS`), records each as a bag
+(``--bags DIR``; without it in a temporary folder, removed afterwards), reads
+the bags back and fits one model with thermal activation to the field and
+measured displacement of all three
+(:func:`afm_controllers.open_loop.identify_thermal_from_runs`: general
+densities, ``eta beta`` and ``tau`` by variable projection; ``--rate-independent``
+fits general densities to the slowest run instead).  The result is a parameter
+file ``filter.model_params`` reads -- the model-inverse filter of the closed
+loop identified from data, as the thesis does, rather than the truth's own
+model.  Refuses an existing output without ``--force``.  Exit 0, 1 if the fit
+did not converge (the file is still written, marked so), 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from typing import List, Optional
+
+from afm_controllers.errors import ControllerError
+from afm_msgs_py.errors import BagError
+from afm_stage_sim.errors import AfmStageError
+
+__all__ = ['main']
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Record, identify, write; see the module docstring for the exit status."""
+    parser = argparse.ArgumentParser(prog='afm-identify-stage',
+                                     description=__doc__.split('\n')[0])
+    parser.add_argument('--params', required=True, help='parameter file with a stage_sim '
+                        'section (the stage to identify)')
+    parser.add_argument('--output', required=True, help='parameter file to write')
+    parser.add_argument('--bags', help='folder for the recorded runs (kept); default: a '
+                        'temporary one')
+    parser.add_argument('--N', type=int, default=24, help='quadrature nodes per direction of '
+                        'the identified densities (a multiple of 4)')
+    parser.add_argument('--Ee-max', type=float, default=8.0e5,
+                        help='effective-field range of the identified model, V/m')
+    parser.add_argument('--rate-independent', action='store_true',
+                        help='general densities without thermal activation, from the '
+                        '0.279 Hz run')
+    parser.add_argument('--node', default='inverse_filter', help='node name of the output file')
+    parser.add_argument('--force', action='store_true', help='overwrite the output')
+    args = parser.parse_args(argv)
+    from afm_controllers.cli._runbags import bag_recorder
+    from afm_controllers.open_loop import (IDENTIFICATION_RUNS, drive, identify_from_runs,
+                                           identify_thermal_from_runs, triangle)
+    from afm_stage_sim.csvio import write_text
+    from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
+    from afm_stage_sim.paramfile import load_parameter_file, select_node
+    from afm_stage_sim.stage_params import stage_from_parameters
+    try:
+        if os.path.exists(args.output) and not args.force:
+            raise FileExistsError(f'{args.output} exists; refusing to overwrite it '
+                                  '(use --force)')
+        if args.bags and os.path.exists(args.bags):
+            raise FileExistsError(f'bag folder {args.bags} exists; choose a new one')
+        params = select_node(load_parameter_file(args.params), 'stage_sim')
+        stage = stage_from_parameters(params)
+        gain = stage.rod.params.static_gain
+        E_max = stage.limits.E_max
+        with tempfile.TemporaryDirectory(prefix='afm-identify-stage-') as scratch:
+            folder = args.bags or scratch
+            os.makedirs(folder, exist_ok=True)
+            record = bag_recorder(folder, params)
+            runs = []
+            for frequency, periods in IDENTIFICATION_RUNS:
+                print(f'recording the {frequency} Hz run ...', file=sys.stderr, flush=True)
+                arrays = drive(stage, triangle(frequency, E_max, periods, stage.period))
+                back = record(f'identification_{frequency:g}Hz', arrays)
+                runs.append((back['time'], back['field'], back['measurement']))
+        print('identifying ...', file=sys.stderr, flush=True)
+        if args.rate_independent:
+            fit = identify_from_runs(runs, gain, which=0, N=args.N, Ee_max=args.Ee_max)
+            what = f'general densities, N = {args.N}, from the {IDENTIFICATION_RUNS[0][0]} Hz run'
+        else:
+            fit = identify_thermal_from_runs(runs, gain, N=args.N, Ee_max=args.Ee_max)
+            th = fit.model.thermal
+            assert th is not None
+            what = (f'general densities with thermal activation, N = {args.N}, from all three '
+                    f'runs:\neta = {fit.model.eta:.4g} V m/C, beta = {th.beta:.4g} C/m^2, '
+                    f'tau = {th.tau:.4g} s (rate-independent start: R = '
+                    f'{fit.parameters["start_residual"]:.4g} C/m^2)')
+    except (AfmStageError, ControllerError, BagError, OSError) as err:
+        print(f'afm-identify-stage: error: {err}', file=sys.stderr)
+        return 2
+    report = (f'identified by afm-identify-stage --params {os.path.basename(args.params)}:\n'
+              f'{what};\nresidual (4.1) R = {fit.residual:.4g} C/m^2 '
+              f'({fit.residual * gain * 1e6:.3f} um), '
+              f'{"converged" if fit.converged else "NOT CONVERGED"} ({fit.message})')
+    write_text(args.output, format_parameter_file(args.node, model_to_parameters(
+        fit.model, nu_1=fit.parameters['nu_1'], nu_2=fit.parameters['nu_2']), header=report))
+    print(report)
+    print(f'wrote {args.output}')
+    return 0 if fit.converged else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
