@@ -31,14 +31,19 @@ controller:
     controller:
       type: hinf                # pi | p | onoff | h2 | hinf
       Kc: 300.0                 # C/m^2 per m
-      Ti: 1.0e-4                # s
+      Ti: 5.0e-5                # s: crossover 103 Hz, gain margin 12.6 dB, phase margin 92 deg
+                                # (1e-4: 52 Hz, and a 0.21 um lag at 1 Hz without any d)
     weights:
       Wu: 1.0
 inverse_filter:
   ros__parameters:
     filter:
       type: model               # model | linear | none
-      model_params: config/filter_lognormal_n48.yaml
+      # Identified from open-loop runs of the truth stage above at three rates
+      # (`make filter-model`): general densities with thermal activation, N = 24 --
+      # not the truth's own density family, grid or parameters.  The thesis's
+      # rate-independent PZT5H fit: config/filter_lognormal_n48.yaml.
+      model_params: config/filter_thermal_n24.yaml
 reference:
   ros__parameters:
     reference:

@@ -157,6 +157,23 @@ def test_synthesis_has_a_time_limit():
         design('hinf', weights=Weights(gamma_e=11.0), timeout=1e-3)
 
 
+def test_h2_design_reports_the_finite_norm_its_near_axis_weight_pole_hides():
+    from dataclasses import replace
+    from afm_controllers._synth import h2_norm_by_quadrature
+    import control
+    d = design('h2')                        # W_e pole at -1e-8 rad/s: Lyapunov is singular
+    assert np.isfinite(d.performance) and 'H2 norm = 4.7' in d.summary()
+    assert any('frequency-domain quadrature' in note for note in d.notes)
+    # The pole moved off the axis gives the same norm the ordinary way.
+    moved = design('h2', weights=replace(Weights(), eps_e=1e-2))
+    assert not any('quadrature' in note for note in moved.notes)
+    assert d.performance == pytest.approx(moved.performance, rel=1e-4)
+    # And the quadrature agrees with the Lyapunov solution where both work.
+    G = generalized_plant(PlantParameters(), replace(Weights(), eps_e=1.0))
+    CL = G.lft(control.h2syn(G, 1, 1))
+    assert h2_norm_by_quadrature(CL) == pytest.approx(float(control.norm(CL, 2)), rel=1e-4)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize('kind', ['hinf', 'h2'])
 def test_designs_are_stable_reported_and_track_on_the_nonlinear_stage(kind):

@@ -7,7 +7,9 @@
 
 for the PI and H-infinity controllers with the model-inverse filter, on the
 truth stage at N = 80 (thermal activation off, so the loop, not the plant, is
-what is measured).
+what is measured).  The filter is the rate-independent N = 48 model; the
+offline engine is also measured with the identified thermal N = 24 model of
+``config/closed_loop.yaml`` (its rate-dependent inverse costs more per step).
 """
 
 from __future__ import annotations
@@ -46,13 +48,15 @@ inverse_filter:
   ros__parameters:
     filter:
       type: model
-      model_params: {root}/config/filter_lognormal_n48.yaml
+      model_params: {root}/config/{filter}
 '''
+_RELAY_FILTER = 'filter_lognormal_n48.yaml'
+_THERMAL_FILTER = 'filter_thermal_n24.yaml'
 
 
-def _offline(kind: str, steps: int) -> float:
+def _offline(kind: str, steps: int, filter_file: str = _RELAY_FILTER) -> float:
     sec = {k.lstrip('/'): v for k, v in parse_parameters(
-        _CONFIG.format(kind=kind, root=_ROOT)).items()}
+        _CONFIG.format(kind=kind, root=_ROOT, filter=filter_file)).items()}
     stage = stage_from_parameters(sec['stage_sim'])
     ctl, _ = make_controller(dict(sec['controller'], control_period=stage.period))
     filt = make_filter(dict(sec['inverse_filter'], control_period=stage.period))
@@ -80,7 +84,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     synthesis = time.perf_counter() - t0
     rows = []
     for kind in ('pi', 'hinf'):
-        config = _CONFIG.format(kind=kind, root=_ROOT)
+        config = _CONFIG.format(kind=kind, root=_ROOT, filter=_RELAY_FILTER)
         four = [[str(bindir / exe), '--ros-args', '--params-file', '{config}']
                 for exe in ('inverse_filter', 'controller', 'reference', 'stage_sim')]
         try:
@@ -97,13 +101,15 @@ def main(argv: Optional[List[str]] = None) -> int:
             except RuntimeError as err:
                 print(f'afm-loop-bench: error: {kind}, composed {flag}: {err}', file=sys.stderr)
                 return 1
-        rows.append((kind, separate, composed[0], composed[1], _offline(kind, args.steps)))
+        rows.append((kind, separate, composed[0], composed[1], _offline(kind, args.steps),
+                     _offline(kind, args.steps, _THERMAL_FILTER)))
     print('| controller (model filter, N = 80) | 4 processes steps/s (goal >= 1000) | '
           'composed, local bus (goal >= 3000) | composed, DDS only | offline engine '
-          '(goal >= 50,000) |')
-    print('|---|---|---|---|---|')
-    for kind, separate, local, dds, offline in rows:
-        print(f'| {kind} | {separate:,.0f} | {local:,.0f} | {dds:,.0f} | {offline:,.0f} |')
+          '(goal >= 50,000) | offline, thermal filter |')
+    print('|---|---|---|---|---|---|')
+    for kind, separate, local, dds, offline, thermal in rows:
+        print(f'| {kind} | {separate:,.0f} | {local:,.0f} | {dds:,.0f} | {offline:,.0f} | '
+              f'{thermal:,.0f} |')
     print(f'\nH-infinity synthesis with the thesis weights: {synthesis:.2f} s (goal < 5 s)')
     return 0
 
