@@ -103,7 +103,7 @@ def identify_from_runs(runs: Sequence[Tuple[np.ndarray, np.ndarray, np.ndarray]]
                        gain: float, *, which: int, N: int = 64,
                        dynamic: Optional[Tuple[float, ...]] = None,
                        samples_per_period: int = 2000, Ec_max: float = 4.0e6,
-                       Ee_max: float = 1.2e6,
+                       Ee_max: float = 1.2e6, max_evaluations: int = 500,
                        progress: Optional[identify.Progress] = None) -> identify.FitResult:
     """Fit general densities to run ``which`` of recorded runs ``(t, field, measurement)``.
 
@@ -114,7 +114,8 @@ def identify_from_runs(runs: Sequence[Tuple[np.ndarray, np.ndarray, np.ndarray]]
     ``measurement[k+1]`` (the displacement it produced).  Each run is thinned to
     about ``samples_per_period`` samples per triangle period.  ``dynamic`` =
     the lumped rod's ``(m, c, k, gamma_r)`` inverts the rod's ODE; otherwise
-    ``P = y / gain``.
+    ``P = y / gain``.  ``max_evaluations`` is above :func:`identify.fit_general`'s
+    200: a 27.9 Hz run at N = 32 needed 351 (scipy 1.17) to meet ``ftol``.
     """
     fields, polarizations, used = [], [], []
     for index, (t, E, y) in enumerate(runs[:which + 1]):
@@ -130,7 +131,7 @@ def identify_from_runs(runs: Sequence[Tuple[np.ndarray, np.ndarray, np.ndarray]]
         used.append(np.full(fields[-1].size, index == which))
     return identify.fit_general(np.concatenate(fields), np.concatenate(polarizations), N=N,
                                 Ec_max=Ec_max, Ee_max=Ee_max, use=np.concatenate(used),
-                                progress=progress)
+                                max_evaluations=max_evaluations, progress=progress)
 
 
 def identify_thermal_from_runs(runs: Sequence[Tuple[np.ndarray, np.ndarray, np.ndarray]],

@@ -21,7 +21,8 @@ def data():
 def test_the_shipped_data_set_is_what_the_documented_truth_makes(data):
     shipped = read_columns(str(SHIPPED), ('t', 'E', 'P', 'loop'))
     for name in ('E', 'P', 'loop'):
-        np.testing.assert_allclose(shipped[name], data[name], rtol=1e-15, atol=0)
+        # Not bit for bit: another numpy/libm build moved one sample by 3e-13 (measured).
+        np.testing.assert_allclose(shipped[name], data[name], rtol=1e-12, atol=0)
     np.testing.assert_allclose(shipped['t'], data['t'], atol=1e-6)
     # Figure 4.1's shape: seven loops, the minor loops biased (their mean field is not 0).
     means = [np.mean(data['E'][data['loop'] == n]) for n in range(1, 8)]
