@@ -4,7 +4,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo test bench fidelity filter-model bags table41 chapter7 adaptive lint clean
+.PHONY: venv demo test bench fidelity filter-model bags table41 chapter7 adaptive adaptive-loop \
+	lint clean
 
 venv: $(STAMP)
 
@@ -51,6 +52,11 @@ chapter7: venv
 
 adaptive: venv
 	$(BIN)/afm-adaptive --params config/chapter7.yaml --output docs/adaptive --heating 1e-5 --force
+
+# The same inside the H-infinity loop (config/closed_loop.yaml, 10 Hz, about 40 s).
+adaptive-loop: venv
+	$(BIN)/afm-adaptive --closed-loop --params config/closed_loop.yaml --output docs/adaptive_loop \
+		--heating 1e-4 --frequency 10 --duration 6 --force
 
 lint: venv
 	$(BIN)/python -m pytest -q test/test_flake8.py test/test_pep257.py

@@ -33,10 +33,12 @@ from __future__ import annotations
 import math
 from typing import Optional, Tuple
 
+import numpy as np
+
 from afm_controllers.errors import ControllerError
-from afm_stage_sim.hem import InverseStatus, RelayHysteresis
+from afm_stage_sim.hem import HysteresisState, InverseStatus, RelayHysteresis
 from afm_stage_sim.model import HysteresisModel
-from afm_stage_sim.thermal import ThermalHysteresis
+from afm_stage_sim.thermal import ThermalHysteresis, ThermalState
 
 __all__ = ['FILTER_KINDS', 'InverseFilter']
 
@@ -128,6 +130,49 @@ class InverseFilter:
     def rate_dependent(self) -> bool:
         """Return whether the filter inverts a thermal (rate-dependent) model."""
         return self._thermal is not None
+
+    @property
+    def model(self) -> Optional[HysteresisModel]:
+        """Return the model being inverted (``None`` for ``linear`` and ``none``)."""
+        hem = self._thermal if self._thermal is not None else self._hem
+        return hem.model if hem is not None else None
+
+    def kernel_state(self):
+        """Return a copy of the model's kernel state (``HysteresisState`` or ``ThermalState``).
+
+        The orientations ``delta_ij`` (relay) or fractions ``x_+`` (thermal) and the
+        last field: what a field history leaves behind, whatever the weights.
+        """
+        if self._thermal is not None:
+            state = self._thermal.get_state()
+            return ThermalState(state.positive_fraction, state.field)
+        if self._hem is None:
+            raise ControllerError(f'a {self.kind!r} filter has no kernel state')
+        return self._hem.get_state()
+
+    def set_kernel_weights(self, weights) -> None:
+        """Replace the model's kernel weights ``W_ij`` (3.1), keeping every kernel's state.
+
+        The kernel states depend on the field history only, not on the weights,
+        so the new model is in exactly the state it would have after the whole
+        history: no replay.  Same grid, ``eta``, ``P_R`` and thermal parameters.
+        """
+        old = self.model
+        if old is None:
+            raise ControllerError(f'a {self.kind!r} filter has no kernel weights')
+        model = HysteresisModel(eta=old.eta, P_R=old.P_R, coercive_fields=old.coercive_fields,
+                                effective_fields=old.effective_fields, kernel_weights=weights,
+                                density='joint', thermal=old.thermal, extra=dict(old.extra))
+        limits = (self.E_min, self.E_max)
+        if self._thermal is not None:
+            self._thermal = ThermalHysteresis(model, self.kernel_state(), field_limits=limits)
+            return
+        assert self._hem is not None
+        state = self._hem.get_state()
+        switched = float(np.sum(model.kernel_weights * state.delta))
+        self._hem = RelayHysteresis(model, HysteresisState(state.delta, state.field, switched),
+                                    field_limits=limits)
+        self._hold = None
 
     @property
     def model_polarization(self) -> float:

@@ -12,11 +12,10 @@ from typing import NamedTuple, Optional, Protocol
 
 import numpy as np
 
-from afm_controllers.inverse_filter import InverseFilter
 from afm_controllers.reference import Reference
 from afm_stage_sim.stage import Stage
 
-__all__ = ['Controller', 'ClosedLoopRun', 'run_closed_loop', 'tracking_errors']
+__all__ = ['Controller', 'FieldFilter', 'ClosedLoopRun', 'run_closed_loop', 'tracking_errors']
 
 
 class Controller(Protocol):
@@ -24,6 +23,17 @@ class Controller(Protocol):
 
     def step(self, error: float) -> float:
         """Return the command (C/m^2) for an error (m)."""
+
+
+class FieldFilter(Protocol):
+    """Anything with ``step(command) -> field``: an :class:`InverseFilter`, or an adaptive one.
+
+    A filter that also has ``observe(measurement)`` is given each measurement
+    its field produced (the adaptive inverse learns from them).
+    """
+
+    def step(self, u: float) -> float:
+        """Return the field (V/m) for a command (C/m^2)."""
 
 
 class ClosedLoopRun(NamedTuple):
@@ -42,7 +52,7 @@ class ClosedLoopRun(NamedTuple):
 
 
 def run_closed_loop(stage: Stage, controller: Controller,
-                    inverse_filter: Optional[InverseFilter], reference: Reference,
+                    inverse_filter: Optional[FieldFilter], reference: Reference,
                     steps: int) -> ClosedLoopRun:
     """Run ``steps`` control periods; arrays hold the values at ``t_k``, k = 0..steps-1.
 
@@ -55,6 +65,7 @@ def run_closed_loop(stage: Stage, controller: Controller,
     out = {name: np.empty(steps) for name in ClosedLoopRun._fields}
     # Time from integer nanoseconds, as the nodes compute it from their stamps.
     period_ns = int(round(stage.period * 1e9))
+    observe = getattr(inverse_filter, 'observe', None)
     for k in range(steps):
         t = stage.step_index * period_ns * 1e-9
         r = reference(t)
@@ -74,7 +85,10 @@ def run_closed_loop(stage: Stage, controller: Controller,
             stage.advance_polarization(u)
             out['clamped'][k] = 0.0
         else:
-            out['clamped'][k] = stage.advance(field).clamped
+            sample = stage.advance(field)
+            out['clamped'][k] = sample.clamped
+            if observe is not None:
+                observe(sample.measurement)
     return ClosedLoopRun(**out)
 
 

@@ -7,7 +7,7 @@ flat ``{name: value}`` mapping into the core objects.
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Optional, Tuple
+from typing import TYPE_CHECKING, Any, Mapping, Optional, Tuple, Union
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.inverse_filter import FILTER_KINDS, InverseFilter
@@ -16,6 +16,9 @@ from afm_controllers.reference import REFERENCE_KINDS, Reference
 from afm_controllers.robust import BandPass, Butterworth, PlantParameters, Weights, design
 from afm_stage_sim.model_params import ParameterSpec
 from afm_stage_sim.stage_params import check_against
+
+if TYPE_CHECKING:
+    from afm_controllers.adaptive_loop import OnlineInverse
 
 __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'REFERENCE_PARAMETERS', 'gains_from', 'weights_from', 'plant_from',
@@ -93,6 +96,16 @@ FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        low=1e-9, high=10.0),
     _P('control_period', 1.0e-4, 'loop period, s (the stage\'s control_period): the time step '
        'of a model with thermal activation', low=1e-6, high=1.0),
+    _P('filter.adaptive', False, 'model filter: re-identify the kernel weights online from the '
+       'fields applied and the stage/measurement they produced (afm_controllers.adaptive_loop)',
+       read_only=False),
+    _P('filter.adaptive_window', 0.5, 'adaptive: length of each re-identification window, s',
+       read_only=False, low=1e-3, high=1e3),
+    _P('filter.adaptive_blend', 0.1, 'adaptive: ramp time of the bumpless weight swap, s',
+       read_only=False, low=1e-6, high=1e3),
+    _P('filter.rod_gain', 1.081e-4, 'adaptive: the rod\'s static gain gamma_r / k, m per C/m^2 '
+       '(P = y / gain; the default is the default rod\'s)', read_only=False, low=1e-12,
+       high=1.0),
 )
 
 REFERENCE_PARAMETERS: Tuple[ParameterSpec, ...] = (
@@ -190,8 +203,13 @@ def default_filter_model() -> str:
     return str(Path(__file__).resolve().parents[1] / 'config' / name)
 
 
-def make_filter(p: Mapping[str, Any]) -> InverseFilter:
-    """Return the inverse filter of a flat mapping (loads the identified model file)."""
+def make_filter(p: Mapping[str, Any]) -> Union[InverseFilter, 'OnlineInverse']:
+    """Return the inverse filter of a flat mapping (loads the identified model file).
+
+    An :class:`InverseFilter`, or with ``filter.adaptive`` an
+    :class:`afm_controllers.adaptive_loop.OnlineInverse` (same ``step``; it also
+    ``observe``s measurements).
+    """
     kind = _get(p, 'filter.type')
     model = None
     if kind == 'model':
@@ -200,6 +218,16 @@ def make_filter(p: Mapping[str, Any]) -> InverseFilter:
         path = _get(p, 'filter.model_params') or default_filter_model()
         node = _get(p, 'filter.model_node') or None
         model = model_from_parameters(select_node(load_parameter_file(path), node))
+    if bool(_get(p, 'filter.adaptive')):
+        if model is None:
+            raise ControllerError(f"filter.adaptive needs filter.type 'model', got {kind!r}")
+        from afm_controllers.adaptive_loop import OnlineInverse
+        return OnlineInverse(model, gain=float(_get(p, 'filter.rod_gain')),
+                             E_min=float(_get(p, 'filter.E_min')),
+                             E_max=float(_get(p, 'filter.E_max')),
+                             period=float(_get(p, 'control_period')),
+                             window=float(_get(p, 'filter.adaptive_window')),
+                             blend=float(_get(p, 'filter.adaptive_blend')))
     return InverseFilter(kind, model, E_min=float(_get(p, 'filter.E_min')),
                          E_max=float(_get(p, 'filter.E_max')),
                          P_max=float(_get(p, 'filter.P_max')),

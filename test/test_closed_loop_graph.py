@@ -139,3 +139,32 @@ def test_composed_loop_with_the_local_bus_equals_the_offline_engine(config, proc
     got = np.array([driver.measurements[ns] for ns in seen])
     expected = offline.measurement[[ns // PERIOD_NS for ns in seen]]
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * 40e-6)
+
+
+def test_the_adaptive_inverse_filter_learns_inside_the_four_process_loop(tmp_path, procs):
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    text = CONFIG.format(root=root).replace(
+        '      type: model\n',
+        '      type: model\n      adaptive: true\n      adaptive_window: 0.02\n'
+        '      adaptive_blend: 0.005\n').replace(
+        '    watchdog:\n', '    drift:\n      enabled: true\n      heating: 1.0e-4\n'
+        '    watchdog:\n')
+    assert 'adaptive: true' in text and 'heating' in text
+    config = tmp_path / 'adaptive.yaml'
+    config.write_text(text)
+    for exe in ('controller', 'reference', 'stage_sim'):
+        procs.start(exe, '--ros-args', '--params-file', str(config))
+    filt = procs.start('inverse_filter', '--ros-args', '--params-file', str(config))
+    driver = Driver()
+    try:
+        assert driver.get_parameters('inverse_filter', 'filter.adaptive') == [True]
+        driver.spin_until(lambda: 1500 * PERIOD_NS in driver.measurements, 120)
+        stamps = sorted(driver.measurements)[-500:]
+        y = np.array([driver.measurements[s] for s in stamps])
+        assert np.all(np.isfinite(y)) and np.max(np.abs(y)) < 45e-6   # still tracking
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(filt)
+    assert rc == 0, err
+    assert 'adaptive inverse: weights updated, window misfit' in err

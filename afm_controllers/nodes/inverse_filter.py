@@ -6,6 +6,14 @@
 ``t_k``.  Live changes rebuild the filter (its state restarts); a change that
 cannot be built is refused with the reason.
 
+With ``filter.adaptive`` the model's kernel weights are re-identified online
+(:class:`afm_controllers.adaptive_loop.OnlineInverse`): the node also listens to
+``stage/measurement`` and gives the filter each ``y_{k+1}`` that follows the
+field it published for ``t_k``; each window's fit runs in a worker thread and is
+swapped in bumplessly.  Updates, refusals and skipped windows are logged and
+counted in ``/diagnostics`` (``inverse_filter: counters``).  The swap instants
+depend on the worker's wall time, so an adaptive run is not bit-reproducible.
+
 Run: ``ros2 run afm_stage inverse_filter --ros-args --params-file config/closed_loop.yaml``.
 """
 
@@ -42,7 +50,10 @@ class InverseFilterNode(Node):
             raise ConfigurationError(str(err)) from err
         self.rejected = 0
         self._done = -1
+        self._observed = -1
         self._last_field = 0.0
+        self._reported = 0
+        self._period_ns = int(round(float(self.get_parameter('control_period').value) * 1e9))
         self.add_on_set_parameters_callback(self._on_set)
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         pub_events, sub_events = lean_events()
@@ -51,6 +62,11 @@ class InverseFilterNode(Node):
                                           event_callbacks=pub_events)
         self.create_subscription(topics.COMMAND.message_class(), topics.COMMAND.name,
                                  self._on_command, qos, event_callbacks=sub_events)
+        self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
+                                 self._on_measurement, qos, event_callbacks=sub_events)
+        self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
+                                               topics.DIAGNOSTICS.name, qos)
+        self.create_timer(1.0, self._diagnostics)
         self.get_logger().info(f'inverse_filter ready: {self.filter.kind}, field limits '
                                f'[{self.filter.E_min:g}, {self.filter.E_max:g}] V/m')
 
@@ -65,8 +81,58 @@ class InverseFilterNode(Node):
             new = make_filter(values)
         except (ControllerError, AfmStageError) as err:
             return SetParametersResult(successful=False, reason=str(err))
-        self.filter = new
+        old, self.filter = self.filter, new
+        self._reported = 0
+        if hasattr(old, 'close'):
+            old.close(wait=False)
         return SetParametersResult(successful=True)
+
+    def _on_measurement(self, msg) -> None:
+        observe = getattr(self.filter, 'observe', None)
+        if observe is None:
+            return
+        try:
+            ns, y = convert.read_measurement(msg)
+        except MessageError as err:
+            self.rejected += 1
+            self.get_logger().warn(f'measurement rejected: {err}', throttle_duration_sec=1.0)
+            return
+        # y_{k+1} is what the field published for t_k produced; anything else
+        # (the stage's first sample, a duplicate, a gap) is not paired.
+        if ns != self._done + self._period_ns or ns <= self._observed:
+            return
+        self._observed = ns
+        observe(y)
+        self._report()
+
+    def _report(self) -> None:
+        updates = self.filter.updates  # type: ignore[union-attr]
+        for update in updates[self._reported:]:
+            if update.weights is None:
+                self.get_logger().warn(f'adaptive inverse: update {update.reason}')
+            else:
+                self.get_logger().info(
+                    f'adaptive inverse: weights updated, window misfit '
+                    f'{update.old_residual:.3g} -> {update.new_residual:.3g} C/m^2 '
+                    f'({update.seconds:.3f} s in the worker)')
+        self._reported = len(updates)
+
+    def _diagnostics(self) -> None:
+        values: Dict[str, object] = {'rejected': self.rejected,
+                                     'clamped': self.filter.clamp_count}
+        updates = getattr(self.filter, 'updates', None)
+        if updates is not None:
+            values['adaptive_updates'] = sum(1 for u in updates if u.weights is not None)
+            values['adaptive_refused'] = sum(1 for u in updates if u.weights is None)
+            values['adaptive_skipped'] = self.filter.skipped  # type: ignore[union-attr]
+        self._pub_diag.publish(convert.diagnostics(0, f'{self.get_name()}: counters',
+                                                   'afm_stage', 0, 'ok', values))
+
+    def destroy_node(self) -> None:
+        """Stop an adaptive filter's worker, then the node."""
+        if hasattr(self.filter, 'close'):
+            self.filter.close(wait=False)
+        super().destroy_node()
 
     def _on_command(self, msg) -> None:
         try:
