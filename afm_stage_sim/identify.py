@@ -321,8 +321,11 @@ def fit_lognormal_normal(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N
         return np.column_stack(cols)
 
     x0 = np.log([start[n] for n in names])
-    sol = least_squares(fun, x0, jac=jac, method='trf', x_scale='jac',
-                        max_nfev=max_evaluations)
+    # A trial step far out in log space overflows to a non-finite residual, which
+    # 'trf' rejects by shrinking its trust region: expected, not worth a warning.
+    with np.errstate(over='ignore', divide='ignore', invalid='ignore'):
+        sol = least_squares(fun, x0, jac=jac, method='trf', x_scale='jac',
+                            max_nfev=max_evaluations)
     W, p = weights(sol.x)
     model = HysteresisModel.lognormal_normal(eta=p['eta'], Ec_bar=p['Ec_bar'], c=p['c'],
                                              b=p['b'], C=p['C'], P_R=P_R, N_i=N, N_j=N,
