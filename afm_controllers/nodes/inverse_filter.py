@@ -62,8 +62,9 @@ class InverseFilterNode(Node):
                                           event_callbacks=pub_events)
         self.create_subscription(topics.COMMAND.message_class(), topics.COMMAND.name,
                                  self._on_command, qos, event_callbacks=sub_events)
-        self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
-                                 self._on_measurement, qos, event_callbacks=sub_events)
+        self._qos, self._sub_events = qos, sub_events
+        self._measurement_sub = None
+        self._listen_if_adaptive()
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
         self.create_timer(1.0, self._diagnostics)
@@ -83,9 +84,18 @@ class InverseFilterNode(Node):
             return SetParametersResult(successful=False, reason=str(err))
         old, self.filter = self.filter, new
         self._reported = 0
+        self._listen_if_adaptive()
         if hasattr(old, 'close'):
             old.close(wait=False)
         return SetParametersResult(successful=True)
+
+    def _listen_if_adaptive(self) -> None:
+        # Only an adaptive filter needs the measurements: every other filter stays
+        # off that topic (one more wake-up per step on the loop's critical path).
+        if self._measurement_sub is None and hasattr(self.filter, 'observe'):
+            self._measurement_sub = self.create_subscription(
+                topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
+                self._on_measurement, self._qos, event_callbacks=self._sub_events)
 
     def _on_measurement(self, msg) -> None:
         observe = getattr(self.filter, 'observe', None)
