@@ -24,6 +24,11 @@ path, without changing the kernel grid:
   (:func:`afm_stage_sim.identify.gcv_alpha`, ``s`` projected out), the bounded
   problem is solved by scipy's ``lsq_linear``.  Kernels the window did not
   excite keep their relative weight, and weights stay nonnegative.
+* The fit of one window is a *candidate*: it goes in only if it explains the
+  next window, which it has not seen, better than the running weights (a
+  held-out check: with short windows and correlated sensor noise -- the 60 Hz
+  line -- GCV alone let updates follow their own window's noise and the loop
+  diverge, measured).  The next candidate is fitted relative to the winner.
 * The swap is bumpless: the new weights go in with the kernel states as they
   are (:meth:`InverseFilter.set_kernel_weights`, no replay), and the step of
   model polarization ``P_new - P_old`` at that instant is added to the
@@ -55,11 +60,15 @@ from afm_stage_sim.model import HysteresisModel
 from afm_stage_sim.stage import Stage
 from afm_stage_sim.thermal import ThermalHysteresis
 
-#: Bound on the common factor ``s`` and on each ``-delta``: weights stay >= 0.
+#: Kernels below this fraction of the largest weight get the common factor only.
+LIVE_FRACTION = 1.0e-4
+
+#: Bound on the common factor ``|s|`` and on each ``-delta`` (weights stay >= 0);
+#: ``delta <= 2 COMMON_LIMIT``: one update changes a weight by at most 3x.
 COMMON_LIMIT = 0.5
 
-__all__ = ['COMMON_LIMIT', 'kernel_rows', 'WeightUpdate', 'update_weights', 'OnlineInverse',
-           'AdaptiveLoopRun', 'run_adaptive_loop']
+__all__ = ['COMMON_LIMIT', 'LIVE_FRACTION', 'kernel_rows', 'WeightUpdate', 'update_weights',
+           'OnlineInverse', 'AdaptiveLoopRun', 'run_adaptive_loop']
 
 
 def kernel_rows(model: HysteresisModel, state, field: np.ndarray, keep: np.ndarray,
@@ -78,27 +87,37 @@ def kernel_rows(model: HysteresisModel, state, field: np.ndarray, keep: np.ndarr
 
 
 class WeightUpdate(NamedTuple):
-    """One window's re-identification: new weights and how well each model explains it."""
+    """One window's work: the held-out check of the last candidate, and the next candidate."""
 
-    weights: Optional[np.ndarray]   # (N_i, N_j), or None if refused
+    weights: Optional[np.ndarray]   # (N_i, N_j) to swap in now: the validated candidate, or None
+    candidate: Optional[np.ndarray]  # (N_i, N_j) fitted on this window, to be validated next
     old_residual: float             # RMS P misfit of the running model on the window (C/m^2)
-    new_residual: float             # ... of the updated model (C/m^2)
+    new_residual: float             # ... of the last candidate on it, held out (NaN: none)
+    fit_residual: float             # ... of the new candidate on it, in sample
     alpha: float                    # Tikhonov parameter chosen by GCV
     seconds: float                  # wall time of the update
-    reason: str                     # '' if accepted, else why not
+    reason: str                     # why the last candidate or the new one was refused, or ''
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x ** 2)))
 
 
 def update_weights(model: HysteresisModel, state, field: np.ndarray,
                    polarization: np.ndarray, period: float, *,
+                   candidate: Optional[np.ndarray] = None,
                    decimate: int = 5) -> WeightUpdate:
-    """Re-identify ``model``'s kernel weights from one window (module docstring).
+    """Check the last candidate on one window, then fit the next one from it (module docstring).
 
     ``state`` is the kernel state before ``field[0]``; ``polarization[k]`` is
     the measured ``P`` after ``field[k]``, NaN where none was measured (those
     samples only advance the kernel states).  Every ``decimate``-th measured
-    sample enters the fit.  Refused (weights ``None``) when the window has
-    non-finite fields, fewer than two usable samples, or the update does not
-    lower the window's misfit.
+    sample enters.  ``candidate`` (weights fitted on the previous window) is
+    accepted -- returned as ``weights`` -- only if it explains this window,
+    which it has not seen, better than ``model``'s weights: the guard against a
+    fit that follows its own window's noise.  The next candidate is fitted
+    relative to whichever won.  Refused (``None``) when the window has
+    non-finite fields or fewer than two usable samples.
     """
     t0 = time.perf_counter()
     E = np.asarray(field, dtype=float)
@@ -108,35 +127,52 @@ def update_weights(model: HysteresisModel, state, field: np.ndarray,
                               f'{E.shape} and {P.shape}')
     keep = np.flatnonzero(np.isfinite(P))[decimate - 1::decimate]
     if keep.size < 2 or not np.all(np.isfinite(E)):
-        return WeightUpdate(None, math.nan, math.nan, math.nan, time.perf_counter() - t0,
+        return WeightUpdate(None, None, math.nan, math.nan, math.nan, math.nan,
+                            time.perf_counter() - t0,
                             f'refused: the window has non-finite fields or {keep.size} '
                             'usable samples (needs 2)')
     from scipy.optimize import lsq_linear
     phi = kernel_rows(model, state, E, keep, period)
-    w0 = model.kernel_weights.ravel()
-    live = np.flatnonzero(w0 > 0.0)
-    K = phi[:, live] * w0[live]
-    h = P[keep] - phi @ w0
-    old = float(np.sqrt(np.mean(h ** 2)))
-    # The common factor s is not regularized: a drift of the drive scales every
-    # weight alike, however few kernels the window excites.  GCV picks alpha for
-    # the local changes delta with s projected out.
-    c = K.sum(axis=1)
+    target = P[keep]
+    running = model.kernel_weights.ravel()
+    old = _rms(phi @ running - target)
+    accepted, held, reason = None, math.nan, ''
+    base = running
+    if candidate is not None:
+        held = _rms(phi @ candidate.ravel() - target)
+        if held < old:
+            accepted, base = candidate, candidate.ravel()
+        else:
+            reason = f'refused: held-out misfit {held:.4g} >= running model {old:.4g} C/m^2'
+    # The common factor s scales every weight and is not regularized: a drift of
+    # the drive does that, however few kernels the window excites.  The local
+    # changes delta are fitted for the kernels that carry the model (1e-4 of the
+    # largest weight and up: 212 of 576 kernels, 99.99 % of the weight, for the
+    # closed loop's N = 24 filter), with alpha by GCV, s projected out.
+    c = phi @ base
+    live = np.flatnonzero(base > LIVE_FRACTION * base.max())
+    K = phi[:, live] * base[live]
+    h = target - c
     q = c / np.linalg.norm(c)
     alpha = identify.gcv_alpha(K - np.outer(q, q @ K), h - q * (q @ h), 0.0, keep.size - 1)
     A = np.block([[c[:, None], K],
                   [np.zeros((live.size, 1)), math.sqrt(alpha) * np.eye(live.size)]])
     lower = np.full(live.size + 1, -COMMON_LIMIT)
-    upper = np.r_[COMMON_LIMIT, np.full(live.size, np.inf)]
-    sol = lsq_linear(A, np.r_[h, np.zeros(live.size)], bounds=(lower, upper), method='bvls')
-    w = w0.copy()
-    w[live] *= np.maximum(1.0 + sol.x[0] + sol.x[1:], 0.0)     # (rounding at the bounds)
-    new = float(np.sqrt(np.mean((phi @ w - P[keep]) ** 2)))
-    seconds = time.perf_counter() - t0
-    if not new < old:
-        return WeightUpdate(None, old, new, alpha, seconds,
-                            f'refused: misfit {new:.4g} >= running model {old:.4g} C/m^2')
-    return WeightUpdate(w.reshape(model.shape), old, new, alpha, seconds, '')
+    upper = np.full(live.size + 1, 2.0 * COMMON_LIMIT)
+    upper[0] = COMMON_LIMIT
+    b = np.r_[h, np.zeros(live.size)]
+    # The bounds are rarely active: one dense solve, and the bounded solver only
+    # when its answer leaves them.
+    x = np.linalg.lstsq(A, b, rcond=None)[0]
+    if np.any(x < lower) or np.any(x > upper):
+        x = lsq_linear(A, b, bounds=(lower, upper), method='bvls').x
+    w = base * (1.0 + x[0])
+    w[live] = base[live] * np.maximum(1.0 + x[0] + x[1:], 0.0)    # (rounding at the bounds)
+    fit = _rms(phi @ w - target)
+    shape = model.shape
+    return WeightUpdate(None if accepted is None else accepted.reshape(shape),
+                        w.reshape(shape) if fit < _rms(h) else None, old, held, fit, alpha,
+                        time.perf_counter() - t0, reason)
 
 
 class OnlineInverse:
@@ -189,6 +225,7 @@ class OnlineInverse:
         self._ramp = 0.0                  # offset removed per step
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='afm-online')
         self._pending: Optional[Future] = None
+        self._candidate: Optional[np.ndarray] = None
         self.updates: List[WeightUpdate] = []
         self.swap_steps: List[int] = []
         self.skipped = 0
@@ -256,11 +293,13 @@ class OnlineInverse:
             self.skipped += 1                # the worker is behind: drop, do not queue
             return
         self._pending = self._worker.submit(update_weights, self.model, start, fields,
-                                            measured, self.period, decimate=self.decimate)
+                                            measured, self.period, candidate=self._candidate,
+                                            decimate=self.decimate)
 
     def _swap(self, update: WeightUpdate) -> None:
         self._pending = None
         self.updates.append(update)
+        self._candidate = update.candidate
         if update.weights is None:
             return
         before = self.filter.model_polarization

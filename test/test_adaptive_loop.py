@@ -70,10 +70,29 @@ def test_one_window_recovers_a_drift_of_the_drive(thermal):
     noise = np.random.default_rng(0).normal(0.0, 2e-4, P.size)    # 0.02 um at 1e-4 m/(C/m^2)
     start = InverseFilter('model', model, period=PERIOD).kernel_state()
     update = update_weights(model, start, fields, P + noise, PERIOD)
-    assert update.reason == ''
-    assert update.old_residual > 0.01 and update.new_residual < 3e-4
-    ratio = update.weights.sum() / model.kernel_weights.sum()
+    assert update.reason == '' and update.weights is None      # nothing to validate yet
+    assert update.old_residual > 0.01 and update.fit_residual < 3e-4
+    ratio = update.candidate.sum() / model.kernel_weights.sum()
     assert ratio == pytest.approx(1.04, abs=0.005)
+    # The candidate goes in once a window it has not seen confirms it.
+    later = InverseFilter('model', model, period=PERIOD)
+    later.follow(fields)
+    more = history(0.8)[fields.size:]
+    P_more = np.array([measured.follow([e]) or measured.model_polarization for e in more])
+    check = update_weights(model, later.kernel_state(), more, P_more, PERIOD,
+                           candidate=update.candidate)
+    assert check.weights is not None and check.new_residual < 0.1 * check.old_residual
+
+
+def test_a_candidate_that_does_not_predict_the_next_window_is_refused():
+    model = pzt_model(False)
+    fields = history(0.2)
+    forward = InverseFilter('model', model)
+    P = np.array([forward.follow([e]) or forward.model_polarization for e in fields])
+    start = InverseFilter('model', model).kernel_state()
+    wrong = model.kernel_weights * 2.0
+    update = update_weights(model, start, fields, P, PERIOD, candidate=wrong)
+    assert update.weights is None and update.reason.startswith('refused: held-out misfit')
 
 
 def test_an_update_with_bad_data_is_refused_with_the_reason():
@@ -100,18 +119,19 @@ def test_the_swap_is_bumpless_and_the_update_runs_off_the_control_path():
             fields.append(online.step(target))
             truth.follow([fields[-1]])
             online.observe(truth.model_polarization * gain)
-            if k == 499:
-                online.wait()                   # the first window's update, swapped in
+            if k in (499, 999):
+                online.wait()       # window 1: a candidate; window 2 confirms it: swapped in
     finally:
         online.close()
-    first = online.updates[0]
-    assert online.swap_steps[0] == 500 and first.reason == '' and first.new_residual < 1e-6
+    second = online.updates[1]
+    assert online.swap_steps[0] == 1000 and second.reason == ''
+    assert second.new_residual < 1e-6 < second.old_residual
     # Swapping without the blend would step the field by the models' difference.
-    abrupt = InverseFilter('model', scaled(model, first.weights / model.kernel_weights),
+    abrupt = InverseFilter('model', scaled(model, second.weights / model.kernel_weights),
                            E_min=-3e6, E_max=3e6, period=PERIOD)
-    abrupt.follow(fields[:500])
-    jump = abrupt.step(u[500]) - fields[499]
-    assert abs(fields[500] - fields[499]) < 0.02 * abs(jump)
+    abrupt.follow(fields[:1000])
+    jump = abrupt.step(u[1000]) - fields[999]
+    assert abs(fields[1000] - fields[999]) < 0.02 * abs(jump)
     # After the blend the model's P is the command, and the truth follows it.
     assert truth.model_polarization == pytest.approx(u[-1], abs=2e-3)
 

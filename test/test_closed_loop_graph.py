@@ -167,4 +167,4 @@ def test_the_adaptive_inverse_filter_learns_inside_the_four_process_loop(tmp_pat
         driver.close()
     rc, _, err = procs.interrupt(filt)
     assert rc == 0, err
-    assert 'adaptive inverse: weights updated, window misfit' in err
+    assert 'adaptive inverse: weights updated, held-out window misfit' in err

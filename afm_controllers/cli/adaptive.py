@@ -113,13 +113,15 @@ def _closed_loop(args, params_path: str, table_path: str) -> str:
                      f'{result.fixed_d_rms[i]:.2e} | {result.adaptive_d_rms[i]:.2e} |')
     seconds = [u.seconds for u in result.updates]
     accepted = sum(1 for u in result.updates if u.weights is not None)
+    refused = sum(1 for u in result.updates if u.reason)
     kind = controller.get('controller.type', 'pi')
     heating = stage_params.get('drift.heating')
     text = (f'# Fixed vs adaptive inverse inside the {kind} loop '
             f'({os.path.basename(params_path)}, {args.frequency:g} Hz reference, '
             f'drift.heating = {heating})\n\n' + '\n'.join(lines) + '\n\n'
-            f'{len(result.updates)} online updates ({accepted} accepted, {result.skipped} windows '
-            f'skipped while the worker was busy), {args.window:g} s windows; time per update '
+            f'{len(result.updates)} online updates ({accepted} candidates accepted on the next '
+            f'window, {refused} refused, {result.skipped} windows skipped while the worker was '
+            f'busy), {args.window:g} s windows; time per update '
             f'(worker thread): {min(seconds):.2f}-{max(seconds):.2f} s, mean '
             f'{sum(seconds) / len(seconds):.2f} s.\n\n![adaptive loop](adaptive_loop.png)\n')
     from afm_stage_sim.csvio import write_text

@@ -20,12 +20,13 @@ Run: ``ros2 run afm_stage inverse_filter --ros-args --params-file config/closed_
 from __future__ import annotations
 
 import sys
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.params import FILTER_PARAMETERS, check_value, make_filter
@@ -63,7 +64,7 @@ class InverseFilterNode(Node):
         self.create_subscription(topics.COMMAND.message_class(), topics.COMMAND.name,
                                  self._on_command, qos, event_callbacks=sub_events)
         self._qos, self._sub_events = qos, sub_events
-        self._measurement_sub = None
+        self._measurement_sub: Optional[Subscription] = None
         self._listen_if_adaptive()
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
@@ -118,11 +119,11 @@ class InverseFilterNode(Node):
     def _report(self) -> None:
         updates = self.filter.updates  # type: ignore[union-attr]
         for update in updates[self._reported:]:
-            if update.weights is None:
+            if update.reason:
                 self.get_logger().warn(f'adaptive inverse: update {update.reason}')
-            else:
+            if update.weights is not None:
                 self.get_logger().info(
-                    f'adaptive inverse: weights updated, window misfit '
+                    f'adaptive inverse: weights updated, held-out window misfit '
                     f'{update.old_residual:.3g} -> {update.new_residual:.3g} C/m^2 '
                     f'({update.seconds:.3f} s in the worker)')
         self._reported = len(updates)
@@ -133,7 +134,7 @@ class InverseFilterNode(Node):
         updates = getattr(self.filter, 'updates', None)
         if updates is not None:
             values['adaptive_updates'] = sum(1 for u in updates if u.weights is not None)
-            values['adaptive_refused'] = sum(1 for u in updates if u.weights is None)
+            values['adaptive_refused'] = sum(1 for u in updates if u.reason)
             values['adaptive_skipped'] = self.filter.skipped  # type: ignore[union-attr]
         self._pub_diag.publish(convert.diagnostics(0, f'{self.get_name()}: counters',
                                                    'afm_stage', 0, 'ok', values))
