@@ -194,6 +194,9 @@ class OnlineInverse:
         Ramp time of the bumpless swap (s).
     decimate : int
         Every ``decimate``-th sample of a window enters its fit.
+    synchronous : bool
+        Wait for each window's update at the hand-over (offline runs: the
+        result no longer depends on the worker's wall time, so it repeats).
 
     Call :meth:`step` with each command and :meth:`observe` with the
     measurement the field produced (a missing one only leaves that sample out
@@ -205,7 +208,7 @@ class OnlineInverse:
 
     def __init__(self, model: HysteresisModel, *, gain: float, E_min: float, E_max: float,
                  period: float, window: float = 0.5, blend: float = 0.1,
-                 decimate: int = 5) -> None:
+                 decimate: int = 5, synchronous: bool = False) -> None:
         for name, value in (('gain', gain), ('period', period), ('window', window),
                             ('blend', blend)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -216,6 +219,7 @@ class OnlineInverse:
                                   f'got {decimate!r}')
         self.filter = InverseFilter('model', model, E_min=E_min, E_max=E_max, period=period)
         self.gain, self.period, self.decimate = float(gain), float(period), decimate
+        self.synchronous = bool(synchronous)
         self.window_steps = max(2 * decimate, int(round(window / period)))
         self.blend_steps = max(1, int(round(blend / period)))
         self._start = self.filter.kernel_state()
@@ -295,6 +299,8 @@ class OnlineInverse:
         self._pending = self._worker.submit(update_weights, self.model, start, fields,
                                             measured, self.period, candidate=self._candidate,
                                             decimate=self.decimate)
+        if self.synchronous:
+            self.wait()
 
     def _swap(self, update: WeightUpdate) -> None:
         self._pending = None
@@ -347,12 +353,15 @@ def run_adaptive_loop(make_stage: Callable[[], Stage],
                       make_controller: Callable[[], Controller], model: HysteresisModel,
                       reference: Reference, *, duration: float, window: float = 0.5,
                       blend: float = 0.1, after: float = 0.0,
-                      E_min: float = -3.0e6, E_max: float = 3.0e6) -> AdaptiveLoopRun:
+                      E_min: float = -3.0e6, E_max: float = 3.0e6,
+                      synchronous: bool = True) -> AdaptiveLoopRun:
     """Run the same loop with the fixed and the online inverse on two copies of a stage.
 
     ``make_stage`` and ``make_controller`` are each called twice (one per
     loop).  The errors ``r - u`` (true displacement) are reported per
-    ``window`` of the run from ``after`` s on.
+    ``window`` of the run from ``after`` s on.  ``synchronous`` (default): each
+    update is swapped in at the end of its window, so the comparison repeats;
+    otherwise whenever the worker is done, as on the ROS graph.
     """
     stages = [make_stage(), make_stage()]
     period = stages[0].period
@@ -360,7 +369,7 @@ def run_adaptive_loop(make_stage: Callable[[], Stage],
     steps = int(round(duration / period))
     fixed = InverseFilter('model', model, E_min=E_min, E_max=E_max, period=period)
     online = OnlineInverse(model, gain=gain, E_min=E_min, E_max=E_max, period=period,
-                           window=window, blend=blend)
+                           window=window, blend=blend, synchronous=synchronous)
     try:
         runs = (run_closed_loop(stages[0], make_controller(), fixed, reference, steps),
                 run_closed_loop(stages[1], make_controller(), online, reference, steps))

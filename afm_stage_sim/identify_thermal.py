@@ -34,7 +34,7 @@ rate-independent general fit to the same samples
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 import numpy.typing as npt
@@ -67,6 +67,7 @@ def _time_steps(dt: npt.ArrayLike, size: int) -> np.ndarray:
 def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.ArrayLike, *,
                 N: int = 32, Ec_max: float = 4.0e6, Ee_max: float = 6.0e5, P_R: float = 1.0,
                 beta: float = 5.0e-3, tau: float = 1.0e-3, eps: float = 0.1,
+                tau_starts: Sequence[float] = (1.0, 3.0),
                 free_eta: bool = False, use: Optional[npt.ArrayLike] = None,
                 max_evaluations: int = 40, progress: Optional[Progress] = None) -> FitResult:
     """Fit general densities, ``eta``, ``beta`` and ``tau`` of the thermal model (3.15).
@@ -93,6 +94,10 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
         and ``tau`` well, ``eta`` apart hardly (measured on the Chapter 7 runs:
         free, it ended at 1.0e7, 3.7e7 and its 1e10 bound for N = 24, 32, 16,
         with equally good fits).
+    tau_starts : sequence of float
+        The search starts at ``tau`` times each of these; the lowest residual wins
+        (the residual is flat along ``tau``: one start can stop in the valley far
+        from another's end, measured).
     eps : float
         The switching window of (2.9) in units of ``beta``, held.
     use : array_like of bool, optional
@@ -129,12 +134,14 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
     mask = _samples_used(use, E.size)
     keep = np.arange(E.size) if mask is None else np.flatnonzero(mask)
     target = P[keep]
+    if not tau_starts or any(not (isinstance(f, (int, float)) and f > 0) for f in tau_starts):
+        raise IdentificationError(f'tau_starts must be positive factors, got {tau_starts!r}')
     for name, value in (('beta', beta), ('tau', tau)):
         lo, hi = THERMAL_BOUNDS[name]
         if not lo < value < hi:
             raise IdentificationError(f'start {name} = {value!r} lies outside ({lo}, {hi})')
     say = progress or (lambda done, total, what: None)
-    say(0, max_evaluations, f'thermal N={N}: rate-independent start')
+    say(0, max_evaluations * len(tau_starts), f'thermal N={N}: rate-independent start')
     start = fit_general(E, P, N=N, Ec_max=Ec_max, Ee_max=Ee_max, P_R=P_R, use=mask)
     grid = start.model
     v, w = _quadrature_weights(grid)
@@ -204,7 +211,7 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
 
     def fun(theta: np.ndarray) -> np.ndarray:
         calls[0] += 1
-        say(calls[0], max_evaluations, f'thermal N={N}')
+        say(calls[0], max_evaluations * len(tau_starts), f'thermal N={N}')
         r, J_d, d = inner(full(theta))
         memo.update(key=tuple(theta), r=r, J_d=J_d, d=d)
         return r
@@ -234,14 +241,27 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
                     THERMAL_BOUNDS['tau'][0]])
     upper = np.log([THERMAL_BOUNDS['eta'][1], THERMAL_BOUNDS['eta'][1] * THERMAL_BOUNDS['beta'][1],
                     THERMAL_BOUNDS['tau'][1]])
-    theta0 = np.clip(full0, lower + 1e-9, upper - 1e-9)[outer]
-    # Tolerances 1e-6: the log parameters to 1e-6 relative, the cost to 1e-6 of itself.
-    sol = least_squares(fun, theta0, jac=jac, bounds=(lower[outer], upper[outer]), method='trf',
-                        max_nfev=max_evaluations, x_scale=np.ones(theta0.size), ftol=1e-6,
-                        xtol=1e-6)
-    if memo.get('key') != tuple(sol.x):
-        fun(sol.x)
-    sol.x = np.concatenate([full(sol.x), memo['d']])
+    # The residual has a flat valley along tau (measured on the Chapter 7 runs: R
+    # 1.08e-3 C/m^2 for tau from 0.04 to 1.1 ms, 1.2e-3 where a start at tau ended):
+    # the search runs from each start and the lowest residual wins.
+    d0 = state['d'].copy()
+    best = None
+    for factor in tau_starts:
+        state['d'] = d0.copy()
+        start_full = full0.copy()
+        start_full[2] += np.log(factor)
+        theta0 = np.clip(start_full, lower + 1e-9, upper - 1e-9)[outer]
+        # Tolerances 1e-6: the log parameters to 1e-6 relative, the cost to 1e-6 of itself.
+        sol = least_squares(fun, theta0, jac=jac, bounds=(lower[outer], upper[outer]),
+                            method='trf', max_nfev=max_evaluations,
+                            x_scale=np.ones(theta0.size), ftol=1e-6, xtol=1e-6)
+        if memo.get('key') != tuple(sol.x):
+            fun(sol.x)
+        cost = float(np.sum(memo['r'] ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, sol, np.concatenate([full(sol.x), memo['d']]))
+    assert best is not None
+    _, sol, sol.x = best
     model = model_of(sol.x)
     eta_, beta_, tau_, nu1, nu2 = unpack(sol.x)
     pred = ThermalHysteresis(model).run(E, steps)[keep]

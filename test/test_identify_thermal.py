@@ -68,6 +68,8 @@ def test_fitted_model_predicts_a_rate_it_never_saw(two_rates, fitted):
     (-DT, {}, InputDataError, 'dt must be one sample period > 0 s'),
     (DT, {'beta': 1.0}, IdentificationError, r'start beta = 1.0 lies outside'),
     (DT, {'tau': 0.0}, IdentificationError, r'start tau = 0.0 lies outside'),
+    (DT, {'tau_starts': ()}, IdentificationError, r'tau_starts must be positive factors'),
+    (DT, {'tau_starts': (1.0, -3.0)}, IdentificationError, r'tau_starts must be positive'),
 ])
 def test_bad_input_is_refused_with_the_reason(two_rates, dt, kwargs, error, match):
     E, P, _ = two_rates
