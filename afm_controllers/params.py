@@ -15,6 +15,7 @@ from afm_controllers.pi import LAWS, PIController, PIGains
 from afm_controllers.reference import REFERENCE_KINDS, Reference
 from afm_controllers.robust import BandPass, Butterworth, PlantParameters, Weights, design
 from afm_stage_sim.model_params import ParameterSpec
+from afm_stage_sim.rod import RodParameters
 from afm_stage_sim.stage_params import check_against
 
 if TYPE_CHECKING:
@@ -103,7 +104,8 @@ FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        read_only=False, low=1e-3, high=1e3),
     _P('filter.adaptive_blend', 0.1, 'adaptive: ramp time of the bumpless weight swap, s',
        read_only=False, low=1e-6, high=1e3),
-    _P('filter.rod_gain', 1.081e-4, 'adaptive: the rod\'s static gain gamma_r / k, m per C/m^2 '
+    _P('filter.rod_gain', RodParameters().static_gain,
+       'adaptive: the rod\'s static gain gamma_r / k, m per C/m^2 '
        '(P = y / gain; the default is the default rod\'s)', read_only=False, low=1e-12,
        high=1.0),
 )

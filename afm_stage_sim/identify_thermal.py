@@ -261,7 +261,8 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
         if best is None or cost < best[0]:
             best = (cost, sol, np.concatenate([full(sol.x), memo['d']]))
     assert best is not None
-    _, sol, sol.x = best
+    _, sol, x_best = best
+    sol.x = x_best
     model = model_of(sol.x)
     eta_, beta_, tau_, nu1, nu2 = unpack(sol.x)
     pred = ThermalHysteresis(model).run(E, steps)[keep]

@@ -77,7 +77,7 @@ def _plot_loop(path: str, result) -> None:
     plt.close(fig)
 
 
-def _closed_loop(args, params_path: str, table_path: str) -> str:
+def _closed_loop(args, params_path: str, table_path: str) -> None:
     from afm_controllers.adaptive_loop import run_adaptive_loop
     from afm_controllers.cli.sim import load_closed_loop
     from afm_controllers.params import make_controller, make_filter
@@ -127,7 +127,6 @@ def _closed_loop(args, params_path: str, table_path: str) -> str:
     from afm_stage_sim.csvio import write_text
     write_text(table_path, text)
     print('\n'.join(lines))
-    return text
 
 
 def main(argv: Optional[List[str]] = None) -> int:
