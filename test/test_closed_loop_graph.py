@@ -146,9 +146,9 @@ def test_the_adaptive_inverse_filter_learns_inside_the_four_process_loop(tmp_pat
     root = Path(__file__).resolve().parents[1]
     text = CONFIG.format(root=root).replace(
         '      type: model\n',
-        '      type: model\n      adaptive: true\n      adaptive_window: 0.02\n'
+        '      type: model\n      adaptive: true\n      adaptive_window: 0.05\n'
         '      adaptive_blend: 0.005\n').replace(
-        '    watchdog:\n', '    drift:\n      enabled: true\n      heating: 1.0e-4\n'
+        '    watchdog:\n', '    drift:\n      enabled: true\n      heating: 1.0e-3\n'
         '    watchdog:\n')
     assert 'adaptive: true' in text and 'heating' in text
     config = tmp_path / 'adaptive.yaml'
@@ -159,7 +159,7 @@ def test_the_adaptive_inverse_filter_learns_inside_the_four_process_loop(tmp_pat
     driver = Driver()
     try:
         assert driver.get_parameters('inverse_filter', 'filter.adaptive') == [True]
-        driver.spin_until(lambda: 1500 * PERIOD_NS in driver.measurements, 120)
+        driver.spin_until(lambda: 3000 * PERIOD_NS in driver.measurements, 120)
         stamps = sorted(driver.measurements)[-500:]
         y = np.array([driver.measurements[s] for s in stamps])
         assert np.all(np.isfinite(y)) and np.max(np.abs(y)) < 45e-6   # still tracking
