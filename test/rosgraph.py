@@ -16,6 +16,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from afm_msgs_py import convert, topics
 
 BIN = Path(sys.executable).parent
+#: History kept by the Driver's subscriptions, messages (longer than any test's run).
+OBSERVER_DEPTH = 20000
 
 
 class Processes:
@@ -63,6 +65,10 @@ class Driver:
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         self.pub = self.node.create_publisher(topics.FIELD_COMMAND.message_class(),
                                               topics.FIELD_COMMAND.name, qos)
+        # A passive observer of a free-running loop falls behind whenever the test
+        # process is busy; a keep-last reader of depth 10 then drops steps (seen in
+        # CI), so the observer keeps a backlog as long as any test's run.
+        qos = QoSProfile(depth=OBSERVER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         self.measurements = {}
         self.truth = {}
         self.diagnostics = []

@@ -52,15 +52,17 @@ def config(tmp_path):
     return str(path)
 
 
-def start_graph(procs, config):
+def start_graph(procs, config, *stage_args):
     """Start the four nodes of Figure 6.1 as separate processes."""
-    for exe in ('inverse_filter', 'controller', 'reference', 'stage_sim'):
+    for exe in ('inverse_filter', 'controller', 'reference'):
         procs.start(exe, '--ros-args', '--params-file', config)
+    procs.start('stage_sim', '--ros-args', '--params-file', config, *stage_args)
 
 
 def test_four_process_loop_equals_the_offline_engine(config, procs):
     steps = 600
-    start_graph(procs, config)
+    # Step 0 is compared too: the stage waits for controller, reference and this test.
+    start_graph(procs, config, '-p', 'start.measurement_subscribers:=3')
     driver = Driver()
     try:
         driver.spin_until(lambda: steps * PERIOD_NS in driver.measurements, 90)

@@ -134,7 +134,9 @@ def test_unusable_parameters_exit_2_with_the_reason(params_file, procs, override
 
 def test_field_source_drives_the_stage_like_the_offline_engine(params_file, procs, tmp_path):
     steps = 300
-    procs.start('stage_sim', '--ros-args', '--params-file', params_file)
+    # The stage waits for the source and this test's node, so step 0 is seen too.
+    procs.start('stage_sim', '--ros-args', '--params-file', params_file, '-p',
+                'start.measurement_subscribers:=2')
     source = procs.start('field_source', '--ros-args', '-p', 'waveform.type:=triangle', '-p',
                          'waveform.amplitude:=2.0e6', '-p', 'waveform.frequency:=27.9')
     driver = Driver()
