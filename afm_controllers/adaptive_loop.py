@@ -282,10 +282,17 @@ class OnlineInverse:
             self._hand_over()
         return field
 
-    def observe(self, measurement: float) -> None:
-        """Record the displacement (m) the last field produced (once; later calls are ignored)."""
-        if self._measured and math.isnan(self._measured[-1]):
-            self._measured[-1] = float(measurement) / self.gain
+    def observe(self, measurement: float, lag: int = 0) -> None:
+        """Record the displacement (m) a field produced (once; later calls are ignored).
+
+        ``lag`` is how many fields have been returned since that one (0: the
+        last).  On a ROS graph the next command can arrive before the
+        measurement it follows; a field of a window already handed over is
+        no longer paired.
+        """
+        index = len(self._measured) - 1 - int(lag)
+        if 0 <= index and math.isnan(self._measured[index]):
+            self._measured[index] = float(measurement) / self.gain
 
     def _hand_over(self) -> None:
         fields, measured = np.asarray(self._fields), np.asarray(self._measured)

@@ -136,6 +136,40 @@ def test_the_swap_is_bumpless_and_the_update_runs_off_the_control_path():
     assert truth.model_polarization == pytest.approx(u[-1], abs=2e-3)
 
 
+def test_a_measurement_taken_after_the_next_command_is_paired_with_its_own_field():
+    # On the graph the command for t_{k+1} can reach the filter before y_{k+1};
+    # observe(y, lag=1) must give the same windows, hence the same updates.
+    model = pzt_model(True)
+    u = 0.15 * (1.0 - np.cos(2 * np.pi * 5.0 * np.arange(1500) * PERIOD))
+    runs = []
+    for late in (False, True):
+        truth = InverseFilter('model', scaled(model, 1.05), period=PERIOD)
+        online = OnlineInverse(model, gain=1e-4, E_min=-3e6, E_max=3e6, period=PERIOD,
+                               window=0.05, blend=0.01, synchronous=True)
+        pending = None
+        try:
+            for target in u:
+                field = online.step(target)
+                if late and pending is not None:
+                    online.observe(pending, lag=1)
+                truth.follow([field])
+                pending = truth.model_polarization * 1e-4
+                if not late:
+                    online.observe(pending)
+        finally:
+            online.close()
+        runs.append(online.updates)
+    in_order, late = runs
+    assert len(in_order) == len(late) == 3 and in_order[1].weights is not None
+    for a, b in zip(in_order, late):
+        np.testing.assert_equal((a.reason, a.fit_residual, a.old_residual, a.new_residual),
+                                (b.reason, b.fit_residual, b.old_residual, b.new_residual))
+    np.testing.assert_array_equal(in_order[1].weights, late[1].weights)
+    online = OnlineInverse(model, gain=1e-4, E_min=-3e6, E_max=3e6, period=PERIOD)
+    online.observe(1e-6, lag=3)                # nothing stepped yet: ignored, no error
+    online.close()
+
+
 @pytest.mark.parametrize('kwargs, match', [
     ({'gain': 0.0}, 'gain must be a number > 0'),
     ({'window': float('nan')}, 'window must be a number > 0'),

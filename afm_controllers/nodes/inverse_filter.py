@@ -20,7 +20,8 @@ Run: ``ros2 run afm_stage inverse_filter --ros-args --params-file config/closed_
 from __future__ import annotations
 
 import sys
-from typing import Dict, List, Optional
+from collections import deque
+from typing import Deque, Dict, List, Optional
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -52,6 +53,7 @@ class InverseFilterNode(Node):
         self.rejected = 0
         self._done = -1
         self._observed = -1
+        self._recent: Deque[int] = deque(maxlen=8)      # stamps of the last fields
         self._last_field = 0.0
         self._reported = 0
         self._period_ns = int(round(float(self.get_parameter('control_period').value) * 1e9))
@@ -85,6 +87,7 @@ class InverseFilterNode(Node):
             return SetParametersResult(successful=False, reason=str(err))
         old, self.filter = self.filter, new
         self._reported = 0
+        self._recent.clear()                    # those fields were the old filter's
         self._listen_if_adaptive()
         if hasattr(old, 'close'):
             old.close(wait=False)
@@ -108,12 +111,16 @@ class InverseFilterNode(Node):
             self.rejected += 1
             self.get_logger().warn(f'measurement rejected: {err}', throttle_duration_sec=1.0)
             return
-        # y_{k+1} is what the field published for t_k produced; anything else
-        # (the stage's first sample, a duplicate, a gap) is not paired.
-        if ns != self._done + self._period_ns or ns <= self._observed:
+        # y_{k+1} is what the field published for t_k produced.  The command for
+        # t_{k+1} may be taken first (both ready in one wake-up: seen under load,
+        # where pairing only the last field lost every measurement), so the field
+        # is found among the recent ones; the stage's first sample, a duplicate
+        # or a field too long ago is not paired.
+        stamp = ns - self._period_ns
+        if ns <= self._observed or stamp not in self._recent:
             return
         self._observed = ns
-        observe(y)
+        observe(y, lag=len(self._recent) - 1 - self._recent.index(stamp))
         self._report()
 
     def _report(self) -> None:
@@ -158,6 +165,7 @@ class InverseFilterNode(Node):
             return
         self._done = ns
         self._last_field = self.filter.step(u)
+        self._recent.append(ns)
         self._pub.publish(convert.field_command(ns, self._last_field))
 
 
