@@ -71,6 +71,9 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('weights.Wu', 1.0, 'W_u on the command (C/m^2)', read_only=False, low=0.0, high=1e9),
     _P('design.length_scale', 1.0e6, 'length unit of the design, 1/m (1e6: micrometres)',
        low=1.0, high=1e12),
+    _P('design.gamma_backoff', 1.1, 'H-infinity: design at this multiple of the optimal gamma '
+       '(1: the optimum, whose Riccati solutions are near singular), dimensionless',
+       read_only=False, low=1.0, high=100.0),
     _P('design.timeout', 60.0, 'time limit of one synthesis, s', read_only=False, low=0.01,
        high=3600.0),
     _P('plant.m', 0.0505, 'design plant mass m, kg (3.64)', read_only=False, low=1e-9,
@@ -185,10 +188,11 @@ def make_controller(p: Mapping[str, Any]):
         return PIController(gains, dt), f'{kind}: Kc = {gains.Kc:g}, Ti = {gains.Ti:g} s'
     result = design(kind, plant_from(p), weights_from(p),
                     length_scale=float(_get(p, 'design.length_scale')),
+                    gamma_backoff=float(_get(p, 'design.gamma_backoff')),
                     timeout=float(_get(p, 'design.timeout')))
     ctl = result.discretize(dt, u_min=float(_get(p, 'controller.u_min')),
                             u_max=float(_get(p, 'controller.u_max')))
-    return ctl, result.summary()
+    return ctl, '; '.join([result.summary(), *result.notes])
 
 
 def default_filter_model() -> str:

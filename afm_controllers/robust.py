@@ -231,12 +231,13 @@ def check_assumptions(G: control.StateSpace, kind: str, nmeas: int = 1,
                               'through from the exogenous inputs')
 
 
-def _run_with_timeout(kind: str, G: control.StateSpace, timeout: float):
+def _run_with_timeout(kind: str, G: control.StateSpace, timeout: float,
+                      gamma_backoff: float = 1.0):
     # A separate interpreter, not a fork: a node process has DDS and BLAS threads
     # and a forked child can deadlock on a lock one of them held (seen: hinfsyn
     # never returned inside the controller node); it also keeps SB10AD's possible
     # endless loop killable.
-    request = pickle.dumps((kind, G.A, G.B, G.C, G.D))
+    request = pickle.dumps((kind, G.A, G.B, G.C, G.D, gamma_backoff))
     try:
         proc = subprocess.run([sys.executable, '-m', 'afm_controllers._synth'], input=request,
                               capture_output=True, timeout=timeout, check=False)
@@ -256,14 +257,20 @@ def _run_with_timeout(kind: str, G: control.StateSpace, timeout: float):
 @lru_cache(maxsize=32)
 def design(kind: str, plant: PlantParameters = PlantParameters(),
            weights: Weights = Weights(), *, length_scale: float = 1e6,
-           min_pole: float = 0.0, timeout: float = 60.0) -> Design:
+           min_pole: float = 0.0, gamma_backoff: float = 1.1,
+           timeout: float = 60.0) -> Design:
     """Design an H2 (``'h2'``) or H-infinity (``'hinf'``) controller.
 
     ``min_pole`` (rad/s): if the ``W_e`` pole ``eps_e`` is closer to the axis,
-    it is moved to ``min_pole`` and a note says so.  Cached by all arguments.
+    it is moved to ``min_pole`` and a note says so.  ``gamma_backoff`` (H-infinity,
+    >= 1): the controller is the suboptimal one at this multiple of the optimal
+    gamma (1: the optimum, as ``control.hinfsyn``, whose Riccati solutions are
+    near singular).  Cached by all arguments.
     """
     if kind not in ('h2', 'hinf'):
         raise DesignError(f"unknown design {kind!r}; choose 'h2' or 'hinf'")
+    if not 1.0 <= gamma_backoff <= 100.0:
+        raise DesignError(f'gamma_backoff must be between 1 and 100, got {gamma_backoff:g}')
     notes = [f'lengths scaled to {1 / length_scale:g} m inside the design']
     if weights.eps_e < min_pole:
         notes.append(f'W_e pole moved from {weights.eps_e:g} to {min_pole:g} rad/s')
@@ -271,7 +278,7 @@ def design(kind: str, plant: PlantParameters = PlantParameters(),
                           min_pole, weights.Wu)
     G = generalized_plant(plant, weights, length_scale)
     check_assumptions(G, kind)
-    synthesis = _run_with_timeout(kind, G, timeout)
+    synthesis = _run_with_timeout(kind, G, timeout, gamma_backoff)
     (Ak, Bk, Ck, Dk), performance, rcond, poles, synth_notes = synthesis
     notes.extend(synth_notes)
     # Back to SI: the controller input e was in 1/length_scale m.

@@ -35,6 +35,9 @@ controller:
                                 # (1e-4: 52 Hz, and a 0.21 um lag at 1 Hz without any d)
     weights:
       Wu: 1.0
+    design:
+      gamma_backoff: 1.1        # H-infinity at 1.1 x the optimal gamma (1.0: the optimum,
+                                # whose X-Riccati condition estimate is 1.6e-22)
 inverse_filter:
   ros__parameters:
     filter:

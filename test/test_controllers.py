@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from afm_controllers.errors import AssumptionError, ControllerError, SynthesisTimeout
+from afm_controllers.errors import AssumptionError, ControllerError, DesignError, SynthesisTimeout
 from afm_controllers.inverse_filter import InverseFilter
 from afm_controllers.loop import run_closed_loop, tracking_errors
+from afm_controllers.params import make_controller
 from afm_controllers.pi import PIController, PIGains
 from afm_controllers.reference import Reference
 from afm_controllers.robust import Butterworth, Weights, design, generalized_plant
@@ -172,6 +173,24 @@ def test_h2_design_reports_the_finite_norm_its_near_axis_weight_pole_hides():
     G = generalized_plant(PlantParameters(), replace(Weights(), eps_e=1.0))
     CL = G.lft(control.h2syn(G, 1, 1))
     assert h2_norm_by_quadrature(CL) == pytest.approx(float(control.norm(CL, 2)), rel=1e-4)
+
+
+@pytest.mark.slow
+def test_hinf_backs_off_from_the_optimum_to_a_well_conditioned_riccati_solution():
+    # With the thesis's weights gamma_opt = 1 is an infimum (d -> u_hat at DC);
+    # at it SB10AD's X-Riccati estimate is ~1e-22, 10 % above it ~1e-5.
+    optimum = design('hinf', gamma_backoff=1.0)
+    backed = design('hinf')
+    assert optimum.performance == pytest.approx(1.0, rel=1e-6)
+    assert not optimum.well_conditioned and 'ill-conditioned' in optimum.summary()
+    assert backed.performance == pytest.approx(1.1 * optimum.performance, rel=1e-9)
+    assert backed.well_conditioned and backed.rcond[2] > 1e-6     # X; Y ~3e-8 from W_r
+    assert np.all(np.real(backed.closed_loop_poles) < 0)
+    assert any('1.1 x the optimum' in note for note in backed.notes)
+    _, report = make_controller({'controller.type': 'hinf'})
+    assert 'gamma = 1.1' in report and 'x the optimum' in report
+    with pytest.raises(DesignError, match='gamma_backoff must be between 1 and 100'):
+        design('hinf', gamma_backoff=0.5)
 
 
 @pytest.mark.slow
