@@ -32,6 +32,7 @@ from afm_controllers.robust import check_assumptions, generalized_plant
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.nodes.hotpath import StepGroup
 from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, lean_events,
                                         schema_values, spin_node)
 
@@ -45,6 +46,7 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('controller', **kwargs)
+        self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, CONTROLLER_PARAMETERS)
         self.counters: Dict[str, int] = dict(steps=0, measurements=0, references=0, repeats=0,
                                              rejected=0, designs=0, design_failures=0)
@@ -61,9 +63,11 @@ class ControllerNode(Node):
         self._pub = self.create_publisher(topics.COMMAND.message_class(), topics.COMMAND.name,
                                           qos, event_callbacks=pub_events)
         self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
-                                 self._on_measurement, qos, event_callbacks=sub_events)
+                                 self._on_measurement, qos, event_callbacks=sub_events,
+                                 callback_group=self.step_group)
         self.create_subscription(topics.REFERENCE.message_class(), topics.REFERENCE.name,
-                                 self._on_reference, qos, event_callbacks=sub_events)
+                                 self._on_reference, qos, event_callbacks=sub_events,
+                                 callback_group=self.step_group)
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
         self.create_timer(1.0, self._diagnostics)

@@ -34,6 +34,7 @@ from afm_controllers.params import FILTER_PARAMETERS, check_value, make_filter
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.nodes.hotpath import StepGroup, locked
 from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, lean_events,
                                         schema_values, spin_node)
 
@@ -45,6 +46,7 @@ class InverseFilterNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('inverse_filter', **kwargs)
+        self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, FILTER_PARAMETERS)
         try:
             self.filter = make_filter(schema_values(self, FILTER_PARAMETERS))
@@ -64,7 +66,8 @@ class InverseFilterNode(Node):
                                           topics.FIELD_COMMAND.name, qos,
                                           event_callbacks=pub_events)
         self.create_subscription(topics.COMMAND.message_class(), topics.COMMAND.name,
-                                 self._on_command, qos, event_callbacks=sub_events)
+                                 self._on_command, qos, event_callbacks=sub_events,
+                                 callback_group=self.step_group)
         self._qos, self._sub_events = qos, sub_events
         self._measurement_sub: Optional[Subscription] = None
         self._listen_if_adaptive()
@@ -74,6 +77,7 @@ class InverseFilterNode(Node):
         self.get_logger().info(f'inverse_filter ready: {self.filter.kind}, field limits '
                                f'[{self.filter.E_min:g}, {self.filter.E_max:g}] V/m')
 
+    @locked
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values: Dict[str, object] = schema_values(self, FILTER_PARAMETERS)
         for p in params:
@@ -99,7 +103,8 @@ class InverseFilterNode(Node):
         if self._measurement_sub is None and hasattr(self.filter, 'observe'):
             self._measurement_sub = self.create_subscription(
                 topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
-                self._on_measurement, self._qos, event_callbacks=self._sub_events)
+                self._on_measurement, self._qos, event_callbacks=self._sub_events,
+                callback_group=self.step_group)
 
     def _on_measurement(self, msg) -> None:
         observe = getattr(self.filter, 'observe', None)
@@ -135,6 +140,7 @@ class InverseFilterNode(Node):
                     f'({update.seconds:.3f} s in the worker)')
         self._reported = len(updates)
 
+    @locked
     def _diagnostics(self) -> None:
         values: Dict[str, object] = {'rejected': self.rejected,
                                      'clamped': self.filter.clamp_count}

@@ -1,7 +1,9 @@
 """``afm-loop-bench``: closed-loop speed, measured side by side in one run.
 
 * lockstep steps/s with stage, reference, controller and inverse filter as four
-  processes, and with all four composed in one process (``afm-closed-loop``);
+  processes -- per-step subscriptions on a HotPath thread (the default) and on
+  the executor (``AFM_HOT_PATH=0``) -- and with all four composed in one
+  process (``afm-closed-loop``);
 * the offline engine's steps/s (``run_closed_loop``);
 * H-infinity synthesis time with the thesis's weights;
 
@@ -89,6 +91,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                 for exe in ('inverse_filter', 'controller', 'reference', 'stage_sim')]
         try:
             separate = measure_graph(four, config, args.seconds, env)
+            executor_only = measure_graph(four, config, args.seconds,
+                                          dict(env, AFM_HOT_PATH='0'))
         except RuntimeError as err:
             print(f'afm-loop-bench: error: {kind}, four processes: {err}', file=sys.stderr)
             return 1
@@ -101,14 +105,15 @@ def main(argv: Optional[List[str]] = None) -> int:
             except RuntimeError as err:
                 print(f'afm-loop-bench: error: {kind}, composed {flag}: {err}', file=sys.stderr)
                 return 1
-        rows.append((kind, separate, composed[0], composed[1], _offline(kind, args.steps),
-                     _offline(kind, args.steps, _THERMAL_FILTER)))
+        rows.append((kind, separate, executor_only, composed[0], composed[1],
+                     _offline(kind, args.steps), _offline(kind, args.steps, _THERMAL_FILTER)))
     print('| controller (model filter, N = 80) | 4 processes steps/s (goal >= 1000) | '
-          'composed, local bus (goal >= 3000) | composed, DDS only | offline engine '
-          '(goal >= 50,000) | offline, thermal filter |')
-    print('|---|---|---|---|---|---|')
-    for kind, separate, local, dds, offline, thermal in rows:
-        print(f'| {kind} | {separate:,.0f} | {local:,.0f} | {dds:,.0f} | {offline:,.0f} | '
+          '4 processes, executor only | ratio | composed, local bus (goal >= 3000) | '
+          'composed, DDS only | offline engine (goal >= 50,000) | offline, thermal filter |')
+    print('|---|---|---|---|---|---|---|---|')
+    for kind, separate, executor_only, local, dds, offline, thermal in rows:
+        print(f'| {kind} | {separate:,.0f} | {executor_only:,.0f} | '
+              f'{separate / executor_only:.2f} | {local:,.0f} | {dds:,.0f} | {offline:,.0f} | '
               f'{thermal:,.0f} |')
     print(f'\nH-infinity synthesis with the thesis weights: {synthesis:.2f} s (goal < 5 s)')
     return 0

@@ -26,6 +26,7 @@ from afm_controllers.params import REFERENCE_PARAMETERS, check_value, make_refer
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.nodes.hotpath import StepGroup, locked
 from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, lean_events,
                                         schema_values, spin_node)
 
@@ -37,6 +38,7 @@ class ReferenceNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('reference', **kwargs)
+        self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, REFERENCE_PARAMETERS)
         try:
             self.reference = make_reference(schema_values(self, REFERENCE_PARAMETERS))
@@ -51,9 +53,11 @@ class ReferenceNode(Node):
         self._pub = self.create_publisher(topics.REFERENCE.message_class(),
                                           topics.REFERENCE.name, qos, event_callbacks=pub_events)
         self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
-                                 self._on_measurement, qos, event_callbacks=sub_events)
+                                 self._on_measurement, qos, event_callbacks=sub_events,
+                                 callback_group=self.step_group)
         self.get_logger().info('reference ready')
 
+    @locked
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values: Dict[str, object] = schema_values(self, REFERENCE_PARAMETERS)
         for p in params:

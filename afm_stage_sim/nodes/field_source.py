@@ -26,6 +26,7 @@ from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.model_params import ParameterSpec
+from afm_stage_sim.nodes.hotpath import StepGroup
 from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, schema_values,
                                         spin_node)
 from afm_stage_sim.waveforms import WAVEFORM_KINDS, FieldWaveform
@@ -59,6 +60,7 @@ class FieldSourceNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('field_source', **kwargs)
+        self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, SOURCE_PARAMETERS)
         try:
             self.waveform = _waveform(schema_values(self, SOURCE_PARAMETERS))
@@ -72,7 +74,8 @@ class FieldSourceNode(Node):
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
         self.create_subscription(
             topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name, self._on_measurement,
-            qos, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+            qos, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False),
+            callback_group=self.step_group)
         self.get_logger().info('field_source ready')
 
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:

@@ -95,19 +95,29 @@ def validating_callback(
 def spin_node(factory, name: str, args=None) -> int:
     """Run ``factory()`` on a SingleThreadedExecutor until SIGINT (the nodes' ``main``).
 
-    Exit status 0 on a clean stop, 2 (with one line on stderr) when the node's
+    A node with a ``step_group`` (:class:`afm_stage_sim.nodes.hotpath.StepGroup`)
+    has its per-step subscriptions served by a :class:`HotPath` thread (unless
+    the environment sets ``AFM_HOT_PATH=0``: all on the executor).  Exit
+    status 0 on a clean stop, 2 (with one line on stderr) when the node's
     parameters are unusable.
     """
+    import os
     import sys
 
     import rclpy
     from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
+    from afm_stage_sim.nodes.hotpath import HotPath, StepGroup
+
     rclpy.init(args=args)
     node = None
+    hot_path = None
     try:
         node = factory()
+        group = getattr(node, 'step_group', None)
+        if isinstance(group, StepGroup) and os.environ.get('AFM_HOT_PATH', '1') != '0':
+            hot_path = HotPath(node, group)
         # A periodic wake-up: a SIGINT that shut the context down while the wait
         # set was being rebuilt can leave spin() waiting with nothing to wake it
         # (seen: ~1 in 4 SIGINTs to an idle node hung until SIGKILL).
@@ -126,6 +136,8 @@ def spin_node(factory, name: str, args=None) -> int:
         if rclpy.ok():
             raise
     finally:
+        if hot_path is not None:
+            hot_path.close()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -45,6 +45,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.nodes.hotpath import StepGroup, locked
 from afm_stage_sim.nodes.params import (ConfigurationError, RunFinished, declare_schema,
                                         schema_values, spin_node, validating_callback)
 from afm_stage_sim.stage import StageSample
@@ -75,6 +76,7 @@ class StageSimNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('stage_sim', **kwargs)
+        self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, ALL_STAGE_PARAMETERS)
         values = schema_values(self, ALL_STAGE_PARAMETERS)
         reason = _cross_check(values)
@@ -94,6 +96,7 @@ class StageSimNode(Node):
         self._timeout = float(values['watchdog.timeout'])  # type: ignore[arg-type]
         self._safe_field = float(values['watchdog.safe_field'])  # type: ignore[arg-type]
         self._tripped = False
+        self._finished = False                  # run.duration reached: no more steps
         duration = float(values['run.duration'])  # type: ignore[arg-type]
         self._last_step = int(round(duration * 1e9 / self._period_ns)) if duration > 0 else None
 
@@ -114,7 +117,8 @@ class StageSimNode(Node):
         self.create_subscription(topics.FIELD_COMMAND.message_class(),
                                  topics.FIELD_COMMAND.name, self._on_command, qos,
                                  event_callbacks=SubscriptionEventCallbacks(
-                                     use_default_callbacks=False))
+                                     use_default_callbacks=False),
+                                 callback_group=self.step_group)
         self._last_field = 0.0                 # realtime: the held command
         self._last_command_ns: Optional[int] = None
         self._got_command = False
@@ -142,6 +146,7 @@ class StageSimNode(Node):
             f'{self.stage.model.shape[1]}, thermal '
             f'{"on" if self.stage.model.thermal else "off"}, rod {self.stage.rod.model}')
 
+    @locked
     def _start_when_subscribed(self) -> None:
         if self._started:
             return
@@ -154,6 +159,7 @@ class StageSimNode(Node):
         self._publish(None)
 
     # -- parameters -----------------------------------------------------------------------
+    @locked
     def _apply_parameters(self, params: List[Parameter]) -> None:
         values = schema_values(self, ALL_STAGE_PARAMETERS)
         names = {p.name for p in params}
@@ -189,6 +195,9 @@ class StageSimNode(Node):
             self._pub_truth.publish(convert.truth(ns, values))
 
     def _advance(self, field: float) -> None:
+        if self._finished:
+            # A timer that waited on the lock while the hot path finished the run.
+            return
         if self._first_step_wall is None:
             self._first_step_wall = time.monotonic()
         sample = self.stage.advance(field)
@@ -202,6 +211,7 @@ class StageSimNode(Node):
     def _finish(self) -> None:
         # Final counters, then wait until every subscriber has the last samples
         # (a recorder must not lose the end of the run), then leave spin.
+        self._finished = True
         self._publish_diagnostics()
         for pub in (self._pub_meas, self._pub_truth, self._pub_clock, self._pub_diag):
             pub.wait_for_all_acked(Duration(seconds=2.0))
@@ -241,14 +251,18 @@ class StageSimNode(Node):
         else:
             self.counters['rejected_future'] += 1
 
+    @locked
     def _resend(self) -> None:
-        if self._started and time.monotonic() - self._last_progress >= self.get_parameter(
-                'lockstep.resend_period').value:
+        waited = time.monotonic() - self._last_progress
+        if self._started and not self._finished and \
+                waited >= self.get_parameter('lockstep.resend_period').value:
             self.counters['resends'] += 1
             self._publish(None)
 
+    @locked
     def _lockstep_watchdog(self) -> None:
-        if not self._got_command or time.monotonic() - self._last_progress < self._timeout:
+        if self._finished or not self._got_command or \
+                time.monotonic() - self._last_progress < self._timeout:
             return
         if not self._tripped:
             self.counters['watchdog_trips'] += 1
@@ -259,6 +273,7 @@ class StageSimNode(Node):
         self._last_progress = time.monotonic()
         self._advance(self._safe_field)
 
+    @locked
     def _realtime_tick(self) -> None:
         if not self._started:
             return
@@ -281,6 +296,7 @@ class StageSimNode(Node):
             self._tripped = False
         self._advance(field)
 
+    @locked
     def _publish_diagnostics(self) -> None:
         level = 1 if self._tripped else 0
         values: Dict[str, object] = dict(self.counters)

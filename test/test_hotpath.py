@@ -1,0 +1,97 @@
+"""HotPath: per-step subscriptions served off the executor, errors raised back on it."""
+
+import threading
+import time
+
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Int64
+
+from afm_stage_sim.nodes.hotpath import HotPath, StepGroup
+
+pytestmark = pytest.mark.ros
+
+QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Ticks(Node):
+    """Counts Int64 messages in a StepGroup; raises on a negative one."""
+
+    def __init__(self, context):
+        super().__init__('hotpath_ticks', context=context)
+        self.step_group = StepGroup()
+        self.seen = []
+        self.threads = set()
+        self.create_subscription(Int64, 'hotpath_ticks', self._on_tick, QOS,
+                                 callback_group=self.step_group)
+
+    def _on_tick(self, msg):
+        if msg.data < 0:
+            raise RuntimeError(f'negative tick {msg.data}')
+        self.threads.add(threading.get_ident())
+        self.seen.append(msg.data)
+
+
+@pytest.fixture
+def graph():
+    """Yield a Ticks node, a publisher in the same context and the node's executor."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Ticks(context)
+    sender = Node('hotpath_sender', context=context)
+    pub = sender.create_publisher(Int64, 'hotpath_ticks', QOS)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    yield node, pub, executor
+    executor.shutdown()
+    node.destroy_node()
+    sender.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+def spin_until(executor, predicate, timeout=20.0):
+    """Spin the executor until ``predicate()``; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, 'condition not met in time'
+        executor.spin_once(timeout_sec=0.05)
+
+
+def wait_matched(executor, pub):
+    """Spin until ``pub`` is matched with the Ticks subscription."""
+    spin_until(executor, lambda: pub.get_subscription_count() >= 1)
+
+
+def test_the_executor_runs_a_step_group_until_a_hot_path_takes_it_over(graph):
+    node, pub, executor = graph
+    wait_matched(executor, pub)
+    pub.publish(Int64(data=1))
+    spin_until(executor, lambda: node.seen == [1])
+    assert node.threads == {threading.get_ident()}        # composed: on the executor
+    hot = HotPath(node, node.step_group)
+    try:
+        for k in range(2, 52):
+            pub.publish(Int64(data=k))
+        spin_until(executor, lambda: len(node.seen) == 51)
+        assert node.seen == list(range(1, 52))              # none lost, in order
+        assert len(node.threads) == 2                       # ... on the hot path's thread
+    finally:
+        hot.close()
+    assert not node.step_group.dedicated                    # the executor has it back
+    pub.publish(Int64(data=52))
+    spin_until(executor, lambda: node.seen[-1] == 52)
+
+
+def test_an_error_in_a_hot_path_callback_is_raised_on_the_executor(graph):
+    node, pub, executor = graph
+    wait_matched(executor, pub)
+    hot = HotPath(node, node.step_group)
+    try:
+        pub.publish(Int64(data=-3))
+        with pytest.raises(RuntimeError, match='negative tick -3'):
+            spin_until(executor, lambda: False, timeout=20.0)
+    finally:
+        hot.close()
