@@ -36,8 +36,12 @@ def _record(params: str, amplitude: float, frequency: float, duration: float,
     bindir = Path(sys.executable).parent
     env = dict(os.environ)
     procs: List[subprocess.Popen] = [
-        subprocess.Popen([str(bindir / 'stage_sim'), '--ros-args', '--params-file', params],
-                         env=env),
+        # The stage waits for the source and this listener (measurement) and for this
+        # listener (truth): a graph that started before it matched ran past the end
+        # unseen (a stall seen in CI once the loop ran faster).
+        subprocess.Popen([str(bindir / 'stage_sim'), '--ros-args', '--params-file', params,
+                          '-p', 'start.measurement_subscribers:=2',
+                          '-p', 'start.truth_subscribers:=1'], env=env),
         subprocess.Popen([str(bindir / 'field_source'), '--ros-args', '-p',
                           'waveform.type:=triangle', '-p', f'waveform.amplitude:={amplitude!r}',
                           '-p', f'waveform.frequency:={frequency!r}'], env=env),
@@ -49,7 +53,8 @@ def _record(params: str, amplitude: float, frequency: float, duration: float,
     rclpy.init(context=context)
     try:
         node = Node('open_loop_demo', context=context)
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        # Every step is kept: a listener of a free-running loop falls behind.
+        qos = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 
         def on_truth(msg) -> None:
             ns, values = convert.read_truth(msg)
