@@ -1,81 +1,78 @@
 """Child-process entry of one H2 / H-infinity synthesis (see :mod:`afm_controllers.robust`).
 
-Reads ``(kind, A, B, C, D, gamma_backoff)`` pickled on stdin, runs the H-infinity
-synthesis (SLICOT SB10AD through slycot, see :func:`hinf_backed_off`) or
-``control.h2syn`` and writes ``('ok', (Ak, Bk, Ck, Dk), performance, rcond,
-closed_loop_poles, notes)`` or ``('error', message)`` pickled on stdout.  A separate
+Reads ``(kind, A, B, C, D, gamma_backoff)`` pickled on stdin, calls SLICOT through
+slycot -- SB10AD for H-infinity (:func:`hinf_backed_off`), SB10HD for H2 (what
+``control.h2syn`` calls) -- and writes ``('ok', (Ak, Bk, Ck, Dk), gamma,
+gamma_opt, rcond)`` or ``('error', message)`` pickled on stdout.  A separate
 interpreter (not a fork) so a node's DDS/BLAS threads cannot deadlock it and a
-script without a ``__main__`` guard is not re-imported.
+script without a ``__main__`` guard is not re-imported.  It imports numpy and
+slycot only: ``import control`` alone (matplotlib, scipy.signal) cost 3.7 s of
+the child's 4.3 s start; the closed loop, its poles and its norm are computed by
+the parent, which has python-control loaded already.
 """
 
 import pickle
 import sys
-import warnings
 
-import numpy as np
+#: Upper bounds tried, in order, for the first one SB10AD accepts as admissible.
+GAMMA_BRACKET = (1e1, 1e2, 1e4, 1e8, 1e16, 1e32, 1e64, 1e100)
 
 
-def h2_norm_by_quadrature(CL, points=20001):
-    """Return ``||T||_2 = [1/pi int_0^inf ||T(jw)||_F^2 dw]^(1/2)`` by the trapezoid rule.
+def admissible_gamma(n, m, p, A, B, C, D):
+    """Return the smallest of :data:`GAMMA_BRACKET` with an admissible controller.
 
-    On a log grid three decades beyond the slowest and fastest closed-loop
-    poles; for a stable, strictly proper ``T`` whose Lyapunov solve is singular
-    (a pole next to the axis that ``w`` does not excite).
+    ``control.hinfsyn`` starts SB10AD at ``gamma = 1e100`` with bisection and
+    then scanning (``job = 3``): about 330 halvings reach the thesis's
+    ``gamma_opt = 1`` (2.4 s), and the scan down in fixed steps grows with
+    gamma (25 s at ``gamma_opt = 2000``).  Admissibility is monotone in gamma
+    (the Riccati solutions exist for every gamma above the optimum), so one
+    suboptimal solve (``job = 4``, ~0.02 s) per bracket finds a start two to
+    99 decades lower and bisection alone (``job = 1``) finishes.  The last
+    entry is ``hinfsyn``'s own start: if even that is not admissible, SB10AD's
+    bisection reports why.
     """
-    speeds = np.abs(CL.poles())
-    speeds = speeds[speeds > 0]
-    w = np.logspace(np.log10(speeds.min()) - 3, np.log10(speeds.max()) + 3, points)
-    response = np.abs(CL(1j * w)) ** 2
-    return float(np.sqrt(np.trapezoid(response.reshape(-1, w.size).sum(axis=0), w) / np.pi))
-
-
-def hinf_backed_off(G, gamma_backoff):
-    """Return ``(K, gamma, gamma_opt, rcond)``: H-infinity at ``gamma_backoff gamma_opt``.
-
-    SB10AD first estimates the optimal ``gamma_opt`` by bisection and scanning
-    (``job = 3``, what ``control.hinfsyn`` returns), then -- for a back-off
-    above 1 -- computes the suboptimal central controller of the Glover-Doyle
-    formulas at ``gamma = gamma_backoff gamma_opt`` (``job = 4``).  Near the
-    optimum the X- and Y-Riccati solutions blow up (with the thesis's weights
-    the infimum ``gamma_opt = 1`` is set by ``d -> u_hat`` at DC, which no
-    controller can lower, and X's condition estimate there is 1.6e-22); 10 %
-    above it the estimate is 1.6e-5.
-    """
-    import control
     from slycot import sb10ad
-    n, m, p = G.nstates, G.ninputs, G.noutputs
-    out = sb10ad(n, m, p, 1, 1, 1e100, G.A, G.B, G.C, G.D)   # as control.hinfsyn
+    from slycot.exceptions import SlycotArithmeticError
+    for gamma in GAMMA_BRACKET[:-1]:
+        try:
+            sb10ad(n, m, p, 1, 1, gamma, A, B, C, D, job=4)
+        except SlycotArithmeticError:
+            continue
+        return gamma
+    return GAMMA_BRACKET[-1]
+
+
+def hinf_backed_off(A, B, C, D, gamma_backoff):
+    """Return ``((Ak, Bk, Ck, Dk), gamma, gamma_opt, rcond)`` at ``gamma_backoff gamma_opt``.
+
+    SB10AD first estimates the optimal ``gamma_opt`` by bisection (``job = 1``)
+    from :func:`admissible_gamma`, then
+    -- for a back-off above 1 -- computes the suboptimal central controller of
+    the Glover-Doyle formulas at ``gamma = gamma_backoff gamma_opt``
+    (``job = 4``).  Near the optimum the X- and Y-Riccati solutions blow up
+    (with the thesis's weights the infimum ``gamma_opt = 1`` is set by
+    ``d -> u_hat`` at DC, which no controller can lower, and X's condition
+    estimate there is 1.6e-22); 10 % above it the estimate is 1.6e-5.
+    """
+    from slycot import sb10ad
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    out = sb10ad(n, m, p, 1, 1, admissible_gamma(n, m, p, A, B, C, D), A, B, C, D, job=1)
     gamma_opt = float(out[0])
     if gamma_backoff > 1.0:
-        out = sb10ad(n, m, p, 1, 1, gamma_backoff * gamma_opt, G.A, G.B, G.C, G.D, job=4)
-    K = control.ss(out[1], out[2], out[3], out[4])
-    return K, float(out[0]), gamma_opt, tuple(float(r) for r in out[9])
+        out = sb10ad(n, m, p, 1, 1, gamma_backoff * gamma_opt, A, B, C, D, job=4)
+    return (out[1], out[2], out[3], out[4]), float(out[0]), gamma_opt, \
+        tuple(float(r) for r in out[9])
 
 
 def synthesize(kind, A, B, C, D, gamma_backoff=1.0):
     """Return the result tuple of one synthesis."""
-    import control
-    G = control.ss(A, B, C, D)
     if kind == 'hinf':
-        K, gamma, gamma_opt, rcond = hinf_backed_off(G, gamma_backoff)
-        notes = []
-        if gamma_backoff > 1.0:
-            notes.append(f'designed at gamma = {gamma:.4g}, {gamma_backoff:g} x the optimum '
-                         f'{gamma_opt:.4g} (suboptimal central controller: at the optimum the '
-                         'Riccati solutions are singular)')
-        return ('ok', (K.A, K.B, K.C, K.D), gamma, rcond, G.lft(K).poles(), notes)
-    K = control.h2syn(G, 1, 1)
-    CL = G.lft(K)
-    notes = []
-    with warnings.catch_warnings():
-        # A weight pole next to the axis makes the Lyapunov solve singular.
-        warnings.simplefilter('ignore', UserWarning)
-        norm = float(control.norm(CL, 2))
-    if not np.isfinite(norm) and np.all(CL.poles().real < 0) and not np.any(CL.D):
-        norm = h2_norm_by_quadrature(CL)
-        notes.append('H2 norm by frequency-domain quadrature: the Lyapunov solve was singular '
-                     '(a closed-loop pole next to the imaginary axis)')
-    return ('ok', (K.A, K.B, K.C, K.D), norm, (), CL.poles(), notes)
+        return ('ok',) + hinf_backed_off(A, B, C, D, gamma_backoff)
+    from slycot import sb10hd
+    out = sb10hd(A.shape[0], B.shape[1], C.shape[0], 1, 1, A, B, C, D)
+    # SB10HD's estimates (control.h2syn drops them): TU, TY, X- and Y-Riccati.
+    return ('ok', (out[0], out[1], out[2], out[3]), float('nan'), float('nan'),
+            tuple(float(r) for r in out[4]))
 
 
 def main() -> int:

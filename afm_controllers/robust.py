@@ -13,9 +13,10 @@ assumptions (i)-(v) after (6.30) are checked -- ``(A, B2)`` stabilizable,
 ``(C2, A)`` detectable, ``D12`` full column rank, ``D21`` full row rank, no
 imaginary-axis zeros of ``G12``/``G21`` (sampled along the axis) -- and for H2
 ``D11 = 0``; the first failure is reported by name (:class:`AssumptionError`).
-Synthesis (``control.hinfsyn`` = SLICOT SB10AD, ``control.h2syn`` = SB10HD)
-runs in a separate interpreter (:mod:`afm_controllers._synth`) with a time
-limit (a rank-deficient problem can make SB10AD loop for ever).  Lengths are
+Synthesis (SLICOT SB10AD, what ``control.hinfsyn`` calls, and SB10HD, what
+``control.h2syn`` calls, through slycot) runs in a separate interpreter
+(:mod:`afm_controllers._synth`) with a time limit (a rank-deficient problem can
+make SB10AD loop for ever).  Lengths are
 scaled to micrometres inside the design (``length_scale``) so the plant gain
 is O(100), and the result is converted
 back to SI: the controller maps the error in m to a command in C/m^2.  The
@@ -29,6 +30,7 @@ from __future__ import annotations
 import pickle
 import subprocess
 import sys
+import warnings
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import List, Tuple
@@ -156,8 +158,7 @@ class Design:
         """Return one line: kind, performance, order, stability, conditioning."""
         stable = bool(np.all(np.real(self.closed_loop_poles) < 0))
         name = 'gamma' if self.kind == 'hinf' else 'H2 norm'
-        # h2syn returns no Riccati condition estimates; say so rather than 'nan'.
-        rc = f'min rcond {min(self.rcond):.2g}' if self.rcond else 'rcond not reported by h2syn'
+        rc = f'min rcond {min(self.rcond):.2g}' if self.rcond else 'rcond not reported'
         infinite = '' if np.isfinite(self.performance) else \
             ' (infinite: a direct feedthrough or a pole on the axis in the closed loop)'
         return (f'{self.kind}: {name} = {self.performance:.4g}{infinite}, order {self.order}, '
@@ -231,6 +232,32 @@ def check_assumptions(G: control.StateSpace, kind: str, nmeas: int = 1,
                               'through from the exogenous inputs')
 
 
+def h2_norm_by_quadrature(CL: control.StateSpace, points: int = 20001) -> float:
+    """Return ``||T||_2 = [1/pi int_0^inf ||T(jw)||_F^2 dw]^(1/2)`` by the trapezoid rule.
+
+    On a log grid three decades beyond the slowest and fastest closed-loop
+    poles; for a stable, strictly proper ``T`` whose Lyapunov solve is singular
+    (a pole next to the axis that ``w`` does not excite).
+    """
+    speeds = np.abs(CL.poles())
+    speeds = speeds[speeds > 0]
+    w = np.logspace(np.log10(speeds.min()) - 3, np.log10(speeds.max()) + 3, points)
+    response = np.abs(CL(1j * w)) ** 2
+    return float(np.sqrt(np.trapezoid(response.reshape(-1, w.size).sum(axis=0), w) / np.pi))
+
+
+def _h2_norm(CL: control.StateSpace, notes: List[str]) -> float:
+    with warnings.catch_warnings():
+        # A weight pole next to the axis makes the Lyapunov solve singular.
+        warnings.simplefilter('ignore', UserWarning)
+        norm = float(control.norm(CL, 2))
+    if not np.isfinite(norm) and np.all(CL.poles().real < 0) and not np.any(CL.D):
+        norm = h2_norm_by_quadrature(CL)
+        notes.append('H2 norm by frequency-domain quadrature: the Lyapunov solve was singular '
+                     '(a closed-loop pole next to the imaginary axis)')
+    return norm
+
+
 def _run_with_timeout(kind: str, G: control.StateSpace, timeout: float,
                       gamma_backoff: float = 1.0):
     # A separate interpreter, not a fork: a node process has DDS and BLAS threads
@@ -278,12 +305,21 @@ def design(kind: str, plant: PlantParameters = PlantParameters(),
                           min_pole, weights.Wu)
     G = generalized_plant(plant, weights, length_scale)
     check_assumptions(G, kind)
-    synthesis = _run_with_timeout(kind, G, timeout, gamma_backoff)
-    (Ak, Bk, Ck, Dk), performance, rcond, poles, synth_notes = synthesis
-    notes.extend(synth_notes)
+    (Ak, Bk, Ck, Dk), gamma, gamma_opt, rcond = _run_with_timeout(kind, G, timeout,
+                                                                  gamma_backoff)
+    K = control.ss(Ak, Bk, Ck, Dk)
+    CL = G.lft(K)
+    if kind == 'h2':
+        performance = _h2_norm(CL, notes)
+    else:
+        performance = gamma
+        if gamma_backoff > 1.0:
+            notes.append(f'designed at gamma = {gamma:.4g}, {gamma_backoff:g} x the optimum '
+                         f'{gamma_opt:.4g} (suboptimal central controller: at the optimum the '
+                         'Riccati solutions are singular)')
     # Back to SI: the controller input e was in 1/length_scale m.
     K = control.ss(Ak, Bk * length_scale, Ck, Dk * length_scale)
-    result = Design(kind, K, performance, np.asarray(poles), rcond, notes)
+    result = Design(kind, K, performance, CL.poles(), rcond, notes)
     if not np.isfinite(performance):
         notes.append('closed-loop norm is infinite: a weight pole on or next to the imaginary '
                      f'axis (W_e at -{weights.eps_e:g} rad/s) stays in the closed loop')

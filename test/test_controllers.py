@@ -160,7 +160,7 @@ def test_synthesis_has_a_time_limit():
 
 def test_h2_design_reports_the_finite_norm_its_near_axis_weight_pole_hides():
     from dataclasses import replace
-    from afm_controllers._synth import h2_norm_by_quadrature
+    from afm_controllers.robust import h2_norm_by_quadrature
     import control
     d = design('h2')                        # W_e pole at -1e-8 rad/s: Lyapunov is singular
     assert np.isfinite(d.performance) and 'H2 norm = 4.7' in d.summary()
@@ -191,6 +191,27 @@ def test_hinf_backs_off_from_the_optimum_to_a_well_conditioned_riccati_solution(
     assert 'gamma = 1.1' in report and 'x the optimum' in report
     with pytest.raises(DesignError, match='gamma_backoff must be between 1 and 100'):
         design('hinf', gamma_backoff=0.5)
+
+
+@pytest.mark.parametrize('Wu, start', [(1.0, 1e1), (50.0, 1e2), (2e3, 1e4)])
+def test_hinf_bisection_starts_at_an_admissible_bracket_and_finds_hinfsyns_optimum(Wu, start):
+    # d -> u_hat at DC has gain W_u W_d(0) = W_u: no controller gets gamma below it.
+    import control
+    from afm_controllers._synth import admissible_gamma
+    G = generalized_plant(PlantParameters(), Weights(Wu=Wu))
+    n, m, p = G.nstates, G.ninputs, G.noutputs
+    assert admissible_gamma(n, m, p, G.A, G.B, G.C, G.D) == start
+    d = design('hinf', weights=Weights(Wu=Wu), gamma_backoff=1.0)
+    assert d.performance == pytest.approx(Wu, rel=1e-6)
+    if Wu <= 50.0:                  # hinfsyn's scan takes 25 s at gamma = 2000
+        _, _, gamma_hinfsyn, _ = control.hinfsyn(G, 1, 1)      # bisection from 1e100
+        assert d.performance == pytest.approx(gamma_hinfsyn, rel=1e-7)
+
+
+def test_h2_design_reports_slicots_riccati_condition_estimates():
+    d = design('h2')
+    assert len(d.rcond) == 4 and d.well_conditioned          # TU, TY, X, Y of SB10HD
+    assert f'min rcond {min(d.rcond):.2g}' in d.summary()
 
 
 @pytest.mark.slow

@@ -5,7 +5,8 @@
   the executor (``AFM_HOT_PATH=0``) -- and with all four composed in one
   process (``afm-closed-loop``);
 * the offline engine's steps/s (``run_closed_loop``);
-* H-infinity synthesis time with the thesis's weights;
+* H-infinity synthesis time with the thesis's weights (``design``, beside
+  ``control.hinfsyn`` called in this process);
 
 for the PI and H-infinity controllers with the model-inverse filter, on the
 truth stage at N = 80 (thermal activation off, so the loop, not the plant, is
@@ -25,7 +26,7 @@ from typing import List, Optional
 
 from afm_controllers.loop import run_closed_loop
 from afm_controllers.params import make_controller, make_filter, make_reference
-from afm_controllers.robust import design
+from afm_controllers.robust import PlantParameters, Weights, design, generalized_plant
 from afm_stage_sim.nodes.stage_bench import measure_graph
 from afm_stage_sim.paramfile import parse_parameters
 from afm_stage_sim.stage_params import stage_from_parameters
@@ -84,6 +85,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     t0 = time.perf_counter()
     design('hinf')
     synthesis = time.perf_counter() - t0
+    # Side by side: python-control's own call, in this process (no child start).
+    import control
+    G = generalized_plant(PlantParameters(), Weights())
+    t0 = time.perf_counter()
+    control.hinfsyn(G, 1, 1)
+    hinfsyn = time.perf_counter() - t0
     rows = []
     for kind in ('pi', 'hinf'):
         config = _CONFIG.format(kind=kind, root=_ROOT, filter=_RELAY_FILTER)
@@ -115,7 +122,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'| {kind} | {separate:,.0f} | {executor_only:,.0f} | '
               f'{separate / executor_only:.2f} | {local:,.0f} | {dds:,.0f} | {offline:,.0f} | '
               f'{thermal:,.0f} |')
-    print(f'\nH-infinity synthesis with the thesis weights: {synthesis:.2f} s (goal < 5 s)')
+    print(f'\nH-infinity synthesis with the thesis weights: {synthesis:.2f} s (goal < 5 s), '
+          f'in its own interpreter with the back-off; control.hinfsyn in this process: '
+          f'{hinfsyn:.2f} s (ratio {hinfsyn / synthesis:.1f})')
     return 0
 
 
