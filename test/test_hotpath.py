@@ -95,3 +95,17 @@ def test_an_error_in_a_hot_path_callback_is_raised_on_the_executor(graph):
             spin_until(executor, lambda: False, timeout=20.0)
     finally:
         hot.close()
+
+
+def test_a_relay_ring_of_three_processes_times_its_laps_and_refuses_a_bad_size():
+    # The floor under a lockstep step (afm-loop-bench): the token comes back round
+    # the ring however late the peers match (it is re-sent until it does).
+    import subprocess
+    import sys
+
+    from afm_stage_sim.nodes.stage_bench import measure_ring
+    from rosenv import ros_env
+    assert measure_ring(3, 0.5, ros_env()) > 10.0
+    proc = subprocess.run([sys.executable, '-m', 'afm_stage_sim.nodes.relay_ring', '--index', '2',
+                           '--size', '2'], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and 'need size >= 2, 0 <= index < size' in proc.stderr

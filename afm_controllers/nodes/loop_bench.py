@@ -4,6 +4,8 @@
   processes -- per-step subscriptions on a HotPath thread (the default) and on
   the executor (``AFM_HOT_PATH=0``) -- and with all four composed in one
   process (``afm-closed-loop``);
+* laps/s of a ring of three relay processes (:mod:`afm_stage_sim.nodes.relay_ring`):
+  the loop's three hops with no work in them, the floor under a lockstep step;
 * the offline engine's steps/s (``run_closed_loop``);
 * H-infinity synthesis time with the thesis's weights (``design``, beside
   ``control.hinfsyn`` called in this process);
@@ -27,7 +29,7 @@ from typing import List, Optional
 from afm_controllers.loop import run_closed_loop
 from afm_controllers.params import make_controller, make_filter, make_reference
 from afm_controllers.robust import PlantParameters, Weights, design, generalized_plant
-from afm_stage_sim.nodes.stage_bench import measure_graph
+from afm_stage_sim.nodes.stage_bench import measure_graph, measure_ring
 from afm_stage_sim.paramfile import parse_parameters
 from afm_stage_sim.stage_params import stage_from_parameters
 
@@ -91,6 +93,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     t0 = time.perf_counter()
     control.hinfsyn(G, 1, 1)
     hinfsyn = time.perf_counter() - t0
+    try:
+        ring = measure_ring(3, args.seconds, env)
+    except RuntimeError as err:
+        print(f'afm-loop-bench: error: {err}', file=sys.stderr)
+        return 1
     rows = []
     for kind in ('pi', 'hinf'):
         config = _CONFIG.format(kind=kind, root=_ROOT, filter=_RELAY_FILTER)
@@ -122,7 +129,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'| {kind} | {separate:,.0f} | {executor_only:,.0f} | '
               f'{separate / executor_only:.2f} | {local:,.0f} | {dds:,.0f} | {offline:,.0f} | '
               f'{thermal:,.0f} |')
-    print(f'\nH-infinity synthesis with the thesis weights: {synthesis:.2f} s (goal < 5 s), '
+    print(f'\nThree relay processes in a ring, no work (the floor under a four-process step): '
+          f'{ring:,.0f} laps/s')
+    print(f'H-infinity synthesis with the thesis weights: {synthesis:.2f} s (goal < 5 s), '
           f'in its own interpreter with the back-off; control.hinfsyn in this process: '
           f'{hinfsyn:.2f} s (ratio {hinfsyn / synthesis:.1f})')
     return 0

@@ -27,7 +27,7 @@ from afm_stage_sim.paramfile import parse_parameters, select_node
 from afm_stage_sim.stage import run_open_loop
 from afm_stage_sim.stage_params import stage_from_parameters
 
-__all__ = ['main', 'measure_graph']
+__all__ = ['main', 'measure_graph', 'measure_ring']
 
 _CONFIG = '''stage_sim:
   ros__parameters:
@@ -116,6 +116,30 @@ def measure_graph(commands: List[List[str]], config: str, seconds: float,
         stop_processes(procs)
         rclpy.try_shutdown(context=context)
         os.unlink(path)
+
+
+def measure_ring(size: int, seconds: float, env: Dict[str, str]) -> float:
+    """Return laps per second of a ring of ``size`` relay processes.
+
+    :mod:`afm_stage_sim.nodes.relay_ring`: the control path's message, QoS and
+    hot path with no work, so a lap costs what ``size`` hops alone cost.
+    """
+    ring = [sys.executable, '-m', 'afm_stage_sim.nodes.relay_ring', '--size', str(size)]
+    procs = [subprocess.Popen(ring + ['--index', str(i)], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE) for i in range(1, size)]
+    try:
+        first = subprocess.run(ring + ['--index', '0', '--seconds', str(seconds)], env=env,
+                               capture_output=True, text=True, timeout=90.0 + seconds,
+                               check=False)
+    except subprocess.TimeoutExpired as err:
+        raise RuntimeError(f'the {size}-process relay ring did not finish') from err
+    finally:
+        stop_processes(procs)
+    for line in first.stdout.splitlines():
+        if line.startswith('laps_per_second '):
+            return float(line.split()[1])
+    raise RuntimeError(f'the {size}-process relay ring failed (exit {first.returncode}): '
+                       f'{first.stderr.strip()[-300:]}')
 
 
 def _lockstep(thermal: bool, seconds: float, env: Dict[str, str]) -> float:
