@@ -12,7 +12,8 @@ import pytest
 import yaml
 
 from afm_msgs_py.bag import BagReader, BagWriter
-from afm_msgs_py.bag.reader import stamp_of, x_after_header
+from afm_msgs_py import topics
+from afm_msgs_py.bag.reader import names_block, positions_named, stamp_of, x_after_header
 from afm_msgs_py.bag.runs import RUN_ARRAYS, read_run, write_run
 from afm_msgs_py.bag.schemas import typestore
 from afm_msgs_py.errors import BagError, BagExistsError
@@ -162,6 +163,68 @@ def test_header_fast_paths_agree_with_the_full_decoder(frame):
         decoded = STORE.deserialize_cdr(data, 'geometry_msgs/msg/PointStamped')
         assert stamp_of(data) == ns
         assert x_after_header(data) == decoded.point.x == x
+
+
+def joint_state(ns, names, position, frame=''):
+    """CDR of a sensor_msgs/JointState from the rosbags serializer."""
+    T = STORE.types
+    sec, nsec = divmod(ns, 1_000_000_000)
+    msg = T['sensor_msgs/msg/JointState'](
+        header=T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
+            sec=sec, nanosec=nsec), frame_id=frame),
+        name=list(names), position=np.asarray(position, dtype=float), velocity=np.zeros(0),
+        effort=np.zeros(0))
+    return bytes(STORE.serialize_cdr(msg, 'sensor_msgs/msg/JointState'))
+
+
+@pytest.mark.parametrize('frame', ['', 'a', 'abc', 'stage', 'sensor_frame_1234567'])
+def test_the_truth_fast_path_agrees_with_the_full_decoder_or_declines(frame):
+    block = names_block(topics.TRUTH_FIELDS)
+    rng = np.random.default_rng(len(frame))
+    position = rng.standard_normal(5)
+    data = joint_state(123_456_789, topics.TRUTH_FIELDS, position, frame)
+    decoded = STORE.deserialize_cdr(data, 'sensor_msgs/msg/JointState')
+    assert positions_named(data, block, 5) == tuple(decoded.position) == tuple(position)
+    # Other names, another order or count, big endian: not the contract's -- decode.
+    for names in (['a', 'b', 'c', 'd', 'e'], list(reversed(topics.TRUTH_FIELDS)),
+                  list(topics.TRUTH_FIELDS[:4])):
+        other = joint_state(5, names, position[:len(names)], frame)
+        assert positions_named(other, block, 5) is None
+    assert positions_named(data[:1] + b'\x00' + data[2:], block, 5) is None
+    assert positions_named(data[:-30], block, 5) is None
+
+
+def test_write_run_messages_are_what_the_rosbags_serializer_makes(tmp_path):
+    # write_run fills per-topic prototypes; each message must be the bytes the
+    # full serializer gives, stamps rounded as the graph stamps them.
+    rng = np.random.default_rng(7)
+    n = 9000                                         # more than one encoding block
+    arrays = {name: rng.standard_normal(n) * 1e-5 for name in RUN_ARRAYS}
+    arrays['time'] = np.arange(n) * 1e-4
+    write_run(tmp_path / 'run', arrays, decimation=2)
+    seen = 0
+    for msg in BagReader(tmp_path / 'run').messages():
+        k = seen // 5 * 2
+        ns = int(round(float(arrays['time'][k]) * 1e9))
+        if msg.topic == '/stage/truth':
+            expected = joint_state(ns, topics.TRUTH_FIELDS,
+                                   [arrays[q][k] for q in topics.TRUTH_FIELDS])
+        else:
+            role = {'/stage/measurement': 'measurement', '/controller/reference': 'reference',
+                    '/controller/command': 'command', '/stage/field_command': 'field'}[msg.topic]
+            if role in ('measurement', 'reference'):
+                expected = point_stamped(ns, float(arrays[role][k]))
+            else:
+                sec, nsec = divmod(ns, 1_000_000_000)
+                expected = bytes(STORE.serialize_cdr(T['geometry_msgs/msg/Vector3Stamped'](
+                    header=T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](
+                        sec=sec, nanosec=nsec), frame_id=''),
+                    vector=T['geometry_msgs/msg/Vector3'](
+                        x=float(arrays[role][k]), y=0.0, z=0.0)),
+                    'geometry_msgs/msg/Vector3Stamped'))
+        assert msg.data == expected and msg.log_time == ns, (msg.topic, k)
+        seen += 1
+    assert seen == 5 * ((n + 1) // 2)
 
 
 KILLED_WRITER = textwrap.dedent('''

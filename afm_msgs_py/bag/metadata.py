@@ -13,6 +13,11 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 import yaml
 
+# libyaml's emitter and parser when PyYAML has them: the pure-Python dumper
+# made each refresh ~0.1 s with a run's parameters in custom_data (profiled).
+_DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
+_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
 __all__ = ['VERSION', 'TopicRecord', 'bag_information', 'write_metadata', 'read_metadata']
 
 #: rosbag2 metadata version written (Jazzy's).
@@ -22,11 +27,13 @@ VERSION = 9
 class TopicRecord:
     """One topic's metadata and running message count."""
 
-    __slots__ = ('name', 'type', 'qos_yaml', 'type_hash', 'count')
+    __slots__ = ('name', 'type', 'qos_yaml', 'type_hash', 'count', 'qos_profiles')
 
     def __init__(self, name: str, type_name: str, qos_yaml: str, type_hash: str) -> None:
         self.name, self.type, self.qos_yaml, self.type_hash = name, type_name, qos_yaml, type_hash
         self.count = 0
+        # Parsed once: metadata.yaml is rewritten at every flush.
+        self.qos_profiles = yaml.load(qos_yaml, Loader=_LOADER) if qos_yaml else []
 
 
 def bag_information(file_name: str, topics: Sequence[TopicRecord], start_ns: int, end_ns: int,
@@ -39,7 +46,7 @@ def bag_information(file_name: str, topics: Sequence[TopicRecord], start_ns: int
     entries: List[Dict[str, object]] = [{
         'topic_metadata': {
             'name': t.name, 'type': t.type, 'serialization_format': 'cdr',
-            'offered_qos_profiles': yaml.safe_load(t.qos_yaml) if t.qos_yaml else [],
+            'offered_qos_profiles': t.qos_profiles,
             'type_description_hash': t.type_hash,
         },
         'message_count': t.count,
@@ -66,8 +73,8 @@ def write_metadata(folder: Path, information: Mapping[str, object]) -> None:
     """Write ``folder/metadata.yaml`` atomically."""
     tmp = folder / '.metadata.yaml.tmp'
     with open(tmp, 'w', encoding='utf-8') as f:
-        yaml.safe_dump({'rosbag2_bagfile_information': dict(information)}, f,
-                       default_flow_style=False, sort_keys=False)
+        yaml.dump({'rosbag2_bagfile_information': dict(information)}, f, Dumper=_DUMPER,
+                  default_flow_style=False, sort_keys=False)
     os.replace(tmp, folder / 'metadata.yaml')
 
 
@@ -77,7 +84,7 @@ def read_metadata(folder: Path) -> Optional[Dict[str, object]]:
     if not path.exists():
         return None
     with open(path, encoding='utf-8') as f:
-        data = yaml.safe_load(f)
+        data = yaml.load(f, Loader=_LOADER)
     if not isinstance(data, dict) or 'rosbag2_bagfile_information' not in data:
         return None
     return dict(data['rosbag2_bagfile_information'])

@@ -12,14 +12,15 @@ from __future__ import annotations
 
 import struct
 from pathlib import Path
-from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Optional, Union
+from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Optional, Tuple, Union
 
 from afm_msgs_py.bag import metadata as meta
 from afm_msgs_py.bag.schemas import typestore
 from afm_msgs_py.bag.writer import PARAMETERS_METADATA
 from afm_msgs_py.errors import BagError
 
-__all__ = ['BagReader', 'RecordedMessage', 'stamp_of', 'x_after_header']
+__all__ = ['BagReader', 'RecordedMessage', 'stamp_of', 'x_after_header', 'x_offset',
+           'names_block', 'positions_named', 'positions_layout']
 
 _STAMP = struct.Struct('<iI')
 
@@ -64,12 +65,64 @@ def x_after_header(data: bytes) -> float:
     little = data[1]
     if len(data) < 24 or little not in (0, 1):
         raise BagError('message is too short or not CDR-encoded; expected a stamped message')
-    length, = _UINT[little].unpack_from(data, 12)
-    end = 12 + length                              # payload offset after the string
-    offset = 4 + ((end + 7) // 8) * 8
+    offset = x_offset(data)
     if offset + 8 > len(data):
         raise BagError('message is too short for a stamped 3-vector')
     return _DOUBLE[little].unpack_from(data, offset)[0]
+
+
+def x_offset(data: bytes) -> int:
+    """Return where the first float64 after the Header of a CDR message starts."""
+    length, = _UINT[data[1]].unpack_from(data, 12)
+    return 4 + ((12 + length + 7) // 8) * 8        # payload offset after the string, 8-aligned
+
+
+def names_block(names: Iterable[str]) -> bytes:
+    """Return the little-endian CDR of a string sequence (as it follows a 4-aligned offset)."""
+    # Count, then each string as length (with its NUL), bytes, NUL, padded to 4.
+    names = list(names)
+    out = bytearray(struct.pack('<I', len(names)))
+    for name in names:
+        raw = name.encode() + b'\x00'
+        out += struct.pack('<I', len(raw)) + raw
+        out += b'\x00' * (-len(out) % 4)
+    return bytes(out)
+
+
+def positions_named(data: bytes, block: bytes, count: int) -> Optional[tuple]:
+    """Return ``position`` of a CDR ``sensor_msgs/JointState`` if its names are ``block``.
+
+    ``block`` is :func:`names_block` of the expected names (``count`` of
+    them).  The truth topic's names are fixed by the contract, so a
+    recorded sample is its header, that block and ``count`` doubles; this reads
+    them without a full decode (which was a quarter of :func:`read_run`'s time,
+    profiled).  Anything else -- other names or order, big endian, another
+    length -- returns ``None`` and the caller decodes.  Tested against the
+    ``rosbags`` deserializer.
+    """
+    layout = positions_layout(data, block)
+    if layout is None:
+        return None
+    at_count, first = layout
+    if _UINT[1].unpack_from(data, at_count)[0] != count or first + 8 * count > len(data):
+        return None
+    return struct.unpack_from(f'<{count}d', data, first)
+
+
+def positions_layout(data: bytes, block: bytes) -> Optional[Tuple[int, int]]:
+    """Return offsets ``(count, first double)`` of ``position`` in a CDR ``JointState``.
+
+    ``None`` unless it is little endian and the names after the header are
+    exactly ``block`` (:func:`names_block`).
+    """
+    if len(data) < 16 or data[1] != 1:
+        return None
+    length, = _UINT[1].unpack_from(data, 12)
+    start = 4 + ((12 + length + 3) // 4) * 4          # names: 4-aligned after frame_id
+    end = start + len(block)
+    if data[start:end] != block or end + 4 > len(data):
+        return None
+    return end, 4 + ((end + 7) // 8) * 8      # doubles: 8-aligned after the count (payload)
 
 
 def _truncation_errors() -> tuple:

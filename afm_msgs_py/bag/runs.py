@@ -19,7 +19,8 @@ import numpy as np
 
 from afm_msgs_py import topics
 from afm_msgs_py.bag.qos import profile
-from afm_msgs_py.bag.reader import BagReader, stamp_of, x_after_header
+from afm_msgs_py.bag.reader import (BagReader, names_block, positions_layout, positions_named,
+                                    stamp_of, x_after_header, x_offset)
 from afm_msgs_py.bag.schemas import typestore
 from afm_msgs_py.bag.writer import BagWriter
 from afm_msgs_py.errors import BagError
@@ -27,6 +28,12 @@ from afm_msgs_py.errors import BagError
 __all__ = ['RunSeries', 'write_run', 'read_run', 'RUN_ARRAYS', 'ROLES']
 
 _NS = 1_000_000_000
+#: Steps encoded at once by :func:`write_run` (bounds its memory: ~0.5 kB a step).
+_BLOCK = 8192
+#: The truth's names as they follow its header in CDR.
+_TRUTH_NAMES = names_block(topics.TRUTH_FIELDS)
+_DISPLACEMENT = topics.TRUTH_FIELDS.index('displacement')
+_POLARIZATION = topics.TRUTH_FIELDS.index('polarization')
 #: The arrays ``write_run`` takes (SI units, one value per step ``t_k``).
 RUN_ARRAYS = ('time', 'reference', 'measurement', 'displacement', 'velocity', 'polarization',
               'field', 'temperature', 'command')
@@ -78,46 +85,69 @@ def write_run(path: Union[str, Path], arrays: Mapping[str, np.ndarray],
     T = store.types
     Time, Header = T['builtin_interfaces/msg/Time'], T['std_msgs/msg/Header']
     Point, Vector3 = T['geometry_msgs/msg/Point'], T['geometry_msgs/msg/Vector3']
-    PointStamped, Vector3Stamped = (T['geometry_msgs/msg/PointStamped'],
-                                    T['geometry_msgs/msg/Vector3Stamped'])
-    JointState = T['sensor_msgs/msg/JointState']
-    names = {spec: _abs(namespace, spec.name) for spec in topics.ALL_TOPICS}
+    h = Header(stamp=Time(sec=0, nanosec=0), frame_id='')
     empty = np.zeros(0)
-
-    def header(ns: int):
-        sec, nsec = divmod(ns, _NS)
-        return Header(stamp=Time(sec=sec, nanosec=nsec), frame_id='')
-
-    def ser(msg, spec) -> bytes:
-        return bytes(store.serialize_cdr(msg, spec.type))
-
+    # One prototype per topic from the rosbags serializer; each step's message is
+    # that prototype with its stamp and values written in (tested equal to
+    # serializing every message, which took a third of write_run's time).
+    messages = {
+        topics.MEASUREMENT: T['geometry_msgs/msg/PointStamped'](header=h, point=Point(
+            x=0.0, y=0.0, z=0.0)),
+        topics.TRUTH: T['sensor_msgs/msg/JointState'](
+            header=h, name=list(topics.TRUTH_FIELDS),
+            position=np.zeros(len(topics.TRUTH_FIELDS)), velocity=empty, effort=empty),
+        topics.REFERENCE: T['geometry_msgs/msg/PointStamped'](header=h, point=Point(
+            x=0.0, y=0.0, z=0.0)),
+        topics.COMMAND: T['geometry_msgs/msg/Vector3Stamped'](header=h, vector=Vector3(
+            x=0.0, y=0.0, z=0.0)),
+        topics.FIELD_COMMAND: T['geometry_msgs/msg/Vector3Stamped'](header=h, vector=Vector3(
+            x=0.0, y=0.0, z=0.0)),
+    }
+    protos = {spec: bytes(store.serialize_cdr(msg, spec.type)) for spec, msg in messages.items()}
+    sources = {topics.MEASUREMENT: ['measurement'], topics.TRUTH: list(topics.TRUTH_FIELDS),
+               topics.REFERENCE: ['reference'], topics.COMMAND: ['command'],
+               topics.FIELD_COMMAND: ['field']}
+    names = {spec: _abs(namespace, spec.name) for spec in topics.ALL_TOPICS}
+    picked = np.arange(0, n, decimation)
+    stamps = np.rint(np.asarray(arrays['time'], dtype=float)[picked] * _NS).astype(np.int64)
     with BagWriter(path) as bag:
         for spec in (topics.MEASUREMENT, topics.TRUTH, topics.REFERENCE, topics.COMMAND,
                      topics.FIELD_COMMAND, topics.DIAGNOSTICS):
             bag.add_topic(names[spec], spec.type, [profile(depth=spec.depth)])
         for node, text in (parameters or {}).items():
             bag.set_parameters(node, text)
-        last_ns = 0
-        for k in range(0, n, decimation):
-            ns = int(round(float(arrays['time'][k]) * _NS))
-            last_ns = ns
-            h = header(ns)
-            bag.write(names[topics.MEASUREMENT], ser(PointStamped(header=h, point=Point(
-                x=float(arrays['measurement'][k]), y=0.0, z=0.0)), topics.MEASUREMENT), ns)
-            truth = np.array([arrays[q][k] for q in topics.TRUTH_FIELDS], dtype=float)
-            bag.write(names[topics.TRUTH], ser(JointState(
-                header=h, name=list(topics.TRUTH_FIELDS), position=truth, velocity=empty,
-                effort=empty), topics.TRUTH), ns)
-            bag.write(names[topics.REFERENCE], ser(PointStamped(header=h, point=Point(
-                x=float(arrays['reference'][k]), y=0.0, z=0.0)), topics.REFERENCE), ns)
-            bag.write(names[topics.COMMAND], ser(Vector3Stamped(header=h, vector=Vector3(
-                x=float(arrays['command'][k]), y=0.0, z=0.0)), topics.COMMAND), ns)
-            bag.write(names[topics.FIELD_COMMAND], ser(Vector3Stamped(header=h, vector=Vector3(
-                x=float(arrays['field'][k]), y=0.0, z=0.0)), topics.FIELD_COMMAND), ns)
+        for lo in range(0, len(picked), _BLOCK):
+            rows = picked[lo:lo + _BLOCK]
+            block = {spec: _encode(proto, stamps[lo:lo + len(rows)],
+                                   np.column_stack([np.asarray(arrays[a], dtype=float)[rows]
+                                                    for a in sources[spec]]))
+                     for spec, proto in protos.items()}
+            for i, ns in enumerate(stamps[lo:lo + len(rows)].tolist()):
+                for spec in protos:
+                    bag.write(names[spec], block[spec][i].tobytes(), ns)
+        last_ns = int(stamps[-1]) if len(stamps) else 0
         for node, values in (counters or {}).items():
             bag.write(names[topics.DIAGNOSTICS], _diagnostics(store, last_ns, node, values),
                       last_ns)
         return bag.message_count
+
+
+def _encode(proto: bytes, stamps: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Return one row of CDR bytes per stamp: ``proto`` with the stamp and ``values`` in it.
+
+    ``proto`` is a little-endian ``*Stamped`` (values: its first doubles) or a
+    ``JointState`` with the truth's names (values: ``position``).
+    """
+    layout = positions_layout(proto, _TRUTH_NAMES)
+    first = layout[1] if layout is not None else x_offset(proto)
+    rows = np.tile(np.frombuffer(proto, dtype=np.uint8), (len(stamps), 1))
+    sec, nsec = np.divmod(stamps, _NS)
+    rows[:, 4:8] = sec.astype('<i4').view(np.uint8).reshape(-1, 4)
+    rows[:, 8:12] = nsec.astype('<u4').view(np.uint8).reshape(-1, 4)
+    width = 8 * values.shape[1]
+    rows[:, first:first + width] = np.ascontiguousarray(values, dtype='<f8').view(
+        np.uint8).reshape(-1, width)
+    return rows
 
 
 def _diagnostics(store, ns: int, node: str, values: Mapping[str, object]) -> bytes:
@@ -174,6 +204,10 @@ def read_run(path: Union[str, Path], namespace: str = '',
         ns = stamp_of(msg.data)
         if msg.topic == names[topics.TRUTH]:
             if ns not in truth:                   # re-sent samples count once
+                fast = positions_named(msg.data, _TRUTH_NAMES, len(topics.TRUTH_FIELDS))
+                if fast is not None:
+                    truth[ns] = (fast[_DISPLACEMENT], fast[_POLARIZATION])
+                    continue
                 decoded = reader.decode(msg)
                 values = dict(zip(decoded.name, decoded.position))
                 truth[ns] = (values.get('displacement', np.nan),
