@@ -36,7 +36,7 @@ from afm_stage_sim.nodes.params import RunFinished, lean_events, spin_node
 
 __all__ = ['RelayNode', 'main']
 
-#: Laps before the timed ones (JIT-free, but DDS and caches warm up).
+#: Laps before the timed ones (DDS matching and caches settle).
 WARMUP_LAPS = 200
 
 
@@ -58,7 +58,6 @@ class RelayNode(Node):
         self._generation = 0.0
         self._laps = 0
         self._t0: Optional[float] = None
-        self.rate: Optional[float] = None
         if index == 0:
             self.create_timer(0.5, self._restart_if_lost)
 
@@ -82,8 +81,8 @@ class RelayNode(Node):
         if self._laps == WARMUP_LAPS:
             self._t0 = time.monotonic()
         elif self._t0 is not None and time.monotonic() - self._t0 >= self._seconds:
-            self.rate = (self._laps - WARMUP_LAPS) / (time.monotonic() - self._t0)
-            print(f'laps_per_second {self.rate:.1f}', flush=True)
+            rate = (self._laps - WARMUP_LAPS) / (time.monotonic() - self._t0)
+            print(f'laps_per_second {rate:.1f}', flush=True)
             raise RunFinished()
         self._send(float(self._laps))
 
