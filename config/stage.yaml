@@ -16,7 +16,10 @@ stage_sim:
       E_min: -3.0e6           # V/m
       E_max: 3.0e6            # V/m
     watchdog:
-      timeout: 1.0            # s, wall time in lockstep: keep above the slowest peer
+      # s of wall time in lockstep: keep above the slowest peer.  The plant is frozen while
+      # it waits, so a long timeout costs nothing; 1 s tripped at step 1 under CI load
+      # (a start-up stall of the field source) and stepped with the safe field.
+      timeout: 5.0
       safe_field: 0.0         # V/m
     hysteresis:
       density: lognormal_normal
