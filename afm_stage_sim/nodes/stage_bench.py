@@ -125,8 +125,9 @@ def measure_ring(size: int, seconds: float, env: Dict[str, str]) -> float:
     hot path with no work, so a lap costs what ``size`` hops alone cost.
     """
     ring = [sys.executable, '-m', 'afm_stage_sim.nodes.relay_ring', '--size', str(size)]
+    # Followers' output is not read: a pipe nobody drains could block them.
     procs = [subprocess.Popen(ring + ['--index', str(i)], env=env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.PIPE) for i in range(1, size)]
+                              stderr=subprocess.DEVNULL) for i in range(1, size)]
     try:
         first = subprocess.run(ring + ['--index', '0', '--seconds', str(seconds)], env=env,
                                capture_output=True, text=True, timeout=90.0 + seconds,
