@@ -18,7 +18,8 @@ variable projection (Golub and Pereyra): an outer
 ``log eta``; for each, the densities ``nu_1 >= 0`` and symmetric ``nu_2 >= 0``
 by an inner bounded least squares, warm-started from the last, with its exact
 Jacobian ``dP/dnu_1,i = v_i sum_j w_j nu_2,j a_ij`` from one run recording the
-kernel outputs (:meth:`afm_stage_sim.thermal.ThermalHysteresis.kernel_outputs`).
+kernel outputs (:meth:`afm_stage_sim.thermal.ThermalHysteresis.kernel_outputs`);
+it runs on those outputs compressed exactly by one QR (:func:`compress`).
 The outer Jacobian is Kaufman's: forward differences of the prediction at fixed
 densities (one weighted forward run per parameter), projected off the span of
 the free density columns.
@@ -45,13 +46,42 @@ from afm_stage_sim.identify import (FitResult, IdentificationError, Progress, _q
 from afm_stage_sim.model import HysteresisModel, ThermalParameters
 from afm_stage_sim.thermal import ThermalHysteresis
 
-__all__ = ['fit_thermal', 'THERMAL_BOUNDS']
+__all__ = ['fit_thermal', 'compress', 'THERMAL_BOUNDS', 'COMPRESS_MAX_N']
 
 #: Search bounds of the nonlinear parameters: eta (V m/C), beta (C/m^2), tau (s).
 THERMAL_BOUNDS = {'eta': (1.0e5, 1.0e10), 'beta': (1.0e-5, 0.2), 'tau': (1.0e-7, 10.0)}
 
+#: Largest ``N`` whose inner fits run on compressed data (:func:`compress`): its QR costs
+#: 0.35-0.6 of the uncompressed inner fit's SVDs at N = 16-32, 1.3 at N = 48 (measured).
+COMPRESS_MAX_N = 40
+
 #: Forward-difference step of the three log parameters (rounding ~1e-16, tables 2e-7 beta).
 LOG_STEP = 1.0e-4
+
+
+def compress(rows: np.ndarray, target: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Return ``(R, r)`` with ``||R x - r|| = ||rows x - target||`` for every ``x``.
+
+    The triangular factor of ``[rows, target]`` (one QR; Golub and Van Loan's
+    least-squares compression): at most ``n + 1`` rows for ``n`` columns, so a
+    solver's SVDs of the inner density fit shrink from the samples (22,000 in
+    the Chapter 7 runs) to ``N^2 + 1``.  Rows are returned as they are when
+    there are not more of them.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(1)
+    >>> A, b, x = rng.random((500, 6)), rng.random(500), rng.random(6)
+    >>> R, r = compress(A, b)
+    >>> R.shape, bool(np.isclose(np.linalg.norm(R @ x - r), np.linalg.norm(A @ x - b)))
+    ((7, 6), True)
+    """
+    from scipy.linalg import qr
+    if rows.shape[0] <= rows.shape[1] + 1:
+        return rows, target
+    R = qr(np.column_stack([rows, target]), mode='r', overwrite_a=True)[0]
+    R = R[:R.shape[1]]                               # mode 'r' pads with zero rows
+    return np.ascontiguousarray(R[:, :-1]), R[:, -1].copy()
 
 
 def _time_steps(dt: npt.ArrayLike, size: int) -> np.ndarray:
@@ -168,11 +198,20 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
     def rows_of(log_theta: np.ndarray) -> np.ndarray:
         # Kernel outputs of the nonlinear parameters (the densities do not enter).
         unit = model_of(np.concatenate([log_theta, np.ones(N), np.ones(half)]))
-        return ThermalHysteresis(unit).kernel_outputs(E, steps, keep).reshape(keep.size, N, N)
+        return ThermalHysteresis(unit).kernel_outputs(E, steps, keep)
 
-    def density_jacobian(rows: np.ndarray, nu1: np.ndarray, nu2: np.ndarray) -> np.ndarray:
-        d_nu1 = v[None, :] * np.einsum('kij,j->ki', rows, w * nu2)
-        j2 = w[None, :] * np.einsum('kij,i->kj', rows, v * nu1)
+    def both_ways(flat: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        # Rows as (sample, i, j) and (sample, j, i): each contraction in
+        # density_jacobian is then one matrix-vector product, 3x faster than einsum
+        # over the (sample, i, j) array (measured at 22,000 samples).
+        rows = flat.reshape(-1, N, N)
+        return rows, np.ascontiguousarray(rows.transpose(0, 2, 1))
+
+    def density_jacobian(rows: Tuple[np.ndarray, np.ndarray], nu1: np.ndarray,
+                         nu2: np.ndarray) -> np.ndarray:
+        by_i, by_j = rows
+        d_nu1 = v[None, :] * (by_i.reshape(-1, N) @ (w * nu2)).reshape(-1, N)
+        j2 = w[None, :] * (by_j.reshape(-1, N) @ (v * nu1)).reshape(-1, N)
         return np.column_stack([d_nu1, j2[:, :half] + j2[:, ::-1][:, :half]])
 
     scale_d = np.concatenate([np.full(N, max(float(np.max(start.parameters['nu_1'])), 1e-300)),
@@ -183,21 +222,25 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
 
     def inner(log_theta: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         # Densities for fixed (eta, beta, tau): bounded least squares, warm-started.
-        rows = rows_of(log_theta)
+        flat = rows_of(log_theta)
+        small_rows, small_target = compress(flat, target) if N <= COMPRESS_MAX_N else \
+            (flat, target)
+        small = both_ways(small_rows)
 
         def split(d: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
             return d[:N], np.concatenate([d[N:], d[N:][::-1]])
 
         def fun_d(d: np.ndarray) -> np.ndarray:
             nu1, nu2 = split(d)
-            return np.einsum('kij,i,j->k', rows, v * nu1, w * nu2) - target
+            return small_rows @ np.outer(v * nu1, w * nu2).ravel() - small_target
 
-        sol_d = least_squares(fun_d, state['d'], jac=lambda d: density_jacobian(rows, *split(d)),
+        sol_d = least_squares(fun_d, state['d'], jac=lambda d: density_jacobian(small, *split(d)),
                               bounds=(0.0, np.inf), method='trf', x_scale=scale_d,
                               max_nfev=20, tr_solver='exact')
         state['d'] = sol_d.x
         nu1, nu2 = split(sol_d.x)
-        return sol_d.fun, density_jacobian(rows, nu1, nu2), sol_d.x
+        residual = flat @ np.outer(v * nu1, w * nu2).ravel() - target
+        return residual, density_jacobian(both_ways(flat), nu1, nu2), sol_d.x
 
     memo: dict = {}
     names = ('eta', 'beta', 'tau')

@@ -8,6 +8,7 @@ from afm_stage_sim.csvio import write_columns
 from afm_stage_sim.errors import InputDataError
 from afm_stage_sim.hem import RelayHysteresis
 from afm_stage_sim.identify import IdentificationError, fit_general
+from afm_stage_sim import identify_thermal
 from afm_stage_sim.identify_thermal import fit_thermal
 from afm_stage_sim.model import HysteresisModel, ThermalParameters
 from afm_stage_sim.model_params import model_from_parameters
@@ -117,3 +118,22 @@ def test_command_line_refuses_a_time_column_that_does_not_increase(tmp_path, cap
                               '--output', str(tmp_path / 'm.yaml')])
     assert code == 2
     assert 'time t must increase from sample to sample; t[7]' in capsys.readouterr().err
+
+
+def test_the_compressed_inner_fit_takes_the_steps_of_the_uncompressed_one(two_rates,
+                                                                          monkeypatch):
+    # The QR compression is exact, so both take the same steps up to rounding; the
+    # ill-conditioned inner fit (20 steps, three times) magnifies that to ~2e-4 (measured)
+    # in the residual and up to 60% in the densities at the grid's edge.
+    E, P, use = two_rates
+    kwargs = dict(N=12, beta=0.02, tau=5e-3, use=use, tau_starts=(1.0,), max_evaluations=3)
+    compressed = fit_thermal(E, P, DT, **kwargs)
+    monkeypatch.setattr(identify_thermal, 'COMPRESS_MAX_N', 0)
+    plain = fit_thermal(E, P, DT, **kwargs)
+    assert compressed.residual == pytest.approx(plain.residual, rel=2e-3)
+    for name in ('beta', 'tau'):
+        assert compressed.parameters[name] == pytest.approx(plain.parameters[name], rel=2e-3)
+    # The densities at the grid's edge are barely determined; what the model predicts is.
+    difference = ThermalHysteresis(compressed.model).run(E, DT) - \
+        ThermalHysteresis(plain.model).run(E, DT)
+    assert np.sqrt(np.mean(difference ** 2)) < 0.05 * plain.residual
