@@ -8,6 +8,7 @@ import pytest
 from afm_stage_sim import table41
 from afm_stage_sim.cli import table41 as table41_cli
 from afm_stage_sim.csvio import read_columns, write_columns
+from afm_stage_sim.hem import RelayHysteresis
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / 'data' / 'pzt5h_seven_loops.csv'
@@ -43,16 +44,30 @@ def test_no_product_of_densities_represents_the_truth_but_the_joint_density_does
 
 
 @pytest.mark.slow
-def test_the_thesis_orderings_hold_general_beats_lognormal_and_tikhonov_rescues_n48(data):
+def test_the_thesis_ordering_holds_general_beats_lognormal_in_every_column(data):
     rows = {r.label: r for r in table41.fit_table(
         data['E'], data['P'], data['loop'],
-        labels=['lognormal/normal, N = 80', 'general nu_1, nu_2, N = 80',
-                'joint nu, N = 48', 'joint nu regularized, N = 48'])}
+        labels=['lognormal/normal, N = 80', 'general nu_1, nu_2, N = 80'])}
     general, lognormal = rows['general nu_1, nu_2, N = 80'], rows['lognormal/normal, N = 80']
     assert all(g < ln for g, ln in zip(general.residuals, lognormal.residuals))
-    plain, tikhonov = rows['joint nu, N = 48'], rows['joint nu regularized, N = 48']
-    # Column (b): identified on two loops, predicting all seven -- where ill-posedness shows.
-    assert tikhonov.residuals[1] < 0.85 * plain.residuals[1]
+
+
+@pytest.mark.slow
+def test_tikhonov_rescues_the_joint_density_at_n48_predicting_unseen_loops(data):
+    # Column (b): identified on the history up to the Rayleigh loop's end, predicting all
+    # seven loops -- where ill-posedness shows.  The rows' own fits, without the (c)/(d)
+    # identification on the whole record that fit_table adds (half the time).
+    E, P, loop = data['E'], data['P'], data['loop']
+    end = int(np.flatnonzero(loop == 2)[-1]) + 1
+    seven = loop > 0
+
+    def column_b(label):
+        fit = table41.ROWS[label](E[:end], P[:end])
+        assert fit.converged, fit.message
+        return np.sqrt(np.mean((RelayHysteresis(fit.model).run(E)[seven] - P[seven]) ** 2))
+
+    plain, tikhonov = column_b('joint nu, N = 48'), column_b('joint nu regularized, N = 48')
+    assert tikhonov < 0.85 * plain
 
 
 def test_afm_table41_writes_the_table_beside_the_thesis_and_refuses_to_overwrite(
