@@ -207,6 +207,35 @@ class Stage:
             P = self.hysteresis.step(e)  # type: ignore[call-arg]
         return self._drive(P, e, clamped)
 
+    def advance_block(self, fields: npt.ArrayLike) -> list:
+        """Hold each field (V/m) for one period in turn; return the samples.
+
+        The same samples, bit for bit, as :meth:`advance` called for each field
+        (tested), in a fraction of the time: the hysteresis runs the whole block
+        in one compiled call instead of one per period (the per-call overhead was
+        two thirds of a thermal stage's step, profiled).  The fields are checked
+        before the first period: a non-finite one raises :class:`ModelError` with
+        the state untouched.
+        """
+        E = np.asarray(fields, dtype=float)
+        if E.ndim != 1:
+            raise ModelError(f'fields must be one-dimensional, got shape {E.shape}')
+        bad = np.flatnonzero(~np.isfinite(E))
+        if bad.size:
+            raise ModelError(f'field command must be finite, got {float(E[bad[0]])!r} at '
+                             f'index {int(bad[0])}')
+        low, high = self.limits.E_min, self.limits.E_max
+        below, above = E < low, E > high
+        e = np.where(below, low, np.where(above, high, E))
+        clamped = below | above
+        self.clamp_count += int(np.count_nonzero(clamped))
+        if self._thermal:
+            P = self.hysteresis.run(e, self.period)  # type: ignore[call-arg]
+        else:
+            P = self.hysteresis.run(e)  # type: ignore[call-arg]
+        drive = self._drive
+        return [drive(p, f, c) for p, f, c in zip(P.tolist(), e.tolist(), clamped.tolist())]
+
     def advance_polarization(self, polarization: float) -> StageSample:
         """Drive the rod with ``P`` (C/m^2) directly for one period, no hysteresis.
 
@@ -266,15 +295,11 @@ def run_open_loop(stage: Stage, fields: npt.ArrayLike) -> OpenLoopRun:
     out['polarization'][0] = stage.polarization
     out['field'][0] = stage.field
     out['temperature'][0] = stage.temperature
-    advance = stage.advance
-    for k, e in enumerate(E, start=1):
-        s = advance(e)
-        out['time'][k] = s.step * stage.period
-        out['measurement'][k] = s.measurement
-        out['displacement'][k] = s.displacement
-        out['velocity'][k] = s.velocity
-        out['polarization'][k] = s.polarization
-        out['field'][k] = s.field
-        out['temperature'][k] = s.temperature
-        out['clamped'][k] = s.clamped
+    samples = stage.advance_block(E)
+    steps = np.fromiter((s.step for s in samples), dtype=float, count=E.size)
+    out['time'][1:] = steps * stage.period
+    for index, name in enumerate(StageSample._fields):
+        if name != 'step':
+            out[name][1:] = np.fromiter((s[index] for s in samples), dtype=out[name].dtype,
+                                        count=E.size)
     return OpenLoopRun(**out)

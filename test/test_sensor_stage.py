@@ -5,6 +5,7 @@ import pytest
 from scipy import signal
 
 from afm_stage_sim.errors import ModelError
+from afm_stage_sim.model import ThermalParameters
 from afm_stage_sim.sensor import Sensor, SensorParameters
 from afm_stage_sim.stage import AmplifierLimits, DriftParameters, Stage, run_open_loop
 from afm_stage_sim.stage_params import check_value, stage_from_parameters
@@ -84,6 +85,34 @@ def test_non_finite_command_is_refused_and_the_state_kept():
     with pytest.raises(ModelError, match='finite'):
         stage.advance(float('nan'))
     assert (stage.step_index, stage.measurement, stage.rod.displacement) == before
+
+
+@pytest.mark.parametrize('thermal', [False, True])
+def test_the_offline_engine_gives_the_samples_of_stepping_bit_for_bit(thermal):
+    # run_open_loop runs the hysteresis as one block; the stage_sim node steps it.
+    model = lognormal(16, thermal=ThermalParameters(beta=0.01, tau=2e-3) if thermal else None)
+    E = 3.5e6 * np.sin(2 * np.pi * 50 * np.arange(3000) * PERIOD) + 2e5
+
+    def stage():
+        return Stage(model, PERIOD, limits=AmplifierLimits(-2e6, 3e6),
+                     drift=DriftParameters(enabled=True, heating=1e-5, time_constant=0.2),
+                     sensor=SensorParameters(noise_rms=5e-8, line_amplitude=5e-8,
+                                             quantization=1e-10, seed=4))
+    blocked, stepped = stage(), stage()
+    run = run_open_loop(blocked, E)
+    samples = [stepped.advance(e) for e in E]
+    for name in ('measurement', 'displacement', 'velocity', 'polarization', 'field',
+                 'temperature', 'clamped'):
+        np.testing.assert_array_equal(getattr(run, name)[1:],
+                                      [getattr(s, name) for s in samples], err_msg=name)
+    np.testing.assert_array_equal(run.time[1:], [s.step * PERIOD for s in samples])
+    assert run.clamped.any() and blocked.temperature > 0.0
+    assert (blocked.clamp_count, blocked.step_index, blocked.measurement) == \
+        (stepped.clamp_count, stepped.step_index, stepped.measurement)
+    assert blocked.advance(1e6) == stepped.advance(1e6)     # the states carry on alike
+    with pytest.raises(ModelError, match=r'must be finite, got nan at index 1'):
+        blocked.advance_block([1e6, float('nan')])
+    assert blocked.step_index == stepped.step_index          # nothing applied
 
 
 def test_drift_off_repeats_and_drift_on_makes_repeated_runs_differ():

@@ -3,7 +3,9 @@
 * lockstep round trips per second between ``stage_sim`` and ``field_source``
   (a minimal responder), each in its own process, read from the stage's own
   ``/diagnostics`` step counter (the listener adds no per-step traffic);
-* the offline open-loop engine's steps per second (same :class:`Stage`);
+* the offline open-loop engine's steps per second (same :class:`Stage`), and
+  beside it the same stage stepped one :meth:`Stage.advance` per period (what
+  the node does; before the engine ran the hysteresis as one block);
 
 both at N = 80 with thermal activation off and on.  DDS runs on a private
 ``ROS_DOMAIN_ID`` on localhost; the processes started here are stopped by PID.
@@ -18,7 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -47,15 +49,23 @@ _CONFIG = '''stage_sim:
 '''
 
 
-def _offline(thermal: bool, steps: int) -> float:
+def _offline(thermal: bool, steps: int) -> Tuple[float, float]:
+    """Return steps/s of run_open_loop (the hysteresis as one block) and of advance()."""
     params = select_node(parse_parameters(_CONFIG.format(thermal=str(thermal).lower())))
-    stage = stage_from_parameters(params)
-    t = np.arange(steps) * stage.period
-    fields = 2.5e6 * (1.0 - np.abs(2.0 * ((2.79 * t) % 1.0) - 1.0))
-    run_open_loop(stage, fields[:100])                  # warm up (JIT, caches)
-    t0 = time.perf_counter()
-    run_open_loop(stage, fields)
-    return steps / (time.perf_counter() - t0)
+    rates = []
+    for blocked in (True, False):
+        stage = stage_from_parameters(params)
+        t = np.arange(steps) * stage.period
+        fields = 2.5e6 * (1.0 - np.abs(2.0 * ((2.79 * t) % 1.0) - 1.0))
+        run_open_loop(stage, fields[:100])              # warm up (JIT, caches)
+        t0 = time.perf_counter()
+        if blocked:
+            run_open_loop(stage, fields)
+        else:
+            for e in fields.tolist():
+                stage.advance(e)
+        rates.append(steps / (time.perf_counter() - t0))
+    return rates[0], rates[1]
 
 
 def measure_graph(commands: List[List[str]], config: str, seconds: float,
@@ -162,19 +172,21 @@ def main(argv: Optional[List[str]] = None) -> int:
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
     rows = []
     for thermal in (False, True):
-        offline = _offline(thermal, args.steps if not thermal else max(2000, args.steps // 4))
+        rates = _offline(thermal, args.steps if not thermal else max(2000, args.steps // 4))
         try:
             lockstep = _lockstep(thermal, args.seconds, env)
         except RuntimeError as err:
             print(f'afm-stage-bench: error: {err}', file=sys.stderr)
             return 1
-        rows.append((thermal, lockstep, offline))
-    print('| N = 80 | lockstep steps/s (2 processes) | goal | offline steps/s | goal |')
-    print('|---|---|---|---|---|')
-    for thermal, lockstep, offline in rows:
+        rows.append((thermal, lockstep, rates))
+    print('| N = 80 | lockstep steps/s (2 processes) | goal | offline steps/s | goal | '
+          'offline, advance() per period | block / per period |')
+    print('|---|---|---|---|---|---|---|')
+    for thermal, lockstep, (offline, stepped) in rows:
         print(f"| thermal {'on' if thermal else 'off'} | {lockstep:,.0f} | "
               f"{'PASS' if lockstep >= 1000 else 'FAIL'} >= 1000 | {offline:,.0f} | "
-              f"{'PASS' if offline >= 50000 else 'FAIL'} >= 50,000 |")
+              f"{'PASS' if offline >= 50000 else 'FAIL'} >= 50,000 | {stepped:,.0f} | "
+              f"{offline / stepped:.2f}x |")
     return 0
 
 
