@@ -5,6 +5,11 @@ seven loops of Figure 4.1 at 0.2 Hz, 5,876 samples, a two-population joint
 density truth at N = 120, 1e-3 C/m^2 noise).  Prints one row per fit: seconds,
 the goal and the ratio to it, residual (4.1), convergence, and the process's
 peak resident memory after it.
+
+Then the thermally activated fit (:func:`afm_stage_sim.identify_thermal.fit_thermal`)
+on a synthetic two-rate record of a thermal truth, its inner density fits on
+compressed and on uncompressed data side by side (same data, one ``tau``
+start, up to six outer evaluations), in seconds per outer evaluation.
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import argparse
 import resource
 import sys
 import time
-from typing import List, Optional
+from typing import Dict, List, Optional
 
 from afm_stage_sim import identify
 from afm_stage_sim.table41 import seven_loop_data
@@ -50,7 +55,43 @@ def main(argv: Optional[List[str]] = None) -> int:
         target = f'< {goal:.0f} | {secs / goal:.2f}' if goal else '- | -'
         print(f'| {name} | {n} | {secs:.1f} | {target} | {result.residual:.3g} | '
               f'{"yes" if result.converged else "NO"} | {peak:.0f} |', flush=True)
+    _thermal_table()
     return 0
+
+
+def _thermal_table() -> None:
+    import numpy as np
+
+    from afm_stage_sim.identify_thermal import fit_thermal
+    from afm_stage_sim.model import HysteresisModel, ThermalParameters
+    from afm_stage_sim.thermal import ThermalHysteresis
+    dt = 1e-4
+    truth = HysteresisModel.lognormal_normal(
+        eta=1.03e7, Ec_bar=7.58e5, c=0.239, b=2.98e10, C=1.42e-12, N_i=24, N_j=24,
+        thermal=ThermalParameters(beta=0.01, tau=2e-3))
+
+    def triangle(frequency: float, periods: int) -> np.ndarray:
+        phase = (np.arange(int(round(periods / (frequency * dt)))) * dt * frequency) % 1.0
+        return 3e6 * np.where(phase < 0.5, 2.0 * phase, 2.0 - 2.0 * phase)
+
+    E = np.concatenate([triangle(1.0, 2), triangle(10.0, 4)])
+    P = ThermalHysteresis(truth).run(E, dt)
+    print(f'\nthermal fit, N = 16: {E.size} samples at 1 and 10 Hz of a thermal truth (N = 24), '
+          'one tau start, up to 6 outer evaluations\n')
+    # Per outer evaluation: the two take the same steps only up to rounding, which the
+    # flat valley along tau amplifies, so their unconverged ends are not comparable.
+    print('| inner fits on | time (s) | outer evaluations | s per evaluation | ratio |')
+    print('|---|---|---|---|---|')
+    per: Dict[bool, float] = {}
+    for compressed in (False, True):
+        t0 = time.perf_counter()
+        fit = fit_thermal(E, P, dt, N=16, beta=0.02, tau=5e-3, tau_starts=(1.0,),
+                          max_evaluations=6, compressed=compressed)
+        secs = time.perf_counter() - t0
+        per[compressed] = secs / fit.evaluations
+        name = 'compressed data (QR)' if compressed else 'all samples'
+        print(f'| {name} | {secs:.1f} | {fit.evaluations} | {per[compressed]:.2f} | '
+              f'{per[False] / per[compressed]:.2f}x |', flush=True)
 
 
 if __name__ == '__main__':

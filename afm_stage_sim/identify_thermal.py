@@ -99,7 +99,8 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
                 beta: float = 5.0e-3, tau: float = 1.0e-3, eps: float = 0.1,
                 tau_starts: Sequence[float] = (1.0, 3.0),
                 free_eta: bool = False, use: Optional[npt.ArrayLike] = None,
-                max_evaluations: int = 40, progress: Optional[Progress] = None) -> FitResult:
+                max_evaluations: int = 40, compressed: Optional[bool] = None,
+                progress: Optional[Progress] = None) -> FitResult:
     """Fit general densities, ``eta``, ``beta`` and ``tau`` of the thermal model (3.15).
 
     Parameters
@@ -134,6 +135,9 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
         The samples that enter the objective; the whole history runs.
     max_evaluations : int
         Outer evaluations (each an inner density fit) before giving up.
+    compressed : bool, optional
+        Run the inner fits on the data compressed by :func:`compress` (the same
+        fit, faster while ``N <= COMPRESS_MAX_N``); default: exactly then.
     progress : callable, optional
         ``progress(done, total, what)`` after each outer evaluation.
 
@@ -170,6 +174,9 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
         lo, hi = THERMAL_BOUNDS[name]
         if not lo < value < hi:
             raise IdentificationError(f'start {name} = {value!r} lies outside ({lo}, {hi})')
+    if compressed is not None and not isinstance(compressed, bool):
+        raise IdentificationError(f'compressed must be True, False or None, got {compressed!r}')
+    use_compression = N <= COMPRESS_MAX_N if compressed is None else compressed
     say = progress or (lambda done, total, what: None)
     say(0, max_evaluations * len(tau_starts), f'thermal N={N}: rate-independent start')
     start = fit_general(E, P, N=N, Ec_max=Ec_max, Ee_max=Ee_max, P_R=P_R, use=mask)
@@ -223,7 +230,7 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
     def inner(log_theta: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         # Densities for fixed (eta, beta, tau): bounded least squares, warm-started.
         flat = rows_of(log_theta)
-        small_rows, small_target = compress(flat, target) if N <= COMPRESS_MAX_N else \
+        small_rows, small_target = compress(flat, target) if use_compression else \
             (flat, target)
         small = both_ways(small_rows)
 

@@ -71,6 +71,7 @@ def test_fitted_model_predicts_a_rate_it_never_saw(two_rates, fitted):
     (DT, {'tau': 0.0}, IdentificationError, r'start tau = 0.0 lies outside'),
     (DT, {'tau_starts': ()}, IdentificationError, r'tau_starts must be positive factors'),
     (DT, {'tau_starts': (1.0, -3.0)}, IdentificationError, r'tau_starts must be positive'),
+    (DT, {'compressed': 'yes'}, IdentificationError, r"compressed must be True, False or None"),
 ])
 def test_bad_input_is_refused_with_the_reason(two_rates, dt, kwargs, error, match):
     E, P, _ = two_rates
@@ -120,16 +121,15 @@ def test_command_line_refuses_a_time_column_that_does_not_increase(tmp_path, cap
     assert 'time t must increase from sample to sample; t[7]' in capsys.readouterr().err
 
 
-def test_the_compressed_inner_fit_takes_the_steps_of_the_uncompressed_one(two_rates,
-                                                                          monkeypatch):
+def test_the_compressed_inner_fit_takes_the_steps_of_the_uncompressed_one(two_rates):
     # The QR compression is exact, so both take the same steps up to rounding; the
     # ill-conditioned inner fit (20 steps, three times) magnifies that to ~2e-4 (measured)
     # in the residual and up to 60% in the densities at the grid's edge.
     E, P, use = two_rates
     kwargs = dict(N=12, beta=0.02, tau=5e-3, use=use, tau_starts=(1.0,), max_evaluations=3)
+    assert 12 <= identify_thermal.COMPRESS_MAX_N              # compressed by default
     compressed = fit_thermal(E, P, DT, **kwargs)
-    monkeypatch.setattr(identify_thermal, 'COMPRESS_MAX_N', 0)
-    plain = fit_thermal(E, P, DT, **kwargs)
+    plain = fit_thermal(E, P, DT, compressed=False, **kwargs)
     assert compressed.residual == pytest.approx(plain.residual, rel=2e-3)
     for name in ('beta', 'tau'):
         assert compressed.parameters[name] == pytest.approx(plain.parameters[name], rel=2e-3)

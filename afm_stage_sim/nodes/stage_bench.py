@@ -49,23 +49,28 @@ _CONFIG = '''stage_sim:
 '''
 
 
-def _offline(thermal: bool, steps: int) -> Tuple[float, float]:
-    """Return steps/s of run_open_loop (the hysteresis as one block) and of advance()."""
+def _offline(thermal: bool, steps: int, rounds: int = 3) -> Tuple[float, float]:
+    """Return steps/s of run_open_loop (the hysteresis as one block) and of advance().
+
+    Interleaved, best of ``rounds`` each: the first run in a process is up to 2x
+    slower for both (measured), whichever goes first.
+    """
     params = select_node(parse_parameters(_CONFIG.format(thermal=str(thermal).lower())))
-    rates = []
-    for blocked in (True, False):
-        stage = stage_from_parameters(params)
-        t = np.arange(steps) * stage.period
-        fields = 2.5e6 * (1.0 - np.abs(2.0 * ((2.79 * t) % 1.0) - 1.0))
-        run_open_loop(stage, fields[:100])              # warm up (JIT, caches)
-        t0 = time.perf_counter()
-        if blocked:
-            run_open_loop(stage, fields)
-        else:
-            for e in fields.tolist():
-                stage.advance(e)
-        rates.append(steps / (time.perf_counter() - t0))
-    return rates[0], rates[1]
+    rates: Dict[bool, float] = {True: 0.0, False: 0.0}
+    for _ in range(rounds):
+        for blocked in (True, False):
+            stage = stage_from_parameters(params)
+            t = np.arange(steps) * stage.period
+            fields = 2.5e6 * (1.0 - np.abs(2.0 * ((2.79 * t) % 1.0) - 1.0))
+            run_open_loop(stage, fields[:100])          # warm up (JIT, caches)
+            t0 = time.perf_counter()
+            if blocked:
+                run_open_loop(stage, fields)
+            else:
+                for e in fields.tolist():
+                    stage.advance(e)
+            rates[blocked] = max(rates[blocked], steps / (time.perf_counter() - t0))
+    return rates[True], rates[False]
 
 
 def measure_graph(commands: List[List[str]], config: str, seconds: float,
