@@ -37,12 +37,12 @@ fidelity: venv
 	$(BIN)/afm-fidelity --params config/closed_loop.yaml --output docs/fidelity
 
 # The closed loop's inverse-filter model, identified from open-loop runs of its truth
-# stage at three rates (about 4 minutes).
+# stage at three rates (about 2 minutes).
 filter-model: venv
 	$(BIN)/afm-identify-stage --params config/closed_loop.yaml \
 		--output config/filter_thermal_n24.yaml --force
 
-# Table 4.1 on the shipped seven-loop data (about 4 minutes), Chapter 7 (about 7 minutes) and
+# Table 4.1 on the shipped seven-loop data (about 4 minutes), Chapter 7 (about 5 minutes) and
 # the fixed against the adaptive inverse on a drifting stage (about 15 s).
 table41: venv
 	$(BIN)/afm-table41 fit --input data/pzt5h_seven_loops.csv --output docs/table41 --force
