@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import NamedTuple, Optional
+from typing import List, NamedTuple, Optional
 
 import numpy as np
 import numpy.typing as npt
@@ -207,19 +207,21 @@ class Stage:
             P = self.hysteresis.step(e)  # type: ignore[call-arg]
         return self._drive(P, e, clamped)
 
-    def advance_block(self, fields: npt.ArrayLike) -> list:
+    def advance_block(self, fields: npt.ArrayLike) -> List[StageSample]:
         """Hold each field (V/m) for one period in turn; return the samples.
 
         The same samples, bit for bit, as :meth:`advance` called for each field
-        (tested), in a fraction of the time: the hysteresis runs the whole block
-        in one compiled call instead of one per period (the per-call overhead was
-        two thirds of a thermal stage's step, profiled).  The fields are checked
+        (tested), 1.3-1.4x faster (measured, N = 80): the hysteresis runs the
+        whole block in one compiled call instead of one call path per period (a
+        fifth of a thermal stage's step, profiled).  The fields are checked
         before the first period: a non-finite one raises :class:`ModelError` with
         the state untouched.
         """
         E = np.asarray(fields, dtype=float)
         if E.ndim != 1:
             raise ModelError(f'fields must be one-dimensional, got shape {E.shape}')
+        if E.size == 0:
+            return []
         bad = np.flatnonzero(~np.isfinite(E))
         if bad.size:
             raise ModelError(f'field command must be finite, got {float(E[bad[0]])!r} at '

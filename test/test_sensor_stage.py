@@ -113,6 +113,7 @@ def test_the_offline_engine_gives_the_samples_of_stepping_bit_for_bit(thermal):
     with pytest.raises(ModelError, match=r'must be finite, got nan at index 1'):
         blocked.advance_block([1e6, float('nan')])
     assert blocked.step_index == stepped.step_index          # nothing applied
+    assert blocked.advance_block([]) == [] and blocked.step_index == stepped.step_index
 
 
 def test_drift_off_repeats_and_drift_on_makes_repeated_runs_differ():
