@@ -214,11 +214,14 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
         rows = flat.reshape(-1, N, N)
         return rows, np.ascontiguousarray(rows.transpose(0, 2, 1))
 
-    def density_jacobian(rows: Tuple[np.ndarray, np.ndarray], nu1: np.ndarray,
+    def density_jacobian(rows: Tuple[np.ndarray, Optional[np.ndarray]], nu1: np.ndarray,
                          nu2: np.ndarray) -> np.ndarray:
         by_i, by_j = rows
         d_nu1 = v[None, :] * (by_i.reshape(-1, N) @ (w * nu2)).reshape(-1, N)
-        j2 = w[None, :] * (by_j.reshape(-1, N) @ (v * nu1)).reshape(-1, N)
+        if by_j is None:                             # once per inner fit: no (j, i) copy
+            j2 = w[None, :] * ((v * nu1) @ by_i)
+        else:
+            j2 = w[None, :] * (by_j.reshape(-1, N) @ (v * nu1)).reshape(-1, N)
         return np.column_stack([d_nu1, j2[:, :half] + j2[:, ::-1][:, :half]])
 
     scale_d = np.concatenate([np.full(N, max(float(np.max(start.parameters['nu_1'])), 1e-300)),
@@ -247,7 +250,7 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
         state['d'] = sol_d.x
         nu1, nu2 = split(sol_d.x)
         residual = flat @ np.outer(v * nu1, w * nu2).ravel() - target
-        return residual, density_jacobian(both_ways(flat), nu1, nu2), sol_d.x
+        return residual, density_jacobian((flat.reshape(-1, N, N), None), nu1, nu2), sol_d.x
 
     memo: dict = {}
     names = ('eta', 'beta', 'tau')
