@@ -8,7 +8,6 @@ import pytest
 from afm_stage_sim import table41
 from afm_stage_sim.cli import table41 as table41_cli
 from afm_stage_sim.csvio import read_columns, write_columns
-from afm_stage_sim.hem import RelayHysteresis
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / 'data' / 'pzt5h_seven_loops.csv'
@@ -64,7 +63,7 @@ def test_tikhonov_rescues_the_joint_density_at_n48_predicting_unseen_loops(data)
     def column_b(label):
         fit = table41.ROWS[label](E[:end], P[:end])
         assert fit.converged, fit.message
-        return np.sqrt(np.mean((RelayHysteresis(fit.model).run(E)[seven] - P[seven]) ** 2))
+        return table41._loop_residual(fit.model, E, P, seven)
 
     plain, tikhonov = column_b('joint nu, N = 48'), column_b('joint nu regularized, N = 48')
     assert tikhonov < 0.85 * plain

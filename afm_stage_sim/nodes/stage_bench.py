@@ -56,12 +56,12 @@ def _offline(thermal: bool, steps: int, rounds: int = 3) -> Tuple[float, float]:
     slower for both (measured), whichever goes first.
     """
     params = select_node(parse_parameters(_CONFIG.format(thermal=str(thermal).lower())))
+    t = np.arange(steps) * stage_from_parameters(params).period
+    fields = 2.5e6 * (1.0 - np.abs(2.0 * ((2.79 * t) % 1.0) - 1.0))
     rates: Dict[bool, float] = {True: 0.0, False: 0.0}
     for _ in range(rounds):
         for blocked in (True, False):
             stage = stage_from_parameters(params)
-            t = np.arange(steps) * stage.period
-            fields = 2.5e6 * (1.0 - np.abs(2.0 * ((2.79 * t) % 1.0) - 1.0))
             run_open_loop(stage, fields[:100])          # warm up (JIT, caches)
             t0 = time.perf_counter()
             if blocked:
