@@ -176,15 +176,19 @@ def _interp(table, mu, mu0, inv_h):
 def thermal_forward(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta):
     """Thermally activated kernels (2.9)-(2.14), backward Euler in ``x_+``.
 
-    ``prm = [eta, P_R, beta, tau, mu_quiet]``; ``g_tab`` tabulates
+    ``prm = [eta, P_R, beta, tau, mu_quiet, x_snap]``; ``g_tab`` tabulates
     ``g(mu) = 1/(sqrt(pi) erfcx(-mu)) - max(-mu, 0)`` on ``[g_meta[0], mu_quiet]``
-    and ``r_tab`` the rate fraction ``r(mu)`` on ``[0, mu_quiet]``.
+    and ``r_tab`` the rate fraction ``r(mu)`` on ``[0, mu_quiet]``.  A fraction
+    within ``x_snap`` of 1 (0) that moves only towards it is set to 1 (0): the
+    rounded recursion stalls short of the bound (``thermal.X_SNAP``).
     """
     eta = prm[0]
     pr = prm[1]
     beta = prm[2]
     inv_tau = 1.0 / prm[3]
     mq = prm[4]
+    snap = prm[5]
+    snap_hi = 1.0 - snap
     inv_eb = 1.0 / (eta * beta)
     g0 = g_meta[0]
     g_ih = g_meta[1]
@@ -230,6 +234,10 @@ def thermal_forward(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_
             p_pm = rp * inv_tau
             p_mp = rn * inv_tau
             xp = (xp + h * p_mp) / (1.0 + h * (p_mp + p_pm))
+            if p_pm == 0.0 and p_mp > 0.0 and xp >= snap_hi:
+                xp = 1.0
+            elif p_mp == 0.0 and p_pm > 0.0 and xp <= snap:
+                xp = 0.0
             x[m] = xp
             lin = eloc / eta
             p_pos = pr + lin + beta * gp
@@ -283,6 +291,8 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
     beta = prm[2]
     inv_tau = 1.0 / prm[3]
     mq = prm[4]
+    snap = prm[5]
+    snap_hi = 1.0 - snap
     inv_eb = 1.0 / (eta * beta)
     g0 = g_meta[0]
     g_ih = g_meta[1]
@@ -345,6 +355,10 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
             p_pm = rp * inv_tau
             p_mp = rn * inv_tau
             xp = (xp + h * p_mp) / (1.0 + h * (p_mp + p_pm))
+            if p_pm == 0.0 and p_mp > 0.0 and xp >= snap_hi:
+                xp = 1.0
+            elif p_mp == 0.0 and p_pm > 0.0 and xp <= snap:
+                xp = 0.0
             x[m] = xp
             above = e > dn_k[m]
             below = e < up_k[m]
@@ -376,7 +390,7 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
 
 
 @njit(cache=True, nogil=True, inline='always')
-def _thermal_output(e, h, xm, ecm, eem, eta, pr, beta, inv_tau, mq, inv_eb,
+def _thermal_output(e, h, xm, ecm, eem, eta, pr, beta, inv_tau, mq, snap, inv_eb,
                     g_tab, g0, g_ih, r_tab, r_ih):
     # One kernel's output (2.14) after a step of h at field e from x_+ = xm,
     # without writing the state (the inverse's trial steps).  The forward loops
@@ -412,6 +426,10 @@ def _thermal_output(e, h, xm, ecm, eem, eta, pr, beta, inv_tau, mq, inv_eb,
     p_pm = rp * inv_tau
     p_mp = rn * inv_tau
     xp = (xm + h * p_mp) / (1.0 + h * (p_mp + p_pm))
+    if p_pm == 0.0 and p_mp > 0.0 and xp >= 1.0 - snap:
+        xp = 1.0
+    elif p_mp == 0.0 and p_pm > 0.0 and xp <= snap:
+        xp = 0.0
     lin = eloc / eta
     return xp * (pr + lin + beta * gp) + (1.0 - xp) * (-pr + lin - beta * gn)
 
@@ -428,6 +446,7 @@ def _thermal_trial(e, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
     beta = prm[2]
     inv_tau = 1.0 / prm[3]
     mq = prm[4]
+    snap = prm[5]
     inv_eb = 1.0 / (eta * beta)
     g0 = g_meta[0]
     g_ih = g_meta[1]
@@ -448,7 +467,7 @@ def _thermal_trial(e, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
                 s1 -= w * ee[r]
                 s2 -= w * (2.0 * x[r] - 1.0)
                 total += w * _thermal_output(e, h, x[r], ec[r], ee[r], eta, pr, beta, inv_tau,
-                                             mq, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
+                                             mq, snap, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
             ia += 1
     elif e < e_prev:
         jb = ist[1]
@@ -461,11 +480,11 @@ def _thermal_trial(e, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
                 s1 -= w * ee[r]
                 s2 -= w * (2.0 * x[r] - 1.0)
                 total += w * _thermal_output(e, h, x[r], ec[r], ee[r], eta, pr, beta, inv_tau,
-                                             mq, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
+                                             mq, snap, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
     for i in range(ist[2]):
         m = active[i]
         total += weight[m] * _thermal_output(e, h, x[m], ec[m], ee[m], eta, pr, beta, inv_tau,
-                                             mq, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
+                                             mq, snap, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
     return total + (e * s0 + s1) / eta + pr * s2
 
 

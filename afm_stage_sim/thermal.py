@@ -17,7 +17,9 @@ thesis cites below (2.14)).  With ``mu_+ = (E_loc + Ec)/(eta beta)`` and
   ``r(mu) = 1 - erfc(-mu + eps)/erfc(-mu - eps)`` for ``mu >= 0`` and
   ``r = 1`` past the coercive field;
 * orientation fractions (2.11) by backward Euler (unconditionally stable):
-  ``x_+ <- (x_+ + dt p_-+) / (1 + dt (p_-+ + p_+-))``;
+  ``x_+ <- (x_+ + dt p_-+) / (1 + dt (p_-+ + p_+-))``, set to 1 (to 0) once
+  within :data:`X_SNAP` of it while it moves only towards it -- the floating-point
+  recursion stalls just short of the bound, and only an exact bound freezes;
 * kernel output (2.14) ``x_+ <P_+> + (1 - x_+) <P_->``, summed with the
   kernel weights as in (3.1).
 
@@ -71,6 +73,13 @@ MU_QUIET = 6.0
 MU_TABLE_MIN = -30.0
 #: Table spacing in mu; linear-interpolation error < 2e-7 beta.
 MU_STEP = 1e-3
+#: A fraction ``x_+`` within this of 1 (of 0) that moves only towards it
+#: (``p_-+ > 0`` and ``p_+- = 0``, or the reverse) is set to 1 (to 0).  Backward
+#: Euler in floating point stalls short of the bound, at ``1 - x_+`` of about
+#: ``1e-16 tau / dt`` (1.7e-15 at ``dt = tau/10``), so without it a switched kernel
+#: never freezes.  It moves a kernel's output by at most ``X_SNAP |<P_+> - <P_->|``,
+#: i.e. ``P`` by about 1e-12 of its range.
+X_SNAP = 1e-12
 
 
 def well_mean_correction(mu: npt.ArrayLike) -> np.ndarray:
@@ -177,7 +186,7 @@ class ThermalHysteresis(FieldLimited):
         self._ec = np.ascontiguousarray(np.repeat(model.coercive_fields, n_j))
         self._ee = np.ascontiguousarray(np.tile(model.effective_fields, n_i))
         self._weight = np.ascontiguousarray(model.kernel_weights.ravel())
-        self._prm = np.array([model.eta, model.P_R, th.beta, th.tau, MU_QUIET])
+        self._prm = np.array([model.eta, model.P_R, th.beta, th.tau, MU_QUIET, X_SNAP])
         self._tables = _tables(float(th.eps))
         n = n_i * n_j
         # Wake-up fields of the sparse kernel: a kernel's barriers are high

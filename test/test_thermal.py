@@ -62,6 +62,26 @@ def test_sparse_loop_equals_the_dense_loop_and_skips_frozen_kernels():
     assert sparse.active_kernels < 0.5 * 48 * 48
 
 
+@pytest.mark.parametrize('tau_steps', [10, 100])
+def test_switched_kernels_reach_their_bound_and_freeze(monkeypatch, tau_steps):
+    # Backward Euler alone stalls at 1 - x_+ ~ 1e-16 tau/dt, so a kernel switched
+    # past its coercive field would never freeze (measured before X_SNAP: a
+    # triangle drive kept 1,058 of 6,400 kernels active, 162 with it).
+    import afm_stage_sim.thermal as thermal
+    model = lognormal(24, thermal=ThermalParameters(beta=0.005, tau=tau_steps * 1e-4))
+    E = np.concatenate([np.linspace(0.0, 3e6, 200), np.full(40 * tau_steps, 3e6)])
+    runs = []
+    for snap in (thermal.X_SNAP, 0.0):
+        monkeypatch.setattr(thermal, 'X_SNAP', snap)
+        th = ThermalHysteresis(model)
+        runs.append((th.run(E, 1e-4), th.active_kernels))
+    (P, active), (P_plain, active_plain) = runs
+    assert active_plain > 100
+    assert active < 0.2 * active_plain, (active, active_plain)
+    # The snap moves P by about 1e-12 of its range, as X_SNAP documents.
+    assert np.abs(P - P_plain).max() < 2e-12 * model.P_R
+
+
 def test_barriers_past_mu_quiet_contribute_nothing():
     from afm_stage_sim.thermal import MU_QUIET
     assert rate_fraction(np.array([MU_QUIET]), THERMAL.eps)[0] == 0.0
