@@ -29,7 +29,7 @@ from typing import List, Optional
 from afm_controllers.loop import run_closed_loop
 from afm_controllers.params import make_controller, make_filter, make_reference
 from afm_controllers.robust import PlantParameters, Weights, design, generalized_plant
-from afm_stage_sim.nodes.stage_bench import measure_graph, measure_ring
+from afm_stage_sim.nodes.stage_bench import measure_graph, measure_ring, spin_up
 from afm_stage_sim.paramfile import parse_parameters
 from afm_stage_sim.stage_params import stage_from_parameters
 
@@ -59,17 +59,22 @@ _RELAY_FILTER = 'filter_lognormal_n48.yaml'
 _THERMAL_FILTER = 'filter_thermal_n24.yaml'
 
 
-def _offline(kind: str, steps: int, filter_file: str = _RELAY_FILTER) -> float:
+def _offline(kind: str, steps: int, filter_file: str = _RELAY_FILTER, rounds: int = 3) -> float:
+    # Best of ``rounds`` after spin_up: this machine's clock follows the load.
     sec = {k.lstrip('/'): v for k, v in parse_parameters(
         _CONFIG.format(kind=kind, root=_ROOT, filter=filter_file)).items()}
-    stage = stage_from_parameters(sec['stage_sim'])
-    ctl, _ = make_controller(dict(sec['controller'], control_period=stage.period))
-    filt = make_filter(dict(sec['inverse_filter'], control_period=stage.period))
-    ref = make_reference({})
-    run_closed_loop(stage, ctl, filt, ref, 100)
-    t0 = time.perf_counter()
-    run_closed_loop(stage, ctl, filt, ref, steps)
-    return steps / (time.perf_counter() - t0)
+    spin_up()
+    best = 0.0
+    for _ in range(rounds):
+        stage = stage_from_parameters(sec['stage_sim'])
+        ctl, _ = make_controller(dict(sec['controller'], control_period=stage.period))
+        filt = make_filter(dict(sec['inverse_filter'], control_period=stage.period))
+        ref = make_reference({})
+        run_closed_loop(stage, ctl, filt, ref, 100)
+        t0 = time.perf_counter()
+        run_closed_loop(stage, ctl, filt, ref, steps)
+        best = max(best, steps / (time.perf_counter() - t0))
+    return best
 
 
 def main(argv: Optional[List[str]] = None) -> int:

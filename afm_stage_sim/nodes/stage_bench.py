@@ -49,6 +49,18 @@ _CONFIG = '''stage_sim:
 '''
 
 
+def spin_up(seconds: float = 3.0) -> None:
+    """Keep one core busy for ``seconds`` (s) before an offline measurement.
+
+    Measured on this machine: without it the first offline measurement in a
+    process ran 1.3-2x slower than the later ones (best of three included);
+    three busy seconds first took most of that away.  The clock follows the load.
+    """
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        sum(range(10_000))
+
+
 def _offline(thermal: bool, steps: int, rounds: int = 3) -> Tuple[float, float]:
     """Return steps/s of run_open_loop (the hysteresis as one block) and of advance().
 
@@ -177,7 +189,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
     rows = []
     for thermal in (False, True):
-        rates = _offline(thermal, args.steps if not thermal else max(2000, args.steps // 4))
+        spin_up()
+        rates = _offline(thermal, args.steps)
         try:
             lockstep = _lockstep(thermal, args.seconds, env)
         except RuntimeError as err:
