@@ -389,6 +389,34 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
             kp += 1
 
 
+# Packed state of one thermal model: a call unboxes 9 arrays instead of 22 (numba's
+# unboxing measured ~0.25 us an array).  With n kernels:
+#   fb = [ec | ee | weight | x | up_k | dn_k | thr (2n) | agg (4) | prm (6) | g_meta (2) |
+#         r_meta (2)]
+#   ib = [perm (2n) | pos | active | ist (3)]
+PACKED_FLOAT_EXTRA = 14
+PACKED_INT_EXTRA = 3
+
+
+@njit(cache=True, nogil=True, inline='always')
+def _unpack(fb, ib):
+    n = (ib.size - PACKED_INT_EXTRA) // 4
+    t = 8 * n
+    return (fb[0:n], fb[n:2 * n], fb[2 * n:3 * n], fb[3 * n:4 * n], fb[4 * n:5 * n],
+            fb[5 * n:6 * n], fb[6 * n:t], fb[t:t + 4], fb[t + 4:t + 10], fb[t + 10:t + 12],
+            fb[t + 12:t + 14], ib[0:2 * n], ib[2 * n:3 * n], ib[3 * n:4 * n],
+            ib[4 * n:4 * n + 3])
+
+
+@njit(cache=True, nogil=True)
+def thermal_forward_packed(E, dt, out, fb, ib, g_tab, r_tab, keep, rows):
+    """:func:`thermal_forward_sparse` on the packed state ``fb``, ``ib`` (layout above)."""
+    ec, ee, weight, x, up_k, dn_k, thr, agg, prm, g_meta, r_meta, perm, pos, active, ist = \
+        _unpack(fb, ib)
+    thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
+                           thr, perm, up_k, dn_k, pos, active, ist, agg, keep, rows)
+
+
 @njit(cache=True, nogil=True, inline='always')
 def _thermal_output(e, h, xm, ecm, eem, eta, pr, beta, inv_tau, mq, snap, inv_eb,
                     g_tab, g0, g_ih, r_tab, r_ih):
@@ -599,3 +627,14 @@ def thermal_inverse_sparse(P, dt, E_out, status, trials, ec, ee, weight, x, prm,
         E_out[k] = e
         status[k] = st
         trials[k] = count
+
+
+@njit(cache=True, nogil=True)
+def thermal_inverse_packed(P, dt, E_out, status, trials, fb, ib, g_tab, r_tab, e_lo, e_hi,
+                           p_tol, e_tol):
+    """:func:`thermal_inverse_sparse` on the packed state ``fb``, ``ib``."""
+    ec, ee, weight, x, up_k, dn_k, thr, agg, prm, g_meta, r_meta, perm, pos, active, ist = \
+        _unpack(fb, ib)
+    thermal_inverse_sparse(P, dt, E_out, status, trials, ec, ee, weight, x, prm, g_tab, g_meta,
+                           r_tab, r_meta, thr, perm, up_k, dn_k, pos, active, ist, agg, e_lo,
+                           e_hi, p_tol, e_tol)

@@ -49,6 +49,7 @@ nearer side with status ``SWITCHING_FIELD``, as in the relay inverse.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Optional, Tuple
@@ -183,27 +184,36 @@ class ThermalHysteresis(FieldLimited):
         self.model = model
         th = model.thermal
         n_i, n_j = model.shape
-        self._ec = np.ascontiguousarray(np.repeat(model.coercive_fields, n_j))
-        self._ee = np.ascontiguousarray(np.tile(model.effective_fields, n_i))
-        self._weight = np.ascontiguousarray(model.kernel_weights.ravel())
-        self._prm = np.array([model.eta, model.P_R, th.beta, th.tau, MU_QUIET, X_SNAP])
-        self._tables = _tables(float(th.eps))
         n = n_i * n_j
+        # All state in two arrays, the attributes views into them: one compiled
+        # call unboxes 9 arrays instead of 22 (layout in _kernels, "Packed state").
+        self._fb = np.zeros(8 * n + _kernels.PACKED_FLOAT_EXTRA)
+        self._ib = np.zeros(4 * n + _kernels.PACKED_INT_EXTRA, dtype=np.int64)
+        fb, ib, t = self._fb, self._ib, 8 * n
+        self._ec, self._ee, self._weight, self._x, self._up_k, self._dn_k = (
+            fb[k * n:(k + 1) * n] for k in range(6))
+        self._thr, self._agg, self._prm = fb[6 * n:t], fb[t:t + 4], fb[t + 4:t + 10]
+        self._perm, self._pos, self._active, self._ist = (
+            ib[:2 * n], ib[2 * n:3 * n], ib[3 * n:4 * n], ib[4 * n:])
+        # ist = [ia, jb, n_active]; agg = [sum w, sum w Ee, sum w (2x - 1), E]
+        self._ec[:] = np.repeat(model.coercive_fields, n_j)
+        self._ee[:] = np.tile(model.effective_fields, n_i)
+        self._weight[:] = model.kernel_weights.ravel()
+        self._prm[:] = [model.eta, model.P_R, th.beta, th.tau, MU_QUIET, X_SNAP]
+        self._tables = _tables(float(th.eps))
+        fb[t + 10:t + 12] = self._tables[1]
+        fb[t + 12:t + 14] = self._tables[3]
         # Wake-up fields of the sparse kernel: a kernel's barriers are high
         # (|mu| > MU_QUIET) inside (dn_k, up_k); the margin covers rounding.
         reach = MU_QUIET * model.eta * th.beta
         margin = 1e-9 * reach + 1e-12 * (np.abs(self._ec) + np.abs(self._ee))
-        self._up_k = self._ec - self._ee - reach - margin
-        self._dn_k = -self._ec - self._ee + reach + margin
+        self._up_k[:] = self._ec - self._ee - reach - margin
+        self._dn_k[:] = -self._ec - self._ee + reach + margin
         pu = np.argsort(self._up_k, kind='stable')
         pd = np.argsort(self._dn_k, kind='stable')
-        self._thr = np.concatenate([self._up_k[pu], self._dn_k[pd]])
-        self._perm = np.concatenate([pu, pd]).astype(np.int64)
-        self._pos = np.full(n, -1, dtype=np.int64)
-        self._active = np.zeros(n, dtype=np.int64)
-        self._ist = np.zeros(3, dtype=np.int64)     # [ia, jb, n_active]
-        self._agg = np.zeros(4)                      # [sum w, sum w Ee, sum w (2x-1), E]
-        self._x = np.empty(n)
+        self._thr[:] = np.concatenate([self._up_k[pu], self._dn_k[pd]])
+        self._perm[:] = np.concatenate([pu, pd])
+        self._pos[:] = -1
         self._one_e = np.zeros(1)
         self._one_dt = np.zeros(1)
         self._one_out = np.zeros(1)
@@ -303,28 +313,27 @@ class ThermalHysteresis(FieldLimited):
 
     def _check_dt(self, dt: float) -> float:
         dt = float(dt)
-        if not np.isfinite(dt) or dt <= 0.0:
+        if not math.isfinite(dt) or dt <= 0.0:
             raise ModelError(f'time step dt must be a finite number > 0 s, got {dt!r}')
         return dt
 
     def step(self, field: float, dt: float) -> float:
         """Advance by ``dt`` (s) at field ``E`` (V/m); return ``P`` (C/m^2)."""
         e = float(field)
-        if not np.isfinite(e):
+        if not math.isfinite(e):
             raise ModelError(f'field must be finite, got {field!r}')
         self._one_e[0] = e
         self._one_dt[0] = self._check_dt(dt)
-        self._forward(self._one_e, self._one_dt, self._one_out)
+        # The compiled call directly, not through _forward: a step is the hot path.
+        _kernels.thermal_forward_packed(self._one_e, self._one_dt, self._one_out, self._fb,
+                                        self._ib, self._tables[0], self._tables[2],
+                                        self._no_keep, self._no_rows)
         return float(self._one_out[0])
 
     def _forward(self, E: np.ndarray, steps: np.ndarray, out: np.ndarray,
                  keep: Optional[np.ndarray] = None, rows: Optional[np.ndarray] = None) -> None:
-        g_tab, g_meta, r_tab, r_meta = self._tables
-        _kernels.thermal_forward_sparse(E, steps, out, self._ec, self._ee, self._weight, self._x,
-                                        self._prm, g_tab, g_meta, r_tab, r_meta, self._thr,
-                                        self._perm, self._up_k, self._dn_k, self._pos,
-                                        self._active, self._ist, self._agg,
-                                        self._no_keep if keep is None else keep,
+        _kernels.thermal_forward_packed(E, steps, out, self._fb, self._ib, self._tables[0],
+                                        self._tables[2], self._no_keep if keep is None else keep,
                                         self._no_rows if rows is None else rows)
 
     def _steps(self, dt, size: int) -> np.ndarray:
@@ -392,7 +401,7 @@ class ThermalHysteresis(FieldLimited):
     def inverse_step(self, polarization: float, dt: float) -> Tuple[float, InverseStatus]:
         """One target polarization (C/m^2) in, one step of ``dt`` (s); ``(field, status)`` out."""
         p = float(polarization)
-        if not np.isfinite(p):
+        if not math.isfinite(p):
             raise ModelError(f'polarization must be finite, got {polarization!r}')
         self._one_e[0] = p
         self._one_dt[0] = self._check_dt(dt)
@@ -402,15 +411,12 @@ class ThermalHysteresis(FieldLimited):
 
     def _inverse(self, P: np.ndarray, steps: np.ndarray, E: np.ndarray, status: np.ndarray,
                  trials: np.ndarray) -> None:
-        g_tab, g_meta, r_tab, r_meta = self._tables
         lo, hi = self._limits
         # Tolerances: the target met to 1e-12 C/m^2, or (inside a rate jump) a
         # bracket of 1e-12 of the field range -- both far below sensor resolution.
-        _kernels.thermal_inverse_sparse(P, steps, E, status, trials, self._ec, self._ee,
-                                        self._weight, self._x, self._prm, g_tab, g_meta, r_tab,
-                                        r_meta, self._thr, self._perm, self._up_k, self._dn_k,
-                                        self._pos, self._active, self._ist, self._agg, lo, hi,
-                                        1e-12, 1e-12 * (hi - lo))
+        _kernels.thermal_inverse_packed(P, steps, E, status, trials, self._fb, self._ib,
+                                        self._tables[0], self._tables[2], lo, hi, 1e-12,
+                                        1e-12 * (hi - lo))
 
     def run_dense(self, field: npt.ArrayLike, dt: float) -> np.ndarray:
         """Apply a field history evaluating every kernel every step (the reference loop).
