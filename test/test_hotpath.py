@@ -109,3 +109,21 @@ def test_a_relay_ring_of_three_processes_times_its_laps_and_refuses_a_bad_size()
     proc = subprocess.run([sys.executable, '-m', 'afm_stage_sim.nodes.relay_ring', '--index', '2',
                            '--size', '2'], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and 'need size >= 2, 0 <= index < size' in proc.stderr
+
+
+def test_the_benches_steal_meter_reads_the_hosts_steal_share(monkeypatch, tmp_path):
+    # afm-stage-bench / afm-loop-bench print it beside every lockstep figure.
+    from afm_stage_sim.nodes import stage_bench
+    stat = tmp_path / 'stat'
+    stat.write_text('cpu  100 0 50 800 10 0 5 20 0 0\n')
+    real_open = open
+    monkeypatch.setattr('builtins.open',
+                        lambda path, *a, **k: real_open(stat if path == '/proc/stat' else path,
+                                                        *a, **k))
+    with stage_bench.StealMeter() as meter:
+        stat.write_text('cpu  130 0 60 840 10 0 5 40 0 0\n')   # 100 more jiffies, 20 stolen
+    assert meter.percent == pytest.approx(20.0) and str(meter) == '20.0%'
+    stat.unlink()
+    with stage_bench.StealMeter() as missing:
+        pass
+    assert missing.percent is None and str(missing) == 'n/a'

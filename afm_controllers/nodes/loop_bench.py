@@ -6,6 +6,9 @@
   process (``afm-closed-loop``);
 * laps/s of a ring of three relay processes (:mod:`afm_stage_sim.nodes.relay_ring`):
   the loop's three hops with no work in them, the floor under a lockstep step;
+* the host's CPU steal over the four-process and ring runs
+  (:class:`~afm_stage_sim.nodes.stage_bench.StealMeter`): their slow runs are
+  the ones where the hypervisor ran others on this machine's cores;
 * the offline engine's steps/s (``run_closed_loop``);
 * H-infinity synthesis time with the thesis's weights (``design``, beside
   ``control.hinfsyn`` called in this process);
@@ -29,7 +32,7 @@ from typing import List, Optional
 from afm_controllers.loop import run_closed_loop
 from afm_controllers.params import make_controller, make_filter, make_reference
 from afm_controllers.robust import PlantParameters, Weights, design, generalized_plant
-from afm_stage_sim.nodes.stage_bench import measure_graph, measure_ring, spin_up
+from afm_stage_sim.nodes.stage_bench import StealMeter, measure_graph, measure_ring, spin_up
 from afm_stage_sim.paramfile import parse_parameters
 from afm_stage_sim.stage_params import stage_from_parameters
 
@@ -99,7 +102,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     control.hinfsyn(G, 1, 1)
     hinfsyn = time.perf_counter() - t0
     try:
-        ring = measure_ring(3, args.seconds, env)
+        with StealMeter() as ring_steal:
+            ring = measure_ring(3, args.seconds, env)
     except RuntimeError as err:
         print(f'afm-loop-bench: error: {err}', file=sys.stderr)
         return 1
@@ -109,7 +113,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         four = [[str(bindir / exe), '--ros-args', '--params-file', '{config}']
                 for exe in ('inverse_filter', 'controller', 'reference', 'stage_sim')]
         try:
-            separate = measure_graph(four, config, args.seconds, env)
+            with StealMeter() as steal:
+                separate = measure_graph(four, config, args.seconds, env)
             executor_only = measure_graph(four, config, args.seconds,
                                           dict(env, AFM_HOT_PATH='0'))
         except RuntimeError as err:
@@ -124,18 +129,19 @@ def main(argv: Optional[List[str]] = None) -> int:
             except RuntimeError as err:
                 print(f'afm-loop-bench: error: {kind}, composed {flag}: {err}', file=sys.stderr)
                 return 1
-        rows.append((kind, separate, executor_only, composed[0], composed[1],
+        rows.append((kind, separate, steal, executor_only, composed[0], composed[1],
                      _offline(kind, args.steps), _offline(kind, args.steps, _THERMAL_FILTER)))
     print('| controller (model filter, N = 80) | 4 processes steps/s (goal >= 1000) | '
-          '4 processes, executor only | ratio | composed, local bus (goal >= 3000) | '
-          'composed, DDS only | offline engine (goal >= 50,000) | offline, thermal filter |')
-    print('|---|---|---|---|---|---|---|---|')
-    for kind, separate, executor_only, local, dds, offline, thermal in rows:
-        print(f'| {kind} | {separate:,.0f} | {executor_only:,.0f} | '
+          'host steal | 4 processes, executor only | ratio | composed, local bus '
+          '(goal >= 3000) | composed, DDS only | offline engine (goal >= 50,000) | '
+          'offline, thermal filter |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    for kind, separate, steal, executor_only, local, dds, offline, thermal in rows:
+        print(f'| {kind} | {separate:,.0f} | {steal} | {executor_only:,.0f} | '
               f'{separate / executor_only:.2f} | {local:,.0f} | {dds:,.0f} | {offline:,.0f} | '
               f'{thermal:,.0f} |')
     print(f'\nThree relay processes in a ring, no work (the floor under a four-process step): '
-          f'{ring:,.0f} laps/s')
+          f'{ring:,.0f} laps/s (host steal {ring_steal})')
     print(f'H-infinity synthesis with the thesis weights: {synthesis:.2f} s (goal < 5 s), '
           f'in its own interpreter with the back-off; control.hinfsyn in this process: '
           f'{hinfsyn:.2f} s (ratio {hinfsyn / synthesis:.1f})')

@@ -7,7 +7,8 @@
   beside it the same stage stepped one :meth:`Stage.advance` per period (what
   the node does; before the engine ran the hysteresis as one block);
 
-both at N = 80 with thermal activation off and on.  DDS runs on a private
+both at N = 80 with thermal activation off and on, each lockstep figure with the
+host's CPU steal over its run (:class:`StealMeter`).  DDS runs on a private
 ``ROS_DOMAIN_ID`` on localhost; the processes started here are stopped by PID.
 """
 
@@ -29,7 +30,7 @@ from afm_stage_sim.paramfile import parse_parameters, select_node
 from afm_stage_sim.stage import run_open_loop
 from afm_stage_sim.stage_params import stage_from_parameters
 
-__all__ = ['main', 'measure_graph', 'measure_ring']
+__all__ = ['StealMeter', 'main', 'measure_graph', 'measure_ring', 'spin_up']
 
 _CONFIG = '''stage_sim:
   ros__parameters:
@@ -47,6 +48,41 @@ _CONFIG = '''stage_sim:
       thermal:
         enabled: {thermal}
 '''
+
+
+class StealMeter:
+    """Share of CPU time the hypervisor gave to others (steal) over a ``with`` block.
+
+    From the ``steal`` column of ``/proc/stat`` (all CPUs); :attr:`percent` is
+    ``None`` where that is not available.  Measured here: lockstep graphs are
+    latency bound, and their slow runs are the ones with steal (four processes:
+    513-557 steps/s at <= 0.3% steal, 222-318 at 5.8-13.1%).
+    """
+
+    def __init__(self) -> None:
+        self.percent: Optional[float] = None
+        self._start: Optional[Tuple[int, int]] = None
+
+    @staticmethod
+    def _read() -> Optional[Tuple[int, int]]:
+        try:
+            with open('/proc/stat') as fh:
+                fields = [int(v) for v in fh.readline().split()[1:]]
+        except (OSError, ValueError):
+            return None
+        return (sum(fields), fields[7]) if len(fields) > 7 else None
+
+    def __enter__(self) -> 'StealMeter':
+        self._start = self._read()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        end = self._read()
+        if self._start is not None and end is not None and end[0] > self._start[0]:
+            self.percent = 100.0 * (end[1] - self._start[1]) / (end[0] - self._start[0])
+
+    def __str__(self) -> str:
+        return 'n/a' if self.percent is None else f'{self.percent:.1f}%'
 
 
 def spin_up(seconds: float = 3.0) -> None:
@@ -192,16 +228,17 @@ def main(argv: Optional[List[str]] = None) -> int:
         spin_up()
         rates = _offline(thermal, args.steps)
         try:
-            lockstep = _lockstep(thermal, args.seconds, env)
+            with StealMeter() as steal:
+                lockstep = _lockstep(thermal, args.seconds, env)
         except RuntimeError as err:
             print(f'afm-stage-bench: error: {err}', file=sys.stderr)
             return 1
-        rows.append((thermal, lockstep, rates))
-    print('| N = 80 | lockstep steps/s (2 processes) | goal | offline steps/s | goal | '
-          'offline, advance() per period | block / per period |')
-    print('|---|---|---|---|---|---|---|')
-    for thermal, lockstep, (offline, stepped) in rows:
-        print(f"| thermal {'on' if thermal else 'off'} | {lockstep:,.0f} | "
+        rows.append((thermal, lockstep, steal, rates))
+    print('| N = 80 | lockstep steps/s (2 processes) | host steal | goal | offline steps/s | '
+          'goal | offline, advance() per period | block / per period |')
+    print('|---|---|---|---|---|---|---|---|')
+    for thermal, lockstep, steal, (offline, stepped) in rows:
+        print(f"| thermal {'on' if thermal else 'off'} | {lockstep:,.0f} | {steal} | "
               f"{'PASS' if lockstep >= 1000 else 'FAIL'} >= 1000 | {offline:,.0f} | "
               f"{'PASS' if offline >= 50000 else 'FAIL'} >= 50,000 | {stepped:,.0f} | "
               f"{offline / stepped:.2f}x |")
