@@ -5,8 +5,10 @@ For PI and H-infinity (model-inverse filter, the truth stage of
 processes + the recorder) and ``afm-closed-loop`` (composed; ``--record``
 spools to a writer process) for ``--duration`` simulated seconds without and
 with recording, and prints the loop's steps/s (from the stage's own count and
-wall time), their ratio, and whether the bag holds every step.  Then the
-offline side: writing a run as a bag and reading it back (messages/s).
+wall time), their ratio, the host's CPU steal over each run (a ratio taken
+while the host ran others on this machine's cores is not a cost of recording),
+and whether the bag holds every step.  Then the offline side: writing a run as
+a bag and reading it back (messages/s).
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from pathlib import Path
 from typing import List, Optional
 
 import numpy as np
+
+from afm_stage_sim.nodes.stage_bench import StealMeter
 
 __all__ = ['main']
 
@@ -86,21 +90,25 @@ def main(argv: Optional[List[str]] = None) -> int:
             for controller in ('pi', 'hinf'):
                 bag = Path(tmp) / f'{controller}_{len(rows)}'
                 try:
-                    _, bare = run(controller, args.duration, None)
-                    steps, recorded = run(controller, args.duration, bag)
+                    with StealMeter() as bare_steal:
+                        _, bare = run(controller, args.duration, None)
+                    with StealMeter() as recorded_steal:
+                        steps, recorded = run(controller, args.duration, bag)
                 except RuntimeError as err:
                     print(f'afm-record-bench: error: {err}', file=sys.stderr)
                     return 1
                 reader = BagReader(bag)
                 truth = len({stamp_of(m.data) for m in reader.messages(['/stage/truth'])})
-                rows.append((f'{mode}: {controller}', bare, recorded, truth, steps))
+                rows.append((f'{mode}: {controller}', bare, recorded, truth, steps,
+                             f'{bare_steal} / {recorded_steal}'))
         write, read = _offline_bag_speed(Path(tmp))
     print('| graph: controller (model filter, truth N = 80, thermal on) | not recorded steps/s '
-          '| recorded steps/s | ratio | steps in the bag / steps + 1 |')
-    print('|---|---|---|---|---|')
-    for controller, bare, recorded, truth, steps in rows:
+          '| recorded steps/s | ratio | host steal (not recorded / recorded) | '
+          'steps in the bag / steps + 1 |')
+    print('|---|---|---|---|---|---|')
+    for controller, bare, recorded, truth, steps, steal in rows:
         print(f'| {controller} | {bare:,.0f} | {recorded:,.0f} | {recorded / bare:.2f} | '
-              f'{truth:,} / {steps + 1:,} |')
+              f'{steal} | {truth:,} / {steps + 1:,} |')
     print(f'\noffline engine bags: write {write:,.0f} messages/s, read back (afm-compare '
           f'path) {read:,.0f} messages/s')
     return 0
