@@ -112,7 +112,8 @@ def test_a_relay_ring_of_three_processes_times_its_laps_and_refuses_a_bad_size()
 
 
 def test_the_benches_steal_meter_reads_the_hosts_steal_share(monkeypatch, tmp_path):
-    # afm-stage-bench / afm-loop-bench print it beside every lockstep figure.
+    # afm-stage-bench, afm-loop-bench and afm-record-bench print it beside every
+    # lockstep figure.
     from afm_stage_sim.nodes import stage_bench
     stat = tmp_path / 'stat'
     stat.write_text('cpu  100 0 50 800 10 0 5 20 0 0\n')
