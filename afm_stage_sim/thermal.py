@@ -185,24 +185,22 @@ class ThermalHysteresis(FieldLimited):
         th = model.thermal
         n_i, n_j = model.shape
         n = n_i * n_j
-        # All state in two arrays, the attributes views into them: one compiled
-        # call unboxes 9 arrays instead of 22 (layout in _kernels, "Packed state").
+        # All state in two arrays, the attributes views into them (the layout is
+        # _kernels._unpack's, used here too): one compiled call unboxes 9 arrays
+        # instead of 22.
         self._fb = np.zeros(8 * n + _kernels.PACKED_FLOAT_EXTRA)
         self._ib = np.zeros(4 * n + _kernels.PACKED_INT_EXTRA, dtype=np.int64)
-        fb, ib, t = self._fb, self._ib, 8 * n
-        self._ec, self._ee, self._weight, self._x, self._up_k, self._dn_k = (
-            fb[k * n:(k + 1) * n] for k in range(6))
-        self._thr, self._agg, self._prm = fb[6 * n:t], fb[t:t + 4], fb[t + 4:t + 10]
-        self._perm, self._pos, self._active, self._ist = (
-            ib[:2 * n], ib[2 * n:3 * n], ib[3 * n:4 * n], ib[4 * n:])
+        (self._ec, self._ee, self._weight, self._x, self._up_k, self._dn_k, self._thr,
+         self._agg, self._prm, g_meta, r_meta, self._perm, self._pos, self._active,
+         self._ist) = _kernels._unpack(self._fb, self._ib)
         # ist = [ia, jb, n_active]; agg = [sum w, sum w Ee, sum w (2x - 1), E]
         self._ec[:] = np.repeat(model.coercive_fields, n_j)
         self._ee[:] = np.tile(model.effective_fields, n_i)
         self._weight[:] = model.kernel_weights.ravel()
         self._prm[:] = [model.eta, model.P_R, th.beta, th.tau, MU_QUIET, X_SNAP]
         self._tables = _tables(float(th.eps))
-        fb[t + 10:t + 12] = self._tables[1]
-        fb[t + 12:t + 14] = self._tables[3]
+        g_meta[:] = self._tables[1]
+        r_meta[:] = self._tables[3]
         # Wake-up fields of the sparse kernel: a kernel's barriers are high
         # (|mu| > MU_QUIET) inside (dn_k, up_k); the margin covers rounding.
         reach = MU_QUIET * model.eta * th.beta
