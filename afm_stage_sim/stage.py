@@ -211,7 +211,7 @@ class Stage:
         """Hold each field (V/m) for one period in turn; return the samples.
 
         The same samples, bit for bit, as :meth:`advance` called for each field
-        (tested), 1.3-1.4x faster (measured, N = 80): the hysteresis runs the
+        (tested), 1.2-1.7x faster (measured, N = 80): the hysteresis runs the
         whole block in one compiled call instead of one call path per period (a
         fifth of a thermal stage's step, profiled).  The fields are checked
         before the first period: a non-finite one raises :class:`ModelError` with
