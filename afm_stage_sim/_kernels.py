@@ -70,6 +70,80 @@ def relay_forward(E, out, thr, perm, weight, delta, fs, ist, lin):
 
 
 @njit(cache=True, nogil=True)
+def relay_forward_one(e, thr, perm, weight, delta, fs, ist, lin):
+    """:func:`relay_forward` of one sample: returns ``P`` (scalars in and out)."""
+    S, ia, jb = _walk(e, weight.size, thr, perm, weight, delta, fs[0], fs[1], ist[0], ist[1])
+    fs[0] = e
+    fs[1] = S
+    ist[0] = ia
+    ist[1] = jb
+    return lin[0] * e + lin[1] + lin[2] * S
+
+
+@njit(cache=True, nogil=True)
+def _invert_one(target, n, thr, perm, weight, delta, e_prev, S, ia, jb, phi, off, pr, e_lo, e_hi):
+    # One target of Algorithms 5-7 from the state (e_prev, S, ia, jb); flips the
+    # kernels passed on the way and returns (e, status, S, ia, jb).  The caller
+    # settles the state at e with _walk.
+    p_cur = phi * e_prev + off + pr * S
+    st = STATUS_EXACT
+    e = e_prev
+    if target > p_cur:
+        start = e_prev
+        while True:
+            nxt = thr[ia] if ia < n else np.inf
+            if nxt > e_hi:
+                if target <= phi * e_hi + off + pr * S:
+                    e = max((target - off - pr * S) / phi, start)
+                else:
+                    e = e_hi
+                    st = STATUS_CLAMPED_HIGH
+                break
+            if target < phi * nxt + off + pr * S:
+                e = min(max((target - off - pr * S) / phi, start), np.nextafter(nxt, -np.inf))
+                break
+            r = perm[ia]
+            if delta[r] < 0:
+                delta[r] = 1
+                S += 2.0 * weight[r]
+            ia += 1
+            start = nxt
+            p_at = phi * nxt + off + pr * S
+            if target <= p_at:
+                e = nxt
+                if target < p_at:
+                    st = STATUS_SWITCHING_FIELD
+                break
+    elif target < p_cur:
+        start = e_prev
+        while True:
+            nxt = thr[n + jb - 1] if jb > 0 else -np.inf
+            if nxt < e_lo:
+                if target >= phi * e_lo + off + pr * S:
+                    e = min((target - off - pr * S) / phi, start)
+                else:
+                    e = e_lo
+                    st = STATUS_CLAMPED_LOW
+                break
+            if target > phi * nxt + off + pr * S:
+                e = max(min((target - off - pr * S) / phi, start), np.nextafter(nxt, np.inf))
+                break
+            jb -= 1
+            r = perm[n + jb]
+            if delta[r] > 0:
+                delta[r] = -1
+                S -= 2.0 * weight[r]
+            start = nxt
+            p_at = phi * nxt + off + pr * S
+            if target >= p_at:
+                e = nxt
+                if target > p_at:
+                    st = STATUS_SWITCHING_FIELD
+                break
+    return e, st, S, ia, jb
+
+
+@njit(cache=True, nogil=True)
 def relay_inverse(P, E_out, status, thr, perm, weight, delta, fs, ist, lin, e_lo, e_hi, clamp):
     """Inverse model (Algorithms 5-7): fields reaching the targets ``P``.
 
@@ -87,62 +161,8 @@ def relay_inverse(P, E_out, status, thr, perm, weight, delta, fs, ist, lin, e_lo
     off = lin[1]
     pr = lin[2]
     for k in range(P.size):
-        target = P[k]
-        p_cur = phi * e_prev + off + pr * S
-        st = STATUS_EXACT
-        e = e_prev
-        if target > p_cur:
-            start = e_prev
-            while True:
-                nxt = thr[ia] if ia < n else np.inf
-                if nxt > e_hi:
-                    if target <= phi * e_hi + off + pr * S:
-                        e = max((target - off - pr * S) / phi, start)
-                    else:
-                        e = e_hi
-                        st = STATUS_CLAMPED_HIGH
-                    break
-                if target < phi * nxt + off + pr * S:
-                    e = min(max((target - off - pr * S) / phi, start), np.nextafter(nxt, -np.inf))
-                    break
-                r = perm[ia]
-                if delta[r] < 0:
-                    delta[r] = 1
-                    S += 2.0 * weight[r]
-                ia += 1
-                start = nxt
-                p_at = phi * nxt + off + pr * S
-                if target <= p_at:
-                    e = nxt
-                    if target < p_at:
-                        st = STATUS_SWITCHING_FIELD
-                    break
-        elif target < p_cur:
-            start = e_prev
-            while True:
-                nxt = thr[n + jb - 1] if jb > 0 else -np.inf
-                if nxt < e_lo:
-                    if target >= phi * e_lo + off + pr * S:
-                        e = min((target - off - pr * S) / phi, start)
-                    else:
-                        e = e_lo
-                        st = STATUS_CLAMPED_LOW
-                    break
-                if target > phi * nxt + off + pr * S:
-                    e = max(min((target - off - pr * S) / phi, start), np.nextafter(nxt, np.inf))
-                    break
-                jb -= 1
-                r = perm[n + jb]
-                if delta[r] > 0:
-                    delta[r] = -1
-                    S -= 2.0 * weight[r]
-                start = nxt
-                p_at = phi * nxt + off + pr * S
-                if target >= p_at:
-                    e = nxt
-                    if target > p_at:
-                        st = STATUS_SWITCHING_FIELD
-                    break
+        e, st, S, ia, jb = _invert_one(P[k], n, thr, perm, weight, delta, e_prev, S, ia, jb,
+                                       phi, off, pr, e_lo, e_hi)
         if st >= STATUS_CLAMPED_LOW and not clamp:
             fs[0] = e_prev
             fs[1] = S
@@ -159,6 +179,25 @@ def relay_inverse(P, E_out, status, thr, perm, weight, delta, fs, ist, lin, e_lo
     ist[0] = ia
     ist[1] = jb
     return -1
+
+
+@njit(cache=True, nogil=True)
+def relay_inverse_one(target, thr, perm, weight, delta, fs, ist, lin, e_lo, e_hi):
+    """:func:`relay_inverse` of one target, clamping: returns ``(field, status)``.
+
+    The streaming path's form: scalars in and out, so a call unboxes no
+    one-sample buffers.
+    """
+    n = weight.size
+    e_prev = fs[0]
+    e, st, S, ia, jb = _invert_one(target, n, thr, perm, weight, delta, e_prev, fs[1], ist[0],
+                                   ist[1], lin[0], lin[1], lin[2], e_lo, e_hi)
+    S, ia, jb = _walk(e, n, thr, perm, weight, delta, e_prev, S, ia, jb)
+    fs[0] = e
+    fs[1] = S
+    ist[0] = ia
+    ist[1] = jb
+    return e, st
 
 
 @njit(cache=True, nogil=True)

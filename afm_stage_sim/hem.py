@@ -158,9 +158,6 @@ class RelayHysteresis(FieldLimited):
         self._delta = np.empty(self._n, dtype=np.int8)
         self._fs = np.zeros(2)
         self._ist = np.zeros(2, dtype=np.int64)
-        self._one_in = np.zeros(1)
-        self._one_out = np.zeros(1)
-        self._one_status = np.zeros(1, dtype=np.int8)
         if state is None:
             self.reset()
         else:
@@ -263,10 +260,8 @@ class RelayHysteresis(FieldLimited):
         e = float(field)
         if not math.isfinite(e):
             raise ModelError(f'field must be finite, got {field!r}')
-        self._one_in[0] = e
-        _kernels.relay_forward(self._one_in, self._one_out, self._thr, self._perm, self._weight,
-                               self._delta, self._fs, self._ist, self._lin)
-        return float(self._one_out[0])
+        return _kernels.relay_forward_one(e, self._thr, self._perm, self._weight, self._delta,
+                                          self._fs, self._ist, self._lin)
 
     def run(self, field: npt.ArrayLike) -> np.ndarray:
         """Apply a whole field history (V/m); return the polarizations (C/m^2)."""
@@ -324,12 +319,11 @@ class RelayHysteresis(FieldLimited):
         if out_of_range != 'clamp':
             field, status = self.inverse([p], out_of_range=out_of_range)
             return float(field[0]), _STATUSES[status[0]]
-        self._one_in[0] = p
         lo, hi = self._limits
-        _kernels.relay_inverse(self._one_in, self._one_out, self._one_status, self._thr,
-                               self._perm, self._weight, self._delta, self._fs, self._ist,
-                               self._lin, lo, hi, True)
-        return float(self._one_out[0]), _STATUSES[self._one_status[0]]
+        field, status = _kernels.relay_inverse_one(p, self._thr, self._perm, self._weight,
+                                                   self._delta, self._fs, self._ist, self._lin,
+                                                   lo, hi)
+        return field, _STATUSES[status]
 
 
 _STATUSES = tuple(InverseStatus)
