@@ -8,6 +8,7 @@ filter (V/m), then the stage holds ``E_k`` over ``[t_k, t_{k+1})``.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple, Optional, Protocol
 
 import numpy as np
@@ -16,6 +17,9 @@ from afm_controllers.reference import Reference
 from afm_stage_sim.stage import Stage
 
 __all__ = ['Controller', 'FieldFilter', 'ClosedLoopRun', 'run_closed_loop', 'tracking_errors']
+
+#: Steps buffered in lists before they are copied into the run's arrays.
+_CHUNK = 4096
 
 
 class Controller(Protocol):
@@ -66,29 +70,43 @@ def run_closed_loop(stage: Stage, controller: Controller,
     # Time from integer nanoseconds, as the nodes compute it from their stamps.
     period_ns = int(round(stage.period * 1e9))
     observe = getattr(inverse_filter, 'observe', None)
-    for k in range(steps):
-        t = stage.step_index * period_ns * 1e-9
-        r = reference(t)
-        y = stage.measurement
-        u = controller.step(r - y)
-        field = inverse_filter.step(u) if inverse_filter is not None else float('nan')
-        out['time'][k] = t
-        out['reference'][k] = r
-        out['measurement'][k] = y
-        out['displacement'][k] = stage.rod.displacement
-        out['command'][k] = u
-        out['field'][k] = field
-        out['velocity'][k] = stage.rod.velocity
-        out['polarization'][k] = stage.polarization
-        out['temperature'][k] = stage.temperature
-        if inverse_filter is None:
-            stage.advance_polarization(u)
-            out['clamped'][k] = 0.0
-        else:
-            sample = stage.advance(field)
-            out['clamped'][k] = sample.clamped
-            if observe is not None:
-                observe(sample.measurement)
+    # Local names and list buffers copied out per chunk: a list item is set ~4x
+    # faster than an array item, and this loop is the engine's per-step overhead.
+    rod = stage.rod
+    control = controller.step
+    invert = inverse_filter.step if inverse_filter is not None else None
+    chunk = max(1, min(steps, _CHUNK))
+    t_b, r_b, y_b, x_b, u_b, e_b, v_b, p_b, temp_b, clamp_b = (
+        [0.0] * chunk for _ in ClosedLoopRun._fields)
+    for start in range(0, steps, chunk):
+        n = min(chunk, steps - start)
+        for k in range(n):
+            t = stage.step_index * period_ns * 1e-9
+            r = reference(t)
+            y = stage.measurement
+            u = control(r - y)
+            t_b[k] = t
+            r_b[k] = r
+            y_b[k] = y
+            x_b[k] = rod.displacement
+            u_b[k] = u
+            v_b[k] = rod.velocity
+            p_b[k] = stage.polarization
+            temp_b[k] = stage.temperature
+            if invert is None:
+                e_b[k] = math.nan
+                clamp_b[k] = 0.0
+                stage.advance_polarization(u)
+            else:
+                field = invert(u)
+                e_b[k] = field
+                sample = stage.advance(field)
+                clamp_b[k] = sample.clamped
+                if observe is not None:
+                    observe(sample.measurement)
+        for name, buf in zip(ClosedLoopRun._fields, (t_b, r_b, y_b, x_b, u_b, e_b, v_b, p_b,
+                                                     temp_b, clamp_b)):
+            out[name][start:start + n] = buf[:n]
     return ClosedLoopRun(**out)
 
 

@@ -5,6 +5,7 @@ import pytest
 
 from afm_controllers.errors import AssumptionError, ControllerError, DesignError, SynthesisTimeout
 from afm_controllers.inverse_filter import InverseFilter
+from afm_controllers import loop
 from afm_controllers.loop import run_closed_loop, tracking_errors
 from afm_controllers.params import make_controller
 from afm_controllers.pi import PIController, PIGains
@@ -230,6 +231,22 @@ def test_designs_are_stable_reported_and_track_on_the_nonlinear_stage(kind):
     # inversion error d): 3.4 um at N = 24 in displacement.
     jump = 2 * FILTER_MODEL.kernel_weights.max() * noisy_stage().rod.params.static_gain
     assert rms < 0.5e-6 and worst < jump + 1e-6 and ctl.saturated_steps == 0
+
+
+@pytest.mark.parametrize('kind', ['model', None])
+def test_closed_loop_run_is_the_same_whatever_its_buffering(monkeypatch, kind):
+    # The engine buffers steps in lists and copies them out per chunk; a chunk
+    # boundary (here every 7 steps, 40 not a multiple) must not show in the run.
+    def run(steps):
+        filt = InverseFilter(kind, FILTER_MODEL) if kind else None
+        return run_closed_loop(noisy_stage(), PIController(PIGains(), DT), filt, crcs(1.0), steps)
+
+    whole = run(40)
+    monkeypatch.setattr(loop, '_CHUNK', 7)
+    for got, want, name in zip(run(40), whole, whole._fields):
+        np.testing.assert_array_equal(got, want, err_msg=name)
+    assert np.all(np.isnan(whole.field)) == (kind is None)
+    assert all(a.shape == (0,) for a in run(0))
 
 
 def test_pi_tracks_at_1_hz_and_lags_at_10_hz_with_both_filters():
