@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Tuple
+from typing import List, Tuple
 
 import numpy as np
 from scipy import signal
@@ -123,7 +123,8 @@ class Sensor:
         self._rng = np.random.default_rng(params.seed)
         self._sos, self._white_scale = self._design(params)
         self._zi = np.zeros((self._sos.shape[0], 2))
-        self._block = np.empty(0)
+        # A list: one item of it is read per step, ~3x faster than an array item.
+        self._block: List[float] = []
         self._pos = 0
         self._set_line(params)
 
@@ -155,20 +156,21 @@ class Sensor:
         if (params.noise_corner, params.noise_order) != (old.noise_corner, old.noise_order):
             self._sos, _ = self._design(params)
             self._zi = np.zeros((self._sos.shape[0], 2))
-            self._block = np.empty(0)
+            self._block = []
             self._pos = 0
         _, self._white_scale = self._design(params)
         self._params = params
         self._set_line(params)
 
     def _next_filtered_unit(self) -> float:
-        if self._pos >= self._block.size:
+        if self._pos >= len(self._block):
             white = self._rng.standard_normal(_BLOCK)
-            self._block, self._zi = signal.sosfilt(self._sos, white, zi=self._zi)
+            block, self._zi = signal.sosfilt(self._sos, white, zi=self._zi)
+            self._block = block.tolist()
             self._pos = 0
         value = self._block[self._pos]
         self._pos += 1
-        return float(value)
+        return value
 
     def noise(self, step: int) -> float:
         """Return ``s + n`` (m) for control step ``step`` (time ``step * period``)."""
