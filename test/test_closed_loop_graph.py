@@ -141,6 +141,12 @@ def test_composed_loop_with_the_local_bus_equals_the_offline_engine(config, proc
     got = np.array([driver.measurements[ns] for ns in seen])
     expected = offline.measurement[[ns // PERIOD_NS for ns in seen]]
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * 40e-6)
+    # Per-step topics go out on DDS while someone outside listens: the truth too.
+    truth = [ns for ns in sorted(driver.truth) if ns <= seen[-1]]
+    assert len(truth) >= 100
+    np.testing.assert_allclose([driver.truth[ns]['displacement'] for ns in truth],
+                               offline.displacement[[ns // PERIOD_NS for ns in truth]],
+                               rtol=0, atol=1e-12 * 40e-6)
 
 
 def test_the_adaptive_inverse_filter_learns_inside_the_four_process_loop(tmp_path, procs):

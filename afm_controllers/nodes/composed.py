@@ -3,12 +3,14 @@
 The four nodes of the closed loop composed on one ``SingleThreadedExecutor``,
 each reading its own section of the parameter file.  rclpy has no
 intra-process transport, so by default (``--local-bus``, on) the control-path
-topics between the four nodes are delivered by direct calls: every message is
-still published on DDS (recorders and observers see the same topics), but the
-local subscriptions are served from a queue that one guard-condition callback
-drains in batches, instead of one executor wake-up per message (profiled: the
-wake-up dominates a lockstep step).  ``--no-local-bus`` composes them on DDS
-only.  The stage then takes no commands from outside the process.
+topics between the four nodes are delivered by direct calls: the local
+subscriptions are served from a queue that one guard-condition callback drains
+in batches, instead of one executor wake-up per message (profiled: the wake-up
+dominates a lockstep step).  Every per-step message still goes out on DDS
+whenever something outside the process subscribes to its topic (recorders and
+observers see the same topics), and only then (:func:`publish_when_heard`).
+``--no-local-bus`` composes them on DDS only.  With the bus the stage takes no
+commands from outside the process.
 
 ``--record BAG`` records the loop's topics (the contract but ``/clock``) from
 inside the process: each publish hands its fields to a
@@ -43,7 +45,7 @@ from afm_stage_sim.nodes.params import ConfigurationError, RunFinished
 from afm_stage_sim.model_params import format_parameter_file
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
-__all__ = ['LocalBus', 'main']
+__all__ = ['LocalBus', 'publish_when_heard', 'main']
 
 #: Topics between the composed nodes (fully qualified, default namespace).
 LOCAL_TOPICS = ('/stage/measurement', '/controller/reference', '/controller/command',
@@ -97,6 +99,38 @@ class LocalBus:
             # Give timers and parameter services a turn, then continue.
             self._scheduled = True
             self._guard.trigger()
+
+
+#: Published every step by the composed nodes (fully qualified): each goes out on
+#: DDS only while something outside is subscribed (:func:`publish_when_heard`).
+PER_STEP_TOPICS = LOCAL_TOPICS + ('/clock', '/stage/truth')
+
+
+def publish_when_heard(nodes: List[Node], names=PER_STEP_TOPICS) -> None:
+    """Let the nodes' publishers of ``names`` skip DDS while no subscription is matched.
+
+    Why: in one process the loop's messages reach the nodes by the local bus, so
+    a DDS publish with nobody matched is pure cost (measured: 20 us a publish,
+    3 us the matched-count check; six per step).  The topics are volatile, so a
+    subscriber that has not matched yet would get nothing from that publish
+    anyway; one that matches gets every later message, as before.  Applied
+    before the bus and the spool wrap the publishers, so local delivery and
+    ``--record`` see every message.
+    """
+    for node in nodes:
+        for pub in list(node.publishers):
+            if pub.topic_name in names:
+                _gate(pub)
+
+
+def _gate(pub) -> None:
+    dds_publish = pub.publish
+    matched = pub.get_subscription_count
+
+    def publish(msg) -> None:
+        if matched():
+            dds_publish(msg)
+    pub.publish = publish
 
 
 #: Recorded by ``--record``: the contract but /clock (its stamps are the measurement's).
@@ -166,6 +200,7 @@ def main(args=None) -> int:
         for factory in (InverseFilterNode, ControllerNode, ReferenceNode, StageSimNode):
             nodes.append(factory())
         if local:
+            publish_when_heard(nodes)
             LocalBus(nodes[0]).attach(nodes)
         if record:
             spool = attach_spool(nodes, record)
