@@ -21,12 +21,18 @@ def test_forward_of_inverse_reproduces_reachable_targets(any_model):
 
 def test_streaming_inverse_equals_batch_inverse():
     model = lognormal(24)
-    P = RelayHysteresis(model).run(reversal_rich_field(1500, seed=2, scale=3e6))
-    batch = RelayHysteresis(model).inverse(P)
+    # Scaled past the reachable range, so the clamped statuses are compared too.
+    P = 1.3 * RelayHysteresis(model).run(reversal_rich_field(1500, seed=2, scale=3e6))
+    batched = RelayHysteresis(model)
+    batch = batched.inverse(P)
     stream = RelayHysteresis(model)
     pairs = [stream.inverse_step(p) for p in P]
     np.testing.assert_array_equal([f for f, _ in pairs], batch.field)
     np.testing.assert_array_equal([int(s) for _, s in pairs], batch.status)
+    assert {InverseStatus.EXACT, InverseStatus.CLAMPED_LOW,
+            InverseStatus.CLAMPED_HIGH} <= set(batch.status.tolist())
+    np.testing.assert_array_equal(stream.get_state().delta, batched.get_state().delta)
+    assert stream.field == batched.field and stream.polarization == batched.polarization
 
 
 def test_inverse_leaves_the_state_the_forward_model_would_have():
