@@ -76,8 +76,8 @@ def run_closed_loop(stage: Stage, controller: Controller,
     control = controller.step
     invert = inverse_filter.step if inverse_filter is not None else None
     chunk = max(1, min(steps, _CHUNK))
-    t_b, r_b, y_b, x_b, u_b, e_b, v_b, p_b, temp_b, clamp_b = (
-        [0.0] * chunk for _ in ClosedLoopRun._fields)
+    buffers = [[0.0] * chunk for _ in ClosedLoopRun._fields]
+    t_b, r_b, y_b, x_b, u_b, e_b, v_b, p_b, temp_b, clamp_b = buffers
     for start in range(0, steps, chunk):
         n = min(chunk, steps - start)
         for k in range(n):
@@ -104,8 +104,7 @@ def run_closed_loop(stage: Stage, controller: Controller,
                 clamp_b[k] = sample.clamped
                 if observe is not None:
                     observe(sample.measurement)
-        for name, buf in zip(ClosedLoopRun._fields, (t_b, r_b, y_b, x_b, u_b, e_b, v_b, p_b,
-                                                     temp_b, clamp_b)):
+        for name, buf in zip(ClosedLoopRun._fields, buffers):
             out[name][start:start + n] = buf[:n]
     return ClosedLoopRun(**out)
 
