@@ -4,16 +4,21 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv demo test bench fidelity filter-model bags table41 chapter7 adaptive adaptive-loop \
-	lint clean
+.PHONY: venv lock demo test bench fidelity filter-model bags table41 chapter7 adaptive \
+	adaptive-loop lint clean
 
 venv: $(STAMP)
 
-$(STAMP): setup.py setup.cfg package.xml
+# Installs from the committed lock file: a fresh clone gets the versions the tests passed with.
+$(STAMP): setup.py setup.cfg package.xml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[pip-ros,dev]'
+	$(BIN)/pip install --quiet -c constraints.txt --upgrade pip
+	$(BIN)/pip install --quiet -c constraints.txt -e '.[pip-ros,dev]'
 	touch $(STAMP)
+
+# Re-resolves setup.py's ranges in a fresh environment and pins the result in constraints.txt.
+lock:
+	PYTHON=$(PYTHON) bash scripts/lock.sh
 
 # The main job: H-infinity + model inverse on the ROS graph, recorded, compared.
 demo: venv
