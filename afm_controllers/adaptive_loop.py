@@ -21,7 +21,7 @@ path, without changing the kernel grid:
   factor ``s`` is what a slow drift of the drive, ``P (1 + kappa theta)``, does
   to every weight, so it is not regularized; ``delta`` is the local change of
   the density.  ``alpha`` is chosen by GCV
-  (:func:`afm_stage_sim.identify.gcv_alpha`, ``s`` projected out), the bounded
+  (:func:`afm_stage_sim.identification.estimators.gcv_alpha`, ``s`` projected out), the bounded
   problem is solved by scipy's ``lsq_linear``.  Kernels the window did not
   excite keep their relative weight, and weights stay nonnegative.
 * The fit of one window is a *candidate*: it goes in only if it explains the
@@ -54,11 +54,11 @@ from afm_controllers.errors import ControllerError
 from afm_controllers.inverse_filter import InverseFilter
 from afm_controllers.loop import ClosedLoopRun, Controller, run_closed_loop
 from afm_controllers.reference import Reference
-from afm_stage_sim import identify
+from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.model import HysteresisModel
-from afm_stage_sim.stage import Stage
-from afm_stage_sim.thermal import ThermalHysteresis
+from afm_stage_sim.hysteresis.model import HysteresisModel
+from afm_stage_sim.plant.stage import Stage
+from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
 
 #: Kernels below this fraction of the largest weight get the common factor only.
 LIVE_FRACTION = 1.0e-4

@@ -7,7 +7,7 @@ turns it into the field ``E`` (V/m) for the stage:
   of an *identified* model -- ``P(E) ~ u`` and what it gets wrong is the
   disturbance ``d`` of Figure 5.3(b).  A model with thermal activation
   (2.8)-(2.14) is inverted with it, one step of the loop period per command
-  (:meth:`afm_stage_sim.thermal.ThermalHysteresis.inverse_step`): the filter then
+  (:meth:`afm_stage_sim.hysteresis.thermal.ThermalHysteresis.inverse_step`): the filter then
   follows the stage's relaxation and rate dependence too;
 * ``linear``: linear scaling ``E = u * E_max / P_max`` -- the hysteresis and
   constitutive nonlinearity pass through as ``d`` (Figure 5.3(a));
@@ -36,9 +36,9 @@ from typing import Optional, Tuple
 import numpy as np
 
 from afm_controllers.errors import ControllerError
-from afm_stage_sim.hem import HysteresisState, InverseStatus, RelayHysteresis
-from afm_stage_sim.model import HysteresisModel
-from afm_stage_sim.thermal import ThermalHysteresis, ThermalState
+from afm_stage_sim.hysteresis.hem import HysteresisState, InverseStatus, RelayHysteresis
+from afm_stage_sim.hysteresis.model import HysteresisModel
+from afm_stage_sim.hysteresis.thermal import ThermalHysteresis, ThermalState
 
 __all__ = ['FILTER_KINDS', 'InverseFilter']
 

@@ -1,6 +1,6 @@
 """The offline closed-loop engine: the loop of Figure 6.1 in one process, no DDS.
 
-One step ``k`` (ARCHITECTURE "Data flow"): ``r_k`` from the reference, ``y_k``
+One step ``k`` (docs/architecture.md, "Data flow"): ``r_k`` from the reference, ``y_k``
 from the stage's sensor, ``e_k = r_k - y_k``, ``u_k`` from the controller (PI
 family or a discretized H2/H-infinity design, C/m^2), ``E_k`` from the inverse
 filter (V/m), then the stage holds ``E_k`` over ``[t_k, t_{k+1})``.
@@ -14,7 +14,7 @@ from typing import NamedTuple, Optional, Protocol
 import numpy as np
 
 from afm_controllers.reference import Reference
-from afm_stage_sim.stage import Stage
+from afm_stage_sim.plant.stage import Stage
 
 __all__ = ['Controller', 'FieldFilter', 'ClosedLoopRun', 'run_closed_loop', 'tracking_errors']
 

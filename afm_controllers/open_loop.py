@@ -8,7 +8,8 @@ Section 7.1's design, step by step, on one truth stage whose drift (Figure
 2. **Identify** a model from the recorded field and measured displacement
    (:func:`identify_from_runs`): the lumped rod (3.63)-(3.68) turns
    displacement into polarization, quasi-statically ``P = y / (gamma_r / k)``
-   or by inverting its ODE (:func:`afm_stage_sim.identify.polarization_from_displacement`),
+   or by inverting its ODE (``polarization_from_displacement`` of
+  :mod:`afm_stage_sim.identification.estimators`),
    then general densities (3.15) are fitted -- as the thesis does in Chapter 4 --
    one model per rate (each fitted on its run, with the runs before it as
    history): the truth has thermal activation, and a rate-independent model
@@ -40,10 +41,10 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from afm_controllers.inverse_filter import InverseFilter
-from afm_stage_sim import identify
-from afm_stage_sim.identify_thermal import fit_thermal
-from afm_stage_sim.model import HysteresisModel
-from afm_stage_sim.stage import Stage, run_open_loop
+from afm_stage_sim.identification import estimators as identify
+from afm_stage_sim.identification.thermal import fit_thermal
+from afm_stage_sim.hysteresis.model import HysteresisModel
+from afm_stage_sim.plant.stage import Stage, run_open_loop
 
 __all__ = ['IDENTIFICATION_RUNS', 'CASES', 'THESIS_TABLE_71', 'THESIS_TRAVEL', 'triangle',
            'drive', 'condition', 'ahead', 'identify_from_runs', 'identify_thermal_from_runs',

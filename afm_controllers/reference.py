@@ -58,7 +58,7 @@ class Reference:
         if self.frequency <= 0:
             raise ControllerError('reference.frequency must be > 0 Hz')
         if self.kind == 'csv':
-            from afm_stage_sim.csvio import read_columns
+            from afm_stage_sim.io.samples import read_columns
             data = read_columns(self.csv_path, ('t', 'r'))
             object.__setattr__(self, '_table', (data['t'], data['r']))
 

@@ -122,7 +122,7 @@ class PlantParameters:
 
     @classmethod
     def from_rod(cls, rod) -> 'PlantParameters':
-        """Return the plant of an :class:`afm_stage_sim.rod.RodParameters`."""
+        """Return the plant of an :class:`afm_stage_sim.plant.rod.RodParameters`."""
         m, c, k, g = rod.lumped
         return cls(m, c, k, g)
 

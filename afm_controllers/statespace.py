@@ -92,7 +92,7 @@ class StateSpaceController:
         e = float(error)
         if not math.isfinite(e):
             raise ControllerError(f'tracking error must be finite, got {error!r}')
-        # One compiled call (measured: 3 numpy products cost ~4 us a step at order 19).
+        # One compiled call: three numpy products cost more than the state update itself.
         u = _step(self.A, self._b, self._c, self._d, self.x, self._xn, e, self.u_min,
                   self.u_max)
         if u > self.u_max or u < self.u_min:

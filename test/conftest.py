@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from afm_stage_sim.model import HysteresisModel
+from afm_stage_sim.hysteresis.model import HysteresisModel
 
 # One private DDS domain per test run, localhost only (other ROS graphs may be
 # running on this machine); child processes and in-process nodes created in the

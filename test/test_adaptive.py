@@ -5,8 +5,8 @@ import pytest
 
 from afm_controllers import adaptive
 from afm_controllers.cli import adaptive as adaptive_cli
-from afm_stage_sim.paramfile import load_parameter_file, select_node
-from afm_stage_sim.stage_params import stage_from_parameters
+from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
+from afm_stage_sim.plant.schema import stage_from_parameters
 from test_chapter7 import small_params
 
 

@@ -6,7 +6,7 @@ import pytest
 from afm_controllers.adaptive_loop import OnlineInverse, kernel_rows, update_weights
 from afm_controllers.errors import ControllerError
 from afm_controllers.inverse_filter import InverseFilter
-from afm_stage_sim.model import HysteresisModel, ThermalParameters
+from afm_stage_sim.hysteresis.model import HysteresisModel, ThermalParameters
 
 PERIOD = 1e-4
 
@@ -193,9 +193,9 @@ def drifting_loop_sections(heating: float = 1e-4):
 @pytest.mark.slow
 def test_inside_the_hinf_loop_the_online_inverse_keeps_the_accuracy_drift_takes_from_the_fixed():
     from afm_controllers.adaptive_loop import run_adaptive_loop
-    from afm_controllers.params import make_controller, make_filter
+    from afm_controllers.schema import make_controller, make_filter
     from afm_controllers.reference import Reference
-    from afm_stage_sim.stage_params import stage_from_parameters
+    from afm_stage_sim.plant.schema import stage_from_parameters
     sec = drifting_loop_sections()
     controller = dict(sec['controller'], control_period=PERIOD)
     model = make_filter(dict(sec['inverse_filter'], control_period=PERIOD)).model
@@ -215,7 +215,7 @@ def test_inside_the_hinf_loop_the_online_inverse_keeps_the_accuracy_drift_takes_
 
 def test_afm_adaptive_closed_loop_writes_its_table_once(tmp_path, capsys):
     from afm_controllers.cli import adaptive as adaptive_cli
-    from afm_stage_sim.model_params import format_parameter_file
+    from afm_msgs_py.parameters import format_parameter_file
     params = tmp_path / 'loop.yaml'
     sec = drifting_loop_sections()
     params.write_text('\n'.join(format_parameter_file(n, p) for n, p in sec.items()))

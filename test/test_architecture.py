@@ -1,4 +1,4 @@
-"""The package rules of ARCHITECTURE.md: cores are ROS-free, imports go one way."""
+"""The package rules of docs/architecture.md: cores are ROS-free, imports go one way."""
 
 import pkgutil
 import subprocess
@@ -7,18 +7,50 @@ import sys
 import pytest
 
 import afm_controllers
+import afm_msgs_py
 import afm_stage_sim
 
-CORE_MODULES = sorted(
-    f'afm_stage_sim.{m.name}' for m in pkgutil.iter_modules(afm_stage_sim.__path__)
-    if m.name not in ('nodes',))
+#: Front ends that are ROS by nature: nodes, the rclpy plumbing, benches and tools that
+#: start or measure a ROS graph.  Everything else must import without rclpy.
+ROS_FRONT_ENDS = ('.nodes.', '.ros.', '.ros')
+ROS_TOOLS = {
+    'afm_stage_sim.bench.stage', 'afm_stage_sim.bench.record', 'afm_stage_sim.bench.relay_ring',
+    'afm_stage_sim.cli.open_loop_demo', 'afm_controllers.bench.loop',
+}
+#: What each package must not import (its layer rule).
+FORBIDDEN = {
+    'afm_msgs_py': ('afm_stage_sim', 'afm_controllers'),
+    'afm_stage_sim': ('afm_controllers',),
+    'afm_controllers': (),
+}
 
 
-@pytest.mark.parametrize('module', CORE_MODULES + ['afm_stage_sim.cli.hem'])
-def test_core_modules_do_not_import_ros(module):
+def _modules(package):
+    yield package.__name__
+    for info in pkgutil.walk_packages(package.__path__, package.__name__ + '.'):
+        yield info.name
+
+
+ALL_MODULES = sorted(m for p in (afm_msgs_py, afm_stage_sim, afm_controllers)
+                     for m in _modules(p))
+CORE_MODULES = [m for m in ALL_MODULES
+                if not any(tag in m + '.' for tag in ROS_FRONT_ENDS) and m not in ROS_TOOLS]
+
+
+def test_the_layers_exist_as_subpackages():
+    # The folders say the architecture: one subpackage per layer.
+    for layer in ('hysteresis', 'plant', 'identification', 'io', 'bench', 'nodes', 'cli'):
+        assert f'afm_stage_sim.{layer}' in ALL_MODULES, layer
+    for layer in ('ros', 'bag', 'nodes', 'cli'):
+        assert f'afm_msgs_py.{layer}' in ALL_MODULES, layer
+
+
+@pytest.mark.parametrize('module', CORE_MODULES)
+def test_core_modules_import_neither_rclpy_nor_a_higher_layer(module):
+    forbidden = ('rclpy',) + FORBIDDEN[module.split('.')[0]]
     code = (f'import sys, {module}; '
-            "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
-            "('rclpy', 'afm_controllers')); print(','.join(bad))")
+            f"bad = sorted(m for m in sys.modules if m.split('.')[0] in {forbidden!r}); "
+            "print(','.join(bad))")
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
@@ -26,19 +58,11 @@ def test_core_modules_do_not_import_ros(module):
 
 
 @pytest.mark.parametrize('module', sorted(
-    f'afm_controllers.{m.name}' for m in pkgutil.iter_modules(afm_controllers.__path__)))
-def test_controller_cores_do_not_import_ros(module):
+    m for m in set(ALL_MODULES) - set(CORE_MODULES) if FORBIDDEN[m.split('.')[0]]))
+def test_ros_front_ends_keep_the_layer_rule(module):
+    forbidden = FORBIDDEN[module.split('.')[0]]
     code = (f'import sys, {module}; '
-            "print(','.join(sorted(m for m in sys.modules if m.split('.')[0] == 'rclpy')))")
+            f"print(','.join(sorted(m for m in sys.modules if m.split('.')[0] in {forbidden!r})))")
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           timeout=120)
-    assert proc.returncode == 0 and proc.stdout.strip() == '', proc.stdout + proc.stderr
-
-
-def test_afm_msgs_py_does_not_import_the_other_packages():
-    code = ('import sys, afm_msgs_py.topics, afm_msgs_py.convert; '
-            "print(','.join(m for m in sys.modules if m.split('.')[0] in "
-            "('afm_stage_sim', 'afm_controllers')))")
-    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                          timeout=60)
     assert proc.returncode == 0 and proc.stdout.strip() == '', proc.stdout + proc.stderr

@@ -17,7 +17,7 @@ from afm_msgs_py.bag.reader import names_block, positions_named, stamp_of, x_aft
 from afm_msgs_py.bag.runs import RUN_ARRAYS, read_run, write_run
 from afm_msgs_py.bag.schemas import typestore
 from afm_msgs_py.errors import BagError, BagExistsError
-from afm_stage_sim.cli import bag as bag_cli
+from afm_msgs_py.cli import bag as bag_cli
 
 STORE = typestore()
 T = STORE.types
@@ -318,7 +318,7 @@ def test_afm_bag_params_writes_a_params_file_and_refuses_to_overwrite(tmp_path, 
     small_bag(tmp_path / 'b')
     out = tmp_path / 'run.yaml'
     assert bag_cli.main(['params', str(tmp_path / 'b'), '--output', str(out)]) == 0
-    from afm_stage_sim.paramfile import load_parameter_file
+    from afm_stage_sim.io.parameter_file import load_parameter_file
     assert load_parameter_file(str(out)) == {'/stage_sim': {'seed': 3}}
     assert bag_cli.main(['params', str(tmp_path / 'b'), '--output', str(out)]) == 2
     assert 'exists' in capsys.readouterr().err

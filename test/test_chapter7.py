@@ -7,9 +7,9 @@ import pytest
 
 from afm_controllers import open_loop
 from afm_controllers.cli import chapter7
-from afm_stage_sim.model_params import model_from_parameters
-from afm_stage_sim.paramfile import load_parameter_file, select_node
-from afm_stage_sim.stage_params import stage_from_parameters
+from afm_stage_sim.hysteresis.schema import model_from_parameters
+from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
+from afm_stage_sim.plant.schema import stage_from_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from afm_stage_sim.hem import RelayHysteresis
-from afm_stage_sim.model_params import model_from_parameters
-from afm_stage_sim.paramfile import load_parameter_file, select_node
+from afm_stage_sim.hysteresis.hem import RelayHysteresis
+from afm_stage_sim.hysteresis.schema import model_from_parameters
+from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = str(ROOT / 'config' / 'pzt5h_lognormal.yaml')

@@ -5,8 +5,8 @@ import pytest
 
 from afm_controllers.cli.sim import load_closed_loop
 from afm_controllers.loop import run_closed_loop
-from afm_controllers.params import make_controller, make_filter, make_reference
-from afm_stage_sim.stage_params import stage_from_parameters
+from afm_controllers.schema import make_controller, make_filter, make_reference
+from afm_stage_sim.plant.schema import stage_from_parameters
 from rosgraph import Driver
 
 pytestmark = pytest.mark.ros

@@ -7,7 +7,7 @@ from afm_controllers.cli import compare, sim
 from afm_controllers.errors import ControllerError
 from afm_controllers.metrics import run_metrics
 from afm_msgs_py.bag.runs import read_run
-from afm_stage_sim.csvio import read_columns
+from afm_stage_sim.io.samples import read_columns
 
 PARAMS = 'config/closed_loop.yaml'
 

@@ -7,14 +7,14 @@ from afm_controllers.errors import AssumptionError, ControllerError, DesignError
 from afm_controllers.inverse_filter import InverseFilter
 from afm_controllers import loop
 from afm_controllers.loop import run_closed_loop, tracking_errors
-from afm_controllers.params import make_controller
+from afm_controllers.schema import make_controller
 from afm_controllers.pi import PIController, PIGains
 from afm_controllers.reference import Reference
 from afm_controllers.robust import Butterworth, Weights, design, generalized_plant
 from afm_controllers.robust import PlantParameters, check_assumptions
-from afm_stage_sim.hem import InverseStatus, RelayHysteresis
-from afm_stage_sim.model_params import model_from_parameters
-from afm_stage_sim.stage_params import stage_from_parameters
+from afm_stage_sim.hysteresis.hem import InverseStatus, RelayHysteresis
+from afm_stage_sim.hysteresis.schema import model_from_parameters
+from afm_stage_sim.plant.schema import stage_from_parameters
 
 DT = 1e-4
 FILTER_MODEL = model_from_parameters({'hysteresis.N_i': 24, 'hysteresis.N_j': 24})
@@ -94,10 +94,11 @@ def test_model_inverse_filter_makes_the_model_linear():
 
 
 def test_thermal_model_inverse_filter_meets_every_command_of_its_rate_dependent_model(tmp_path):
-    from afm_controllers.params import make_filter
-    from afm_stage_sim.model import ThermalParameters
-    from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
-    from afm_stage_sim.thermal import ThermalHysteresis
+    from afm_controllers.schema import make_filter
+    from afm_stage_sim.hysteresis.model import ThermalParameters
+    from afm_msgs_py.parameters import format_parameter_file
+    from afm_stage_sim.hysteresis.schema import model_to_parameters
+    from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
     thermal_model = FILTER_MODEL.with_thermal(ThermalParameters(beta=0.005, tau=1e-3))
     path = tmp_path / 'thermal_filter.yaml'
     path.write_text(format_parameter_file('inverse_filter', model_to_parameters(thermal_model)))

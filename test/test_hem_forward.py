@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from afm_stage_sim.algorithm1 import forward_matrix
+from afm_stage_sim.hysteresis.algorithm1 import forward_matrix
 from afm_stage_sim.errors import ModelError, StateError
-from afm_stage_sim.hem import HysteresisState, RelayHysteresis
+from afm_stage_sim.hysteresis.hem import HysteresisState, RelayHysteresis
 from conftest import lognormal, reversal_rich_field
 
 
@@ -45,7 +45,7 @@ def test_depoled_start_and_initial_polarization():
 
 
 def test_major_loop_amplitude_matches_thesis_fit():
-    # MODEL_NOTES 2: P_R = 1, N = 80, a 2.5e6 V/m sine: a loop of about +-0.37 C/m^2.
+    # docs/model.md section 2: P_R = 1, N = 80, a 2.5e6 V/m sine: a loop of about +-0.37 C/m^2.
     model = lognormal(80)
     t = np.arange(4000) / 2000
     P = RelayHysteresis(model).run(2.5e6 * np.sin(2 * np.pi * t))

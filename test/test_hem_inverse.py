@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from afm_stage_sim.errors import ModelError, OutOfRangeError
-from afm_stage_sim.hem import InverseStatus, RelayHysteresis
+from afm_stage_sim.hysteresis.hem import InverseStatus, RelayHysteresis
 from conftest import lognormal, reversal_rich_field
 
 
@@ -48,7 +48,7 @@ def test_inverse_leaves_the_state_the_forward_model_would_have():
 def test_target_inside_a_jump_returns_the_switching_field():
     # One kernel, Ec = 1e6, Ee = 2e5, W = 0.1: switches up at 8e5 V/m with a
     # jump of 2 P_R W = 0.2 C/m^2 from -0.09 to 0.11.
-    from afm_stage_sim.model import HysteresisModel
+    from afm_stage_sim.hysteresis.model import HysteresisModel
     model = HysteresisModel(eta=1e7, P_R=1.0, coercive_fields=np.array([1e6]),
                             effective_fields=np.array([2e5]), kernel_weights=np.array([[0.1]]))
     hem = RelayHysteresis(model)

@@ -10,7 +10,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int64
 
-from afm_stage_sim.nodes.hotpath import HotPath, StepGroup
+from afm_msgs_py.ros.hotpath import HotPath, StepGroup
 
 pytestmark = pytest.mark.ros
 
@@ -103,10 +103,10 @@ def test_a_relay_ring_of_three_processes_times_its_laps_and_refuses_a_bad_size()
     import subprocess
     import sys
 
-    from afm_stage_sim.nodes.stage_bench import measure_ring
+    from afm_stage_sim.bench.stage import measure_ring
     from rosenv import ros_env
     assert measure_ring(3, 0.5, ros_env()) > 10.0
-    proc = subprocess.run([sys.executable, '-m', 'afm_stage_sim.nodes.relay_ring', '--index', '2',
+    proc = subprocess.run([sys.executable, '-m', 'afm_stage_sim.bench.relay_ring', '--index', '2',
                            '--size', '2'], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and 'need size >= 2, 0 <= index < size' in proc.stderr
 
@@ -114,7 +114,7 @@ def test_a_relay_ring_of_three_processes_times_its_laps_and_refuses_a_bad_size()
 def test_the_benches_steal_meter_reads_the_hosts_steal_share(monkeypatch, tmp_path):
     # afm-stage-bench, afm-loop-bench and afm-record-bench print it beside every
     # lockstep figure.
-    from afm_stage_sim.nodes import stage_bench
+    from afm_stage_sim.bench import stage as stage_bench
     stat = tmp_path / 'stat'
     stat.write_text('cpu  100 0 50 800 10 0 5 20 0 0\n')
     real_open = open

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from afm_stage_sim import identify
+from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.cli import identify as identify_cli
-from afm_stage_sim.csvio import write_columns
+from afm_stage_sim.io.samples import write_columns
 from afm_stage_sim.errors import InputDataError
-from afm_stage_sim.hem import RelayHysteresis
-from afm_stage_sim.model import HysteresisModel
-from afm_stage_sim.model_params import model_from_parameters
-from afm_stage_sim.paramfile import load_parameter_file, select_node
+from afm_stage_sim.hysteresis.hem import RelayHysteresis
+from afm_stage_sim.hysteresis.model import HysteresisModel
+from afm_stage_sim.hysteresis.schema import model_from_parameters
+from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
 from conftest import PZT5H, reversal_rich_field
 
 
@@ -94,7 +94,7 @@ def test_joint_fit_refuses_a_problem_too_large_to_form(monkeypatch):
 
 
 def test_afm_identify_writes_a_file_the_inverse_filter_reads(tmp_path, capsys):
-    from afm_controllers.params import make_filter
+    from afm_controllers.schema import make_filter
     truth = HysteresisModel.lognormal_normal(N_i=16, N_j=16, **PZT5H)
     E = loops()
     csv = tmp_path / 'data.csv'
@@ -227,7 +227,7 @@ def test_a_fit_on_part_of_a_record_keeps_the_history_of_the_whole():
 
 
 def test_the_dynamic_data_path_recovers_the_polarization_that_drove_the_rod():
-    from afm_stage_sim.rod import Rod, RodParameters
+    from afm_stage_sim.plant.rod import Rod, RodParameters
     params, period = RodParameters(), 1e-5
     rod = Rod(params, period, substeps=10)
     t = np.arange(4000) * period
@@ -249,8 +249,8 @@ def test_the_dynamic_data_path_recovers_the_polarization_that_drove_the_rod():
 def test_afm_identify_fits_the_measured_displacement_through_the_recorded_rod(tmp_path, capsys):
     from afm_controllers.open_loop import drive, triangle
     from afm_msgs_py.bag.runs import write_run
-    from afm_stage_sim.model_params import format_parameter_file
-    from afm_stage_sim.stage_params import stage_from_parameters
+    from afm_msgs_py.parameters import format_parameter_file
+    from afm_stage_sim.plant.schema import stage_from_parameters
     params = {'hysteresis.N_i': 32, 'hysteresis.N_j': 32, 'hysteresis.Ec_bar': 5.0e5,
               'hysteresis.b': 1.5e11, 'hysteresis.Ee_max': 1.1e6, 'hysteresis.C': 3.2e-12,
               'amplifier.E_min': 0.0, 'amplifier.E_max': 3.0e6}

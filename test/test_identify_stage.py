@@ -5,9 +5,9 @@ from pathlib import Path
 import pytest
 
 from afm_controllers.cli import identify_stage
-from afm_controllers.params import make_filter
-from afm_stage_sim.model_params import model_from_parameters
-from afm_stage_sim.paramfile import load_parameter_file, select_node
+from afm_controllers.schema import make_filter
+from afm_stage_sim.hysteresis.schema import model_from_parameters
+from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
 
 ROOT = Path(__file__).resolve().parents[1]
 

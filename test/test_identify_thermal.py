@@ -1,19 +1,19 @@
-"""Identification of the thermally activated model (afm_stage_sim.identify_thermal)."""
+"""Identification of the thermally activated model (afm_stage_sim.identification.thermal)."""
 
 import numpy as np
 import pytest
 
 from afm_stage_sim.cli import identify as identify_cli
-from afm_stage_sim.csvio import write_columns
+from afm_stage_sim.io.samples import write_columns
 from afm_stage_sim.errors import InputDataError
-from afm_stage_sim.hem import RelayHysteresis
-from afm_stage_sim.identify import IdentificationError, fit_general
-from afm_stage_sim import identify_thermal
-from afm_stage_sim.identify_thermal import fit_thermal
-from afm_stage_sim.model import HysteresisModel, ThermalParameters
-from afm_stage_sim.model_params import model_from_parameters
-from afm_stage_sim.paramfile import load_parameter_file, select_node
-from afm_stage_sim.thermal import ThermalHysteresis
+from afm_stage_sim.hysteresis.hem import RelayHysteresis
+from afm_stage_sim.identification.estimators import IdentificationError, fit_general
+from afm_stage_sim.identification import thermal as identify_thermal
+from afm_stage_sim.identification.thermal import fit_thermal
+from afm_stage_sim.hysteresis.model import HysteresisModel, ThermalParameters
+from afm_stage_sim.hysteresis.schema import model_from_parameters
+from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
+from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
 
 DT = 2e-4
 TRUTH = HysteresisModel.lognormal_normal(

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import yaml
 
+from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.errors import DensityError, ParameterFileError, QuadratureError
-from afm_stage_sim.model_params import (format_parameter_file, model_from_parameters,
-                                        model_to_parameters)
-from afm_stage_sim.paramfile import load_parameter_file, parse_parameters, select_node
+from afm_stage_sim.hysteresis.schema import model_from_parameters, model_to_parameters
+from afm_stage_sim.io.parameter_file import load_parameter_file, parse_parameters, select_node
 
 SECTION = 'stage_sim:\n  ros__parameters:\n'
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from afm_stage_sim.paramfile import load_parameter_file, select_node
+from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
 from rosenv import ros_env
 
 ROOT = Path(__file__).resolve().parents[1]

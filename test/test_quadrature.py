@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from afm_stage_sim.errors import QuadratureError
-from afm_stage_sim.quadrature import composite_gauss_legendre_4
+from afm_stage_sim.hysteresis.quadrature import composite_gauss_legendre_4
 
 
 @pytest.mark.parametrize('n', [4, 24, 80])

@@ -14,7 +14,7 @@ from afm_msgs_py.bag import BagReader, BagWriter
 from afm_msgs_py.bag.reader import stamp_of
 from afm_msgs_py.bag.runs import read_run
 from afm_msgs_py.bag.schemas import typestore
-from afm_stage_sim.paramfile import load_parameter_file, parse_parameters, select_node
+from afm_stage_sim.io.parameter_file import load_parameter_file, parse_parameters, select_node
 
 pytestmark = pytest.mark.ros
 
@@ -112,9 +112,9 @@ def test_open_loop_script_records_every_step_read_back_by_two_independent_reader
 
 
 def test_the_recorded_open_loop_run_equals_the_offline_engine(open_loop_bag):
-    from afm_stage_sim.stage import run_open_loop
-    from afm_stage_sim.stage_params import stage_from_parameters
-    from afm_stage_sim.waveforms import FieldWaveform
+    from afm_stage_sim.plant.stage import run_open_loop
+    from afm_stage_sim.plant.schema import stage_from_parameters
+    from afm_stage_sim.plant.waveforms import FieldWaveform
     reader = BagReader(open_loop_bag)
     truth = {}
     for msg in reader.messages(['/stage/truth']):
@@ -160,8 +160,8 @@ def test_replay_feeds_the_recorded_commands_into_a_new_stage(open_loop_bag, tmp_
 def test_closed_loop_script_recording_equals_the_offline_engine(tmp_path):
     from afm_controllers.cli.sim import load_closed_loop
     from afm_controllers.loop import run_closed_loop
-    from afm_controllers.params import make_controller, make_filter, make_reference
-    from afm_stage_sim.stage_params import stage_from_parameters
+    from afm_controllers.schema import make_controller, make_filter, make_reference
+    from afm_stage_sim.plant.schema import stage_from_parameters
     bag = tmp_path / 'pi'
     run = Script('launch_closed_loop.sh', '--bag', str(bag), '--controller', 'pi',
                  '--duration', '0.1')
@@ -327,8 +327,8 @@ def test_replay_refuses_a_bad_bag_with_one_line(procs, tmp_path, args, match):
 def test_the_composed_loop_records_in_process_and_equals_the_offline_engine(procs, tmp_path):
     from afm_controllers.cli.sim import load_closed_loop
     from afm_controllers.loop import run_closed_loop
-    from afm_controllers.params import make_controller, make_filter, make_reference
-    from afm_stage_sim.stage_params import stage_from_parameters
+    from afm_controllers.schema import make_controller, make_filter, make_reference
+    from afm_stage_sim.plant.schema import stage_from_parameters
     bag = tmp_path / 'composed'
     config = str(REPO / 'config' / 'closed_loop.yaml')
     proc = procs.start('afm-closed-loop', '--record', str(bag), '--ros-args', '--params-file',

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from afm_stage_sim.errors import ModelError
-from afm_stage_sim.rod import (Rod, RodParameters, complete_rod_matrices, lumped_rod_matrices,
-                               step_matrices)
+from afm_stage_sim.plant.rod import (Rod, RodParameters, complete_rod_matrices,
+                                     lumped_rod_matrices, step_matrices)
 
 P0 = 0.3
 

@@ -5,10 +5,10 @@ import pytest
 from scipy import signal
 
 from afm_stage_sim.errors import ModelError
-from afm_stage_sim.model import ThermalParameters
-from afm_stage_sim.sensor import Sensor, SensorParameters
-from afm_stage_sim.stage import AmplifierLimits, DriftParameters, Stage, run_open_loop
-from afm_stage_sim.stage_params import check_value, stage_from_parameters
+from afm_stage_sim.hysteresis.model import ThermalParameters
+from afm_stage_sim.plant.sensor import Sensor, SensorParameters
+from afm_stage_sim.plant.stage import AmplifierLimits, DriftParameters, Stage, run_open_loop
+from afm_stage_sim.plant.schema import check_value, stage_from_parameters
 from conftest import lognormal
 
 PERIOD = 1e-4

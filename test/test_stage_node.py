@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from afm_stage_sim.paramfile import load_parameter_file, select_node
-from afm_stage_sim.stage import run_open_loop
-from afm_stage_sim.stage_params import stage_from_parameters
-from afm_stage_sim.waveforms import FieldWaveform
+from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
+from afm_stage_sim.plant.stage import run_open_loop
+from afm_stage_sim.plant.schema import stage_from_parameters
+from afm_stage_sim.plant.waveforms import FieldWaveform
 from rosgraph import Driver
 
 pytestmark = pytest.mark.ros

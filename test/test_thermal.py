@@ -1,4 +1,4 @@
-"""Thermal activation (2.8)-(2.14) per MODEL_NOTES section 3."""
+"""Thermal activation (2.8)-(2.14) per docs/model.md section 3."""
 
 import json
 
@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from afm_stage_sim.errors import ModelError, OutOfRangeError
-from afm_stage_sim.hem import InverseStatus, RelayHysteresis
-from afm_stage_sim.model import ThermalParameters
-from afm_stage_sim.thermal import (ThermalHysteresis, ThermalState, forward_reference,
-                                   rate_fraction, well_mean_correction)
+from afm_stage_sim.hysteresis.hem import InverseStatus, RelayHysteresis
+from afm_stage_sim.hysteresis.model import ThermalParameters
+from afm_stage_sim.hysteresis.thermal import (ThermalHysteresis, ThermalState, forward_reference,
+                                              rate_fraction, well_mean_correction)
 from conftest import lognormal, reversal_rich_field
 
 THERMAL = ThermalParameters(beta=0.005, tau=2e-3, eps=0.1)
@@ -67,7 +67,7 @@ def test_switched_kernels_reach_their_bound_and_freeze(monkeypatch, tau_steps):
     # Backward Euler alone stalls at 1 - x_+ ~ 1e-16 tau/dt, so a kernel switched
     # past its coercive field would never freeze (measured before X_SNAP: a
     # triangle drive kept 1,058 of 6,400 kernels active, 162 with it).
-    import afm_stage_sim.thermal as thermal
+    import afm_stage_sim.hysteresis.thermal as thermal
     model = lognormal(24, thermal=ThermalParameters(beta=0.005, tau=tau_steps * 1e-4))
     E = np.concatenate([np.linspace(0.0, 3e6, 200), np.full(40 * tau_steps, 3e6)])
     runs = []
@@ -83,7 +83,7 @@ def test_switched_kernels_reach_their_bound_and_freeze(monkeypatch, tau_steps):
 
 
 def test_barriers_past_mu_quiet_contribute_nothing():
-    from afm_stage_sim.thermal import MU_QUIET
+    from afm_stage_sim.hysteresis.thermal import MU_QUIET
     assert rate_fraction(np.array([MU_QUIET]), THERMAL.eps)[0] == 0.0
     assert well_mean_correction([MU_QUIET])[0] < 1e-16
 

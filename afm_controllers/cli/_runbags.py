@@ -21,7 +21,7 @@ def bag_recorder(folder: str, stage_params: Mapping[str, Any]) -> Recorder:
     alone; what identification then uses is what an independent reader sees.
     """
     from afm_msgs_py.bag.runs import read_run, write_run
-    from afm_stage_sim.model_params import format_parameter_file
+    from afm_msgs_py.parameters import format_parameter_file
 
     text = format_parameter_file('stage_sim', dict(stage_params))
 

@@ -80,9 +80,9 @@ def _plot_loop(path: str, result) -> None:
 def _closed_loop(args, params_path: str, table_path: str) -> None:
     from afm_controllers.adaptive_loop import run_adaptive_loop
     from afm_controllers.cli.sim import load_closed_loop
-    from afm_controllers.params import make_controller, make_filter
+    from afm_controllers.schema import make_controller, make_filter
     from afm_controllers.reference import Reference
-    from afm_stage_sim.stage_params import stage_from_parameters
+    from afm_stage_sim.plant.schema import stage_from_parameters
     sec = load_closed_loop(params_path)
     stage_params = dict(sec['stage_sim'], **{'drift.enabled': True})
     if args.heating is not None:
@@ -124,7 +124,7 @@ def _closed_loop(args, params_path: str, table_path: str) -> None:
             f'busy), {args.window:g} s windows; time per update '
             f'(worker thread): {min(seconds):.2f}-{max(seconds):.2f} s, mean '
             f'{sum(seconds) / len(seconds):.2f} s.\n\n![adaptive loop](adaptive_loop.png)\n')
-    from afm_stage_sim.csvio import write_text
+    from afm_stage_sim.io.samples import write_text
     write_text(table_path, text)
     print('\n'.join(lines))
 
@@ -158,9 +158,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     if not (0.0 < args.window < args.duration):
         parser.error(f'--window must lie in (0, --duration), got {args.window}')
     from afm_controllers.adaptive import run_adaptive
-    from afm_stage_sim.csvio import write_text
-    from afm_stage_sim.paramfile import load_parameter_file, select_node
-    from afm_stage_sim.stage_params import stage_from_parameters
+    from afm_stage_sim.io.samples import write_text
+    from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
+    from afm_stage_sim.plant.schema import stage_from_parameters
     table_path = os.path.join(args.output, 'table.md')
     try:
         if os.path.exists(table_path) and not args.force:

@@ -137,10 +137,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error(f'--thermal-N must be >= 0, got {args.thermal_N}')
     from afm_controllers.cli._runbags import bag_recorder
     from afm_controllers.open_loop import run_experiment
-    from afm_stage_sim.csvio import write_text
-    from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
-    from afm_stage_sim.paramfile import load_parameter_file, select_node
-    from afm_stage_sim.stage_params import stage_from_parameters
+    from afm_stage_sim.io.samples import write_text
+    from afm_msgs_py.parameters import format_parameter_file
+    from afm_stage_sim.hysteresis.schema import model_to_parameters
+    from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
+    from afm_stage_sim.plant.schema import stage_from_parameters
     table_path = os.path.join(args.output, 'table.md')
     try:
         if os.path.exists(table_path) and not args.force:

@@ -23,7 +23,7 @@ from afm_controllers.metrics import RunMetrics, as_row, run_metrics
 from afm_msgs_py.bag.runs import ROLES, RunSeries, read_run
 from afm_msgs_py.errors import BagError
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.paramfile import parse_parameters
+from afm_stage_sim.io.parameter_file import parse_parameters
 
 __all__ = ['main', 'label_of', 'markdown_table']
 

@@ -22,15 +22,14 @@ import numpy as np
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop import run_closed_loop, tracking_errors
-from afm_controllers.params import (CONTROLLER_TYPES, make_controller, make_filter,
-                                    make_reference)
+from afm_controllers.schema import (CONTROLLER_TYPES, make_controller, make_filter, make_reference)
 from afm_msgs_py.bag.runs import write_run
 from afm_msgs_py.errors import BagError
-from afm_stage_sim.csvio import write_columns
-from afm_stage_sim.model_params import format_parameter_file
+from afm_stage_sim.io.samples import write_columns
+from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.paramfile import load_parameter_file
-from afm_stage_sim.stage_params import stage_from_parameters
+from afm_stage_sim.io.parameter_file import load_parameter_file
+from afm_stage_sim.plant.schema import stage_from_parameters
 
 __all__ = ['main', 'load_closed_loop']
 

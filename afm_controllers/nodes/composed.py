@@ -41,8 +41,8 @@ from afm_msgs_py import topics
 from afm_msgs_py.bag.spool import BagSpool, fields_of
 from afm_controllers.nodes.inverse_filter import InverseFilterNode
 from afm_controllers.nodes.reference import ReferenceNode
-from afm_stage_sim.nodes.params import ConfigurationError, RunFinished
-from afm_stage_sim.model_params import format_parameter_file
+from afm_msgs_py.ros.node import ConfigurationError, RunFinished
+from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
 __all__ = ['LocalBus', 'publish_when_heard', 'main']

@@ -25,16 +25,16 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.params import (CONTROLLER_PARAMETERS, check_value, make_controller,
+from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, make_controller,
                                     plant_from, weights_from)
 from afm_controllers.pi import PIController
 from afm_controllers.robust import check_assumptions, generalized_plant
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.nodes.hotpath import StepGroup
-from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, lean_events,
-                                        schema_values, spin_node)
+from afm_msgs_py.ros.hotpath import StepGroup
+from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
+                                  spin_node)
 
 __all__ = ['ControllerNode', 'main']
 

@@ -30,13 +30,13 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.params import FILTER_PARAMETERS, check_value, make_filter
+from afm_controllers.schema import FILTER_PARAMETERS, check_value, make_filter
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.nodes.hotpath import StepGroup, locked
-from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, lean_events,
-                                        schema_values, spin_node)
+from afm_msgs_py.ros.hotpath import StepGroup, locked
+from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
+                                  spin_node)
 
 __all__ = ['InverseFilterNode', 'main']
 

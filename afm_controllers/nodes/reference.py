@@ -22,13 +22,13 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.params import REFERENCE_PARAMETERS, check_value, make_reference
+from afm_controllers.schema import REFERENCE_PARAMETERS, check_value, make_reference
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.nodes.hotpath import StepGroup, locked
-from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, lean_events,
-                                        schema_values, spin_node)
+from afm_msgs_py.ros.hotpath import StepGroup, locked
+from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
+                                  spin_node)
 
 __all__ = ['ReferenceNode', 'main']
 

@@ -21,12 +21,12 @@ from typing import List, Optional
 
 import numpy as np
 
-from afm_stage_sim.csvio import read_columns, write_columns
+from afm_stage_sim.io.samples import read_columns, write_columns
 from afm_stage_sim.errors import AfmStageError, InputDataError
-from afm_stage_sim.hem import InverseStatus, RelayHysteresis
-from afm_stage_sim.model import HysteresisModel
-from afm_stage_sim.model_params import model_from_parameters
-from afm_stage_sim.paramfile import load_parameter_file, select_node
+from afm_stage_sim.hysteresis.hem import InverseStatus, RelayHysteresis
+from afm_stage_sim.hysteresis.model import HysteresisModel
+from afm_stage_sim.hysteresis.schema import model_from_parameters
+from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
 
 __all__ = ['main']
 
@@ -54,7 +54,7 @@ def _forward(args: argparse.Namespace) -> int:
     model = _load_model(args)
     data = read_columns(args.input, ('t', 'E'))
     if model.thermal is not None:
-        from afm_stage_sim.thermal import ThermalHysteresis
+        from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
         P = ThermalHysteresis(model).run(data['E'], _time_steps(data['t']))
     else:
         P = RelayHysteresis(model).run(data['E'])
@@ -81,7 +81,7 @@ def _inverse(args: argparse.Namespace) -> int:
 
 
 def _loops(args: argparse.Namespace) -> int:
-    from afm_stage_sim.plots import plot_loop_family
+    from afm_stage_sim.io.plots import plot_loop_family
     if os.path.exists(args.output) and not args.force:
         raise FileExistsError(f'{args.output} exists; refusing to overwrite it (use --force)')
     model = _load_model(args)
@@ -91,7 +91,7 @@ def _loops(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from afm_stage_sim.bench import format_table, run_benchmark
+    from afm_stage_sim.bench.hem import format_table, run_benchmark
     result = run_benchmark(quick=args.quick,
                            batch_samples=100_000 if args.quick else 1_000_000)
     print(format_table(result))

@@ -5,8 +5,8 @@
 -- or ``--bag BAG``, the ``stage/truth`` field and polarization of a recorded
 run, or with ``--signal displacement [--dynamic]`` its field commands and
 measured displacement through the recorded rod -- fits the model with
-:mod:`afm_stage_sim.identify` (``--thermal``: general densities with thermal
-activation, ``eta``, ``beta`` and ``tau``, :mod:`afm_stage_sim.identify_thermal`,
+:mod:`afm_stage_sim.identification.estimators` (``--thermal``: general densities with thermal
+activation, ``eta``, ``beta`` and ``tau``, :mod:`afm_stage_sim.identification.thermal`,
 the time steps from the CSV's ``t`` or the bag's stamps) and writes a parameter
 file that the inverse filter (``filter.model_params``), ``stage_sim`` and
 ``afm-hem --params`` read,
@@ -25,9 +25,10 @@ from typing import Any, List, Optional, Tuple
 
 import numpy as np
 
-from afm_stage_sim.densities import DENSITY_KINDS
+from afm_stage_sim.hysteresis.densities import DENSITY_KINDS
 from afm_stage_sim.errors import AfmStageError, InputDataError
-from afm_stage_sim.model_params import format_parameter_file, model_to_parameters
+from afm_msgs_py.parameters import format_parameter_file
+from afm_stage_sim.hysteresis.schema import model_to_parameters
 
 __all__ = ['main', 'load_bag', 'load_bag_displacement', 'bag_period', 'time_steps']
 
@@ -58,7 +59,7 @@ def load_bag(path: str) -> Tuple[np.ndarray, np.ndarray]:
 
 def _loop_residuals(model, E: np.ndarray, P: np.ndarray, loops: np.ndarray) -> str:
     """Return the residual (4.1) of each numbered loop (a CSV's ``loop`` column; 0 = history)."""
-    from afm_stage_sim.hem import RelayHysteresis
+    from afm_stage_sim.hysteresis.hem import RelayHysteresis
     error = RelayHysteresis(model).run(E) - P
     parts = [f'loop {int(n)}: {np.sqrt(np.mean(error[loops == n] ** 2)):.4g}'
              for n in np.unique(loops) if n > 0]
@@ -89,14 +90,14 @@ def load_bag_displacement(path: str, dynamic: bool = False) -> Tuple[np.ndarray,
 
     ``P`` comes through the lumped rod of the bag's recorded ``stage_sim``
     parameters: ``y / (gamma_r / k)``, or with ``dynamic`` its ODE inverted
-    (:func:`afm_stage_sim.identify.polarization_from_displacement`).  The field
+    (:func:`afm_stage_sim.identification.estimators.polarization_from_displacement`).  The field
     held over ``[t_k, t_k+1)`` pairs with the displacement at ``t_k+1``.
     """
     from afm_msgs_py.bag.runs import read_run
     from afm_msgs_py.errors import BagError
-    from afm_stage_sim.identify import polarization_from_displacement
-    from afm_stage_sim.paramfile import parse_parameters, select_node
-    from afm_stage_sim.stage_params import stage_from_parameters
+    from afm_stage_sim.identification.estimators import polarization_from_displacement
+    from afm_stage_sim.io.parameter_file import parse_parameters, select_node
+    from afm_stage_sim.plant.schema import stage_from_parameters
     try:
         run = read_run(path)
     except BagError as err:
@@ -160,8 +161,8 @@ def _fit_rate_independent(identify: Any, args: argparse.Namespace, E: np.ndarray
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Run one fit; see the module docstring for the exit status."""
-    from afm_stage_sim import identify
-    from afm_stage_sim.csvio import read_columns
+    from afm_stage_sim.identification import estimators as identify
+    from afm_stage_sim.io.samples import read_columns
     parser = argparse.ArgumentParser(prog='afm-identify', description=__doc__.split('\n')[0])
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument('--input', help='CSV with columns t, E, P')
@@ -235,7 +236,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         common = dict(N=args.N, Ec_max=args.Ec_max, Ee_max=args.Ee_max, progress=bar)
         if args.thermal:
             # The relaxation ODE steps with the sampling: decimation thins the objective.
-            from afm_stage_sim.identify_thermal import fit_thermal
+            from afm_stage_sim.identification.thermal import fit_thermal
             E, P = identify.check_data(E, P)
             use = np.zeros(E.size, dtype=bool)
             use[::args.decimate] = True
@@ -269,7 +270,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     with open(args.output, 'w', encoding='utf-8') as f:
         f.write(format_parameter_file(args.node, params, header=report))
     if args.plot:
-        from afm_stage_sim.plots import plot_fit
+        from afm_stage_sim.io.plots import plot_fit
         plot_fit(args.plot, E, P, fit.model, dt=steps)
     print(report)
     print(f'eta = {fit.model.eta:.6g} V m/C; wrote {args.output}')

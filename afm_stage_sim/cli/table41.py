@@ -5,7 +5,7 @@ Subcommands::
     afm-table41 data --output data/pzt5h_seven_loops.csv   # make the data set (t,E,P,loop)
     afm-table41 fit --input data/pzt5h_seven_loops.csv --output docs/table41 [--rows ...]
 
-``data`` writes the data set of :mod:`afm_stage_sim.table41` (its truth and
+``data`` writes the data set of :mod:`afm_stage_sim.identification.table41` (its truth and
 noise are documented there).  ``fit`` fits every row of Table 4.1 in columns
 (a)-(d) and writes ``table.md`` (ours beside the thesis's) and one figure per
 row (data vs model over all seven loops and the identified density, like
@@ -31,8 +31,8 @@ def _slug(label: str) -> str:
 
 
 def _data(args: argparse.Namespace) -> int:
-    from afm_stage_sim.csvio import write_columns
-    from afm_stage_sim.table41 import seven_loop_data
+    from afm_stage_sim.io.samples import write_columns
+    from afm_stage_sim.identification.table41 import seven_loop_data
     data = seven_loop_data()
     write_columns(args.output, data, overwrite=args.force,
                   formats={'t': '.6f', 'loop': '.0f'})
@@ -41,9 +41,9 @@ def _data(args: argparse.Namespace) -> int:
 
 
 def _fit(args: argparse.Namespace) -> int:
-    from afm_stage_sim.csvio import read_columns, write_text
-    from afm_stage_sim.plots import plot_fit
-    from afm_stage_sim.table41 import fit_table, format_table
+    from afm_stage_sim.io.samples import read_columns, write_text
+    from afm_stage_sim.io.plots import plot_fit
+    from afm_stage_sim.identification.table41 import fit_table, format_table
     table_path = os.path.join(args.output, 'table.md')
     if os.path.exists(table_path) and not args.force:
         raise FileExistsError(f'{table_path} exists; refusing to overwrite it (use --force)')

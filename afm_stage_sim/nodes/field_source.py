@@ -3,7 +3,7 @@
 Answers every ``stage/measurement`` stamped ``t_k`` with the field command
 ``E(t_k)`` stamped ``t_k`` (so it drives a lockstep stage step by step and a
 realtime stage as it runs).  The waveform is
-:class:`afm_stage_sim.waveforms.FieldWaveform`: the Chapter 7 triangles, a sine,
+:class:`afm_stage_sim.plant.waveforms.FieldWaveform`: the Chapter 7 triangles, a sine,
 the Figure 4.1 loop family or a CSV.  This is what identification runs are
 recorded from.
 
@@ -25,11 +25,10 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.model_params import ParameterSpec
-from afm_stage_sim.nodes.hotpath import StepGroup
-from afm_stage_sim.nodes.params import (ConfigurationError, declare_schema, schema_values,
-                                        spin_node)
-from afm_stage_sim.waveforms import WAVEFORM_KINDS, FieldWaveform
+from afm_msgs_py.parameters import ParameterSpec
+from afm_msgs_py.ros.hotpath import StepGroup
+from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, schema_values, spin_node)
+from afm_stage_sim.plant.waveforms import WAVEFORM_KINDS, FieldWaveform
 
 __all__ = ['FieldSourceNode', 'main', 'SOURCE_PARAMETERS']
 

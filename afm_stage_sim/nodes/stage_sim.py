@@ -1,7 +1,7 @@
 """``stage_sim``: the virtual AFM stage as a ROS 2 node (owns simulation time).
 
-A thin adapter over :class:`afm_stage_sim.stage.Stage`: it declares the
-parameters of :mod:`afm_stage_sim.stage_params` and ``hysteresis.*``, turns
+A thin adapter over :class:`afm_stage_sim.plant.stage.Stage`: it declares the
+parameters of :mod:`afm_stage_sim.plant.schema` and ``hysteresis.*``, turns
 field commands into :meth:`Stage.advance` calls and publishes the contract of
 :mod:`afm_msgs_py.topics` (measurement, truth, ``/clock``, ``/diagnostics``).
 
@@ -45,13 +45,12 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.nodes.hotpath import StepGroup, locked
-from afm_stage_sim.nodes.params import (ConfigurationError, RunFinished, declare_schema,
-                                        schema_values, spin_node, validating_callback)
-from afm_stage_sim.stage import StageSample
-from afm_stage_sim.stage_params import (ALL_STAGE_PARAMETERS, check_value, drift_from,
-                                        limits_from, period_ns, sensor_from,
-                                        stage_from_parameters)
+from afm_msgs_py.ros.hotpath import StepGroup, locked
+from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schema, schema_values,
+                                  spin_node, validating_callback)
+from afm_stage_sim.plant.stage import StageSample
+from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, check_value, drift_from, limits_from,
+                                        period_ns, sensor_from, stage_from_parameters)
 
 __all__ = ['StageSimNode', 'main']
 

@@ -1,0 +1,1 @@
+"""Benchmarks of the closed loop: ``afm-loop-bench``."""

@@ -1,0 +1,251 @@
+"""Parameters of the controller, inverse-filter and reference nodes (and ``afm-sim``).
+
+One schema per node (name, default, description with SI unit, range, live or
+not), shared by the nodes and the offline engine, and builders that turn a
+flat ``{name: value}`` mapping into the core objects.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Mapping, Optional, Tuple, Union
+
+from afm_controllers.errors import ControllerError
+from afm_controllers.inverse_filter import FILTER_KINDS, InverseFilter
+from afm_controllers.pi import LAWS, PIController, PIGains
+from afm_controllers.reference import REFERENCE_KINDS, Reference
+from afm_controllers.robust import BandPass, Butterworth, PlantParameters, Weights, design
+from afm_msgs_py.parameters import ParameterSpec
+from afm_stage_sim.plant.rod import RodParameters
+from afm_stage_sim.plant.schema import check_against
+
+if TYPE_CHECKING:
+    from afm_controllers.adaptive_loop import OnlineInverse
+
+__all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
+           'REFERENCE_PARAMETERS', 'gains_from', 'weights_from', 'plant_from',
+           'make_controller', 'make_filter', 'make_reference', 'check_value',
+           'default_filter_model']
+
+CONTROLLER_TYPES = LAWS + ('h2', 'hinf')
+_P = ParameterSpec
+
+CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
+    _P('controller.type', 'pi', 'control law: pi | p | onoff (5.1)-(5.7), h2 | hinf (Ch. 6)',
+       read_only=False, choices=CONTROLLER_TYPES),
+    _P('control_period', 1.0e-4, 'loop period, s (the stage\'s control_period)', low=1e-6,
+       high=1.0),
+    _P('controller.Kc', 300.0, 'PI/P gain K_c, C/m^2 per m', read_only=False, low=1e-9,
+       high=1e12),
+    _P('controller.Ti', 1.0e-4, 'PI reset time T_i, s', read_only=False, low=1e-9, high=1e6),
+    _P('controller.e0', 1.0e-4, 'half-width e_0 of the proportional band, m', read_only=False,
+       low=1e-12, high=1.0),
+    _P('controller.u0', 0.0, 'P law: output at zero error u_0, C/m^2', read_only=False,
+       low=-10.0, high=10.0),
+    _P('controller.u_min', -0.37, 'lowest command, C/m^2', read_only=False, low=-10.0,
+       high=10.0),
+    _P('controller.u_max', 0.37, 'highest command, C/m^2', read_only=False, low=-10.0,
+       high=10.0),
+    _P('weights.Ws.order', 6, 'W_s Chebyshev band-pass order (even)', read_only=False, low=2,
+       high=20),
+    _P('weights.Ws.low', 55.0, 'W_s lower edge, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Ws.high', 65.0, 'W_s upper edge, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Ws.gain', 1.0, 'W_s gain (design length units)', read_only=False, low=0.0,
+       high=1e6),
+    _P('weights.Wn.order', 2, 'W_n Butterworth high-pass order', read_only=False, low=1,
+       high=10),
+    _P('weights.Wn.corner', 150.0, 'W_n corner, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Wn.gain', 1.0, 'W_n gain (design length units)', read_only=False, low=0.0,
+       high=1e6),
+    _P('weights.Wr.order', 6, 'W_r Chebyshev band-pass order (even)', read_only=False, low=2,
+       high=20),
+    _P('weights.Wr.low', 0.125, 'W_r lower edge, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Wr.high', 0.375, 'W_r upper edge, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Wr.gain', 1.0, 'W_r gain', read_only=False, low=0.0, high=1e6),
+    _P('weights.Wd.order', 2, 'W_d Butterworth low-pass order', read_only=False, low=1,
+       high=10),
+    _P('weights.Wd.corner', 10.0, 'W_d corner, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Wd.gain', 1.0, 'W_d gain', read_only=False, low=0.0, high=1e6),
+    _P('weights.gamma_e', 10.0, 'W_e = gamma_e / (s + eps_e): gain', read_only=False,
+       low=1e-9, high=1e9),
+    _P('weights.eps_e', 1.0e-8, 'W_e pole, rad/s', read_only=False, low=0.0, high=1e6),
+    _P('weights.Wu', 1.0, 'W_u on the command (C/m^2)', read_only=False, low=0.0, high=1e9),
+    _P('design.length_scale', 1.0e6, 'length unit of the design, 1/m (1e6: micrometres)',
+       low=1.0, high=1e12),
+    _P('design.gamma_backoff', 1.1, 'H-infinity: design at this multiple of the optimal gamma '
+       '(1: the optimum, whose Riccati solutions are near singular), dimensionless',
+       read_only=False, low=1.0, high=100.0),
+    _P('design.timeout', 60.0, 'time limit of one synthesis, s', read_only=False, low=0.01,
+       high=3600.0),
+    _P('plant.m', 0.0505, 'design plant mass m, kg (3.64)', read_only=False, low=1e-9,
+       high=1e6),
+    _P('plant.c', 123.0, 'design plant damping c, N s/m', read_only=False, low=0.0, high=1e12),
+    _P('plant.k', 3.0e7, 'design plant stiffness k, N/m', read_only=False, low=1e-9,
+       high=1e15),
+    _P('plant.gamma_r', 3243.0, 'design plant coupling gamma_r, N per C/m^2', read_only=False,
+       low=1e-12, high=1e12),
+)
+
+FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
+    _P('filter.type', 'model', 'model (HEM inverse) | linear (scaling) | none (Fig. 5.3)',
+       read_only=False, choices=FILTER_KINDS),
+    _P('filter.model_params', '', 'parameter file of the identified model (hysteresis.*); '
+       'empty: the shipped config/filter_lognormal_n48.yaml', read_only=False),
+    _P('filter.model_node', '', 'node section of that file (empty: the first with '
+       'hysteresis parameters)', read_only=False),
+    _P('filter.E_min', -3.0e6, 'lowest output field, V/m', read_only=False, low=-1e8,
+       high=1e8),
+    _P('filter.E_max', 3.0e6, 'highest output field, V/m', read_only=False, low=-1e8,
+       high=1e8),
+    _P('filter.P_max', 0.375, 'linear filter: polarization at E_max, C/m^2', read_only=False,
+       low=1e-9, high=10.0),
+    _P('control_period', 1.0e-4, 'loop period, s (the stage\'s control_period): the time step '
+       'of a model with thermal activation', low=1e-6, high=1.0),
+    _P('filter.adaptive', False, 'model filter: re-identify the kernel weights online from the '
+       'fields applied and the stage/measurement they produced (afm_controllers.adaptive_loop)',
+       read_only=False),
+    _P('filter.adaptive_window', 0.5, 'adaptive: length of each re-identification window, s',
+       read_only=False, low=1e-3, high=1e3),
+    _P('filter.adaptive_blend', 0.1, 'adaptive: ramp time of the bumpless weight swap, s',
+       read_only=False, low=1e-6, high=1e3),
+    _P('filter.rod_gain', RodParameters().static_gain,
+       'adaptive: the rod\'s static gain gamma_r / k, m per C/m^2 '
+       '(P = y / gain; the default is the default rod\'s)', read_only=False, low=1e-12,
+       high=1.0),
+)
+
+REFERENCE_PARAMETERS: Tuple[ParameterSpec, ...] = (
+    _P('reference.kind', 'crcs', 'crcs (constant-ramp-constant-sine) | triangle | sine | step '
+       '| csv', read_only=False, choices=REFERENCE_KINDS),
+    _P('reference.r0', 0.0, 'crcs: first constant, m', read_only=False, low=-1.0, high=1.0),
+    _P('reference.r1', 15.0e-6, 'crcs: second constant (sine centre), m', read_only=False,
+       low=-1.0, high=1.0),
+    _P('reference.t1', 0.5, 'crcs: ramp start; step: step time, s', read_only=False, low=0.0,
+       high=1e6),
+    _P('reference.t2', 1.5, 'crcs: ramp end, s', read_only=False, low=0.0, high=1e6),
+    _P('reference.t3', 2.0, 'crcs: sine start, s', read_only=False, low=0.0, high=1e6),
+    _P('reference.amplitude', 10.0e-6, 'sine/triangle/step amplitude, m', read_only=False,
+       low=-1.0, high=1.0),
+    _P('reference.frequency', 0.25, 'sine/triangle frequency, Hz', read_only=False, low=1e-6,
+       high=1e5),
+    _P('reference.offset', 0.0, 'triangle/sine/step offset, m', read_only=False, low=-1.0,
+       high=1.0),
+    _P('reference.csv_path', '', 'csv: file with columns t (s), r (m)', read_only=False),
+)
+
+_SPECS = {s.name: s for s in CONTROLLER_PARAMETERS + FILTER_PARAMETERS + REFERENCE_PARAMETERS}
+
+
+def check_value(name: str, value: Any) -> Optional[str]:
+    """Return why ``value`` is not acceptable for ``name``, or ``None``."""
+    spec = _SPECS.get(name)
+    if spec is None:
+        return f'unknown parameter {name}'
+    return check_against(spec, value)
+
+
+def _get(p: Mapping[str, Any], name: str) -> Any:
+    return p.get(name, _SPECS[name].default)
+
+
+def gains_from(p: Mapping[str, Any]) -> PIGains:
+    """Return the PI-family gains of a flat mapping (``controller.type`` in pi|p|onoff)."""
+    return PIGains(law=_get(p, 'controller.type'), Kc=float(_get(p, 'controller.Kc')),
+                   Ti=float(_get(p, 'controller.Ti')), e0=float(_get(p, 'controller.e0')),
+                   u0=float(_get(p, 'controller.u0')), u_min=float(_get(p, 'controller.u_min')),
+                   u_max=float(_get(p, 'controller.u_max')))
+
+
+def weights_from(p: Mapping[str, Any]) -> Weights:
+    """Return the Chapter 6 weights of a flat mapping."""
+    def g(name: str) -> Any:
+        return _get(p, f'weights.{name}')
+    return Weights(Ws=BandPass(int(g('Ws.order')), float(g('Ws.low')), float(g('Ws.high')),
+                               gain=float(g('Ws.gain'))),
+                   Wn=Butterworth(int(g('Wn.order')), float(g('Wn.corner')), 'highpass',
+                                  float(g('Wn.gain'))),
+                   Wr=BandPass(int(g('Wr.order')), float(g('Wr.low')), float(g('Wr.high')),
+                               gain=float(g('Wr.gain'))),
+                   Wd=Butterworth(int(g('Wd.order')), float(g('Wd.corner')), 'lowpass',
+                                  float(g('Wd.gain'))),
+                   gamma_e=float(g('gamma_e')), eps_e=float(g('eps_e')), Wu=float(g('Wu')))
+
+
+def plant_from(p: Mapping[str, Any]) -> PlantParameters:
+    """Return the lumped-rod design plant of a flat mapping."""
+    return PlantParameters(float(_get(p, 'plant.m')), float(_get(p, 'plant.c')),
+                           float(_get(p, 'plant.k')), float(_get(p, 'plant.gamma_r')))
+
+
+def make_controller(p: Mapping[str, Any]):
+    """Return ``(controller, report)``: a PI-family controller or a discretized design."""
+    kind = _get(p, 'controller.type')
+    dt = float(_get(p, 'control_period'))
+    if kind not in CONTROLLER_TYPES:
+        raise ControllerError(f'unknown controller.type {kind!r}; choose one of '
+                              f'{", ".join(CONTROLLER_TYPES)}')
+    if kind in LAWS:
+        gains = gains_from(p)
+        return PIController(gains, dt), f'{kind}: Kc = {gains.Kc:g}, Ti = {gains.Ti:g} s'
+    result = design(kind, plant_from(p), weights_from(p),
+                    length_scale=float(_get(p, 'design.length_scale')),
+                    gamma_backoff=float(_get(p, 'design.gamma_backoff')),
+                    timeout=float(_get(p, 'design.timeout')))
+    ctl = result.discretize(dt, u_min=float(_get(p, 'controller.u_min')),
+                            u_max=float(_get(p, 'controller.u_max')))
+    return ctl, '; '.join([result.summary(), *result.notes])
+
+
+def default_filter_model() -> str:
+    """Return the shipped filter model file (installed share/ or the source tree)."""
+    from pathlib import Path
+    name = 'filter_lognormal_n48.yaml'
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        installed = Path(get_package_share_directory('afm_stage')) / 'config' / name
+        if installed.is_file():
+            return str(installed)
+    except (ImportError, LookupError, ValueError, OSError):  # not in an ament prefix
+        pass
+    return str(Path(__file__).resolve().parents[1] / 'config' / name)
+
+
+def make_filter(p: Mapping[str, Any]) -> Union[InverseFilter, 'OnlineInverse']:
+    """Return the inverse filter of a flat mapping (loads the identified model file).
+
+    An :class:`InverseFilter`, or with ``filter.adaptive`` an
+    :class:`afm_controllers.adaptive_loop.OnlineInverse` (same ``step``; it also
+    ``observe``s measurements).
+    """
+    kind = _get(p, 'filter.type')
+    model = None
+    if kind == 'model':
+        from afm_stage_sim.hysteresis.schema import model_from_parameters
+        from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
+        path = _get(p, 'filter.model_params') or default_filter_model()
+        node = _get(p, 'filter.model_node') or None
+        model = model_from_parameters(select_node(load_parameter_file(path), node))
+    if bool(_get(p, 'filter.adaptive')):
+        if model is None:
+            raise ControllerError(f"filter.adaptive needs filter.type 'model', got {kind!r}")
+        from afm_controllers.adaptive_loop import OnlineInverse
+        return OnlineInverse(model, gain=float(_get(p, 'filter.rod_gain')),
+                             E_min=float(_get(p, 'filter.E_min')),
+                             E_max=float(_get(p, 'filter.E_max')),
+                             period=float(_get(p, 'control_period')),
+                             window=float(_get(p, 'filter.adaptive_window')),
+                             blend=float(_get(p, 'filter.adaptive_blend')))
+    return InverseFilter(kind, model, E_min=float(_get(p, 'filter.E_min')),
+                         E_max=float(_get(p, 'filter.E_max')),
+                         P_max=float(_get(p, 'filter.P_max')),
+                         period=float(_get(p, 'control_period')))
+
+
+def make_reference(p: Mapping[str, Any]) -> Reference:
+    """Return the reference trajectory of a flat mapping."""
+    return Reference(kind=_get(p, 'reference.kind'), r0=float(_get(p, 'reference.r0')),
+                     r1=float(_get(p, 'reference.r1')), t1=float(_get(p, 'reference.t1')),
+                     t2=float(_get(p, 'reference.t2')), t3=float(_get(p, 'reference.t3')),
+                     amplitude=float(_get(p, 'reference.amplitude')),
+                     frequency=float(_get(p, 'reference.frequency')),
+                     offset=float(_get(p, 'reference.offset')),
+                     csv_path=_get(p, 'reference.csv_path'))

@@ -1,0 +1,1 @@
+"""Console scripts of afm_msgs_py: ``afm-bag``."""

@@ -1,0 +1,1 @@
+"""rclpy plumbing every node of the suite shares: parameter declaration, spinning, the hot path."""

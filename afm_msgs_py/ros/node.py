@@ -1,0 +1,169 @@
+"""Declare a schema of :class:`ParameterSpec` on a node, with descriptors and validation."""
+
+from __future__ import annotations
+
+from typing import Callable, Dict, Iterable, List, Optional
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from afm_msgs_py.parameters import ParameterSpec
+
+__all__ = ['ConfigurationError', 'RunFinished', 'declare_schema', 'schema_values',
+           'validating_callback']
+
+
+class ConfigurationError(ValueError):
+    """The node's start-up parameters are unusable; the message says which and why."""
+
+
+class RunFinished(Exception):
+    """Raised from a callback when the node's run is complete; ``spin_node`` exits 0."""
+
+
+def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.choices:
+        desc.additional_constraints = 'one of: ' + ', '.join(spec.choices)
+    scalar = spec.default
+    if isinstance(scalar, bool) or spec.low is None or spec.high is None:
+        return desc
+    if isinstance(scalar, int):
+        desc.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high),
+                                           step=1)]
+    elif isinstance(scalar, float):
+        desc.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
+                                                        to_value=float(spec.high), step=0.0)]
+    return desc
+
+
+def declare_schema(node: Node, specs: Iterable[ParameterSpec]) -> None:
+    """Declare every parameter with its default and descriptor.
+
+    Raises :class:`ConfigurationError` naming the parameter when an override
+    (params file, ``-p``) has the wrong type or is out of range.
+    """
+    for spec in specs:
+        try:
+            node.declare_parameter(spec.name, spec.default, _descriptor(spec))
+        except InvalidParameterTypeException as err:
+            hint = ' (write a decimal point for a double, e.g. 3.0e6)' \
+                if isinstance(spec.default, float) else ''
+            raise ConfigurationError(f'parameter {spec.name} has the wrong type: {err}{hint}; '
+                                     f'expected {type(spec.default).__name__}: '
+                                     f'{spec.description}') from err
+        except (InvalidParameterValueException, ParameterException) as err:
+            raise ConfigurationError(f'parameter {spec.name} is refused: {err}; '
+                                     f'{spec.description}') from err
+
+
+def schema_values(node: Node, specs: Iterable[ParameterSpec]) -> Dict[str, object]:
+    """Return ``{name: value}`` of the schema's current values."""
+    return {spec.name: node.get_parameter(spec.name).value for spec in specs}
+
+
+def validating_callback(
+        check: Callable[[str, object], Optional[str]],
+        cross_check: Optional[Callable[[Dict[str, object]], Optional[str]]] = None,
+        current: Optional[Callable[[], Dict[str, object]]] = None,
+) -> Callable[[List[Parameter]], SetParametersResult]:
+    """Build an on-set-parameters callback that refuses with a reason.
+
+    ``check(name, value)`` returns a reason or ``None`` per parameter;
+    ``cross_check(values)`` sees the current values with the proposed ones
+    applied (e.g. ``E_min < E_max``).
+    """
+    def callback(params: List[Parameter]) -> SetParametersResult:
+        proposed = dict(current() if current else {})
+        for p in params:
+            reason = check(p.name, p.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            proposed[p.name] = p.value
+        if cross_check is not None:
+            reason = cross_check(proposed)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+    return callback
+
+
+def spin_node(factory, name: str, args=None) -> int:
+    """Run ``factory()`` on a SingleThreadedExecutor until SIGINT (the nodes' ``main``).
+
+    A node with a ``step_group`` (:class:`afm_msgs_py.ros.hotpath.StepGroup`)
+    has its per-step subscriptions served by a :class:`HotPath` thread (unless
+    the environment sets ``AFM_HOT_PATH=0``: all on the executor).  Exit
+    status 0 on a clean stop, 2 (with one line on stderr) when the node's
+    parameters are unusable.
+    """
+    import os
+    import sys
+
+    import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from afm_msgs_py.ros.hotpath import HotPath, StepGroup
+
+    rclpy.init(args=args)
+    node = None
+    hot_path = None
+    try:
+        node = factory()
+        group = getattr(node, 'step_group', None)
+        if isinstance(group, StepGroup) and os.environ.get('AFM_HOT_PATH', '1') != '0':
+            hot_path = HotPath(node, group)
+        # A periodic wake-up: a SIGINT that shut the context down while the wait
+        # set was being rebuilt can leave spin() waiting with nothing to wake it
+        # (seen: ~1 in 4 SIGINTs to an idle node hung until SIGKILL).
+        node.create_timer(0.25, lambda: None)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except ConfigurationError as err:     # at start-up, or raised by a start-up check timer
+        print(f'{name}: error: {err}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException, RunFinished):
+        pass
+    except RCLError:
+        # SIGINT shuts the context down under a running callback; its publish then
+        # fails.  That is a clean stop, not a crash.
+        if rclpy.ok():
+            raise
+    finally:
+        if hot_path is not None:
+            hot_path.close()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def lean_events():
+    """Return (publisher, subscription) event callbacks with no QoS-event handlers.
+
+    The executor polls every event handler on each wake-up; on per-step topics
+    that costs ~15% of a lockstep step (profiled), so they are left out there.
+    """
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+    return (PublisherEventCallbacks(use_default_callbacks=False),
+            SubscriptionEventCallbacks(use_default_callbacks=False))
+
+
+def stop_processes(procs, timeout: float = 10.0) -> None:
+    """Stop processes this program started, by PID: SIGINT, then SIGKILL after ``timeout``."""
+    import signal
+    import subprocess
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()

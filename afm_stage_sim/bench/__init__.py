@@ -1,0 +1,1 @@
+"""Benchmarks of the plant: figures and ratios measured side by side in one run."""

@@ -1,0 +1,1 @@
+"""Files: ROS parameter files read as rcl reads them, sample files, plots."""

@@ -1,0 +1,1 @@
+"""The virtual stage: rod actuator, sensor, amplifier, drift and field waveforms, ROS-free."""
