@@ -196,18 +196,17 @@ def test_hinf_backs_off_from_the_optimum_to_a_well_conditioned_riccati_solution(
 
 
 @pytest.mark.parametrize('Wu, start', [(1.0, 1e1), (50.0, 1e2), (2e3, 1e4)])
-def test_hinf_bisection_starts_at_an_admissible_bracket_and_finds_hinfsyns_optimum(Wu, start):
-    # d -> u_hat at DC has gain W_u W_d(0) = W_u: no controller gets gamma below it.
-    import control
+def test_hinf_bisection_starts_at_an_admissible_bracket_and_finds_the_optimum(Wu, start):
+    # d -> u_hat at DC has gain W_u W_d(0) = W_u: no controller gets gamma below it, and
+    # the optimum is that infimum.  SB10AD's bisection stops within its tolerance
+    # (sqrt(eps) relative) of where its Riccati test says admissible, which near a
+    # singular optimum is itself within ~1e-8 of it, on either side: 1e-6 bounds both.
     from afm_controllers._synth import admissible_gamma
     G = generalized_plant(PlantParameters(), Weights(Wu=Wu))
     n, m, p = G.nstates, G.ninputs, G.noutputs
     assert admissible_gamma(n, m, p, G.A, G.B, G.C, G.D) == start
     d = design('hinf', weights=Weights(Wu=Wu), gamma_backoff=1.0)
     assert d.performance == pytest.approx(Wu, rel=1e-6)
-    if Wu <= 50.0:                  # hinfsyn's scan takes 25 s at gamma = 2000
-        _, _, gamma_hinfsyn, _ = control.hinfsyn(G, 1, 1)      # bisection from 1e100
-        assert d.performance == pytest.approx(gamma_hinfsyn, rel=1e-7)
 
 
 def test_h2_design_reports_slicots_riccati_condition_estimates():

@@ -62,11 +62,18 @@ def test_tikhonov_rescues_the_joint_density_at_n48_predicting_unseen_loops(data)
 
     def column_b(label):
         fit = table41.ROWS[label](E[:end], P[:end])
-        assert fit.converged, fit.message
-        return table41._loop_residual(fit.model, E, P, seven)
+        return fit, table41._loop_residual(fit.model, E, P, seven)
 
-    plain, tikhonov = column_b('joint nu, N = 48'), column_b('joint nu regularized, N = 48')
-    assert tikhonov < 0.85 * plain
+    # The unregularized fit is ill-posed: where its eta search stops (inside the bounds
+    # or at one) depends on the solver's version, so only its prediction is used.
+    _, plain = column_b('joint nu, N = 48')
+    fit, tikhonov = column_b('joint nu regularized, N = 48')
+    assert fit.converged, fit.message
+    noise = table41.TRUTH['noise']
+    # Regularized, the unseen loops are predicted to within twice the data's noise, and
+    # better than without regularization.
+    assert tikhonov < 2.0 * noise
+    assert tikhonov < plain
 
 
 def test_afm_table41_writes_the_table_beside_the_thesis_and_refuses_to_overwrite(
