@@ -289,9 +289,9 @@ def listen(proc, want_clock=False, timeout=60.0):
 
 def test_replay_keeps_the_recorded_timing_scaled_by_the_rate(procs, tmp_path):
     timed_bag(tmp_path / 't')
-    # delay: the listener has time to be discovered before the first message.
+    # start.subscribers: play once the listener is matched, so it gets the first message.
     proc = procs.start('replay', '--ros-args', '-p', f'bag:={tmp_path / "t"}',
-                       '-p', 'rate:=0.5', '-p', 'clock:=true', '-p', 'delay:=3.0')
+                       '-p', 'rate:=0.5', '-p', 'clock:=true', '-p', 'start.subscribers:=1')
     got, clock = listen(proc)
     assert proc.returncode == 0
     assert [x for _, x in got] == [float(k) for k in range(11)]
@@ -304,7 +304,7 @@ def test_replay_keeps_the_recorded_timing_scaled_by_the_rate(procs, tmp_path):
 def test_replay_start_offset_skips_the_beginning(procs, tmp_path):
     timed_bag(tmp_path / 't')
     proc = procs.start('replay', '--ros-args', '-p', f'bag:={tmp_path / "t"}',
-                       '-p', 'start_offset:=0.55', '-p', 'delay:=3.0')
+                       '-p', 'start_offset:=0.55', '-p', 'start.subscribers:=1')
     got, _ = listen(proc)
     assert proc.returncode == 0
     assert [x for _, x in got] == [6.0, 7.0, 8.0, 9.0, 10.0]
@@ -380,7 +380,7 @@ def test_the_recorder_takes_topics_by_name_and_by_regex(procs, tmp_path):
 def test_replay_loops_until_stopped(procs, tmp_path):
     timed_bag(tmp_path / 't')
     proc = procs.start('replay', '--ros-args', '-p', f'bag:={tmp_path / "t"}',
-                       '-p', 'rate:=5.0', '-p', 'loop:=true', '-p', 'delay:=3.0')
+                       '-p', 'rate:=5.0', '-p', 'loop:=true', '-p', 'start.subscribers:=1')
     import threading
     stopper = threading.Timer(7.0, proc.send_signal, args=(signal.SIGINT,))
     stopper.start()             # a wall-time stop: looping has no end of its own

@@ -53,8 +53,11 @@ REPLAY_PARAMETERS = (
                   low=1e-3, high=1e3),
     ParameterSpec('start_offset', 0.0, 'skip this much of the bag from its first message, s '
                   '(pace time)', low=0.0, high=1e7),
-    ParameterSpec('delay', 0.0, 'wall seconds to wait before playing (lets subscribers be '
-                  'discovered), s', low=0.0, high=3600.0),
+    ParameterSpec('delay', 0.0, 'wall seconds to wait before playing (after '
+                  'start.subscribers are matched), s', low=0.0, high=3600.0),
+    ParameterSpec('start.subscribers', 0, 'play (pace time) only once every replayed topic '
+                  'has this many matched subscriptions (0: at once), so a listener started '
+                  'with the replay sees the first message', low=0, high=1000),
     ParameterSpec('loop', False, 'start again at the end (pace time only)'),
     ParameterSpec('clock', False, 'publish /clock with the bag timeline (pace time)'),
     ParameterSpec('clock_frequency', 100.0, '/clock publication rate, Hz of wall time',
@@ -96,6 +99,8 @@ class ReplayNode(Node):
         self.loop = bool(v['loop'])
         self.offset_ns = int(float(v['start_offset']) * 1e9)  # type: ignore[arg-type]
         self._delay_ns = int(float(v['delay']) * 1e9)  # type: ignore[arg-type]
+        self._need = int(v['start.subscribers'])  # type: ignore[call-overload]
+        self._started = False
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         self._pubs = {}
         for t in names:
@@ -123,7 +128,6 @@ class ReplayNode(Node):
                 topics.CLOCK.message_class(), topics.CLOCK.name,
                 QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)) \
                 if v['clock'] else None
-            self._start()
             self.create_timer(0.001, self._tick)
             if self._clock_pub is not None:
                 self.create_timer(1.0 / float(v['clock_frequency']),  # type: ignore[arg-type]
@@ -133,6 +137,7 @@ class ReplayNode(Node):
 
     # -- pace = time ----------------------------------------------------------------------
     def _start(self) -> None:
+        self._started = True
         self._stream: Iterator[RecordedMessage] = iter(self.reader.messages(self.topics))
         self._ahead: Deque[RecordedMessage] = deque()
         first = self._peek()
@@ -154,6 +159,10 @@ class ReplayNode(Node):
         return self._bag_zero + int(max(0, time.monotonic_ns() - self._wall_zero) * self.rate)
 
     def _tick(self) -> None:
+        if not self._started:
+            if any(pub.get_subscription_count() < self._need for pub in self._pubs.values()):
+                return
+            self._start()
         if time.monotonic_ns() < self._wall_zero:       # still in the start delay
             return
         now = self._bag_now()
@@ -175,6 +184,8 @@ class ReplayNode(Node):
 
     def _publish_clock(self) -> None:
         assert self._clock_pub is not None
+        if not self._started:
+            return
         self._clock_pub.publish(convert.clock(max(0, self._bag_now())))
 
     # -- pace = topic ---------------------------------------------------------------------
