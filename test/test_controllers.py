@@ -19,6 +19,9 @@ from afm_stage_sim.plant.schema import stage_from_parameters
 DT = 1e-4
 FILTER_MODEL = model_from_parameters({'hysteresis.N_i': 24, 'hysteresis.N_j': 24})
 
+#: How close SB10AD's bisection gets to a singular H-infinity optimum (see below).
+GAMMA_TOL = 1e-3
+
 
 def noisy_stage():
     """Build the default truth stage (N = 80) with 60 Hz and high-frequency noise."""
@@ -183,7 +186,7 @@ def test_hinf_backs_off_from_the_optimum_to_a_well_conditioned_riccati_solution(
     # at it SB10AD's X-Riccati estimate is ~1e-22, 10 % above it ~1e-5.
     optimum = design('hinf', gamma_backoff=1.0)
     backed = design('hinf')
-    assert optimum.performance == pytest.approx(1.0, rel=1e-6)
+    assert optimum.performance == pytest.approx(1.0, rel=GAMMA_TOL)
     assert not optimum.well_conditioned and 'ill-conditioned' in optimum.summary()
     assert backed.performance == pytest.approx(1.1 * optimum.performance, rel=1e-9)
     assert backed.well_conditioned and backed.rcond[2] > 1e-6     # X; Y ~3e-8 from W_r
@@ -198,15 +201,16 @@ def test_hinf_backs_off_from_the_optimum_to_a_well_conditioned_riccati_solution(
 @pytest.mark.parametrize('Wu, start', [(1.0, 1e1), (50.0, 1e2), (2e3, 1e4)])
 def test_hinf_bisection_starts_at_an_admissible_bracket_and_finds_the_optimum(Wu, start):
     # d -> u_hat at DC has gain W_u W_d(0) = W_u: no controller gets gamma below it, and
-    # the optimum is that infimum.  SB10AD's bisection stops within its tolerance
-    # (sqrt(eps) relative) of where its Riccati test says admissible, which near a
-    # singular optimum is itself within ~1e-8 of it, on either side: 1e-6 bounds both.
+    # the optimum is that infimum.  Near it the Riccati solutions are singular and the
+    # closed loop keeps W_e's pole at -1e-8 rad/s, so SB10AD's admissibility test there
+    # decides on rounding: its bisection stopped 2.4e-8 and 3.5e-5 above W_u under two
+    # OpenBLAS kernels.  GAMMA_TOL bounds that, far inside the bracket's decade.
     from afm_controllers._synth import admissible_gamma
     G = generalized_plant(PlantParameters(), Weights(Wu=Wu))
     n, m, p = G.nstates, G.ninputs, G.noutputs
     assert admissible_gamma(n, m, p, G.A, G.B, G.C, G.D) == start
     d = design('hinf', weights=Weights(Wu=Wu), gamma_backoff=1.0)
-    assert d.performance == pytest.approx(Wu, rel=1e-6)
+    assert d.performance == pytest.approx(Wu, rel=GAMMA_TOL)
 
 
 def test_h2_design_reports_slicots_riccati_condition_estimates():
