@@ -1,8 +1,18 @@
 """A discrete-time state-space controller, the form H2 / H-infinity designs run in.
 
-``x_{k+1} = A x_k + B e_k``, ``u_k = C x_k + D e_k`` at the loop period, the
-output clamped to ``[u_min, u_max]`` (C/m^2); while it is clamped the state is
-held (anti-windup by conditional update).  :meth:`StateSpaceController.
+``v_k = C x_k + D e_k``, ``u_k = sat(v_k)`` (clamped to ``[u_min, u_max]``,
+C/m^2) and, with observer-based anti-windup (Hanus' conditioning in its
+observer form; Astrom and Wittenmark, *Computer-Controlled Systems*, Sec. 9.4),
+
+    x_{k+1} = A x_k + B e_k + L (u_k - v_k)
+
+at the loop period.  While the output is not clamped the correction is zero
+and the recursion is the design's.  While it is clamped the state runs as an
+observer of the command actually applied, ``x+ = (A - L C) x + (B - L D) e +
+L u``, and ``L`` is the steady-state Kalman gain of ``(A, C)`` (unit state and
+output covariances), so ``A - L C`` is stable: the state stays bounded
+whatever the controller's own poles, and it cannot latch at a limit the way a
+held state of an open-loop-unstable controller does.  :meth:`StateSpaceController.
 match_output` sets the state so the first output equals a given value -- the
 bumpless hand-over when a new design replaces a running controller.
 """
@@ -10,31 +20,53 @@ bumpless hand-over when a new design replaces a running controller.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
 from numba import njit
+from scipy import linalg
 
 from afm_controllers.errors import ControllerError
 
-__all__ = ['StateSpaceController']
+if TYPE_CHECKING:
+    from afm_controllers.margins import LoopMargins
+
+__all__ = ['StateSpaceController', 'anti_windup_gain']
 
 
 @njit(cache=True, nogil=True)
-def _step(A, b, c, d, x, xn, e, u_min, u_max):
-    # u = c x + d e; if inside the limits, x <- A x + b e (else hold x).
+def _step(A, b, c, d, g, x, xn, e, u_min, u_max):
+    # v = c x + d e; u = sat(v); x <- A x + b e + g (u - v), g the anti-windup gain L.
     n = x.size
-    u = d * e
+    v = d * e
     for i in range(n):
-        u += c[i] * x[i]
-    if u > u_max or u < u_min:
-        return u
+        v += c[i] * x[i]
+    u = u_max if v > u_max else u_min if v < u_min else v
     for i in range(n):
-        acc = b[i] * e
+        acc = b[i] * e + g[i] * (u - v)
         for j in range(n):
             acc += A[i, j] * x[j]
         xn[i] = acc
     x[:] = xn
-    return u
+    return v
+
+
+def anti_windup_gain(A: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Return ``L``: the steady-state Kalman gain of ``(A, C)``, so ``A - L C`` is stable.
+
+    With unit state and output covariances; raises :class:`ControllerError`
+    when ``(A, C)`` is not detectable (no such gain exists).
+    """
+    n = A.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    try:
+        P = linalg.solve_discrete_are(A.T, C.T, np.eye(n), np.eye(1))
+    except (linalg.LinAlgError, ValueError) as err:
+        raise ControllerError(f'no anti-windup gain: (A, C) of the controller is not '
+                              f'detectable ({err})') from err
+    gain = A @ P @ C.T @ np.linalg.inv(C @ P @ C.T + np.eye(1))
+    return np.ascontiguousarray(gain[:, 0])
 
 
 class StateSpaceController:
@@ -70,7 +102,10 @@ class StateSpaceController:
         self._b = np.ascontiguousarray(B[:, 0])
         self._c = np.ascontiguousarray(C[0])
         self._d = float(D[0, 0])
+        self.anti_windup = anti_windup_gain(self.A, C)
         self.saturated_steps = 0
+        #: The sampled loop's margins on the design plant, when the maker computed them.
+        self.margins: Optional['LoopMargins'] = None
 
     @property
     def order(self) -> int:
@@ -93,11 +128,9 @@ class StateSpaceController:
         if not math.isfinite(e):
             raise ControllerError(f'tracking error must be finite, got {error!r}')
         # One compiled call: three numpy products cost more than the state update itself.
-        u = _step(self.A, self._b, self._c, self._d, self.x, self._xn, e, self.u_min,
-                  self.u_max)
-        if u > self.u_max or u < self.u_min:
-            # Anti-windup: the state was held while the output is at a limit, so an
-            # unreachable demand cannot grow it without bound.
+        v = _step(self.A, self._b, self._c, self._d, self.anti_windup, self.x, self._xn, e,
+                  self.u_min, self.u_max)
+        if v > self.u_max or v < self.u_min:
             self.saturated_steps += 1
-            return self.u_max if u > self.u_max else self.u_min
-        return u
+            return self.u_max if v > self.u_max else self.u_min
+        return v
