@@ -1,6 +1,7 @@
 """Exceptions raised by :mod:`afm_controllers`."""
 
-__all__ = ['ControllerError', 'DesignError', 'AssumptionError', 'SynthesisTimeout']
+__all__ = ['ControllerError', 'DesignError', 'AssumptionError', 'SynthesisTimeout',
+           'NotRobustError']
 
 
 class ControllerError(ValueError):
@@ -17,3 +18,7 @@ class AssumptionError(DesignError):
 
 class SynthesisTimeout(DesignError):
     """The synthesis did not return within its time limit (see SLICOT pitfalls)."""
+
+
+class NotRobustError(DesignError):
+    """A design whose sampled loop is not stable over the hysteresis's gain span."""

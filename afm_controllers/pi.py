@@ -23,8 +23,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Optional
 
 from afm_controllers.errors import ControllerError
+
+if TYPE_CHECKING:
+    import control
+
+    from afm_controllers.margins import LoopMargins
 
 __all__ = ['PIGains', 'PIController', 'LAWS']
 
@@ -106,6 +112,24 @@ class PIController:
         self.integral = gains.u0          # u_I of (5.7), in C/m^2
         self.output = gains.u0
         self.saturated_steps = 0
+        #: The sampled loop's margins on the design plant, when the maker computed them.
+        self.margins: Optional['LoopMargins'] = None
+
+    def linear_law(self) -> Optional['control.StateSpace']:
+        """Return the law inside its band and limits as a discrete system (``None``: on/off).
+
+        PI: ``I_k = I_{k-1} + K_c dt/T_i e_k``, ``u_k = I_k + K_c e_k``, i.e. the
+        state ``I_{k-1}`` with ``A = 1``, ``B = K_c dt/T_i``, ``C = 1``,
+        ``D = K_c (1 + dt/T_i)``; P: the gain ``K_c``.
+        """
+        import control
+        g = self.gains
+        if g.law == 'onoff':
+            return None
+        if g.law == 'p':
+            return control.ss([], [], [], [[g.Kc]], self.dt)
+        a = g.Kc * self.dt / g.Ti
+        return control.ss([[1.0]], [[a]], [[1.0]], [[g.Kc + a]], self.dt)
 
     def reset(self) -> None:
         """Clear the integral to ``u0``."""

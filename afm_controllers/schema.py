@@ -7,10 +7,14 @@ flat ``{name: value}`` mapping into the core objects.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any, Mapping, Optional, Tuple, Union
+
+import control
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.inverse_filter import FILTER_KINDS, InverseFilter
+from afm_controllers.margins import LoopMargins, loop_margins
 from afm_controllers.pi import LAWS, PIController, PIGains
 from afm_controllers.reference import REFERENCE_KINDS, Reference
 from afm_controllers.robust import BandPass, Butterworth, PlantParameters, Weights, design
@@ -24,7 +28,7 @@ if TYPE_CHECKING:
 __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'REFERENCE_PARAMETERS', 'gains_from', 'weights_from', 'plant_from',
            'make_controller', 'make_filter', 'make_reference', 'check_value',
-           'default_filter_model']
+           'default_filter_model', 'gain_span_from', 'robustness_report', 'not_robust_reason']
 
 CONTROLLER_TYPES = LAWS + ('h2', 'hinf')
 _P = ParameterSpec
@@ -49,31 +53,39 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        high=20),
     _P('weights.Ws.low', 55.0, 'W_s lower edge, Hz', read_only=False, low=1e-6, high=1e6),
     _P('weights.Ws.high', 65.0, 'W_s upper edge, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Ws.gain', 1.0, 'W_s gain (design length units)', read_only=False, low=0.0,
-       high=1e6),
+    _P('weights.Ws.gain', 1.0, 'W_s gain: line noise s, design length units '
+       '(design.length_scale: um) per unit input', read_only=False, low=0.0, high=1e6),
     _P('weights.Wn.order', 2, 'W_n Butterworth high-pass order', read_only=False, low=1,
        high=10),
     _P('weights.Wn.corner', 150.0, 'W_n corner, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Wn.gain', 1.0, 'W_n gain (design length units)', read_only=False, low=0.0,
-       high=1e6),
+    _P('weights.Wn.gain', 1.0, 'W_n gain: sensor noise n, design length units (um) per unit '
+       'input', read_only=False, low=0.0, high=1e6),
     _P('weights.Wr.order', 6, 'W_r Chebyshev band-pass order (even)', read_only=False, low=2,
        high=20),
     _P('weights.Wr.low', 0.125, 'W_r lower edge, Hz', read_only=False, low=1e-6, high=1e6),
     _P('weights.Wr.high', 0.375, 'W_r upper edge, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Wr.gain', 1.0, 'W_r gain', read_only=False, low=0.0, high=1e6),
+    _P('weights.Wr.gain', 1.0, 'W_r gain: reference r, design length units (um) per unit '
+       'input', read_only=False, low=0.0, high=1e6),
     _P('weights.Wd.order', 2, 'W_d Butterworth low-pass order', read_only=False, low=1,
        high=10),
     _P('weights.Wd.corner', 10.0, 'W_d corner, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Wd.gain', 1.0, 'W_d gain', read_only=False, low=0.0, high=1e6),
-    _P('weights.gamma_e', 10.0, 'W_e = gamma_e / (s + eps_e): gain', read_only=False,
-       low=1e-9, high=1e9),
+    _P('weights.Wd.gain', 1.0, 'W_d gain: disturbance d at the plant input, C/m^2 per unit '
+       'input (the thesis in these units: 1e-6, see docs/closed_loop.md)', read_only=False,
+       low=0.0, high=1e6),
+    _P('weights.gamma_e', 10.0, 'W_e = gamma_e / (s + eps_e) on the error e in design length '
+       'units (um): gain, rad/s', read_only=False, low=1e-9, high=1e9),
     _P('weights.eps_e', 1.0e-8, 'W_e pole, rad/s', read_only=False, low=0.0, high=1e6),
-    _P('weights.Wu', 1.0, 'W_u on the command (C/m^2)', read_only=False, low=0.0, high=1e9),
+    _P('weights.Wu', 1.0, 'W_u on the command u: per C/m^2, against W_e e (the thesis in '
+       'these units: 5)', read_only=False, low=0.0, high=1e9),
     _P('design.length_scale', 1.0e6, 'length unit of the design, 1/m (1e6: micrometres)',
        low=1.0, high=1e12),
     _P('design.gamma_backoff', 1.1, 'H-infinity: design at this multiple of the optimal gamma '
        '(1: the optimum, whose Riccati solutions are near singular), dimensionless',
        read_only=False, low=1.0, high=100.0),
+    _P('design.gain_span', [1.0, 1.0], 'plant gains [low, high] (dimensionless) the sampled '
+       'loop must stay stable for: the hysteresis seen through the inverse filter '
+       '(docs/closed_loop.md); a live redesign that does not cover it is refused',
+       read_only=False, low=1e-6, high=1e6),
     _P('design.timeout', 60.0, 'time limit of one synthesis, s', read_only=False, low=0.01,
        high=3600.0),
     _P('plant.m', 0.0505, 'design plant mass m, kg (3.64)', read_only=False, low=1e-9,
@@ -183,16 +195,50 @@ def make_controller(p: Mapping[str, Any]):
     if kind not in CONTROLLER_TYPES:
         raise ControllerError(f'unknown controller.type {kind!r}; choose one of '
                               f'{", ".join(CONTROLLER_TYPES)}')
+    span = gain_span_from(p)
     if kind in LAWS:
         gains = gains_from(p)
-        return PIController(gains, dt), f'{kind}: Kc = {gains.Kc:g}, Ti = {gains.Ti:g} s'
+        pi = PIController(gains, dt)
+        law = pi.linear_law()
+        if law is not None:
+            pi.margins = loop_margins(law, plant_from(p), dt)
+        return pi, '; '.join([f'{kind}: Kc = {gains.Kc:g}, Ti = {gains.Ti:g} s',
+                              robustness_report(pi.margins, span)])
     result = design(kind, plant_from(p), weights_from(p),
                     length_scale=float(_get(p, 'design.length_scale')),
                     gamma_backoff=float(_get(p, 'design.gamma_backoff')),
                     timeout=float(_get(p, 'design.timeout')))
     ctl = result.discretize(dt, u_min=float(_get(p, 'controller.u_min')),
                             u_max=float(_get(p, 'controller.u_max')))
-    return ctl, '; '.join([result.summary(), *result.notes])
+    ctl.margins = loop_margins(control.ss(ctl.A, ctl.B, ctl.C, ctl.D, dt), plant_from(p), dt)
+    return ctl, '; '.join([result.summary(), robustness_report(ctl.margins, span),
+                           *result.notes])
+
+
+def gain_span_from(p: Mapping[str, Any]) -> Tuple[float, float]:
+    """Return ``design.gain_span`` as ``(low, high)``: plant gains the design must tolerate."""
+    span = [float(v) for v in _get(p, 'design.gain_span')]
+    if len(span) != 2 or not 0.0 < span[0] <= span[1] < math.inf:
+        raise ControllerError(f'design.gain_span must be [low, high] with 0 < low <= high, '
+                              f'got {span}')
+    return (span[0], span[1])
+
+
+def robustness_report(margins: Optional[LoopMargins], span: Tuple[float, float]) -> str:
+    """Return the margins and whether they cover the hysteresis's gain ``span``."""
+    if margins is None:
+        return 'margins: none (on/off is not a linear law)'
+    verdict = (f'robust to the hysteresis gain span ({span[0]:.3g}, {span[1]:.3g})'
+               if margins.covers(span) else not_robust_reason(margins, span))
+    return f'sampled loop {margins.summary()}; {verdict}'
+
+
+def not_robust_reason(margins: LoopMargins, span: Tuple[float, float]) -> str:
+    """Return why a design with ``margins`` is not robust to the gain ``span``."""
+    low, high = margins.gain_interval
+    return (f'NOT robust to the hysteresis: the loop is stable for plant gain k in '
+            f'({low:.3g}, {high:.3g}) only, and the hysteresis through the filter spans '
+            f'({span[0]:.3g}, {span[1]:.3g}) (design.gain_span)')
 
 
 def default_filter_model() -> str:

@@ -72,6 +72,7 @@ class Driver:
         self.measurements = {}
         self.truth = {}
         self.diagnostics = []
+        self.node_status = {}         # the latest values of every node's status, by name
         self.answer = answer
         self.period_ns = None
         self.node.create_subscription(topics.MEASUREMENT.message_class(),
@@ -95,8 +96,10 @@ class Driver:
 
     def _on_diag(self, msg):
         for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            self.node_status[status.name] = values
             if status.name.startswith('stage_sim'):
-                self.diagnostics.append({kv.key: kv.value for kv in status.values})
+                self.diagnostics.append(values)
 
     def spin_until(self, predicate, timeout=30.0):
         """Spin until ``predicate()`` is true; fail after ``timeout`` seconds."""

@@ -22,6 +22,7 @@ import numpy as np
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop import run_closed_loop, tracking_errors
+from afm_controllers.margins import filter_gain_span
 from afm_controllers.schema import (CONTROLLER_TYPES, make_controller, make_filter, make_reference)
 from afm_msgs_py.bag.runs import write_run
 from afm_msgs_py.errors import BagError
@@ -66,14 +67,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         sec = load_closed_loop(args.params)
         stage = stage_from_parameters(sec['stage_sim'])
-        ctl_params = dict(sec['controller'], control_period=stage.period)
-        if args.controller:
-            ctl_params['controller.type'] = args.controller
-        controller, report = make_controller(ctl_params)
         filt_params = dict(sec['inverse_filter'], control_period=stage.period)
         if args.filter:
             filt_params['filter.type'] = args.filter
         inverse = None if filt_params.get('filter.type') == 'none' else make_filter(filt_params)
+        ctl_params = dict(sec['controller'], control_period=stage.period)
+        if args.controller:
+            ctl_params['controller.type'] = args.controller
+        # The robustness verdict against this stage's hysteresis through this filter.
+        ctl_params['design.gain_span'] = list(filter_gain_span(stage, inverse))
+        controller, report = make_controller(ctl_params)
         reference = make_reference(sec['reference'])
         steps = int(round(args.duration / stage.period))
         if not 0.0 <= args.after < args.duration:

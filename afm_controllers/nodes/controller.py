@@ -7,8 +7,11 @@ live is validated first (ranges; for H2/H-infinity the standing assumptions
 of the new generalized plant), refused with the reason if invalid, and
 otherwise designed off the control path in a worker thread; the new controller
 takes over bumplessly (matched to the last output) at the next step once it
-is ready.  A synthesis that fails leaves the running controller in place and
-is reported in the log and in ``/diagnostics``.
+is ready.  A synthesis that fails, or a design whose sampled loop is not stable
+over ``design.gain_span`` (the hysteresis's small-signal gain through the
+filter: "not robust to the hysteresis", naming both intervals), leaves the
+running controller in place and is reported in the log and in ``/diagnostics``.
+At start-up the design's margins and robustness are logged.
 
 Run: ``ros2 run afm_stage controller --ros-args --params-file config/closed_loop.yaml``.
 """
@@ -24,9 +27,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from afm_controllers.errors import ControllerError
-from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, make_controller,
-                                    plant_from, weights_from)
+from afm_controllers.errors import ControllerError, NotRobustError
+from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, gain_span_from,
+                                    make_controller, not_robust_reason, plant_from,
+                                    weights_from)
 from afm_controllers.pi import PIController
 from afm_controllers.robust import check_assumptions, generalized_plant
 from afm_msgs_py import convert, topics
@@ -105,6 +109,7 @@ class ControllerNode(Node):
                 scale = float(values['design.length_scale'])  # type: ignore[arg-type]
                 G = generalized_plant(plant_from(values), weights_from(values), scale)
                 check_assumptions(G, kind)
+            gain_span_from(values)
             u_min, u_max = values['controller.u_min'], values['controller.u_max']
             if not u_min < u_max:  # type: ignore[operator]
                 raise ControllerError('controller.u_min must be below controller.u_max')
@@ -137,9 +142,13 @@ class ControllerNode(Node):
     def _design(self, values: Dict[str, object]) -> None:
         try:
             new, report = make_controller(values)
+            span = gain_span_from(values)
+            if new.margins is not None and not new.margins.covers(span):
+                raise NotRobustError(not_robust_reason(new.margins, span))
         except (ControllerError, AfmStageError) as err:
             self.counters['design_failures'] += 1
-            self.get_logger().error(f'new design failed, keeping the running controller: {err}')
+            self.get_logger().error(f'new design refused, keeping the running controller: '
+                                    f'{err}')
             return
         with self._lock:
             self._pending = new

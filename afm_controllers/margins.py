@@ -1,0 +1,267 @@
+"""Robustness of a sampled control loop: margins and the stable interval of plant gain.
+
+The loop the nodes run is sampled: the controller is a discrete recursion at
+the loop period ``dt`` (Tustin for H2/H-infinity, the PI law's own
+recursion), the plant is the lumped rod (3.63)-(3.68) driven through a
+zero-order hold.  What the hysteresis does to that loop, seen from the
+controller, is a plant gain ``k`` that moves with the operating point: the
+small-signal slope of the truth's ``P(E)`` times the filter's ``dE/du``
+(:func:`hysteresis_gain_span`).  A design is robust to the hysteresis when the
+closed loop ``1 + k L(z)`` is stable for every ``k`` of that span.
+
+:func:`loop_margins` returns, for the loop transfer ``L(z) = P(z) C(z)``:
+
+* the interval ``(k_low, k_high)`` around ``k = 1`` of constant plant gains
+  for which the closed loop is stable -- its ends are the lower and upper gain
+  margins.  The closed-loop poles cross the unit circle only where
+  ``k L(e^{jw dt}) = -1``, so the candidates are ``k = -1 / L`` at the
+  frequencies where ``L`` is real and negative; stability between them is
+  decided by the eigenvalues of the closed-loop matrix;
+* the phase margin at every unity-gain crossover (the smallest);
+* the symmetric disk margin ``alpha = 2 / max_w |S - T|`` with
+  ``S = 1/(1+L)`` and ``T = L/(1+L)``, which
+  guarantees stability for simultaneous gain changes in
+  ``[(2 - alpha)/(2 + alpha), (2 + alpha)/(2 - alpha)]`` and phase changes of
+  ``+-2 arctan(alpha/2)`` (Seiler, Packard, Gahinet, "An introduction to disk
+  margins", IEEE Control Systems Magazine, 2020);
+* the controller's own unstable poles, in Hz.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+import control
+import numpy as np
+
+from afm_controllers.errors import DesignError
+
+__all__ = ['LoopMargins', 'sampled_loop', 'loop_margins', 'margins_of_loop',
+           'stable_gain_interval', 'hysteresis_gain_span', 'filter_gain_span']
+
+#: Frequency points of the loop's response on ``(0, pi/dt)``, log spaced.
+_POINTS = 20001
+
+
+@dataclass(frozen=True)
+class LoopMargins:
+    """Margins of a sampled loop ``L(z)`` (plant gain and phase at the controller's input).
+
+    ``gain_interval`` is the interval of constant plant gains ``k`` around 1
+    for which the closed loop ``1 + k L`` is stable (``inf`` if unbounded
+    above); its ends are the lower and upper gain margins (ratios).
+    ``phase_margin`` (deg) is the smallest over the unity-gain crossovers (inf
+    if none); ``disk_margin`` the symmetric disk margin ``alpha``;
+    ``unstable_controller_poles`` the frequencies (Hz) of the controller's
+    poles outside the unit circle.
+    """
+
+    gain_interval: Tuple[float, float]
+    phase_margin: float
+    disk_margin: float
+    unstable_controller_poles: Tuple[float, ...]
+
+    @property
+    def stable(self) -> bool:
+        """Return whether the nominal loop (``k = 1``) is stable."""
+        low, high = self.gain_interval
+        return low < 1.0 < high
+
+    def covers(self, span: Tuple[float, float]) -> bool:
+        """Return whether every plant gain of ``span = (low, high)`` keeps the loop stable."""
+        return self.gain_interval[0] < span[0] and span[1] < self.gain_interval[1]
+
+    def summary(self) -> str:
+        """Return one line: the stable interval, gain and phase margins, disk margin, poles."""
+        low, high = self.gain_interval
+        db = (lambda g: f'{20 * math.log10(g):+.1f} dB' if 0 < g < math.inf else
+              ('-inf dB' if g == 0 else '+inf dB'))
+        poles = ', '.join(f'{f:.3g}' for f in self.unstable_controller_poles) or 'none'
+        return (f'stable for plant gain k in ({low:.3g}, {high:.3g}) (gain margins {db(low)}, '
+                f'{db(high)}), phase margin {self.phase_margin:.1f} deg, disk margin '
+                f'{self.disk_margin:.3g}, unstable controller poles (Hz): {poles}')
+
+
+def sampled_loop(controller: control.StateSpace, plant, dt: float) -> control.StateSpace:
+    """Return ``L(z) = P(z) C(z)``: the controller (discrete, at ``dt``) and the ZOH rod.
+
+    ``controller`` maps the error (m) to the command (C/m^2); ``plant`` is a
+    :class:`~afm_controllers.robust.PlantParameters` (``m u'' + c u' + k u =
+    gamma_r P``).
+    """
+    if not (isinstance(controller, control.StateSpace) and controller.isdtime(strict=True)):
+        raise DesignError('controller must be a discrete-time state-space system')
+    if not math.isclose(float(controller.dt), dt, rel_tol=1e-9):
+        raise DesignError(f'controller sampled at {controller.dt} s, loop at {dt} s')
+    rod = control.ss(control.tf([plant.gamma_r], [plant.m, plant.c, plant.k]))
+    return control.series(controller, control.c2d(rod, dt, method='zoh'))
+
+
+def _closed_loop_stable(L: control.StateSpace, k: float) -> bool:
+    d = 1.0 + k * float(L.D[0, 0])
+    if d == 0.0:
+        return False
+    A = L.A - (k / d) * (L.B @ L.C)
+    return bool(np.max(np.abs(np.linalg.eigvals(A)), initial=0.0) < 1.0)
+
+
+def _response(L: control.StateSpace, w: np.ndarray) -> np.ndarray:
+    return np.asarray(L(np.exp(1j * w * float(L.dt)))).ravel()
+
+
+def stable_gain_interval(L: control.StateSpace) -> Tuple[float, float]:
+    """Return ``(k_low, k_high)``: the constant plant gains around 1 with ``1 + k L`` stable.
+
+    ``(nan, nan)`` when the nominal loop ``k = 1`` is unstable.
+    """
+    dt = float(L.dt)
+    w = np.geomspace(1e-3, math.pi / dt * (1 - 1e-9), _POINTS)
+    H = _response(L, w)
+    crossings = np.flatnonzero(np.signbit(H.imag[:-1]) != np.signbit(H.imag[1:]))
+    ks = []
+    for i in crossings:
+        # Linear interpolation of the real-axis crossing between the two samples.
+        a, b = H[i], H[i + 1]
+        s = a.imag / (a.imag - b.imag)
+        re = a.real + s * (b.real - a.real)
+        if re < 0:
+            ks.append(-1.0 / re)
+    # The response at w = 0 and w = pi/dt is real: they are candidates too.
+    for edge in (H[0], H[-1]):
+        if edge.real < 0:
+            ks.append(-1.0 / edge.real)
+    ks = sorted(k for k in ks if k > 0)
+    if not _closed_loop_stable(L, 1.0):
+        return (math.nan, math.nan)
+    below = [k for k in ks if k < 1.0][::-1]      # outwards from k = 1
+    above = [k for k in ks if k > 1.0]
+    # Stability changes only at a candidate: probe each segment beyond the nominal one.
+    low = 0.0
+    for i, k in enumerate(below):
+        probe = math.sqrt(k * below[i + 1]) if i + 1 < len(below) else k / 2
+        if not _closed_loop_stable(L, probe):
+            low = k
+            break
+    high = math.inf
+    for i, k in enumerate(above):
+        probe = math.sqrt(k * above[i + 1]) if i + 1 < len(above) else 2 * k
+        if not _closed_loop_stable(L, probe):
+            high = k
+            break
+    return (low, high)
+
+
+def loop_margins(controller: control.StateSpace, plant, dt: float) -> LoopMargins:
+    """Return the :class:`LoopMargins` of ``controller`` (discrete, at ``dt``) on ``plant``."""
+    return margins_of_loop(sampled_loop(controller, plant, dt), controller)
+
+
+def margins_of_loop(L: control.StateSpace,
+                    controller: Optional[control.StateSpace] = None) -> LoopMargins:
+    """Return the :class:`LoopMargins` of a discrete loop transfer ``L`` (SISO).
+
+    ``controller``, if given, supplies the poles reported as unstable.
+
+    Examples
+    --------
+    A constant loop gain ``c``: stable for ``k c > -1``, and the disk margin is
+    ``2 (1 + c) / |1 - c|``.
+
+    >>> import control
+    >>> m = margins_of_loop(control.ss([], [], [], [[0.5]], 1e-3))
+    >>> m.gain_interval, round(m.disk_margin, 6)
+    ((0.0, inf), 6.0)
+    """
+    dt = float(L.dt)
+    interval = stable_gain_interval(L)
+    w = np.geomspace(1e-3, math.pi / dt * (1 - 1e-9), _POINTS)
+    H = _response(L, w)
+    mag = np.abs(H)
+    cross = np.flatnonzero((mag[:-1] - 1.0) * (mag[1:] - 1.0) <= 0.0)
+    phases = [180.0 - abs(math.degrees(float(np.angle(H[i])))) for i in cross]
+    phase_margin = min(phases) if phases else math.inf
+    with np.errstate(divide='ignore', invalid='ignore'):
+        peak = float(np.nanmax(np.abs((1.0 - H) / (1.0 + H))))
+    disk = 2.0 / peak if peak > 0 else math.inf
+    poles = np.linalg.eigvals(controller.A) if controller is not None and \
+        controller.nstates else np.array([])
+    unstable = sorted(abs(np.log(p)) / (2 * math.pi * dt) for p in poles if abs(p) > 1.0)
+    return LoopMargins(interval, phase_margin, disk, tuple(float(f) for f in unstable))
+
+
+#: Secant slopes of ``P(E)`` over field steps of this fraction of ``E_max``: the
+#: small-signal gain a loop sees, averaged over a field step it actually takes
+#: (a relay model's slope is a sum of jumps, infinite at a switching field).
+SLOPE_WINDOW = 0.02
+
+
+def _slopes(model, E_max: float) -> Tuple[float, float]:
+    """Return ``(reversible, largest)`` secant slope of ``P(E)`` (C/m^2 per V/m).
+
+    Over the Figure 4.1 loop family at amplitude ``E_max`` (major loop, Rayleigh
+    loop, biased minor loops), with the relay (rate-independent) kernels: the
+    reversible slope is the model's ``phi`` (3.14), the largest is the steepest
+    secant over :data:`SLOPE_WINDOW` ``E_max``.
+    """
+    from afm_stage_sim.hysteresis.hem import RelayHysteresis
+    from afm_stage_sim.plant.waveforms import loop_family
+    relay = model.with_thermal(None)
+    _, E, _ = loop_family(E_max=E_max, samples_per_period=4000)
+    P = RelayHysteresis(relay).run(E)
+    step = SLOPE_WINDOW * E_max
+    keep = [0]
+    for i in range(1, E.size):
+        if abs(E[i] - E[keep[-1]]) >= step:
+            keep.append(i)
+    index = np.asarray(keep)
+    slopes = np.diff(P[index]) / np.diff(E[index])
+    return float(relay.slope), float(np.max(slopes))
+
+
+def hysteresis_gain_span(truth, filter_kind: str, filter_model=None, *, E_max: float,
+                         P_max: float = 0.375) -> Tuple[float, float]:
+    """Return the span of small-signal plant gain the hysteresis presents to the controller.
+
+    The controller's command ``u`` (C/m^2) reaches the rod as the truth's
+    polarization ``P(E)`` with ``E`` from the inverse filter, so the loop's plant
+    gain is ``dP/du``:
+
+    * ``linear`` (``E = u E_max / P_max``): the truth's slope times
+      ``E_max / P_max``, from its reversible slope (right after a reversal, on
+      the flat parts) to its steepest secant;
+    * ``model``: the truth's slope over the model's, where both are in the same
+      regime: the ratio of their reversible slopes and of their steepest
+      secants (an exact model gives 1);
+    * ``none``: the command is the polarization, ``(1, 1)``.
+
+    ``truth`` and ``filter_model`` are :class:`~afm_stage_sim.hysteresis.model.
+    HysteresisModel`; ``E_max`` is the amplifier's limit (V/m).
+    """
+    if filter_kind == 'none':
+        return (1.0, 1.0)
+    rev, steep = _slopes(truth, E_max)
+    if filter_kind == 'linear':
+        return (rev * E_max / P_max, steep * E_max / P_max)
+    if filter_kind != 'model' or filter_model is None:
+        raise DesignError(f"hysteresis_gain_span needs filter 'linear', 'none' or 'model' with "
+                          f'its model, got {filter_kind!r}')
+    model_rev, model_steep = _slopes(filter_model, E_max)
+    ratios = (rev / model_rev, steep / model_steep, 1.0)
+    return (min(ratios), max(ratios))
+
+
+def filter_gain_span(stage, inverse_filter) -> Tuple[float, float]:
+    """Return :func:`hysteresis_gain_span` of a stage's truth seen through a filter object.
+
+    ``inverse_filter`` is an :class:`~afm_controllers.inverse_filter.InverseFilter`
+    (or the adaptive filter, which inverts its model like ``model``), or
+    ``None``: no filter, the command drives the rod as a polarization.
+    """
+    if inverse_filter is None:
+        return (1.0, 1.0)
+    kind = getattr(inverse_filter, 'kind', 'model')
+    model = inverse_filter.model if kind == 'model' else None
+    return hysteresis_gain_span(stage.model, kind, model, E_max=float(inverse_filter.E_max),
+                                P_max=float(getattr(inverse_filter, 'P_max', 0.375)))
