@@ -92,20 +92,25 @@ class Butterworth:
 
 @dataclass(frozen=True)
 class Weights:
-    """The six weights of Section 6.1.
+    """The six weights of Section 6.1, in the design's units.
 
-    Defaults are the thesis's shapes and values except ``W_u``: the thesis's
-    ``5e-6`` is in its own units; here the command is in C/m^2 and lengths in
-    micrometres, where ``W_u = 5e-6`` lets the design use gains the stage's
-    +-0.37 C/m^2 cannot deliver (measured: the loop sits at its limits and
-    tracks to ~200 um RMS), while ``W_u = 1`` tracks the 0.25 Hz reference to
-    ~0.1 um RMS on the nonlinear stage without saturating.
+    The design weighs lengths (``r``, ``n``, ``s``, ``e``) in micrometres
+    (``length_scale``) and the command ``u`` and disturbance ``d`` in C/m^2.
+    The thesis's problem in these units is ``W_u = 5`` and a ``W_d`` gain of
+    ``1e-6`` (its ``W_u = 5e-6`` in SI, with every length weight scaled alike);
+    on this stage that design is stable only for plant gains of about 0.9-1.2,
+    far inside what the hysteresis presents.  The defaults keep the thesis's
+    shapes and choose ``W_u = 1`` and a ``W_d`` gain of ``0.03`` by the
+    robustness criterion of :mod:`afm_controllers.margins`: open-loop stable
+    controllers whose sampled loops stay stable over the hysteresis's
+    small-signal gain span even without an inverse filter
+    (``docs/closed_loop.md``).
     """
 
     Ws: BandPass = BandPass(6, 55.0, 65.0)
     Wn: Butterworth = Butterworth(2, 150.0, 'highpass')
     Wr: BandPass = BandPass(6, 0.125, 0.375)
-    Wd: Butterworth = Butterworth(2, 10.0, 'lowpass')
+    Wd: Butterworth = Butterworth(2, 10.0, 'lowpass', 0.03)
     gamma_e: float = 10.0
     eps_e: float = 1e-8
     Wu: float = 1.0

@@ -69,7 +69,7 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('weights.Wd.order', 2, 'W_d Butterworth low-pass order', read_only=False, low=1,
        high=10),
     _P('weights.Wd.corner', 10.0, 'W_d corner, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Wd.gain', 1.0, 'W_d gain: disturbance d at the plant input, C/m^2 per unit '
+    _P('weights.Wd.gain', 0.03, 'W_d gain: disturbance d at the plant input, C/m^2 per unit '
        'input (the thesis in these units: 1e-6, see docs/closed_loop.md)', read_only=False,
        low=0.0, high=1e6),
     _P('weights.gamma_e', 10.0, 'W_e = gamma_e / (s + eps_e) on the error e in design length '

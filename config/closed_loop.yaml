@@ -31,13 +31,19 @@ controller:
     controller:
       type: hinf                # pi | p | onoff | h2 | hinf
       Kc: 300.0                 # C/m^2 per m
-      Ti: 5.0e-5                # s: crossover 103 Hz, gain margin 12.6 dB, phase margin 92 deg
-                                # (1e-4: 52 Hz, and a 0.21 um lag at 1 Hz without any d)
-    weights:
-      Wu: 1.0
+      Ti: 5.0e-5                # s: on the sampled loop gain margin 6.3 dB, phase margin
+                                # 92 deg (1e-4: a 0.21 um lag at 1 Hz without any d)
+    weights:                    # lengths in um, u and d in C/m^2 (docs/closed_loop.md)
+      Wu: 1.0                   # the thesis in these units: 5
+      Wd:
+        gain: 0.03              # the thesis in these units: 1e-6
     design:
-      gamma_backoff: 1.1        # H-infinity at 1.1 x the optimal gamma (1.0: the optimum,
-                                # whose X-Riccati condition estimate is 1.6e-22)
+      gamma_backoff: 1.1        # H-infinity at 1.1 x the optimal gamma
+      # Plant gains the sampled loop must stay stable for: the truth's hysteresis seen
+      # through the model filter below (reversible and steepest slopes, truth over
+      # model; afm_controllers.margins).  A live redesign that does not cover it is
+      # refused.  Through the linear filter the span is [0.229, 6.93].
+      gain_span: [0.822, 1.0]
 inverse_filter:
   ros__parameters:
     filter:

@@ -1,5 +1,7 @@
 """Controllers of Chapters 5-6: laws, design checks, inverse filter, closed loop offline."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -21,6 +23,9 @@ FILTER_MODEL = model_from_parameters({'hysteresis.N_i': 24, 'hysteresis.N_j': 24
 
 #: How close SB10AD's bisection gets to a singular H-infinity optimum (see below).
 GAMMA_TOL = 1e-3
+#: The thesis's W_d (gain 1 in the design's units): the H-infinity optimum is then the
+#: infimum W_u W_d(0) = W_u that no controller attains.
+THESIS_WD = Weights(Wd=Butterworth(2, 10.0, 'lowpass', 1.0))
 
 
 def noisy_stage():
@@ -168,7 +173,7 @@ def test_h2_design_reports_the_finite_norm_its_near_axis_weight_pole_hides():
     from afm_controllers.robust import h2_norm_by_quadrature
     import control
     d = design('h2')                        # W_e pole at -1e-8 rad/s: Lyapunov is singular
-    assert np.isfinite(d.performance) and 'H2 norm = 4.7' in d.summary()
+    assert np.isfinite(d.performance) and f'H2 norm = {d.performance:.4g}' in d.summary()
     assert any('frequency-domain quadrature' in note for note in d.notes)
     # The pole moved off the axis gives the same norm the ordinary way.
     moved = design('h2', weights=replace(Weights(), eps_e=1e-2))
@@ -184,15 +189,15 @@ def test_h2_design_reports_the_finite_norm_its_near_axis_weight_pole_hides():
 def test_hinf_backs_off_from_the_optimum_to_a_well_conditioned_riccati_solution():
     # With the thesis's weights gamma_opt = 1 is an infimum (d -> u_hat at DC);
     # at it SB10AD's X-Riccati estimate is ~1e-22, 10 % above it ~1e-5.
-    optimum = design('hinf', gamma_backoff=1.0)
-    backed = design('hinf')
+    optimum = design('hinf', weights=THESIS_WD, gamma_backoff=1.0)
+    backed = design('hinf', weights=THESIS_WD)
     assert optimum.performance == pytest.approx(1.0, rel=GAMMA_TOL)
     assert not optimum.well_conditioned and 'ill-conditioned' in optimum.summary()
     assert backed.performance == pytest.approx(1.1 * optimum.performance, rel=1e-9)
     assert backed.well_conditioned and backed.rcond[2] > 1e-6     # X; Y ~3e-8 from W_r
     assert np.all(np.real(backed.closed_loop_poles) < 0)
     assert any('1.1 x the optimum' in note for note in backed.notes)
-    _, report = make_controller({'controller.type': 'hinf'})
+    _, report = make_controller({'controller.type': 'hinf', 'weights.Wd.gain': 1.0})
     assert 'gamma = 1.1' in report and 'x the optimum' in report
     with pytest.raises(DesignError, match='gamma_backoff must be between 1 and 100'):
         design('hinf', gamma_backoff=0.5)
@@ -206,10 +211,11 @@ def test_hinf_bisection_starts_at_an_admissible_bracket_and_finds_the_optimum(Wu
     # decides on rounding: its bisection stopped 2.4e-8 and 3.5e-5 above W_u under two
     # OpenBLAS kernels.  GAMMA_TOL bounds that, far inside the bracket's decade.
     from afm_controllers._synth import admissible_gamma
-    G = generalized_plant(PlantParameters(), Weights(Wu=Wu))
+    weights = replace(THESIS_WD, Wu=Wu)
+    G = generalized_plant(PlantParameters(), weights)
     n, m, p = G.nstates, G.ninputs, G.noutputs
     assert admissible_gamma(n, m, p, G.A, G.B, G.C, G.D) == start
-    d = design('hinf', weights=Weights(Wu=Wu), gamma_backoff=1.0)
+    d = design('hinf', weights=weights, gamma_backoff=1.0)
     assert d.performance == pytest.approx(Wu, rel=GAMMA_TOL)
 
 

@@ -151,21 +151,21 @@ rosbag2_bagfile_information:
       nanoseconds: 3999500000
     message_count: 40001
   custom_data:
-    afm_stage.parameters./stage_sim: "stage_sim:\n  ros__parameters:\n    control_period:\
-      \ 0.0001\n    hysteresis:\n      C: 1.42e-12\n      Ec_bar: 758000.0\n     \
-      \ Ec_max: 4000000.0\n      Ee_max: 600000.0\n      N_i: 80\n      N_j: 80\n\
-      \      P_R: 1.0\n      b: 29800000000.0\n      c: 0.239\n      density: 'lognormal_normal'\n\
-      \      eta: 10300000.0\n      thermal:\n        beta: 0.005\n        enabled:\
-      \ true\n        tau: 0.001\n    mode: 'lockstep'\n    sensor:\n      line_amplitude:\
-      \ 2e-08\n      noise_rms: 1e-08\n      seed: 1\n    watchdog:\n      timeout:\
-      \ 5.0\n"
-    afm_stage.parameters./controller: "controller:\n  ros__parameters:\n    controller:\n\
-      \      Kc: 300.0\n      Ti: 5e-05\n      type: 'h2'\n    weights:\n      Wu:\
-      \ 1.0\n"
-    afm_stage.parameters./inverse_filter: "inverse_filter:\n  ros__parameters:\n \
-      \   filter:\n      model_params: 'config/filter_thermal_n24.yaml'\n      type:\
-      \ 'model'\n"
-    afm_stage.parameters./reference: "reference:\n  ros__parameters:\n    reference:\n\
-      \      amplitude: 1e-05\n      frequency: 0.25\n      kind: 'crcs'\n      r0:\
-      \ 0.0\n      r1: 1.5e-05\n      t1: 0.5\n      t2: 1.5\n      t3: 2.0\n"
+    afm_stage.parameters./stage_sim: "stage_sim:\n  ros__parameters:\n    control_period:
+      0.0001\n    hysteresis:\n      C: 1.42e-12\n      Ec_bar: 758000.0\n      Ec_max:
+      4000000.0\n      Ee_max: 600000.0\n      N_i: 80\n      N_j: 80\n      P_R:
+      1.0\n      b: 29800000000.0\n      c: 0.239\n      density: 'lognormal_normal'\n
+      \     eta: 10300000.0\n      thermal:\n        beta: 0.005\n        enabled:
+      true\n        tau: 0.001\n    mode: 'lockstep'\n    sensor:\n      line_amplitude:
+      2e-08\n      noise_rms: 1e-08\n      seed: 1\n    watchdog:\n      timeout:
+      5.0\n"
+    afm_stage.parameters./controller: "controller:\n  ros__parameters:\n    controller:\n
+      \     Kc: 300.0\n      Ti: 5e-05\n      type: 'h2'\n    design:\n      gain_span:
+      [0.8216262667572499, 1.0002322116200173]\n      gamma_backoff: 1.1\n    weights:\n
+      \     Wd:\n        gain: 0.03\n      Wu: 1.0\n"
+    afm_stage.parameters./inverse_filter: "inverse_filter:\n  ros__parameters:\n    filter:\n
+      \     model_params: 'config/filter_thermal_n24.yaml'\n      type: 'model'\n"
+    afm_stage.parameters./reference: "reference:\n  ros__parameters:\n    reference:\n
+      \     amplitude: 1e-05\n      frequency: 0.25\n      kind: 'crcs'\n      r0:
+      0.0\n      r1: 1.5e-05\n      t1: 0.5\n      t2: 1.5\n      t3: 2.0\n"
   ros_distro: jazzy
