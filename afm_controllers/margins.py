@@ -139,14 +139,14 @@ def stable_gain_interval(L: control.StateSpace) -> Tuple[float, float]:
     above = [k for k in ks if k > 1.0]
     # Stability changes only at a candidate: probe each segment beyond the nominal one.
     low = 0.0
-    for i, k in enumerate(below):
-        probe = math.sqrt(k * below[i + 1]) if i + 1 < len(below) else k / 2
+    for j, k in enumerate(below):
+        probe = math.sqrt(k * below[j + 1]) if j + 1 < len(below) else k / 2
         if not _closed_loop_stable(L, probe):
             low = k
             break
     high = math.inf
-    for i, k in enumerate(above):
-        probe = math.sqrt(k * above[i + 1]) if i + 1 < len(above) else 2 * k
+    for j, k in enumerate(above):
+        probe = math.sqrt(k * above[j + 1]) if j + 1 < len(above) else 2 * k
         if not _closed_loop_stable(L, probe):
             high = k
             break
