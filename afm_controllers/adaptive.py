@@ -34,10 +34,10 @@ import numpy as np
 from afm_controllers.inverse_filter import InverseFilter
 from afm_controllers.open_loop import (TRACKING_PERIODS, ahead, condition, drive,
                                        identify_from_runs, triangle)
-from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hysteresis.hem import RelayHysteresis
 from afm_stage_sim.hysteresis.model import HysteresisModel
+from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.plant.stage import Stage
 
 __all__ = ['AdaptiveInverse', 'AdaptiveRun', 'run_adaptive', 'track_adaptive']

@@ -54,11 +54,11 @@ from afm_controllers.errors import ControllerError
 from afm_controllers.inverse_filter import InverseFilter
 from afm_controllers.loop import ClosedLoopRun, Controller, run_closed_loop
 from afm_controllers.reference import Reference
-from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hysteresis.model import HysteresisModel
-from afm_stage_sim.plant.stage import Stage
 from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
+from afm_stage_sim.identification import estimators as identify
+from afm_stage_sim.plant.stage import Stage
 
 #: Kernels below this fraction of the largest weight get the common factor only.
 LIVE_FRACTION = 1.0e-4

@@ -41,9 +41,9 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from afm_controllers.inverse_filter import InverseFilter
+from afm_stage_sim.hysteresis.model import HysteresisModel
 from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.identification.thermal import fit_thermal
-from afm_stage_sim.hysteresis.model import HysteresisModel
 from afm_stage_sim.plant.stage import Stage, run_open_loop
 
 __all__ = ['IDENTIFICATION_RUNS', 'CASES', 'THESIS_TABLE_71', 'THESIS_TRAVEL', 'triangle',

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import yaml
 
-from afm_msgs_py.bag import BagReader, BagWriter
 from afm_msgs_py import topics
+from afm_msgs_py.bag import BagReader, BagWriter
 from afm_msgs_py.bag.reader import names_block, positions_named, stamp_of, x_after_header
 from afm_msgs_py.bag.runs import RUN_ARRAYS, read_run, write_run
 from afm_msgs_py.bag.schemas import typestore
-from afm_msgs_py.errors import BagError, BagExistsError
 from afm_msgs_py.cli import bag as bag_cli
+from afm_msgs_py.errors import BagError, BagExistsError
 
 STORE = typestore()
 T = STORE.types

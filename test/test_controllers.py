@@ -5,15 +5,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from afm_controllers import loop
 from afm_controllers.errors import AssumptionError, ControllerError, DesignError, SynthesisTimeout
 from afm_controllers.inverse_filter import InverseFilter
-from afm_controllers import loop
 from afm_controllers.loop import run_closed_loop, tracking_errors
-from afm_controllers.schema import make_controller
 from afm_controllers.pi import PIController, PIGains
 from afm_controllers.reference import Reference
 from afm_controllers.robust import Butterworth, Weights, design, generalized_plant
 from afm_controllers.robust import PlantParameters, check_assumptions
+from afm_controllers.schema import make_controller
 from afm_stage_sim.hysteresis.hem import InverseStatus, RelayHysteresis
 from afm_stage_sim.hysteresis.schema import model_from_parameters
 from afm_stage_sim.plant.schema import stage_from_parameters

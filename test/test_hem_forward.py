@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from afm_stage_sim.hysteresis.algorithm1 import forward_matrix
 from afm_stage_sim.errors import ModelError, StateError
+from afm_stage_sim.hysteresis.algorithm1 import forward_matrix
 from afm_stage_sim.hysteresis.hem import HysteresisState, RelayHysteresis
 from conftest import lognormal, reversal_rich_field
 

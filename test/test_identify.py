@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.cli import identify as identify_cli
-from afm_stage_sim.io.samples import write_columns
 from afm_stage_sim.errors import InputDataError
 from afm_stage_sim.hysteresis.hem import RelayHysteresis
 from afm_stage_sim.hysteresis.model import HysteresisModel
 from afm_stage_sim.hysteresis.schema import model_from_parameters
+from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
+from afm_stage_sim.io.samples import write_columns
 from conftest import PZT5H, reversal_rich_field
 
 

@@ -4,16 +4,16 @@ import numpy as np
 import pytest
 
 from afm_stage_sim.cli import identify as identify_cli
-from afm_stage_sim.io.samples import write_columns
 from afm_stage_sim.errors import InputDataError
 from afm_stage_sim.hysteresis.hem import RelayHysteresis
-from afm_stage_sim.identification.estimators import IdentificationError, fit_general
-from afm_stage_sim.identification import thermal as identify_thermal
-from afm_stage_sim.identification.thermal import fit_thermal
 from afm_stage_sim.hysteresis.model import HysteresisModel, ThermalParameters
 from afm_stage_sim.hysteresis.schema import model_from_parameters
-from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
 from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
+from afm_stage_sim.identification import thermal as identify_thermal
+from afm_stage_sim.identification.estimators import IdentificationError, fit_general
+from afm_stage_sim.identification.thermal import fit_thermal
+from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
+from afm_stage_sim.io.samples import write_columns
 
 DT = 2e-4
 TRUTH = HysteresisModel.lognormal_normal(

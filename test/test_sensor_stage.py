@@ -6,9 +6,9 @@ from scipy import signal
 
 from afm_stage_sim.errors import ModelError
 from afm_stage_sim.hysteresis.model import ThermalParameters
+from afm_stage_sim.plant.schema import check_value, stage_from_parameters
 from afm_stage_sim.plant.sensor import Sensor, SensorParameters
 from afm_stage_sim.plant.stage import AmplifierLimits, DriftParameters, Stage, run_open_loop
-from afm_stage_sim.plant.schema import check_value, stage_from_parameters
 from conftest import lognormal
 
 PERIOD = 1e-4

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from afm_stage_sim.identification import table41
 from afm_stage_sim.cli import table41 as table41_cli
+from afm_stage_sim.identification import table41
 from afm_stage_sim.io.samples import read_columns, write_columns
 
 ROOT = Path(__file__).resolve().parents[1]

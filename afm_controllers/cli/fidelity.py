@@ -33,8 +33,8 @@ from afm_controllers.cli.sim import load_closed_loop
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop import run_closed_loop, tracking_errors
 from afm_controllers.margins import LoopMargins, filter_gain_span
-from afm_controllers.schema import make_controller, make_filter
 from afm_controllers.reference import Reference
+from afm_controllers.schema import make_controller, make_filter
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.plant.schema import stage_from_parameters
 

@@ -26,10 +26,10 @@ from afm_controllers.margins import filter_gain_span
 from afm_controllers.schema import (CONTROLLER_TYPES, make_controller, make_filter, make_reference)
 from afm_msgs_py.bag.runs import write_run
 from afm_msgs_py.errors import BagError
-from afm_stage_sim.io.samples import write_columns
 from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.parameter_file import load_parameter_file
+from afm_stage_sim.io.samples import write_columns
 from afm_stage_sim.plant.schema import stage_from_parameters
 
 __all__ = ['main', 'load_closed_loop']

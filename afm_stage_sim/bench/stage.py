@@ -27,8 +27,8 @@ import numpy as np
 
 from afm_msgs_py.ros.node import stop_processes
 from afm_stage_sim.io.parameter_file import parse_parameters, select_node
-from afm_stage_sim.plant.stage import run_open_loop
 from afm_stage_sim.plant.schema import stage_from_parameters
+from afm_stage_sim.plant.stage import run_open_loop
 
 __all__ = ['StealMeter', 'main', 'measure_graph', 'measure_ring', 'spin_up']
 

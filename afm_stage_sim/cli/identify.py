@@ -25,9 +25,9 @@ from typing import Any, List, Optional, Tuple
 
 import numpy as np
 
-from afm_stage_sim.hysteresis.densities import DENSITY_KINDS
-from afm_stage_sim.errors import AfmStageError, InputDataError
 from afm_msgs_py.parameters import format_parameter_file
+from afm_stage_sim.errors import AfmStageError, InputDataError
+from afm_stage_sim.hysteresis.densities import DENSITY_KINDS
 from afm_stage_sim.hysteresis.schema import model_to_parameters
 
 __all__ = ['main', 'load_bag', 'load_bag_displacement', 'bag_period', 'time_steps']

@@ -27,9 +27,9 @@ from typing import NamedTuple, Optional, Tuple
 import numpy as np
 import numpy.typing as npt
 
-from afm_stage_sim.hysteresis import _kernels, _records
 from afm_stage_sim._validation import as_float_array
 from afm_stage_sim.errors import ModelError, OutOfRangeError, StateError
+from afm_stage_sim.hysteresis import _kernels, _records
 from afm_stage_sim.hysteresis.model import HysteresisModel
 
 __all__ = ['InverseStatus', 'InverseResult', 'HysteresisState', 'RelayHysteresis']

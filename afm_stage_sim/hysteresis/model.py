@@ -19,9 +19,9 @@ from typing import Optional
 import numpy as np
 import numpy.typing as npt
 
-from afm_stage_sim.hysteresis import densities, quadrature
 from afm_stage_sim._validation import as_float_array, as_positive_float
 from afm_stage_sim.errors import DensityError, ModelError
+from afm_stage_sim.hysteresis import densities, quadrature
 
 __all__ = ['ThermalParameters', 'HysteresisModel']
 

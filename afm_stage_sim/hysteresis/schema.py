@@ -14,8 +14,8 @@ from typing import Any, Dict, Mapping, Tuple
 import numpy as np
 
 from afm_msgs_py.parameters import ParameterSpec
-from afm_stage_sim.hysteresis.densities import DENSITY_KINDS
 from afm_stage_sim.errors import DensityError, ParameterFileError
+from afm_stage_sim.hysteresis.densities import DENSITY_KINDS
 from afm_stage_sim.hysteresis.model import HysteresisModel, ThermalParameters
 
 __all__ = ['HYSTERESIS_PARAMETERS', 'model_from_parameters', 'model_to_parameters']

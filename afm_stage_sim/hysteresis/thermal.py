@@ -58,9 +58,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy import special
 
-from afm_stage_sim.hysteresis import _kernels, _records
 from afm_stage_sim._validation import as_float_array
 from afm_stage_sim.errors import ModelError, OutOfRangeError, StateError
+from afm_stage_sim.hysteresis import _kernels, _records
 from afm_stage_sim.hysteresis.hem import FieldLimited, InverseResult, InverseStatus
 from afm_stage_sim.hysteresis.model import HysteresisModel
 

@@ -34,10 +34,10 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.errors import InputDataError
 from afm_stage_sim.hysteresis.hem import RelayHysteresis
 from afm_stage_sim.hysteresis.model import HysteresisModel
+from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.plant.waveforms import loop_family
 
 __all__ = ['TRUTH', 'THESIS', 'ROWS', 'truth_model', 'seven_loop_data', 'Row', 'fit_table',

@@ -41,11 +41,11 @@ import numpy as np
 import numpy.typing as npt
 
 from afm_stage_sim.errors import InputDataError
+from afm_stage_sim.hysteresis.model import HysteresisModel, ThermalParameters
+from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
 from afm_stage_sim.identification.estimators import (FitResult, IdentificationError, Progress,
                                                      _quadrature_weights, _samples_used,
                                                      check_data, fit_general)
-from afm_stage_sim.hysteresis.model import HysteresisModel, ThermalParameters
-from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
 
 __all__ = ['fit_thermal', 'compress', 'THERMAL_BOUNDS', 'COMPRESS_MAX_N']
 

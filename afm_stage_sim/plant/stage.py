@@ -34,9 +34,9 @@ from afm_stage_sim._validation import as_float_array
 from afm_stage_sim.errors import ModelError
 from afm_stage_sim.hysteresis.hem import RelayHysteresis
 from afm_stage_sim.hysteresis.model import HysteresisModel
+from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
 from afm_stage_sim.plant.rod import Rod, RodParameters
 from afm_stage_sim.plant.sensor import Sensor, SensorParameters
-from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
 
 __all__ = ['AmplifierLimits', 'DriftParameters', 'StageSample', 'Stage', 'OpenLoopRun',
            'run_open_loop']
