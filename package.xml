@@ -22,7 +22,7 @@
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-zstandard</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- python-control, slycot, mcap, rosbags, lz4: pip packages, no rosdep key -->
+  <!-- python-control, slycot, mcap, rosbags, lz4, pyarrow: pip packages, no rosdep key -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -44,6 +44,7 @@ setup(
         'zstandard>=0.22',
         'lz4>=4',
         'tqdm>=4.60',
+        'pyarrow>=14',
     ],
     extras_require={
         'pip-ros': PIP_ROS,

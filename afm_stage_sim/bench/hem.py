@@ -2,12 +2,19 @@
 
 Measures, side by side in one run, per-sample microseconds of Algorithm 1
 (the baseline), the streaming and batch forward model, the inverse and the
-thermal model at N = 24, 48, 80 on the Figure 4.1 loop-family input, and the
-peak memory of a 1e6-sample batch; prints the ratios against the goals.
+thermal model at N = 24, 48, 80 on the Figure 4.1 loop-family input, the
+peak memory of a 1e6-sample batch, and ``afm-hem forward`` end to end (its
+own process: start, reading a 1e6-sample CSV and Parquet file, the model,
+writing) against Algorithm 1 on the same samples; prints the ratios against
+the goals.
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import tempfile
 import time
 import tracemalloc
 from typing import Any, Callable, Dict, List
@@ -96,8 +103,35 @@ def run_benchmark(sizes=(24, 48, 80), batch_samples: int = 1_000_000,
     h.run(E_big)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    end_to_end = _command_end_to_end(E_big, sizes[-1])
     return {'rows': rows, 'batch_samples': int(E_big.size), 'batch_peak_mb': peak / 2**20,
-            'stream_samples': int(E.size)}
+            'stream_samples': int(E.size), 'end_to_end': end_to_end}
+
+
+def _command_end_to_end(E: np.ndarray, n: int) -> Dict[str, float]:
+    """Time ``afm-hem forward`` as a user runs it, on a CSV and a Parquet file of ``E``."""
+    from afm_stage_sim.hysteresis.schema import model_to_parameters
+    from afm_stage_sim.io.samples import write_columns
+    from afm_msgs_py.parameters import format_parameter_file
+    out: Dict[str, float] = {'samples': float(E.size)}
+    with tempfile.TemporaryDirectory(prefix='afm-hem-bench-') as work:
+        params = os.path.join(work, 'model.yaml')
+        with open(params, 'w', encoding='utf-8') as fh:
+            fh.write(format_parameter_file('stage_sim',
+                                           model_to_parameters(_model(n).with_thermal(None))))
+        t = np.arange(E.size) * 1e-3
+        for ext in ('csv', 'parquet'):
+            source = os.path.join(work, f'in.{ext}')
+            write_columns(source, {'t': t, 'E': E})
+            target = os.path.join(work, f'out.{ext}')
+            cmd = [sys.executable, '-m', 'afm_stage_sim.cli.hem', 'forward', '--params', params,
+                   '--input', source, '--output', target, '--force']
+
+            def run() -> None:
+                subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+
+            out[f'{ext}_s'] = _best(run, 2)
+    return out
 
 
 def format_table(result: Dict[str, Any]) -> str:
@@ -128,6 +162,17 @@ def format_table(result: Dict[str, Any]) -> str:
         (f"1e6-sample batch peak memory < 300 MB ({result['batch_samples']} samples)",
          result['batch_peak_mb'] < 300.0, f"{result['batch_peak_mb']:.1f} MB"),
     ]
+    e2e = result['end_to_end']
+    samples = e2e['samples']
+    alg1_s = last['alg1_us'] * 1e-6 * samples        # Algorithm 1 per sample, this run
+    lines += ['', f"`afm-hem forward` end to end on {samples:,.0f} samples (its own process, "
+              f"read, model N = {last['N']}, write) against Algorithm 1 on as many, "
+              f"{alg1_s:.1f} s:", '',
+              '| input and output | wall time (s) | Algorithm 1 / command |', '|---|---|---|',
+              f"| CSV | {e2e['csv_s']:.2f} | {alg1_s / e2e['csv_s']:.1f}x |",
+              f"| Parquet | {e2e['parquet_s']:.2f} | {alg1_s / e2e['parquet_s']:.1f}x |"]
+    goals.append(('afm-hem forward on a CSV, end to end, >= 20x faster than Algorithm 1',
+                  alg1_s / e2e['csv_s'] >= 20.0, f"{alg1_s / e2e['csv_s']:.1f}x"))
     lines += ['', f"Goals at N = {last['N']}:", '']
     lines += [f"- {'PASS' if ok else 'FAIL'} {name}: {value}" for name, ok, value in goals]
     return '\n'.join(lines)
