@@ -18,9 +18,8 @@ from afm_controllers.margins import LoopMargins, loop_margins
 from afm_controllers.pi import LAWS, PIController, PIGains
 from afm_controllers.reference import REFERENCE_KINDS, Reference
 from afm_controllers.robust import BandPass, Butterworth, PlantParameters, Weights, design
-from afm_msgs_py.parameters import ParameterSpec
+from afm_msgs_py.parameters import ParameterSpec, check_against
 from afm_stage_sim.plant.rod import RodParameters
-from afm_stage_sim.plant.schema import check_against
 
 if TYPE_CHECKING:
     from afm_controllers.adaptive_loop import OnlineInverse

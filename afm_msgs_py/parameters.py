@@ -9,10 +9,13 @@ rcl reads back to the same types.
 
 from __future__ import annotations
 
+import array
+import math
+import numbers
 from dataclasses import dataclass
-from typing import Any, Mapping, Optional, Tuple
+from typing import Any, List, Mapping, Optional, Tuple
 
-__all__ = ['ParameterSpec', 'format_parameter_file']
+__all__ = ['ParameterSpec', 'check_against', 'plain_value', 'format_parameter_file']
 
 
 @dataclass(frozen=True)
@@ -30,6 +33,75 @@ class ParameterSpec:
     low: Optional[float] = None
     high: Optional[float] = None
     choices: Tuple[str, ...] = ()
+
+
+def plain_value(value: Any) -> Any:
+    """Return ``value`` as the plain Python type a parameter file would give.
+
+    The parameter services hand a node ``array.array`` for a double array
+    (``ros2 param set``, ``ros2 param load``); numpy gives numpy scalars and
+    arrays.  Sequences become lists, numbers ``int``/``float``, ``bool`` stays.
+    """
+    if isinstance(value, (list, tuple, array.array)) or type(value).__module__ == 'numpy' \
+            and hasattr(value, 'tolist'):
+        value = value.tolist() if hasattr(value, 'tolist') else list(value)
+        return [plain_value(v) for v in value] if isinstance(value, list) else value
+    if isinstance(value, bool) or not isinstance(value, numbers.Number):
+        return value
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    return float(value)  # type: ignore[arg-type]
+
+
+def _type_name(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'bool'
+    if isinstance(value, int):
+        return 'integer'
+    if isinstance(value, float):
+        return 'double'
+    if isinstance(value, str):
+        return 'string'
+    if isinstance(value, list) and all(isinstance(v, str) for v in value) and value:
+        return 'array of strings'
+    return 'array of doubles'
+
+
+def check_against(spec: ParameterSpec, value: Any) -> Optional[str]:
+    """Return why ``value`` does not fit ``spec`` (type, choices, range), or ``None``.
+
+    Accepts what the parameter services deliver (``array.array``, numpy
+    scalars) as the values a parameter file gives.
+
+    Examples
+    --------
+    >>> import array
+    >>> spec = ParameterSpec('sensor.line_harmonics', [0.0], 'amplitudes, m', low=0.0)
+    >>> check_against(spec, array.array('d', [0.0])) is None
+    True
+    >>> check_against(spec, [-1.0])
+    'sensor.line_harmonics = -1.0 is outside [0.0, None] (amplitudes, m)'
+    """
+    name = spec.name
+    value = plain_value(value)
+    want = _type_name(spec.default)
+    got = _type_name(value)
+    if value == [] and want.startswith('array'):
+        got = want
+    if want == 'double' and got == 'integer':
+        value, got = float(value), 'double'
+    if got != want:
+        return f'{name} must be a {want} ({spec.description}), got {value!r}'
+    if spec.choices and value not in spec.choices:
+        return f'{name} must be one of {", ".join(spec.choices)}, got {value!r}'
+    items: List[Any] = list(value) if isinstance(value, list) else [value]
+    if want in ('double', 'integer', 'array of doubles'):
+        for v in items:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                return f'{name} must be finite numbers, got {value!r}'
+            if spec.low is not None and v < spec.low or spec.high is not None and v > spec.high:
+                return f'{name} = {v!r} is outside [{spec.low}, {spec.high}] ({spec.description})'
+    return None
 
 
 def _fmt(value: Any) -> str:

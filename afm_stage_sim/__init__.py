@@ -13,12 +13,23 @@ Layers, each a subpackage:
 Only :mod:`.nodes`, the ROS benches and the CLIs that start graphs import rclpy.
 """
 
+from typing import Any
+
 from afm_stage_sim.errors import (DensityError, InputDataError, ModelError, OutOfRangeError,
                                   ParameterFileError, QuadratureError, StateError)
-from afm_stage_sim.hysteresis.hem import (HysteresisState, InverseResult, InverseStatus,
-                                          RelayHysteresis)
-from afm_stage_sim.hysteresis.model import HysteresisModel, ThermalParameters
-from afm_stage_sim.hysteresis.thermal import ThermalHysteresis, ThermalState
+
+#: The models, loaded on first use: importing the package (for a CLI's --help, say)
+#: does not load numba and scipy.
+_LAZY = {
+    'HysteresisModel': 'afm_stage_sim.hysteresis.model',
+    'ThermalParameters': 'afm_stage_sim.hysteresis.model',
+    'RelayHysteresis': 'afm_stage_sim.hysteresis.hem',
+    'HysteresisState': 'afm_stage_sim.hysteresis.hem',
+    'InverseResult': 'afm_stage_sim.hysteresis.hem',
+    'InverseStatus': 'afm_stage_sim.hysteresis.hem',
+    'ThermalHysteresis': 'afm_stage_sim.hysteresis.thermal',
+    'ThermalState': 'afm_stage_sim.hysteresis.thermal',
+}
 
 __all__ = [
     'DensityError', 'InputDataError', 'ModelError', 'OutOfRangeError', 'ParameterFileError',
@@ -26,3 +37,14 @@ __all__ = [
     'RelayHysteresis', 'HysteresisState', 'InverseResult', 'InverseStatus',
     'ThermalHysteresis', 'ThermalState',
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """Import a model class on first use (PEP 562)."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    import importlib
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value

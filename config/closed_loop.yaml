@@ -52,7 +52,7 @@ inverse_filter:
       # (`make filter-model`): general densities with thermal activation, N = 24 --
       # not the truth's own density family, grid or parameters.  The thesis's
       # rate-independent PZT5H fit: config/filter_lognormal_n48.yaml.
-      model_params: config/filter_thermal_n24.yaml
+      model_params: filter_thermal_n24.yaml   # relative to this file
 reference:
   ros__parameters:
     reference:

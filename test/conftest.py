@@ -54,9 +54,13 @@ def any_model(request):
 
 
 @pytest.fixture
-def procs():
-    """Track the ROS processes a test starts; stop them (by PID) at the end."""
+def procs(tmp_path_factory):
+    """Track the ROS processes a test starts; stop them (by PID) at the end.
+
+    They run in a working directory of their own, as a user's nodes do, so a path
+    the source tree alone makes valid is caught.
+    """
     from rosgraph import Processes
-    p = Processes()
+    p = Processes(tmp_path_factory.mktemp('cwd'))
     yield p
     p.stop_all()

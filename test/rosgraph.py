@@ -23,14 +23,16 @@ OBSERVER_DEPTH = 20000
 class Processes:
     """Processes started by a test; stopped by their own PIDs (SIGINT, then SIGKILL)."""
 
-    def __init__(self):
-        """Start with none."""
+    def __init__(self, cwd):
+        """Start with none; processes run in ``cwd``, not the source tree (as a user's do)."""
         self.procs = []
+        self.cwd = str(cwd)
 
     def start(self, executable, *args):
         """Start ``BIN/executable`` with ``args``; stdout/stderr captured."""
         proc = subprocess.Popen([str(BIN / executable), *args], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+                                stderr=subprocess.PIPE, text=True, env=dict(os.environ),
+                                cwd=self.cwd)
         self.procs.append(proc)
         return proc
 
@@ -143,6 +145,14 @@ class Driver:
                 client.remove_pending_request(future)
         raise TimeoutError(f'{getattr(client, "srv_name", "service")} did not answer '
                            f'{attempts} requests')
+
+    def call(self, node_name, service, srv_type, request):
+        """Call ``/<node>/<service>`` with ``request``; return the response."""
+        client = self.node.create_client(srv_type, f'/{node_name}/{service}')
+        self.spin_until(lambda: client.service_is_ready(), 30)
+        future = self._call(client, request)
+        self.node.destroy_client(client)
+        return future.result()
 
     def get_parameters(self, node_name, *names):
         """Call ``/<node>/get_parameters``; return the values."""

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
-from afm_stage_sim.plant.stage import run_open_loop
 from afm_stage_sim.plant.schema import stage_from_parameters
+from afm_stage_sim.plant.stage import run_open_loop
 from afm_stage_sim.plant.waveforms import FieldWaveform
 from rosgraph import Driver
 
@@ -121,7 +121,8 @@ def test_bad_commands_are_counted_and_the_watchdog_applies_the_safe_field(params
 
 @pytest.mark.parametrize('override, message', [
     ('sensor.noise_rms:=-1.0', 'sensor.noise_rms'),
-    ('amplifier.E_max:=3000000', 'write a decimal point'),
+    ('amplifier.E_max:=3000000', '3000000.0 or 3.0e+6'),
+    ('use_sim_time:=true', 'use_sim_time must be false on stage_sim: the stage owns /clock'),
     ('hysteresis.density:=gaussian', 'choose one of lognormal_normal, general, joint'),
 ])
 def test_unusable_parameters_exit_2_with_the_reason(params_file, procs, override, message):

@@ -37,12 +37,12 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from afm_controllers.nodes.controller import ControllerNode
-from afm_msgs_py import topics
-from afm_msgs_py.bag.spool import BagSpool, fields_of
 from afm_controllers.nodes.inverse_filter import InverseFilterNode
 from afm_controllers.nodes.reference import ReferenceNode
-from afm_msgs_py.ros.node import ConfigurationError, RunFinished
+from afm_msgs_py import topics
+from afm_msgs_py.bag.spool import BagSpool, fields_of
 from afm_msgs_py.parameters import format_parameter_file
+from afm_msgs_py.ros.node import ConfigurationError, RunFinished, ignore_stop_signals
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
 __all__ = ['LocalBus', 'publish_when_heard', 'main']
@@ -217,6 +217,7 @@ def main(args=None) -> int:
         if rclpy.ok():          # else: SIGINT shut the context down under a callback
             raise
     finally:
+        ignore_stop_signals()           # a second Ctrl-C must not cut the bag short
         if spool is not None:
             spool.close()
             print(f'afm-closed-loop: recorded {spool.captured} messages to {record}',
@@ -224,6 +225,7 @@ def main(args=None) -> int:
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+        ignore_stop_signals()
     return 0
 
 

@@ -28,17 +28,18 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_controllers.errors import ControllerError, NotRobustError
+from afm_controllers.pi import PIController
+from afm_controllers.robust import check_assumptions, generalized_plant
 from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, gain_span_from,
                                     make_controller, not_robust_reason, plant_from,
                                     weights_from)
-from afm_controllers.pi import PIController
-from afm_controllers.robust import check_assumptions, generalized_plant
+from afm_controllers.warm import warm_kernels
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
-from afm_stage_sim.errors import AfmStageError
 from afm_msgs_py.ros.hotpath import StepGroup
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node)
+from afm_stage_sim.errors import AfmStageError
 
 __all__ = ['ControllerNode', 'main']
 
@@ -131,6 +132,8 @@ class ControllerNode(Node):
             return
         self.last_design = report
         self.controller = controller
+        # The state-space step is compiled (or loaded from the cache) before the run.
+        self.get_logger().info(f'numerical kernels ready in {warm_kernels():.1f} s')
         self.get_logger().info(f'controller ready: {report}')
 
     def _check_startup(self) -> None:

@@ -31,12 +31,14 @@ from rclpy.subscription import Subscription
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.schema import FILTER_PARAMETERS, check_value, make_filter
+from afm_controllers.warm import warm_kernels
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
-from afm_stage_sim.errors import AfmStageError
 from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node)
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.paths import resolve_parameter_paths
 
 __all__ = ['InverseFilterNode', 'main']
 
@@ -49,7 +51,7 @@ class InverseFilterNode(Node):
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, FILTER_PARAMETERS)
         try:
-            self.filter = make_filter(schema_values(self, FILTER_PARAMETERS))
+            self.filter = make_filter(self._paths(schema_values(self, FILTER_PARAMETERS)))
         except (ControllerError, AfmStageError) as err:
             raise ConfigurationError(str(err)) from err
         self.rejected = 0
@@ -74,10 +76,17 @@ class InverseFilterNode(Node):
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
         self.create_timer(1.0, self._diagnostics)
+        # Compiled (or loaded from the cache) now, not during the first steps of the run.
+        self.get_logger().info(f'numerical kernels ready in {warm_kernels():.1f} s')
         self.get_logger().info(f'inverse_filter ready: {self.filter.kind}, field limits '
                                f'[{self.filter.E_min:g}, {self.filter.E_max:g}] V/m')
 
     @locked
+    def _paths(self, values: Dict[str, object]) -> Dict[str, object]:
+        # A relative path from a parameter file is relative to that file, not to the
+        # directory the node was started in.
+        return resolve_parameter_paths(values, self.get_fully_qualified_name(), sys.argv)
+
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values: Dict[str, object] = schema_values(self, FILTER_PARAMETERS)
         for p in params:
@@ -86,7 +95,7 @@ class InverseFilterNode(Node):
                 return SetParametersResult(successful=False, reason=reason)
             values[p.name] = p.value
         try:
-            new = make_filter(values)
+            new = make_filter(self._paths(values))
         except (ControllerError, AfmStageError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         old, self.filter = self.filter, new

@@ -25,10 +25,11 @@ from afm_controllers.errors import ControllerError
 from afm_controllers.schema import REFERENCE_PARAMETERS, check_value, make_reference
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
-from afm_stage_sim.errors import AfmStageError
 from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node)
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.paths import resolve_parameter_paths
 
 __all__ = ['ReferenceNode', 'main']
 
@@ -41,7 +42,8 @@ class ReferenceNode(Node):
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, REFERENCE_PARAMETERS)
         try:
-            self.reference = make_reference(schema_values(self, REFERENCE_PARAMETERS))
+            values = self._paths(schema_values(self, REFERENCE_PARAMETERS))
+            self.reference = make_reference(values)
         except (ControllerError, AfmStageError) as err:
             raise ConfigurationError(str(err)) from err
         self.add_on_set_parameters_callback(self._on_set)
@@ -58,6 +60,11 @@ class ReferenceNode(Node):
         self.get_logger().info('reference ready')
 
     @locked
+    def _paths(self, values: Dict[str, object]) -> Dict[str, object]:
+        # A relative path from a parameter file is relative to that file, not to the
+        # directory the node was started in.
+        return resolve_parameter_paths(values, self.get_fully_qualified_name(), sys.argv)
+
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values: Dict[str, object] = schema_values(self, REFERENCE_PARAMETERS)
         for p in params:
@@ -66,7 +73,7 @@ class ReferenceNode(Node):
                 return SetParametersResult(successful=False, reason=reason)
             values[p.name] = p.value
         try:
-            self.reference = make_reference(values)
+            self.reference = make_reference(self._paths(values))
         except (ControllerError, AfmStageError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)

@@ -11,10 +11,13 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from afm_msgs_py.parameters import ParameterSpec
+from afm_msgs_py.parameters import ParameterSpec, plain_value
 
-__all__ = ['ConfigurationError', 'RunFinished', 'declare_schema', 'schema_values',
-           'validating_callback']
+__all__ = ['ConfigurationError', 'RunFinished', 'STANDARD_PARAMETERS', 'declare_schema',
+           'schema_values', 'validating_callback', 'spin_node', 'ignore_stop_signals']
+
+#: Parameters rclpy declares on every node.
+STANDARD_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
 
 class ConfigurationError(ValueError):
@@ -51,7 +54,10 @@ def declare_schema(node: Node, specs: Iterable[ParameterSpec]) -> None:
         try:
             node.declare_parameter(spec.name, spec.default, _descriptor(spec))
         except InvalidParameterTypeException as err:
-            hint = ' (write a decimal point for a double, e.g. 3.0e6)' \
+            # 3.0e6 is a double to rcl but a string to ros2 param set's YAML 1.1 parser;
+            # these two forms are doubles to both.
+            hint = (' (write a decimal point for a double, in a form every ROS tool reads as '
+                    'one: 3000000.0 or 3.0e+6)') \
                 if isinstance(spec.default, float) else ''
             raise ConfigurationError(f'parameter {spec.name} has the wrong type: {err}{hint}; '
                                      f'expected {type(spec.default).__name__}: '
@@ -62,28 +68,38 @@ def declare_schema(node: Node, specs: Iterable[ParameterSpec]) -> None:
 
 
 def schema_values(node: Node, specs: Iterable[ParameterSpec]) -> Dict[str, object]:
-    """Return ``{name: value}`` of the schema's current values."""
-    return {spec.name: node.get_parameter(spec.name).value for spec in specs}
+    """Return ``{name: value}`` of the schema's current values, as plain Python values.
+
+    A double array set through the parameter services arrives as
+    ``array.array``; the cores get a list, as from a parameter file.
+    """
+    return {spec.name: plain_value(node.get_parameter(spec.name).value) for spec in specs}
 
 
 def validating_callback(
         check: Callable[[str, object], Optional[str]],
         cross_check: Optional[Callable[[Dict[str, object]], Optional[str]]] = None,
         current: Optional[Callable[[], Dict[str, object]]] = None,
+        standard_check: Callable[[str, object], Optional[str]] = lambda name, value: None,
 ) -> Callable[[List[Parameter]], SetParametersResult]:
     """Build an on-set-parameters callback that refuses with a reason.
 
     ``check(name, value)`` returns a reason or ``None`` per parameter;
     ``cross_check(values)`` sees the current values with the proposed ones
-    applied (e.g. ``E_min < E_max``).
+    applied (e.g. ``E_min < E_max``).  The parameters every rclpy node has
+    (:data:`STANDARD_PARAMETERS`) go to ``standard_check`` instead (default:
+    accepted, as on any node).  Values are checked as plain Python values
+    (:func:`~afm_msgs_py.parameters.plain_value`).
     """
     def callback(params: List[Parameter]) -> SetParametersResult:
         proposed = dict(current() if current else {})
         for p in params:
-            reason = check(p.name, p.value)
+            value = plain_value(p.value)
+            reason = standard_check(p.name, value) if p.name in STANDARD_PARAMETERS else \
+                check(p.name, value)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
-            proposed[p.name] = p.value
+            proposed[p.name] = value
         if cross_check is not None:
             reason = cross_check(proposed)
             if reason:
@@ -136,12 +152,23 @@ def spin_node(factory, name: str, args=None) -> int:
         if rclpy.ok():
             raise
     finally:
+        # The stop is under way: a second Ctrl-C (or a SIGTERM after the SIGINT) must
+        # not interrupt closing the hot path or finalizing a bag half way.
+        ignore_stop_signals()
         if hot_path is not None:
             hot_path.close()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        ignore_stop_signals()          # try_shutdown puts rclpy's handlers back
     return 0
+
+
+def ignore_stop_signals() -> None:
+    """Ignore SIGINT and SIGTERM from now on: a stop has begun and must finish."""
+    import signal
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
 
 
 def lean_events():

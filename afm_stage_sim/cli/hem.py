@@ -17,16 +17,17 @@ import argparse
 import os
 import re
 import sys
-from typing import List, Optional
+from typing import TYPE_CHECKING, List, Optional
 
-import numpy as np
-
-from afm_stage_sim.io.samples import read_columns, write_columns
 from afm_stage_sim.errors import AfmStageError, InputDataError
-from afm_stage_sim.hysteresis.hem import InverseStatus, RelayHysteresis
-from afm_stage_sim.hysteresis.model import HysteresisModel
-from afm_stage_sim.hysteresis.schema import model_from_parameters
-from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from afm_stage_sim.hysteresis.model import HysteresisModel
+
+# The model, numpy and numba are imported by the subcommands that run them, so that
+# --help and a refused argument answer at once.
 
 __all__ = ['main']
 
@@ -34,11 +35,14 @@ _NEGATIVE_NUMBER = re.compile(r'^-(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$')
 
 
 def _load_model(args: argparse.Namespace) -> HysteresisModel:
+    from afm_stage_sim.hysteresis.schema import model_from_parameters
+    from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
     params = select_node(load_parameter_file(args.params), args.node)
     return model_from_parameters(params)
 
 
 def _time_steps(t: np.ndarray) -> np.ndarray:
+    import numpy as np
     if t.size < 2:
         raise InputDataError('the thermal model needs at least two rows to know its time step')
     dt = np.diff(t)
@@ -51,6 +55,8 @@ def _time_steps(t: np.ndarray) -> np.ndarray:
 
 
 def _forward(args: argparse.Namespace) -> int:
+    from afm_stage_sim.hysteresis.hem import RelayHysteresis
+    from afm_stage_sim.io.samples import read_columns, write_columns
     model = _load_model(args)
     data = read_columns(args.input, ('t', 'E'))
     if model.thermal is not None:
@@ -63,6 +69,10 @@ def _forward(args: argparse.Namespace) -> int:
 
 
 def _inverse(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from afm_stage_sim.hysteresis.hem import InverseStatus, RelayHysteresis
+    from afm_stage_sim.io.samples import read_columns, write_columns
     model = _load_model(args)
     if model.thermal is not None:
         raise InputDataError('afm-hem inverse inverts the rate-independent model (Algorithms '

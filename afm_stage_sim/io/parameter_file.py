@@ -164,14 +164,28 @@ def parse_parameters(text: str, source: str = '<string>') -> Dict[str, Dict[str,
     return out
 
 
-def load_parameter_file(path: str) -> Dict[str, Dict[str, Any]]:
-    """Read a ROS 2 parameter file as rcl does; see :func:`parse_parameters`."""
+def load_parameter_file(path: str, *, resolve_paths: bool = True) -> Dict[str, Dict[str, Any]]:
+    """Read a ROS 2 parameter file as rcl does; see :func:`parse_parameters`.
+
+    With ``resolve_paths`` the file-path parameters
+    (:data:`afm_stage_sim.io.paths.PATH_PARAMETERS`) are resolved as the nodes
+    resolve them: relative to the file's directory, ``package://`` against the
+    package's share directory.
+    """
     try:
         with open(os.fspath(path), encoding='utf-8') as fh:
             text = fh.read()
     except OSError as err:
         raise ParameterFileError(f'cannot read parameter file {path}: {err.strerror}') from err
-    return parse_parameters(text, source=str(path))
+    params = parse_parameters(text, source=str(path))
+    if resolve_paths:
+        from afm_stage_sim.io.paths import PATH_PARAMETERS, resolve_path
+        base = os.path.dirname(os.path.abspath(os.fspath(path)))
+        for section in params.values():
+            for name in PATH_PARAMETERS:
+                if isinstance(section.get(name), str):
+                    section[name] = resolve_path(section[name], base)
+    return params
 
 
 def select_node(params: Dict[str, Dict[str, Any]], node: Optional[str] = None,

@@ -44,13 +44,14 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
-from afm_stage_sim.errors import AfmStageError
 from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schema, schema_values,
                                   spin_node, validating_callback)
-from afm_stage_sim.plant.stage import StageSample
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.hysteresis.warm import warm_kernels
 from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, check_value, drift_from, limits_from,
                                         period_ns, sensor_from, stage_from_parameters)
+from afm_stage_sim.plant.stage import StageSample
 
 __all__ = ['StageSimNode', 'main']
 
@@ -70,6 +71,14 @@ def _cross_check(values: Dict[str, object]) -> Optional[str]:
     return None
 
 
+def _own_clock(name: str, value: object) -> Optional[str]:
+    """Refuse ``use_sim_time: true``: the stage is what publishes simulated time."""
+    if name == 'use_sim_time' and value is not False:
+        return ('use_sim_time must be false on stage_sim: the stage owns /clock (it '
+                'publishes the simulated time the other nodes run on), so it cannot run on it')
+    return None
+
+
 class StageSimNode(Node):
     """The truth stage with a noisy sensor, publishing sim time."""
 
@@ -86,8 +95,12 @@ class StageSimNode(Node):
             self.stage = stage_from_parameters(values, strict=False)
         except AfmStageError as err:
             raise ConfigurationError(str(err)) from err
+        reason = _own_clock('use_sim_time', self.get_parameter('use_sim_time').value)
+        if reason:
+            raise ConfigurationError(reason)
         self.add_on_set_parameters_callback(validating_callback(
-            check_value, _cross_check, lambda: schema_values(self, ALL_STAGE_PARAMETERS)))
+            check_value, _cross_check, lambda: schema_values(self, ALL_STAGE_PARAMETERS),
+            standard_check=_own_clock))
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.counters = dict.fromkeys(_COUNTERS, 0)
         self._mode = values['mode']
@@ -139,6 +152,8 @@ class StageSimNode(Node):
         self._first_step_wall: Optional[float] = None
         self._start_timer = self.create_timer(0.01, self._start_when_subscribed)
         self._start_when_subscribed()
+        # Compiled (or loaded from the cache) now, not during the first steps of the run.
+        self.get_logger().info(f'numerical kernels ready in {warm_kernels():.1f} s')
         self.get_logger().info(
             f'stage_sim ready: {self._mode}, period {self._period_ns * 1e-9:g} s, '
             f'{self.stage.model.density} N={self.stage.model.shape[0]}x'

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Optional
 
-from afm_msgs_py.parameters import ParameterSpec
+from afm_msgs_py.parameters import ParameterSpec, check_against
 from afm_stage_sim.errors import ParameterFileError
 from afm_stage_sim.hysteresis.schema import HYSTERESIS_PARAMETERS, model_from_parameters
 from afm_stage_sim.plant.rod import INTEGRATORS, RodParameters
@@ -23,7 +23,6 @@ __all__ = ['STAGE_PARAMETERS', 'ALL_STAGE_PARAMETERS', 'check_value', 'check_aga
            'drift_from', 'limits_from', 'stage_from_parameters', 'MODES']
 
 MODES = ('lockstep', 'realtime')
-_INF = float('inf')
 
 STAGE_PARAMETERS = (
     ParameterSpec('mode', 'lockstep', 'lockstep: advance one period per command stamped with '
@@ -101,40 +100,6 @@ STAGE_PARAMETERS = (
 )
 ALL_STAGE_PARAMETERS = STAGE_PARAMETERS + HYSTERESIS_PARAMETERS
 _SPECS = {spec.name: spec for spec in ALL_STAGE_PARAMETERS}
-
-
-def _type_name(value: Any) -> str:
-    if isinstance(value, bool):
-        return 'bool'
-    if isinstance(value, int):
-        return 'integer'
-    if isinstance(value, float):
-        return 'double'
-    if isinstance(value, str):
-        return 'string'
-    return 'array of doubles'
-
-
-def check_against(spec: ParameterSpec, value: Any) -> Optional[str]:
-    """Return why ``value`` does not fit ``spec`` (type, choices, range), or ``None``."""
-    name = spec.name
-    want = _type_name(spec.default)
-    got = _type_name(value) if not isinstance(value, (list, tuple)) else 'array of doubles'
-    if want == 'double' and got == 'integer':
-        value, got = float(value), 'double'
-    if got != want:
-        return f'{name} must be a {want} ({spec.description}), got {value!r}'
-    if spec.choices and value not in spec.choices:
-        return f'{name} must be one of {", ".join(spec.choices)}, got {value!r}'
-    items = list(value) if isinstance(value, (list, tuple)) else [value]
-    if want in ('double', 'integer', 'array of doubles'):
-        for v in items:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v or \
-                    v in (_INF, -_INF):
-                return f'{name} must be finite numbers, got {value!r}'
-            if spec.low is not None and v < spec.low or spec.high is not None and v > spec.high:
-                return f'{name} = {v!r} is outside [{spec.low}, {spec.high}] ({spec.description})'
-    return None
 
 
 def check_value(name: str, value: Any) -> Optional[str]:

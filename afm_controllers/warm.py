@@ -1,0 +1,28 @@
+"""Compile (or load from numba's cache) every kernel the plant and the controllers run.
+
+``python -m afm_controllers.warm`` is what ``make venv`` runs after installing, so the
+numba cache is warm when the first node starts; see :mod:`afm_stage_sim.hysteresis.warm`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+__all__ = ['warm_kernels']
+
+
+def warm_kernels() -> float:
+    """Run the hysteresis kernels and the state-space step once; return the seconds."""
+    from afm_controllers.statespace import StateSpaceController
+    from afm_stage_sim.hysteresis.warm import warm_kernels as warm_plant
+    start = time.perf_counter()
+    warm_plant()
+    one = np.ones((1, 1))
+    StateSpaceController(0.5 * one, one, one, one, dt=1e-4).step(0.0)
+    return time.perf_counter() - start
+
+
+if __name__ == '__main__':
+    print(f'numerical kernels ready in {warm_kernels():.1f} s')

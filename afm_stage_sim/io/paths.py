@@ -1,0 +1,115 @@
+"""File paths given as parameters: where a relative path in a parameter file points.
+
+A ROS user runs nodes from any directory, with a parameter file from the
+source tree or from the install's ``share/afm_stage/config``.  So a path
+parameter (:data:`PATH_PARAMETERS`) resolves as:
+
+* absolute: as given;
+* ``package://afm_stage/...``: against the package's share directory (the
+  installed one, or this source tree when the package is not installed in an
+  ament prefix, where ``config/`` sits as it does in ``share/afm_stage``);
+* relative, set by a parameter file: against that file's directory;
+* relative, set on the command line (``-p``): against the working directory,
+  as any command-line path.
+
+A node learns which file set a value from its command line
+(:func:`parameter_files`: the ``--params-file`` arguments, later files
+overriding earlier ones, as rcl applies them).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Sequence, Union
+
+from afm_stage_sim.errors import ParameterFileError
+
+__all__ = ['PATH_PARAMETERS', 'PACKAGE', 'resolve_path', 'package_share', 'parameter_files',
+           'resolve_parameter_paths']
+
+#: Parameters whose string value is a file path (relative ones are resolved).
+PATH_PARAMETERS = ('filter.model_params', 'reference.csv_path', 'waveform.csv_path')
+PACKAGE = 'afm_stage'
+_SCHEME = 'package://'
+
+
+def package_share(package: str = PACKAGE) -> Path:
+    """Return the package's share directory, or the source tree outside an ament prefix."""
+    if package != PACKAGE:
+        raise ParameterFileError(f'package://{package}/...: only package://{PACKAGE}/ paths '
+                                 'are known here')
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory(package))
+    except (ImportError, LookupError, ValueError, OSError):     # not in an ament prefix
+        return Path(__file__).resolve().parents[2]
+
+
+def resolve_path(value: str, base: Optional[Union[str, os.PathLike]] = None) -> str:
+    """Return ``value`` resolved: absolute, ``package://``, or relative to ``base``.
+
+    Examples
+    --------
+    >>> resolve_path('filter.yaml', '/opt/configs')
+    '/opt/configs/filter.yaml'
+    >>> resolve_path('/abs/model.yaml', '/opt/configs')
+    '/abs/model.yaml'
+    >>> resolve_path('')
+    ''
+    """
+    if not value:
+        return value
+    if value.startswith(_SCHEME):
+        package, _, rest = value[len(_SCHEME):].partition('/')
+        if not rest:
+            raise ParameterFileError(f'{value}: expected package://{PACKAGE}/<path>')
+        return str(package_share(package) / rest)
+    if os.path.isabs(value) or base is None:
+        return value
+    return os.path.normpath(os.path.join(os.fspath(base), value))
+
+
+def parameter_files(argv: Sequence[str]) -> List[str]:
+    """Return the ``--params-file`` arguments of a ROS command line, in order."""
+    files: List[str] = []
+    inside = False
+    for i, arg in enumerate(argv):
+        if arg == '--ros-args':
+            inside = True
+        elif arg == '--':
+            inside = False
+        elif inside and arg == '--params-file' and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
+def resolve_parameter_paths(values: Mapping[str, object], node: str,
+                            argv: Sequence[str]) -> Dict[str, object]:
+    """Return ``values`` with each relative path parameter resolved where it was set.
+
+    ``node`` is the node's fully qualified name (``/inverse_filter``); a value
+    equal to what the last parameter file setting it for this node (or for
+    ``/**``) holds is resolved against that file's directory, any other against
+    the working directory.
+    """
+    from afm_stage_sim.io.parameter_file import load_parameter_file
+    out = dict(values)
+    files = parameter_files(argv)
+    sections = []
+    for path in files:
+        try:
+            sections.append((path, load_parameter_file(path, resolve_paths=False)))
+        except ParameterFileError:
+            continue                      # rcl read it, or the node would not run
+    for name in PATH_PARAMETERS:
+        value = out.get(name)
+        if not isinstance(value, str) or not value:
+            continue
+        base = None
+        for path, params in sections:
+            for key in ('/**', node):
+                if params.get(key, {}).get(name) == value:
+                    base = Path(path).resolve().parent
+        out[name] = resolve_path(value, base if base is not None else Path.cwd())
+    return out

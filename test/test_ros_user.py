@@ -1,0 +1,225 @@
+"""The suite as a ROS user runs it: paths, parameter services, first start, signals."""
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from afm_stage_sim.errors import ParameterFileError
+from afm_stage_sim.io.parameter_file import load_parameter_file
+from afm_stage_sim.io.paths import (package_share, parameter_files, resolve_parameter_paths,
+                                    resolve_path)
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / 'config'
+
+
+@pytest.mark.parametrize('value, base, expected', [
+    ('model.yaml', '/etc/afm', '/etc/afm/model.yaml'),
+    ('../data/model.yaml', '/etc/afm/config', '/etc/afm/data/model.yaml'),
+    ('/abs/model.yaml', '/etc/afm', '/abs/model.yaml'),
+    ('', '/etc/afm', ''),
+])
+def test_resolve_path_table(value, base, expected):
+    assert resolve_path(value, base) == expected
+
+
+def test_package_paths_resolve_against_the_share_directory():
+    share = package_share()
+    assert (share / 'config' / 'closed_loop.yaml').is_file()
+    assert resolve_path('package://afm_stage/config/closed_loop.yaml') == \
+        str(share / 'config' / 'closed_loop.yaml')
+    with pytest.raises(ParameterFileError, match='only package://afm_stage/'):
+        resolve_path('package://other_pkg/config/x.yaml')
+    with pytest.raises(ParameterFileError, match=r'expected package://afm_stage/<path>'):
+        resolve_path('package://afm_stage')
+
+
+def test_a_parameter_file_resolves_its_relative_paths_against_its_own_directory():
+    params = load_parameter_file(str(CONFIG / 'closed_loop.yaml'))
+    assert params['/inverse_filter']['filter.model_params'] == \
+        str(CONFIG / 'filter_thermal_n24.yaml')
+    raw = load_parameter_file(str(CONFIG / 'closed_loop.yaml'), resolve_paths=False)
+    assert raw['/inverse_filter']['filter.model_params'] == 'filter_thermal_n24.yaml'
+
+
+def test_a_node_resolves_a_path_where_it_was_set(tmp_path, monkeypatch):
+    first = tmp_path / 'a' / 'one.yaml'
+    second = tmp_path / 'b' / 'two.yaml'
+    for path, value in ((first, 'm1.yaml'), (second, 'm2.yaml')):
+        path.parent.mkdir()
+        path.write_text(f'inverse_filter:\n  ros__parameters:\n    filter:\n'
+                        f'      model_params: {value}\n')
+    argv = ['inverse_filter', '--ros-args', '--params-file', str(first), '--params-file',
+            str(second), '-p', 'x:=1']
+    assert parameter_files(argv) == [str(first), str(second)]
+    values = {'filter.model_params': 'm2.yaml', 'filter.type': 'model'}
+    got = resolve_parameter_paths(values, '/inverse_filter', argv)
+    assert got['filter.model_params'] == str(second.parent / 'm2.yaml')   # the last file wins
+    # Set on the command line (no file holds this value): the working directory's.
+    monkeypatch.chdir(tmp_path)
+    got = resolve_parameter_paths({'filter.model_params': 'cli.yaml'}, '/inverse_filter', argv)
+    assert got['filter.model_params'] == str(tmp_path / 'cli.yaml')
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('where', ['source tree', 'install'])
+@pytest.mark.parametrize('exe', ['inverse_filter', 'controller', 'reference', 'stage_sim'])
+def test_the_shipped_closed_loop_file_starts_every_node_anywhere(procs, tmp_path, where, exe):
+    import shutil
+    from rosgraph import Driver
+    config = CONFIG / 'closed_loop.yaml'
+    if where == 'install':          # the layout setup.py installs: share/afm_stage/config/
+        share = tmp_path / 'share' / 'afm_stage' / 'config'
+        shutil.copytree(CONFIG, share)
+        config = share / 'closed_loop.yaml'
+    proc = procs.start(exe, '--ros-args', '--params-file', str(config))
+    driver = Driver()
+    try:
+        got = driver.get_parameters(exe, 'use_sim_time')
+    finally:
+        driver.close()
+    assert got == [False]
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+
+
+def _parameter_dump(driver, node):
+    """Every parameter of ``node`` as ParameterValue messages, with its read-only flag."""
+    from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters
+    names = driver.call(node, 'list_parameters', ListParameters,
+                        ListParameters.Request()).result.names
+    values = driver.call(node, 'get_parameters', GetParameters,
+                         GetParameters.Request(names=names)).values
+    described = driver.call(node, 'describe_parameters', DescribeParameters,
+                            DescribeParameters.Request(names=names)).descriptors
+    return list(zip(names, values, (d.read_only for d in described)))
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('exe', ['stage_sim', 'field_source', 'controller', 'inverse_filter',
+                                 'reference'])
+def test_a_nodes_own_dump_loads_back_through_the_parameter_service(procs, exe):
+    # What `ros2 param dump` then `ros2 param load` sends: every value as the
+    # ParameterValue message the node gave, arrays as array.array on the node's side.
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.srv import SetParameters
+    from rosgraph import Driver
+    proc = procs.start(exe)
+    driver = Driver()
+    try:
+        dump = _parameter_dump(driver, exe)
+        assert any(v.type == 8 for _, v, _ in dump) or exe != 'stage_sim'   # a double array
+        for name, value, read_only in dump:
+            request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)])
+            result = driver.call(exe, 'set_parameters', SetParameters, request).results[0]
+            if read_only:
+                assert not result.successful and 'read-only' in result.reason, name
+            else:
+                assert result.successful, f'{name}: {result.reason}'
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+
+
+@pytest.mark.ros
+def test_the_stage_accepts_use_sim_time_false_and_refuses_true_with_the_reason(procs):
+    from rosgraph import Driver
+    proc = procs.start('stage_sim')
+    driver = Driver()
+    try:
+        assert driver.set_parameters('stage_sim', use_sim_time=False)[0].successful
+        refused = driver.set_parameters('stage_sim', use_sim_time=True)[0]
+        assert not refused.successful
+        assert 'the stage owns /clock' in refused.reason
+        ok = driver.set_parameters('stage_sim', sensor__line_harmonics=[0.0, 1e-9])[0]
+        assert ok.successful, ok.reason
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+
+
+def test_numba_kernels_are_cached_by_the_warm_up_the_install_runs():
+    # make venv runs the warm-up; after it, a new process loads every kernel the Python
+    # side calls from the cache and compiles none (a first start pays nothing).
+    import re
+    called = sorted({name for module in ('hem.py', 'thermal.py') for name in re.findall(
+        r'_kernels\.(\w+)\(', (ROOT / 'afm_stage_sim' / 'hysteresis' / module).read_text())})
+    assert 'relay_forward_one' in called and 'thermal_forward_packed' in called
+    code = ('from afm_controllers.warm import warm_kernels; warm_kernels(); '
+            'from afm_stage_sim.hysteresis import _kernels; '
+            'from afm_controllers import statespace; '
+            f'ds = [getattr(_kernels, n) for n in {called!r}] + [statespace._step]; '
+            'print(sum(len(d.stats.cache_misses) for d in ds), '
+            'sum(len(d.stats.cache_hits) for d in ds), '
+            "','.join(d.__name__ for d in ds if not d.signatures) or '-')")
+    for _ in range(2):                  # the first run may compile (the code changed)
+        out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                             timeout=300, check=True).stdout.split()
+    misses, hits, unused = int(out[0]), int(out[1]), out[2]
+    assert unused == '-', f'kernels the warm-up never runs: {unused}'
+    assert misses == 0 and hits >= len(called)
+
+
+def test_afm_hem_help_does_not_load_the_model():
+    code = ('import sys; from afm_stage_sim.cli import hem; '
+            'print(sorted(m for m in ("numba", "scipy", "numpy") if m in sys.modules))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.strip()
+    assert out == '[]'
+
+
+STOPPABLE = [
+    ('stage_sim', ()),
+    ('field_source', ()),
+    ('controller', ()),
+    ('inverse_filter', ()),
+    ('reference', ()),
+]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('signals', [(signal.SIGINT, signal.SIGINT), (signal.SIGTERM,),
+                                     (signal.SIGINT, signal.SIGTERM)],
+                         ids=['double SIGINT', 'SIGTERM', 'SIGINT then SIGTERM'])
+@pytest.mark.parametrize('exe, args', STOPPABLE, ids=[e for e, _ in STOPPABLE])
+def test_any_stop_signals_end_a_node_cleanly(procs, exe, args, signals):
+    from rosgraph import Driver
+    proc = procs.start(exe, *args)
+    driver = Driver()
+    try:
+        driver.get_parameters(exe, 'use_sim_time')       # up and serving
+    finally:
+        driver.close()
+    for k, sig in enumerate(signals):
+        if k:
+            time.sleep(0.05)            # the stimulus: a second signal 50 ms later
+        proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert 'Traceback' not in err and 'KeyboardInterrupt' not in err
+
+
+@pytest.mark.ros
+def test_a_double_sigint_to_the_recorder_still_finalizes_the_bag(procs, tmp_path):
+    from afm_msgs_py.bag import BagReader
+    from rosgraph import Driver
+    bag = tmp_path / 'bag'
+    proc = procs.start('recorder', '--ros-args', '-p', f'output:={bag}')
+    driver = Driver()
+    try:
+        driver.get_parameters('recorder', 'use_sim_time')
+    finally:
+        driver.close()
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert 'Traceback' not in err
+    assert BagReader(str(bag)).complete
