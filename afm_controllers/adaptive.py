@@ -191,7 +191,8 @@ def track_adaptive(stage: Stage, model: HysteresisModel, frequency: float, ampli
 
 def run_adaptive(make_stage: Callable[[], Stage], *, frequency: float = 2.79,
                  amplitude_fraction: float = 0.6, runs: int = 8, N: int = 32,
-                 Ee_max: float = 1.2e6, wait: bool = True) -> AdaptiveRun:
+                 Ee_max: float = 1.2e6, wait: bool = True,
+                 on_run: Optional[Callable[[], None]] = None) -> AdaptiveRun:
     """Compare the fixed and the adaptive inverse over ``runs`` tracking runs.
 
     ``make_stage`` builds the (drifting) truth stage; it is called twice, so
@@ -199,6 +200,7 @@ def run_adaptive(make_stage: Callable[[], Stage], *, frequency: float = 2.79,
     identified on a triangle-field run at ``frequency`` (from the depoled
     stage).  With ``wait`` each update finishes before the next run (a
     reproducible comparison); without it a run uses whatever model is ready.
+    ``on_run()`` is called after each pair of runs.
     """
     stages = [make_stage(), make_stage()]
     gain = stages[0].rod.params.static_gain
@@ -222,6 +224,8 @@ def run_adaptive(make_stage: Callable[[], Stage], *, frequency: float = 2.79,
             adaptive.start_update()
             if wait:
                 adaptive.wait()
+            if on_run is not None:
+                on_run()
     finally:
         adaptive.close()
     return out

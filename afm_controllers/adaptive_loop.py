@@ -361,14 +361,16 @@ def run_adaptive_loop(make_stage: Callable[[], Stage],
                       reference: Reference, *, duration: float, window: float = 0.5,
                       blend: float = 0.1, after: float = 0.0,
                       E_min: float = -3.0e6, E_max: float = 3.0e6,
-                      synchronous: bool = True) -> AdaptiveLoopRun:
+                      synchronous: bool = True,
+                      on_progress: Optional[Callable[[int], None]] = None) -> AdaptiveLoopRun:
     """Run the same loop with the fixed and the online inverse on two copies of a stage.
 
     ``make_stage`` and ``make_controller`` are each called twice (one per
     loop).  The errors ``r - u`` (true displacement) are reported per
     ``window`` of the run from ``after`` s on.  ``synchronous`` (default): each
     update is swapped in at the end of its window, so the comparison repeats;
-    otherwise whenever the worker is done, as on the ROS graph.
+    otherwise whenever the worker is done, as on the ROS graph.  ``on_progress(n)``
+    is called with the steps each loop has just run (``2 x duration / period`` in all).
     """
     stages = [make_stage(), make_stage()]
     period = stages[0].period
@@ -378,8 +380,10 @@ def run_adaptive_loop(make_stage: Callable[[], Stage],
     online = OnlineInverse(model, gain=gain, E_min=E_min, E_max=E_max, period=period,
                            window=window, blend=blend, synchronous=synchronous)
     try:
-        runs = (run_closed_loop(stages[0], make_controller(), fixed, reference, steps),
-                run_closed_loop(stages[1], make_controller(), online, reference, steps))
+        runs = (run_closed_loop(stages[0], make_controller(), fixed, reference, steps,
+                                on_progress=on_progress),
+                run_closed_loop(stages[1], make_controller(), online, reference, steps,
+                                on_progress=on_progress))
         online.wait()
     except (AfmStageError, ValueError) as err:
         raise ControllerError(f'adaptive loop run failed: {err}') from err

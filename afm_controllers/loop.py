@@ -9,7 +9,7 @@ filter (V/m), then the stage holds ``E_k`` over ``[t_k, t_{k+1})``.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Optional, Protocol
+from typing import Callable, NamedTuple, Optional, Protocol
 
 import numpy as np
 
@@ -57,8 +57,12 @@ class ClosedLoopRun(NamedTuple):
 
 def run_closed_loop(stage: Stage, controller: Controller,
                     inverse_filter: Optional[FieldFilter], reference: Reference,
-                    steps: int) -> ClosedLoopRun:
+                    steps: int, *,
+                    on_progress: Optional[Callable[[int], None]] = None) -> ClosedLoopRun:
     """Run ``steps`` control periods; arrays hold the values at ``t_k``, k = 0..steps-1.
+
+    ``on_progress(n)``, if given, is called with the number of steps just done
+    after every chunk of them (a progress bar's ``update``).
 
     ``field[k]`` (and ``clamped[k]``: it was outside the amplifier limits) is
     the command held over ``[t_k, t_{k+1})``; the state arrays are at ``t_k``.
@@ -106,6 +110,8 @@ def run_closed_loop(stage: Stage, controller: Controller,
                     observe(sample.measurement)
         for name, buf in zip(ClosedLoopRun._fields, buffers):
             out[name][start:start + n] = buf[:n]
+        if on_progress is not None:
+            on_progress(n)
     return ClosedLoopRun(**out)
 
 

@@ -104,7 +104,9 @@ afm_keep_logs() {
 
 afm_setup() {
     AFM_LOGS="$(mktemp -d "${TMPDIR:-/tmp}/afm_launch.XXXXXX")"
-    trap 'echo "interrupted: stopping the graph" >&2; afm_stop_all; afm_cleanup; exit 130' INT TERM
+    # Further Ctrl-C or SIGTERM during the stop are ignored: the stop must finish the bag.
+    trap 'trap "" INT TERM; echo "interrupted: stopping the graph" >&2; afm_stop_all;
+          afm_cleanup; exit 130' INT TERM
     trap 'afm_stop_all; afm_cleanup' EXIT
 }
 
@@ -185,10 +187,20 @@ afm_wait_recorder_sees() {
 
 afm_run_until_stage_ends() {
     # Wait for stage_sim to end its run while watching the others; then stop them all.
-    local stage_pid name
+    local stage_pid name line shown=""
     stage_pid="$(afm_pid stage_sim)"
     echo "running ${DURATION} s of simulated time ..."
     while kill -0 "$stage_pid" 2>/dev/null; do
+        # The stage's progress line (steps done / total, steps/s, ETA), on a terminal only
+        # (or with AFM_PROGRESS=1): a run piped into a file stays clean.
+        if [[ -t 2 || "${AFM_PROGRESS:-0}" == 1 ]]; then
+            line="$(grep -h 'progress:' "$AFM_LOGS/stage_sim.log" 2>/dev/null | tail -n 1 |
+                    sed 's/.*\]: //' || true)"
+            if [[ -n "$line" && "$line" != "$shown" ]]; then
+                printf '\r%s' "$line" >&2
+                shown="$line"
+            fi
+        fi
         for name in "${AFM_NAMES[@]}"; do
             [[ "$name" == stage_sim ]] && continue
             if ! kill -0 "$(afm_pid "$name")" 2>/dev/null; then
@@ -200,6 +212,7 @@ afm_run_until_stage_ends() {
         done
         sleep 0.2
     done
+    [[ -n "$shown" ]] && printf '\n' >&2
     afm_stop stage_sim
     afm_stop_all
     grep -h 'run complete' "$AFM_LOGS/stage_sim.log" | sed 's/.*\]: //' || true

@@ -186,7 +186,10 @@ def test_closed_loop_script_recording_equals_the_offline_engine(tmp_path):
     assert "type: 'pi'" in params['/controller']
 
 
-def test_ctrl_c_stops_the_whole_graph_and_keeps_the_recording(tmp_path):
+@pytest.mark.parametrize('signals', [(signal.SIGINT,), (signal.SIGINT, signal.SIGINT),
+                                     (signal.SIGTERM,)],
+                         ids=['Ctrl-C', 'double Ctrl-C', 'SIGTERM'])
+def test_ctrl_c_stops_the_whole_graph_and_keeps_the_recording(tmp_path, signals):
     bag = tmp_path / 'stopped'
     run = Script('launch_closed_loop.sh', '--bag', str(bag), '--controller', 'pi',
                  '--duration', '100')
@@ -196,8 +199,12 @@ def test_ctrl_c_stops_the_whole_graph_and_keeps_the_recording(tmp_path):
             '/stage/truth', 0) < 200:
         assert time.monotonic() < reader_deadline, 'the loop did not run'
         time.sleep(0.5)      # polling the bag on disk: the script offers no other signal
-    run.proc.send_signal(signal.SIGINT)
+    for k, sig in enumerate(signals):
+        if k:
+            time.sleep(0.05)            # the stimulus: a second signal 50 ms later
+        run.proc.send_signal(sig)
     assert run.finish(timeout=90) == 130, run.output
+    assert 'Traceback' not in run.output
     assert 'interrupted: stopping the graph' in run.output
     assert run.orphans() == [], run.output
     reader = BagReader(bag)
@@ -399,3 +406,15 @@ def test_replay_refuses_a_type_this_installation_lacks(procs, tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 2
     assert 'nav_msgs/msg/Odometry is not installed' in err and 'Traceback' not in err
+
+
+@pytest.mark.parametrize('asked', [True, False], ids=['AFM_PROGRESS=1', 'piped'])
+def test_the_launch_scripts_show_the_stages_progress_only_when_asked(tmp_path, asked):
+    proc = subprocess.run(['bash', str(SCRIPTS / 'launch_open_loop.sh'), '--bag',
+                           str(tmp_path / 'run'), '--duration', '0.5', '--params',
+                           str(REPO / 'config' / 'stage.yaml')],
+                          env=dict(ENV, AFM_PROGRESS='1' if asked else '0'),
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert ('progress:' in proc.stderr) is asked, proc.stderr
+    assert 'progress:' not in proc.stdout and 'run complete' in proc.stdout

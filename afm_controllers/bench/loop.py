@@ -34,6 +34,7 @@ from afm_controllers.robust import PlantParameters, Weights, design, generalized
 from afm_controllers.schema import make_controller, make_filter, make_reference
 from afm_stage_sim.bench.stage import StealMeter, measure_graph, measure_ring, spin_up
 from afm_stage_sim.io.parameter_file import parse_parameters
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 from afm_stage_sim.plant.schema import stage_from_parameters
 
 __all__ = ['main']
@@ -85,6 +86,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='afm-loop-bench', description=__doc__.split('\n')[0])
     parser.add_argument('--seconds', type=float, default=5.0)
     parser.add_argument('--steps', type=int, default=20000)
+    add_progress_options(parser)
     args = parser.parse_args(argv)
     env = dict(os.environ)
     env.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
@@ -108,6 +110,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'afm-loop-bench: error: {err}', file=sys.stderr)
         return 1
     rows = []
+    bar = progress(2, 'afm-loop-bench', enabled=progress_enabled(args), unit='controller')
     for kind in ('pi', 'hinf'):
         config = _CONFIG.format(kind=kind, root=_ROOT, filter=_RELAY_FILTER)
         four = [[str(bindir / exe), '--ros-args', '--params-file', '{config}']
@@ -131,6 +134,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                 return 1
         rows.append((kind, separate, steal, executor_only, composed[0], composed[1],
                      _offline(kind, args.steps), _offline(kind, args.steps, _THERMAL_FILTER)))
+        bar.update(1)
+    bar.close()
     print('| controller (model filter, N = 80) | 4 processes steps/s (goal >= 1000) | '
           'host steal | 4 processes, executor only | ratio | composed, local bus '
           '(goal >= 3000) | composed, DDS only | offline engine (goal >= 50,000) | '

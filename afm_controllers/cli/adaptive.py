@@ -30,6 +30,7 @@ from typing import List, Optional
 
 from afm_controllers.errors import ControllerError
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
 __all__ = ['main']
 
@@ -97,10 +98,13 @@ def _closed_loop(args, params_path: str, table_path: str) -> None:
                               f'compare with), got {inverse.kind!r}')
     reference = Reference('crcs', r0=0.0, r1=15e-6, t1=0.05, t2=0.15, t3=0.2,
                           amplitude=10e-6, frequency=args.frequency)
-    result = run_adaptive_loop(lambda: stage_from_parameters(stage_params),
-                               lambda: make_controller(controller)[0], inverse.model,
-                               reference, duration=args.duration, window=args.window,
-                               after=args.window, E_min=inverse.E_min, E_max=inverse.E_max)
+    steps = 2 * int(round(args.duration / period))       # the fixed loop, then the online one
+    with progress(steps, 'afm-adaptive', enabled=progress_enabled(args)) as bar:
+        result = run_adaptive_loop(lambda: stage_from_parameters(stage_params),
+                                   lambda: make_controller(controller)[0], inverse.model,
+                                   reference, duration=args.duration, window=args.window,
+                                   after=args.window, E_min=inverse.E_min,
+                                   E_max=inverse.E_max, on_progress=bar.update)
     os.makedirs(args.output, exist_ok=True)
     _plot_loop(os.path.join(args.output, 'adaptive_loop.png'), result)
     lines = ['| window ends (s) | temperature rise (K) | fixed: RMS, max error (um) | '
@@ -148,6 +152,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='--closed-loop: simulated time, s')
     parser.add_argument('--window', type=float, default=0.5,
                         help='--closed-loop: re-identification window, s')
+    add_progress_options(parser)
     args = parser.parse_args(argv)
     if args.runs < 1:
         parser.error(f'--runs must be >= 1, got {args.runs}')
@@ -173,8 +178,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.heating is not None:
             params['drift.heating'] = args.heating
         stage_from_parameters(params)               # refuse bad parameters before running
-        result = run_adaptive(lambda: stage_from_parameters(params), frequency=args.frequency,
-                              runs=args.runs, N=args.N)
+        with progress(args.runs, 'afm-adaptive', enabled=progress_enabled(args),
+                      unit='run') as bar:
+            result = run_adaptive(lambda: stage_from_parameters(params),
+                                  frequency=args.frequency, runs=args.runs, N=args.N,
+                                  on_run=lambda: bar.update(1))
     except (AfmStageError, ControllerError, OSError) as err:
         print(f'afm-adaptive: error: {err}', file=sys.stderr)
         return 2

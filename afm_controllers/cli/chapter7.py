@@ -25,6 +25,7 @@ from typing import List, Optional
 from afm_controllers.errors import ControllerError
 from afm_msgs_py.errors import BagError
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
 __all__ = ['main']
 
@@ -132,17 +133,31 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--no-adaptive', action='store_true',
                         help='skip the adaptive inverse (one learning run per case)')
     parser.add_argument('--force', action='store_true', help='replace an existing output')
+    add_progress_options(parser)
     args = parser.parse_args(argv)
     if args.thermal_N < 0:
         parser.error(f'--thermal-N must be >= 0, got {args.thermal_N}')
     from afm_controllers.cli._runbags import bag_recorder
-    from afm_controllers.open_loop import run_experiment
+    from afm_controllers.open_loop import CASES, run_experiment
     from afm_stage_sim.io.samples import write_text
     from afm_msgs_py.parameters import format_parameter_file
     from afm_stage_sim.hysteresis.schema import model_to_parameters
     from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
     from afm_stage_sim.plant.schema import stage_from_parameters
     table_path = os.path.join(args.output, 'table.md')
+    # The experiment's stages: 3 recordings, 3 fits, the thermal fit, each case with its
+    # thermal and adaptive tracking, 2 repeats.
+    per_case = 1 + bool(args.thermal_N) + (not args.no_adaptive)
+    stages = 3 + 3 + bool(args.thermal_N) + len(CASES) * per_case + 2
+    bar = progress(stages, 'afm-chapter7', enabled=progress_enabled(args), unit='stage')
+    started: List[str] = []
+
+    def advance(text: str) -> None:         # called as each stage starts
+        if started:
+            bar.update(1)
+        started.append(text)
+        bar.set_postfix_str(text)
+
     try:
         if os.path.exists(table_path) and not args.force:
             raise FileExistsError(f'{table_path} exists; refusing to overwrite it (use --force)')
@@ -159,11 +174,13 @@ def main(argv: Optional[List[str]] = None) -> int:
                                     Ee_max=args.Ee_max, record=bag_recorder(bags, params),
                                     thermal_N=args.thermal_N or None,
                                     adaptive=None if args.no_adaptive else track_adaptive,
-                                    progress=lambda text: print(text, '...', file=sys.stderr,
-                                                                flush=True))
+                                    progress=advance)
+        bar.update(1)
     except (AfmStageError, ControllerError, BagError, OSError) as err:
         print(f'afm-chapter7: error: {err}', file=sys.stderr)
         return 2
+    finally:
+        bar.close()
     fits = []
     for frequency, fit in experiment.fits.items():
         name = f'model_{frequency:g}Hz.yaml'

@@ -6,7 +6,9 @@ and max tracking error after the transient, the residual (4.1) / Table 7.1
 over the run, the measured error, control effort, time in saturation, clamps,
 late and rejected commands, watchdog trips (see :mod:`afm_controllers.metrics`).
 With ``--output`` it also writes PNG plots (reference vs displacement, error,
-field; runs overlaid) and ``report.md``.  Exit 2 with one line on a missing,
+field; runs overlaid, the error one panel per run when the runs' errors differ by more than
+20x, :mod:`afm_controllers.plots`) and ``report.md``.  Reading large bags shows progress on
+a terminal.  Exit 2 with one line on a missing,
 corrupt or unsuitable bag.
 """
 
@@ -20,10 +22,12 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.metrics import RunMetrics, as_row, run_metrics
+from afm_controllers.plots import plot_runs
 from afm_msgs_py.bag.runs import ROLES, RunSeries, read_run
 from afm_msgs_py.errors import BagError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.parameter_file import parse_parameters
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
 __all__ = ['main', 'label_of', 'markdown_table']
 
@@ -72,33 +76,6 @@ def _text_table(rows: Sequence[Dict[str, str]]) -> str:
     return '\n'.join([fmt.format(*keys)] + [fmt.format(*(r[k] for k in keys)) for r in rows])
 
 
-def _plot(runs: List[RunSeries], labels: List[str], out: Path, after: float) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    specs = (('tracking.png', 'displacement (um)'), ('error.png', 'error r - u (um)'),
-             ('field.png', 'field command E (MV/m)'))
-    for name, ylabel in specs:
-        fig, ax = plt.subplots(figsize=(9, 4), dpi=100)
-        for i, (run, label) in enumerate(zip(runs, labels)):
-            if name == 'tracking.png':
-                if i == 0:
-                    ax.plot(run.time, run.reference * 1e6, 'k--', lw=1.0, label='reference r')
-                ax.plot(run.time, run.displacement * 1e6, lw=0.9, label=f'u: {label}')
-            elif name == 'error.png':
-                ax.plot(run.time, (run.reference - run.displacement) * 1e6, lw=0.7, label=label)
-            else:
-                ax.plot(run.time, run.field / 1e6, lw=0.7, label=label)
-        ax.axvline(after, color='0.6', lw=0.8, ls=':')
-        ax.set_xlabel('t (s)')
-        ax.set_ylabel(ylabel)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / name)
-        plt.close(fig)
-
-
 def main(argv: Optional[List[str]] = None) -> int:
     """Run; exit 0, or 2 with a message."""
     parser = argparse.ArgumentParser(prog='afm-compare', description=__doc__.split('\n')[0])
@@ -114,6 +91,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--labels', nargs='+', help='one label per bag (default: from the '
                         "bag's parameters)")
     parser.add_argument('--force', action='store_true', help='overwrite an existing report')
+    add_progress_options(parser)
     args = parser.parse_args(argv)
     if args.labels and len(args.labels) != len(args.bags):
         parser.error(f'--labels needs one label per bag ({len(args.bags)}), got '
@@ -133,8 +111,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     rows: List[Dict[str, str]] = []
     figures: List[RunMetrics] = []
     try:
-        for bag in args.bags:
-            runs.append(read_run(bag, args.namespace, overrides))
+        with progress(len(args.bags), 'reading bags', enabled=progress_enabled(args),
+                      unit='bag') as bar:
+            for bag in args.bags:
+                runs.append(read_run(bag, args.namespace, overrides))
+                bar.update(1)
         labels = args.labels or [label_of(r) for r in runs]
         for run, label in zip(runs, labels):
             m = run_metrics(run.time, run.reference, run.displacement, run.measurement,
@@ -156,7 +137,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         out = Path(args.output)
         try:
             out.mkdir(parents=True, exist_ok=True)
-            _plot(runs, labels, out, args.after)
+            plot_runs(runs, labels, out, args.after)
             report = ['# Run comparison', '', f'Window: {window}; tracking error e = r - u '
                       '(reference minus true displacement); R (4.1) = RMS of e over the run.',
                       '', markdown_table(rows), '']

@@ -1,8 +1,9 @@
 """``afm-fidelity``: the numerical examples of thesis Chapters 5 and 6, regenerated.
 
 Runs each case offline on the truth stage of ``--params`` (sensor noise on)
-and writes ``OUTPUT/fidelity.md`` (the table) and one PNG per case (reference
-vs displacement, and tracking error), then prints the table.  Cases:
+and writes ``OUTPUT/fidelity.md`` (the table) and one PNG per case (reference,
+true and measured displacement, tracking error, field, as ``afm-sim --plot``
+draws a run), then prints the table; a terminal shows the cases' progress.  Cases:
 
 * Figs. 5.4-5.5: P and PI at 1 Hz without disturbance (no filter, no hysteresis);
 * Figs. 5.6-5.9: PI at 1 and 10 Hz with ``d`` from inversion error (model
@@ -33,9 +34,11 @@ from afm_controllers.cli.sim import load_closed_loop
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop import run_closed_loop, tracking_errors
 from afm_controllers.margins import LoopMargins, filter_gain_span
+from afm_controllers.plots import plot_run
 from afm_controllers.reference import Reference
 from afm_controllers.schema import make_controller, make_filter
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 from afm_stage_sim.plant.schema import stage_from_parameters
 
 __all__ = ['main', 'CASES', 'GOALS']
@@ -70,10 +73,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='afm-fidelity', description=__doc__.split('\n')[0])
     parser.add_argument('--params', default='config/closed_loop.yaml')
     parser.add_argument('--output', default='docs/fidelity')
+    add_progress_options(parser)
     args = parser.parse_args(argv)
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    bar = progress(len(CASES), 'afm-fidelity', enabled=progress_enabled(args), unit='case')
     try:
         sec = load_closed_loop(args.params)
         out = Path(args.output)
@@ -98,24 +100,15 @@ def main(argv: Optional[List[str]] = None) -> int:
             rms, worst = tracking_errors(run, after)
             goal = GOALS.get((kind, filt, freq))
             rows.append((fig, kind, _D[filt], freq, rms, worst, goal, time.monotonic() - t0))
-            f, ax = plt.subplots(2, 1, figsize=(8, 5.5), dpi=90, sharex=True)
-            ax[0].plot(run.time, run.reference * 1e6, 'k--', lw=1, label='reference r')
-            ax[0].plot(run.time, run.displacement * 1e6, lw=1, label='displacement u')
-            ax[0].set_ylabel('um')
-            ax[0].legend(fontsize=8)
-            ax[1].plot(run.time, (run.reference - run.displacement) * 1e6, lw=0.8)
-            ax[1].set_ylabel('error r - u (um)')
-            ax[1].set_xlabel('t (s)')
-            ax[0].set_title(f'Fig. {fig}: {kind.upper()} at {freq:g} Hz, {_D[filt]}')
-            for a in ax:
-                a.grid(alpha=0.3)
-            f.tight_layout()
             name = fig.strip('()').replace(' at ', '_').replace(' ', '').replace('.', '_')
-            f.savefig(out / f'fig_{name}.png')
-            plt.close(f)
+            plot_run(str(out / f'fig_{name}.png'), run, after=after,
+                     title=f'Fig. {fig}: {kind.upper()} at {freq:g} Hz, {_D[filt]}')
+            bar.update(1)
     except (AfmStageError, ControllerError) as err:
         print(f'afm-fidelity: error: {err}', file=sys.stderr)
         return 2
+    finally:
+        bar.close()
     lines = ['| thesis fig. | controller | disturbance | f (Hz) | RMS error (um) | max error (um) '
              '| goal (max) | run (s) |', '|---|---|---|---|---|---|---|---|']
     for fig, kind, d, freq, rms, worst, goal, secs in rows:

@@ -27,6 +27,7 @@ from typing import List, Optional
 from afm_controllers.errors import ControllerError
 from afm_msgs_py.errors import BagError
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
 __all__ = ['main']
 
@@ -49,11 +50,14 @@ def main(argv: Optional[List[str]] = None) -> int:
                         '0.279 Hz run')
     parser.add_argument('--node', default='inverse_filter', help='node name of the output file')
     parser.add_argument('--force', action='store_true', help='overwrite the output')
+    add_progress_options(parser)
     args = parser.parse_args(argv)
     from afm_controllers.cli._runbags import bag_recorder
     from afm_controllers.open_loop import (IDENTIFICATION_RUNS, drive, identify_from_runs,
                                            identify_thermal_from_runs, triangle)
     from afm_stage_sim.io.samples import write_text
+    bar = progress(len(IDENTIFICATION_RUNS) + 1, 'afm-identify-stage',
+                   enabled=progress_enabled(args), unit='stage')
     from afm_msgs_py.parameters import format_parameter_file
     from afm_stage_sim.hysteresis.schema import model_to_parameters
     from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
@@ -74,11 +78,12 @@ def main(argv: Optional[List[str]] = None) -> int:
             record = bag_recorder(folder, params)
             runs = []
             for frequency, periods in IDENTIFICATION_RUNS:
-                print(f'recording the {frequency} Hz run ...', file=sys.stderr, flush=True)
+                bar.set_postfix_str(f'recording the {frequency} Hz run')
                 arrays = drive(stage, triangle(frequency, E_max, periods, stage.period))
                 back = record(f'identification_{frequency:g}Hz', arrays)
                 runs.append((back['time'], back['field'], back['measurement']))
-        print('identifying ...', file=sys.stderr, flush=True)
+                bar.update(1)
+        bar.set_postfix_str('identifying')
         if args.rate_independent:
             fit = identify_from_runs(runs, gain, which=0, N=args.N, Ee_max=args.Ee_max)
             what = f'general densities, N = {args.N}, from the {IDENTIFICATION_RUNS[0][0]} Hz run'
@@ -90,9 +95,12 @@ def main(argv: Optional[List[str]] = None) -> int:
                     f'runs:\neta = {fit.model.eta:.4g} V m/C, beta = {th.beta:.4g} C/m^2, '
                     f'tau = {th.tau:.4g} s (rate-independent start: R = '
                     f'{fit.parameters["start_residual"]:.4g} C/m^2)')
+        bar.update(1)
     except (AfmStageError, ControllerError, BagError, OSError) as err:
         print(f'afm-identify-stage: error: {err}', file=sys.stderr)
         return 2
+    finally:
+        bar.close()
     report = (f'identified by afm-identify-stage --params {os.path.basename(args.params)}:\n'
               f'{what};\nresidual (4.1) R = {fit.residual:.4g} C/m^2 '
               f'({fit.residual * gain * 1e6:.3f} um), '

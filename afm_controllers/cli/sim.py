@@ -23,12 +23,14 @@ import numpy as np
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop import run_closed_loop, tracking_errors
 from afm_controllers.margins import filter_gain_span
+from afm_controllers.plots import plot_run
 from afm_controllers.schema import (CONTROLLER_TYPES, make_controller, make_filter, make_reference)
 from afm_msgs_py.bag.runs import write_run
 from afm_msgs_py.errors import BagError
 from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.parameter_file import load_parameter_file
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 from afm_stage_sim.io.samples import write_columns
 from afm_stage_sim.plant.schema import stage_from_parameters
 
@@ -57,9 +59,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--bag', help='bag folder to write the run to (must not exist)')
     parser.add_argument('--decimation', type=int, default=1,
                         help='write every n-th step to the bag (small reference bags)')
+    parser.add_argument('--plot', help='PNG of the run: reference, true and measured '
+                        'displacement, error, field')
+    add_progress_options(parser)
     args = parser.parse_args(argv)
-    if not args.output and not args.bag:
-        parser.error('give --bag DIR and/or --output FILE.csv')
+    if not args.output and not args.bag and not args.plot:
+        parser.error('give --bag DIR, --output FILE.csv and/or --plot FILE.png')
+    if args.plot and os.path.exists(args.plot) and not args.force:
+        print(f'afm-sim: error: {args.plot} exists; refusing to overwrite it (use --force)',
+              file=sys.stderr)
+        return 2
     if args.bag and os.path.exists(args.bag):
         print(f'afm-sim: error: bag {args.bag} exists already; choose a new folder',
               file=sys.stderr)
@@ -85,7 +94,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         if steps < 1:
             raise ControllerError(f'--duration must be at least one control period '
                                   f'({stage.period} s)')
-        run = run_closed_loop(stage, controller, inverse, reference, steps)
+        with progress(steps, 'afm-sim', enabled=progress_enabled(args)) as bar:
+            run = run_closed_loop(stage, controller, inverse, reference, steps,
+                                  on_progress=bar.update)
         if args.output:
             write_columns(args.output, {'t': run.time, 'r': run.reference,
                                         'y': run.measurement, 'u_true': run.displacement,
@@ -93,12 +104,16 @@ def main(argv: Optional[List[str]] = None) -> int:
                           overwrite=args.force)
         if args.bag:
             _write_bag(args.bag, run, sec, ctl_params, filt_params, args.decimation)
+        if args.plot:
+            plot_run(args.plot, run, after=args.after,
+                     title=f'{ctl_params.get("controller.type", "pi")} / '
+                           f'{filt_params.get("filter.type", "model")}')
     except (AfmStageError, ControllerError, BagError, FileExistsError) as err:
         print(f'afm-sim: error: {err}', file=sys.stderr)
         return 2
     rms, worst = tracking_errors(run, args.after)
     print(report)
-    wrote = ' and '.join(p for p in (args.bag, args.output) if p)
+    wrote = ' and '.join(p for p in (args.bag, args.output, args.plot) if p)
     print(f'tracking error after {args.after} s: RMS {rms * 1e6:.3f} um, max {worst * 1e6:.3f} um;'
           f' wrote {wrote}')
     return 0

@@ -46,8 +46,12 @@ def _model(n: int) -> HysteresisModel:
 
 
 def run_benchmark(sizes=(24, 48, 80), batch_samples: int = 1_000_000,
-                  quick: bool = False) -> Dict[str, Any]:
-    """Run the measurements; returns rows per N plus the memory figure."""
+                  quick: bool = False,
+                  on_progress: Callable[[], None] = lambda: None) -> Dict[str, Any]:
+    """Run the measurements; returns rows per N plus the memory figure.
+
+    ``on_progress()`` is called after each size and after the end-to-end part.
+    """
     _, E, _ = loop_family(samples_per_period=1000)        # ~11.8k samples at 200 Hz
     dt = 1.0 / 200.0
     n_alg1 = 300 if quick else 1500
@@ -89,6 +93,7 @@ def run_benchmark(sizes=(24, 48, 80), batch_samples: int = 1_000_000,
         rows.append({'N': n, 'alg1_us': t_alg1 * 1e6, 'stream_us': t_stream * 1e6,
                      'inverse_us': t_inv * 1e6, 'batch_inverse_us': t_batch_inv * 1e6,
                      'thermal_us': t_thermal * 1e6})
+        on_progress()
     # Batch forward on a long record (the same loop family, finer sampling).
     _, E_big, _ = loop_family(samples_per_period=max(1000, batch_samples // 11))
     E_big = E_big[:batch_samples]
@@ -104,6 +109,7 @@ def run_benchmark(sizes=(24, 48, 80), batch_samples: int = 1_000_000,
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     end_to_end = _command_end_to_end(E_big, sizes[-1])
+    on_progress()
     return {'rows': rows, 'batch_samples': int(E_big.size), 'batch_peak_mb': peak / 2**20,
             'stream_samples': int(E.size), 'end_to_end': end_to_end}
 

@@ -22,6 +22,7 @@ from typing import Dict, List, Optional
 
 from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.identification.table41 import seven_loop_data
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
 __all__ = ['main']
 
@@ -30,7 +31,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     """Print the table."""
     parser = argparse.ArgumentParser(prog='afm-identify-bench',
                                      description=__doc__.split('\n')[0])
-    parser.parse_args(argv)
+    add_progress_options(parser)
+    args = parser.parse_args(argv)
+    bar = progress(7, 'afm-identify-bench', enabled=progress_enabled(args), unit='fit')
     data = seven_loop_data()
     E, P = data['E'], data['P']
     cases = [('lognormal/normal', 80, None, lambda: identify.fit_lognormal_normal(E, P, N=80)),
@@ -50,6 +53,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     for name, n, goal, fit in cases:
         t0 = time.perf_counter()
         result = fit()
+        bar.update(1)
         secs = time.perf_counter() - t0
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         target = f'< {goal:.0f} | {secs / goal:.2f}' if goal else '- | -'

@@ -26,6 +26,7 @@ from typing import List, Optional
 import numpy as np
 
 from afm_stage_sim.bench.stage import StealMeter
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
 __all__ = ['main']
 
@@ -81,10 +82,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='afm-record-bench',
                                      description=__doc__.split('\n')[0])
     parser.add_argument('--duration', type=float, default=1.0, help='simulated s per run')
+    add_progress_options(parser)
     args = parser.parse_args(argv)
     from afm_msgs_py.bag import BagReader
     from afm_msgs_py.bag.reader import stamp_of
     rows: List[tuple] = []
+    bar = progress(4, 'afm-record-bench', enabled=progress_enabled(args), unit='graph')
     with tempfile.TemporaryDirectory() as tmp:
         for mode, run in (('4 processes + recorder', _launch), ('composed, --record', _composed)):
             for controller in ('pi', 'hinf'):
@@ -101,6 +104,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                 truth = len({stamp_of(m.data) for m in reader.messages(['/stage/truth'])})
                 rows.append((f'{mode}: {controller}', bare, recorded, truth, steps,
                              f'{bare_steal} / {recorded_steal}'))
+                bar.update(1)
+        bar.close()
         write, read = _offline_bag_speed(Path(tmp))
     print('| graph: controller (model filter, truth N = 80, thermal on) | not recorded steps/s '
           '| recorded steps/s | ratio | host steal (not recorded / recorded) | '

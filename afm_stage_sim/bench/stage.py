@@ -27,6 +27,7 @@ import numpy as np
 
 from afm_msgs_py.ros.node import stop_processes
 from afm_stage_sim.io.parameter_file import parse_parameters, select_node
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 from afm_stage_sim.plant.schema import stage_from_parameters
 from afm_stage_sim.plant.stage import run_open_loop
 
@@ -218,12 +219,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='afm-stage-bench', description=__doc__.split('\n')[0])
     parser.add_argument('--seconds', type=float, default=5.0, help='lockstep measuring time')
     parser.add_argument('--steps', type=int, default=20000, help='offline steps per case')
+    add_progress_options(parser)
     args = parser.parse_args(argv)
     env = dict(os.environ)
     env.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
     rows = []
+    bar = progress(2, 'afm-stage-bench', enabled=progress_enabled(args), unit='case')
     for thermal in (False, True):
         spin_up()
         rates = _offline(thermal, args.steps)
@@ -234,6 +237,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             print(f'afm-stage-bench: error: {err}', file=sys.stderr)
             return 1
         rows.append((thermal, lockstep, steal, rates))
+        bar.update(1)
+    bar.close()
     print('| N = 80 | lockstep steps/s (2 processes) | host steal | goal | offline steps/s | '
           'goal | offline, advance() per period | block / per period |')
     print('|---|---|---|---|---|---|---|---|')

@@ -20,6 +20,7 @@ import sys
 from typing import TYPE_CHECKING, List, Optional
 
 from afm_stage_sim.errors import AfmStageError, InputDataError
+from afm_stage_sim.io.progress import add_progress_options
 
 if TYPE_CHECKING:
     import numpy as np
@@ -102,8 +103,11 @@ def _loops(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     from afm_stage_sim.bench.hem import format_table, run_benchmark
-    result = run_benchmark(quick=args.quick,
-                           batch_samples=100_000 if args.quick else 1_000_000)
+    from afm_stage_sim.io.progress import progress, progress_enabled
+    with progress(4, 'afm-hem bench', enabled=progress_enabled(args), unit='part') as bar:
+        result = run_benchmark(quick=args.quick,
+                               batch_samples=100_000 if args.quick else 1_000_000,
+                               on_progress=lambda: bar.update(1))
     print(format_table(result))
     return 0
 
@@ -146,6 +150,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser('bench', help='print the speed table')
     p.add_argument('--quick', action='store_true', help='fewer samples (smoke run)')
+    add_progress_options(p)
     p.set_defaults(func=_bench)
     return parser
 

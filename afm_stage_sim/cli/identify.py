@@ -29,6 +29,7 @@ from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.errors import AfmStageError, InputDataError
 from afm_stage_sim.hysteresis.densities import DENSITY_KINDS
 from afm_stage_sim.hysteresis.schema import model_to_parameters
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
 __all__ = ['main', 'load_bag', 'load_bag_displacement', 'bag_period', 'time_steps']
 
@@ -67,16 +68,16 @@ def _loop_residuals(model, E: np.ndarray, P: np.ndarray, loops: np.ndarray) -> s
 
 
 class _ProgressBar:
-    """A tqdm bar on stderr fed by the fits' progress callback (off when not a terminal)."""
+    """The progress helper's bar, fed by the fits' progress callback."""
 
-    def __init__(self) -> None:
+    def __init__(self, enabled: bool) -> None:
         self._bar: Any = None
+        self._enabled = enabled
 
     def __call__(self, done: int, total: int, what: str) -> None:
-        from tqdm import tqdm
         if self._bar is None:
-            self._bar = tqdm(total=total or None, unit='solve' if not total else 'eval',
-                             disable=None, leave=False, file=sys.stderr)
+            self._bar = progress(total or None, what, enabled=self._enabled,
+                                 unit='solve' if not total else 'eval')
         self._bar.set_description(what, refresh=False)
         self._bar.update(done - self._bar.n if done > self._bar.n else 1)
 
@@ -196,6 +197,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--output', required=True, help='parameter file to write')
     parser.add_argument('--plot', help='PNG of data vs model and the identified weights')
     parser.add_argument('--force', action='store_true', help='overwrite the output')
+    add_progress_options(parser)
     args = parser.parse_args(argv)
     joint_only = [name for name, given in (('--regularize', args.regularize),
                                            ('--alpha', args.alpha is not None),
@@ -232,7 +234,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             else:
                 E, P = load_bag(args.bag)
             steps = np.full(E.size, bag_period(args.bag)) if args.thermal else None
-        bar = _ProgressBar()
+        bar = _ProgressBar(progress_enabled(args))
         common = dict(N=args.N, Ec_max=args.Ec_max, Ee_max=args.Ee_max, progress=bar)
         if args.thermal:
             # The relaxation ODE steps with the sampling: decimation thins the objective.

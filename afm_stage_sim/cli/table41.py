@@ -22,6 +22,7 @@ import sys
 from typing import List, Optional
 
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.progress import add_progress_options
 
 __all__ = ['main']
 
@@ -43,14 +44,24 @@ def _data(args: argparse.Namespace) -> int:
 def _fit(args: argparse.Namespace) -> int:
     from afm_stage_sim.io.samples import read_columns, write_text
     from afm_stage_sim.io.plots import plot_fit
-    from afm_stage_sim.identification.table41 import fit_table, format_table
+    from afm_stage_sim.identification.table41 import ROWS, fit_table, format_table
+    from afm_stage_sim.io.progress import progress, progress_enabled
     table_path = os.path.join(args.output, 'table.md')
     if os.path.exists(table_path) and not args.force:
         raise FileExistsError(f'{table_path} exists; refusing to overwrite it (use --force)')
     cols = read_columns(args.input, ('t', 'E', 'P', 'loop'))
-    rows = fit_table(cols['E'], cols['P'], cols['loop'], labels=args.rows,
-                     progress=lambda label: print(f'fitting {label} ...', file=sys.stderr,
-                                                  flush=True))
+    labels = args.rows or list(ROWS)
+    started: List[str] = []
+    with progress(len(labels), 'afm-table41', enabled=progress_enabled(args),
+                  unit='row') as bar:
+        def advance(label: str) -> None:        # called as each row's fit starts
+            if started:
+                bar.update(1)
+            started.append(label)
+            bar.set_postfix_str(label)
+        rows = fit_table(cols['E'], cols['P'], cols['loop'], labels=args.rows,
+                         progress=advance)
+        bar.update(1)
     os.makedirs(args.output, exist_ok=True)
     table = format_table(rows)
     figures = []
@@ -86,6 +97,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     fit.add_argument('--rows', nargs='+', metavar='ROW',
                      help='only these rows (labels as in the table, e.g. "joint nu, N = 24")')
     fit.add_argument('--force', action='store_true', help='overwrite table.md')
+    add_progress_options(fit)
     args = parser.parse_args(argv)
     try:
         return _data(args) if args.command == 'data' else _fit(args)

@@ -25,7 +25,8 @@ have ``start.measurement_subscribers`` and ``start.truth_subscribers`` matched
 subscriptions (default 0: at once), so a recorder started with the graph
 sees step 0.  With ``run.duration`` > 0 the node publishes its final diagnostics after the
 step that reaches that simulated time, waits until its subscribers have
-acknowledged every sample, and exits with status 0 (the launch scripts' end).
+acknowledged every sample, and exits with status 0 (the launch scripts' end); it logs a
+``progress:`` line (steps done / total, steps/s, ETA) every twentieth of the run.
 
 Run: ``ros2 run afm_stage stage_sim --ros-args --params-file config/stage.yaml``.
 """
@@ -111,6 +112,7 @@ class StageSimNode(Node):
         self._finished = False                  # run.duration reached: no more steps
         duration = float(values['run.duration'])  # type: ignore[arg-type]
         self._last_step = int(round(duration * 1e9 / self._period_ns)) if duration > 0 else None
+        self._progress_every = max(1, (self._last_step or 0) // 20)
 
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         # No QoS-event handlers on the per-step topics: each one is polled by the
@@ -219,8 +221,21 @@ class StageSimNode(Node):
         if sample.clamped:
             self.counters['clamped'] += 1
         self._publish(sample)
-        if self._last_step is not None and self.stage.step_index >= self._last_step:
-            self._finish()
+        if self._last_step is not None:
+            if self.stage.step_index >= self._last_step:
+                self._finish()
+            elif self.stage.step_index % self._progress_every == 0:
+                self._log_progress()
+
+    def _log_progress(self) -> None:
+        # One line per twentieth of the run, for the launch scripts to show.
+        assert self._last_step is not None and self._first_step_wall is not None
+        done, total = self.stage.step_index, self._last_step
+        wall = time.monotonic() - self._first_step_wall
+        rate = done / wall if wall > 0 else 0.0
+        eta = (total - done) / rate if rate > 0 else 0.0
+        self.get_logger().info(f'progress: {done}/{total} steps ({100.0 * done / total:.0f}%), '
+                               f'{rate:.0f} steps/s, ETA {eta:.0f} s')
 
     def _finish(self) -> None:
         # Final counters, then wait until every subscriber has the last samples
