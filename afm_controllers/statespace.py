@@ -2,7 +2,7 @@
 
 ``v_k = C x_k + D e_k``, ``u_k = sat(v_k)`` (clamped to ``[u_min, u_max]``,
 C/m^2) and, with observer-based anti-windup (Hanus' conditioning in its
-observer form; Astrom and Wittenmark, *Computer-Controlled Systems*, Sec. 9.4),
+observer form, as Astrom and Wittenmark's *Computer-Controlled Systems* treats windup),
 
     x_{k+1} = A x_k + B e_k + L (u_k - v_k)
 

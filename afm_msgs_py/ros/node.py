@@ -1,4 +1,10 @@
-"""Declare a schema of :class:`ParameterSpec` on a node, with descriptors and validation."""
+"""What every node's ``main`` runs on: its parameters declared and validated, and the spin.
+
+:func:`declare_schema` declares a schema of :class:`ParameterSpec` with
+descriptors (unit, range, read-only); :func:`validating_callback` refuses a
+live change with a reason; :func:`spin_node` runs the node until a signal and
+turns unusable parameters into exit status 2 with one line.
+"""
 
 from __future__ import annotations
 
