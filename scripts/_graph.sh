@@ -106,7 +106,7 @@ afm_setup() {
     AFM_LOGS="$(mktemp -d "${TMPDIR:-/tmp}/afm_launch.XXXXXX")"
     # Further Ctrl-C or SIGTERM during the stop are ignored: the stop must finish the bag.
     trap 'trap "" INT TERM; echo "interrupted: stopping the graph" >&2; afm_stop_all;
-          afm_cleanup; exit 130' INT TERM
+          (( RECORD )) && afm_keep_logs "$BAG"; afm_cleanup; exit 130' INT TERM
     trap 'afm_stop_all; afm_cleanup' EXIT
 }
 

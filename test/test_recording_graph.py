@@ -210,6 +210,7 @@ def test_ctrl_c_stops_the_whole_graph_and_keeps_the_recording(tmp_path, signals)
     reader = BagReader(bag)
     assert reader.complete, 'the recorder did not finalize its bag on Ctrl-C'
     assert reader.counts['/stage/truth'] >= 200
+    assert (bag / 'logs' / 'stage_sim.log').is_file(), 'the node logs were not kept'
 
 
 def test_a_killed_recorder_loses_at_most_about_a_second(procs, tmp_path):

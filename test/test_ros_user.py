@@ -223,3 +223,39 @@ def test_a_double_sigint_to_the_recorder_still_finalizes_the_bag(procs, tmp_path
     assert proc.returncode == 0, err
     assert 'Traceback' not in err
     assert BagReader(str(bag)).complete
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('content, message', [
+    ('stage_sim:\n  ros__parameters:\n\tmode: lockstep\n',
+     'is not valid YAML at line 3, column 1'),
+    ('stage_sim:\n  ros__parameters:\n    sensor:\n      nosie_rms: 1.0e-8\n',
+     'sensor.nosie_rms: not a parameter of stage_sim'),
+    ('stage_sim:\n  ros__parameters:\n    junk: "' + 'x' * (1 << 20) + '"\n',
+     'a parameter file of this suite is at most 1,048,576'),
+], ids=['tab', 'unknown key', 'too large'])
+def test_a_bad_parameter_file_exits_2_with_one_line(procs, tmp_path, content, message):
+    path = tmp_path / 'bad.yaml'
+    path.write_text(content)
+    proc = procs.start('stage_sim', '--ros-args', '--params-file', str(path))
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, err
+    assert message in err and 'Traceback' not in err
+    assert len([line for line in err.splitlines() if 'error' in line]) == 1, err
+
+
+@pytest.mark.ros
+def test_a_key_set_twice_is_a_warning_naming_both_lines(procs, tmp_path):
+    from rosgraph import Driver
+    path = tmp_path / 'twice.yaml'
+    path.write_text('stage_sim:\n  ros__parameters:\n    sensor:\n      noise_rms: 1.0e-8\n'
+                    '      noise_rms: 2.0e-8\n')
+    proc = procs.start('stage_sim', '--ros-args', '--params-file', str(path))
+    driver = Driver()
+    try:
+        assert driver.get_parameters('stage_sim', 'sensor.noise_rms') == [2.0e-8]  # as rcl
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+    assert 'noise_rms is set at line 4 and again at line 5; the last one is used' in err

@@ -8,7 +8,7 @@ turns unusable parameters into exit status 2 with one line.
 
 from __future__ import annotations
 
-from typing import Callable, Dict, Iterable, List, Optional
+from typing import Callable, Dict, Iterable, List, Optional, Tuple
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -20,7 +20,8 @@ from rclpy.parameter import Parameter
 from afm_msgs_py.parameters import ParameterSpec, plain_value
 
 __all__ = ['ConfigurationError', 'RunFinished', 'STANDARD_PARAMETERS', 'declare_schema',
-           'schema_values', 'validating_callback', 'spin_node', 'ignore_stop_signals']
+           'schema_values', 'validating_callback', 'spin_node', 'ignore_stop_signals',
+           'check_parameter_files', 'MAX_PARAMETER_FILE_BYTES']
 
 #: Parameters rclpy declares on every node.
 STANDARD_PARAMETERS = ('use_sim_time', 'start_type_description_service')
@@ -114,6 +115,61 @@ def validating_callback(
     return callback
 
 
+#: A parameter file of this suite is a few kB; rcl takes minutes over a huge one and ignores
+#: SIGINT meanwhile, so a larger file is refused before rcl sees it.
+MAX_PARAMETER_FILE_BYTES = 1 << 20
+
+
+def check_parameter_files(argv: List[str]) -> Tuple[Optional[str], List[str]]:
+    """Return ``(problem, warnings)`` for the ``--params-file`` arguments of ``argv``.
+
+    ``problem`` (or ``None``) is why rcl must not be given them: a missing or
+    unreadable file, one over :data:`MAX_PARAMETER_FILE_BYTES`, YAML rcl cannot
+    parse (a tab in the indentation, say), with its line.  ``warnings`` name a
+    key set twice in one mapping, with both lines (rcl silently takes the last).
+    """
+    import os
+
+    import yaml
+    files = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == '--params-file']
+    notes: List[str] = []
+    for path in files:
+        try:
+            size = os.path.getsize(path)
+        except OSError as err:
+            return f'cannot read parameter file {path}: {err.strerror}', notes
+        if size > MAX_PARAMETER_FILE_BYTES:
+            return (f'parameter file {path} is {size:,} bytes; a parameter file of this suite '
+                    f'is at most {MAX_PARAMETER_FILE_BYTES:,} (is it the right file?)'), notes
+        try:
+            with open(path, encoding='utf-8') as fh:
+                root = yaml.compose(fh.read(), Loader=yaml.SafeLoader)
+        except (OSError, UnicodeDecodeError) as err:
+            return f'cannot read parameter file {path}: {err}', notes
+        except yaml.YAMLError as err:
+            mark = getattr(err, 'problem_mark', None)
+            where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+            what = getattr(err, 'problem', None) or str(err)
+            return (f'parameter file {path} is not valid YAML{where}: {what} (indent with '
+                    'spaces; ROS parameter files are YAML)'), notes
+        stack = [root] if root is not None else []
+        while stack:
+            node = stack.pop()
+            if isinstance(node, yaml.MappingNode):
+                seen: Dict[str, int] = {}
+                for key, value in node.value:
+                    line = key.start_mark.line + 1
+                    if key.value in seen:
+                        notes.append(f'parameter file {path}: {key.value} is set at line '
+                                     f'{seen[key.value]} and again at line {line}; the '
+                                     'last one is used')
+                    seen[key.value] = line
+                    stack.append(value)
+            elif isinstance(node, yaml.SequenceNode):
+                stack.extend(node.value)
+    return None, notes
+
+
 def spin_node(factory, name: str, args=None) -> int:
     """Run ``factory()`` on a SingleThreadedExecutor until SIGINT (the nodes' ``main``).
 
@@ -132,11 +188,23 @@ def spin_node(factory, name: str, args=None) -> int:
 
     from afm_msgs_py.ros.hotpath import HotPath, StepGroup
 
+    problem, notes = check_parameter_files(list(sys.argv if args is None else args))
+    for note in notes:
+        print(f'{name}: warning: {note}', file=sys.stderr)
+    if problem is not None:
+        print(f'{name}: error: {problem}', file=sys.stderr)
+        return 2
     rclpy.init(args=args)
     node = None
     hot_path = None
     try:
         node = factory()
+        unknown = sorted(set(node._parameter_overrides) - set(node._parameters))
+        if unknown:
+            raise ConfigurationError(
+                f'{", ".join(unknown)}: not a parameter of {node.get_name()} (a misspelt '
+                f'name, or a section meant for another node); ros2 param list '
+                f'/{node.get_name()} lists what it takes')
         group = getattr(node, 'step_group', None)
         if isinstance(group, StepGroup) and os.environ.get('AFM_HOT_PATH', '1') != '0':
             hot_path = HotPath(node, group)
