@@ -33,7 +33,7 @@ from afm_controllers.robust import check_assumptions, generalized_plant
 from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, gain_span_from,
                                     make_controller, not_robust_reason, plant_from,
                                     weights_from)
-from afm_controllers.warm import warm_kernels
+from afm_controllers.warm import warm_controller
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.hotpath import StepGroup
@@ -133,7 +133,7 @@ class ControllerNode(Node):
         self.last_design = report
         self.controller = controller
         # The state-space step is compiled (or loaded from the cache) before the run.
-        self.get_logger().info(f'numerical kernels ready in {warm_kernels():.1f} s')
+        self.get_logger().info(f'numerical kernels ready in {warm_controller():.1f} s')
         self.get_logger().info(f'controller ready: {report}')
 
     def _check_startup(self) -> None:

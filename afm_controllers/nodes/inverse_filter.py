@@ -31,13 +31,13 @@ from rclpy.subscription import Subscription
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.schema import FILTER_PARAMETERS, check_value, make_filter
-from afm_controllers.warm import warm_kernels
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node)
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.hysteresis.warm import warm_kernels
 from afm_stage_sim.io.paths import resolve_parameter_paths
 
 __all__ = ['InverseFilterNode', 'main']

@@ -19,8 +19,18 @@ import numpy as np
 __all__ = ['warm_kernels']
 
 
+_WARM = False          # once per process: the composed loop builds several nodes
+
+
 def warm_kernels() -> float:
-    """Run every compiled kernel once on a small model; return the seconds it took."""
+    """Run every compiled kernel once on a small model; return the seconds it took.
+
+    A second call in the same process does nothing and returns 0.
+    """
+    global _WARM
+    if _WARM:
+        return 0.0
+    _WARM = True
     from afm_stage_sim.hysteresis.hem import RelayHysteresis
     from afm_stage_sim.hysteresis.model import HysteresisModel, ThermalParameters
     from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
