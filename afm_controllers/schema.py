@@ -18,7 +18,7 @@ from afm_controllers.margins import LoopMargins, loop_margins
 from afm_controllers.pi import LAWS, PIController, PIGains
 from afm_controllers.reference import REFERENCE_KINDS, Reference
 from afm_controllers.robust import BandPass, Butterworth, PlantParameters, Weights, design
-from afm_msgs_py.parameters import ParameterSpec, check_against
+from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.plant.rod import RodParameters
 
 if TYPE_CHECKING:
@@ -148,10 +148,7 @@ _SPECS = {s.name: s for s in CONTROLLER_PARAMETERS + FILTER_PARAMETERS + REFEREN
 
 def check_value(name: str, value: Any) -> Optional[str]:
     """Return why ``value`` is not acceptable for ``name``, or ``None``."""
-    spec = _SPECS.get(name)
-    if spec is None:
-        return f'unknown parameter {name}'
-    return check_against(spec, value)
+    return check_named(_SPECS, name, value)
 
 
 def _get(p: Mapping[str, Any], name: str) -> Any:

@@ -15,7 +15,8 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, List, Mapping, Optional, Tuple
 
-__all__ = ['ParameterSpec', 'check_against', 'plain_value', 'format_parameter_file']
+__all__ = ['ParameterSpec', 'check_against', 'check_named', 'plain_value',
+           'format_parameter_file']
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,14 @@ def check_against(spec: ParameterSpec, value: Any) -> Optional[str]:
             if spec.low is not None and v < spec.low or spec.high is not None and v > spec.high:
                 return f'{name} = {v!r} is outside [{spec.low}, {spec.high}] ({spec.description})'
     return None
+
+
+def check_named(specs: Mapping[str, ParameterSpec], name: str, value: Any) -> Optional[str]:
+    """Return why ``value`` is not acceptable for parameter ``name`` of ``specs``, or ``None``."""
+    spec = specs.get(name)
+    if spec is None:
+        return f'unknown parameter {name}'
+    return check_against(spec, value)
 
 
 def _fmt(value: Any) -> str:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Optional
 
-from afm_msgs_py.parameters import ParameterSpec, check_against
+from afm_msgs_py.parameters import ParameterSpec, check_against, check_named
 from afm_stage_sim.errors import ParameterFileError
 from afm_stage_sim.hysteresis.schema import HYSTERESIS_PARAMETERS, model_from_parameters
 from afm_stage_sim.plant.rod import INTEGRATORS, RodParameters
@@ -104,10 +104,7 @@ _SPECS = {spec.name: spec for spec in ALL_STAGE_PARAMETERS}
 
 def check_value(name: str, value: Any) -> Optional[str]:
     """Return why ``value`` is not acceptable for ``name``, or ``None`` if it is."""
-    spec = _SPECS.get(name)
-    if spec is None:
-        return f'unknown parameter {name}'
-    return check_against(spec, value)
+    return check_named(_SPECS, name, value)
 
 
 def _get(params: Mapping[str, Any], name: str) -> Any:
