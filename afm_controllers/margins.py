@@ -63,12 +63,6 @@ class LoopMargins:
     disk_margin: float
     unstable_controller_poles: Tuple[float, ...]
 
-    @property
-    def stable(self) -> bool:
-        """Return whether the nominal loop (``k = 1``) is stable."""
-        low, high = self.gain_interval
-        return low < 1.0 < high
-
     def covers(self, span: Tuple[float, float]) -> bool:
         """Return whether every plant gain of ``span = (low, high)`` keeps the loop stable."""
         return self.gain_interval[0] < span[0] and span[1] < self.gain_interval[1]
@@ -116,9 +110,14 @@ def stable_gain_interval(L: control.StateSpace) -> Tuple[float, float]:
 
     ``(nan, nan)`` when the nominal loop ``k = 1`` is unstable.
     """
-    dt = float(L.dt)
-    w = np.geomspace(1e-3, math.pi / dt * (1 - 1e-9), _POINTS)
-    H = _response(L, w)
+    return _stable_interval(L, _response(L, _frequencies(L)))
+
+
+def _frequencies(L: control.StateSpace) -> np.ndarray:
+    return np.geomspace(1e-3, math.pi / float(L.dt) * (1 - 1e-9), _POINTS)
+
+
+def _stable_interval(L: control.StateSpace, H: np.ndarray) -> Tuple[float, float]:
     crossings = np.flatnonzero(np.signbit(H.imag[:-1]) != np.signbit(H.imag[1:]))
     ks = []
     for i in crossings:
@@ -175,9 +174,8 @@ def margins_of_loop(L: control.StateSpace,
     ((0.0, inf), 6.0)
     """
     dt = float(L.dt)
-    interval = stable_gain_interval(L)
-    w = np.geomspace(1e-3, math.pi / dt * (1 - 1e-9), _POINTS)
-    H = _response(L, w)
+    H = _response(L, _frequencies(L))      # one response for the interval and the margins
+    interval = _stable_interval(L, H)
     mag = np.abs(H)
     cross = np.flatnonzero((mag[:-1] - 1.0) * (mag[1:] - 1.0) <= 0.0)
     phases = [180.0 - abs(math.degrees(float(np.angle(H[i])))) for i in cross]
