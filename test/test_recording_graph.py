@@ -1,9 +1,11 @@
 """Runs as experiments: launch scripts, the recorder, replay -- real processes on DDS."""
 
 import os
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -49,34 +51,89 @@ def alive(pid):
 
 
 class Script:
-    """A launch script run as a user would, with its node PIDs collected."""
+    """A launch script run as a user would, with its node PIDs collected.
+
+    It starts in a session of its own with SIGINT at its default, as from a
+    terminal: a test runner started in the background (as CI may be) has SIGINT
+    ignored, and bash cannot trap a signal ignored at its start.  Whatever a
+    failed test leaves running is killed by :func:`stop_leftover_scripts`.
+    """
+
+    running: list = []
 
     def __init__(self, name, *args):
         """Start ``scripts/name args``."""
         self.proc = subprocess.Popen(['bash', str(SCRIPTS / name), *args], env=ENV,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     start_new_session=True, preexec_fn=_default_sigint)
+        Script.running.append(self)
+        self.lines = queue.Queue()
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
         self.output = ''
         self.nodes = set()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.put(line)
+        self.lines.put(None)
+
+    def _take(self, timeout):
+        try:
+            line = self.lines.get(timeout=timeout)
+        except queue.Empty:
+            return True
+        if line is None:
+            return False
+        self.output += line
+        return True
 
     def wait_for(self, text, timeout=240):
         """Read output until ``text``; collect the script's children meanwhile."""
         deadline = time.monotonic() + timeout
         while text not in self.output:
-            assert time.monotonic() < deadline, self.output
-            line = self.proc.stdout.readline()
-            assert line or self.proc.poll() is None, self.output
-            self.output += line
+            left = deadline - time.monotonic()
+            assert left > 0, f'no {text!r} within {timeout} s:\n{self.output}'
+            assert self._take(min(left, 1.0)), self.output
         self.nodes |= {p for p in children_of(self.proc.pid)}
 
     def finish(self, timeout=300):
         """Wait for the end; return the exit status."""
-        rest, _ = self.proc.communicate(timeout=timeout)
-        self.output += rest
+        try:
+            self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            while self._take(0.1):
+                pass
+            raise AssertionError(f'still running after {timeout} s:\n{self.output}') from None
+        while self._take(10.0):
+            pass
         return self.proc.returncode
 
     def orphans(self):
         """Node processes of this script still running after it ended."""
         return [p for p in self.nodes if alive(p)]
+
+    def kill(self):
+        """Kill the script and every node of its session (a failed test's leftovers)."""
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self.proc.wait()
+
+
+def _default_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture(autouse=True)
+def stop_leftover_scripts():
+    """Kill what a test's scripts left running, so it cannot disturb the next test."""
+    yield
+    while Script.running:
+        script = Script.running.pop()
+        if script.proc.poll() is None or any(alive(p) for p in script.nodes):
+            script.kill()
 
 
 @pytest.fixture(scope='module')
