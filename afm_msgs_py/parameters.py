@@ -54,6 +54,10 @@ def plain_value(value: Any) -> Any:
     return float(value)  # type: ignore[arg-type]
 
 
+def _a(type_name: str) -> str:
+    return ('an ' if type_name[0] in 'aeiou' else 'a ') + type_name
+
+
 def _type_name(value: Any) -> str:
     if isinstance(value, bool):
         return 'bool'
@@ -63,8 +67,14 @@ def _type_name(value: Any) -> str:
         return 'double'
     if isinstance(value, str):
         return 'string'
-    if isinstance(value, list) and all(isinstance(v, str) for v in value) and value:
-        return 'array of strings'
+    if isinstance(value, list) and value:
+        for kind, name in ((bool, 'bools'), (int, 'integers'), (float, 'doubles'),
+                           (str, 'strings')):
+            # bool is an int: an array of bools is not one of integers.
+            if all(isinstance(v, kind) and (kind is bool or not isinstance(v, bool))
+                   for v in value):
+                return f'array of {name}'
+        return 'mixed array'
     return 'array of doubles'
 
 
@@ -82,6 +92,8 @@ def check_against(spec: ParameterSpec, value: Any) -> Optional[str]:
     True
     >>> check_against(spec, [-1.0])
     'sensor.line_harmonics = -1.0 is outside [0.0, None] (amplitudes, m)'
+    >>> check_against(ParameterSpec('a', 1.0, 'a gain'), 2)[:40]
+    'a must be a double (a gain), got the int'
     """
     name = spec.name
     value = plain_value(value)
@@ -89,10 +101,13 @@ def check_against(spec: ParameterSpec, value: Any) -> Optional[str]:
     got = _type_name(value)
     if value == [] and want.startswith('array'):
         got = want
-    if want == 'double' and got == 'integer':
-        value, got = float(value), 'double'
+    if got != want and 'double' in want and 'integer' in got:
+        # As rcl and the nodes: a number without a point or an exponent is an integer.
+        return (f'{name} must be {_a(want)} ({spec.description}), got the integer '
+                f'{"value" if got == "integer" else "array"} {value!r}: a number without a '
+                'decimal point or exponent is an integer to rcl; write it as 1.0, not 1')
     if got != want:
-        return f'{name} must be a {want} ({spec.description}), got {value!r}'
+        return f'{name} must be {_a(want)} ({spec.description}), got {value!r}'
     if spec.choices and value not in spec.choices:
         return f'{name} must be one of {", ".join(spec.choices)}, got {value!r}'
     items: List[Any] = list(value) if isinstance(value, list) else [value]

@@ -95,7 +95,13 @@ def test_written_parameter_files_read_back_to_the_same_model(kind):
     ('hysteresis:\n  density: joint\n  c: 0.2\n  nu: [1.0]', ParameterFileError,
      "hysteresis.c not used by density 'joint'"),
     ('hysteresis:\n  density: joint\n  nu: [a, b]', ParameterFileError,
-     r'hysteresis.nu must be a list of numbers'),
+     r'hysteresis.nu must be an array of doubles'),
+    ('hysteresis:\n  eta: 10300000', ParameterFileError,
+     r'hysteresis.eta must be a double .* got the integer value 10300000: a number '
+     'without a decimal point'),
+    ('hysteresis:\n  density: joint\n  N_i: 4\n  N_j: 4\n  nu: [1, 0, 0, 0, 0, 0, 0, 0, 0, 0,'
+     ' 0, 0, 0, 0, 0, 0]', ParameterFileError, 'hysteresis.nu must be an array of doubles .*'
+     'got the integer array'),
     ('hysteresis:\n  thermal:\n    tau: 1.0', ParameterFileError,
      'hysteresis.thermal.tau given but hysteresis.thermal.enabled is false'),
 ])

@@ -13,7 +13,7 @@ from typing import Any, Dict, Mapping, Tuple
 
 import numpy as np
 
-from afm_msgs_py.parameters import ParameterSpec
+from afm_msgs_py.parameters import ParameterSpec, check_against, plain_value
 from afm_stage_sim.errors import DensityError, ParameterFileError
 from afm_stage_sim.hysteresis.densities import DENSITY_KINDS
 from afm_stage_sim.hysteresis.model import HysteresisModel, ThermalParameters
@@ -65,27 +65,12 @@ _ARRAYS = {'general': ('hysteresis.nu_1', 'hysteresis.nu_2'), 'joint': ('hystere
 
 
 def _typed(name: str, value: Any) -> Any:
-    default = _SPECS[name].default
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ParameterFileError(f'{name} must be a bool (true/false), got {value!r}')
-    elif isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ParameterFileError(f'{name} must be an integer, got {value!r}')
-    elif isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterFileError(f'{name} must be a number ({_SPECS[name].description}), '
-                                     f'got {value!r}')
-        value = float(value)
-    elif isinstance(default, str):
-        if not isinstance(value, str):
-            raise ParameterFileError(f'{name} must be a string, got {value!r}')
-    elif isinstance(default, list):
-        if not isinstance(value, (list, tuple, np.ndarray)) or any(
-                isinstance(v, (bool, str)) for v in value):
-            raise ParameterFileError(f'{name} must be a list of numbers, got {value!r}')
-        value = [float(v) for v in value]
-    return value
+    # rcl's typing, as the node applies it: no integer for a double, no bool for a number.
+    why = check_against(_SPECS[name], value)
+    if why is not None:
+        raise ParameterFileError(why)
+    value = plain_value(value)
+    return [float(v) for v in value] if isinstance(value, list) else value
 
 
 def model_from_parameters(params: Mapping[str, Any], *, strict: bool = True) -> HysteresisModel:
