@@ -1,6 +1,6 @@
 """Exceptions raised by :mod:`afm_msgs_py`."""
 
-__all__ = ['MessageError', 'BagError', 'BagExistsError']
+__all__ = ['MessageError', 'BagError', 'BagExistsError', 'DamagedBagError']
 
 
 class MessageError(ValueError):
@@ -13,3 +13,7 @@ class BagError(ValueError):
 
 class BagExistsError(BagError, FileExistsError):
     """The output bag folder exists already; bags are never overwritten."""
+
+
+class DamagedBagError(BagError):
+    """A bag has damaged parts (CRC mismatch, unreadable bytes) that lost messages."""

@@ -18,6 +18,7 @@ usage: $(basename "$0") --bag BAG [--rate R] [--loop] [--clock] [--start-offset 
   --clock              publish /clock with the bag's timeline
   --start-offset S     skip the first S seconds of the bag
   --topics "T ..."     topics to publish (default: all but /clock, /parameter_events)
+  --allow-damaged      play around damaged parts of the bag (default: refuse it, exit 1)
   --into-stage PARAMS  feed the recorded /stage/field_command into a stage_sim with
                        these parameters (lockstep, paced by its measurement) ...
   --record OUT         ... and record that run into OUT (must not exist)
@@ -28,11 +29,13 @@ USAGE
 }
 
 SOURCE_BAG="" RATE=1.0 LOOP=false CLOCK=false OFFSET=0.0 TOPICS="" STAGE_PARAMS="" OUT=""
+DAMAGED=false
 while (( $# )); do
     case "$1" in
         --bag) SOURCE_BAG="${2:?--bag needs a bag}"; shift 2 ;;
         --rate) RATE="${2:?--rate needs a factor}"; shift 2 ;;
         --loop) LOOP=true; shift ;;
+        --allow-damaged) DAMAGED=true; shift ;;
         --clock) CLOCK=true; shift ;;
         --start-offset) OFFSET="${2:?--start-offset needs seconds}"; shift 2 ;;
         --topics) TOPICS="${2:?--topics needs names}"; shift 2 ;;
@@ -69,7 +72,8 @@ echo "replay on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($ROS_AUTOMATIC_DISCOVERY_RANGE), l
 
 if [[ -z "$STAGE_PARAMS" ]]; then
     afm_start replay "$BIN/replay" --ros-args -p "bag:=$SOURCE_BAG" -p "rate:=$RATE" \
-        -p "loop:=$LOOP" -p "clock:=$CLOCK" -p "start_offset:=$OFFSET" -p "topics:=$topic_list"
+        -p "loop:=$LOOP" -p "clock:=$CLOCK" -p "start_offset:=$OFFSET" -p "topics:=$topic_list" \
+        -p "allow_damaged:=$DAMAGED"
     afm_wait_line replay 'replay ready' "$TIMEOUT"
     echo "playing $SOURCE_BAG ..."
     status=0; wait "$(afm_pid replay)" || status=$?
@@ -83,7 +87,7 @@ fi
 RECORD=1 BAG="$OUT"
 afm_start_recorder
 afm_start replay "$BIN/replay" --ros-args -p "bag:=$SOURCE_BAG" -p pace:=topic \
-    -p "topics:=['/stage/field_command']"
+    -p "topics:=['/stage/field_command']" -p "allow_damaged:=$DAMAGED"
 afm_wait_line replay 'replay ready' "$TIMEOUT"
 afm_wait_recorder_sees /stage/field_command
 afm_start stage_sim "$BIN/stage_sim" --ros-args --params-file "$STAGE_PARAMS" \

@@ -389,6 +389,28 @@ def test_replay_refuses_a_bad_bag_with_one_line(procs, tmp_path, args, match):
     assert match in err and err.strip().count('\n') == 0, err
 
 
+def test_replay_refuses_a_damaged_bag_naming_the_span_and_plays_around_it_if_allowed(
+        procs, tmp_path):
+    import shutil
+    bag = tmp_path / 'damaged'
+    shutil.copytree(REPO / 'bags' / 'pi_model_crcs', bag)
+    file = next(bag.glob('*.mcap'))
+    data = bytearray(file.read_bytes())
+    at = int(0.3 * len(data))
+    data[at:at + 4096] = bytes(b ^ 0xFF for b in data[at:at + 4096])
+    file.write_bytes(bytes(data))
+    proc = procs.start('replay', '--ros-args', '-p', f'bag:={bag}')
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    assert err.strip().count('\n') == 0, err
+    assert 'is damaged: chunk at byte' in err and 'messages lost' in err and 'allow_damaged' in err
+    proc = procs.start('replay', '--ros-args', '-p', f'bag:={bag}', '-p', 'allow_damaged:=true',
+                       '-p', 'rate:=50.0', '-p', "topics:=['/controller/reference']")
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert 'damaged, skipped: chunk at byte' in err + out
+
+
 def test_the_composed_loop_records_in_process_and_equals_the_offline_engine(procs, tmp_path):
     from afm_controllers.cli.sim import load_closed_loop
     from afm_controllers.loop import run_closed_loop

@@ -8,8 +8,12 @@ late and rejected commands, watchdog trips (see :mod:`afm_controllers.metrics`).
 With ``--output`` it also writes PNG plots (reference vs displacement, error,
 field; runs overlaid, the error one panel per run when the runs' errors differ by more than
 20x, :mod:`afm_controllers.plots`) and ``report.md``.  Reading large bags shows progress on
-a terminal.  Exit 2 with one line on a missing,
-corrupt or unsuitable bag.
+a terminal.  Every chunk's CRC is checked while reading: a damaged bag is
+refused with exit 1 and one line naming the damaged span, unless
+``--allow-damaged``, which reads around the damage and reports what was
+skipped (the ``skipped`` column counts the steps missing from each run; the
+notes under the table and ``report.md`` list each damaged part).  Exit 2 with
+one line on a missing, unreadable or unsuitable bag.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from afm_controllers.errors import ControllerError
 from afm_controllers.metrics import RunMetrics, as_row, run_metrics
 from afm_controllers.plots import plot_runs
 from afm_msgs_py.bag.runs import ROLES, RunSeries, read_run
-from afm_msgs_py.errors import BagError
+from afm_msgs_py.errors import BagError, DamagedBagError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.parameter_file import parse_parameters
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
@@ -76,8 +80,21 @@ def _text_table(rows: Sequence[Dict[str, str]]) -> str:
     return '\n'.join([fmt.format(*keys)] + [fmt.format(*(r[k] for k in keys)) for r in rows])
 
 
+def _notes(runs: Sequence[RunSeries]) -> List[str]:
+    """Return what was skipped or cut short, one line each."""
+    out = []
+    for run in runs:
+        if not run.complete:
+            out.append(f'{run.source} was cut short (recorder killed); read up to its last '
+                       'flushed chunk')
+        out += [f'{run.source}: damaged {line}' for line in run.damage]
+        out += [f'{run.source}: {n} steps missing, t = {a:.4f} .. {b:.4f} s'
+                for a, b, n in run.gaps]
+    return out
+
+
 def main(argv: Optional[List[str]] = None) -> int:
-    """Run; exit 0, or 2 with a message."""
+    """Run; exit 0, 1 for a damaged bag, or 2 with a message."""
     parser = argparse.ArgumentParser(prog='afm-compare', description=__doc__.split('\n')[0])
     parser.add_argument('bags', nargs='+', metavar='BAG', help='bag folders to compare')
     parser.add_argument('--output', help='folder for the plots and report.md')
@@ -91,6 +108,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--labels', nargs='+', help='one label per bag (default: from the '
                         "bag's parameters)")
     parser.add_argument('--force', action='store_true', help='overwrite an existing report')
+    parser.add_argument('--allow-damaged', action='store_true', help='read around damaged '
+                        'parts of a bag (failed CRCs) and report what was skipped, instead '
+                        'of refusing it')
     add_progress_options(parser)
     args = parser.parse_args(argv)
     if args.labels and len(args.labels) != len(args.bags):
@@ -114,7 +134,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         with progress(len(args.bags), 'reading bags', enabled=progress_enabled(args),
                       unit='bag') as bar:
             for bag in args.bags:
-                runs.append(read_run(bag, args.namespace, overrides))
+                runs.append(read_run(bag, args.namespace, overrides,
+                                     allow_damaged=args.allow_damaged))
                 bar.update(1)
         labels = args.labels or [label_of(r) for r in runs]
         for run, label in zip(runs, labels):
@@ -122,17 +143,19 @@ def main(argv: Optional[List[str]] = None) -> int:
                             run.field, run.command, after=args.after, until=args.until,
                             limits=_limits(run), counters=run.counters)
             figures.append(m)
-            rows.append(as_row(label, m))
+            rows.append(dict(as_row(label, m), skipped=f'{run.skipped_steps}'))
+    except DamagedBagError as err:
+        print(f'afm-compare: error: {err}', file=sys.stderr)
+        return 1
     except (BagError, ControllerError) as err:
         print(f'afm-compare: error: {err}', file=sys.stderr)
         return 2
     window = f't >= {args.after:g} s' + (f', t <= {args.until:g} s' if args.until else '')
     print(f'tracking error e = r - u (true displacement) for {window}; R (4.1) over the run')
     print(_text_table(rows))
-    for run in runs:
-        if not run.complete:
-            print(f'note: {run.source} was cut short (recorder killed); read up to its last '
-                  'flushed chunk')
+    notes = _notes(runs)
+    for note in notes:
+        print(f'note: {note}')
     if args.output:
         out = Path(args.output)
         try:
@@ -141,6 +164,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             report = ['# Run comparison', '', f'Window: {window}; tracking error e = r - u '
                       '(reference minus true displacement); R (4.1) = RMS of e over the run.',
                       '', markdown_table(rows), '']
+            if notes:
+                report += ['Read around damage or a cut-short recording:', '']
+                report += [f'- {note}' for note in notes] + ['']
             report += [f'![{name}]({name})' for name in _PLOTS]
             report += ['', 'Runs:', ''] + [f'- `{r.source}`: {lab}' for r, lab in
                                            zip(runs, labels)]

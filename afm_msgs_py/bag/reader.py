@@ -16,6 +16,7 @@ from typing import Any, Dict, Iterable, Iterator, List, NamedTuple, Optional, Tu
 
 from afm_msgs_py.bag import metadata as meta
 from afm_msgs_py.bag.schemas import typestore
+from afm_msgs_py.bag.verify import Damage, McapWalk
 from afm_msgs_py.bag.writer import PARAMETERS_METADATA
 from afm_msgs_py.errors import BagError
 
@@ -125,17 +126,6 @@ def positions_layout(data: bytes, block: bytes) -> Optional[Tuple[int, int]]:
     return end, 4 + ((end + 7) // 8) * 8      # doubles: 8-aligned after the count (payload)
 
 
-def _truncation_errors() -> tuple:
-    from mcap.exceptions import McapError
-    errors: List[type] = [McapError, struct.error, EOFError, ValueError, RuntimeError]
-    try:
-        import zstandard
-        errors.append(zstandard.ZstdError)
-    except ImportError:     # pragma: no cover - zstandard is a dependency
-        pass
-    return tuple(errors)
-
-
 class BagReader:
     """A recorded bag.
 
@@ -173,7 +163,10 @@ class BagReader:
         self.profile = ''
         self.complete = False
         self.problem: Optional[str] = None
-        if not self._read_summary():
+        self._damage: Optional[List[Damage]] = None
+        self._origin: Optional[int] = None
+        self._read_from_summary = self._read_summary()
+        if not self._read_from_summary:
             for _ in self._scan(None, with_data=False):
                 pass
 
@@ -181,6 +174,13 @@ class BagReader:
         """Take topics, counts and metadata from a complete file's summary; False if none."""
         from mcap.exceptions import McapError
         from mcap.reader import SeekingReader
+        check = McapWalk(self.file)
+        try:
+            intact = check.summary_intact()
+        except OSError:
+            return False
+        if not intact:
+            return False
         try:
             with open(self.file, 'rb') as f:
                 reader = SeekingReader(f)
@@ -209,53 +209,73 @@ class BagReader:
     # -- scanning -------------------------------------------------------------------------
     def _scan(self, wanted: Optional[Iterable[str]],
               with_data: bool = True) -> Iterator[RecordedMessage]:
-        from mcap.exceptions import InvalidMagic
-        from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
-        from mcap.stream_reader import StreamReader
+        from mcap.records import Channel, Header, Message, Metadata, Schema
 
         wanted_set = set(wanted) if wanted is not None else None
         schemas: Dict[int, str] = {}
         channels: Dict[int, tuple] = {}
         first = not with_data
-        with open(self.file, 'rb') as f:
-            reader = StreamReader(f, record_size_limit=1 << 30)
-            try:
-                for record in reader.records:
-                    if isinstance(record, Message):
-                        topic, type_name = channels[record.channel_id]
-                        if first:
-                            self.counts[topic] = self.counts.get(topic, 0) + 1
-                        elif wanted_set is None or topic in wanted_set:
-                            yield RecordedMessage(topic, type_name, record.log_time,
-                                                  record.publish_time, record.data)
-                    elif isinstance(record, Channel):
-                        type_name = schemas.get(record.schema_id, '')
-                        channels[record.id] = (record.topic, type_name)
-                        if first:
-                            self.topics.setdefault(record.topic, type_name)
-                            self.counts.setdefault(record.topic, 0)
-                            self.qos.setdefault(record.topic, record.metadata.get(
-                                'offered_qos_profiles', ''))
-                    elif isinstance(record, Schema):
-                        schemas[record.id] = record.name
-                    elif isinstance(record, Metadata) and first:
-                        self.records.setdefault(record.name, []).append(dict(record.metadata))
-                    elif isinstance(record, Header) and first:
-                        self.profile = record.profile
-                    elif isinstance(record, Footer) and first:
-                        self.complete = True
-            except InvalidMagic as err:
-                raise BagError(f'{self.file} is not an MCAP file ({err}); expected a bag '
-                               'written by the recorder, afm-sim or rosbag2 (mcap storage)') \
-                    from err
-            except _truncation_errors() as err:
-                # A killed recorder leaves a partial last chunk: keep what precedes it.
+        walk = McapWalk(self.file)
+        for record in walk.records():
+            if isinstance(record, Message):
+                topic, type_name = channels[record.channel_id]
                 if first:
-                    self.problem = (f'{self.file.name} ends early ({type(err).__name__}): the '
-                                    'recording was cut short; messages up to the last '
-                                    'complete chunk are read')
-        if first and not self.complete and self.problem is None:
-            self.problem = f'{self.file.name} has no footer: the recording was cut short'
+                    self.counts[topic] = self.counts.get(topic, 0) + 1
+                elif wanted_set is None or topic in wanted_set:
+                    yield RecordedMessage(topic, type_name, record.log_time,
+                                          record.publish_time, record.data)
+            elif isinstance(record, Channel):
+                type_name = schemas.get(record.schema_id, '')
+                channels[record.id] = (record.topic, type_name)
+                if first:
+                    self.topics.setdefault(record.topic, type_name)
+                    self.counts.setdefault(record.topic, 0)
+                    self.qos.setdefault(record.topic, record.metadata.get(
+                        'offered_qos_profiles', ''))
+            elif isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Metadata) and first:
+                self.records.setdefault(record.name, []).append(dict(record.metadata))
+            elif isinstance(record, Header) and first:
+                self.profile = record.profile
+        # Only a pass that ran to the end knows all the damage.
+        self._damage = list(walk.damage)
+        if first:
+            self.complete = walk.has_footer and not walk.cut_short
+            if walk.cut_short:
+                self.problem = (f'{self.file.name} ends early (byte {walk.cut_at:,} of '
+                                f'{self.file.stat().st_size:,} begins a partial record): the '
+                                'recording was cut short; messages up to the last complete '
+                                'chunk are read')
+            elif not walk.has_footer:
+                self.problem = f'{self.file.name} has no footer: the recording was cut short'
+
+    def verify(self) -> List[Damage]:
+        """Check every CRC of the file (one pass); return the damaged parts found.
+
+        A bag cut short by a killed recorder is not damaged (:attr:`complete` is
+        False and :attr:`problem` says so); damage is what lies *between*
+        readable parts, or a summary that fails its CRC.
+        """
+        if self._damage is None:
+            for _ in self._scan([]):
+                pass
+        return list(self._damage or [])
+
+    @property
+    def lost_damage(self) -> List[Damage]:
+        """Return the damaged parts that lost messages (after :meth:`verify` or a full read)."""
+        return [d for d in self.verify() if d.loses_messages]
+
+    def damage_report(self) -> str:
+        """Return one line per damaged part (empty if none); t = 0 at the first message."""
+        return '\n'.join(d.describe(self.origin_ns()) for d in self.verify())
+
+    def origin_ns(self) -> int:
+        """Return the log time of the first intact message (0 if none): the report's t = 0."""
+        if self._origin is None:
+            self._origin = next((m.log_time for m in self._scan(None)), 0)
+        return self._origin
 
     def messages(self, topics: Optional[Iterable[str]] = None) -> Iterator[RecordedMessage]:
         """Yield the recorded messages, all or those of some topics, in file order."""
@@ -289,13 +309,27 @@ class BagReader:
 
     def describe(self) -> str:
         """Return a ``ros2 bag info``-like summary."""
+        state = 'complete' if self.complete else 'CUT SHORT'
+        if self.verify():
+            state += ', DAMAGED'
         lines = [f'bag:      {self.path}', f'file:     {self.file.name} (profile '
-                 f'{self.profile or "?"}, {"complete" if self.complete else "CUT SHORT"})',
-                 f'messages: {self.message_count}']
+                 f'{self.profile or "?"}, {state})',
+                 'messages: {}']
         if self.problem:
             lines.append(f'note:     {self.problem}')
+        damage = self.verify()
+        for d in damage:
+            lines.append(f'DAMAGED:  {d.describe(self.origin_ns())}')
+        if damage:
+            lines.append('          (counts below: the intact messages)')
+        counts = dict(self.counts)
+        if self._read_from_summary:
+            for d in damage:
+                for topic, n in (d.lost or {}).items():
+                    counts[topic] = counts.get(topic, 0) - n
+        lines[2] = lines[2].format(sum(counts.values()))
         for topic in sorted(self.topics):
-            lines.append(f'  {topic:<28} {self.topics[topic]:<38} {self.counts[topic]:>8}')
+            lines.append(f'  {topic:<28} {self.topics[topic]:<38} {counts[topic]:>8}')
         params = self.parameters()
         if params:
             lines.append(f'parameters of: {", ".join(sorted(params))}')

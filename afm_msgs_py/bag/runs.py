@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field as dc_field
 from pathlib import Path
-from typing import Dict, Mapping, Optional, Union
+from typing import Dict, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
 
@@ -23,7 +23,7 @@ from afm_msgs_py.bag.reader import (BagReader, names_block, positions_layout, po
                                     stamp_of, x_after_header, x_offset)
 from afm_msgs_py.bag.schemas import typestore
 from afm_msgs_py.bag.writer import BagWriter
-from afm_msgs_py.errors import BagError
+from afm_msgs_py.errors import BagError, DamagedBagError
 
 __all__ = ['RunSeries', 'write_run', 'read_run', 'RUN_ARRAYS', 'ROLES']
 
@@ -54,6 +54,15 @@ class RunSeries:
     counters: Dict[str, Dict[str, str]] = dc_field(default_factory=dict)
     parameters: Dict[str, str] = dc_field(default_factory=dict)
     complete: bool = True
+    #: One line per damaged part of the bag (read around with ``allow_damaged``).
+    damage: List[str] = dc_field(default_factory=list)
+    #: Steps missing from the time grid: ``(first, last, count)`` with times in s.
+    gaps: List[Tuple[float, float, int]] = dc_field(default_factory=list)
+
+    @property
+    def skipped_steps(self) -> int:
+        """Return how many steps of the run's grid are missing (damage read around)."""
+        return sum(n for _, _, n in self.gaps)
 
 
 def _abs(namespace: str, name: str) -> str:
@@ -171,11 +180,16 @@ ROLES = {'truth': topics.TRUTH, 'reference': topics.REFERENCE, 'measurement': to
 
 
 def read_run(path: Union[str, Path], namespace: str = '',
-             topic_names: Optional[Mapping[str, str]] = None) -> RunSeries:
+             topic_names: Optional[Mapping[str, str]] = None, *,
+             allow_damaged: bool = False) -> RunSeries:
     """Return the run recorded in a bag (ROS graph or offline engine) as aligned arrays.
 
     ``namespace`` prefixes the contract's relative names; ``topic_names`` maps a
     role of :data:`ROLES` to another topic (e.g. ``{'truth': '/x/stage/truth'}``).
+    Every chunk's CRC is checked on the way: a bag with damaged parts raises
+    :class:`~afm_msgs_py.errors.DamagedBagError` naming the first, unless
+    ``allow_damaged``, which reads around them and lists them, with the steps
+    missing from the run, in :attr:`RunSeries.damage` and :attr:`RunSeries.gaps`.
     """
     reader = BagReader(path)
     names = {spec: _abs(namespace, spec.name) for spec in topics.ALL_TOPICS}
@@ -215,6 +229,12 @@ def read_run(path: Union[str, Path], namespace: str = '',
         elif ns not in columns[msg.topic]:
             columns[msg.topic][ns] = x_after_header(msg.data)
     grid = sorted(truth)
+    damage = reader.verify()          # known already: the pass above checked every chunk
+    lost = [d for d in damage if d.loses_messages]
+    if lost and not allow_damaged:
+        more = f' (and {len(lost) - 1} more damaged part(s))' if len(lost) > 1 else ''
+        raise DamagedBagError(f'bag {path} is damaged: {lost[0].describe(reader.origin_ns())}'
+                              f'{more}; --allow-damaged reads around it')
 
     def column(spec) -> np.ndarray:
         values = columns[names[spec]]
@@ -226,4 +246,20 @@ def read_run(path: Union[str, Path], namespace: str = '',
         displacement=np.array([truth[ns][0] for ns in grid], dtype=float),
         polarization=np.array([truth[ns][1] for ns in grid], dtype=float),
         command=column(topics.COMMAND), field=column(topics.FIELD_COMMAND),
-        counters=counters, parameters=reader.parameters(), complete=reader.complete)
+        counters=counters, parameters=reader.parameters(), complete=reader.complete,
+        damage=[d.describe(reader.origin_ns()) for d in damage], gaps=_gaps(grid))
+
+
+def _gaps(grid: List[int]) -> List[Tuple[float, float, int]]:
+    """Return the runs of steps missing from a uniform grid (ns): (first s, last s, count)."""
+    if len(grid) < 3:
+        return []
+    steps = np.diff(np.asarray(grid, dtype=np.int64))
+    period = int(np.median(steps))
+    if period <= 0:
+        return []
+    out = []
+    for k in np.flatnonzero(steps > period * 3 // 2):
+        missing = int(round(steps[k] / period)) - 1
+        out.append(((grid[k] + period) * 1e-9, (grid[k + 1] - period) * 1e-9, missing))
+    return out

@@ -72,7 +72,9 @@ class BagWriter:
         self._file = open(self.path / self.file_name, 'wb')
         kind = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE}[compression]
-        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=kind)
+        # The data-section CRC lets a reader tell damage outside the chunks (metadata) too.
+        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=kind,
+                            enable_data_crcs=True)
         self._mcap.start(profile='ros2', library='afm_stage')
         self._topics: Dict[str, meta.TopicRecord] = {}
         self._channels: Dict[str, int] = {}

@@ -1,7 +1,10 @@
 """``afm-bag``: look into and repair recorded bags.
 
 ``afm-bag info BAG`` prints topics, types, counts, whether the file is
-complete and whose parameters it holds.  ``afm-bag params BAG --output
+complete, whose parameters it holds and any damaged part.  ``afm-bag check
+BAG`` verifies every CRC of the file (chunks, data section, summary) and exits
+0 if the bag is intact and complete, 1 if it is damaged or cut short, naming
+each damaged part with its time span and the messages lost.  ``afm-bag params BAG --output
 FILE.yaml`` writes the run's stored parameters as one params file (pass it to
 the nodes or the launch scripts to repeat the run).  ``afm-bag reindex BAG``
 rewrites a bag cut short by a killed recorder into a complete one (summary,
@@ -24,7 +27,7 @@ from afm_msgs_py.bag import BagReader, BagWriter
 from afm_msgs_py.bag.metadata import read_metadata, write_metadata
 from afm_msgs_py.errors import BagError
 
-__all__ = ['main', 'reindex']
+__all__ = ['check', 'main', 'reindex']
 
 
 def reindex(path: str) -> int:
@@ -62,11 +65,27 @@ def reindex(path: str) -> int:
     return count
 
 
+def check(path: str) -> int:
+    """Print the verdict on a bag; return 0 if intact and complete, else 1."""
+    reader = BagReader(path)
+    damage = reader.verify()
+    for d in damage:
+        print(f'{path}: DAMAGED {d.describe(reader.origin_ns())}')
+    if not reader.complete:
+        print(f'{path}: {reader.problem} (afm-bag reindex makes it complete)')
+    if damage or not reader.complete:
+        return 1
+    print(f'{path}: intact and complete ({reader.message_count:,} messages, every CRC holds)')
+    return 0
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Run; exit 0, or 2 with a message."""
     parser = argparse.ArgumentParser(prog='afm-bag', description=__doc__.split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
-    sub.add_parser('info', help='topics, counts, completeness').add_argument('bag')
+    sub.add_parser('info', help='topics, counts, completeness, damage').add_argument('bag')
+    sub.add_parser('check', help='verify every CRC; exit 0 intact, 1 damaged or cut short'
+                   ).add_argument('bag')
     p = sub.add_parser('params', help="write the run's parameters as a params file")
     p.add_argument('bag')
     p.add_argument('--output', required=True, help='params file to write (must not exist)')
@@ -75,6 +94,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         if args.command == 'info':
             print(BagReader(args.bag).describe())
+        elif args.command == 'check':
+            return check(args.bag)
         elif args.command == 'params':
             params = BagReader(args.bag).parameters()
             if not params:

@@ -15,8 +15,10 @@ Two ways of pacing (``pace``):
 Messages are published serialized, as recorded (never decoded), with the
 contract's QoS (reliable, keep-last 10).  Use
 ``--ros-args -r old:=new`` to remap a recorded topic.  The node exits 0 at the
-end of the bag (unless looping) and 2 with one line on a missing, corrupt or
-truncated bag or an unknown topic.
+end of the bag (unless looping) and 2 with one line on a missing or
+unreadable bag or an unknown topic.  Every chunk's CRC is checked before the
+first publish: a damaged bag exits 1 with one line naming the damaged span,
+unless ``allow_damaged``, which plays around it and logs what it skips.
 
 Run: ``ros2 run afm_stage replay --ros-args -p bag:=bags/pi_crcs``.
 """
@@ -47,6 +49,8 @@ _SKIPPED = ('/parameter_events', '/rosout', '/clock')
 
 REPLAY_PARAMETERS = (
     ParameterSpec('bag', '', 'bag folder (or .mcap file) to play; required'),
+    ParameterSpec('allow_damaged', False, 'play a bag with damaged parts (failed CRCs), '
+                  'skipping them, instead of refusing it (exit 1)'),
     ParameterSpec('topics', [''], 'recorded topics to publish ([""]: all but '
                   '/parameter_events, /rosout and /clock)'),
     ParameterSpec('rate', 1.0, 'playback speed factor (pace time), dimensionless',
@@ -72,6 +76,20 @@ REPLAY_PARAMETERS = (
 class ReplayNode(Node):
     """Publish a bag's messages; see the module docstring."""
 
+    def _check_damage(self, allow: bool) -> None:
+        """Verify every CRC before the first publish; refuse damage unless allowed."""
+        try:
+            damage = self.reader.verify()
+        except BagError as err:
+            raise ConfigurationError(str(err)) from err
+        lines = [d.describe(self.reader.origin_ns()) for d in damage]
+        if any(d.loses_messages for d in damage) and not allow:
+            more = f' (and {len(lines) - 1} more)' if len(lines) > 1 else ''
+            raise ConfigurationError(f'bag {self.reader.path} is damaged: {lines[0]}{more}; '
+                                     '-p allow_damaged:=true plays around it', exit_status=1)
+        for line in lines:
+            self.get_logger().warn(f'damaged, skipped: {line}')
+
     def __init__(self, **kwargs) -> None:
         super().__init__('replay', **kwargs)
         declare_schema(self, REPLAY_PARAMETERS)
@@ -85,6 +103,7 @@ class ReplayNode(Node):
             raise ConfigurationError(str(err)) from err
         if self.reader.problem:
             self.get_logger().warn(self.reader.problem)
+        self._check_damage(bool(v['allow_damaged']))
         asked = [t for t in v['topics'] if t]  # type: ignore[attr-defined]
         names = asked or [t for t in self.reader.topics if t not in _SKIPPED]
         unknown = [t for t in names if t not in self.reader.topics]

@@ -28,7 +28,15 @@ STANDARD_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
 
 class ConfigurationError(ValueError):
-    """The node's start-up parameters are unusable; the message says which and why."""
+    """The node's start-up parameters are unusable; the message says which and why.
+
+    ``exit_status`` is the process's exit status (2: a usage error; 1: the input
+    itself is bad, e.g. a damaged bag).
+    """
+
+    def __init__(self, message: str, exit_status: int = 2) -> None:
+        super().__init__(message)
+        self.exit_status = exit_status
 
 
 class RunFinished(Exception):
@@ -217,7 +225,7 @@ def spin_node(factory, name: str, args=None) -> int:
         executor.spin()
     except ConfigurationError as err:     # at start-up, or raised by a start-up check timer
         print(f'{name}: error: {err}', file=sys.stderr)
-        return 2
+        return err.exit_status
     except (KeyboardInterrupt, ExternalShutdownException, RunFinished):
         pass
     except RCLError:

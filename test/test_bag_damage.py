@@ -1,0 +1,254 @@
+"""Damaged bags: every CRC is checked, damage is reported as it was made, never read as good.
+
+Each case damages a copy of a bag in a known way, works out independently (with
+the ``mcap`` library's own indexed reader on the intact original) which chunks
+and messages that touched, and compares with what ``BagReader``, ``afm-bag``
+and ``afm-compare`` report and read.
+"""
+
+import io
+import shutil
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from afm_msgs_py.bag import BagReader, BagWriter
+from afm_msgs_py.cli import bag as bag_cli
+from afm_msgs_py.bag.runs import read_run
+from afm_msgs_py.errors import DamagedBagError
+
+REPO = Path(__file__).resolve().parent.parent
+REFERENCE = REPO / 'bags' / 'pi_model_crcs'
+BIN = Path(sys.executable).parent
+
+
+def mcap_of(folder):
+    return next(Path(folder).glob('*.mcap'))
+
+
+def chunks_of(file):
+    """Return the chunk indexes of an intact file with its channel topics (mcap's reader)."""
+    from mcap.reader import make_reader
+    with open(file, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    channels = {cid: c.topic for cid, c in summary.channels.items()}
+    return [(index, channels) for index in summary.chunk_indexes]
+
+
+def messages_in(file, index, channels):
+    """(topic, log_time, data) of the messages in the chunk at ``index`` (mcap's reader)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+    from mcap.stream_reader import breakup_chunk
+    with open(file, 'rb') as f:
+        f.seek(index.chunk_start_offset + 9)
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(f.read(index.chunk_length - 9))))
+    return [(channels[r.channel_id], r.log_time, r.data)
+            for r in breakup_chunk(chunk, validate_crc=True) if type(r).__name__ == 'Message']
+
+
+def all_messages(reader):
+    return [(m.topic, m.log_time, m.data) for m in reader.messages()]
+
+
+def flip(file, start, length):
+    data = bytearray(file.read_bytes())
+    for i in range(start, start + length):
+        data[i] ^= 0xFF
+    file.write_bytes(bytes(data))
+
+
+@pytest.fixture
+def copy(tmp_path):
+    """Copy the reference PI bag (complete, intact)."""
+    folder = tmp_path / 'bag'
+    shutil.copytree(REFERENCE, folder)
+    return folder
+
+
+def test_the_reference_bag_verifies_intact():
+    reader = BagReader(REFERENCE)
+    assert reader.verify() == [] and reader.complete
+    assert bag_cli.main(['check', str(REFERENCE)]) == 0
+
+
+def test_flipped_bytes_in_a_chunk_are_reported_with_that_chunks_span_and_messages(copy):
+    file = mcap_of(copy)
+    original = all_messages(BagReader(REFERENCE))
+    size = file.stat().st_size
+    start, length = int(0.3 * size), 4096
+    flip(file, start, length)
+    hit = [(i, ch) for i, ch in chunks_of(mcap_of(REFERENCE))
+           if i.chunk_start_offset < start + length and
+           start < i.chunk_start_offset + i.chunk_length]
+    assert hit, 'the damage must fall in a chunk'
+    lost = [m for i, ch in hit for m in messages_in(mcap_of(REFERENCE), i, ch)]
+    reader = BagReader(copy)
+    damage = reader.verify()
+    assert [d.kind for d in damage] == ['chunk'] * len(hit)
+    for d, (index, _) in zip(damage, hit):
+        assert d.offset == index.chunk_start_offset and d.length == index.chunk_length
+        assert (d.start_ns, d.end_ns) == (index.message_start_time, index.message_end_time)
+    assert sum(d.lost_messages for d in damage) == len(lost)
+    by_topic = {}
+    for topic, _, _ in lost:
+        by_topic[topic] = by_topic.get(topic, 0) + 1
+    assert damage[0].lost == by_topic
+    # What is read is exactly the original minus the damaged chunk's messages.
+    assert all_messages(reader) == [m for m in original if m not in lost]
+    info = reader.describe()
+    assert 'DAMAGED' in info and f'{len(lost):,} messages lost' in info
+    assert f'messages: {len(original) - len(lost)}' in info
+    assert bag_cli.main(['check', str(copy)]) == 1
+
+
+def test_compare_refuses_a_damaged_bag_and_reads_around_it_when_allowed(copy, tmp_path):
+    file = mcap_of(copy)
+    flip(file, int(0.3 * file.stat().st_size), 4096)
+    with pytest.raises(DamagedBagError, match=r'is damaged: chunk at byte [\d,]+ .* t = '
+                       r'[\d.]+ \.\. [\d.]+ s; [\d,]+ messages lost .*--allow-damaged'):
+        read_run(copy)
+    proc = subprocess.run([str(BIN / 'afm-compare'), str(copy), '--after', '0'],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.count('\n') == 1 and 'is damaged' in proc.stderr
+    intact = read_run(REFERENCE)
+    run = read_run(copy, allow_damaged=True)
+    (first, last, missing), = run.gaps
+    assert missing == len(intact.time) - len(run.time) > 0
+    gone = sorted(set(intact.time) - set(run.time))
+    assert (first, last) == pytest.approx((gone[0], gone[-1]), abs=1e-9)
+    out = tmp_path / 'report'
+    proc = subprocess.run([str(BIN / 'afm-compare'), str(copy), '--after', '0',
+                           '--allow-damaged', '--output', str(out), '--quiet'],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    header, row = proc.stdout.splitlines()[1:3]
+    assert header.split()[-1] == 'skipped' and row.split()[-1] == str(missing)
+    report = (out / 'report.md').read_text()
+    assert f'{missing} steps missing' in report and 'damaged chunk at byte' in report
+
+
+def test_flipped_bytes_in_the_summary_lose_nothing_but_are_reported(copy):
+    file = mcap_of(copy)
+    summary_start, = struct.unpack_from('<Q', file.read_bytes(), file.stat().st_size - 8 - 20)
+    flip(file, summary_start + 40, 16)
+    reader = BagReader(copy)
+    damage = reader.verify()
+    assert [d.kind for d in damage] == ['summary'] and not damage[0].loses_messages
+    assert 'summary CRC mismatch' in damage[0].reason
+    assert all_messages(reader) == all_messages(BagReader(REFERENCE))
+    assert reader.message_count == BagReader(REFERENCE).message_count
+    assert bag_cli.main(['check', str(copy)]) == 1
+    assert len(read_run(copy).time) == len(read_run(REFERENCE).time)
+
+
+def test_a_damaged_chunk_length_is_skipped_by_resynchronising_on_the_next_chunk(copy):
+    file = mcap_of(copy)
+    chunks = chunks_of(mcap_of(REFERENCE))
+    index, channels = chunks[1]
+    # The chunk's length field now points past the file: the framing is lost there.
+    data = bytearray(file.read_bytes())
+    struct.pack_into('<Q', data, index.chunk_start_offset + 1, 1 << 40)
+    file.write_bytes(bytes(data))
+    lost = messages_in(mcap_of(REFERENCE), index, channels)
+    reader = BagReader(copy)
+    damage = [d for d in reader.verify() if d.loses_messages]
+    assert len(damage) == 1 and damage[0].kind == 'bytes'
+    assert damage[0].offset == index.chunk_start_offset
+    assert damage[0].offset + damage[0].length == chunks[2][0].chunk_start_offset
+    assert damage[0].lost_messages == len(lost)
+    original = all_messages(BagReader(REFERENCE))
+    assert all_messages(reader) == [m for m in original if m not in lost]
+
+
+def test_a_truncated_bag_is_cut_short_not_damaged_and_keeps_its_complete_chunks(copy):
+    file = mcap_of(copy)
+    chunks = chunks_of(mcap_of(REFERENCE))
+    index = chunks[len(chunks) // 2][0]
+    cut = index.chunk_start_offset + index.chunk_length // 2
+    file.write_bytes(file.read_bytes()[:cut])
+    reader = BagReader(copy)
+    assert not reader.complete and reader.verify() == []
+    assert f'byte {index.chunk_start_offset:,}' in reader.problem
+    kept = [m for i, ch in chunks if i.chunk_start_offset < index.chunk_start_offset
+            for m in messages_in(mcap_of(REFERENCE), i, ch)]
+    assert [m for m in all_messages(reader) if m[0] != '/diagnostics'] == \
+        [m for m in kept if m[0] != '/diagnostics']
+    assert bag_cli.main(['check', str(copy)]) == 1
+    assert 'CUT SHORT' in reader.describe()
+
+
+def small_bag(folder, n=600):
+    """Write a fresh bag of ours (data-section CRC on), many small chunks, two topics."""
+    with BagWriter(folder, chunk_size=2048) as bag:
+        bag.add_topic('/a', 'std_msgs/msg/String')
+        bag.add_topic('/b', 'std_msgs/msg/String')
+        bag.set_parameters('/node', 'node:\n  ros__parameters:\n    x: 1.0\n')
+        for k in range(n):
+            text = f'message {k:05d}'.encode() + b'\x00'
+            data = b'\x00\x01\x00\x00' + struct.pack('<I', len(text)) + text
+            bag.write('/a' if k % 3 else '/b', data, k * 1_000_000)
+    return mcap_of(folder)
+
+
+def test_without_a_summary_a_damaged_chunk_is_counted_from_its_message_indexes(tmp_path):
+    file = small_bag(tmp_path / 'bag')
+    chunks = chunks_of(file)
+    index, channels = chunks[2]
+    lost = messages_in(file, index, channels)
+    data = bytearray(file.read_bytes())
+    data[index.chunk_start_offset + index.chunk_length - 5] ^= 0x55   # in its records
+    cut = chunks[-1][0].chunk_start_offset + 20            # and the recorder was killed
+    file.write_bytes(bytes(data[:cut]))
+    reader = BagReader(tmp_path / 'bag')
+    damage = reader.verify()
+    assert not reader.complete and [d.kind for d in damage] == ['chunk']
+    per_topic = {}
+    for topic, _, _ in lost:
+        per_topic[topic] = per_topic.get(topic, 0) + 1
+    assert damage[0].lost == per_topic
+    assert (damage[0].start_ns, damage[0].end_ns) == (index.message_start_time,
+                                                      index.message_end_time)
+
+
+def test_damage_outside_the_chunks_fails_the_data_section_crc(tmp_path):
+    file = small_bag(tmp_path / 'bag')
+    data = bytearray(file.read_bytes())
+    at = data.index(b'x: 1.0')                   # the parameters' metadata record
+    data[at + 3] = ord('7')
+    file.write_bytes(bytes(data))
+    reader = BagReader(tmp_path / 'bag')
+    damage = reader.verify()
+    assert [d.kind for d in damage] == ['data section']
+    assert bag_cli.main(['check', str(tmp_path / 'bag')]) == 1
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_random_damage_never_yields_a_message_that_was_not_recorded(tmp_path, seed):
+    import random
+    file = small_bag(tmp_path / 'bag')
+    original = set(all_messages(BagReader(tmp_path / 'bag')))
+    data = bytearray(file.read_bytes())
+    rng = random.Random(seed)
+    for _ in range(rng.randint(1, 5)):
+        at = rng.randrange(8, len(data))
+        for i in range(at, min(len(data), at + rng.choice([1, 8, 300]))):
+            data[i] = rng.randrange(256)
+    if seed % 2:
+        data = data[:rng.randrange(len(data) // 2, len(data))]
+    file.write_bytes(bytes(data))
+    reader = BagReader(tmp_path / 'bag')
+    read = all_messages(reader)
+    assert set(read) <= original
+    assert reader.verify() or not reader.complete or len(read) == len(original)
+
+
+def test_reindex_of_a_cut_short_bag_then_verifies_intact(tmp_path):
+    file = small_bag(tmp_path / 'bag')
+    file.write_bytes(file.read_bytes()[:file.stat().st_size * 2 // 3])
+    assert bag_cli.main(['reindex', str(tmp_path / 'bag')]) == 0
+    assert bag_cli.main(['check', str(tmp_path / 'bag')]) == 0
