@@ -18,7 +18,7 @@ import pytest
 from afm_msgs_py.bag import BagReader, BagWriter
 from afm_msgs_py.cli import bag as bag_cli
 from afm_msgs_py.bag.runs import read_run
-from afm_msgs_py.errors import DamagedBagError
+from afm_msgs_py.errors import BagError, DamagedBagError
 
 REPO = Path(__file__).resolve().parent.parent
 REFERENCE = REPO / 'bags' / 'pi_model_crcs'
@@ -252,3 +252,18 @@ def test_reindex_of_a_cut_short_bag_then_verifies_intact(tmp_path):
     file.write_bytes(file.read_bytes()[:file.stat().st_size * 2 // 3])
     assert bag_cli.main(['reindex', str(tmp_path / 'bag')]) == 0
     assert bag_cli.main(['check', str(tmp_path / 'bag')]) == 0
+
+
+@pytest.mark.parametrize('content', [b'', b'\x89MCA'])
+def test_a_file_killed_before_its_first_record_is_cut_short_and_empty(tmp_path, content):
+    folder = tmp_path / 'bag'
+    folder.mkdir()
+    (folder / 'bag_0.mcap').write_bytes(content)
+    reader = BagReader(folder)
+    assert not reader.complete and reader.message_count == 0 and reader.verify() == []
+
+
+def test_a_file_that_is_not_mcap_is_refused_with_what_is_expected(tmp_path):
+    (tmp_path / 'x.mcap').write_bytes(b'PK\x03\x04 not a bag at all')
+    with pytest.raises(BagError, match='is not an MCAP file .*expected a bag written by'):
+        BagReader(tmp_path / 'x.mcap')

@@ -158,8 +158,15 @@ class McapWalk:
         self.cut_short = False
         with open(self.path, 'rb') as f:
             size = f.seek(0, 2)
-            if size == 0:
-                raise BagError(f'{self.path} is empty; expected an MCAP file')
+            if size < len(MAGIC):
+                # A writer killed before its first record: cut short, holding nothing.
+                f.seek(0)
+                if MAGIC.startswith(f.read()):
+                    self.cut_short, self.cut_at = True, 0
+                    return
+                raise BagError(f'{self.path} is not an MCAP file (no MCAP magic); expected '
+                               'a bag written by the recorder, afm-sim or rosbag2 (mcap '
+                               'storage)')
             with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
                 if data[:8] != MAGIC:
                     raise BagError(f'{self.path} is not an MCAP file (no MCAP magic); expected '
@@ -209,7 +216,7 @@ class McapWalk:
         """Check the footer and the summary's CRC only (no pass over the data)."""
         self.damage = []
         with open(self.path, 'rb') as f:
-            if f.seek(0, 2) == 0:
+            if f.seek(0, 2) < len(MAGIC):
                 return False
             with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
                 view = memoryview(data)
