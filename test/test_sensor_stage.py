@@ -139,7 +139,8 @@ def test_stage_from_parameters_and_refusals():
     assert check_value('sensor.noise_rms', -1.0).startswith('sensor.noise_rms = -1.0 is outside')
     assert 'one of lockstep, realtime' in check_value('mode', 'fast')
     assert 'must be a double' in check_value('amplifier.E_max', 'high')
-    assert check_value('amplifier.E_max', 3000000) is None      # ints are fine for doubles
+    # As rcl and the node: an integer is not a double.
+    assert 'got the integer value 3000000' in check_value('amplifier.E_max', 3000000)
     with pytest.raises(ValueError, match='whole number of nanoseconds'):
         stage_from_parameters({'control_period': 1.0000001e-4})
     with pytest.raises(ValueError, match=r'unknown stage parameter\(s\) sensr.noise'):
