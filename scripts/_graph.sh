@@ -104,8 +104,9 @@ afm_keep_logs() {
 
 afm_setup() {
     AFM_LOGS="$(mktemp -d "${TMPDIR:-/tmp}/afm_launch.XXXXXX")"
-    # Further Ctrl-C or SIGTERM during the stop are ignored: the stop must finish the bag.
-    trap 'trap "" INT TERM; echo "interrupted: stopping the graph" >&2; afm_stop_all;
+    # Further Ctrl-C or SIGTERM during the stop are ignored, and no failing command may
+    # end it half way (set +e): the stop must finish the bag.
+    trap 'trap "" INT TERM; set +e; echo "interrupted: stopping the graph" >&2; afm_stop_all;
           (( RECORD )) && afm_keep_logs "$BAG"; afm_cleanup; exit 130' INT TERM
     trap 'afm_stop_all; afm_cleanup' EXIT
 }
