@@ -31,6 +31,7 @@ test: venv
 bench: venv
 	$(BIN)/afm-hem bench
 	$(BIN)/afm-stage-bench
+	$(BIN)/afm-stage-bench --realtime 20
 	$(BIN)/afm-loop-bench
 	$(BIN)/afm-record-bench
 	$(BIN)/afm-identify-bench

@@ -75,6 +75,7 @@ class Driver:
         self.truth = {}
         self.diagnostics = []
         self.node_status = {}         # the latest values of every node's status, by name
+        self.node_level = {}          # ... and its (level, message)
         self.answer = answer
         self.period_ns = None
         self.node.create_subscription(topics.MEASUREMENT.message_class(),
@@ -100,6 +101,9 @@ class Driver:
         for status in msg.status:
             values = {kv.key: kv.value for kv in status.values}
             self.node_status[status.name] = values
+            level = status.level
+            self.node_level[status.name] = (level if isinstance(level, int) else ord(level),
+                                            status.message)
             if status.name.startswith('stage_sim'):
                 self.diagnostics.append(values)
 

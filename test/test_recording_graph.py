@@ -268,6 +268,14 @@ def test_ctrl_c_stops_the_whole_graph_and_keeps_the_recording(tmp_path, signals)
     assert reader.complete, 'the recorder did not finalize its bag on Ctrl-C'
     assert reader.counts['/stage/truth'] >= 200
     assert (bag / 'logs' / 'stage_sim.log').is_file(), 'the node logs were not kept'
+    # The stage's last step reached the bag: its measurement and its truth.
+    log = (bag / 'logs' / 'stage_sim.log').read_text()
+    last_step = int(log.split('stopped at step ')[1].split()[0])
+    period_ns = 100_000                                  # closed_loop.yaml's control_period
+    for topic in ('/stage/measurement', '/stage/truth'):
+        last = max(stamp_of(m.data) for m in reader.messages([topic]))
+        assert last == last_step * period_ns, f'{topic}: last {last}, stage stopped at ' \
+            f'{last_step * period_ns}'
 
 
 def test_a_killed_recorder_loses_at_most_about_a_second(procs, tmp_path):

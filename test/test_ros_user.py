@@ -259,3 +259,57 @@ def test_a_key_set_twice_is_a_warning_naming_both_lines(procs, tmp_path):
     rc, _, err = procs.interrupt(proc)
     assert rc == 0, err
     assert 'noise_rms is set at line 4 and again at line 5; the last one is used' in err
+
+
+def _stage_level(driver):
+    return next((v for k, v in driver.node_level.items() if k.startswith('stage_sim')), None)
+
+
+def test_a_second_stage_of_one_name_or_topic_refuses_to_start_naming_the_first(procs):
+    from rosgraph import Driver
+    first = procs.start('stage_sim', '--ros-args', '-p', 'control_period:=0.001')
+    driver = Driver(answer=lambda k, ns: 0.0)    # the first stage runs a loop
+    driver.period_ns = 1_000_000
+    try:
+        driver.spin_until(lambda: len(driver.measurements) > 10, 60)
+        # Discovery here takes 0.1-3 s (a missed initial announcement waits for the next).
+        wait = ['-p', 'start.unique_wait:=5.0']
+        # (Either finding may come first for a stage of the same name.)
+        for args, says in ((['--ros-args'] + wait, 'ROS_DOMAIN_ID='),
+                           (['--ros-args', '-r', '__node:=stage_b'] + wait,
+                            'another publisher on /stage/measurement in ROS_DOMAIN_ID=')):
+            second = procs.start('stage_sim', *args)
+            deadline = time.monotonic() + 60
+            while second.poll() is None:
+                if time.monotonic() > deadline:
+                    second.kill()
+                    raise AssertionError(f'not refused: {second.communicate()[1]}')
+                driver.executor.spin_once(timeout_sec=0.05)   # the loop keeps running
+            err = second.stderr.read()
+            assert second.returncode == 2, err
+            assert says in err.splitlines()[-1] and 'stage_sim: error: another ' in err, err
+        steps = len(driver.measurements)
+        driver.spin_until(lambda: len(driver.measurements) > steps + 10, 30)
+        assert first.poll() is None, 'the running stage must be left alone'
+    finally:
+        driver.close()
+
+
+def test_a_stage_that_meets_a_second_publisher_later_reports_error_until_it_goes(procs):
+    from geometry_msgs.msg import PointStamped
+
+    from rosgraph import Driver
+    procs.start('stage_sim', '--ros-args', '-p', 'control_period:=0.001')
+    driver = Driver(answer=lambda k, ns: 0.0)    # a running loop, past its first step
+    driver.period_ns = 1_000_000
+    try:
+        driver.spin_until(lambda: _stage_level(driver) is not None and
+                          len(driver.measurements) > 10, 60)
+        assert _stage_level(driver)[0] == 0
+        intruder = driver.node.create_publisher(PointStamped, '/stage/measurement', 10)
+        driver.spin_until(lambda: _stage_level(driver)[0] == 2, 30)
+        assert '/test_driver' in _stage_level(driver)[1]
+        driver.node.destroy_publisher(intruder)
+        driver.spin_until(lambda: _stage_level(driver)[0] == 0, 30)
+    finally:
+        driver.close()

@@ -193,6 +193,7 @@ def spin_node(factory, name: str, args=None) -> int:
     import rclpy
     from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     from afm_msgs_py.ros.hotpath import HotPath, StepGroup
 
@@ -202,7 +203,12 @@ def spin_node(factory, name: str, args=None) -> int:
     if problem is not None:
         print(f'{name}: error: {problem}', file=sys.stderr)
         return 2
-    rclpy.init(args=args)
+    # Until spin starts, a stop signal interrupts start-up at once; after, it only asks
+    # for the stop, so the node's last messages are delivered before it goes (rclpy's
+    # own handler would shut the context down under them).
+    stop = _StopRequest()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop.install()
     node = None
     hot_path = None
     try:
@@ -219,14 +225,17 @@ def spin_node(factory, name: str, args=None) -> int:
         # A periodic wake-up: a SIGINT that shut the context down while the wait
         # set was being rebuilt can leave spin() waiting with nothing to wake it
         # (seen: ~1 in 4 SIGINTs to an idle node hung until SIGKILL).
-        node.create_timer(0.25, lambda: None)
+        # It also looks for a stop request: every executor wake-up costs the node's other
+        # threads the GIL (a faster check cost the realtime stage 3% of its ticks).
+        node.create_timer(0.25, stop.check)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        stop.spinning = True
         executor.spin()
     except ConfigurationError as err:     # at start-up, or raised by a start-up check timer
         print(f'{name}: error: {err}', file=sys.stderr)
         return err.exit_status
-    except (KeyboardInterrupt, ExternalShutdownException, RunFinished):
+    except (KeyboardInterrupt, ExternalShutdownException, RunFinished, _Stop):
         pass
     except RCLError:
         # SIGINT shuts the context down under a running callback; its publish then
@@ -240,10 +249,61 @@ def spin_node(factory, name: str, args=None) -> int:
         if hot_path is not None:
             hot_path.close()
         if node is not None:
+            if stop.requested and rclpy.ok():
+                on_stop = getattr(node, 'on_stop', None)    # the node's last step, if any
+                if on_stop is not None:
+                    on_stop()
+                deliver_published(node)
             node.destroy_node()
         rclpy.try_shutdown()
         ignore_stop_signals()          # try_shutdown puts rclpy's handlers back
     return 0
+
+
+class _Stop(Exception):
+    """Raised from a timer once a stop signal arrived during spin."""
+
+
+class _StopRequest:
+    """SIGINT/SIGTERM: raise KeyboardInterrupt during start-up, set a flag during spin."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.spinning = False
+
+    def install(self) -> None:
+        import signal
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum, frame) -> None:
+        self.requested = True
+        if not self.spinning:
+            raise KeyboardInterrupt()
+
+    def check(self) -> None:
+        if self.requested:
+            raise _Stop()
+
+
+def deliver_published(node, timeout: float = 1.0) -> None:
+    """Wait (``timeout`` s in all) until every subscriber acknowledged ``node``'s messages.
+
+    Reliable samples still in a writer's history are dropped when the publisher
+    is destroyed; a stage stopped by Ctrl-C must not lose its last step.
+    """
+    import time
+
+    from rclpy.duration import Duration
+    deadline = time.monotonic() + timeout
+    for pub in list(node.publishers):
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return
+        try:
+            pub.wait_for_all_acked(Duration(seconds=left))
+        except Exception:  # noqa: B902 - best effort on the way out, whatever rmw raises
+            continue
 
 
 def ignore_stop_signals() -> None:

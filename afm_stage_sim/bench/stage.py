@@ -31,7 +31,8 @@ from afm_stage_sim.io.progress import add_progress_options, progress, progress_e
 from afm_stage_sim.plant.schema import stage_from_parameters
 from afm_stage_sim.plant.stage import run_open_loop
 
-__all__ = ['StealMeter', 'main', 'measure_graph', 'measure_ring', 'spin_up']
+__all__ = ['StealMeter', 'main', 'measure_graph', 'measure_realtime', 'measure_ring',
+           'realtime_cases', 'realtime_table', 'spin_up']
 
 _CONFIG = '''stage_sim:
   ros__parameters:
@@ -207,6 +208,150 @@ def measure_ring(size: int, seconds: float, env: Dict[str, str]) -> float:
                        f'{first.stderr.strip()[-300:]}')
 
 
+_REALTIME_STAGE = """stage_sim:
+  ros__parameters:
+    mode: realtime
+    control_period: {period}
+    diagnostics:
+      period: 0.5
+"""
+_REALTIME_KEYS = ('steps', 'overruns', 'ticks_lost', 'late_commands', 'tick_late_median_us',
+                  'tick_late_p99_us', 'tick_late_max_us')
+
+
+def measure_realtime(commands: List[List[str]], seconds: float, env: Dict[str, str],
+                     cwd: Optional[str] = None) -> Dict[str, float]:
+    """Run a realtime graph for ``seconds`` of wall time; return the stage's figures.
+
+    The stage's own diagnostics give its counters and tick lateness (median,
+    99th percentile, max, us) since its first tick; ``speed`` is simulated
+    seconds per wall second between the first and the last diagnostics seen.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from afm_msgs_py import topics
+    procs: List[subprocess.Popen] = []
+    samples: List[tuple] = []
+    context = rclpy.Context()
+    try:
+        for argv in commands:
+            procs.append(subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL, cwd=cwd))
+        rclpy.init(context=context)
+        node = Node('realtime_bench', context=context)
+
+        def on_diag(msg) -> None:
+            for status in msg.status:
+                if status.name.startswith('stage_sim'):
+                    values = {kv.key: kv.value for kv in status.values}
+                    samples.append((time.monotonic(), float(values['sim_time']), values))
+
+        node.create_subscription(topics.DIAGNOSTICS.message_class(), topics.DIAGNOSTICS.name,
+                                 on_diag, QoSProfile(depth=10,
+                                                     reliability=ReliabilityPolicy.RELIABLE))
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + 120.0 + seconds
+        first: Optional[tuple] = None
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+            if first is None and samples and samples[-1][1] > 0:
+                first = samples[-1]
+            if first is not None and samples[-1][0] - first[0] >= seconds:
+                break
+        if first is None or samples[-1] is first:
+            raise RuntimeError('the realtime graph did not run: '
+                               + ' '.join(Path(c[0]).name for c in commands))
+        last = samples[-1]
+        executor.shutdown()
+        node.destroy_node()
+        out = {k: float(last[2][k]) for k in _REALTIME_KEYS}
+        out['speed'] = (last[1] - first[1]) / (last[0] - first[0])
+        return out
+    finally:
+        stop_processes(procs)
+        rclpy.try_shutdown(context=context)
+
+
+def _closed_loop_config() -> str:
+    here = Path(__file__).resolve().parents[2] / 'config' / 'closed_loop.yaml'
+    if here.exists():
+        return str(here)
+    from ament_index_python.packages import get_package_share_directory
+    return os.path.join(get_package_share_directory('afm_stage'), 'config', 'closed_loop.yaml')
+
+
+REALTIME_CASES = ('1khz', '2khz', 'loop')
+
+
+def realtime_cases(seconds: float, env: Dict[str, str], folder: str,
+                   priorities: Tuple[int, ...] = (0, 50),
+                   which: Tuple[str, ...] = REALTIME_CASES) -> List[tuple]:
+    """Return ``(name, priority, figures)`` of the realtime cases (:func:`measure_realtime`).
+
+    ``which`` picks among :data:`REALTIME_CASES` (stage + ``field_source`` at 1 and 2
+    kHz, the four-process loop at 1 kHz); each runs once per ``realtime_priority``
+    of the stage, side by side.
+    """
+    bindir = Path(sys.executable).parent
+    loop = _closed_loop_config()
+    at_1khz = ['-p', 'control_period:=0.001']
+    cases = []
+    for hz in [hz for hz, key in ((1000, '1khz'), (2000, '2khz')) if key in which]:
+        config = os.path.join(folder, f'realtime_{hz}.yaml')
+        with open(config, 'w', encoding='utf-8') as fh:
+            fh.write(_REALTIME_STAGE.format(period=1.0 / hz))
+        cases.append((f'stage_sim + field_source, {hz} Hz',
+                      [[str(bindir / 'stage_sim'), '--ros-args', '--params-file', config],
+                       [str(bindir / 'field_source')]]))
+    cases.append(('4-process H-infinity loop, 1000 Hz', [
+        [str(bindir / 'controller'), '--ros-args', '--params-file', loop] + at_1khz,
+        [str(bindir / 'inverse_filter'), '--ros-args', '--params-file', loop] + at_1khz,
+        [str(bindir / 'reference'), '--ros-args', '--params-file', loop],
+        [str(bindir / 'stage_sim'), '--ros-args', '--params-file', loop, '-p', 'mode:=realtime',
+         '-p', 'start.measurement_subscribers:=2'] + at_1khz]))
+    if 'loop' not in which:
+        cases.pop()
+    rows = []
+    for name, commands in cases:
+        for priority in priorities:
+            # The stage is the first command of the first two cases and the last of the loop.
+            stage = next(c for c in commands if c[0].endswith('stage_sim'))
+            argv = [c + ['-p', f'realtime_priority:={priority}'] if c is stage else c
+                    for c in commands]
+            rows.append((name, priority, measure_realtime(argv, seconds, env, cwd=folder)))
+    return rows
+
+
+def realtime_table(rows: List[tuple], seconds: float) -> str:
+    """Return the realtime figures as a Markdown table with the goals' verdicts."""
+    lines = [f'| realtime, {seconds:g} s per case | stage priority | sim s / wall s | ticks | '
+             'more than half a period late | lost ticks | late commands | lateness median / '
+             'p99 / max (us) | goal |', '|---|---|---|---|---|---|---|---|---|']
+    for name, priority, r in rows:
+        ticks = max(r['steps'], 1.0)
+        late_share = r['overruns'] / ticks
+        if name.startswith('4-process'):
+            ok: Optional[bool] = r['speed'] >= 0.99 and late_share < 0.05
+            goal = '>= 0.99x, < 5% late'
+        elif '1000 Hz' in name:
+            ok = late_share < 0.01 and r['ticks_lost'] == 0
+            goal = '< 1% late, none lost'
+        else:
+            ok, goal = None, 'measured'
+        verdict = goal if ok is None else f"{'PASS' if ok else 'FAIL'} {goal}"
+        lines.append(f"| {name} | {'SCHED_FIFO ' + str(priority) if priority else 'normal'} | "
+                     f"{r['speed']:.3f} | {r['steps']:,.0f} | "
+                     f"{100 * late_share:.2f}% | {r['ticks_lost']:,.0f} | "
+                     f"{100 * r['late_commands'] / ticks:.2f}% | "
+                     f"{r['tick_late_median_us']:.0f} / {r['tick_late_p99_us']:.0f} / "
+                     f"{r['tick_late_max_us']:,.0f} | {verdict} |")
+    return '\n'.join(lines)
+
+
 def _lockstep(thermal: bool, seconds: float, env: Dict[str, str]) -> float:
     bindir = Path(sys.executable).parent
     return measure_graph([[str(bindir / 'stage_sim'), '--ros-args', '--params-file', '{config}'],
@@ -219,12 +364,37 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='afm-stage-bench', description=__doc__.split('\n')[0])
     parser.add_argument('--seconds', type=float, default=5.0, help='lockstep measuring time')
     parser.add_argument('--steps', type=int, default=20000, help='offline steps per case')
+    parser.add_argument('--realtime', type=float, metavar='SECONDS', help='instead: the '
+                        'realtime mode for SECONDS of wall time per case (1 and 2 kHz with '
+                        'field_source, the four-process loop at 1 kHz); a soak is '
+                        '--realtime 3600')
+    parser.add_argument('--case', action='append', choices=REALTIME_CASES, help='with '
+                        '--realtime: run only this case (repeatable; default all; a soak: '
+                        '--realtime 3600 --case 1khz)')
+    parser.add_argument('--priority', type=int, default=50, help="with --realtime: the stage's "
+                        'realtime_priority run beside normal scheduling (SCHED_FIFO 1-99, '
+                        'default 50)')
     add_progress_options(parser)
     args = parser.parse_args(argv)
     env = dict(os.environ)
     env.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    if args.realtime is not None:
+        if not args.realtime > 0:
+            parser.error(f'--realtime must be > 0 s, got {args.realtime}')
+        try:
+            with tempfile.TemporaryDirectory() as folder, StealMeter() as steal:
+                if not 1 <= args.priority <= 99:
+                    parser.error(f'--priority must be 1..99, got {args.priority}')
+                rows = realtime_cases(args.realtime, env, folder, (0, args.priority),
+                                      tuple(args.case or REALTIME_CASES))
+        except RuntimeError as err:
+            print(f'afm-stage-bench: error: {err}', file=sys.stderr)
+            return 1
+        print(realtime_table(rows, args.realtime))
+        print(f'host steal over the runs: {steal}')
+        return 0
     rows = []
     bar = progress(2, 'afm-stage-bench', enabled=progress_enabled(args), unit='case')
     for thermal in (False, True):

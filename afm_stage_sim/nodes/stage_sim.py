@@ -14,11 +14,17 @@ Modes (``mode``):
   subscriber gets it).  Once commands have started, a silence longer than
   ``watchdog.timeout`` wall seconds advances the stage with
   ``watchdog.safe_field`` (a trip, counted), again after every further timeout.
-* ``realtime``: a wall timer at ``control_period / realtime_factor`` advances
-  with the latest command held (zero-order hold).  The command for ``t_k``
-  arriving after that tick is late (counted); a command older than
-  ``watchdog.timeout`` of simulated time gives ``watchdog.safe_field``.  Ticks
-  that come more than half a period late are counted as overruns.
+* ``realtime``: a thread of its own ticks on an absolute monotonic schedule
+  (tick ``k`` due at ``t0 + k control_period / realtime_factor``,
+  :class:`afm_msgs_py.realtime.TickSchedule`) and advances with the latest
+  command held (zero-order hold).  A late tick runs at once (the schedule
+  catches up, so sim time keeps wall time); one more than 0.1 s behind drops
+  the missed ticks (``ticks_lost``).  A step advanced before the command
+  stamped for it arrived is a late command (counted once, at that tick); a
+  command older than ``watchdog.timeout`` of simulated time gives
+  ``watchdog.safe_field``.  Ticks that start more than half a period late
+  are overruns; the diagnostics carry the lateness median, 99th percentile
+  and maximum (``tick_late_*_us``).
 
 The first measurement goes out once ``stage/measurement`` and ``stage/truth``
 have ``start.measurement_subscribers`` and ``start.truth_subscribers`` matched
@@ -33,9 +39,12 @@ Run: ``ros2 run afm_stage stage_sim --ros-args --params-file config/stage.yaml``
 
 from __future__ import annotations
 
+import gc
+import os
 import sys
+import threading
 import time
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.duration import Duration
@@ -45,6 +54,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
+from afm_msgs_py.realtime import TickSchedule
 from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schema, schema_values,
                                   spin_node, validating_callback)
@@ -58,7 +68,7 @@ __all__ = ['StageSimNode', 'main']
 
 _COUNTERS = ('steps', 'clamped', 'rejected_nonfinite', 'rejected_invalid', 'rejected_stale',
              'rejected_future', 'late_commands', 'watchdog_trips', 'watchdog_steps', 'overruns',
-             'resends')
+             'ticks_lost', 'resends')
 
 
 def _cross_check(values: Dict[str, object]) -> Optional[str]:
@@ -133,8 +143,6 @@ class StageSimNode(Node):
                                  event_callbacks=SubscriptionEventCallbacks(
                                      use_default_callbacks=False),
                                  callback_group=self.step_group)
-        self._last_field = 0.0                 # realtime: the held command
-        self._last_command_ns: Optional[int] = None
         self._got_command = False
         self._last_progress = time.monotonic()
         if self._mode == 'lockstep':
@@ -143,24 +151,67 @@ class StageSimNode(Node):
             self.create_timer(min(self._timeout / 4.0, 0.05), self._lockstep_watchdog)
         else:
             factor = float(values['realtime_factor'])  # type: ignore[arg-type]
-            self._tick_wall = self._period_ns * 1e-9 / factor
-            self._next_tick = time.monotonic() + self._tick_wall
-            self.create_timer(self._tick_wall, self._realtime_tick)
+            tick = self._period_ns * 1e-9 / factor
+            spin = min(float(values['realtime_spin']), 0.5 * tick)  # type: ignore[arg-type]
+            self._schedule = TickSchedule(tick, spin=spin)
+            self._priority = int(values['realtime_priority'])  # type: ignore[call-overload]
+            # (stamp ns, field) of the newest command: swapped whole, so no lock is needed.
+            self._command: Tuple[Optional[int], float] = (None, 0.0)
+            self._stop_ticking = threading.Event()
+            self._run_done = threading.Event()
+            self._tick_error: Optional[BaseException] = None
+            # Waiting on the executor for the tick thread's end (or its error).
+            self.create_timer(0.1, self._check_ticker)
+            self._ticker = threading.Thread(target=self._tick_loop, name='stage_sim ticks',
+                                            daemon=True)
         self.create_timer(float(values['diagnostics.period']),  # type: ignore[arg-type]
                           self._publish_diagnostics)
         self._need = (int(values['start.measurement_subscribers']),  # type: ignore[call-overload]
                       int(values['start.truth_subscribers']))  # type: ignore[call-overload]
         self._started = False
         self._first_step_wall: Optional[float] = None
+        self._conflict: Optional[str] = None
+        looked_from = time.monotonic()
+        # Compiled (or loaded from the cache) now, not during the first steps of the run.
+        warm_seconds = warm_kernels()
+        # Two stages of one name or on one measurement topic would each take half the
+        # commands; discovery needs a moment, spent during the warm-up where it can.
+        wait_until = looked_from + float(values['start.unique_wait'])  # type: ignore[arg-type]
+        while True:
+            other = self._other_stage()
+            if other is not None:
+                raise ConfigurationError(f'{other}; stop it, or run this stage under another '
+                                         'name or namespace (--ros-args -r __ns:=/other) or '
+                                         'ROS_DOMAIN_ID')
+            if time.monotonic() >= wait_until:
+                break
+            time.sleep(0.02)
+        self.get_logger().info(f'numerical kernels ready in {warm_seconds:.1f} s')
+        self.create_timer(1.0, self._watch_for_other_stage)
         self._start_timer = self.create_timer(0.01, self._start_when_subscribed)
         self._start_when_subscribed()
-        # Compiled (or loaded from the cache) now, not during the first steps of the run.
-        self.get_logger().info(f'numerical kernels ready in {warm_kernels():.1f} s')
         self.get_logger().info(
             f'stage_sim ready: {self._mode}, period {self._period_ns * 1e-9:g} s, '
             f'{self.stage.model.density} N={self.stage.model.shape[0]}x'
             f'{self.stage.model.shape[1]}, thermal '
             f'{"on" if self.stage.model.thermal else "off"}, rod {self.stage.rod.model}')
+        if self._mode == 'realtime':
+            # A thread that wants the GIL waits up to the switch interval (5 ms by
+            # default) for the thread holding it: far more than half a tick.
+            sys.setswitchinterval(1e-4)
+            if self._priority:
+                # The calling thread and every thread started after it (the tick thread,
+                # the hot path) share the priority, so the GIL's holder is never the one
+                # that waits for a core.
+                try:
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._priority))
+                except OSError as err:
+                    self.get_logger().warn(f'realtime_priority {self._priority} refused '
+                                           f'({err.strerror}): normal scheduling (run as '
+                                           'root or grant CAP_SYS_NICE)')
+            # What exists now lives for the run: no collection pause walks it again.
+            gc.freeze()
+            self._ticker.start()
 
     @locked
     def _start_when_subscribed(self) -> None:
@@ -223,7 +274,10 @@ class StageSimNode(Node):
         self._publish(sample)
         if self._last_step is not None:
             if self.stage.step_index >= self._last_step:
-                self._finish()
+                if self._mode == 'realtime':
+                    self._finished = True        # the executor ends the run (_check_ticker)
+                else:
+                    self._finish()
             elif self.stage.step_index % self._progress_every == 0:
                 self._log_progress()
 
@@ -260,14 +314,12 @@ class StageSimNode(Node):
             self.get_logger().warn(f'command rejected: {err}', throttle_duration_sec=1.0)
             return
         if self._mode == 'realtime':
-            if self._last_command_ns is not None and stamp <= self._last_command_ns:
+            held = self._command[0]
+            if held is not None and stamp <= held:
                 self.counters['rejected_stale'] += 1
                 return
-            if stamp < self.awaiting_ns:
-                self.counters['late_commands'] += 1
-            self._last_field = field
-            self._last_command_ns = stamp
-            self._got_command = True
+            # Late or not is decided once, at the tick (see _tick).
+            self._command = (stamp, field)
             return
         awaiting = self.awaiting_ns
         if stamp == awaiting:
@@ -302,20 +354,34 @@ class StageSimNode(Node):
         self._last_progress = time.monotonic()
         self._advance(self._safe_field)
 
-    @locked
-    def _realtime_tick(self) -> None:
-        if not self._started:
-            return
-        now = time.monotonic()
-        if now - self._next_tick > 0.5 * self._tick_wall:
-            self.counters['overruns'] += 1
-        self._next_tick = max(self._next_tick + self._tick_wall, now)
-        field = self._last_field
-        stale = self._last_command_ns is None or \
-            self.awaiting_ns - self._last_command_ns > self._timeout * 1e9
-        if self._got_command and self._last_command_ns != self.awaiting_ns:
-            self.counters['late_commands'] += 1
-        if self._got_command and stale:
+    def _tick_loop(self) -> None:
+        """Realtime mode's thread: wait for the start, then one step per deadline."""
+        try:
+            while not self._started:
+                if self._stop_ticking.wait(0.005):
+                    return
+            self._schedule.start()
+            while self._schedule.wait(self._stop_ticking):
+                with self.step_group.lock:
+                    if self._finished:
+                        return
+                    self._tick()
+                if self._finished:
+                    return
+        except Exception as err:  # noqa: B902 - handed to the executor to end the node
+            if not self._stop_ticking.is_set():
+                self._tick_error = err
+        finally:
+            self._run_done.set()
+
+    def _tick(self) -> None:
+        stamp, field = self._command
+        awaiting = self.awaiting_ns
+        if stamp is not None:
+            self._got_command = True
+            if stamp != awaiting:
+                self.counters['late_commands'] += 1
+        if self._got_command and (stamp is None or awaiting - stamp > self._timeout * 1e9):
             if not self._tripped:
                 self.counters['watchdog_trips'] += 1
                 self._tripped = True
@@ -325,14 +391,78 @@ class StageSimNode(Node):
             self._tripped = False
         self._advance(field)
 
+    def _check_ticker(self) -> None:
+        # On the executor: the tick thread's run end or error ends spin.
+        if self._tick_error is not None:
+            raise self._tick_error
+        if self._run_done.is_set() and self._finished:
+            self._finish()
+
+    def on_stop(self) -> None:
+        """Stop stepping (a stop signal arrived) and log the last step, which is delivered next."""
+        if self._mode == 'realtime':
+            self._stop_ticking.set()
+            if self._ticker.is_alive():
+                self._ticker.join(timeout=2.0)
+        self.get_logger().info(f'stopped at step {self.stage.step_index} '
+                               f'(t = {self.awaiting_ns * 1e-9:.6f} s simulated)')
+
+    def destroy_node(self) -> None:
+        """Stop the tick thread (realtime) before the node's entities go."""
+        if self._mode == 'realtime':
+            self._stop_ticking.set()
+            if self._ticker.is_alive():
+                self._ticker.join(timeout=2.0)
+        super().destroy_node()
+
+    def _other_stage(self) -> Optional[str]:
+        """Describe another node of this full name, or another measurement publisher."""
+        me = (self.get_name(), self.get_namespace())
+        if self.get_node_names_and_namespaces().count(me) > 1:
+            return (f'another node named {self.get_fully_qualified_name()} runs in '
+                    f'ROS_DOMAIN_ID={self.context.get_domain_id()}')
+        topic = self._pub_meas.topic_name
+        others = [info for info in self.get_publishers_info_by_topic(topic)
+                  if (info.node_name, info.node_namespace) != me]
+        if others:
+            # The endpoint can be discovered before its node's name (_NODE_NAME_UNKNOWN_).
+            who = ', '.join(sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                                    if not i.node_name.startswith('_NODE_NAME_UNKNOWN')
+                                    else 'a node not yet known by name' for i in others}))
+            return (f'another publisher on {topic} in ROS_DOMAIN_ID='
+                    f'{self.context.get_domain_id()}: {who}')
+        return None
+
+    def _watch_for_other_stage(self) -> None:
+        # Not under the step lock: a graph query can take milliseconds, a tick cannot wait.
+        conflict = self._other_stage()
+        if conflict is not None and conflict != self._conflict:
+            self.get_logger().error(f'{conflict}: the run is mixed (each stage takes part of '
+                                    'the commands); diagnostics report ERROR until it stops')
+        elif conflict is None and self._conflict is not None:
+            self.get_logger().info('the other stage is gone')
+        self._conflict = conflict
+
     @locked
     def _publish_diagnostics(self) -> None:
         level = 1 if self._tripped else 0
+        if self._mode == 'realtime':
+            schedule = self._schedule
+            self.counters['overruns'] = schedule.overruns
+            self.counters['ticks_lost'] = schedule.lost
         values: Dict[str, object] = dict(self.counters)
         values.update(mode=self._mode, sim_time=f'{self.awaiting_ns * 1e-9:.6f}')
+        if self._mode == 'realtime':
+            values.update(
+                tick_late_median_us=f'{schedule.lateness_quantile(0.5) * 1e6:.0f}',
+                tick_late_p99_us=f'{schedule.lateness_quantile(0.99) * 1e6:.0f}',
+                tick_late_max_us=f'{schedule.max_lateness * 1e6:.0f}')
+        message = 'watchdog tripped: safe field applied' if self._tripped else 'ok'
+        if self._conflict is not None:
+            level, message = 2, self._conflict
         self._pub_diag.publish(convert.diagnostics(
-            self.awaiting_ns, f'{self.get_name()}: counters', 'afm_stage', level,
-            'watchdog tripped: safe field applied' if self._tripped else 'ok', values))
+            self.awaiting_ns, f'{self.get_name()}: counters', 'afm_stage', level, message,
+            values))
 
 
 def main(args=None) -> int:

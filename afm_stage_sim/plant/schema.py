@@ -31,6 +31,15 @@ STAGE_PARAMETERS = (
                   low=1e-6, high=1.0),
     ParameterSpec('realtime_factor', 1.0, 'realtime mode: simulated seconds per wall second',
                   low=1e-3, high=100.0),
+    ParameterSpec('realtime_spin', 3.0e-4, 'realtime mode: the last seconds before each '
+                  'tick are waited for by polling the clock, not sleeping (a sleep wakes '
+                  '50-100 us late); costs up to realtime_spin / period of a core; capped at '
+                  'half a period; 0: sleep only (a loaded machine), s', low=0.0, high=0.1,
+                  read_only=True),
+    ParameterSpec('realtime_priority', 0, 'realtime mode: SCHED_FIFO priority of the '
+                  "stage's threads (tick, hot path, executor), 1-99 (needs root or "
+                  'CAP_SYS_NICE, else a warning and normal scheduling); 0: normal scheduling',
+                  low=0, high=99, read_only=True),
     ParameterSpec('rod.model', 'lumped', 'lumped (3.63)-(3.68) or complete (3.36)-(3.62) rod',
                   choices=('lumped', 'complete')),
     ParameterSpec('rod.elements', 8, 'finite elements of the complete rod', low=1, high=200),
@@ -95,6 +104,11 @@ STAGE_PARAMETERS = (
                   'once stage/measurement has this many matched subscriptions (a launch '
                   'script sets it so the recorder misses nothing)', low=0, high=1000),
     ParameterSpec('start.truth_subscribers', 0, 'likewise for stage/truth', low=0, high=1000),
+    ParameterSpec('start.unique_wait', 1.0, 'before its first measurement the stage looks this '
+                  'long (wall s, overlapping the warm-up) for another node of its name or '
+                  'another publisher on its measurement topic, and refuses to start (exit 2) '
+                  'if it finds one (found later, its diagnostics report ERROR)',
+                  low=0.0, high=60.0),
     ParameterSpec('run.duration', 0.0, 'simulated time after which the stage stops and the '
                   'node exits with status 0, s (0: run until stopped)', low=0.0, high=1.0e7),
 )

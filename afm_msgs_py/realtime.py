@@ -1,0 +1,144 @@
+"""An absolute monotonic tick schedule and its lateness statistics (ROS-free).
+
+A realtime stage must keep time: tick ``k`` is due at ``t0 + k T`` on the
+monotonic clock, whatever the previous ticks cost, so small delays never
+accumulate (a relative timer, re-armed after each callback, drifts by each
+callback's latency).  A tick that is late is run at once (catch-up) and its
+lateness recorded; only when the schedule falls more than ``max_behind`` behind
+are the missed deadlines dropped and counted as lost, so sim time stays locked
+to wall time.
+
+Lateness is kept as a histogram of 10 us bins up to 100 ms (fixed memory for a
+soak of any length) plus the exact maximum.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Callable, Optional
+
+import numpy as np
+
+__all__ = ['TickSchedule']
+
+_BIN_S = 10e-6
+_BINS = 10_000
+
+
+class TickSchedule:
+    """Deadlines ``t0 + k * period`` on a monotonic clock, with lateness statistics.
+
+    Parameters
+    ----------
+    period : float
+        Tick period, s (> 0).
+    max_behind : float
+        Catch up while at most this far behind, s; beyond, the missed deadlines
+        are dropped (:attr:`lost`).
+    spin : float
+        The last ``spin`` seconds before a deadline are waited for by polling the
+        clock instead of sleeping (a sleep wakes 50-100 us late, more under
+        load); 0 sleeps only.  Costs up to ``spin / period`` of a core.
+    clock : callable
+        Monotonic time, s (``time.monotonic``).
+
+    Attributes
+    ----------
+    ticks : int
+        Ticks returned by :meth:`wait`.
+    overruns : int
+        Ticks that started more than half a period after their deadline.
+    lost : int
+        Deadlines dropped because the schedule fell more than ``max_behind``
+        behind.
+
+    Examples
+    --------
+    >>> now = [0.0]
+    >>> s = TickSchedule(0.001, clock=lambda: now[0])
+    >>> s.start()
+    >>> now[0] = 0.0016                 # the first tick wakes 0.6 ms late
+    >>> s.wait(sleep=lambda dt: None), s.overruns
+    (True, 1)
+    >>> round(s.max_lateness * 1e3, 3), round(s.next_deadline, 4)
+    (0.6, 0.002)
+    """
+
+    def __init__(self, period: float, *, max_behind: float = 0.1, spin: float = 0.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if not (period > 0 and math.isfinite(period)):
+            raise ValueError(f'period = {period!r} s must be a finite number > 0')
+        if not max_behind >= period:
+            raise ValueError(f'max_behind = {max_behind!r} s must be at least the period '
+                             f'{period} s')
+        if not 0.0 <= spin < period:
+            raise ValueError(f'spin = {spin!r} s must be in [0, period = {period} s)')
+        self.period = float(period)
+        self.spin = float(spin)
+        self.max_behind = float(max_behind)
+        self._clock = clock
+        self._t0 = 0.0
+        self._k = 0
+        self.ticks = 0
+        self.overruns = 0
+        self.lost = 0
+        self.max_lateness = 0.0
+        self._histogram = np.zeros(_BINS + 1, dtype=np.int64)
+
+    def start(self, at: Optional[float] = None) -> None:
+        """Set ``t0`` (default: now); the first tick is due one period later."""
+        self._t0 = self._clock() if at is None else float(at)
+        self._k = 0
+
+    @property
+    def next_deadline(self) -> float:
+        """Return the monotonic time the next tick is due, s."""
+        return self._t0 + (self._k + 1) * self.period
+
+    def wait(self, stop: Optional[threading.Event] = None,
+             sleep: Callable[[float], None] = time.sleep) -> bool:
+        """Sleep until the next deadline and record the lateness; False if ``stop`` was set.
+
+        The stop event is waited on instead of sleeping when given, so a
+        shutdown wakes the waiter at once.
+        """
+        deadline = self.next_deadline
+        delay = deadline - self._clock()
+        spin = self.spin
+        if delay > spin:
+            if stop is not None:
+                if stop.wait(delay - spin):
+                    return False
+            else:
+                sleep(delay - spin)
+        elif stop is not None and stop.is_set():
+            return False
+        while spin and self._clock() < deadline:
+            pass        # the last ``spin`` seconds: a sleep's wake-up is late by 50-100 us
+        now = self._clock()
+        late = max(0.0, now - deadline)
+        if late > self.max_behind:
+            # Too far behind to catch up: drop the missed deadlines, restart from now.
+            missed = int(late // self.period)
+            self.lost += missed
+            self._k += missed
+            late -= missed * self.period
+        self._k += 1
+        self.ticks += 1
+        if late > 0.5 * self.period:
+            self.overruns += 1
+        self.max_lateness = max(self.max_lateness, late)
+        self._histogram[min(int(late / _BIN_S), _BINS)] += 1
+        return True
+
+    def lateness_quantile(self, q: float) -> float:
+        """Return the ``q`` quantile of the ticks' lateness, s (10 us resolution; 0 if none)."""
+        if not 0.0 <= q <= 1.0:
+            raise ValueError(f'q = {q!r} must be in [0, 1]')
+        total = int(self._histogram.sum())
+        if total == 0:
+            return 0.0
+        k = int(np.searchsorted(np.cumsum(self._histogram), max(1, math.ceil(q * total))))
+        return min((k + 1) * _BIN_S, self.max_lateness) if k < _BINS else self.max_lateness
