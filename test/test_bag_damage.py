@@ -98,7 +98,8 @@ def test_flipped_bytes_in_a_chunk_are_reported_with_that_chunks_span_and_message
         by_topic[topic] = by_topic.get(topic, 0) + 1
     assert damage[0].lost == by_topic
     # What is read is exactly the original minus the damaged chunk's messages.
-    assert all_messages(reader) == [m for m in original if m not in lost]
+    gone = set(lost)
+    assert all_messages(reader) == [m for m in original if m not in gone]
     info = reader.describe()
     assert 'DAMAGED' in info and f'{len(lost):,} messages lost' in info
     assert f'messages: {len(original) - len(lost)}' in info
@@ -162,7 +163,8 @@ def test_a_damaged_chunk_length_is_skipped_by_resynchronising_on_the_next_chunk(
     assert damage[0].offset + damage[0].length == chunks[2][0].chunk_start_offset
     assert damage[0].lost_messages == len(lost)
     original = all_messages(BagReader(REFERENCE))
-    assert all_messages(reader) == [m for m in original if m not in lost]
+    gone = set(lost)
+    assert all_messages(reader) == [m for m in original if m not in gone]
 
 
 def test_a_truncated_bag_is_cut_short_not_damaged_and_keeps_its_complete_chunks(copy):

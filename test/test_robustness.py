@@ -200,7 +200,8 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
     driver = Driver()
     status = lambda: driver.node_status.get('controller: counters', {})   # noqa: E731
     try:
-        driver.spin_until(lambda: 'designs' in status(), 60)
+        # The first design runs in a thread: diagnostics before it carry an empty report.
+        driver.spin_until(lambda: status().get('controller'), 60)
         assert 'robust to the hysteresis gain span (0.23, 6.7)' in status()['controller']
         # The thesis's W_d gain makes H-infinity open-loop unstable and stable only for
         # k in (0.36, 4.2): accepted as a value, refused as a design.
