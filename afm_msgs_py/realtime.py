@@ -81,6 +81,7 @@ class TickSchedule:
         self._clock = clock
         self._t0 = 0.0
         self._k = 0
+        self.started = False
         self.ticks = 0
         self.overruns = 0
         self.lost = 0
@@ -91,6 +92,11 @@ class TickSchedule:
         """Set ``t0`` (default: now); the first tick is due one period later."""
         self._t0 = self._clock() if at is None else float(at)
         self._k = 0
+        self.started = True
+
+    def elapsed(self) -> float:
+        """Return the monotonic time since ``t0``, s (0 before :meth:`start`)."""
+        return self._clock() - self._t0 if self.started else 0.0
 
     @property
     def next_deadline(self) -> float:

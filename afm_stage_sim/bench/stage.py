@@ -225,7 +225,8 @@ def measure_realtime(commands: List[List[str]], seconds: float, env: Dict[str, s
 
     The stage's own diagnostics give its counters and tick lateness (median,
     99th percentile, max, us) since its first tick; ``speed`` is simulated
-    seconds per wall second between the first and the last diagnostics seen.
+    seconds per wall second of the stage's own monotonic clock between the first
+    and the last diagnostics seen.
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -247,7 +248,9 @@ def measure_realtime(commands: List[List[str]], seconds: float, env: Dict[str, s
             for status in msg.status:
                 if status.name.startswith('stage_sim'):
                     values = {kv.key: kv.value for kv in status.values}
-                    samples.append((time.monotonic(), float(values['sim_time']), values))
+                    # The stage's own wall clock: receive times here jitter by the delivery.
+                    samples.append((float(values['wall_elapsed']), float(values['sim_time']),
+                                    values))
 
         node.create_subscription(topics.DIAGNOSTICS.message_class(), topics.DIAGNOSTICS.name,
                                  on_diag, QoSProfile(depth=10,
@@ -256,11 +259,13 @@ def measure_realtime(commands: List[List[str]], seconds: float, env: Dict[str, s
         executor.add_node(node)
         deadline = time.monotonic() + 120.0 + seconds
         first: Optional[tuple] = None
+        first_seen = 0.0
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
             if first is None and samples and samples[-1][1] > 0:
-                first = samples[-1]
-            if first is not None and samples[-1][0] - first[0] >= seconds:
+                first, first_seen = samples[-1], time.monotonic()
+            if first is not None and time.monotonic() - first_seen >= seconds and \
+                    samples[-1] is not first:
                 break
         if first is None or samples[-1] is first:
             raise RuntimeError('the realtime graph did not run: '

@@ -454,6 +454,7 @@ class StageSimNode(Node):
         values.update(mode=self._mode, sim_time=f'{self.awaiting_ns * 1e-9:.6f}')
         if self._mode == 'realtime':
             values.update(
+                wall_elapsed=f'{schedule.elapsed():.6f}',
                 tick_late_median_us=f'{schedule.lateness_quantile(0.5) * 1e6:.0f}',
                 tick_late_p99_us=f'{schedule.lateness_quantile(0.99) * 1e6:.0f}',
                 tick_late_max_us=f'{schedule.max_lateness * 1e6:.0f}')
