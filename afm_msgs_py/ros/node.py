@@ -225,8 +225,8 @@ def spin_node(factory, name: str, args=None) -> int:
         # A periodic wake-up: a SIGINT that shut the context down while the wait
         # set was being rebuilt can leave spin() waiting with nothing to wake it
         # (seen: ~1 in 4 SIGINTs to an idle node hung until SIGKILL).
-        # It also looks for a stop request: every executor wake-up costs the node's other
-        # threads the GIL (a faster check cost the realtime stage 3% of its ticks).
+        # It also looks for a stop request, rather than a timer of its own: every executor
+        # wake-up holds the GIL that the node's other threads (a realtime tick) wait for.
         node.create_timer(0.25, stop.check)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
