@@ -249,13 +249,13 @@ class McapWalk:
         counting: Optional[Damage] = None        # damaged chunk whose message indexes follow
         while pos < end:
             if end - pos < 9:
-                self._ends_early(pos, end, open_damage)
+                self._ends_early(pos)
                 return
             opcode, length = _HEAD.unpack_from(data, pos)
             stop = pos + 9 + length
             if opcode not in _DATA_OPCODES or stop > end:
                 if stop > end and opcode in _DATA_OPCODES and not self.has_footer:
-                    self._ends_early(pos, end, open_damage)
+                    self._ends_early(pos)
                     return
                 pos = self._resync(data, pos, end, 'bytes that frame no MCAP record',
                                    last_good_end, open_damage)
@@ -322,7 +322,7 @@ class McapWalk:
                 yield record
             pos = stop
 
-    def _ends_early(self, pos: int, end: int, open_damage: List[Damage]) -> None:
+    def _ends_early(self, pos: int) -> None:
         # A writer killed mid-record: the partial record is dropped, the rest is intact.
         self.cut_short = True
         self.cut_at = pos
