@@ -262,15 +262,6 @@ class BagReader:
                 pass
         return list(self._damage or [])
 
-    @property
-    def lost_damage(self) -> List[Damage]:
-        """Return the damaged parts that lost messages (after :meth:`verify` or a full read)."""
-        return [d for d in self.verify() if d.loses_messages]
-
-    def damage_report(self) -> str:
-        """Return one line per damaged part (empty if none); t = 0 at the first message."""
-        return '\n'.join(d.describe(self.origin_ns()) for d in self.verify())
-
     def origin_ns(self) -> int:
         """Return the log time of the first intact message (0 if none): the report's t = 0."""
         if self._origin is None:
