@@ -61,6 +61,7 @@ setup(
     entry_points={
         'console_scripts': [
             'afm-hem = afm_stage_sim.cli.hem:main',
+            'afm-modes = afm_stage_sim.cli.modes:main',
             'stage_sim = afm_stage_sim.nodes.stage_sim:main',
             'field_source = afm_stage_sim.nodes.field_source:main',
             'afm-stage-bench = afm_stage_sim.bench.stage:main',

@@ -177,7 +177,7 @@ def track_adaptive(stage: Stage, model: HysteresisModel, frequency: float, ampli
     The adaptive inverse starts from ``model``, tracks ``learning_runs`` times
     (re-identifying after each), then once more; returns that run's residual (m).
     """
-    gain, E_max = stage.rod.params.static_gain, stage.limits.E_max
+    gain, E_max = stage.actuator.static_gain, stage.limits.E_max
     inverse = AdaptiveInverse(model, gain=gain, E_max=E_max, N=N, Ee_max=Ee_max)
     try:
         for _ in range(learning_runs):
@@ -203,7 +203,7 @@ def run_adaptive(make_stage: Callable[[], Stage], *, frequency: float = 2.79,
     ``on_run()`` is called after each pair of runs.
     """
     stages = [make_stage(), make_stage()]
-    gain = stages[0].rod.params.static_gain
+    gain = stages[0].actuator.static_gain
     E_max = stages[0].limits.E_max
     ident = [drive(s, triangle(frequency, E_max, 4, s.period)) for s in stages]
     one_period = int(round(1.0 / (frequency * stages[0].period)))

@@ -374,7 +374,7 @@ def run_adaptive_loop(make_stage: Callable[[], Stage],
     """
     stages = [make_stage(), make_stage()]
     period = stages[0].period
-    gain = stages[0].rod.params.static_gain
+    gain = stages[0].actuator.static_gain
     steps = int(round(duration / period))
     fixed = InverseFilter('model', model, E_min=E_min, E_max=E_max, period=period)
     online = OnlineInverse(model, gain=gain, E_min=E_min, E_max=E_max, period=period,

@@ -76,7 +76,7 @@ def run_closed_loop(stage: Stage, controller: Controller,
     observe = getattr(inverse_filter, 'observe', None)
     # Local names and list buffers copied out per chunk: a list item is set ~4x
     # faster than an array item, and this loop is the engine's per-step overhead.
-    rod = stage.rod
+    rod = stage.actuator
     control = controller.step
     invert = inverse_filter.step if inverse_filter is not None else None
     chunk = max(1, min(steps, _CHUNK))

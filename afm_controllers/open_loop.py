@@ -283,7 +283,7 @@ def run_experiment(stage: Stage, *, E_max: float, N: int = 64, dynamic: bool = F
     every case with its rate-dependent inverse.
     """
     say = progress or (lambda text: None)
-    gain = stage.rod.params.static_gain
+    gain = stage.actuator.static_gain
     ident: List[Dict[str, np.ndarray]] = []
     recorded: List[Dict[str, np.ndarray]] = []
     # The stage starts depoled, as the model's history does: the first ramp poles it.
@@ -295,7 +295,7 @@ def run_experiment(stage: Stage, *, E_max: float, N: int = 64, dynamic: bool = F
     first = ident[0]
     one_period = int(round(1.0 / (IDENTIFICATION_RUNS[0][0] * stage.period)))
     travel = float(np.ptp(first['measurement'][one_period:]))
-    rod = stage.rod.params.lumped if dynamic else None
+    rod = stage.actuator.design_plant() if dynamic else None
     runs = [(r['time'], r['field'], r['measurement']) for r in recorded]
     fits = {}
     for which, (frequency, _) in enumerate(IDENTIFICATION_RUNS):

@@ -111,7 +111,7 @@ def check_against(spec: ParameterSpec, value: Any) -> Optional[str]:
     if spec.choices and value not in spec.choices:
         return f'{name} must be one of {", ".join(spec.choices)}, got {value!r}'
     items: List[Any] = list(value) if isinstance(value, list) else [value]
-    if want in ('double', 'integer', 'array of doubles'):
+    if want in ('double', 'integer', 'array of doubles', 'array of integers'):
         for v in items:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 return f'{name} must be finite numbers, got {value!r}'

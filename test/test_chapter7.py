@@ -36,7 +36,7 @@ def test_per_run_identification_recovers_a_rate_independent_stage(tmp_path):
         'enabled: true             # runs': 'enabled: false            # runs'}))), 'stage_sim')
     params = {k: v for k, v in params.items() if not k.startswith('hysteresis.thermal')}
     stage = stage_from_parameters(params)
-    gain = stage.rod.params.static_gain
+    gain = stage.actuator.static_gain
     runs = [open_loop.drive(stage, open_loop.triangle(f, 3e6, 2, stage.period))
             for f in (2.79, 27.9)]
     fit = open_loop.identify_from_runs([(r['time'], r['field'], r['measurement']) for r in runs],

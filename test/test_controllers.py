@@ -239,7 +239,7 @@ def test_designs_are_stable_reported_and_track_on_the_nonlinear_stage(kind):
     rms, worst = tracking_errors(run, after=3.0)
     # The worst error is set by the filter model's largest kernel jump (the
     # inversion error d): 3.4 um at N = 24 in displacement.
-    jump = 2 * FILTER_MODEL.kernel_weights.max() * noisy_stage().rod.params.static_gain
+    jump = 2 * FILTER_MODEL.kernel_weights.max() * noisy_stage().actuator.static_gain
     assert rms < 0.5e-6 and worst < jump + 1e-6 and ctl.saturated_steps == 0
 
 

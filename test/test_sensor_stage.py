@@ -81,10 +81,10 @@ def test_commands_outside_the_amplifier_limits_are_clamped_and_counted():
 def test_non_finite_command_is_refused_and_the_state_kept():
     stage = Stage(lognormal(24), PERIOD)
     stage.advance(1e6)
-    before = (stage.step_index, stage.measurement, stage.rod.displacement)
+    before = (stage.step_index, stage.measurement, stage.actuator.displacement)
     with pytest.raises(ModelError, match='finite'):
         stage.advance(float('nan'))
-    assert (stage.step_index, stage.measurement, stage.rod.displacement) == before
+    assert (stage.step_index, stage.measurement, stage.actuator.displacement) == before
 
 
 @pytest.mark.parametrize('thermal', [False, True])
@@ -135,7 +135,7 @@ def test_drift_off_repeats_and_drift_on_makes_repeated_runs_differ():
 def test_stage_from_parameters_and_refusals():
     stage = stage_from_parameters({'hysteresis.N_i': 8, 'hysteresis.N_j': 8,
                                    'sensor.noise_rms': 1e-8, 'rod.model': 'complete'})
-    assert stage.rod.model == 'complete'
+    assert stage.actuator.model == 'complete'
     assert check_value('sensor.noise_rms', -1.0).startswith('sensor.noise_rms = -1.0 is outside')
     assert 'one of lockstep, realtime' in check_value('mode', 'fast')
     assert 'must be a double' in check_value('amplifier.E_max', 'high')

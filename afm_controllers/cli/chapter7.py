@@ -192,7 +192,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                 fit.model, nu_1=fit.parameters['nu_1'], nu_2=fit.parameters['nu_2']),
                 header=header))
         fits.append(f'- {frequency} Hz: residual (4.1) {fit.residual:.4g} C/m^2 '
-                    f'({fit.residual * 1e6 * stage.rod.params.static_gain:.3f} um), '
+                    f'({fit.residual * 1e6 * stage.actuator.static_gain:.3f} um), '
                     f'{"converged" if fit.converged else "NOT converged"} -> [{name}]({name})')
     thermal = experiment.thermal_fit
     if thermal is not None:

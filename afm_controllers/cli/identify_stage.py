@@ -70,7 +70,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             raise FileExistsError(f'bag folder {args.bags} exists; choose a new one')
         params = select_node(load_parameter_file(args.params), 'stage_sim')
         stage = stage_from_parameters(params)
-        gain = stage.rod.params.static_gain
+        gain = stage.actuator.static_gain
         E_max = stage.limits.E_max
         with tempfile.TemporaryDirectory(prefix='afm-identify-stage-') as scratch:
             folder = args.bags or scratch

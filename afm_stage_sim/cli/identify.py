@@ -106,10 +106,10 @@ def load_bag_displacement(path: str, dynamic: bool = False) -> Tuple[np.ndarray,
     text = next((t for node, t in run.parameters.items() if node.endswith('stage_sim')), None)
     if text is None:
         raise InputDataError(f'bag {path} holds no stage_sim parameters; the displacement '
-                             'needs the rod they describe (record with the recorder, which '
+                             'needs the actuator they describe (record with the recorder, which '
                              'stores every node\'s parameters)')
-    rod = stage_from_parameters(select_node(parse_parameters(text, path), 'stage_sim'),
-                                strict=False).rod.params
+    actuator = stage_from_parameters(select_node(parse_parameters(text, path), 'stage_sim'),
+                                     strict=False).actuator
     E, y = run.field[:-1], run.measurement[1:]
     keep = np.isfinite(E) & np.isfinite(y)
     if keep.sum() < 2:
@@ -117,8 +117,8 @@ def load_bag_displacement(path: str, dynamic: bool = False) -> Tuple[np.ndarray,
     E, y = E[keep], y[keep]
     if dynamic:
         period = float(np.median(np.diff(run.time)))
-        return E, polarization_from_displacement(y, period, rod=rod.lumped)
-    return E, y / rod.static_gain
+        return E, polarization_from_displacement(y, period, rod=actuator.design_plant())
+    return E, y / actuator.static_gain
 
 
 def bag_period(path: str) -> float:

@@ -114,6 +114,10 @@ class StageSimNode(Node):
             standard_check=_own_clock))
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.counters = dict.fromkeys(_COUNTERS, 0)
+        actuator = self.stage.actuator
+        self._actuator_facts = dict(actuator=actuator.kind,
+                                    first_resonance_hz=f'{actuator.first_resonance():.1f}',
+                                    static_gain_m_per_C_m2=f'{actuator.static_gain:.6g}')
         self._mode = values['mode']
         self._decimation = int(values['truth.decimation'])  # type: ignore[call-overload]
         self._timeout = float(values['watchdog.timeout'])  # type: ignore[arg-type]
@@ -194,7 +198,7 @@ class StageSimNode(Node):
             f'stage_sim ready: {self._mode}, period {self._period_ns * 1e-9:g} s, '
             f'{self.stage.model.density} N={self.stage.model.shape[0]}x'
             f'{self.stage.model.shape[1]}, thermal '
-            f'{"on" if self.stage.model.thermal else "off"}, rod {self.stage.rod.model}')
+            f'{"on" if self.stage.model.thermal else "off"}, {self.stage.actuator.describe()}')
         if self._mode == 'realtime':
             # A thread that wants the GIL waits up to the switch interval (5 ms by
             # default) for the thread holding it: far more than half a tick.
@@ -254,7 +258,7 @@ class StageSimNode(Node):
         self._pub_clock.publish(convert.clock(ns))
         if stage.step_index % self._decimation == 0:
             if sample is None:
-                values = (stage.rod.displacement, stage.rod.velocity, stage.polarization,
+                values = (stage.actuator.displacement, stage.actuator.velocity, stage.polarization,
                           stage.field, stage.temperature)
             else:
                 values = (sample.displacement, sample.velocity, sample.polarization,
@@ -451,7 +455,8 @@ class StageSimNode(Node):
             self.counters['overruns'] = schedule.overruns
             self.counters['ticks_lost'] = schedule.lost
         values: Dict[str, object] = dict(self.counters)
-        values.update(mode=self._mode, sim_time=f'{self.awaiting_ns * 1e-9:.6f}')
+        values.update(mode=self._mode, sim_time=f'{self.awaiting_ns * 1e-9:.6f}',
+                      **self._actuator_facts)
         if self._mode == 'realtime':
             values.update(
                 wall_elapsed=f'{schedule.elapsed():.6f}',

@@ -22,6 +22,7 @@ step ``y <- A_d y + B_d P`` with ``A_d = A_s^n`` and
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Tuple
 
@@ -31,7 +32,7 @@ from afm_stage_sim._validation import as_positive_float
 from afm_stage_sim.errors import ModelError
 
 __all__ = ['RodParameters', 'complete_rod_matrices', 'lumped_rod_matrices', 'step_matrices',
-           'Rod', 'INTEGRATORS']
+           'LinearActuator', 'Rod', 'INTEGRATORS']
 
 #: Time-stepping rules: (3.60)-(3.62) and (3.67)-(3.68).
 INTEGRATORS = ('trapezoid', 'backward_euler')
@@ -149,7 +150,8 @@ def complete_rod_matrices(p: RodParameters,
 
 
 def step_matrices(A: np.ndarray, B: np.ndarray, dt: float,
-                  integrator: str = 'trapezoid') -> Tuple[np.ndarray, np.ndarray]:
+                  integrator: str = 'trapezoid', *,
+                  name: str = 'rod') -> Tuple[np.ndarray, np.ndarray]:
     """One-step matrices ``(A_s, B_s)`` with ``y_{j+1} = A_s y_j + B_s P_j``.
 
     ``trapezoid``: (3.61)-(3.62); ``backward_euler``: (3.68).
@@ -162,11 +164,148 @@ def step_matrices(A: np.ndarray, B: np.ndarray, dt: float,
     if integrator == 'backward_euler':
         lhs = eye - dt * A
         return np.linalg.solve(lhs, eye), dt * np.linalg.solve(lhs, B)
-    raise ModelError(f'unknown rod.integrator {integrator!r}; choose one of '
+    raise ModelError(f'unknown {name}.integrator {integrator!r}; choose one of '
                      f'{", ".join(INTEGRATORS)}')
 
 
-class Rod:
+class LinearActuator:
+    """A linear actuator ``y' = A y + B P`` advanced one control period at a time.
+
+    The state is ``[q, q']`` with ``q`` the generalized displacements; ``tip``
+    is the index in ``q`` of the displacement the stage measures.  The period
+    is ``substeps`` steps of the chosen integrator applied as one lifted step.
+    :class:`Rod` and :class:`afm_stage_sim.plant.shell.Shell` are the two.
+    """
+
+    kind = 'linear'
+    #: The model's name within its kind (``lumped``, ``complete``, ``shell``).
+    model = 'linear'
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, out: np.ndarray, period: float,
+                 substeps: int = 10, *, integrator: str = 'trapezoid', tip: int = 0,
+                 name: str = 'rod') -> None:
+        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or \
+                substeps < 1:
+            raise ModelError(f'{name}.substeps must be an integer >= 1, got {substeps!r}')
+        period = as_positive_float('control period', period, ModelError)
+        A_s, B_s = step_matrices(A, B, period / substeps, integrator, name=name)
+        A_d = np.eye(A.shape[0])
+        B_d = np.zeros(A.shape[0])
+        for _ in range(int(substeps)):
+            B_d = A_s @ B_d + B_s
+            A_d = A_s @ A_d
+        self.period = period
+        self.substeps = int(substeps)
+        self.integrator = integrator
+        self.continuous = (A, B, out)
+        self._A_d, self._B_d = A_d, B_d
+        self._out = out
+        n = A.shape[0] // 2
+        self._tip = int(tip)                      # tip displacement index
+        self._tip_velocity = n + int(tip)
+        # The two-state lumped rod steps in Python floats: a 2x2 numpy product
+        # costs more in call overhead than the arithmetic (measured 7 us vs 0.3).
+        self._scalar = A.shape[0] == 2
+        self._coeffs = (float(A_d[0, 0]), float(A_d[0, 1]), float(A_d[1, 0]), float(A_d[1, 1]),
+                        float(B_d[0]), float(B_d[1]))
+        # One product per period, y <- [A_d B_d] [y; P], into a buffer: a third
+        # less than ``A_d @ y + B_d * P`` (two temporaries) at the shell's size.
+        self._lifted = np.ascontiguousarray(np.hstack([A_d, B_d[:, None]]))
+        self._augmented = np.zeros(A.shape[0] + 1)     # [y; P]
+        self._y = self._augmented[:-1]                 # a view
+        self._next = np.zeros(A.shape[0])
+        self._u = 0.0
+        self._v = 0.0
+
+    @property
+    def state(self) -> np.ndarray:
+        """Return a copy of the state vector ``y = [q, q']``."""
+        if self._scalar:
+            return np.array([self._u, self._v])
+        return self._y.copy()
+
+    @state.setter
+    def state(self, value: np.ndarray) -> None:
+        y = np.array(value, dtype=float)
+        if y.shape != self._y.shape:
+            raise ModelError(f'actuator state must have shape {self._y.shape}, got {y.shape}')
+        self._y[:] = y
+        self._u, self._v = float(y[self._tip]), float(y[self._tip_velocity])
+
+    def reset(self) -> None:
+        """Return to rest (2.53)."""
+        self.state = np.zeros(self._y.shape)
+
+    def step(self, polarization: float) -> float:
+        """Advance one period with ``P`` held (C/m^2); return the tip displacement (m)."""
+        if self._scalar:
+            a00, a01, a10, a11, b0, b1 = self._coeffs
+            u, v = self._u, self._v
+            self._u = a00 * u + a01 * v + b0 * polarization
+            self._v = a10 * u + a11 * v + b1 * polarization
+            return self._u
+        augmented, y = self._augmented, self._next
+        augmented[-1] = polarization
+        np.dot(self._lifted, augmented, out=y)
+        self._y[:] = y
+        self._u = float(y[self._tip])
+        self._v = float(y[self._tip_velocity])
+        return self._u
+
+    def describe(self) -> str:
+        """Return a short description for logs: kind, model, first resonance."""
+        return f'{self.kind} {self.model}, {self.natural_frequencies(1)[0]:.0f} Hz'
+
+    @property
+    def displacement(self) -> float:
+        """Return the tip displacement, in m."""
+        return self._u
+
+    @property
+    def velocity(self) -> float:
+        """Return the tip velocity, in m/s."""
+        return self._v
+
+    @property
+    def static_gain(self) -> float:
+        """Return tip displacement per polarization at rest (m per C/m^2): ``-out A^-1 B``."""
+        A, B, out = self.continuous
+        return float(-out @ np.linalg.solve(A, B))
+
+    def natural_frequencies(self, count: int = 6) -> np.ndarray:
+        """Return the lowest ``count`` undamped natural frequencies (Hz), ``eig(Q^-1 K)``."""
+        n = self.continuous[0].shape[0] // 2
+        omega2 = np.sort(np.linalg.eigvals(-self.continuous[0][n:, :n]).real)
+        return np.sqrt(np.maximum(omega2[:count], 0.0)) / (2.0 * np.pi)
+
+    def first_resonance(self) -> float:
+        """Return the first damped natural frequency (Hz) of the continuous model."""
+        eig = np.linalg.eigvals(self.continuous[0])
+        return float(np.min(np.abs(eig[np.abs(eig.imag) > 0])) / (2.0 * np.pi))
+
+    def design_plant(self) -> Tuple[float, float, float, float]:
+        """Return ``(m, c, k, gamma_r)`` of a one-mode plant ``m u'' + c u' + k u = gamma_r P``.
+
+        The first mode of the continuous model (its undamped frequency
+        ``omega_1`` and damping ratio ``zeta_1``) with the model's exact static
+        gain ``g``: ``k`` the tip stiffness, ``gamma_r = g k``,
+        ``m = k / omega_1^2``, ``c = 2 zeta_1 sqrt(k m)``.
+        """
+        eig = np.linalg.eigvals(self.continuous[0])
+        osc = eig[np.abs(eig.imag) > 0]
+        first = osc[np.argmin(np.abs(osc))]
+        omega, zeta = float(abs(first)), float(-first.real / abs(first))
+        k = self.tip_stiffness
+        m = k / omega ** 2
+        return m, 2.0 * zeta * math.sqrt(k * m), k, self.static_gain * k
+
+    @property
+    def tip_stiffness(self) -> float:
+        """Return the static force per tip displacement of a load on the tip (N/m)."""
+        raise NotImplementedError
+
+
+class Rod(LinearActuator):
     """A rod model advanced one control period at a time.
 
     Parameters
@@ -191,6 +330,8 @@ class Rod:
     40.0
     """
 
+    kind = 'rod'
+
     def __init__(self, params: RodParameters, period: float, substeps: int = 10, *,
                  model: str = 'lumped', elements: int = 8,
                  integrator: str = 'trapezoid') -> None:
@@ -200,78 +341,21 @@ class Rod:
             A, B, out = complete_rod_matrices(params, elements)
         else:
             raise ModelError(f"unknown rod.model {model!r}; choose 'lumped' or 'complete'")
-        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or \
-                substeps < 1:
-            raise ModelError(f'rod.substeps must be an integer >= 1, got {substeps!r}')
-        period = as_positive_float('control period', period, ModelError)
-        A_s, B_s = step_matrices(A, B, period / substeps, integrator)
-        A_d = np.eye(A.shape[0])
-        B_d = np.zeros(A.shape[0])
-        for _ in range(int(substeps)):
-            B_d = A_s @ B_d + B_s
-            A_d = A_s @ A_d
+        super().__init__(A, B, out, period, substeps, integrator=integrator,
+                         tip=A.shape[0] // 2 - 1, name='rod')
         self.params = params
         self.model = model
-        self.period = period
-        self.substeps = int(substeps)
-        self.continuous = (A, B, out)
-        self._A_d, self._B_d = A_d, B_d
-        self._out = out
-        n = A.shape[0] // 2
-        self._tip = n - 1                     # tip displacement index
-        self._tip_velocity = 2 * n - 1
-        # The two-state lumped rod steps in Python floats: a 2x2 numpy product
-        # costs more in call overhead than the arithmetic (measured 7 us vs 0.3).
-        self._scalar = A.shape[0] == 2
-        self._coeffs = (float(A_d[0, 0]), float(A_d[0, 1]), float(A_d[1, 0]), float(A_d[1, 1]),
-                        float(B_d[0]), float(B_d[1]))
-        self._u = 0.0
-        self._v = 0.0
-        self._y = np.zeros(A.shape[0])
 
     @property
-    def state(self) -> np.ndarray:
-        """Return a copy of the state vector ``y`` of (3.43)/(3.66)."""
-        if self._scalar:
-            return np.array([self._u, self._v])
-        return self._y.copy()
-
-    @state.setter
-    def state(self, value: np.ndarray) -> None:
-        y = np.array(value, dtype=float)
-        if y.shape != self._y.shape:
-            raise ModelError(f'rod state must have shape {self._y.shape}, got {y.shape}')
-        self._y = y
-        self._u, self._v = float(y[self._tip]), float(y[self._tip_velocity])
-
-    def reset(self) -> None:
-        """Return to rest (2.53)."""
-        self.state = np.zeros(self._y.shape)
-
-    def step(self, polarization: float) -> float:
-        """Advance one period with ``P`` held (C/m^2); return the tip displacement (m)."""
-        if self._scalar:
-            a00, a01, a10, a11, b0, b1 = self._coeffs
-            u, v = self._u, self._v
-            self._u = a00 * u + a01 * v + b0 * polarization
-            self._v = a10 * u + a11 * v + b1 * polarization
-            return self._u
-        self._y = self._A_d @ self._y + self._B_d * polarization
-        self._u = float(self._y[self._tip])
-        self._v = float(self._y[self._tip_velocity])
-        return self._u
+    def static_gain(self) -> float:
+        """Return tip displacement per polarization at rest, ``gamma_r / k`` (m per C/m^2)."""
+        return self.params.static_gain
 
     @property
-    def displacement(self) -> float:
-        """Return the tip displacement ``u(t, l)``, in m."""
-        return self._u
+    def tip_stiffness(self) -> float:
+        """Return ``k = Y A / l + k_l`` (N/m)."""
+        return self.params.lumped[2]
 
-    @property
-    def velocity(self) -> float:
-        """Return the tip velocity, in m/s."""
-        return self._v
-
-    def first_resonance(self) -> float:
-        """Return the first natural frequency (Hz) of the continuous model."""
-        eig = np.linalg.eigvals(self.continuous[0])
-        return float(np.min(np.abs(eig[np.abs(eig.imag) > 0])) / (2.0 * np.pi))
+    def design_plant(self) -> Tuple[float, float, float, float]:
+        """Return the lumped rod ``(m, c, k, gamma_r)`` (3.64), for either rod model."""
+        return self.params.lumped

@@ -9,20 +9,23 @@ a value refused live is refused in a file too, with the same reason.
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Optional
+from typing import Any, List, Mapping, Optional
 
 from afm_msgs_py.parameters import ParameterSpec, check_against, check_named
 from afm_stage_sim.errors import ParameterFileError
 from afm_stage_sim.hysteresis.schema import HYSTERESIS_PARAMETERS, model_from_parameters
-from afm_stage_sim.plant.rod import INTEGRATORS, RodParameters
+from afm_stage_sim.plant.rod import INTEGRATORS, LinearActuator, Rod, RodParameters
 from afm_stage_sim.plant.sensor import SensorParameters
+from afm_stage_sim.plant.shell import Shell, ShellParameters
 from afm_stage_sim.plant.stage import AmplifierLimits, DriftParameters, Stage
 
 __all__ = ['STAGE_PARAMETERS', 'ALL_STAGE_PARAMETERS', 'check_value', 'check_against',
            'sensor_from',
-           'drift_from', 'limits_from', 'stage_from_parameters', 'MODES']
+           'drift_from', 'limits_from', 'actuator_from', 'stage_from_parameters', 'MODES',
+           'ACTUATORS']
 
 MODES = ('lockstep', 'realtime')
+ACTUATORS = ('rod', 'shell')
 
 STAGE_PARAMETERS = (
     ParameterSpec('mode', 'lockstep', 'lockstep: advance one period per command stamped with '
@@ -40,6 +43,9 @@ STAGE_PARAMETERS = (
                   "stage's threads (tick, hot path, executor), 1-99 (needs root or "
                   'CAP_SYS_NICE, else a warning and normal scheduling); 0: normal scheduling',
                   low=0, high=99, read_only=True),
+    ParameterSpec('actuator', 'rod', 'rod: the stacked actuator (rod.*, Section 2.5.1); shell: '
+                  'the cylindrical z-shell of a tube scanner (shell.*, Sections 2.5.2, 3.5)',
+                  choices=ACTUATORS),
     ParameterSpec('rod.model', 'lumped', 'lumped (3.63)-(3.68) or complete (3.36)-(3.62) rod',
                   choices=('lumped', 'complete')),
     ParameterSpec('rod.elements', 8, 'finite elements of the complete rod', low=1, high=200),
@@ -57,6 +63,30 @@ STAGE_PARAMETERS = (
     ParameterSpec('rod.tip_mass', 0.05, 'M_l, kg', low=0.0, high=1e3),
     ParameterSpec('rod.tip_stiffness', 0.0, 'k_l, N/m', low=0.0, high=1e12),
     ParameterSpec('rod.tip_damping', 100.0, 'c_l, N s/m', low=0.0, high=1e9),
+    ParameterSpec('shell.length', 0.04, 'length l of the z-shell, m', low=1e-4, high=10.0),
+    ParameterSpec('shell.thickness', 5.0e-4, 'wall thickness h, m (below shell.radius)',
+                  low=1e-6, high=1.0),
+    ParameterSpec('shell.radius', 3.0e-3, 'radius R of the neutral surface, m', low=1e-5,
+                  high=10.0),
+    ParameterSpec('shell.youngs_modulus', 6.0e10, 'Y^P, Pa', low=1e6, high=1e13),
+    ParameterSpec('shell.density', 7500.0, 'rho, kg/m^3', low=1.0, high=1e5),
+    ParameterSpec('shell.poisson_ratio', 0.31, 'nu, dimensionless, [0, 0.5)', low=0.0,
+                  high=0.4999),
+    ParameterSpec('shell.coupling', 2.7e-3, 'beta of (2.48): free in-plane strain per '
+                  'polarization (d31), m^2/C', low=1e-9, high=1.0),
+    ParameterSpec('shell.kelvin_voigt_damping', 2.3e5, 'c^P: strain-rate coefficient of the '
+                  'stress, Pa s', low=0.0, high=1e12),
+    ParameterSpec('shell.tip_mass', 0.02, 'm: the x-y shell and the sample on the free end, kg',
+                  low=0.0, high=1e3),
+    ParameterSpec('shell.splines', 8, 'cubic B-spline intervals in x (graded toward the clamp)',
+                  low=1, high=200),
+    ParameterSpec('shell.fourier_modes', [0], 'circumferential wave numbers n assembled for the '
+                  'natural frequencies (afm-modes); the stage steps n = 0, the only one a '
+                  'uniform polarization drives and the tip displacement sees', low=0, high=50),
+    ParameterSpec('shell.substeps', 10, 'integration steps per control period', low=1,
+                  high=10000),
+    ParameterSpec('shell.integrator', 'trapezoid', 'trapezoid (3.60)-(3.62) or backward_euler '
+                  '(3.68)', choices=INTEGRATORS),
     ParameterSpec('sensor.line_amplitude', 0.0, 'amplitude of the 60 Hz noise s, m',
                   read_only=False, low=0.0, high=1e-3),
     ParameterSpec('sensor.line_frequency', 60.0, 'line frequency, Hz', read_only=False,
@@ -164,10 +194,36 @@ def period_ns(params: Mapping[str, Any]) -> int:
     return int(ns)
 
 
+def actuator_from(params: Mapping[str, Any], period: float) -> LinearActuator:
+    """Return the configured actuator (``actuator``: rod or shell) stepped at ``period`` s."""
+    kind = _get(params, 'actuator')
+    section = f'{kind}.'
+    dataclass = RodParameters if kind == 'rod' else ShellParameters
+    fields = {name[len(section):]: float(_get(params, name)) for name in _SPECS
+              if name.startswith(section) and
+              name[len(section):] in dataclass.__dataclass_fields__}
+    if kind == 'rod':
+        return Rod(RodParameters(**fields), period, int(_get(params, 'rod.substeps')),
+                   model=_get(params, 'rod.model'), elements=int(_get(params, 'rod.elements')),
+                   integrator=_get(params, 'rod.integrator'))
+    return Shell(ShellParameters(**fields), period, int(_get(params, 'shell.substeps')),
+                 splines=int(_get(params, 'shell.splines')),
+                 integrator=_get(params, 'shell.integrator'))
+
+
+def _inactive_set(params: Mapping[str, Any]) -> List[str]:
+    """Return the other actuator's parameters given other than their defaults."""
+    other = 'shell.' if _get(params, 'actuator') == 'rod' else 'rod.'
+    return sorted(k for k, v in params.items()
+                  if k.startswith(other) and k in _SPECS and v != _SPECS[k].default)
+
+
 def stage_from_parameters(params: Mapping[str, Any], *, strict: bool = True) -> Stage:
     """Build the truth stage from flat parameters (a node's or a file section's).
 
-    With ``strict``, unknown names are errors (a file); nodes pass ``strict=False``.
+    With ``strict``, unknown names are errors (a file), and so are parameters of
+    the actuator not chosen by ``actuator`` set to other than their defaults
+    (they would have no effect); nodes pass ``strict=False``.
     """
     if strict:
         unknown = sorted(k for k in params if k not in _SPECS and k != 'use_sim_time')
@@ -178,13 +234,13 @@ def stage_from_parameters(params: Mapping[str, Any], *, strict: bool = True) -> 
             reason = check_value(name, value)
             if reason:
                 raise ParameterFileError(reason)
+    if strict:
+        unused = _inactive_set(params)
+        if unused:
+            raise ParameterFileError(
+                f'{", ".join(unused)} set, but actuator is {_get(params, "actuator")}: '
+                f'they would have no effect (set actuator, or remove them)')
     period = period_ns(params) * 1e-9
-    rod = RodParameters(**{name.split('.', 1)[1]: float(_get(params, name))
-                           for name in _SPECS if name.startswith('rod.') and
-                           name.split('.', 1)[1] in RodParameters.__dataclass_fields__})
-    return Stage(model_from_parameters(params, strict=strict), period, rod=rod,
+    return Stage(model_from_parameters(params, strict=strict), period,
                  sensor=sensor_from(params), limits=limits_from(params),
-                 drift=drift_from(params), rod_model=_get(params, 'rod.model'),
-                 elements=int(_get(params, 'rod.elements')),
-                 substeps=int(_get(params, 'rod.substeps')),
-                 integrator=_get(params, 'rod.integrator'))
+                 drift=drift_from(params), actuator=actuator_from(params, period))

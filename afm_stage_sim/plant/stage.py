@@ -1,18 +1,19 @@
-"""The truth stage: HEM + rod + sensor + amplifier limits + optional drift.
+"""The truth stage: HEM + actuator (rod or shell) + sensor + amplifier limits + drift.
 
 One control step (thesis Figure 6.1, docs/architecture.md, "Data flow"): the field
 command ``E_k`` is clamped to the amplifier limits ``[E_min, E_max]`` and held
 over ``[t_k, t_{k+1})``; the hysteresis gives ``P_k = HEM(E_k)`` (relay model,
-or thermal activation advanced by the period); the rod integrates
-``m u'' + c u' + k u = gamma_r P`` (or the complete rod) over the period in
-``substeps`` steps; the sensor adds ``s + n`` to the tip displacement for the
-measurement ``y_{k+1}``.  Noise never enters the plant state.
+or thermal activation advanced by the period); the actuator integrates
+``m u'' + c u' + k u = gamma_r P`` (the lumped rod; or the complete rod, or the
+cylindrical shell) over the period in ``substeps`` steps; the sensor adds
+``s + n`` to the tip displacement for the measurement ``y_{k+1}``.  Noise never
+enters the plant state.
 
 Drift (off by default) makes runs non-repeatable the way the thesis's
 Figure 7.7 shows: a temperature rise ``theta`` (K) of the stack, driven by the
 electrical power density ``|E dP/dt|`` (W/m^3),
 ``d theta/dt = (h |E dP/dt| - theta) / tau_theta`` (backward Euler), scales the
-polarization that drives the rod by ``1 + kappa theta`` -- the same as scaling
+polarization that drives the actuator by ``1 + kappa theta`` -- the same as scaling
 the density amplitude ``C`` and ``1/eta`` of the model.  The temperature
 carries over between runs on the same stage, so a repeated run differs.
 
@@ -35,7 +36,7 @@ from afm_stage_sim.errors import ModelError
 from afm_stage_sim.hysteresis.hem import RelayHysteresis
 from afm_stage_sim.hysteresis.model import HysteresisModel
 from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
-from afm_stage_sim.plant.rod import Rod, RodParameters
+from afm_stage_sim.plant.rod import LinearActuator, Rod, RodParameters
 from afm_stage_sim.plant.sensor import Sensor, SensorParameters
 
 __all__ = ['AmplifierLimits', 'DriftParameters', 'StageSample', 'Stage', 'OpenLoopRun',
@@ -121,11 +122,15 @@ class Stage:
     period : float
         Control period (s).
     rod : RodParameters
+        Of the default actuator, a rod.
     sensor : SensorParameters
     limits : AmplifierLimits
     drift : DriftParameters
     rod_model, elements, substeps, integrator
         Passed to :class:`afm_stage_sim.plant.rod.Rod`.
+    actuator : LinearActuator, optional
+        A built actuator instead (:class:`afm_stage_sim.plant.shell.Shell`),
+        stepped at ``period``.
 
     Examples
     --------
@@ -141,11 +146,20 @@ class Stage:
                  rod: Optional[RodParameters] = None, sensor: Optional[SensorParameters] = None,
                  limits: Optional[AmplifierLimits] = None,
                  drift: Optional[DriftParameters] = None, rod_model: str = 'lumped',
-                 elements: int = 8, substeps: int = 10, integrator: str = 'trapezoid') -> None:
+                 elements: int = 8, substeps: int = 10, integrator: str = 'trapezoid',
+                 actuator: Optional[LinearActuator] = None) -> None:
         self.model = model
         self.period = float(period)
-        self.rod = Rod(rod or RodParameters(), self.period, substeps, model=rod_model,
-                       elements=elements, integrator=integrator)
+        if actuator is None:
+            actuator = Rod(rod or RodParameters(), self.period, substeps, model=rod_model,
+                           elements=elements, integrator=integrator)
+        elif rod is not None:
+            raise ModelError('give either an actuator or rod parameters, not both')
+        elif abs(actuator.period - self.period) > 1e-12 * self.period:
+            raise ModelError(f'the actuator steps {actuator.period!r} s, the stage '
+                             f'{self.period!r} s: build it with the stage\'s period')
+        #: The rod or the shell (:class:`afm_stage_sim.plant.rod.LinearActuator`).
+        self.actuator = actuator
         self.sensor = Sensor(sensor or SensorParameters(), self.period)
         self.limits = limits or AmplifierLimits()
         self.drift = drift or DriftParameters()
@@ -156,7 +170,7 @@ class Stage:
         self.temperature = self.drift.initial_temperature
         self._P = self._initial_polarization()
         self._field = 0.0
-        self._measurement = self.sensor.measure(self.rod.displacement, 0)
+        self._measurement = self.sensor.measure(self.actuator.displacement, 0)
 
     def _initial_polarization(self) -> float:
         return self.hysteresis.polarization
@@ -242,7 +256,7 @@ class Stage:
         return [drive(p, f, c) for p, f, c in zip(P.tolist(), e.tolist(), clamped.tolist())]
 
     def advance_polarization(self, polarization: float) -> StageSample:
-        """Drive the rod with ``P`` (C/m^2) directly for one period, no hysteresis.
+        """Drive the actuator with ``P`` (C/m^2) directly for one period, no hysteresis.
 
         The thesis's "no disturbance d" case (Section 5.2): the inverse filter
         and the forward polarization model are both removed.  ``field`` in the
@@ -263,11 +277,11 @@ class Stage:
             drive = P * (1.0 + d.coefficient * self.temperature)
         self._P = P
         self._field = e
-        u = self.rod.step(drive)
+        u = self.actuator.step(drive)
         self.step_index += 1
         self._measurement = self.sensor.measure(u, self.step_index)
         # _make skips the generated __new__'s frame, a third of building a sample.
-        return _make_sample((self.step_index, self._measurement, u, self.rod.velocity, P, e,
+        return _make_sample((self.step_index, self._measurement, u, self.actuator.velocity, P, e,
                              self.temperature, clamped))
 
 
@@ -296,8 +310,8 @@ def run_open_loop(stage: Stage, fields: npt.ArrayLike) -> OpenLoopRun:
     out['clamped'] = np.zeros(n, dtype=bool)
     out['time'][0] = stage.time
     out['measurement'][0] = stage.measurement
-    out['displacement'][0] = stage.rod.displacement
-    out['velocity'][0] = stage.rod.velocity
+    out['displacement'][0] = stage.actuator.displacement
+    out['velocity'][0] = stage.actuator.velocity
     out['polarization'][0] = stage.polarization
     out['field'][0] = stage.field
     out['temperature'][0] = stage.temperature
