@@ -8,7 +8,7 @@ flat ``{name: value}`` mapping into the core objects.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, Mapping, Optional, Tuple, Union
+from typing import TYPE_CHECKING, Any, Dict, Mapping, Optional, Tuple, Union
 
 import control
 
@@ -25,11 +25,13 @@ if TYPE_CHECKING:
     from afm_controllers.adaptive_loop import OnlineInverse
 
 __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
-           'REFERENCE_PARAMETERS', 'gains_from', 'weights_from', 'plant_from',
+           'REFERENCE_PARAMETERS', 'PLANT_SOURCES', 'gains_from', 'weights_from', 'plant_from',
+           'stage_plant',
            'make_controller', 'make_filter', 'make_reference', 'check_value',
            'default_filter_model', 'gain_span_from', 'robustness_report', 'not_robust_reason']
 
 CONTROLLER_TYPES = LAWS + ('h2', 'hinf')
+PLANT_SOURCES = ('parameters', 'stage')
 _P = ParameterSpec
 
 CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
@@ -87,6 +89,16 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        read_only=False, low=1e-6, high=1e6),
     _P('design.timeout', 60.0, 'time limit of one synthesis, s', read_only=False, low=0.01,
        high=3600.0),
+    _P('plant.source', 'parameters', "where the design plant comes from: parameters "
+       "(plant.m, plant.c, plant.k, plant.gamma_r) or stage (the one-mode plant of the stage's "
+       "configured actuator, rod or shell: LinearActuator.design_plant; the controller node "
+       "reads the actuator parameters from plant.stage_node's parameter service, the offline "
+       "engine from the same file's stage section, and plant.* then follow it)",
+       choices=PLANT_SOURCES),
+    _P('plant.stage_node', 'stage_sim', 'plant.source stage: the stage node whose parameters '
+       'the controller node reads (relative names resolve in its namespace)'),
+    _P('plant.stage_wait', 30.0, 'plant.source stage: how long the controller node waits for '
+       "that node's parameter service before it gives up (exit 2), s", low=0.1, high=3600.0),
     _P('plant.m', 0.0505, 'design plant mass m, kg (3.64)', read_only=False, low=1e-9,
        high=1e6),
     _P('plant.c', 123.0, 'design plant damping c, N s/m', read_only=False, low=0.0, high=1e12),
@@ -178,14 +190,43 @@ def weights_from(p: Mapping[str, Any]) -> Weights:
                    gamma_e=float(g('gamma_e')), eps_e=float(g('eps_e')), Wu=float(g('Wu')))
 
 
+def stage_plant(p: Mapping[str, Any], actuator: Any) -> Dict[str, Any]:
+    """Return ``p`` with ``plant.*`` from ``actuator`` when ``plant.source`` is ``stage``.
+
+    ``actuator`` is the stage's :class:`afm_stage_sim.plant.rod.LinearActuator`
+    (``stage.actuator``); with ``plant.source: parameters`` ``p`` is returned as
+    it is (a copy).
+    """
+    out = dict(p)
+    if _get(p, 'plant.source') == 'stage':
+        m, c, k, gamma_r = actuator.design_plant()
+        out.update({'plant.m': float(m), 'plant.c': float(c), 'plant.k': float(k),
+                    'plant.gamma_r': float(gamma_r)})
+    return out
+
+
 def plant_from(p: Mapping[str, Any]) -> PlantParameters:
     """Return the lumped-rod design plant of a flat mapping."""
     return PlantParameters(float(_get(p, 'plant.m')), float(_get(p, 'plant.c')),
                            float(_get(p, 'plant.k')), float(_get(p, 'plant.gamma_r')))
 
 
-def make_controller(p: Mapping[str, Any]):
-    """Return ``(controller, report)``: a PI-family controller or a discretized design."""
+def make_controller(p: Mapping[str, Any], *, actuator: Any = None):
+    """Return ``(controller, report)``: a PI-family controller or a discretized design.
+
+    With ``plant.source: stage`` the design plant is ``actuator``'s
+    (:func:`stage_plant`), which must then be given.
+    """
+    if _get(p, 'plant.source') == 'stage':
+        if actuator is None:
+            raise ControllerError("plant.source is stage, but no stage actuator was given to "
+                                  "design for (the offline engine passes the file's stage)")
+        p = stage_plant(p, actuator)
+    plant = plant_from(p)
+    source = (f"the stage's {actuator.describe()}" if _get(p, 'plant.source') == 'stage'
+              else 'plant.*')
+    about = (f'design plant ({source}): m = {plant.m:.4g} kg, c = {plant.c:.4g} N s/m, '
+             f'k = {plant.k:.4g} N/m, gamma_r = {plant.gamma_r:.4g} N per C/m^2')
     kind = _get(p, 'controller.type')
     dt = float(_get(p, 'control_period'))
     if kind not in CONTROLLER_TYPES:
@@ -197,18 +238,18 @@ def make_controller(p: Mapping[str, Any]):
         pi = PIController(gains, dt)
         law = pi.linear_law()
         if law is not None:
-            pi.margins = loop_margins(law, plant_from(p), dt)
+            pi.margins = loop_margins(law, plant, dt)
         return pi, '; '.join([f'{kind}: Kc = {gains.Kc:g}, Ti = {gains.Ti:g} s',
-                              robustness_report(pi.margins, span)])
-    result = design(kind, plant_from(p), weights_from(p),
+                              robustness_report(pi.margins, span), about])
+    result = design(kind, plant, weights_from(p),
                     length_scale=float(_get(p, 'design.length_scale')),
                     gamma_backoff=float(_get(p, 'design.gamma_backoff')),
                     timeout=float(_get(p, 'design.timeout')))
     ctl = result.discretize(dt, u_min=float(_get(p, 'controller.u_min')),
                             u_max=float(_get(p, 'controller.u_max')))
-    ctl.margins = loop_margins(control.ss(ctl.A, ctl.B, ctl.C, ctl.D, dt), plant_from(p), dt)
+    ctl.margins = loop_margins(control.ss(ctl.A, ctl.B, ctl.C, ctl.D, dt), plant, dt)
     return ctl, '; '.join([result.summary(), robustness_report(ctl.margins, span),
-                           *result.notes])
+                           *result.notes, about])
 
 
 def gain_span_from(p: Mapping[str, Any]) -> Tuple[float, float]:

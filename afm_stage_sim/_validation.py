@@ -9,7 +9,7 @@ import numpy.typing as npt
 
 from afm_stage_sim.errors import InputDataError
 
-__all__ = ['as_float_array', 'as_positive_float']
+__all__ = ['as_float_array', 'as_positive_float', 'as_nonnegative_float']
 
 
 def as_float_array(
@@ -85,3 +85,11 @@ def as_positive_float(name: str, value: object, error: Type[ValueError]) -> floa
     if not np.isfinite(out) or out <= 0.0:
         raise error(f'{name} must be a finite number > 0, got {out!r}')
     return out
+
+
+def as_nonnegative_float(name: str, value: object, error: Type[ValueError]) -> float:
+    """Return ``value`` as a finite float >= 0 or raise ``error`` naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+            or not np.isfinite(float(value)) or float(value) < 0.0:
+        raise error(f'{name} must be a finite number >= 0, got {value!r}')
+    return float(value)

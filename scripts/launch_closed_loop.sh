@@ -45,12 +45,15 @@ afm_start inverse_filter "$BIN/inverse_filter" "${P[@]}" ${FILTER:+-p "filter.ty
 afm_start reference "$BIN/reference" "${P[@]}"
 afm_wait_line inverse_filter 'inverse_filter ready' "$TIMEOUT"
 afm_wait_line reference 'reference ready' "$TIMEOUT"
-afm_wait_line controller 'controller ready' "$TIMEOUT"
+# A controller with plant.source: stage designs only once it has read the stage's
+# actuator: the stage starts as soon as it says it is waiting for it.
+afm_wait_line controller 'controller ready|waiting for stage' "$TIMEOUT"
 afm_wait_recorder_sees /controller/command /stage/field_command /controller/reference
 # The first measurement waits for reference and controller (and the recorder) to
 # subscribe, and the truth for the recorder.
 afm_start stage_sim "$BIN/stage_sim" "${P[@]}" -p "run.duration:=$DURATION" \
     -p "start.measurement_subscribers:=$(( 2 + RECORD ))" -p "start.truth_subscribers:=$RECORD"
 afm_wait_line stage_sim 'stage_sim ready' "$TIMEOUT"
+afm_wait_line controller 'controller ready' "$TIMEOUT"
 afm_run_until_stage_ends
 exit "$AFM_FAILED"

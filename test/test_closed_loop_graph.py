@@ -78,6 +78,57 @@ def test_four_process_loop_equals_the_offline_engine(config, procs):
     assert np.ptp(got) > 5e-6
 
 
+SHELL = CONFIG.replace("""    watchdog:
+      timeout: 10.0
+""", """    watchdog:
+      timeout: 10.0
+    actuator: shell
+    shell:
+      tip_mass: 0.01
+""").replace("""      type: pi
+""", """      type: hinf
+    plant:
+      source: stage
+""")
+
+
+def test_the_loop_on_the_shell_designs_for_the_stage_and_equals_offline(tmp_path, procs):
+    from pathlib import Path
+    config = tmp_path / 'shell.yaml'
+    config.write_text(SHELL.format(root=Path(__file__).resolve().parents[1]))
+    config = str(config)
+    steps = 400
+    start_graph(procs, config, '-p', 'start.measurement_subscribers:=3')
+    driver = Driver()
+    try:
+        driver.spin_until(lambda: steps * PERIOD_NS in driver.measurements, 120)
+        # The controller took its plant from the stage's actuator, not its defaults.
+        got_plant = driver.get_parameters('controller', 'plant.k', 'plant.m')
+    finally:
+        driver.close()
+    sec = load_closed_loop(config)
+    stage = stage_from_parameters(sec['stage_sim'])
+    m, _, k, _ = stage.actuator.design_plant()
+    assert got_plant == [pytest.approx(k, rel=1e-12), pytest.approx(m, rel=1e-12)]
+    assert k != pytest.approx(3.0e7, rel=0.1)               # not the rod's default plant
+    controller, _ = make_controller(dict(sec['controller'], control_period=stage.period),
+                                    actuator=stage.actuator)
+    offline = run_closed_loop(stage, controller, make_filter(sec['inverse_filter']),
+                              make_reference(sec['reference']), steps)
+    got = np.array([driver.measurements[k * PERIOD_NS] for k in range(steps)])
+    np.testing.assert_allclose(got, offline.measurement, rtol=0, atol=1e-12 * 40e-6)
+    assert np.ptp(got) > 5e-6
+
+
+def test_a_controller_designing_for_a_missing_stage_exits_2_with_the_reason(tmp_path, procs):
+    proc = procs.start('controller', '--ros-args', '-p', 'plant.source:=stage',
+                       '-p', 'plant.stage_wait:=1.0', '-p', 'plant.stage_node:=no_stage')
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, err
+    assert "no parameter service of node 'no_stage'" in err
+    assert 'Traceback' not in err
+
+
 def test_live_redesign_is_validated_and_switches_bumplessly(config, procs):
     start_graph(procs, config)
     driver = Driver()

@@ -243,6 +243,32 @@ def test_closed_loop_script_recording_equals_the_offline_engine(tmp_path):
     assert "type: 'pi'" in params['/controller']
 
 
+def test_closed_loop_script_runs_the_shell_config_designed_for_the_shell(tmp_path):
+    from afm_controllers.cli.sim import load_closed_loop
+    from afm_controllers.loop import run_closed_loop
+    from afm_controllers.schema import make_controller, make_filter, make_reference
+    from afm_stage_sim.plant.schema import stage_from_parameters
+    bag = tmp_path / 'shell'
+    config = REPO / 'config' / 'closed_loop_shell.yaml'
+    run = Script('launch_closed_loop.sh', '--bag', str(bag), '--params', str(config),
+                 '--duration', '0.05')
+    assert run.finish() == 0, run.output
+    assert run.orphans() == []
+    log = (bag / 'logs' / 'controller.log').read_text()
+    assert "designing for stage 'stage_sim': shell, 8 splines" in log
+    recorded = read_run(bag)
+    sec = load_closed_loop(str(config))
+    stage = stage_from_parameters(sec['stage_sim'])
+    controller, _ = make_controller(dict(sec['controller'], control_period=stage.period),
+                                    actuator=stage.actuator)
+    n = 500
+    offline = run_closed_loop(stage, controller, make_filter(sec['inverse_filter']),
+                              make_reference(sec['reference']), n)
+    np.testing.assert_allclose(recorded.displacement[:n], offline.displacement, rtol=0,
+                               atol=1e-12 * 40e-6)
+    assert "actuator: 'shell'" in BagReader(bag).parameters()['/stage_sim']
+
+
 @pytest.mark.parametrize('signals', [(signal.SIGINT,), (signal.SIGINT, signal.SIGINT),
                                      (signal.SIGTERM,)],
                          ids=['Ctrl-C', 'double Ctrl-C', 'SIGTERM'])

@@ -70,6 +70,24 @@ def test_lockstep_equals_the_offline_run_and_repeats(params_file, procs):
     np.testing.assert_array_equal(first, second)
 
 
+SHELL = PARAMS + """    actuator: shell
+    shell:
+      splines: 6
+"""
+
+
+def test_the_shell_stage_in_lockstep_equals_its_offline_run(tmp_path, procs):
+    path = tmp_path / 'shell.yaml'
+    path.write_text(SHELL)
+    steps = 300
+    got = drive(str(path), procs, steps)
+    stage = stage_from_parameters(select_node(load_parameter_file(str(path)), 'stage_sim'))
+    assert stage.actuator.kind == 'shell' and stage.actuator.splines == 6
+    offline = run_open_loop(stage, [sine_field(k) for k in range(steps)])
+    np.testing.assert_allclose(got, offline.measurement, rtol=0, atol=1e-12 * 40e-6)
+    assert np.ptp(got) > 10e-6
+
+
 def test_live_reconfiguration_is_validated_and_the_node_keeps_running(params_file, procs):
     procs.start('stage_sim', '--ros-args', '--params-file', params_file)
     driver = Driver(answer=lambda k, ns: 0.0 if k < 5 else None)
@@ -168,6 +186,31 @@ def test_realtime_mode_runs_on_the_wall_clock(params_file, procs):
         driver.close()
     stamps = sorted(driver.measurements)
     assert all(b - a == 2_000_000 for a, b in zip(stamps[-100:], stamps[-99:]))
+    assert driver.diagnostics[-1]['actuator'] == 'rod'
+
+
+def test_the_shell_stage_runs_in_realtime_and_reports_its_actuator(tmp_path, procs):
+    path = tmp_path / 'shell.yaml'
+    path.write_text(SHELL)
+    procs.start('stage_sim', '--ros-args', '--params-file', str(path), '-p', 'mode:=realtime',
+                '-p', 'diagnostics.period:=0.2')
+    procs.start('field_source', '--ros-args', '-p', 'waveform.type:=sine')
+    driver = Driver()
+    try:
+        driver.spin_until(lambda: driver.diagnostics and
+                          int(driver.diagnostics[-1]['steps']) > 3000, 60)
+        # A shell parameter needs a re-build: refused live, with the reason.
+        result, = driver.set_parameters('stage_sim', shell__radius=4.0e-3)
+    finally:
+        driver.close()
+    last = driver.diagnostics[-1]
+    assert last['actuator'] == 'shell'
+    assert float(last['first_resonance_hz']) == pytest.approx(
+        stage_from_parameters({'actuator': 'shell', 'shell.splines': 6}).actuator
+        .first_resonance(), rel=1e-3)
+    assert not result.successful and 'read-only' in result.reason
+    values = [driver.measurements[k] for k in sorted(driver.measurements)]
+    assert np.ptp(values) > 10e-6
 
 
 def test_open_loop_demo_runs_the_graph_and_matches_offline(tmp_path):

@@ -71,7 +71,8 @@ def _offline(kind: str, steps: int, filter_file: str = _RELAY_FILTER, rounds: in
     best = 0.0
     for _ in range(rounds):
         stage = stage_from_parameters(sec['stage_sim'])
-        ctl, _ = make_controller(dict(sec['controller'], control_period=stage.period))
+        ctl, _ = make_controller(dict(sec['controller'], control_period=stage.period),
+                                 actuator=stage.actuator)
         filt = make_filter(dict(sec['inverse_filter'], control_period=stage.period))
         ref = make_reference({})
         run_closed_loop(stage, ctl, filt, ref, 100)

@@ -88,9 +88,10 @@ def _closed_loop(args, params_path: str, table_path: str) -> None:
     stage_params = dict(sec['stage_sim'], **{'drift.enabled': True})
     if args.heating is not None:
         stage_params['drift.heating'] = args.heating
-    period = stage_from_parameters(stage_params).period   # refuse bad parameters first
+    actuator = stage_from_parameters(stage_params).actuator   # refuse bad parameters first
+    period = actuator.period
     controller = dict(sec['controller'], control_period=period)
-    make_controller(controller)
+    make_controller(controller, actuator=actuator)
     inverse = make_filter(dict(sec['inverse_filter'], control_period=period,
                                **{'filter.adaptive': False}))
     if inverse.model is None:
@@ -101,7 +102,8 @@ def _closed_loop(args, params_path: str, table_path: str) -> None:
     steps = 2 * int(round(args.duration / period))       # the fixed loop, then the online one
     with progress(steps, 'afm-adaptive', enabled=progress_enabled(args)) as bar:
         result = run_adaptive_loop(lambda: stage_from_parameters(stage_params),
-                                   lambda: make_controller(controller)[0], inverse.model,
+                                   lambda: make_controller(controller, actuator=actuator)[0],
+                                   inverse.model,
                                    reference, duration=args.duration, window=args.window,
                                    after=args.window, E_min=inverse.E_min,
                                    E_max=inverse.E_max, on_progress=bar.update)

@@ -91,7 +91,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             span = filter_gain_span(stage, inverse)
             controller, _ = make_controller(dict(sec['controller'], control_period=stage.period,
                                                  **{'controller.type': kind,
-                                                    'design.gain_span': list(span)}))
+                                                    'design.gain_span': list(span)}),
+                                            actuator=stage.actuator)
             robustness.append((fig, kind, filt, span, controller.margins))
             ref = _reference(freq)
             duration, after = (1.4, 0.4) if freq >= 1.0 else (6.0, 3.0)

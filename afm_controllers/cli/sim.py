@@ -85,7 +85,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             ctl_params['controller.type'] = args.controller
         # The robustness verdict against this stage's hysteresis through this filter.
         ctl_params['design.gain_span'] = list(filter_gain_span(stage, inverse))
-        controller, report = make_controller(ctl_params)
+        controller, report = make_controller(ctl_params, actuator=stage.actuator)
         reference = make_reference(sec['reference'])
         steps = int(round(args.duration / stage.period))
         if not 0.0 <= args.after < args.duration:

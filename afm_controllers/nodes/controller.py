@@ -13,6 +13,15 @@ filter: "not robust to the hysteresis", naming both intervals), leaves the
 running controller in place and is reported in the log and in ``/diagnostics``.
 At start-up the design's margins and robustness are logged.
 
+With ``plant.source: stage`` the controller designs for the stage it runs
+with: before the first design it reads the actuator parameters (``actuator``,
+``rod.*``, ``shell.*``, ``control_period``) from ``plant.stage_node``'s
+parameter service -- the stage's actuator parameters are read-only, so they
+hold for the whole run -- builds the same actuator model the stage steps,
+and sets its own ``plant.*`` to that model's one-mode plant
+(:meth:`afm_stage_sim.plant.rod.LinearActuator.design_plant`); they are then
+refused live, as they follow the stage.
+
 Run: ``ros2 run afm_stage controller --ros-args --params-file config/closed_loop.yaml``.
 """
 
@@ -20,11 +29,13 @@ from __future__ import annotations
 
 import sys
 import threading
-from typing import Dict, List, Optional
+import time
+from typing import Any, Dict, List, Optional
 
 from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_controllers.errors import ControllerError, NotRobustError
@@ -32,7 +43,7 @@ from afm_controllers.pi import PIController
 from afm_controllers.robust import check_assumptions, generalized_plant
 from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, gain_span_from,
                                     make_controller, not_robust_reason, plant_from,
-                                    weights_from)
+                                    stage_plant, weights_from)
 from afm_controllers.warm import warm_controller
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
@@ -40,10 +51,16 @@ from afm_msgs_py.ros.hotpath import StepGroup
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node)
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS, actuator_from, period_ns
 
 __all__ = ['ControllerNode', 'main']
 
 _NAMES = [s.name for s in CONTROLLER_PARAMETERS]
+_PLANT = ('plant.m', 'plant.c', 'plant.k', 'plant.gamma_r')
+#: What the controller reads from the stage for ``plant.source: stage``.
+_ACTUATOR_NAMES = [s.name for s in ALL_STAGE_PARAMETERS
+                   if s.name in ('actuator', 'control_period') or
+                   s.name.startswith(('rod.', 'shell.'))]
 
 
 class ControllerNode(Node):
@@ -62,6 +79,8 @@ class ControllerNode(Node):
         self._y: Dict[int, float] = {}
         self._r: Dict[int, float] = {}
         self.last_design = ''
+        self._actuator: Optional[Any] = None     # the stage's, with plant.source: stage
+        self._adopting = False                  # setting plant.* from the stage
         # Endpoints before the (seconds-long) first design, so discovery runs meanwhile.
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         pub_events, sub_events = lean_events()
@@ -99,6 +118,11 @@ class ControllerNode(Node):
         for p in params:
             if p.name not in _NAMES:
                 continue
+            if p.name in _PLANT and not self._adopting and \
+                    self.get_parameter('plant.source').value == 'stage':
+                return SetParametersResult(
+                    successful=False, reason=f'{p.name} follows the stage (plant.source: '
+                    'stage); start the controller with plant.source: parameters to set it')
             reason = check_value(p.name, p.value)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
@@ -119,14 +143,60 @@ class ControllerNode(Node):
         return SetParametersResult(successful=True)
 
     def _after_set(self, params: List[Parameter]) -> None:
-        if not any(p.name in _NAMES for p in params):
+        if self._adopting or not any(p.name in _NAMES for p in params):
             return
         values = self._values()
         threading.Thread(target=self._design, args=(values,), daemon=True).start()
 
+    def _stage_actuator(self, values: Dict[str, object]) -> Any:
+        """Read the stage's actuator parameters and build its model (``plant.source: stage``)."""
+        stage = str(values['plant.stage_node']).strip('/') or 'stage_sim'
+        wait = float(values['plant.stage_wait'])  # type: ignore[arg-type]
+        client = self.create_client(GetParameters, f'{stage}/get_parameters')
+        try:
+            deadline = time.monotonic() + wait
+            while not client.wait_for_service(timeout_sec=min(1.0, wait)):
+                if time.monotonic() >= deadline:
+                    raise ControllerError(
+                        f'plant.source is stage, but no parameter service of node {stage!r} '
+                        f'answered within plant.stage_wait = {wait:g} s; start the stage '
+                        '(or set plant.stage_node, or plant.source: parameters)')
+                self.get_logger().info(f'waiting for stage {stage!r} to design for its '
+                                       'actuator', throttle_duration_sec=5.0)
+            response = client.call(GetParameters.Request(names=_ACTUATOR_NAMES),
+                                   timeout_sec=max(1.0, deadline - time.monotonic()))
+        finally:
+            self.destroy_client(client)
+        if response is None:
+            raise ControllerError(f'stage {stage!r} did not answer its parameter request')
+        params = {name: parameter_value_to_python(value)
+                  for name, value in zip(_ACTUATOR_NAMES, response.values)}
+        missing = [name for name, value in params.items() if value is None]
+        if missing:
+            raise ControllerError(f'node {stage!r} has no parameter(s) {", ".join(missing[:3])}: '
+                                  'plant.stage_node must name a stage_sim')
+        try:
+            actuator = actuator_from(params, period_ns(params) * 1e-9)
+        except AfmStageError as err:
+            raise ControllerError(f'the actuator of stage {stage!r}: {err}') from err
+        plant = stage_plant(values, actuator)
+        self._adopting = True
+        try:
+            self.set_parameters([Parameter(name, value=plant[name]) for name in _PLANT])
+        finally:
+            self._adopting = False
+        self.get_logger().info(
+            f'designing for stage {stage!r}: {actuator.describe()}; plant m = '
+            f'{plant["plant.m"]:.4g} kg, c = {plant["plant.c"]:.4g} N s/m, k = '
+            f'{plant["plant.k"]:.4g} N/m, gamma_r = {plant["plant.gamma_r"]:.4g} N per C/m^2')
+        return actuator
+
     def _first_design(self, values: Dict[str, object]) -> None:
         try:
-            controller, report = make_controller(values)
+            if values['plant.source'] == 'stage':
+                self._actuator = self._stage_actuator(values)
+                values = self._values()
+            controller, report = make_controller(values, actuator=self._actuator)
         except (ControllerError, AfmStageError) as err:
             self._startup_error = str(err)
             return
@@ -144,7 +214,7 @@ class ControllerNode(Node):
 
     def _design(self, values: Dict[str, object]) -> None:
         try:
-            new, report = make_controller(values)
+            new, report = make_controller(values, actuator=self._actuator)
             span = gain_span_from(values)
             if new.margins is not None and not new.margins.covers(span):
                 raise NotRobustError(not_robust_reason(new.margins, span))

@@ -7,8 +7,9 @@
   beside it the same stage stepped one :meth:`Stage.advance` per period (what
   the node does; before the engine ran the hysteresis as one block);
 
-both at N = 80 with thermal activation off and on, each lockstep figure with the
-host's CPU steal over its run (:class:`StealMeter`).  DDS runs on a private
+both at N = 80 with thermal activation off and on, on the rod and on the
+cylindrical shell (the shell's lockstep rate beside the rod's), each lockstep
+figure with the host's CPU steal over its run (:class:`StealMeter`).  DDS runs on a private
 ``ROS_DOMAIN_ID`` on localhost; the processes started here are stopped by PID.
 """
 
@@ -37,6 +38,7 @@ __all__ = ['StealMeter', 'main', 'measure_graph', 'measure_realtime', 'measure_r
 _CONFIG = '''stage_sim:
   ros__parameters:
     control_period: 1.0e-4
+    actuator: {actuator}
     diagnostics:
       period: 0.5
     sensor:
@@ -99,13 +101,15 @@ def spin_up(seconds: float = 3.0) -> None:
         sum(range(10_000))
 
 
-def _offline(thermal: bool, steps: int, rounds: int = 3) -> Tuple[float, float]:
+def _offline(thermal: bool, steps: int, rounds: int = 3,
+             actuator: str = 'rod') -> Tuple[float, float]:
     """Return steps/s of run_open_loop (the hysteresis as one block) and of advance().
 
     Interleaved, best of ``rounds`` each: the first run in a process is up to 2x
     slower for both (measured), whichever goes first.
     """
-    params = select_node(parse_parameters(_CONFIG.format(thermal=str(thermal).lower())))
+    params = select_node(parse_parameters(_CONFIG.format(thermal=str(thermal).lower(),
+                                                         actuator=actuator)))
     t = np.arange(steps) * stage_from_parameters(params).period
     fields = 2.5e6 * (1.0 - np.abs(2.0 * ((2.79 * t) % 1.0) - 1.0))
     rates: Dict[bool, float] = {True: 0.0, False: 0.0}
@@ -357,11 +361,13 @@ def realtime_table(rows: List[tuple], seconds: float) -> str:
     return '\n'.join(lines)
 
 
-def _lockstep(thermal: bool, seconds: float, env: Dict[str, str]) -> float:
+def _lockstep(thermal: bool, seconds: float, env: Dict[str, str],
+              actuator: str = 'rod') -> float:
     bindir = Path(sys.executable).parent
     return measure_graph([[str(bindir / 'stage_sim'), '--ros-args', '--params-file', '{config}'],
                           [str(bindir / 'field_source')]],
-                         _CONFIG.format(thermal=str(thermal).lower()), seconds, env)
+                         _CONFIG.format(thermal=str(thermal).lower(), actuator=actuator),
+                         seconds, env)
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -401,26 +407,35 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'host steal over the runs: {steal}')
         return 0
     rows = []
-    bar = progress(2, 'afm-stage-bench', enabled=progress_enabled(args), unit='case')
-    for thermal in (False, True):
+    cases = [(thermal, actuator) for thermal in (False, True) for actuator in ('rod', 'shell')]
+    bar = progress(len(cases), 'afm-stage-bench', enabled=progress_enabled(args), unit='case')
+    for thermal, actuator in cases:
         spin_up()
-        rates = _offline(thermal, args.steps)
+        rates = _offline(thermal, args.steps, actuator=actuator)
         try:
             with StealMeter() as steal:
-                lockstep = _lockstep(thermal, args.seconds, env)
+                lockstep = _lockstep(thermal, args.seconds, env, actuator)
         except RuntimeError as err:
             print(f'afm-stage-bench: error: {err}', file=sys.stderr)
             return 1
-        rows.append((thermal, lockstep, steal, rates))
+        rows.append((thermal, actuator, lockstep, steal, rates))
         bar.update(1)
     bar.close()
-    print('| N = 80 | lockstep steps/s (2 processes) | host steal | goal | offline steps/s | '
-          'goal | offline, advance() per period | block / per period |')
-    print('|---|---|---|---|---|---|---|---|')
-    for thermal, lockstep, steal, (offline, stepped) in rows:
-        print(f"| thermal {'on' if thermal else 'off'} | {lockstep:,.0f} | {steal} | "
-              f"{'PASS' if lockstep >= 1000 else 'FAIL'} >= 1000 | {offline:,.0f} | "
-              f"{'PASS' if offline >= 50000 else 'FAIL'} >= 50,000 | {stepped:,.0f} | "
+    print('| N = 80 | actuator | lockstep steps/s (2 processes) | host steal | goal | '
+          'offline steps/s | goal | offline, advance() per period | block / per period |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    rod_rate = {}
+    for thermal, actuator, lockstep, steal, (offline, stepped) in rows:
+        if actuator == 'rod':
+            rod_rate[thermal] = lockstep
+            goal = f"{'PASS' if lockstep >= 1000 else 'FAIL'} >= 1000"
+        else:
+            ratio = lockstep / rod_rate[thermal]
+            goal = f"{ratio:.2f}x the rod's: {'PASS' if ratio >= 0.8 else 'FAIL'} >= 0.80x"
+        offline_goal = ('measured' if thermal and actuator == 'shell' else
+                        f"{'PASS' if offline >= 50000 else 'FAIL'} >= 50,000")
+        print(f"| thermal {'on' if thermal else 'off'} | {actuator} | {lockstep:,.0f} | {steal} | "
+              f"{goal} | {offline:,.0f} | {offline_goal} | {stepped:,.0f} | "
               f"{offline / stepped:.2f}x |")
     return 0
 

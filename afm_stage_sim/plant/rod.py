@@ -28,11 +28,11 @@ from typing import Tuple
 
 import numpy as np
 
-from afm_stage_sim._validation import as_positive_float
+from afm_stage_sim._validation import as_nonnegative_float, as_positive_float
 from afm_stage_sim.errors import ModelError
 
 __all__ = ['RodParameters', 'complete_rod_matrices', 'lumped_rod_matrices', 'step_matrices',
-           'LinearActuator', 'Rod', 'INTEGRATORS']
+           'first_order_system', 'LinearActuator', 'Rod', 'INTEGRATORS']
 
 #: Time-stepping rules: (3.60)-(3.62) and (3.67)-(3.68).
 INTEGRATORS = ('trapezoid', 'backward_euler')
@@ -79,10 +79,7 @@ class RodParameters:
         for name in ('youngs_modulus', 'density', 'area', 'length', 'coupling'):
             as_positive_float(f'rod.{name}', getattr(self, name), ModelError)
         for name in ('kelvin_voigt_damping', 'tip_mass', 'tip_stiffness', 'tip_damping'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                    not np.isfinite(value) or value < 0:
-                raise ModelError(f'rod.{name} must be a finite number >= 0, got {value!r}')
+            as_nonnegative_float(f'rod.{name}', getattr(self, name), ModelError)
 
     @property
     def lumped(self) -> Tuple[float, float, float, float]:
@@ -140,13 +137,22 @@ def complete_rod_matrices(p: RodParameters,
     C[-1, -1] += p.tip_damping
     F = np.zeros(n)
     F[-1] = p.youngs_modulus * p.area * p.coupling
-    Qinv_K = np.linalg.solve(Q, K)
-    Qinv_C = np.linalg.solve(Q, C)
-    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Qinv_K, -Qinv_C]])
+    tip = np.zeros(n)
+    tip[-1] = 1.0
+    return first_order_system(Q, C, K, F, tip)
+
+
+def first_order_system(Q: np.ndarray, C: np.ndarray, K: np.ndarray, F: np.ndarray,
+                       tip: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``A``, ``B``, output row of ``Q v'' + C v' + K v = F P`` as (3.43)-(3.45).
+
+    State ``y = [v, v']``; ``tip`` is the row of ``v`` that is measured.
+    """
+    n = Q.shape[0]
+    A = np.block([[np.zeros((n, n)), np.eye(n)],
+                  [-np.linalg.solve(Q, K), -np.linalg.solve(Q, C)]])
     B = np.concatenate([np.zeros(n), np.linalg.solve(Q, F)])
-    out = np.zeros(2 * n)
-    out[n - 1] = 1.0
-    return A, B, out
+    return A, B, np.concatenate([tip, np.zeros(n)])
 
 
 def step_matrices(A: np.ndarray, B: np.ndarray, dt: float,

@@ -68,9 +68,9 @@ import numpy as np
 from scipy import linalg
 from scipy.interpolate import BSpline
 
-from afm_stage_sim._validation import as_positive_float
+from afm_stage_sim._validation import as_nonnegative_float, as_positive_float
 from afm_stage_sim.errors import ModelError
-from afm_stage_sim.plant.rod import LinearActuator
+from afm_stage_sim.plant.rod import LinearActuator, first_order_system
 
 __all__ = ['ShellParameters', 'ShellMatrices', 'shell_matrices', 'shell_frequencies',
            'static_tip_displacement', 'Shell']
@@ -128,10 +128,7 @@ class ShellParameters:
         for name in ('length', 'thickness', 'radius', 'youngs_modulus', 'density', 'coupling'):
             as_positive_float(f'shell.{name}', getattr(self, name), ModelError)
         for name in ('kelvin_voigt_damping', 'tip_mass', 'poisson_ratio'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                    not math.isfinite(value) or value < 0:
-                raise ModelError(f'shell.{name} must be a finite number >= 0, got {value!r}')
+            as_nonnegative_float(f'shell.{name}', getattr(self, name), ModelError)
         if self.poisson_ratio >= 0.5:
             raise ModelError(f'shell.poisson_ratio must be below 0.5, got {self.poisson_ratio!r}')
         if self.thickness >= self.radius:
@@ -306,16 +303,6 @@ def shell_frequencies(p: ShellParameters, splines: int = 8,
     return sorted(found, key=lambda item: item[1])[:count]
 
 
-def _first_order(m: ShellMatrices) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    n = m.mass.shape[0]
-    Qinv_K = np.linalg.solve(m.mass, m.stiffness)
-    Qinv_C = np.linalg.solve(m.mass, m.damping)
-    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Qinv_K, -Qinv_C]])
-    B = np.concatenate([np.zeros(n), np.linalg.solve(m.mass, m.force)])
-    out = np.concatenate([m.tip, np.zeros(n)])
-    return A, B, out
-
-
 class Shell(LinearActuator):
     """The axisymmetric shell advanced one control period at a time.
 
@@ -336,7 +323,8 @@ class Shell(LinearActuator):
     def __init__(self, params: ShellParameters, period: float, substeps: int = 10, *,
                  splines: int = 8, integrator: str = 'trapezoid') -> None:
         matrices = shell_matrices(params, splines, 0)
-        A, B, out = _first_order(matrices)
+        A, B, out = first_order_system(matrices.mass, matrices.damping, matrices.stiffness,
+                                       matrices.force, matrices.tip)
         super().__init__(A, B, out, period, substeps, integrator=integrator,
                          tip=int(np.argmax(matrices.tip)), name='shell')
         self.params = params

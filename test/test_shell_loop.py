@@ -1,0 +1,38 @@
+"""The closed loop of Figure 6.1 on the cylindrical shell, from the shipped configuration."""
+
+import re
+
+import pytest
+
+from afm_controllers.cli.sim import main as afm_sim
+from afm_controllers.schema import make_controller
+from afm_stage_sim.plant.schema import stage_from_parameters
+
+CONFIG = 'config/closed_loop_shell.yaml'
+
+
+@pytest.mark.parametrize('kind', ['hinf', 'pi'])
+def test_the_shipped_shell_loop_tracks_the_reference_within_0_2_um(kind, tmp_path, capsys):
+    assert afm_sim(['--params', CONFIG, '--controller', kind, '--duration', '6', '--after',
+                    '3', '--output', str(tmp_path / 'run.csv'), '--quiet']) == 0
+    out = capsys.readouterr().out
+    worst = float(re.search(r'max ([0-9.]+) um', out).group(1))
+    assert worst < 0.2
+    # Designed for the shell (its one-mode plant), with margins that cover the hysteresis.
+    assert "design plant (the stage's shell, 8 splines, 4139 Hz)" in out
+    assert 'robust to the hysteresis gain span' in out and 'phase margin' in out
+
+
+def test_plant_source_stage_needs_the_stage_and_takes_its_plant():
+    stage = stage_from_parameters({'actuator': 'shell', 'hysteresis.N_i': 8,
+                                   'hysteresis.N_j': 8})
+    params = {'controller.type': 'pi', 'plant.source': 'stage'}
+    with pytest.raises(ValueError, match='plant.source is stage, but no stage actuator'):
+        make_controller(params)
+    ctl, report = make_controller(params, actuator=stage.actuator)
+    m, c, k, gamma_r = stage.actuator.design_plant()
+    assert f'k = {k:.4g} N/m' in report
+    rod_ctl, rod_report = make_controller({'controller.type': 'pi'})
+    assert 'design plant (plant.*): m = 0.0505 kg' in rod_report
+    # The sampled-loop margins are those of the shell's plant, not the rod's.
+    assert ctl.margins.gain_interval != rod_ctl.margins.gain_interval
