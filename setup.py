@@ -45,6 +45,7 @@ setup(
         'lz4>=4',
         'tqdm>=4.60',
         'pyarrow>=14',
+        'distributed>=2024.1',
     ],
     extras_require={
         'pip-ros': PIP_ROS,
@@ -67,6 +68,7 @@ setup(
             'afm-stage-bench = afm_stage_sim.bench.stage:main',
             'afm-open-loop-demo = afm_stage_sim.cli.open_loop_demo:main',
             'afm-sim = afm_controllers.cli.sim:main',
+            'afm-sweep = afm_controllers.cli.sweep:main',
             'controller = afm_controllers.nodes.controller:main',
             'inverse_filter = afm_controllers.nodes.inverse_filter:main',
             'reference = afm_controllers.nodes.reference:main',

@@ -248,6 +248,7 @@ def make_controller(p: Mapping[str, Any], *, actuator: Any = None):
     ctl = result.discretize(dt, u_min=float(_get(p, 'controller.u_min')),
                             u_max=float(_get(p, 'controller.u_max')))
     ctl.margins = loop_margins(control.ss(ctl.A, ctl.B, ctl.C, ctl.D, dt), plant, dt)
+    ctl.performance = result.performance          # gamma or the H2 norm
     return ctl, '; '.join([result.summary(), robustness_report(ctl.margins, span),
                            *result.notes, about])
 

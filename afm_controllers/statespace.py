@@ -106,6 +106,8 @@ class StateSpaceController:
         self.saturated_steps = 0
         #: The sampled loop's margins on the design plant, when the maker computed them.
         self.margins: Optional['LoopMargins'] = None
+        #: gamma (H-infinity) or the closed-loop H2 norm of the design, when there is one.
+        self.performance = float('nan')
 
     @property
     def order(self) -> int:

@@ -20,11 +20,11 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
+from afm_controllers.engine import build_loop, loop_steps, simulate
 from afm_controllers.errors import ControllerError
-from afm_controllers.loop import run_closed_loop, tracking_errors
-from afm_controllers.margins import filter_gain_span
+from afm_controllers.loop import tracking_errors
 from afm_controllers.plots import plot_run
-from afm_controllers.schema import (CONTROLLER_TYPES, make_controller, make_filter, make_reference)
+from afm_controllers.schema import CONTROLLER_TYPES
 from afm_msgs_py.bag.runs import write_run
 from afm_msgs_py.errors import BagError
 from afm_msgs_py.parameters import format_parameter_file
@@ -32,7 +32,6 @@ from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.parameter_file import load_parameter_file
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 from afm_stage_sim.io.samples import write_columns
-from afm_stage_sim.plant.schema import stage_from_parameters
 
 __all__ = ['main', 'load_closed_loop']
 
@@ -75,28 +74,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     try:
         sec = load_closed_loop(args.params)
-        stage = stage_from_parameters(sec['stage_sim'])
-        filt_params = dict(sec['inverse_filter'], control_period=stage.period)
-        if args.filter:
-            filt_params['filter.type'] = args.filter
-        inverse = None if filt_params.get('filter.type') == 'none' else make_filter(filt_params)
-        ctl_params = dict(sec['controller'], control_period=stage.period)
-        if args.controller:
-            ctl_params['controller.type'] = args.controller
-        # The robustness verdict against this stage's hysteresis through this filter.
-        ctl_params['design.gain_span'] = list(filter_gain_span(stage, inverse))
-        controller, report = make_controller(ctl_params, actuator=stage.actuator)
-        reference = make_reference(sec['reference'])
-        steps = int(round(args.duration / stage.period))
-        if not 0.0 <= args.after < args.duration:
-            raise ControllerError(f'--after = {args.after} s must lie in [0, --duration = '
-                                  f'{args.duration} s): errors are measured from then on')
-        if steps < 1:
-            raise ControllerError(f'--duration must be at least one control period '
-                                  f'({stage.period} s)')
+        parts = build_loop(sec, controller=args.controller, filter_kind=args.filter)
+        ctl_params, filt_params, report = (parts.controller_params, parts.filter_params,
+                                           parts.report)
+        steps = loop_steps(args.duration, args.after, parts.stage.period)
         with progress(steps, 'afm-sim', enabled=progress_enabled(args)) as bar:
-            run = run_closed_loop(stage, controller, inverse, reference, steps,
-                                  on_progress=bar.update)
+            run = simulate(parts, steps, on_progress=bar.update)
         if args.output:
             write_columns(args.output, {'t': run.time, 'r': run.reference,
                                         'y': run.measurement, 'u_true': run.displacement,

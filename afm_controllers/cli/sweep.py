@@ -1,0 +1,186 @@
+"""``afm-sweep``: a grid and Monte Carlo study of the closed loop on Dask.
+
+Each run is one Dask task calling the offline engine (what ``afm-sim`` runs)
+with the base file's parameters and that run's values; see
+:mod:`afm_controllers.sweep` for the grid, the draws and the parameter names,
+and :mod:`afm_controllers.sweep_store` for the results folder and resuming.
+Without ``--scheduler`` a ``LocalCluster`` of ``--workers`` processes (default:
+the core count) runs them; with ``--scheduler tcp://HOST:PORT`` an existing
+cluster does (``dask scheduler``, ``dask worker`` on other machines, each with
+this package installed and the parameter file's paths readable).  Every value
+is checked before anything is submitted: exit 2 with one line.  Ctrl-C cancels
+what is queued, keeps the finished rows (exit 130); the same command resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shlex
+import signal
+import sys
+import time
+from typing import Any, Dict, List, Optional
+
+from afm_controllers.errors import ControllerError
+from afm_controllers.schema import CONTROLLER_TYPES
+from afm_controllers.sweep import Run, Study, SweepError, parse_draw, parse_set, run_one
+from afm_controllers.sweep_report import write_report
+from afm_controllers.sweep_store import ResultsFolder
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
+
+__all__ = ['main', 'parser']
+
+#: One thread of BLAS per worker process: the workers are the parallelism.
+_WORKER_ENV = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
+
+
+def parser() -> argparse.ArgumentParser:
+    """Return the command line of ``afm-sweep``."""
+    p = argparse.ArgumentParser(prog='afm-sweep', description=__doc__.split('\n')[0])
+    p.add_argument('--params', required=True, help='base closed-loop parameter file')
+    p.add_argument('--controller', choices=CONTROLLER_TYPES, help='override controller.type')
+    p.add_argument('--filter', choices=('model', 'linear', 'none'), help='override filter.type')
+    p.add_argument('--set', action='append', default=[], metavar='NAME=V1,V2,...',
+                   help='grid values of one parameter (repeat: the cartesian product)')
+    p.add_argument('--draw', action='append', default=[], metavar='NAME=DIST(a,b)',
+                   help='Monte Carlo draws of one parameter: normal(mean,std), '
+                   'lognormal(median,sigma), uniform(low,high), randint(low,high)')
+    p.add_argument('--draws', type=int, default=0, help='draws per grid point')
+    p.add_argument('--seed', type=int, default=0, help='seed of the draws')
+    p.add_argument('--duration', type=float, default=4.0, help='simulated seconds per run')
+    p.add_argument('--after', type=float, default=2.0, help='errors from this time on, s')
+    p.add_argument('--output', required=True, help='results folder (resumed if it holds '
+                   'this study)')
+    where = p.add_mutually_exclusive_group()
+    where.add_argument('--scheduler', metavar='ADDRESS', help='run on this Dask scheduler '
+                       '(tcp://host:port)')
+    where.add_argument('--workers', type=int, help='local cluster size (default: the cores)')
+    p.add_argument('--retries', type=int, default=1, help='re-runs of a task whose worker '
+                   'failed (a run whose parameters fail is a row, not retried)')
+    p.add_argument('--force', action='store_true', help='start over in --output')
+    add_progress_options(p)
+    return p
+
+
+def _study(args: argparse.Namespace) -> Study:
+    from afm_controllers.cli.sim import load_closed_loop
+    if args.draws < 0 or args.retries < 0:
+        raise SweepError('--draws and --retries must be >= 0')
+    if args.workers is not None and args.workers < 1:
+        raise SweepError(f'--workers must be >= 1, got {args.workers}')
+    return Study(load_closed_loop(args.params), grid=[parse_set(s) for s in args.set],
+                 draws=[parse_draw(d) for d in args.draw], n_draws=args.draws, seed=args.seed,
+                 duration=args.duration, after=args.after, controller=args.controller,
+                 filter_kind=args.filter)
+
+
+def _client(args: argparse.Namespace):
+    """Return ``(client, cluster or None, worker count)``."""
+    from distributed import Client, LocalCluster
+    if args.scheduler:
+        try:
+            client = Client(args.scheduler, timeout=10)
+        except (OSError, TimeoutError) as err:
+            raise SweepError(f'cannot reach the Dask scheduler {args.scheduler}: {err}') from err
+        return client, None, len(client.scheduler_info()['workers'])
+    workers = args.workers or os.cpu_count() or 1
+    # Worker processes inherit an ignored SIGINT: a terminal's Ctrl-C reaches the
+    # whole process group, and this process, not each worker, handles it.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR,
+                               env=_WORKER_ENV)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    return Client(cluster), cluster, workers
+
+
+def _submit(client, study: Study, runs: List[Run], retries: int) -> Dict[Any, Run]:
+    futures = {}
+    for run in runs:
+        future = client.submit(run_one, study.sections_for(run), study.duration, study.after,
+                               study.controller, study.filter_kind, key=f'afm-sweep-{run.key}',
+                               retries=retries, pure=False)
+        futures[future] = run
+    return futures
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run the study; exit 0, 1 if a run failed, 2 on bad input, 130 when interrupted."""
+    args = parser().parse_args(argv)
+    command = 'afm-sweep ' + ' '.join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    try:
+        study = _study(args)
+        folder = ResultsFolder(args.output, study, force=args.force)
+        runs = study.runs()
+        pending = folder.pending(runs)
+        if pending:
+            study.check_first()
+    except (SweepError, AfmStageError, ControllerError) as err:
+        print(f'afm-sweep: error: {err}', file=sys.stderr)
+        return 2
+    resumed = len(runs) - len(pending)
+    folder.start()
+    if resumed:
+        print(f'afm-sweep: resuming {args.output}: {resumed} of {len(runs)} runs done',
+              file=sys.stderr)
+    interrupted = False
+    start = time.monotonic()
+    workers = 0
+    if pending:
+        try:
+            client, cluster, workers = _client(args)
+        except SweepError as err:
+            print(f'afm-sweep: error: {err}', file=sys.stderr)
+            return 2
+        interrupted = _run(client, study, folder, pending, args)
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    folder.write_tables(runs)
+    report = write_report(args.output, study, folder.ordered(runs), len(runs), command)
+    rows = folder.ordered(runs)
+    failed = sum(1 for r in rows if r['error'])
+    where = args.scheduler or f'a local cluster of {workers} workers'
+    summary = (f'{len(rows)} of {len(runs)} runs ({resumed} resumed, {failed} failed) in '
+               f'{time.monotonic() - start:.1f} s on {where if pending else "nothing"}; '
+               f'{args.output}/results.csv, results.parquet, {os.path.basename(report)}')
+    if interrupted:
+        print(f'afm-sweep: interrupted: kept {len(rows)} finished runs of {len(runs)}; run the '
+              'same command to resume', file=sys.stderr)
+        print(summary)
+        return 130
+    print(summary)
+    return 1 if failed else 0
+
+
+def _run(client, study: Study, folder: ResultsFolder, pending: List[Run],
+         args: argparse.Namespace) -> bool:
+    """Submit ``pending`` and journal each row as it finishes; return True if interrupted."""
+    from distributed import as_completed
+    futures = _submit(client, study, pending, args.retries)
+    bar = progress(len(pending), 'afm-sweep', enabled=progress_enabled(args), unit='run')
+    try:
+        for future in as_completed(futures):
+            run = futures[future]
+            try:
+                result = future.result()
+            except Exception as err:  # noqa: BLE001 - a lost worker or a bug: the row says so
+                result = {'error': f'failed after {args.retries} retries: '
+                                   f'{type(err).__name__}: {err}', 'worker': ''}
+            folder.add(run, result)
+            bar.update(1)
+    except KeyboardInterrupt:
+        client.cancel(list(futures))
+        return True
+    finally:
+        bar.close()
+    return False
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""Build and run the offline closed loop from a parameter file's node sections.
+
+The one place that turns the four sections of a closed-loop file (``stage_sim``,
+``controller``, ``inverse_filter``, ``reference``) into the parts of Figure 6.1
+and runs them: ``afm-sim`` and every ``afm-sweep`` task call it, so a sweep's
+row is ``afm-sim`` with those parameters, exactly.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Dict, NamedTuple, Optional
+
+import numpy as np
+
+from afm_controllers.errors import ControllerError
+from afm_controllers.loop import ClosedLoopRun, run_closed_loop, tracking_errors
+from afm_controllers.margins import filter_gain_span
+from afm_controllers.schema import make_controller, make_filter, make_reference
+from afm_stage_sim.plant.schema import stage_from_parameters
+from afm_stage_sim.plant.stage import Stage
+
+__all__ = ['LoopParts', 'build_loop', 'loop_steps', 'simulate', 'run_metrics']
+
+Sections = Dict[str, Dict[str, Any]]
+
+
+class LoopParts(NamedTuple):
+    """The closed loop's parts and the effective parameters they were built from."""
+
+    stage: Stage
+    controller: Any
+    inverse_filter: Any
+    reference: Any
+    report: str
+    controller_params: Dict[str, Any]
+    filter_params: Dict[str, Any]
+
+
+def build_loop(sections: Sections, *, controller: Optional[str] = None,
+               filter_kind: Optional[str] = None) -> LoopParts:
+    """Build stage, controller, inverse filter and reference from the node sections.
+
+    ``controller`` and ``filter_kind`` override ``controller.type`` and
+    ``filter.type`` (``none``: no filter, no hysteresis).  The robustness
+    verdict is made against this stage's hysteresis through this filter
+    (``design.gain_span`` from :func:`afm_controllers.margins.filter_gain_span`).
+    """
+    stage = stage_from_parameters(sections['stage_sim'])
+    filt_params = dict(sections['inverse_filter'], control_period=stage.period)
+    if filter_kind:
+        filt_params['filter.type'] = filter_kind
+    inverse = None if filt_params.get('filter.type') == 'none' else make_filter(filt_params)
+    ctl_params = dict(sections['controller'], control_period=stage.period)
+    if controller:
+        ctl_params['controller.type'] = controller
+    ctl_params['design.gain_span'] = list(filter_gain_span(stage, inverse))
+    law, report = make_controller(ctl_params, actuator=stage.actuator)
+    return LoopParts(stage, law, inverse, make_reference(sections['reference']), report,
+                     ctl_params, filt_params)
+
+
+def loop_steps(duration: float, after: float, period: float) -> int:
+    """Return the steps of ``duration`` s; refuse an ``after`` outside ``[0, duration)``."""
+    if not 0.0 <= after < duration:
+        raise ControllerError(f'--after = {after} s must lie in [0, --duration = '
+                              f'{duration} s): errors are measured from then on')
+    steps = int(round(duration / period))
+    if steps < 1:
+        raise ControllerError(f'--duration must be at least one control period ({period} s)')
+    return steps
+
+
+def simulate(parts: LoopParts, steps: int, *,
+             on_progress: Optional[Callable[[int], None]] = None) -> ClosedLoopRun:
+    """Run the loop of ``parts`` for ``steps`` periods."""
+    return run_closed_loop(parts.stage, parts.controller, parts.inverse_filter, parts.reference,
+                           steps, on_progress=on_progress)
+
+
+def run_metrics(parts: LoopParts, run: ClosedLoopRun, after: float) -> Dict[str, float]:
+    """Return the figures of one run: tracking errors, saturation time, design margins.
+
+    ``saturated_s`` is the time the loop spent saturated: the amplifier clamped
+    the field or the command sat at ``controller.u_min``/``u_max``.  The
+    margins are the sampled loop's (:class:`afm_controllers.margins.LoopMargins`;
+    NaN for on/off, which is not a linear law); ``performance`` is gamma
+    (H-infinity) or the closed-loop H2 norm, NaN for the PI family.
+    """
+    rms, worst = tracking_errors(run, after)
+    ctl = parts.controller
+    u_min = float(getattr(ctl, 'u_min', getattr(getattr(ctl, 'gains', None), 'u_min', -np.inf)))
+    u_max = float(getattr(ctl, 'u_max', getattr(getattr(ctl, 'gains', None), 'u_max', np.inf)))
+    span = 1e-9 * max(abs(u_min), abs(u_max), 1.0)
+    saturated = run.clamped.astype(bool) | (run.command >= u_max - span) | \
+        (run.command <= u_min + span)
+    margins = getattr(ctl, 'margins', None)
+    nan = float('nan')
+    return {
+        'rms_error_m': rms, 'max_error_m': worst,
+        'saturated_s': float(np.count_nonzero(saturated)) * parts.stage.period,
+        'stable_gain_low': margins.gain_interval[0] if margins else nan,
+        'stable_gain_high': margins.gain_interval[1] if margins else nan,
+        'phase_margin_deg': margins.phase_margin if margins else nan,
+        'disk_margin': margins.disk_margin if margins else nan,
+        'performance': float(getattr(ctl, 'performance', nan)),
+    }

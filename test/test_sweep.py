@@ -1,0 +1,238 @@
+"""afm-sweep: grids and draws on Dask, equal to the offline engine, interruptible, resumable."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from afm_controllers.cli.sim import load_closed_loop
+from afm_controllers.cli.sweep import main as sweep
+from afm_controllers.engine import build_loop, loop_steps, run_metrics, simulate
+from afm_controllers.sweep import Study, SweepError, parse_draw, parse_set
+from afm_stage_sim.io.progress import progress  # noqa: F401 - the bar the command uses
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = str(ROOT / 'config' / 'closed_loop.yaml')
+BIN = Path(sys.executable).parent
+SHORT = ['--duration', '0.3', '--after', '0.1']
+
+
+def rows(folder):
+    with open(Path(folder) / 'results.csv', newline='') as fh:
+        return list(csv.DictReader(fh))
+
+
+def serial(values, controller='pi', duration=0.3, after=0.1):
+    """Run the offline engine in this process, as afm-sim does, with ``values`` set."""
+    study = Study(load_closed_loop(CONFIG), duration=duration, after=after, controller=controller)
+    sections = study.sections_for(type('R', (), {'values': values})())
+    parts = build_loop(sections, controller=controller)
+    return run_metrics(parts, simulate(parts, loop_steps(duration, after, parts.stage.period)),
+                       after)
+
+
+@pytest.mark.parametrize('text, match', [
+    ('controller.Kx=1,2', "unknown parameter 'controller.Kx'; did you mean controller.Kc"),
+    ('controller.Kc', 'expected NAME=V1,V2'),
+    ('controller.Kc=1,-5', r'controller.Kc = -5.0 is outside'),
+    ('controller.type=pi,pid', 'controller.type must be one of'),
+    ('controller.Kc=2,2', 'a value is given twice'),
+    ('design.gain_span=1,2', 'array parameters cannot be swept'),
+    ('hysteresis.N_i=24.5', 'hysteresis.N_i must be an integer'),
+])
+def test_bad_set_values_are_refused_with_the_reason(text, match):
+    with pytest.raises(SweepError, match=match):
+        parse_set(text)
+
+
+@pytest.mark.parametrize('text, match', [
+    ('hysteresis.eta=gamma(1,2)', "unknown distribution 'gamma'"),
+    ('hysteresis.eta=normal(1)', 'takes two finite numbers'),
+    ('hysteresis.eta=normal(1e7,-1)', 'needs a positive spread'),
+    ('hysteresis.eta=uniform(2,1)', 'needs low < high'),
+    ('sensor.seed=normal(1,2)', 'draw it with randint'),
+    ('hysteresis.eta=randint(1,5)', 'draw it with normal, lognormal or uniform'),
+    ('hysteresis.eta', 'expected NAME=DIST'),
+])
+def test_bad_draws_are_refused_with_the_reason(text, match):
+    with pytest.raises(SweepError, match=match):
+        parse_draw(text)
+
+
+def test_draws_are_reproducible_checked_and_shared_by_the_grid():
+    base = load_closed_loop(CONFIG)
+    draws = [parse_draw('hysteresis.eta=lognormal(1.03e7,0.1)'),
+             parse_draw('sensor.seed=randint(0,99)')]
+    one = Study(base, grid=[parse_set('controller.Kc=200,300')], draws=draws, n_draws=5, seed=3)
+    again = Study(base, grid=[parse_set('controller.Kc=200,300')], draws=draws, n_draws=5,
+                  seed=3)
+    assert [r.values for r in one.runs()] == [r.values for r in again.runs()]
+    assert len(one.runs()) == 10 and len({r.key for r in one.runs()}) == 10
+    etas = [r.values['hysteresis.eta'] for r in one.runs()]
+    assert etas[:5] == etas[5:]                       # common random numbers
+    assert np.std(np.log(etas[:5])) > 0.01
+    other = Study(base, draws=draws, n_draws=5, seed=4).runs()
+    assert [r.values for r in other] != [r.values for r in one.runs()[:5]]
+    # A draw outside the parameter's range is refused before anything runs.
+    with pytest.raises(SweepError, match=r'draw \d+ of --draw sensor.noise_rms: .* outside'):
+        Study(base, draws=[parse_draw('sensor.noise_rms=normal(1e-8,1e-8)')], n_draws=50)
+    with pytest.raises(SweepError, match='varied twice'):
+        Study(base, grid=[parse_set('sensor.seed=1,2')], draws=draws, n_draws=1)
+    with pytest.raises(SweepError, match='--draw needs --draws'):
+        Study(base, draws=draws)
+
+
+@pytest.mark.parametrize('args, match', [
+    (['--set', 'controller.Kx=1'], "unknown parameter 'controller.Kx'"),
+    (['--set', 'controller.Kc=1', '--after', '5'], r'--after = 5.0 s must lie in'),
+    (['--set', 'amplifier.E_min=4.0e6'], 'the first run .* cannot be built'),
+    (['--workers', '0'], '--workers must be >= 1'),
+    (['--draw', 'hysteresis.eta=normal(1e7,1e5)'], '--draw needs --draws'),
+])
+def test_bad_input_exits_2_with_one_line_and_starts_nothing(tmp_path, capsys, args, match):
+    out = tmp_path / 'study'
+    assert sweep(['--params', CONFIG, '--output', str(out), *SHORT, *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and err.startswith('afm-sweep: error:')
+    assert pytest.importorskip('re').search(match, err)
+    assert not out.exists()
+
+
+def test_local_cluster_rows_equal_the_offline_engine_and_failures_are_rows(tmp_path, capsys):
+    out = tmp_path / 'grid'
+    # E_min = 3.5e6 is above E_max = 3e6: that run cannot be built and is a row with its error.
+    rc = sweep(['--params', CONFIG, '--output', str(out), *SHORT, '--controller', 'pi',
+                '--set', 'controller.Kc=200,300', '--set', 'amplifier.E_min=-3.0e6,3.5e6',
+                '--workers', '2', '--quiet'])
+    assert rc == 1, capsys.readouterr()
+    got = rows(out)
+    assert len(got) == 4
+    assert [r['controller.Kc'] for r in got] == ['200.0', '200.0', '300.0', '300.0']
+    for row in got:
+        assert row['worker'].startswith('tcp://')
+        if row['amplifier.E_min'] == '3500000.0':
+            assert 'E_min' in row['error'] and row['max_error_m'] == 'nan'
+            continue
+        assert row['error'] == ''
+        expected = serial({'controller.Kc': float(row['controller.Kc'])})
+        for name, value in expected.items():
+            assert float(row[name]) == pytest.approx(value, rel=1e-12, nan_ok=True), name
+    import pyarrow.parquet as pq
+    table = pq.read_table(out / 'results.parquet').to_pylist()
+    assert [r['run'] for r in table] == [r['run'] for r in got]
+    assert (out / 'report.md').read_text().count('failed') >= 1
+    assert (out / 'plots' / 'error_vs_controller_Kc.png').stat().st_size > 1000
+    # A row equals afm-sim run with those parameters.
+    text = Path(CONFIG).read_text().replace('      type: hinf', '      type: pi\n      Kc: 300.0')
+    text = text.replace('model_params: filter_thermal_n24.yaml',
+                        f'model_params: {ROOT}/config/filter_thermal_n24.yaml')
+    config = tmp_path / 'kc300.yaml'
+    config.write_text(text)
+    from afm_controllers.cli.sim import main as afm_sim
+    assert afm_sim(['--params', str(config), *SHORT, '--output', str(tmp_path / 'r.csv'),
+                    '--quiet']) == 0
+    printed = capsys.readouterr().out
+    row = next(r for r in got if r['controller.Kc'] == '300.0' and not r['error'])
+    assert f'max {float(row["max_error_m"]) * 1e6:.3f} um' in printed
+    # Another study in the same folder is refused; --force starts over.
+    assert sweep(['--params', CONFIG, '--output', str(out), '--duration', '0.4', '--after',
+                  '0.1', '--set', 'controller.Kc=200']) == 2
+    assert 'holds another study' in capsys.readouterr().err
+
+
+def start(argv, log):
+    """Start a process in its own session with SIGINT at its default, as from a terminal."""
+    return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+                            cwd=str(ROOT))
+
+
+def stop(proc):
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """Start a ``dask scheduler`` and two ``dask worker`` processes on localhost."""
+    info = tmp_path / 'scheduler.json'
+    log = open(tmp_path / 'dask.log', 'w')
+    procs = [start([str(BIN / 'dask'), 'scheduler', '--scheduler-file', str(info), '--host',
+                    '127.0.0.1', '--port', '0', '--no-dashboard'], log)]
+    try:
+        deadline = time.monotonic() + 60
+        while not info.exists():
+            assert time.monotonic() < deadline, (tmp_path / 'dask.log').read_text()
+            time.sleep(0.1)       # polling a file the scheduler writes: it has no other signal
+        for name in ('w1', 'w2'):
+            procs.append(start([str(BIN / 'dask'), 'worker', '--scheduler-file', str(info),
+                                '--nthreads', '1', '--no-dashboard', '--name', name], log))
+        from distributed import Client
+        address = json.loads(info.read_text())['address']
+        with Client(address, timeout=30) as client:
+            client.wait_for_workers(2, timeout=60)
+            workers = set(client.scheduler_info()['workers'])
+        yield address, workers
+    finally:
+        for proc in reversed(procs):
+            stop(proc)
+        log.close()
+
+
+def test_a_running_scheduler_with_two_workers_returns_the_serial_rows(tmp_path, dask_cluster):
+    address, workers = dask_cluster
+    out = tmp_path / 'remote'
+    assert sweep(['--params', CONFIG, '--output', str(out), *SHORT, '--controller', 'pi',
+                  '--set', 'controller.Kc=150,250,350', '--scheduler', address,
+                  '--quiet']) == 0
+    got = rows(out)
+    assert len(got) == 3
+    for row in got:
+        assert row['worker'] in workers
+        expected = serial({'controller.Kc': float(row['controller.Kc'])})
+        assert float(row['max_error_m']) == pytest.approx(expected['max_error_m'], rel=1e-12)
+        assert float(row['rms_error_m']) == pytest.approx(expected['rms_error_m'], rel=1e-12)
+
+
+def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path):
+    out = tmp_path / 'interrupted'
+    argv = [str(BIN / 'afm-sweep'), '--params', CONFIG, '--output', str(out), '--duration',
+            '0.6', '--after', '0.1', '--controller', 'pi', '--set',
+            'controller.Kc=100,150,200,250,300,350,400,450', '--workers', '2', '--quiet']
+    log_path = tmp_path / 'sweep.log'
+    with open(log_path, 'w') as log:
+        proc = start(argv, log)
+        try:
+            deadline = time.monotonic() + 120
+            while not (out / 'results.csv').exists() or len(rows(out)) < 2:
+                assert proc.poll() is None, log_path.read_text()
+                assert time.monotonic() < deadline, 'no run finished'
+                time.sleep(0.1)   # polling the journal: the stimulus is the second row on disk
+            os.killpg(proc.pid, signal.SIGINT)
+            assert proc.wait(timeout=60) == 130
+        finally:
+            stop(proc)
+    text = log_path.read_text()
+    assert 'interrupted: kept' in text and 'Traceback' not in text
+    kept = rows(out)
+    assert 2 <= len(kept) < 8
+    assert all(r['error'] == '' for r in kept)
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=str(ROOT))
+    assert done.returncode == 0, done.stderr
+    assert f'resuming {out}: {len(kept)} of 8 runs done' in done.stderr
+    final = rows(out)
+    assert len(final) == 8 and len({r['run'] for r in final}) == 8
+    for before in kept:                              # the kept rows were not re-run
+        assert next(r for r in final if r['run'] == before['run']) == before
