@@ -35,6 +35,7 @@ bench: venv
 	$(BIN)/afm-loop-bench
 	$(BIN)/afm-record-bench
 	$(BIN)/afm-identify-bench
+	$(BIN)/afm-sweep-bench
 
 # Regenerate the committed reference bags (refuses to overwrite: remove them first).
 bags: venv

@@ -74,6 +74,7 @@ setup(
             'reference = afm_controllers.nodes.reference:main',
             'afm-closed-loop = afm_controllers.nodes.composed:main',
             'afm-loop-bench = afm_controllers.bench.loop:main',
+            'afm-sweep-bench = afm_controllers.bench.sweep:main',
             'afm-fidelity = afm_controllers.cli.fidelity:main',
             'recorder = afm_msgs_py.nodes.recorder:main',
             'replay = afm_msgs_py.nodes.replay:main',
