@@ -123,8 +123,18 @@ AFM_COMMON_USAGE="  --bag DIR          bag folder to record into (must not exist
   --duration T       simulated seconds to run (default 4.0)
   --params FILE      params file of the nodes
   --domain-id N      ROS_DOMAIN_ID (default: a private one; env AFM_DOMAIN_ID)
-  --discovery-range  ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST; env AFM_DISCOVERY_RANGE)
+  --discovery D      localhost (default: this machine only) or subnet (the nodes of another
+                     machine on the same subnet; docs/recording.md); env AFM_DISCOVERY_RANGE
   --timeout S        wall seconds each node may take to come up (default 180)"
+
+afm_discovery() {
+    # afm_discovery localhost|subnet: ROS_AUTOMATIC_DISCOVERY_RANGE for the nodes.
+    case "$1" in
+        localhost) AFM_DISCOVERY_RANGE=LOCALHOST ;;
+        subnet) AFM_DISCOVERY_RANGE=SUBNET ;;
+        *) echo "error: --discovery must be localhost or subnet, got '$1'" >&2; return 2 ;;
+    esac
+}
 
 afm_common_option() {
     # Consume one common option; AFM_SHIFT = words used (0: not a common option).
@@ -135,7 +145,7 @@ afm_common_option() {
         --duration) DURATION="${2:?--duration needs seconds}" ;;
         --params) PARAMS="${2:?--params needs a file}" ;;
         --domain-id) AFM_DOMAIN_ID="${2:?--domain-id needs a number}" ;;
-        --discovery-range) AFM_DISCOVERY_RANGE="${2:?--discovery-range needs a value}" ;;
+        --discovery) afm_discovery "${2:-}" || exit 2 ;;
         --timeout) TIMEOUT="${2:?--timeout needs seconds}" ;;
         *) AFM_SHIFT=0 ;;
     esac
@@ -165,6 +175,9 @@ afm_check_common() {
     fi
     [[ "$DURATION" == *.* || "$DURATION" == *[eE]* ]] || DURATION="$DURATION.0"
     [[ "$TIMEOUT" =~ ^[0-9]+$ ]] || { echo "error: --timeout must be whole seconds, got '$TIMEOUT'" >&2; return 2; }
+    case "${AFM_DISCOVERY_RANGE:-LOCALHOST}" in LOCALHOST|SUBNET|OFF|SYSTEM_DEFAULT) ;;
+        *) echo "error: AFM_DISCOVERY_RANGE must be LOCALHOST, SUBNET, OFF or SYSTEM_DEFAULT, got '$AFM_DISCOVERY_RANGE'" >&2; return 2 ;;
+    esac
     if [[ -n "${AFM_DOMAIN_ID:-}" ]] && ! [[ "$AFM_DOMAIN_ID" =~ ^[0-9]+$ && "$AFM_DOMAIN_ID" -le 232 ]]; then
         echo "error: --domain-id must be 0..232, got '$AFM_DOMAIN_ID'" >&2; return 2
     fi

@@ -10,7 +10,7 @@ usage() {
     cat <<USAGE
 usage: $(basename "$0") --bag DIR|--no-record [--controller pi|p|onoff|h2|hinf]
                         [--filter model|linear|none] [--duration SIM_SECONDS] [--params FILE]
-                        [--domain-id N] [--discovery-range RANGE] [--timeout S]
+                        [--domain-id N] [--discovery localhost|subnet] [--timeout S]
   --controller TYPE  override controller.type of the params file
   --filter TYPE      override filter.type of the params file
 $AFM_COMMON_USAGE

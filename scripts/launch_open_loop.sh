@@ -11,7 +11,7 @@ usage() {
 usage: $(basename "$0") --bag DIR|--no-record [--waveform triangle|sine|loops|csv]
                         [--amplitude V_PER_M] [--frequency HZ] [--offset V_PER_M] [--csv FILE]
                         [--duration SIM_SECONDS] [--params FILE] [--domain-id N]
-                        [--discovery-range RANGE] [--timeout S]
+                        [--discovery localhost|subnet] [--timeout S]
   --waveform KIND    field_source waveform.type (default triangle, thesis Chapter 7)
   --amplitude E      waveform.amplitude, V/m (default 2.5e6)
   --frequency F      waveform.frequency, Hz (default 2.79)

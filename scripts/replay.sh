@@ -10,7 +10,7 @@ source "$(dirname "${BASH_SOURCE[0]}")/_graph.sh"
 usage() {
     cat <<USAGE
 usage: $(basename "$0") --bag BAG [--rate R] [--loop] [--clock] [--start-offset S]
-                        [--topics "T1 T2 ..."] [--domain-id N] [--discovery-range RANGE]
+                        [--topics "T1 T2 ..."] [--domain-id N] [--discovery localhost|subnet]
        $(basename "$0") --bag BAG --into-stage PARAMS --record OUT [--domain-id N] ...
   --bag BAG            the recorded bag to play
   --rate R             playback speed factor (default 1.0)
@@ -23,7 +23,7 @@ usage: $(basename "$0") --bag BAG [--rate R] [--loop] [--clock] [--start-offset 
                        these parameters (lockstep, paced by its measurement) ...
   --record OUT         ... and record that run into OUT (must not exist)
   --domain-id N        ROS_DOMAIN_ID (default: a private one; env AFM_DOMAIN_ID)
-  --discovery-range R  ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST)
+  --discovery D        localhost (default) or subnet: where the nodes find each other
   --timeout S          wall seconds each node may take to come up (default 180)
 USAGE
 }
@@ -42,7 +42,7 @@ while (( $# )); do
         --into-stage) STAGE_PARAMS="${2:?--into-stage needs a params file}"; shift 2 ;;
         --record) OUT="${2:?--record needs a folder}"; shift 2 ;;
         --domain-id) AFM_DOMAIN_ID="${2:?--domain-id needs a number}"; shift 2 ;;
-        --discovery-range) AFM_DISCOVERY_RANGE="${2:?--discovery-range needs a value}"; shift 2 ;;
+        --discovery) afm_discovery "${2:-}" || exit 2; shift 2 ;;
         --timeout) TIMEOUT="${2:?--timeout needs seconds}"; shift 2 ;;
         -h|--help) usage; exit 0 ;;
         *) echo "error: unknown argument '$1'" >&2; usage >&2; exit 2 ;;

@@ -250,10 +250,12 @@ def test_closed_loop_script_runs_the_shell_config_designed_for_the_shell(tmp_pat
     from afm_stage_sim.plant.schema import stage_from_parameters
     bag = tmp_path / 'shell'
     config = REPO / 'config' / 'closed_loop_shell.yaml'
+    # --discovery subnet: the nodes would also find a stage on another machine.
     run = Script('launch_closed_loop.sh', '--bag', str(bag), '--params', str(config),
-                 '--duration', '0.05')
+                 '--duration', '0.05', '--discovery', 'subnet')
     assert run.finish() == 0, run.output
     assert run.orphans() == []
+    assert '(SUBNET)' in run.output
     log = (bag / 'logs' / 'controller.log').read_text()
     assert "designing for stage 'stage_sim': shell, 8 splines" in log
     recorded = read_run(bag)

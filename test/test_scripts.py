@@ -28,6 +28,10 @@ def run(script, *args):
     ('launch_closed_loop.sh', ['--no-record', '--params', '/no/file.yaml'], 'not found'),
     ('launch_closed_loop.sh', ['--no-record', '--domain-id', '999'], 'must be 0..232'),
     ('launch_closed_loop.sh', ['--frobnicate'], "unknown argument '--frobnicate'"),
+    ('launch_closed_loop.sh', ['--no-record', '--discovery', 'internet'],
+     "--discovery must be localhost or subnet, got 'internet'"),
+    ('launch_open_loop.sh', ['--no-record', '--discovery'], '--discovery must be localhost'),
+    ('replay.sh', ['--bag', 'EXISTING', '--discovery', 'lan'], '--discovery must be localhost'),
     ('launch_open_loop.sh', ['--no-record', '--amplitude', 'big'], 'must be a number'),
     ('replay.sh', [], '--bag BAG is required'),
     ('replay.sh', ['--bag', '/no/such/bag'], 'does not exist'),
@@ -48,3 +52,4 @@ def test_help_names_the_options(script):
     proc = subprocess.run(['bash', str(SCRIPTS / script), '--help'], capture_output=True,
                           text=True, timeout=30)
     assert proc.returncode == 0 and '--domain-id' in proc.stdout and 'usage:' in proc.stdout
+    assert '--discovery localhost|subnet' in proc.stdout
