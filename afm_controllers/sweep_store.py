@@ -39,11 +39,10 @@ class ResultsFolder:
         meta = os.path.join(path, 'study.json')
         if os.path.exists(path) and not os.path.isdir(path):
             raise SweepError(f'--output {path} exists and is not a folder')
+        self._clear = False
         if os.path.isdir(path) and os.listdir(path):
             if force:
-                for name in ('results.csv', 'results.parquet', 'report.md', 'study.json'):
-                    _remove(os.path.join(path, name))
-                shutil.rmtree(os.path.join(path, 'plots'), ignore_errors=True)
+                self._clear = True         # at start(): nothing is removed by a refused command
             elif not os.path.exists(meta):
                 raise SweepError(f'--output {path} is not empty and holds no sweep; choose a '
                                  'new folder (or --force to clear it)')
@@ -96,6 +95,10 @@ class ResultsFolder:
 
     def start(self) -> None:
         """Create the folder and write ``study.json``; keep the journal's successful rows."""
+        if self._clear:
+            for name in ('results.csv', 'results.parquet', 'report.md', 'study.json'):
+                _remove(os.path.join(self.path, name))
+            shutil.rmtree(os.path.join(self.path, 'plots'), ignore_errors=True)
         os.makedirs(self.path, exist_ok=True)
         with open(os.path.join(self.path, 'study.json'), 'w', encoding='utf-8') as fh:
             json.dump({'fingerprint': self.study.fingerprint(), 'columns': self.columns,

@@ -142,6 +142,8 @@ def test_bad_commands_are_counted_and_the_watchdog_applies_the_safe_field(params
     ('amplifier.E_max:=3000000', '3000000.0 or 3.0e+6'),
     ('use_sim_time:=true', 'use_sim_time must be false on stage_sim: the stage owns /clock'),
     ('hysteresis.density:=gaussian', 'choose one of lognormal_normal, general, joint'),
+    ('shell.radius:=0.004', 'shell.radius set, but actuator is rod: they would have no effect'),
+    ('actuator:=tube', 'actuator must be one of rod, shell'),
 ])
 def test_unusable_parameters_exit_2_with_the_reason(params_file, procs, override, message):
     proc = procs.start('stage_sim', '--ros-args', '--params-file', params_file, '-p', override)

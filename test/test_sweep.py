@@ -145,6 +145,10 @@ def test_local_cluster_rows_equal_the_offline_engine_and_failures_are_rows(tmp_p
     assert sweep(['--params', CONFIG, '--output', str(out), '--duration', '0.4', '--after',
                   '0.1', '--set', 'controller.Kc=200']) == 2
     assert 'holds another study' in capsys.readouterr().err
+    # A refused --force removes nothing.
+    assert sweep(['--params', CONFIG, '--output', str(out), *SHORT, '--set',
+                  'controller.Kx=200', '--force']) == 2
+    assert len(rows(out)) == 4
 
 
 def start(argv, log):

@@ -111,6 +111,16 @@ def _submit(client, study: Study, runs: List[Run], retries: int) -> Dict[Any, Ru
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Run the study; exit 0, 1 if a run failed, 2 on bad input, 130 when interrupted."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        # Before the runs (checking, starting the cluster) or while writing the tables:
+        # the journal holds every finished row.
+        print('afm-sweep: interrupted', file=sys.stderr)
+        return 130
+
+
+def _main(argv: Optional[List[str]]) -> int:
     args = parser().parse_args(argv)
     command = 'afm-sweep ' + ' '.join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     try:

@@ -118,8 +118,10 @@ class ControllerNode(Node):
         for p in params:
             if p.name not in _NAMES:
                 continue
+            # plant.* follow the stage; setting one to its value (a dump loaded back) is a no-op.
             if p.name in _PLANT and not self._adopting and \
-                    self.get_parameter('plant.source').value == 'stage':
+                    self.get_parameter('plant.source').value == 'stage' and \
+                    p.value != self.get_parameter(p.name).value:
                 return SetParametersResult(
                     successful=False, reason=f'{p.name} follows the stage (plant.source: '
                     'stage); start the controller with plant.source: parameters to set it')
@@ -150,7 +152,7 @@ class ControllerNode(Node):
 
     def _stage_actuator(self, values: Dict[str, object]) -> Any:
         """Read the stage's actuator parameters and build its model (``plant.source: stage``)."""
-        stage = str(values['plant.stage_node']).strip('/') or 'stage_sim'
+        stage = str(values['plant.stage_node']) or 'stage_sim'
         wait = float(values['plant.stage_wait'])  # type: ignore[arg-type]
         client = self.create_client(GetParameters, f'{stage}/get_parameters')
         try:

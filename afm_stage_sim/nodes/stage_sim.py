@@ -60,8 +60,9 @@ from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schem
                                   spin_node, validating_callback)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hysteresis.warm import warm_kernels
-from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, check_value, drift_from, limits_from,
-                                        period_ns, sensor_from, stage_from_parameters)
+from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, check_value, drift_from,
+                                        ineffective_reason, limits_from, period_ns, sensor_from,
+                                        stage_from_parameters)
 from afm_stage_sim.plant.stage import StageSample
 
 __all__ = ['StageSimNode', 'main']
@@ -98,7 +99,7 @@ class StageSimNode(Node):
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, ALL_STAGE_PARAMETERS)
         values = schema_values(self, ALL_STAGE_PARAMETERS)
-        reason = _cross_check(values)
+        reason = _cross_check(values) or ineffective_reason(values)
         if reason:
             raise ConfigurationError(reason)
         try:

@@ -22,7 +22,7 @@ from afm_stage_sim.plant.stage import AmplifierLimits, DriftParameters, Stage
 __all__ = ['STAGE_PARAMETERS', 'ALL_STAGE_PARAMETERS', 'check_value', 'check_against',
            'sensor_from',
            'drift_from', 'limits_from', 'actuator_from', 'stage_from_parameters', 'MODES',
-           'ACTUATORS']
+           'ACTUATORS', 'ineffective_parameters', 'ineffective_reason']
 
 MODES = ('lockstep', 'realtime')
 ACTUATORS = ('rod', 'shell')
@@ -211,11 +211,20 @@ def actuator_from(params: Mapping[str, Any], period: float) -> LinearActuator:
                  integrator=_get(params, 'shell.integrator'))
 
 
-def _inactive_set(params: Mapping[str, Any]) -> List[str]:
+def ineffective_parameters(params: Mapping[str, Any]) -> List[str]:
     """Return the other actuator's parameters given other than their defaults."""
     other = 'shell.' if _get(params, 'actuator') == 'rod' else 'rod.'
     return sorted(k for k, v in params.items()
                   if k.startswith(other) and k in _SPECS and v != _SPECS[k].default)
+
+
+def ineffective_reason(params: Mapping[str, Any]) -> Optional[str]:
+    """Return why the other actuator's parameters in ``params`` are refused, or ``None``."""
+    unused = ineffective_parameters(params)
+    if not unused:
+        return None
+    return (f'{", ".join(unused)} set, but actuator is {_get(params, "actuator")}: they would '
+            'have no effect (set actuator, or remove them)')
 
 
 def stage_from_parameters(params: Mapping[str, Any], *, strict: bool = True) -> Stage:
@@ -235,11 +244,9 @@ def stage_from_parameters(params: Mapping[str, Any], *, strict: bool = True) -> 
             if reason:
                 raise ParameterFileError(reason)
     if strict:
-        unused = _inactive_set(params)
-        if unused:
-            raise ParameterFileError(
-                f'{", ".join(unused)} set, but actuator is {_get(params, "actuator")}: '
-                f'they would have no effect (set actuator, or remove them)')
+        reason = ineffective_reason(params)
+        if reason:
+            raise ParameterFileError(reason)
     period = period_ns(params) * 1e-9
     return Stage(model_from_parameters(params, strict=strict), period,
                  sensor=sensor_from(params), limits=limits_from(params),
