@@ -1,8 +1,9 @@
 """``report.md`` and plots of a sweep's rows.
 
 One plot per grid parameter (RMS and max error against its values; other grid
-parameters as separate lines, draws as their median with the 5-95% band), and
-for Monte Carlo draws the histogram of the max error with its quantiles.
+parameters as separate lines, draws as their median with the 5-95% band), one
+per drawn parameter (the errors against the drawn values), and for Monte Carlo
+draws the histogram of the max error with its quantiles.
 """
 
 from __future__ import annotations
@@ -62,6 +63,23 @@ def _plot_parameter(path: str, study: Study, rows: List[Dict[str, Any]], name: s
     plt.close(fig)
 
 
+def _plot_drawn(path: str, rows: List[Dict[str, Any]], name: str) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharex=True)
+    x = np.asarray([r[name] for r in rows], dtype=float)
+    for ax, metric, label in zip(axes, ('rms_error_m', 'max_error_m'),
+                                 ('RMS error (um)', 'max error (um)')):
+        ax.plot(x, np.asarray([r[metric] for r in rows]) * 1e6, '.', alpha=0.6)
+        ax.set_xlabel(f'{name} (drawn)')
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def _plot_histogram(path: str, rows: List[Dict[str, Any]]) -> None:
     import matplotlib
     matplotlib.use('Agg')
@@ -108,6 +126,10 @@ def write_report(folder: str, study: Study, rows: Sequence[Dict[str, Any]], tota
         file = f'error_vs_{name.replace(".", "_")}.png'
         _plot_parameter(os.path.join(plots, file), study, ok, name)
         lines += [f'![error against {name}](plots/{file})', '']
+    for dist in study.draws if ok else []:
+        file = f'error_vs_{dist.name.replace(".", "_")}.png'
+        _plot_drawn(os.path.join(plots, file), ok, dist.name)
+        lines += [f'![error against the drawn {dist.name}](plots/{file})', '']
     if study.draws and ok:
         _plot_histogram(os.path.join(plots, 'max_error_histogram.png'), ok)
         q = quantiles([r['max_error_m'] for r in ok], (0.05, 0.25, 0.5, 0.75, 0.95))

@@ -36,3 +36,17 @@ def test_plant_source_stage_needs_the_stage_and_takes_its_plant():
     assert 'design plant (plant.*): m = 0.0505 kg' in rod_report
     # The sampled-loop margins are those of the shell's plant, not the rod's.
     assert ctl.margins.gain_interval != rod_ctl.margins.gain_interval
+
+
+def test_a_shell_run_is_recorded_and_compared_with_a_rod_run(tmp_path, capsys):
+    from afm_controllers.cli.compare import main as compare
+    from afm_msgs_py.bag.reader import BagReader
+    bag = tmp_path / 'shell_pi'
+    assert afm_sim(['--params', CONFIG, '--controller', 'pi', '--duration', '0.4', '--after',
+                    '0.2', '--bag', str(bag), '--quiet']) == 0
+    assert "actuator: 'shell'" in BagReader(bag).parameters()['/stage_sim']
+    out = tmp_path / 'cmp'
+    assert compare([str(bag), 'bags/pi_model_crcs', '--after', '0.2', '--output', str(out)]) == 0
+    table = capsys.readouterr().out
+    assert 'shell_pi' in table and 'pi_model_crcs' in table
+    assert (out / 'report.md').is_file() and (out / 'tracking.png').is_file()

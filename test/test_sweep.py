@@ -199,15 +199,21 @@ def test_a_running_scheduler_with_two_workers_returns_the_serial_rows(tmp_path, 
     address, workers = dask_cluster
     out = tmp_path / 'remote'
     assert sweep(['--params', CONFIG, '--output', str(out), *SHORT, '--controller', 'pi',
-                  '--set', 'controller.Kc=150,250,350', '--scheduler', address,
-                  '--quiet']) == 0
+                  '--set', 'controller.Kc=150,350', '--draw', 'sensor.seed=randint(0,999)',
+                  '--draws', '2', '--seed', '7', '--scheduler', address, '--quiet']) == 0
     got = rows(out)
-    assert len(got) == 3
+    assert len(got) == 4 and {r['draw'] for r in got} == {'0', '1'}
     for row in got:
         assert row['worker'] in workers
-        expected = serial({'controller.Kc': float(row['controller.Kc'])})
+        expected = serial({'controller.Kc': float(row['controller.Kc']),
+                           'sensor.seed': int(row['sensor.seed'])})
         assert float(row['max_error_m']) == pytest.approx(expected['max_error_m'], rel=1e-12)
         assert float(row['rms_error_m']) == pytest.approx(expected['rms_error_m'], rel=1e-12)
+    report = (out / 'report.md').read_text()
+    assert 'Max error over 4 runs (2 draws of sensor.seed' in report
+    for plot in ('max_error_histogram.png', 'error_vs_sensor_seed.png',
+                 'error_vs_controller_Kc.png'):
+        assert (out / 'plots' / plot).stat().st_size > 1000
 
 
 def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path):

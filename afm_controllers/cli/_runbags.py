@@ -16,7 +16,7 @@ Recorder = Callable[[str, Dict[str, np.ndarray]], Dict[str, np.ndarray]]
 def bag_recorder(folder: str, stage_params: Mapping[str, Any]) -> Recorder:
     """Return ``record(name, arrays)``: write the run as bag ``folder/name``, read it back.
 
-    The bag carries the stage's parameters (``/stage_sim``), so the rod that
+    The bag carries the stage's parameters (``/stage_sim``), so the actuator that
     turns its displacement into polarization can be recovered from the bag
     alone; what identification then uses is what an independent reader sees.
     """
