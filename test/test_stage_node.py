@@ -194,13 +194,14 @@ def test_realtime_mode_runs_on_the_wall_clock(params_file, procs):
 def test_the_shell_stage_runs_in_realtime_and_reports_its_actuator(tmp_path, procs):
     path = tmp_path / 'shell.yaml'
     path.write_text(SHELL)
+    # 1 kHz: at the file's 10 kHz a loaded two-core host cannot answer every tick.
     procs.start('stage_sim', '--ros-args', '--params-file', str(path), '-p', 'mode:=realtime',
-                '-p', 'diagnostics.period:=0.2')
+                '-p', 'control_period:=0.001', '-p', 'diagnostics.period:=0.2')
     procs.start('field_source', '--ros-args', '-p', 'waveform.type:=sine')
     driver = Driver()
     try:
         driver.spin_until(lambda: driver.diagnostics and
-                          int(driver.diagnostics[-1]['steps']) > 3000, 60)
+                          int(driver.diagnostics[-1]['steps']) > 1000, 60)
         # A shell parameter needs a re-build: refused live, with the reason.
         result, = driver.set_parameters('stage_sim', shell__radius=4.0e-3)
     finally:

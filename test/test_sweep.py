@@ -158,9 +158,12 @@ def start(argv, log):
                             cwd=str(ROOT))
 
 
-def stop(proc):
-    if proc.poll() is None:
+def stop(*procs):
+    """SIGINT each process group at once, then wait (SIGKILL after 20 s)."""
+    running = [p for p in procs if p.poll() is None]
+    for proc in running:
         os.killpg(proc.pid, signal.SIGINT)
+    for proc in running:
         try:
             proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
@@ -190,8 +193,8 @@ def dask_cluster(tmp_path):
             workers = set(client.scheduler_info()['workers'])
         yield address, workers
     finally:
-        for proc in reversed(procs):
-            stop(proc)
+        stop(*procs[1:])          # the workers first, so none waits for a scheduler gone
+        stop(procs[0])
         log.close()
 
 
@@ -219,7 +222,7 @@ def test_a_running_scheduler_with_two_workers_returns_the_serial_rows(tmp_path, 
 def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path):
     out = tmp_path / 'interrupted'
     argv = [str(BIN / 'afm-sweep'), '--params', CONFIG, '--output', str(out), '--duration',
-            '0.6', '--after', '0.1', '--controller', 'pi', '--set',
+            '0.4', '--after', '0.1', '--controller', 'pi', '--set',
             'controller.Kc=100,150,200,250,300,350,400,450', '--workers', '2', '--quiet']
     log_path = tmp_path / 'sweep.log'
     with open(log_path, 'w') as log:
