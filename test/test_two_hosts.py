@@ -26,40 +26,13 @@ from afm_controllers.loop import run_closed_loop
 from afm_controllers.schema import make_controller, make_filter, make_reference
 from afm_msgs_py.bag.runs import read_run
 from afm_stage_sim.plant.schema import stage_from_parameters
+from test_closed_loop_graph import CONFIG
 
 pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-CONFIG = '''stage_sim:
-  ros__parameters:
-    sensor:
-      line_amplitude: 2.0e-8
-      noise_rms: 1.0e-8
-      seed: 4
-    watchdog:
-      timeout: 20.0
-    hysteresis:
-      N_i: 24
-      N_j: 24
-controller:
-  ros__parameters:
-    controller:
-      type: pi
-inverse_filter:
-  ros__parameters:
-    filter:
-      type: model
-      model_params: {root}/config/filter_lognormal_n24.yaml
-reference:
-  ros__parameters:
-    reference:
-      kind: crcs
-      t1: 0.005
-      t2: 0.015
-      t3: 0.02
-      frequency: 20.0
-'''
+# The closed loop of the four-process tests, on two hosts.
 STEPS = 500
 
 

@@ -14,15 +14,14 @@ plus 1,000 tasks through one scheduler.
 from __future__ import annotations
 
 import argparse
-import logging
 import math
-import signal
 import sys
 import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 from afm_controllers.cli.sim import load_closed_loop
+from afm_controllers.cli.sweep import local_cluster
 from afm_controllers.sweep import Study, parse_set, run_one
 
 __all__ = ['main']
@@ -41,15 +40,8 @@ def _study(duration: float, runs: int) -> Study:
 
 
 def _on_cluster(study: Study, workers: int) -> Dict[str, Any]:
-    from distributed import Client, LocalCluster, wait
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR,
-                               env={'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1'})
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    with cluster, Client(cluster) as client:
+    from distributed import Client, wait
+    with local_cluster(workers) as cluster, Client(cluster) as client:
         warm = study.sections_for(study.runs()[0])
         # One warm-up run on every worker: imports, kernels, a first synthesis.
         client.run(run_one, warm, 0.02, 0.01, None, None)

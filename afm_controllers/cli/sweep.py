@@ -31,7 +31,7 @@ from afm_controllers.sweep_store import ResultsFolder
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
-__all__ = ['main', 'parser']
+__all__ = ['main', 'parser', 'local_cluster']
 
 #: One thread of BLAS per worker process: the workers are the parallelism.
 _WORKER_ENV = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
@@ -79,7 +79,7 @@ def _study(args: argparse.Namespace) -> Study:
 
 def _client(args: argparse.Namespace):
     """Return ``(client, cluster or None, worker count)``."""
-    from distributed import Client, LocalCluster
+    from distributed import Client
     if args.scheduler:
         try:
             client = Client(args.scheduler, timeout=10)
@@ -87,16 +87,24 @@ def _client(args: argparse.Namespace):
             raise SweepError(f'cannot reach the Dask scheduler {args.scheduler}: {err}') from err
         return client, None, len(client.scheduler_info()['workers'])
     workers = args.workers or os.cpu_count() or 1
-    # Worker processes inherit an ignored SIGINT: a terminal's Ctrl-C reaches the
-    # whole process group, and this process, not each worker, handles it.
+    cluster = local_cluster(workers)
+    return Client(cluster), cluster, workers
+
+
+def local_cluster(workers: int):
+    """Start a ``LocalCluster`` of ``workers`` one-thread processes that ignore SIGINT.
+
+    A terminal's Ctrl-C reaches the whole process group: this process, not each
+    worker, handles it (the workers inherit the ignored signal).
+    """
+    from distributed import LocalCluster
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR,
-                               env=_WORKER_ENV)
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=None, silence_logs=logging.ERROR,
+                            env=_WORKER_ENV)
     finally:
         signal.signal(signal.SIGINT, previous)
-    return Client(cluster), cluster, workers
 
 
 def _submit(client, study: Study, runs: List[Run], retries: int) -> Dict[Any, Run]:
