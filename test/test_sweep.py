@@ -95,6 +95,7 @@ def test_draws_are_reproducible_checked_and_shared_by_the_grid():
     (['--set', 'amplifier.E_min=4.0e6'], 'the first run .* cannot be built'),
     (['--workers', '0'], '--workers must be >= 1'),
     (['--draw', 'hysteresis.eta=normal(1e7,1e5)'], '--draw needs --draws'),
+    (['--scheduler', 'tcp://127.0.0.1:9'], 'cannot reach the Dask scheduler tcp://127.0.0.1:9'),
 ])
 def test_bad_input_exits_2_with_one_line_and_starts_nothing(tmp_path, capsys, args, match):
     out = tmp_path / 'study'

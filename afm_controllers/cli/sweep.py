@@ -85,6 +85,12 @@ def _client(args: argparse.Namespace):
             client = Client(args.scheduler, timeout=10)
         except (OSError, TimeoutError) as err:
             raise SweepError(f'cannot reach the Dask scheduler {args.scheduler}: {err}') from err
+        try:
+            client.wait_for_workers(1, timeout=60)
+        except TimeoutError as err:
+            client.close()
+            raise SweepError(f'the Dask scheduler {args.scheduler} has had no worker for 60 s '
+                             '(start one: dask worker ' + args.scheduler + ')') from err
         return client, None, len(client.scheduler_info()['workers'])
     workers = args.workers or os.cpu_count() or 1
     cluster = local_cluster(workers)
@@ -142,19 +148,20 @@ def _main(argv: Optional[List[str]]) -> int:
         print(f'afm-sweep: error: {err}', file=sys.stderr)
         return 2
     resumed = len(runs) - len(pending)
-    folder.start()
-    if resumed:
-        print(f'afm-sweep: resuming {args.output}: {resumed} of {len(runs)} runs done',
-              file=sys.stderr)
-    interrupted = False
     start = time.monotonic()
-    workers = 0
+    client, cluster, workers = None, None, 0
     if pending:
         try:
             client, cluster, workers = _client(args)
         except SweepError as err:
             print(f'afm-sweep: error: {err}', file=sys.stderr)
             return 2
+    folder.start()          # only now: a refused command leaves the folder as it was
+    if resumed:
+        print(f'afm-sweep: resuming {args.output}: {resumed} of {len(runs)} runs done',
+              file=sys.stderr)
+    interrupted = False
+    if client is not None:
         interrupted = _run(client, study, folder, pending, args)
         client.close()
         if cluster is not None:
