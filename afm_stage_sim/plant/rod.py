@@ -204,8 +204,6 @@ class LinearActuator:
         self.substeps = int(substeps)
         self.integrator = integrator
         self.continuous = (A, B, out)
-        self._A_d, self._B_d = A_d, B_d
-        self._out = out
         n = A.shape[0] // 2
         self._tip = int(tip)                      # tip displacement index
         self._tip_velocity = n + int(tip)
