@@ -16,7 +16,7 @@ import json
 import math
 import os
 import shutil
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Sequence
 
 from afm_controllers.sweep import METRICS, Run, Study, SweepError, section_of
 
@@ -155,12 +155,3 @@ def _remove(path: str) -> None:
         os.remove(path)
     except FileNotFoundError:
         pass
-
-
-def read_rows(path: str) -> Optional[List[Dict[str, Any]]]:
-    """Return the rows of ``path/results.parquet`` (``None`` if there is none)."""
-    import pyarrow.parquet as pq
-    file = os.path.join(path, 'results.parquet')
-    if not os.path.exists(file):
-        return None
-    return pq.read_table(file).to_pylist()
