@@ -200,8 +200,12 @@ def test_the_shell_stage_runs_in_realtime_and_reports_its_actuator(tmp_path, pro
     procs.start('field_source', '--ros-args', '-p', 'waveform.type:=sine')
     driver = Driver()
     try:
+        # The field source may be discovered after the stage starts ticking: wait for
+        # the tube to move, not for a number of steps.
         driver.spin_until(lambda: driver.diagnostics and
-                          int(driver.diagnostics[-1]['steps']) > 1000, 60)
+                          int(driver.diagnostics[-1]['steps']) > 1000 and
+                          len(driver.measurements) > 1 and
+                          np.ptp(list(driver.measurements.values())) > 10e-6, 60)
         # A shell parameter needs a re-build: refused live, with the reason.
         result, = driver.set_parameters('stage_sim', shell__radius=4.0e-3)
     finally:
@@ -212,8 +216,6 @@ def test_the_shell_stage_runs_in_realtime_and_reports_its_actuator(tmp_path, pro
         stage_from_parameters({'actuator': 'shell', 'shell.splines': 6}).actuator
         .first_resonance(), rel=1e-3)
     assert not result.successful and 'read-only' in result.reason
-    values = [driver.measurements[k] for k in sorted(driver.measurements)]
-    assert np.ptp(values) > 10e-6
 
 
 def test_open_loop_demo_runs_the_graph_and_matches_offline(tmp_path):
