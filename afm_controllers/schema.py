@@ -10,19 +10,20 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any, Dict, Mapping, Optional, Tuple, Union
 
-import control
-
 from afm_controllers.errors import ControllerError
 from afm_controllers.inverse_filter import FILTER_KINDS, InverseFilter
-from afm_controllers.margins import LoopMargins, loop_margins
 from afm_controllers.pi import LAWS, PIController, PIGains
 from afm_controllers.reference import REFERENCE_KINDS, Reference
-from afm_controllers.robust import BandPass, Butterworth, PlantParameters, Weights, design
 from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.plant.rod import RodParameters
 
+# python-control (with the matplotlib and scipy.signal it loads) takes seconds to
+# import: only the design builders below load it, so the reference and inverse-filter
+# nodes, which need the schemas alone, start without it.
 if TYPE_CHECKING:
     from afm_controllers.adaptive_loop import OnlineInverse
+    from afm_controllers.margins import LoopMargins
+    from afm_controllers.robust import PlantParameters, Weights
 
 __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'REFERENCE_PARAMETERS', 'PLANT_SOURCES', 'gains_from', 'weights_from', 'plant_from',
@@ -177,6 +178,8 @@ def gains_from(p: Mapping[str, Any]) -> PIGains:
 
 def weights_from(p: Mapping[str, Any]) -> Weights:
     """Return the Chapter 6 weights of a flat mapping."""
+    from afm_controllers.robust import BandPass, Butterworth, Weights
+
     def g(name: str) -> Any:
         return _get(p, f'weights.{name}')
     return Weights(Ws=BandPass(int(g('Ws.order')), float(g('Ws.low')), float(g('Ws.high')),
@@ -207,6 +210,7 @@ def stage_plant(p: Mapping[str, Any], actuator: Any) -> Dict[str, Any]:
 
 def plant_from(p: Mapping[str, Any]) -> PlantParameters:
     """Return the lumped-rod design plant of a flat mapping."""
+    from afm_controllers.robust import PlantParameters
     return PlantParameters(float(_get(p, 'plant.m')), float(_get(p, 'plant.c')),
                            float(_get(p, 'plant.k')), float(_get(p, 'plant.gamma_r')))
 
@@ -217,6 +221,10 @@ def make_controller(p: Mapping[str, Any], *, actuator: Any = None):
     With ``plant.source: stage`` the design plant is ``actuator``'s
     (:func:`stage_plant`), which must then be given.
     """
+    import control
+
+    from afm_controllers.margins import loop_margins
+    from afm_controllers.robust import design
     if _get(p, 'plant.source') == 'stage':
         if actuator is None:
             raise ControllerError("plant.source is stage, but no stage actuator was given to "

@@ -174,6 +174,19 @@ def test_afm_hem_help_does_not_load_the_model():
     assert out == '[]'
 
 
+@pytest.mark.parametrize('module', ['afm_controllers.nodes.reference',
+                                    'afm_controllers.nodes.inverse_filter',
+                                    'afm_stage_sim.nodes.stage_sim'])
+def test_nodes_that_design_nothing_start_without_python_control(module):
+    # python-control and the matplotlib it loads take seconds to import, paid by every
+    # start of these nodes (and every launch) for nothing.
+    code = (f'import sys; import {module}; '
+            'print(sorted(m for m in ("control", "matplotlib") if m in sys.modules))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.strip()
+    assert out == '[]'
+
+
 STOPPABLE = [
     ('stage_sim', ()),
     ('field_source', ()),
