@@ -60,18 +60,33 @@ afm_wait_line() {
 }
 
 afm_stop() {
-    # afm_stop NAME...: SIGINT, wait up to 15 s, then SIGKILL; record non-zero exits.
-    local name pid status i
+    # afm_stop NAME...: stop each in turn (afm_stop_together for one name at a time).
+    local name
+    for name in "$@"; do afm_stop_together "$name"; done
+}
+
+afm_stop_together() {
+    # afm_stop_together NAME...: SIGINT to all at once, wait up to 15 s for all, then
+    # SIGKILL what is left; record non-zero exits. Stopping together saves a second a node.
+    local name pid status i alive
+    local -a pids=() names=()
     for name in "$@"; do
         pid="$(afm_pid "$name")"
         [[ -n "$pid" ]] || continue
+        kill -INT "$pid" 2>/dev/null || true
+        pids+=("$pid"); names+=("$name")
+    done
+    for (( i = 0; i < 150; i++ )); do
+        alive=0
+        for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive=1; done
+        (( alive )) || break
+        sleep 0.1
+    done
+    for i in "${!pids[@]}"; do
+        pid="${pids[$i]}"; name="${names[$i]}"
         if kill -0 "$pid" 2>/dev/null; then
-            kill -INT "$pid" 2>/dev/null || true
-            for (( i = 0; i < 150; i++ )); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
-            if kill -0 "$pid" 2>/dev/null; then
-                echo "warning: $name did not stop on SIGINT; killing it" >&2
-                kill -KILL "$pid" 2>/dev/null || true
-            fi
+            echo "warning: $name did not stop on SIGINT; killing it" >&2
+            kill -KILL "$pid" 2>/dev/null || true
         fi
         status=0; wait "$pid" 2>/dev/null || status=$?
         if (( status != 0 && status != 130 )); then
@@ -92,9 +107,13 @@ afm_forget() {
 }
 
 afm_stop_all() {
-    # Everything still running, newest first (the recorder, started first, stops last).
-    local i
-    for (( i = ${#AFM_NAMES[@]} - 1; i >= 0; i-- )); do afm_stop "${AFM_NAMES[$i]}"; done
+    # Every node still running at once, then the recorder alone, so it has every
+    # node's last message before it closes the bag.
+    local name
+    local -a nodes=()
+    for name in "${AFM_NAMES[@]}"; do [[ "$name" == recorder ]] || nodes+=("$name"); done
+    afm_stop_together "${nodes[@]}"
+    afm_stop recorder
 }
 
 afm_keep_logs() {
