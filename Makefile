@@ -25,8 +25,13 @@ lock:
 demo: venv
 	AFM_BIN=$(BIN) bash scripts/demo.sh
 
+# Tests that start no ROS process share the two cores; the ROS ones (timed by the wall clock,
+# several processes each) then run alone. Both parts always run; either failing fails.
 test: venv
-	$(BIN)/python -m pytest -q
+	@$(BIN)/python -m pytest -q -m 'not ros' -n 2; parallel=$$?; \
+	$(BIN)/python -m pytest -q -m ros; ros=$$?; \
+	echo "make test: tests without ROS exit $$parallel, ROS tests exit $$ros"; \
+	test $$parallel -eq 0 && test $$ros -eq 0
 
 bench: venv
 	$(BIN)/afm-hem bench

@@ -10,7 +10,10 @@ from afm_stage_sim.hysteresis.model import HysteresisModel
 # One private DDS domain per test run, localhost only (other ROS graphs may be
 # running on this machine); child processes and in-process nodes created in the
 # tests inherit it (rmw reads it at init, after this import).
-os.environ['ROS_DOMAIN_ID'] = str(10 + os.getpid() % 90)
+# Under pytest-xdist worker i of n takes a domain = i (mod n): workers of one run never meet.
+_WORKERS = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+_WORKER = int(os.environ.get('PYTEST_XDIST_WORKER', 'gw0')[2:])
+os.environ['ROS_DOMAIN_ID'] = str(10 + os.getpid() % max(1, 80 // _WORKERS) * _WORKERS + _WORKER)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 PZT5H = dict(eta=1.03e7, Ec_bar=7.58e5, c=0.239, b=2.98e10, C=1.42e-12)
@@ -64,3 +67,14 @@ def procs(tmp_path_factory):
     p = Processes(tmp_path_factory.mktemp('cwd'))
     yield p
     p.stop_all()
+
+
+def pytest_collection_modifyitems(items):
+    """Mark every test that starts ROS processes ``ros``, whether or not it says so.
+
+    ``make test`` runs the tests without the mark in parallel and the ``ros`` ones alone
+    after them, so a test that starts nodes must never be missed by the mark.
+    """
+    for item in items:
+        if 'procs' in getattr(item, 'fixturenames', ()):
+            item.add_marker(pytest.mark.ros)
