@@ -166,12 +166,16 @@ def test_numba_kernels_are_cached_by_the_warm_up_the_install_runs():
     assert misses == 0 and hits >= len(called)
 
 
+def loaded_by(statement, modules):
+    """Return which of ``modules`` a fresh interpreter has loaded after ``statement``."""
+    code = (f'import sys; {statement}; '
+            f'print(sorted(m for m in {tuple(modules)!r} if m in sys.modules))')
+    return subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60, check=True).stdout.strip()
+
+
 def test_afm_hem_help_does_not_load_the_model():
-    code = ('import sys; from afm_stage_sim.cli import hem; '
-            'print(sorted(m for m in ("numba", "scipy", "numpy") if m in sys.modules))')
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                         timeout=60, check=True).stdout.strip()
-    assert out == '[]'
+    assert loaded_by('from afm_stage_sim.cli import hem', ('numba', 'scipy', 'numpy')) == '[]'
 
 
 @pytest.mark.parametrize('module', ['afm_controllers.nodes.reference',
@@ -180,11 +184,7 @@ def test_afm_hem_help_does_not_load_the_model():
 def test_nodes_that_design_nothing_start_without_python_control(module):
     # python-control and the matplotlib it loads take seconds to import, paid by every
     # start of these nodes (and every launch) for nothing.
-    code = (f'import sys; import {module}; '
-            'print(sorted(m for m in ("control", "matplotlib") if m in sys.modules))')
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                         timeout=60, check=True).stdout.strip()
-    assert out == '[]'
+    assert loaded_by(f'import {module}', ('control', 'matplotlib')) == '[]'
 
 
 STOPPABLE = [
