@@ -1,7 +1,7 @@
 """Exceptions raised by :mod:`afm_controllers`."""
 
 __all__ = ['ControllerError', 'DesignError', 'AssumptionError', 'SynthesisTimeout',
-           'NotRobustError']
+           'NotRobustError', 'ScanError']
 
 
 class ControllerError(ValueError):
@@ -22,3 +22,7 @@ class SynthesisTimeout(DesignError):
 
 class NotRobustError(DesignError):
     """A design whose sampled loop is not stable over the hysteresis's gain span."""
+
+
+class ScanError(ControllerError):
+    """A virtual scan that cannot be made: a bad sample, raster, image or file."""

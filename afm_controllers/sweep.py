@@ -43,7 +43,7 @@ from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS
 
 __all__ = ['SweepError', 'Distribution', 'Study', 'Run', 'parse_set', 'parse_draw',
-           'section_of', 'run_one', 'METRICS', 'DISTRIBUTIONS']
+           'section_of', 'run_one', 'scalar_value', 'METRICS', 'DISTRIBUTIONS']
 
 
 class SweepError(ControllerError):
@@ -92,7 +92,7 @@ def _coerce(spec: ParameterSpec, value: Any) -> Any:
     return value
 
 
-def _scalar(text: str) -> Any:
+def scalar_value(text: str) -> Any:
     """Parse one command-line value: an integer, a number, true/false, or a string."""
     stripped = text.strip()
     if re.fullmatch(r'[+-]?\d+', stripped):
@@ -129,7 +129,7 @@ def parse_set(text: str) -> Tuple[str, List[Any]]:
     _, spec = section_of(name)
     if isinstance(spec.default, list):
         raise SweepError(f'--set {name}: array parameters cannot be swept')
-    parsed = [_checked(name, spec, _scalar(v), f'--set {name}') for v in values.split(',')]
+    parsed = [_checked(name, spec, scalar_value(v), f'--set {name}') for v in values.split(',')]
     if len(set(map(repr, parsed))) != len(parsed):
         raise SweepError(f'--set {name}: a value is given twice in {values!r}')
     return name, parsed

@@ -29,7 +29,8 @@ __all__ = ['PATH_PARAMETERS', 'PACKAGE', 'resolve_path', 'package_share', 'param
            'resolve_parameter_paths']
 
 #: Parameters whose string value is a file path (relative ones are resolved).
-PATH_PARAMETERS = ('filter.model_params', 'reference.csv_path', 'waveform.csv_path')
+PATH_PARAMETERS = ('filter.model_params', 'reference.csv_path', 'waveform.csv_path',
+                   'sample.file')
 PACKAGE = 'afm_stage'
 _SCHEME = 'package://'
 

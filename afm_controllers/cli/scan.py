@@ -1,0 +1,189 @@
+"""``afm-scan``: the virtual AFM scan offline -- x and y closed loops raster a sample.
+
+Reads a scan parameter file (default: the installed ``config/scan.yaml``), scans the
+sample with both lateral axes (each the closed loop of its sections; ``--controller
+none`` drives them open loop through the filter alone) and writes ``DIR/scan.gwy``
+(every channel with its physical size and units; channel 0 ``Height (trace)``), PNGs of
+the trace, retrace and position-error images, ``metrics.json`` and ``report.md``.
+``--bag B`` forms the same image from a recorded scan instead (``launch_scan.sh``).
+Sizes in m.  Exit 0; 2 on bad input, with one line; 130 on Ctrl-C, after writing the
+lines done.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from typing import Any, Dict, List, Optional
+
+import numpy as np
+
+from afm_controllers.errors import ControllerError, ScanError
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
+
+__all__ = ['main', 'scan_metrics', 'parse_overrides']
+
+DEFAULT_PARAMS = 'package://afm_stage/config/scan.yaml'
+
+
+def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
+    """Return the scanner parameters the command line sets (``--set`` last)."""
+    from afm_controllers.scan.schema import check_scanner_value, coerce_scanner_value
+    from afm_controllers.sweep import scalar_value
+    out: Dict[str, Any] = {}
+    if args.sample is not None:
+        from afm_controllers.scan.samples import SAMPLE_KINDS
+        if args.sample in SAMPLE_KINDS and args.sample != 'file':
+            out['sample.kind'] = args.sample
+        else:
+            out.update({'sample.kind': 'file', 'sample.file': os.path.abspath(args.sample)})
+    if args.size is not None:
+        out['scan.size_x'] = args.size[0]
+        out['scan.size_y'] = args.size[-1]
+        if len(args.size) > 2:
+            raise ScanError(f'--size takes X [Y] in m, got {len(args.size)} values')
+    if args.offset is not None:
+        out['scan.offset_x'], out['scan.offset_y'] = args.offset
+    for flag, name in (('lines', 'scan.lines'), ('pixels', 'scan.pixels'),
+                       ('line_rate', 'scan.line_rate')):
+        if getattr(args, flag) is not None:
+            out[name] = getattr(args, flag)
+    for text in args.set or ():
+        name, sep, value = text.partition('=')
+        if not sep or not name.strip():
+            raise ScanError(f'--set {text!r}: expected NAME=VALUE (e.g. scan.overscan=0.2)')
+        out[name.strip()] = scalar_value(value)
+    for name, value in out.items():
+        out[name] = value = coerce_scanner_value(name, value)
+        reason = check_scanner_value(name, value)
+        if reason:
+            raise ScanError(reason)
+    return out
+
+
+def scan_metrics(run: Any, setup: Any) -> Dict[str, Any]:
+    """Return the image metrics and the run's counters, as ``metrics.json`` holds them."""
+    from afm_controllers.scan.image_metrics import image_metrics
+    im = run.images
+    pitch = getattr(setup.sample, 'pitch', None)
+    out: Dict[str, Any] = image_metrics(im.height_trace, im.height_retrace, im.truth,
+                                        setup.raster.pixel_size, sample_pitch=pitch)
+    for axis in ('x', 'y'):
+        both = np.concatenate([getattr(im, f'{axis}_error_trace').ravel(),
+                               getattr(im, f'{axis}_error_retrace').ravel()])
+        out[f'{axis}_position_error_rms_m'] = float(np.sqrt(np.mean(both ** 2)))
+        out[f'{axis}_position_error_max_m'] = float(np.max(np.abs(both)))
+        out[f'{axis}_clamped_steps'] = run.clamped_steps[axis]
+    # Edges are matched to their nearest neighbour: beyond half a pitch of error a
+    # periodic sample's features are matched to the wrong ones.
+    worst = max(out['x_position_error_max_m'], out['y_position_error_max_m'])
+    out['features_reliable'] = bool(pitch is None or worst < 0.4 * pitch)
+    out.update(lines_done=im.lines_done, lines=setup.raster.lines,
+               empty_pixels=im.empty_pixels, off_sample_steps=im.off_sample_steps,
+               steps=run.steps, interrupted=run.interrupted)
+    return out
+
+
+def _meta(setup: Any, args: argparse.Namespace, loops: Dict[str, str]) -> Dict[str, str]:
+    r = setup.raster
+    ox, oy = setup.offset
+    return {'Sample': setup.sample.describe(),
+            'Scan': f'{r.size_x * 1e6:g} x {r.size_y * 1e6:g} um at ({ox * 1e6:g}, '
+                    f'{oy * 1e6:g}) um on the sample',
+            'Raster': f'{r.pixels} px x {r.lines} lines, {r.line_rate:g} lines/s, '
+                      f'{r.y_motion}, overscan {r.overscan:g}',
+            'Loops': '; '.join(f'{a}: {v}' for a, v in loops.items()),
+            'Placement': str(setup.scanner['image.placement']),
+            'Control period': f'{r.period:g} s',
+            'Parameters': str(args.params)}
+
+
+def _loops(setup: Any) -> Dict[str, str]:
+    out = {}
+    for axis, sec in setup.axes.items():
+        law = 'none (open loop)' if setup.drive == 'open_loop' else (
+            setup.controller or sec['controller'].get('controller.type', 'pi'))
+        filt = setup.filter_kind or sec['inverse_filter'].get('filter.type', 'model')
+        out[axis] = f'{law} / {filt}'
+    return out
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run; exit 0, 2 on bad input, 130 on Ctrl-C (the lines done are written)."""
+    from afm_controllers.schema import CONTROLLER_TYPES
+    parser = argparse.ArgumentParser(prog='afm-scan', description=__doc__.split('\n')[0])
+    parser.add_argument('--params', default=DEFAULT_PARAMS,
+                        help='scan parameter file (default: the installed config/scan.yaml)')
+    parser.add_argument('--sample', help='pillars | lines | step | rough, or a height map file '
+                        '(.gwy, .gsf, .npy, 16-bit .png)')
+    parser.add_argument('--set', action='append', metavar='NAME=VALUE',
+                        help='a scanner parameter (sample.pitch=2e-6, scan.overscan=0.2, ...)')
+    parser.add_argument('--size', type=float, nargs='+', metavar=('X', 'Y'),
+                        help='scan size in x [and y], m')
+    parser.add_argument('--offset', type=float, nargs=2, metavar=('X', 'Y'),
+                        help='the scan\'s centre on the sample, m (default: its centre)')
+    parser.add_argument('--lines', type=int, help='lines')
+    parser.add_argument('--pixels', type=int, help='pixels per line')
+    parser.add_argument('--line-rate', type=float, help='lines per second, Hz')
+    parser.add_argument('--controller', choices=CONTROLLER_TYPES + ('none',),
+                        help='both axes\' controller.type; none: open loop through the filter')
+    parser.add_argument('--filter', choices=('model', 'linear', 'none'),
+                        help='both axes\' filter.type')
+    parser.add_argument('--output', required=True, help='output folder')
+    parser.add_argument('--force', action='store_true', help='overwrite the output files')
+    parser.add_argument('--workers', type=int, default=2,
+                        help='processes: 2 runs the axes side by side, 1 in this process')
+    parser.add_argument('--bag', help='form the image from this recorded scan instead')
+    add_progress_options(parser)
+    args = parser.parse_args(argv)
+    from afm_controllers.scan.engine import run_scan
+    from afm_controllers.scan.output import prepare_folder, write_outputs
+    from afm_controllers.scan.schema import load_scan
+    from afm_stage_sim.io.paths import resolve_path
+    try:
+        if args.workers < 1:
+            raise ScanError(f'--workers must be >= 1, got {args.workers}')
+        overrides = parse_overrides(args)
+        setup = load_scan(resolve_path(args.params), overrides=overrides,
+                          controller=args.controller, filter_kind=args.filter)
+        prepare_folder(args.output, force=args.force)
+        started = time.monotonic()
+        if args.bag:
+            from afm_controllers.scan.bag import images_from_bag
+            run = images_from_bag(args.bag, setup)
+        else:
+            with progress(setup.raster.lines, 'afm-scan', enabled=progress_enabled(args),
+                          unit='line') as bar:
+                run = run_scan(setup, workers=args.workers, on_lines=bar.update)
+        wall = time.monotonic() - started
+        metrics = scan_metrics(run, setup)
+        metrics['wall_s'] = wall
+        loops = _loops(setup)
+        write_outputs(args.output, run.images, metrics, meta=_meta(setup, args, loops),
+                      reports=run.reports,
+                      title=f'Virtual scan: {setup.sample.kind}, '
+                            + ', '.join(f'{a} {v}' for a, v in loops.items()))
+    except KeyboardInterrupt:
+        print('afm-scan: interrupted before the first line was done; nothing written',
+              file=sys.stderr)
+        return 130
+    except (ScanError, ControllerError, AfmStageError) as err:
+        print(f'afm-scan: error: {err}', file=sys.stderr)
+        return 2
+    done = run.images.lines_done
+    print(f'afm-scan: {done} of {setup.raster.lines} lines in {wall:.1f} s; '
+          f'x features {_nm(metrics.get("x_feature_error_max_m"))} max from the truth, '
+          f'trace-retrace {_nm(metrics.get("trace_retrace_offset_m"))}, height RMS error '
+          f'{_nm(metrics.get("height_rms_error_m"))}; wrote {args.output}')
+    return 130 if run.interrupted else 0
+
+
+def _nm(value: Any) -> str:
+    return f'{value * 1e9:.1f} nm' if isinstance(value, float) and np.isfinite(value) else '-'
+
+
+if __name__ == '__main__':
+    sys.exit(main())

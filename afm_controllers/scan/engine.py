@@ -1,0 +1,261 @@
+"""The offline scan: both lateral closed loops of Figure 6.1 driven by the raster, imaged.
+
+Each axis is the offline closed-loop engine (:mod:`afm_controllers.engine`, what
+``afm-sim`` runs) built from its sections of the scan file, its reference the raster's
+(:class:`ArrayReference`: the value for each step index, computed once).  With
+``scan.drive: open_loop`` the axis has no controller: :class:`FeedForward` commands the
+polarization ``u_k = r_k / g`` (``g`` the actuator's nominal static gain, m per C/m^2)
+and the inverse filter turns it into the field, as an uncompensated scanner does: with
+the model filter that is the open-loop inverse compensation of Chapter 7; with the
+linear one the shipped PZT, driven through its major loop, misses the raster by
+micrometres (docs/scan.md).
+
+Without coupling the axes do not interact (the coupling acts at the tip,
+:mod:`afm_controllers.scan.imaging`), so they run in two processes side by side, a
+block of lines at a time; the image is formed from each block as it arrives, so a scan
+stopped early keeps the lines done.  ``workers=1`` runs both in this process: the same
+numbers.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+from dataclasses import dataclass
+from typing import Any, Callable, Dict, List, Optional
+
+import numpy as np
+
+from afm_controllers.engine import build_loop
+from afm_controllers.errors import ControllerError, ScanError
+from afm_controllers.loop import run_closed_loop
+from afm_controllers.scan.imaging import ImageAccumulator, ScanImages
+from afm_controllers.scan.raster import Raster
+from afm_controllers.scan.schema import AXES, ScanSetup
+from afm_stage_sim.errors import AfmStageError
+
+__all__ = ['ArrayReference', 'FeedForward', 'AxisLoop', 'ScanRun', 'run_scan', 'axis_travel']
+
+
+class ArrayReference:
+    """A reference that returns ``values[k]`` at ``t_k = k * period``."""
+
+    def __init__(self, values: np.ndarray, period: float) -> None:
+        """Hold one value per step."""
+        self.values = np.asarray(values, dtype=float)
+        self._rate = 1.0 / period
+        self._list = self.values.tolist()     # a list item is read faster than an array's
+
+    def __call__(self, t: float) -> float:
+        """Return the value of the step at ``t`` (s)."""
+        return self._list[int(round(t * self._rate))]
+
+
+class FeedForward:
+    """The open-loop drive: ``step(error)`` ignores the error and returns ``r_k / gain``."""
+
+    def __init__(self, reference: ArrayReference, gain: float) -> None:
+        """Command step ``k``'s reference through the static gain (m per C/m^2)."""
+        self._values = (reference.values / gain).tolist()
+        self._k = 0
+
+    def step(self, error: float) -> float:
+        """Return the next step's polarization command (C/m^2)."""
+        u = self._values[self._k]
+        self._k += 1
+        return u
+
+
+def axis_travel(parts: Any) -> tuple:
+    """Return the stage's ``(low, high)`` travel (m): the command range times the gain."""
+    p = parts.controller_params
+    gain = parts.stage.actuator.static_gain
+    low, high = float(p.get('controller.u_min', -0.37)), float(p.get('controller.u_max', 0.37))
+    return gain * low, gain * high
+
+
+def _parts(axis: str, setup: ScanSetup) -> Any:
+    sections = dict(setup.axes[axis], reference={})
+    open_loop = setup.drive == 'open_loop'
+    try:
+        return build_loop(sections, controller='pi' if open_loop else setup.controller,
+                          filter_kind=setup.filter_kind)
+    except (ControllerError, AfmStageError) as err:
+        raise ScanError(f'axis {axis}: {err}') from err
+
+
+class AxisLoop:
+    """One lateral axis's closed loop, run a block of steps at a time."""
+
+    def __init__(self, axis: str, setup: ScanSetup, reference: np.ndarray) -> None:
+        """Build the axis's loop from its sections; refuse a raster beyond its travel."""
+        self.axis = axis
+        open_loop = setup.drive == 'open_loop'
+        parts = _parts(axis, setup)
+        ref = ArrayReference(reference, parts.stage.period)
+        controller = parts.controller
+        self.report = parts.report
+        if open_loop:
+            gain = parts.stage.actuator.static_gain
+            controller = FeedForward(ref, gain)
+            self.report = (f'open loop: the reference through the filter alone, u = r / '
+                           f'{gain:.6g} m per C/m^2 (the actuator\'s static gain)')
+        self.parts = parts._replace(reference=ref, controller=controller)
+        low, high = axis_travel(parts)
+        r = setup.raster
+        want = r.stage_ranges()[AXES.index(axis)]
+        if want[0] < low or want[1] > high:
+            raise ScanError(
+                f'the scan needs the {axis} stage from {want[0] * 1e6:.2f} to '
+                f'{want[1] * 1e6:.2f} um; its travel is {low * 1e6:.2f} to {high * 1e6:.2f} um '
+                '(controller.u_min/u_max times the actuator\'s static gain): a smaller scan '
+                f'or scan.centre_{axis} nearer the travel\'s middle')
+
+    def run(self, steps: int) -> Dict[str, np.ndarray]:
+        """Run ``steps`` more periods; return their measurement, displacement and field."""
+        p = self.parts
+        run = run_closed_loop(p.stage, p.controller, p.inverse_filter, p.reference, steps)
+        return {'measurement': run.measurement, 'displacement': run.displacement,
+                'field': run.field, 'clamped': run.clamped}
+
+
+def _worker(conn: Any, axis: str, setup: ScanSetup, reference: np.ndarray) -> None:
+    # The parent decides what an interrupt means; a worker just answers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        loop = AxisLoop(axis, setup, reference)
+    except (ScanError, ControllerError, AfmStageError) as err:
+        conn.send(('error', str(err)))
+        return
+    conn.send(('ready', loop.report))
+    while True:
+        steps = conn.recv()
+        if steps is None:
+            return
+        conn.send(('block', loop.run(steps)))
+
+
+class _Remote:
+    """An :class:`AxisLoop` in its own process, answering blocks over a pipe."""
+
+    def __init__(self, axis: str, setup: ScanSetup, reference: np.ndarray) -> None:
+        ctx = multiprocessing.get_context('fork')
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_worker, args=(child, axis, setup, reference),
+                                 name=f'afm-scan {axis}', daemon=True)
+        self._proc.start()
+        child.close()
+        self.axis = axis
+
+    def ready(self) -> str:
+        kind, value = self._receive()
+        if kind == 'error':
+            raise ScanError(value)
+        return value
+
+    def _receive(self) -> Any:
+        try:
+            return self._conn.recv()
+        except EOFError as err:
+            raise ScanError(f'the {self.axis} axis process ended unexpectedly (exit code '
+                            f'{self._proc.exitcode})') from err
+
+    def send(self, steps: int) -> None:
+        self._conn.send(steps)
+
+    def result(self) -> Dict[str, np.ndarray]:
+        return self._receive()[1]
+
+    def close(self, wait: bool = True) -> None:
+        # After an interrupt a worker may be blocked sending a block nobody will read.
+        if wait:
+            try:
+                self._conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+            self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join()
+
+
+@dataclass(frozen=True)
+class ScanRun:
+    """What a scan produced: the images, each axis's design report and its counters."""
+
+    images: ScanImages
+    reports: Dict[str, str]
+    clamped_steps: Dict[str, int]
+    steps: int
+    interrupted: bool
+
+
+def _blocks(raster: Raster, lines_per_block: int) -> List[int]:
+    """Return the step index each block ends at: the lead-in and line 0.., then blocks."""
+    ends = []
+    m = lines_per_block
+    while True:
+        end = raster.lead_in_steps + int(np.ceil(m * raster.steps_per_line - 1e-9))
+        if end >= raster.steps:
+            ends.append(raster.steps)
+            return ends
+        ends.append(end)
+        m += lines_per_block
+
+
+def run_scan(setup: ScanSetup, *, workers: int = 2,
+             on_lines: Optional[Callable[[int], None]] = None,
+             block_steps: int = 20000) -> ScanRun:
+    """Run the scan; ``on_lines(n)`` after each block of ``n`` lines.
+
+    A ``KeyboardInterrupt`` during the scan ends it after the lines done: the
+    returned run says ``interrupted`` and holds their image.
+    """
+    r = setup.raster
+    k_all = np.arange(r.steps, dtype=np.int64)
+    refs = dict(zip(AXES, r.references(k_all)))
+    ox, oy = setup.offset
+    p = setup.scanner
+    acc = ImageAccumulator(r, setup.sample, offset=(ox, oy),
+                           placement=str(p['image.placement']),
+                           coupling=(float(p['coupling.y_to_x']), float(p['coupling.x_to_y'])),
+                           noise_rms=float(p['height.noise_rms']), seed=int(p['height.seed']))
+    loops: Dict[str, Any]
+    if workers >= 2:
+        loops = {axis: _Remote(axis, setup, refs[axis]) for axis in AXES}
+    else:
+        loops = {axis: AxisLoop(axis, setup, refs[axis]) for axis in AXES}
+    clamped = dict.fromkeys(AXES, 0)
+    lines_per_block = max(1, int(block_steps // r.steps_per_line))
+    start, lines_done, interrupted = 0, 0, False
+    try:
+        reports = {axis: (loop.ready() if workers >= 2 else loop.report)
+                   for axis, loop in loops.items()}
+        for end in _blocks(r, lines_per_block):
+            n = end - start
+            if workers >= 2:
+                for loop in loops.values():
+                    loop.send(n)
+                out = {axis: loop.result() for axis, loop in loops.items()}
+            else:
+                out = {axis: loop.run(n) for axis, loop in loops.items()}
+            k = k_all[start:end]
+            acc.add(k, refs['x'][start:end], refs['y'][start:end],
+                    out['x']['measurement'], out['y']['measurement'],
+                    out['x']['displacement'], out['y']['displacement'])
+            for axis in AXES:
+                clamped[axis] += int(np.count_nonzero(out[axis]['clamped']))
+            start = end
+            done = r.lines if end >= r.steps else int(r.phase(np.array([end]))[0][0])
+            new, lines_done = done - lines_done, done
+            if on_lines is not None and new > 0:
+                on_lines(new)
+    except KeyboardInterrupt:
+        interrupted = True
+        if lines_done < 1:
+            raise
+    finally:
+        if workers >= 2:
+            for loop in loops.values():
+                loop.close(wait=not interrupted)
+    return ScanRun(acc.images(lines_done), reports, clamped, start, interrupted)

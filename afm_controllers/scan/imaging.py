@@ -1,0 +1,192 @@
+"""The image, formed as an instrument forms it, from each control step of the scan.
+
+At step ``k`` the tip is where the stages really are: the true displacements ``u_x``,
+``u_y`` plus the cross-coupling, ``x_tip = u_x + c_yx u_y`` and ``y_tip = u_y + c_xy u_x``
+(a fraction of one stage's displacement carried into the other direction at the tip;
+the stages' own sensors do not see it).  It reads the height ``z_k = z_s(x_tip, y_tip)
++ n_k`` (sample coordinates: the scan's offset plus the tip's position from the scan
+centre; ``n_k`` the z sensor's white noise, ``height.noise_rms``).
+
+The instrument places the reading where it believes the tip was (``image.placement``):
+
+* ``reference``: the commanded position (an open-loop or an ordinary scanner): the
+  column of the x reference and the row of the line being scanned;
+* ``sensor``: the x and y position sensors' readings (a closed-loop scanner).
+
+Each pixel is the mean of the readings placed in it, trace (``phi < 1/2``, x moving
+forward) and retrace apart; a pixel that no reading fell in takes the linear
+interpolation of its row's neighbours (then of its column's).  The undistorted image,
+which every metric is measured against, is formed the same way from 16 readings spread
+evenly across each pixel at its row's centre.  The position-error
+images hold the mean of ``believed - true`` position over the same readings.  Readings
+in the overscan and the lead-in are not imaged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Tuple
+
+import numpy as np
+
+from afm_controllers.errors import ScanError
+from afm_controllers.scan.gwyddion import Channel
+from afm_controllers.scan.raster import Raster
+from afm_controllers.scan.samples import Sample
+
+__all__ = ['PLACEMENTS', 'ImageAccumulator', 'ScanImages', 'fill_empty']
+
+PLACEMENTS = ('reference', 'sensor')
+#: The per-pixel quantities accumulated, each for the trace and the retrace.
+_QUANTITIES = ('height', 'x_error', 'y_error')
+#: Readings per pixel of the undistorted image.
+_SUBSAMPLES = 16
+
+
+def fill_empty(image: np.ndarray) -> np.ndarray:
+    """Return ``image`` with NaN pixels interpolated along rows, then along columns."""
+    out = np.array(image, dtype=float)
+    for data in (out, out.T):              # rows, then columns (a view: fills in place)
+        index = np.arange(data.shape[1])
+        for row in data:
+            bad = ~np.isfinite(row)
+            if bad.any() and not bad.all():
+                row[bad] = np.interp(index[bad], index[~bad], row[~bad])
+    return out
+
+
+@dataclass(frozen=True)
+class ScanImages:
+    """The images of a scan (rows = lines done, m) and how they were formed."""
+
+    raster: Raster
+    height_trace: np.ndarray
+    height_retrace: np.ndarray
+    x_error_trace: np.ndarray
+    x_error_retrace: np.ndarray
+    y_error_trace: np.ndarray
+    y_error_retrace: np.ndarray
+    truth: np.ndarray
+    empty_pixels: int
+    off_sample_steps: int
+    lines_done: int
+
+    @property
+    def size(self) -> Tuple[float, float]:
+        """Return the imaged area ``(x, y)`` (m): the lines done, at full width."""
+        dx, dy = self.raster.pixel_size
+        return self.raster.size_x, self.lines_done * dy
+
+    def channels(self) -> List[Channel]:
+        """Return the channels in file order; channel 0 is the trace height."""
+        return [Channel('Height (trace)', self.height_trace),
+                Channel('Height (retrace)', self.height_retrace),
+                Channel('X error (trace)', self.x_error_trace),
+                Channel('X error (retrace)', self.x_error_retrace),
+                Channel('Y error (trace)', self.y_error_trace),
+                Channel('Y error (retrace)', self.y_error_retrace),
+                Channel('Height (sample, undistorted)', self.truth)]
+
+
+class ImageAccumulator:
+    """Bin each step's reading into its pixel; see the module docstring.
+
+    Feed the steps in order (:meth:`add`, any chunking: the z noise is drawn in
+    step order from ``height.seed``), then take :meth:`images`.
+    """
+
+    def __init__(self, raster: Raster, sample: Sample, *, offset: Tuple[float, float],
+                 placement: str = 'reference', coupling: Tuple[float, float] = (0.0, 0.0),
+                 noise_rms: float = 0.0, seed: int = 1) -> None:
+        """Set up empty images; ``coupling = (c_yx, c_xy)``, ``offset`` on the sample (m)."""
+        if placement not in PLACEMENTS:
+            raise ScanError(f'image.placement must be one of {", ".join(PLACEMENTS)}, '
+                            f'got {placement!r}')
+        if not (np.isfinite(noise_rms) and noise_rms >= 0):
+            raise ScanError(f'height.noise_rms must be >= 0 m, got {noise_rms!r}')
+        self.raster, self.sample = raster, sample
+        self.offset = (float(offset[0]), float(offset[1]))
+        self.placement = placement
+        self.coupling = (float(coupling[0]), float(coupling[1]))
+        self.noise_rms = float(noise_rms)
+        self._rng = np.random.default_rng(seed)
+        cells = raster.lines * raster.pixels
+        self._sums: Dict[Tuple[str, bool], np.ndarray] = {
+            (q, trace): np.zeros(cells) for q in _QUANTITIES for trace in (True, False)}
+        self._counts = {trace: np.zeros(cells) for trace in (True, False)}
+        self.off_sample_steps = 0
+        self.steps = 0
+
+    def tip(self, x_true: np.ndarray, y_true: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Return the tip's sample coordinates (m) from the stages' true displacements."""
+        c_yx, c_xy = self.coupling
+        r = self.raster
+        x_tip = x_true + c_yx * y_true - r.centre_x
+        y_tip = y_true + c_xy * x_true - r.centre_y
+        return self.offset[0] + x_tip, self.offset[1] + y_tip
+
+    def add(self, k: np.ndarray, x_ref: np.ndarray, y_ref: np.ndarray, x_meas: np.ndarray,
+            y_meas: np.ndarray, x_true: np.ndarray, y_true: np.ndarray) -> np.ndarray:
+        """Image the steps ``k`` (consecutive, in order); return their heights (m)."""
+        k = np.asarray(k, dtype=np.int64)
+        if k.size == 0:
+            return np.empty(0)
+        if k[0] != self.steps:
+            raise ScanError(f'steps must be imaged in order: expected step {self.steps}, '
+                            f'got {int(k[0])}')
+        self.steps += k.size
+        r, s = self.raster, self.sample
+        sx, sy = self.tip(np.asarray(x_true, float), np.asarray(y_true, float))
+        line, phi = r.phase(k)
+        # Off the sample while imaging (the lead-in starts from rest, wherever that is).
+        self.off_sample_steps += int(np.count_nonzero(
+            (line >= 0) & ((sx < 0) | (sx > s.width) | (sy < 0) | (sy > s.length))))
+        z = s.heights(sx, sy)
+        if self.noise_rms > 0:
+            z = z + self.noise_rms * self._rng.standard_normal(k.size)
+        tip_x = sx - self.offset[0]
+        tip_y = sy - self.offset[1]
+        if self.placement == 'reference':
+            bx, by = np.asarray(x_ref) - r.centre_x, np.asarray(y_ref) - r.centre_y
+            row = np.where(line < r.lines, line, -1)
+        else:
+            bx, by = np.asarray(x_meas) - r.centre_x, np.asarray(y_meas) - r.centre_y
+            row = np.where(line >= 0, r.rows(by), -1)
+        col = r.columns(bx)
+        valid = (line >= 0) & (row >= 0) & (row < r.lines) & (col >= 0) & (col < r.pixels)
+        cell = row * r.pixels + col
+        cells = r.lines * r.pixels
+        values = {'height': z, 'x_error': bx - tip_x, 'y_error': by - tip_y}
+        for trace in (True, False):
+            sel = valid & ((phi < 0.5) if trace else (phi >= 0.5))
+            idx = cell[sel]
+            self._counts[trace] += np.bincount(idx, minlength=cells)
+            for q in _QUANTITIES:
+                self._sums[(q, trace)] += np.bincount(idx, weights=values[q][sel],
+                                                      minlength=cells)
+        return z
+
+    def images(self, lines_done: int) -> ScanImages:
+        """Return the images of the first ``lines_done`` lines (rows)."""
+        r = self.raster
+        if not 1 <= lines_done <= r.lines:
+            raise ScanError(f'no image: {lines_done} of {r.lines} lines were scanned')
+        shape = (r.lines, r.pixels)
+        out: Dict[str, np.ndarray] = {}
+        empty = 0
+        for trace in (True, False):
+            count = self._counts[trace].reshape(shape)[:lines_done]
+            empty += int(np.count_nonzero(count == 0))
+            with np.errstate(invalid='ignore', divide='ignore'):
+                for q in _QUANTITIES:
+                    mean = self._sums[(q, trace)].reshape(shape)[:lines_done] / count
+                    out[f'{q}_{"trace" if trace else "retrace"}'] = fill_empty(mean)
+        xc, yc = r.pixel_centres()
+        # The undistorted image as a perfect scanner forms it: each pixel the mean of
+        # readings spread evenly across it in x, at its row's y.
+        sub = (np.arange(_SUBSAMPLES) + 0.5) / _SUBSAMPLES - 0.5
+        xs = (xc[:, None] + sub[None, :] * r.pixel_size[0]).ravel()
+        fine = self.sample.render(self.offset[0] + xs, self.offset[1] + yc[:lines_done])
+        truth = fine.reshape(lines_done, r.pixels, _SUBSAMPLES).mean(axis=2)
+        return ScanImages(raster=r, truth=truth, empty_pixels=empty,
+                          off_sample_steps=self.off_sample_steps, lines_done=lines_done, **out)

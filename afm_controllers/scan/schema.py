@@ -1,0 +1,217 @@
+"""The scan's parameters (the ``scanner`` node's and ``afm-scan``'s) and what they build.
+
+A scan parameter file holds, as ROS sections, the ``scanner`` and each lateral axis's
+closed loop under its namespace: ``/x/stage_sim``, ``/x/controller``,
+``/x/inverse_filter`` and the same under ``/y`` (config/scan.yaml: the shipped closed
+loop on both axes, each sensor with its own seed).  The nodes read their sections with
+``--params-file``; ``afm-scan`` reads the same file.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Dict, Mapping, Optional, Tuple
+
+from afm_controllers.errors import ScanError
+from afm_controllers.scan.gwyddion import read_sample
+from afm_controllers.scan.imaging import PLACEMENTS
+from afm_controllers.scan.raster import Y_MOTIONS, Raster
+from afm_controllers.scan.samples import (SAMPLE_KINDS, LineGrating, PillarGrating, Sample,
+                                          Step, rough_surface)
+from afm_msgs_py.parameters import ParameterSpec, check_named
+from afm_stage_sim.io.parameter_file import load_parameter_file
+
+__all__ = ['AXES', 'AXIS_NODES', 'DRIVES', 'SCANNER_PARAMETERS', 'ScanSetup', 'load_scan',
+           'sample_from', 'raster_from', 'check_scanner_value', 'coerce_scanner_value']
+
+AXES = ('x', 'y')
+AXIS_NODES = ('stage_sim', 'controller', 'inverse_filter')
+#: ``feedback``: each axis's controller; ``open_loop``: the reference through the filter.
+DRIVES = ('feedback', 'open_loop')
+_P = ParameterSpec
+
+SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
+    _P('sample.kind', 'pillars', 'sample: pillars | lines | step | rough | file',
+       choices=SAMPLE_KINDS),
+    _P('sample.file', '', 'height map file (.gwy, .gsf, .npy, 16-bit .png) when kind = file'),
+    _P('sample.channel', '0', '.gwy channel: its index or title'),
+    _P('sample.pixel', 0.0, 'pixel size of a .npy/.png map, or of the rough surface\'s grid '
+       '(0: 50 nm), m', low=0.0, high=1e-3),
+    _P('sample.height_range', 0.0, 'height of PNG level 65535, m', low=0.0, high=1e-3),
+    _P('sample.width', 30e-6, 'sample width (x), m', low=1e-9, high=1e-2),
+    _P('sample.length', 30e-6, 'sample length (y), m', low=1e-9, high=1e-2),
+    _P('sample.pitch', 3e-6, 'grating pitch, m', low=1e-9, high=1e-3),
+    _P('sample.duty', 0.5, 'grating duty cycle: feature width over pitch', low=0.01, high=0.99),
+    _P('sample.step_height', 100e-9, 'grating or step height, m', low=1e-12, high=1e-3),
+    _P('sample.position', -1.0, 'the step\'s x (negative: the sample\'s centre), m', low=-1.0,
+       high=1e-2),
+    _P('sample.rms', 5e-9, 'rough surface RMS height, m', low=1e-12, high=1e-3),
+    _P('sample.correlation_length', 0.5e-6, 'rough surface correlation length, m', low=1e-9,
+       high=1e-3),
+    _P('sample.seed', 1, 'rough surface seed', low=0, high=2 ** 31 - 1),
+    _P('scan.size_x', 20e-6, 'scan size along the fast axis x, m', low=1e-9, high=1e-2),
+    _P('scan.size_y', 20e-6, 'scan size along the slow axis y, m', low=1e-9, high=1e-2),
+    _P('scan.offset_x', -1.0, 'x of the scan\'s centre on the sample (negative: the '
+       'sample\'s centre), m', low=-1.0, high=1e-2),
+    _P('scan.offset_y', -1.0, 'y of the scan\'s centre on the sample (negative: the '
+       'sample\'s centre), m', low=-1.0, high=1e-2),
+    _P('scan.pixels', 256, 'pixels per line', low=2, high=8192),
+    _P('scan.lines', 256, 'lines', low=2, high=8192),
+    _P('scan.line_rate', 1.0, 'lines per second (a trace and a retrace each), Hz', low=1e-4,
+       high=1e4),
+    _P('scan.overscan', 0.1, 'fast-axis travel beyond the scan at each end, fraction of '
+       'size_x', low=0.0, high=1.0),
+    _P('scan.y_motion', 'staircase', 'slow axis: staircase | ramp', choices=Y_MOTIONS),
+    _P('scan.lead_in', 0.5, 'time to move from rest to the first point, s', low=0.0,
+       high=60.0),
+    _P('scan.centre_x', 20e-6, 'x stage displacement at the scan\'s centre, m', low=-1e-3,
+       high=1e-3),
+    _P('scan.centre_y', 20e-6, 'y stage displacement at the scan\'s centre, m', low=-1e-3,
+       high=1e-3),
+    _P('scan.drive', 'feedback', 'feedback (each axis\'s controller) | open_loop (the '
+       'reference through the inverse filter alone)', choices=DRIVES),
+    _P('coupling.y_to_x', 0.0, 'fraction of the y stage\'s displacement the tip moves in x',
+       low=-1.0, high=1.0),
+    _P('coupling.x_to_y', 0.0, 'fraction of the x stage\'s displacement the tip moves in y',
+       low=-1.0, high=1.0),
+    _P('height.noise_rms', 0.1e-9, 'z sensor white noise, RMS, m', low=0.0, high=1e-3),
+    _P('height.seed', 7, 'z sensor noise seed', low=0, high=2 ** 31 - 1),
+    _P('image.placement', 'reference', 'where a pixel is placed: reference (the commanded '
+       'position) | sensor (the position sensors\' reading)', choices=PLACEMENTS),
+    _P('control_period', 1e-4, 'loop period of both axes (their stages\' control_period), s',
+       low=1e-6, high=1.0),
+)
+_SPECS = {spec.name: spec for spec in SCANNER_PARAMETERS}
+
+
+def check_scanner_value(name: str, value: Any) -> Optional[str]:
+    """Return why ``value`` does not fit scanner parameter ``name``, or ``None``."""
+    return check_named(_SPECS, name, value)
+
+
+def coerce_scanner_value(name: str, value: Any) -> Any:
+    """Return a command-line ``value`` as its parameter's type where nothing is lost (1 -> 1.0)."""
+    spec = _SPECS.get(name)
+    if spec is not None and isinstance(spec.default, float) and isinstance(value, int) \
+            and not isinstance(value, bool):
+        return float(value)
+    if spec is not None and isinstance(spec.default, str) and not isinstance(value, str):
+        return str(value)
+    return value
+
+
+def _values(params: Mapping[str, Any]) -> Dict[str, Any]:
+    out = {spec.name: spec.default for spec in SCANNER_PARAMETERS}
+    for name, value in params.items():
+        if name in ('use_sim_time', 'start_type_description_service'):
+            continue
+        reason = check_scanner_value(name, value)
+        if reason:
+            raise ScanError(reason)
+        out[name] = value
+    return out
+
+
+def sample_from(params: Mapping[str, Any]) -> Sample:
+    """Build the sample of the ``sample.*`` parameters."""
+    p = _values(params)
+    kind = p['sample.kind']
+    size = dict(width=float(p['sample.width']), length=float(p['sample.length']))
+    if kind in ('pillars', 'lines'):
+        cls = PillarGrating if kind == 'pillars' else LineGrating
+        return cls(pitch=float(p['sample.pitch']), duty=float(p['sample.duty']),
+                   step_height=float(p['sample.step_height']), **size)
+    if kind == 'step':
+        return Step(step_height=float(p['sample.step_height']),
+                    position=float(p['sample.position']), **size)
+    if kind == 'rough':
+        return rough_surface(float(p['sample.rms']), float(p['sample.correlation_length']),
+                             pixel=float(p['sample.pixel']) or 50e-9,
+                             seed=int(p['sample.seed']), **size)
+    if not p['sample.file']:
+        raise ScanError('sample.kind = file needs sample.file (a .gwy, .gsf, .npy or .png)')
+    return read_sample(str(p['sample.file']), pixel=float(p['sample.pixel']),
+                       height_range=float(p['sample.height_range']),
+                       channel=str(p['sample.channel']))
+
+
+def raster_from(params: Mapping[str, Any]) -> Raster:
+    """Build the raster of the ``scan.*`` parameters and ``control_period``."""
+    p = _values(params)
+    return Raster(size_x=float(p['scan.size_x']), size_y=float(p['scan.size_y']),
+                  pixels=int(p['scan.pixels']), lines=int(p['scan.lines']),
+                  line_rate=float(p['scan.line_rate']), period=float(p['control_period']),
+                  overscan=float(p['scan.overscan']), y_motion=str(p['scan.y_motion']),
+                  lead_in=float(p['scan.lead_in']), centre_x=float(p['scan.centre_x']),
+                  centre_y=float(p['scan.centre_y']))
+
+
+@dataclass(frozen=True)
+class ScanSetup:
+    """Everything a scan needs: the scanner's values, raster, sample and both axes' loops."""
+
+    scanner: Dict[str, Any]
+    raster: Raster
+    sample: Sample
+    axes: Dict[str, Dict[str, Dict[str, Any]]]
+    controller: Optional[str] = None
+    filter_kind: Optional[str] = None
+
+    @property
+    def offset(self) -> Tuple[float, float]:
+        """Return the scan's centre on the sample (m)."""
+        ox, oy = float(self.scanner['scan.offset_x']), float(self.scanner['scan.offset_y'])
+        return (ox if ox >= 0 else 0.5 * self.sample.width,
+                oy if oy >= 0 else 0.5 * self.sample.length)
+
+    @property
+    def drive(self) -> str:
+        """Return ``feedback`` or ``open_loop``."""
+        return str(self.scanner['scan.drive'])
+
+    def check(self) -> None:
+        """Refuse a scan that leaves the sample or whose axes' periods disagree."""
+        r = self.raster
+        ox, oy = self.offset
+        hx = r.half_travel_x
+        self.sample.check_covers(ox - hx, ox + hx, oy - 0.5 * r.size_y, oy + 0.5 * r.size_y)
+        for axis in AXES:
+            period = float(self.axes[axis]['stage_sim'].get('control_period', 1e-4))
+            if not math.isclose(period, r.period, rel_tol=1e-12):
+                raise ScanError(f'/{axis}/stage_sim control_period = {period!r} s differs from '
+                                f'the scanner\'s {r.period!r} s: both axes run on one clock')
+
+    @classmethod
+    def from_sections(cls, sections: Mapping[str, Mapping[str, Any]], *,
+                      overrides: Optional[Mapping[str, Any]] = None,
+                      controller: Optional[str] = None,
+                      filter_kind: Optional[str] = None) -> 'ScanSetup':
+        """Build from a scan file's sections; ``overrides`` are scanner parameters.
+
+        ``controller='none'`` drives both axes open loop (``scan.drive: open_loop``).
+        """
+        scanner = dict(sections.get('/scanner', {}))
+        scanner.update(overrides or {})
+        if controller == 'none':
+            scanner['scan.drive'] = 'open_loop'
+            controller = None
+        axes = {axis: {node: dict(sections.get(f'/{axis}/{node}', {})) for node in AXIS_NODES}
+                for axis in AXES}
+        for axis in AXES:
+            if not axes[axis]['stage_sim']:
+                raise ScanError(f'the scan file has no /{axis}/stage_sim section: a scan needs '
+                                'both lateral axes (see config/scan.yaml)')
+        if 'control_period' not in scanner:
+            scanner['control_period'] = float(axes['x']['stage_sim'].get('control_period',
+                                                                         1e-4))
+        values = _values(scanner)
+        setup = cls(values, raster_from(values), sample_from(values), axes, controller,
+                    filter_kind)
+        setup.check()
+        return setup
+
+
+def load_scan(path: str, **kwargs: Any) -> ScanSetup:
+    """Read a scan parameter file; see :meth:`ScanSetup.from_sections`."""
+    return ScanSetup.from_sections(load_parameter_file(path), **kwargs)

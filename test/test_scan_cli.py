@@ -1,0 +1,185 @@
+"""``afm-scan`` as a user runs it, its files read by Gwyddion, and the image's physics."""
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from afm_controllers.scan.engine import run_scan
+from afm_controllers.scan.gwyddion import read_gwy
+from afm_controllers.scan.schema import load_scan
+
+ROOT = Path(__file__).resolve().parents[1]
+SCAN = str(ROOT / 'config' / 'scan.yaml')
+AFM_SCAN = str(Path(sys.executable).with_name('afm-scan'))
+#: A small, quick scan: 6 lines of 48 pixels over 10 um at 20 lines/s.
+SMALL = ['--lines', '6', '--pixels', '48', '--line-rate', '20', '--size', '10e-6',
+         '--set', 'scan.lead_in=0.2']
+
+
+def afm_scan(*args, cwd, timeout=300):
+    """Run afm-scan from ``cwd``; return the completed process."""
+    return subprocess.run([AFM_SCAN, *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=timeout)
+
+
+def gwyddion():
+    """Return Gwyddion's path; CI installs it (.ci/run), elsewhere a missing one skips."""
+    path = shutil.which('gwyddion')
+    if path is None:
+        if os.environ.get('CI'):
+            pytest.fail('gwyddion is not installed: .ci/run installs the Debian package')
+        pytest.skip('gwyddion is not installed (apt-get install gwyddion)')
+    return path
+
+
+def test_afm_scan_writes_every_file_with_its_sizes_and_units(tmp_path):
+    out = tmp_path / 'scan'
+    proc = afm_scan('--params', SCAN, '--controller', 'pi', '--output', str(out), *SMALL,
+                    cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert 'of 6 lines' in proc.stdout
+    for name in ('scan.gwy', 'trace.png', 'retrace.png', 'x_error.png', 'y_error.png',
+                 'metrics.json', 'report.md'):
+        assert (out / name).stat().st_size > 0, name
+    channels = read_gwy(str(out / 'scan.gwy'))
+    assert [c.title for c in channels][:2] == ['Height (trace)', 'Height (retrace)']
+    assert channels[0].values.shape == (6, 48) and all(c.unit == 'm' for c in channels)
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['lines_done'] == 6 and metrics['interrupted'] is False
+    assert 'x_feature_error_max_m' in metrics and 'trace_retrace_offset_m' in metrics
+    # Nothing recorded is overwritten.
+    again = afm_scan('--params', SCAN, '--controller', 'pi', '--output', str(out), *SMALL,
+                     cwd=tmp_path)
+    assert again.returncode == 2 and again.stderr.count('\n') == 1
+    assert 'refusing to overwrite' in again.stderr
+
+
+def test_gwyddion_opens_the_scan_with_its_sizes_units_and_titles(tmp_path):
+    exe = gwyddion()
+    out = tmp_path / 'scan'
+    proc = afm_scan('--params', SCAN, '--controller', 'pi', '--output', str(out), *SMALL,
+                    cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    check = subprocess.run([exe, '--check', str(out / 'scan.gwy')], capture_output=True,
+                           text=True, timeout=60)
+    assert check.returncode == 0 and check.stdout.strip() == '', check.stdout + check.stderr
+    # Gwyddion reads our file and writes its own: what it wrote is what it understood.
+    resaved = tmp_path / 'resaved.gwy'
+    subprocess.run([exe, f'--convert-to-gwy={resaved}', str(out / 'scan.gwy')], check=True,
+                   timeout=60, capture_output=True)
+    import gwyfile
+    container = gwyfile.load(str(resaved))
+    field = container['/0/data']
+    assert container['/0/data/title'] == 'Height (trace)'
+    assert (field.xreal, field.yreal) == pytest.approx((10e-6, 10e-6))
+    assert (field.si_unit_xy.unitstr, field.si_unit_z.unitstr) == ('m', 'm')
+    assert field.data.shape == (6, 48)
+    ours = read_gwy(str(out / 'scan.gwy'))
+    assert np.array_equal(field.data, ours[0].values)
+    thumb = subprocess.run(['gwyddion-thumbnailer', 'kde4', '128', str(out / 'scan.gwy')],
+                           capture_output=True, timeout=60)
+    assert thumb.returncode == 0 and thumb.stdout[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_a_sample_file_from_gwyddion_is_scanned(tmp_path):
+    exe = gwyddion()
+    from afm_controllers.scan.gwyddion import write_gsf
+    heights = np.zeros((200, 300))
+    heights[:, 150:] = 50e-9                                        # a step at x = 15 um
+    write_gsf(str(tmp_path / 'step.gsf'), heights, xreal=30e-6, yreal=20e-6)
+    subprocess.run([exe, f'--convert-to-gwy={tmp_path / "step.gwy"}',
+                    str(tmp_path / 'step.gsf')], check=True, timeout=60, capture_output=True)
+    proc = afm_scan('--params', SCAN, '--controller', 'pi', '--sample',
+                    str(tmp_path / 'step.gwy'), '--output', str(tmp_path / 'out'), *SMALL,
+                    cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    trace = read_gwy(str(tmp_path / 'out' / 'scan.gwy'))[0].values
+    assert trace[:, :10].max() < 5e-9 and trace[:, -10:].min() > 45e-9
+
+
+@pytest.mark.parametrize('args, match', [
+    (['--lines', '0'], 'scan.lines = 0 is outside'),
+    (['--pixels', '1'], 'scan.pixels = 1 is outside'),
+    (['--line-rate', '-2'], 'scan.line_rate = -2.0 is outside'),
+    (['--line-rate', '0'], 'scan.line_rate = 0.0 is outside'),
+    (['--size', '29e-6'], 'outside the sample'),
+    (['--size', '25e-6', '--set', 'sample.width=80e-6', '--set', 'sample.length=80e-6',
+      '--set', 'scan.centre_x=30e-6'], 'the scan needs the x stage from'),
+    (['--sample', 'nowhere.gwy'], 'sample file .*nowhere.gwy does not exist'),
+    (['--set', 'scan.overscn=0.2'], 'unknown parameter scan.overscn'),
+    (['--set', 'sample.kind=waffle'], 'sample.kind must be one of'),
+    (['--workers', '0'], '--workers must be >= 1'),
+])
+def test_bad_input_exits_2_with_one_line(tmp_path, args, match):
+    proc = afm_scan('--params', SCAN, '--controller', 'pi', '--output', str(tmp_path / 'o'),
+                    *SMALL, *args, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert proc.stderr.count('\n') == 1, proc.stderr
+    assert re.search(match, proc.stderr), proc.stderr
+    assert not (tmp_path / 'o' / 'scan.gwy').exists()
+
+
+def test_ctrl_c_keeps_the_lines_done(tmp_path):
+    out = tmp_path / 'scan'
+    proc = subprocess.Popen([AFM_SCAN, '--params', SCAN, '--controller', 'pi', '--output',
+                             str(out), '--lines', '200', '--pixels', '32', '--line-rate', '20',
+                             '--size', '10e-6', '--progress'], cwd=tmp_path,
+                            stderr=subprocess.PIPE, stdout=subprocess.PIPE)
+    try:
+        seen = b''
+        # The bar on stderr counts lines done: interrupt once it counts some.
+        while not re.search(rb' [1-9][0-9]*/200 ', seen):
+            chunk = os.read(proc.stderr.fileno(), 4096)
+            assert chunk, f'afm-scan ended before it showed progress: {seen!r}'
+            seen += chunk
+        proc.send_signal(signal.SIGINT)
+        rest, tail = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, (rest, tail)
+    trace = read_gwy(str(out / 'scan.gwy'))[0].values
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['interrupted'] is True
+    assert 1 <= trace.shape[0] == metrics['lines_done'] < 200
+    assert np.all(np.isfinite(trace))
+
+
+@pytest.mark.slow
+def test_two_processes_give_the_image_of_one():
+    setup = load_scan(SCAN, overrides={'scan.lines': 4, 'scan.pixels': 32,
+                                       'scan.line_rate': 20.0, 'scan.size_x': 10e-6,
+                                       'scan.size_y': 10e-6, 'scan.lead_in': 0.2},
+                      controller='pi')
+    one, two = run_scan(setup, workers=1), run_scan(setup, workers=2)
+    for name in ('height_trace', 'height_retrace', 'x_error_trace', 'y_error_retrace'):
+        assert np.array_equal(getattr(one.images, name), getattr(two.images, name)), name
+
+
+@pytest.mark.slow
+def test_the_compensated_loop_images_the_grating_where_open_loop_distorts_it():
+    # The scan's goal at 1 line/s on the 3 um grating (20 um scan): features within
+    # 100 nm of the truth and trace and retrace within 50 nm with H-infinity + model
+    # inverse; the open-loop scanner (the model inverse alone) misses by micrometres,
+    # and says its feature figures cannot be trusted.
+    from afm_controllers.cli.scan import scan_metrics
+    base = {'scan.lines': 4, 'scan.pixels': 256, 'scan.line_rate': 1.0,
+            'sample.kind': 'lines'}
+    results = {}
+    for name, controller, filt in (('hinf_model', 'hinf', 'model'),
+                                   ('open_model', 'none', 'model')):
+        setup = load_scan(SCAN, overrides=base, controller=controller, filter_kind=filt)
+        results[name] = scan_metrics(run_scan(setup, workers=2), setup)
+    good, bad = results['hinf_model'], results['open_model']
+    assert good['features_reliable'] and good['x_feature_error_max_m'] < 100e-9, good
+    assert abs(good['trace_retrace_offset_m']) < 50e-9, good
+    assert bad['x_position_error_rms_m'] > 1e-6 and not bad['features_reliable'], bad
+    assert good['height_rms_error_m'] < 0.5 * bad['height_rms_error_m']
