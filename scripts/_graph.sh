@@ -34,10 +34,13 @@ afm_start() {
 }
 
 afm_pid() {
+    # "return 0", not "return": in the EXIT trap after a failed command a bare return
+    # returns that command's status, and errexit would end the stop half way.
     local i
     for i in "${!AFM_NAMES[@]}"; do
-        if [[ "${AFM_NAMES[$i]}" == "$1" ]]; then echo "${AFM_PIDS[$i]}"; return; fi
+        if [[ "${AFM_NAMES[$i]}" == "$1" ]]; then echo "${AFM_PIDS[$i]}"; return 0; fi
     done
+    return 0
 }
 
 afm_wait_line() {

@@ -41,6 +41,21 @@ def children_of(pid):
     return out
 
 
+def session_members(sid):
+    """Return the live processes of session ``sid`` (a script started in its own session)."""
+    out = []
+    for entry in os.listdir('/proc'):
+        if entry.isdigit():
+            try:
+                with open(f'/proc/{entry}/stat') as f:
+                    fields = f.read().rsplit(')', 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[3]) == sid and fields[0] != 'Z':
+                out.append(int(entry))
+    return out
+
+
 def alive(pid):
     """Whether ``pid`` runs (and is no zombie)."""
     try:
@@ -304,6 +319,19 @@ def test_ctrl_c_stops_the_whole_graph_and_keeps_the_recording(tmp_path, signals)
         last = max(stamp_of(m.data) for m in reader.messages([topic]))
         assert last == last_step * period_ns, f'{topic}: last {last}, stage stopped at ' \
             f'{last_step * period_ns}'
+
+
+@pytest.mark.parametrize('script, args', [
+    ('launch_closed_loop.sh', ['--controller', 'pi', '--duration', '0.1']),
+    ('launch_scan.sh', ['--output', 'OUT', '--lines', '4', '--pixels', '16']),
+])
+def test_a_graph_that_fails_to_start_leaves_no_node_running(tmp_path, script, args):
+    # One second is too short for some node to come up: the script must stop the others.
+    args = [str(tmp_path / 'out') if a == 'OUT' else a for a in args]
+    run = Script(script, '--bag', str(tmp_path / 'bag'), '--timeout', '1', *args)
+    assert run.finish(timeout=120) == 1, run.output
+    assert 'within 1 s' in run.output or 'exited before' in run.output, run.output
+    assert session_members(run.proc.pid) == [], run.output
 
 
 def test_a_killed_recorder_loses_at_most_about_a_second(procs, tmp_path):
