@@ -75,6 +75,7 @@ setup(
             'controller = afm_controllers.nodes.controller:main',
             'inverse_filter = afm_controllers.nodes.inverse_filter:main',
             'reference = afm_controllers.nodes.reference:main',
+            'scanner = afm_controllers.nodes.scanner:main',
             'afm-closed-loop = afm_controllers.nodes.composed:main',
             'afm-loop-bench = afm_controllers.bench.loop:main',
             'afm-sweep-bench = afm_controllers.bench.sweep:main',

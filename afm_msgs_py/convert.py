@@ -15,7 +15,8 @@ from afm_msgs_py.topics import TRUTH_FIELDS
 
 __all__ = ['stamp_ns', 'set_stamp', 'field_command', 'read_field_command', 'vector_x',
            'read_vector_x', 'measurement',
-           'read_measurement', 'truth', 'read_truth', 'clock', 'diagnostics']
+           'read_measurement', 'truth', 'read_truth', 'clock', 'diagnostics', 'image',
+           'read_image']
 
 _NS = 1_000_000_000
 
@@ -125,3 +126,32 @@ def diagnostics(ns: int, name: str, hardware_id: str, level: int, message: str,
     status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
     arr.status = [status]
     return arr
+
+
+def image(ns: int, values, frame_id: str = 'scan'):
+    """Return a ``sensor_msgs/Image`` of a 2-D float array (m): ``32FC1``, little endian."""
+    import numpy as np
+    from sensor_msgs.msg import Image
+    data = np.ascontiguousarray(values, dtype='<f4')
+    if data.ndim != 2:
+        raise MessageError(f'an image is 2-D, got shape {data.shape}')
+    msg = Image()
+    set_stamp(msg.header, ns)
+    msg.header.frame_id = frame_id
+    msg.height, msg.width = data.shape
+    msg.encoding = '32FC1'
+    msg.is_bigendian = 0
+    msg.step = 4 * data.shape[1]
+    msg.data = data.tobytes()
+    return msg
+
+
+def read_image(msg):
+    """Return ``(stamp ns, float32 array)`` of a ``32FC1`` image; refuse any other."""
+    import numpy as np
+    if msg.encoding != '32FC1' or msg.step != 4 * msg.width:
+        raise MessageError(f'expected a packed 32FC1 image, got {msg.encoding!r} with step '
+                           f'{msg.step} for width {msg.width}')
+    dtype = '>f4' if msg.is_bigendian else '<f4'
+    values = np.frombuffer(bytes(msg.data), dtype=dtype).reshape(msg.height, msg.width)
+    return stamp_ns(msg.header), values

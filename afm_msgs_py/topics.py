@@ -46,6 +46,7 @@ from typing import Tuple
 
 __all__ = ['TopicSpec', 'message_class', 'FIELD_COMMAND', 'MEASUREMENT', 'TRUTH', 'CLOCK',
            'DIAGNOSTICS', 'REFERENCE', 'COMMAND', 'TRUTH_FIELDS', 'ALL_TOPICS',
+           'SCAN_IMAGE_TRACE', 'SCAN_IMAGE_RETRACE',
            'CONTROL_QOS_DEPTH']
 
 #: Depth of the keep-last history on the control path.
@@ -90,3 +91,8 @@ REFERENCE = TopicSpec('controller/reference', 'geometry_msgs/msg/PointStamped',
 COMMAND = TopicSpec('controller/command', 'geometry_msgs/msg/Vector3Stamped',
                     'vector.x: controller output u_k in polarization units (C/m^2), stamp t_k')
 ALL_TOPICS = (FIELD_COMMAND, MEASUREMENT, TRUTH, CLOCK, DIAGNOSTICS, REFERENCE, COMMAND)
+#: The virtual scan's images, the whole field each time a line is done (NaN: not yet).
+SCAN_IMAGE_TRACE = TopicSpec('scan/image/trace', 'sensor_msgs/msg/Image',
+                             '32FC1 height (m) of the trace, row j = line j; stamp: sim time')
+SCAN_IMAGE_RETRACE = TopicSpec('scan/image/retrace', 'sensor_msgs/msg/Image',
+                               '32FC1 height (m) of the retrace; stamp: sim time')

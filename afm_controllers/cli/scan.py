@@ -132,13 +132,18 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='both axes\' controller.type; none: open loop through the filter')
     parser.add_argument('--filter', choices=('model', 'linear', 'none'),
                         help='both axes\' filter.type')
-    parser.add_argument('--output', required=True, help='output folder')
+    parser.add_argument('--output', help='output folder (required but with --graph-params)')
     parser.add_argument('--force', action='store_true', help='overwrite the output files')
     parser.add_argument('--workers', type=int, default=2,
                         help='processes: 2 runs the axes side by side, 1 in this process')
     parser.add_argument('--bag', help='form the image from this recorded scan instead')
+    parser.add_argument('--graph-params', metavar='FILE',
+                        help='write the ROS graph\'s parameter file (scripts/launch_scan.sh), '
+                        'print the scan\'s simulated duration in s, and exit')
     add_progress_options(parser)
     args = parser.parse_args(argv)
+    if not args.output and not args.graph_params:
+        parser.error('give --output DIR (or --graph-params FILE)')
     from afm_controllers.scan.engine import run_scan
     from afm_controllers.scan.output import prepare_folder, write_outputs
     from afm_controllers.scan.schema import load_scan
@@ -149,10 +154,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         overrides = parse_overrides(args)
         setup = load_scan(resolve_path(args.params), overrides=overrides,
                           controller=args.controller, filter_kind=args.filter)
+        if args.graph_params:
+            return _write_graph_params(args.graph_params, setup, force=args.force)
         prepare_folder(args.output, force=args.force)
         started = time.monotonic()
         if args.bag:
-            from afm_controllers.scan.bag import images_from_bag
+            from afm_controllers.scan.graph import images_from_bag
             run = images_from_bag(args.bag, setup)
         else:
             with progress(setup.raster.lines, 'afm-scan', enabled=progress_enabled(args),
@@ -179,6 +186,21 @@ def main(argv: Optional[List[str]] = None) -> int:
           f'trace-retrace {_nm(metrics.get("trace_retrace_offset_m"))}, height RMS error '
           f'{_nm(metrics.get("height_rms_error_m"))}; wrote {args.output}')
     return 130 if run.interrupted else 0
+
+
+def _write_graph_params(path: str, setup: Any, *, force: bool) -> int:
+    from afm_controllers.scan.graph import graph_parameters
+    text = graph_parameters(setup)
+    try:
+        with open(path, 'w' if force else 'x', encoding='utf-8') as fh:
+            fh.write(text)
+    except FileExistsError:
+        raise ScanError(f'{path} exists; refusing to overwrite it (use --force)') from None
+    except OSError as err:
+        raise ScanError(f'cannot write {path}: {err.strerror}') from err
+    r = setup.raster
+    print(f'{r.steps * r.period_ns * 1e-9!r}')
+    return 0
 
 
 def _nm(value: Any) -> str:

@@ -29,16 +29,15 @@ from __future__ import annotations
 
 import sys
 import threading
-import time
 from typing import Any, Dict, List, Optional
 
 from rcl_interfaces.msg import SetParametersResult
-from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_controllers.errors import ControllerError, NotRobustError
+from afm_controllers.nodes.stage_query import stage_actuator
 from afm_controllers.pi import PIController
 from afm_controllers.robust import check_assumptions, generalized_plant
 from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, gain_span_from,
@@ -51,16 +50,11 @@ from afm_msgs_py.ros.hotpath import StepGroup
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node)
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS, actuator_from, period_ns
 
 __all__ = ['ControllerNode', 'main']
 
 _NAMES = [s.name for s in CONTROLLER_PARAMETERS]
 _PLANT = ('plant.m', 'plant.c', 'plant.k', 'plant.gamma_r')
-#: What the controller reads from the stage for ``plant.source: stage``.
-_ACTUATOR_NAMES = [s.name for s in ALL_STAGE_PARAMETERS
-                   if s.name in ('actuator', 'control_period') or
-                   s.name.startswith(('rod.', 'shell.'))]
 
 
 class ControllerNode(Node):
@@ -154,33 +148,13 @@ class ControllerNode(Node):
         """Read the stage's actuator parameters and build its model (``plant.source: stage``)."""
         stage = str(values['plant.stage_node']) or 'stage_sim'
         wait = float(values['plant.stage_wait'])  # type: ignore[arg-type]
-        client = self.create_client(GetParameters, f'{stage}/get_parameters')
-        try:
-            deadline = time.monotonic() + wait
-            while not client.wait_for_service(timeout_sec=min(1.0, wait)):
-                if time.monotonic() >= deadline:
-                    raise ControllerError(
-                        f'plant.source is stage, but no parameter service of node {stage!r} '
-                        f'answered within plant.stage_wait = {wait:g} s; start the stage '
-                        '(or set plant.stage_node, or plant.source: parameters)')
-                self.get_logger().info(f'waiting for stage {stage!r} to design for its '
-                                       'actuator', throttle_duration_sec=5.0)
-            response = client.call(GetParameters.Request(names=_ACTUATOR_NAMES),
-                                   timeout_sec=max(1.0, deadline - time.monotonic()))
-        finally:
-            self.destroy_client(client)
-        if response is None:
-            raise ControllerError(f'stage {stage!r} did not answer its parameter request')
-        params = {name: parameter_value_to_python(value)
-                  for name, value in zip(_ACTUATOR_NAMES, response.values)}
-        missing = [name for name, value in params.items() if value is None]
-        if missing:
-            raise ControllerError(f'node {stage!r} has no parameter(s) {", ".join(missing[:3])}: '
-                                  'plant.stage_node must name a stage_sim')
-        try:
-            actuator = actuator_from(params, period_ns(params) * 1e-9)
-        except AfmStageError as err:
-            raise ControllerError(f'the actuator of stage {stage!r}: {err}') from err
+        actuator = stage_actuator(
+            self, stage, wait,
+            why=('plant.source is stage: start the stage (or set plant.stage_node, or '
+                 'plant.source: parameters), or a longer plant.stage_wait'),
+            on_wait=lambda: self.get_logger().info(
+                f'waiting for stage {stage!r} to design for its actuator',
+                throttle_duration_sec=5.0))
         plant = stage_plant(values, actuator)
         self._adopting = True
         try:

@@ -34,7 +34,8 @@ from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.schema import AXES, ScanSetup
 from afm_stage_sim.errors import AfmStageError
 
-__all__ = ['ArrayReference', 'FeedForward', 'AxisLoop', 'ScanRun', 'run_scan', 'axis_travel']
+__all__ = ['ArrayReference', 'FeedForward', 'AxisLoop', 'ScanRun', 'run_scan', 'axis_travel',
+           'check_travel']
 
 
 class ArrayReference:
@@ -66,12 +67,30 @@ class FeedForward:
         return u
 
 
-def axis_travel(parts: Any) -> tuple:
-    """Return the stage's ``(low, high)`` travel (m): the command range times the gain."""
-    p = parts.controller_params
-    gain = parts.stage.actuator.static_gain
-    low, high = float(p.get('controller.u_min', -0.37)), float(p.get('controller.u_max', 0.37))
-    return gain * low, gain * high
+def axis_travel(sections: Dict[str, Dict[str, Any]]) -> tuple:
+    """Return an axis's ``(low, high)`` travel (m): its command range times the static gain."""
+    from afm_controllers.schema import CONTROLLER_PARAMETERS
+    from afm_stage_sim.plant.schema import stage_from_parameters
+    defaults = {s.name: s.default for s in CONTROLLER_PARAMETERS}
+    p = dict(defaults, **sections['controller'])
+    try:
+        gain = stage_from_parameters(sections['stage_sim']).actuator.static_gain
+    except AfmStageError as err:
+        raise ScanError(str(err)) from err
+    return gain * float(p['controller.u_min']), gain * float(p['controller.u_max'])
+
+
+def check_travel(setup: ScanSetup) -> None:
+    """Refuse a raster that needs a stage beyond its travel."""
+    for axis in AXES:
+        low, high = axis_travel(setup.axes[axis])
+        want = setup.raster.stage_ranges()[AXES.index(axis)]
+        if want[0] < low or want[1] > high:
+            raise ScanError(
+                f'the scan needs the {axis} stage from {want[0] * 1e6:.2f} to '
+                f'{want[1] * 1e6:.2f} um; its travel is {low * 1e6:.2f} to {high * 1e6:.2f} um '
+                '(controller.u_min/u_max times the actuator\'s static gain): a smaller scan '
+                f'or scan.centre_{axis} nearer the travel\'s middle')
 
 
 def _parts(axis: str, setup: ScanSetup) -> Any:
@@ -88,7 +107,7 @@ class AxisLoop:
     """One lateral axis's closed loop, run a block of steps at a time."""
 
     def __init__(self, axis: str, setup: ScanSetup, reference: np.ndarray) -> None:
-        """Build the axis's loop from its sections; refuse a raster beyond its travel."""
+        """Build the axis's loop from its sections and the raster's references."""
         self.axis = axis
         open_loop = setup.drive == 'open_loop'
         parts = _parts(axis, setup)
@@ -101,15 +120,6 @@ class AxisLoop:
             self.report = (f'open loop: the reference through the filter alone, u = r / '
                            f'{gain:.6g} m per C/m^2 (the actuator\'s static gain)')
         self.parts = parts._replace(reference=ref, controller=controller)
-        low, high = axis_travel(parts)
-        r = setup.raster
-        want = r.stage_ranges()[AXES.index(axis)]
-        if want[0] < low or want[1] > high:
-            raise ScanError(
-                f'the scan needs the {axis} stage from {want[0] * 1e6:.2f} to '
-                f'{want[1] * 1e6:.2f} um; its travel is {low * 1e6:.2f} to {high * 1e6:.2f} um '
-                '(controller.u_min/u_max times the actuator\'s static gain): a smaller scan '
-                f'or scan.centre_{axis} nearer the travel\'s middle')
 
     def run(self, steps: int) -> Dict[str, np.ndarray]:
         """Run ``steps`` more periods; return their measurement, displacement and field."""
@@ -211,6 +221,7 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
     A ``KeyboardInterrupt`` during the scan ends it after the lines done: the
     returned run says ``interrupted`` and holds their image.
     """
+    check_travel(setup)
     r = setup.raster
     k_all = np.arange(r.steps, dtype=np.int64)
     refs = dict(zip(AXES, r.references(k_all)))

@@ -140,7 +140,8 @@ class StageSimNode(Node):
                                                 topics.TRUTH.name, qos, event_callbacks=lean)
         self._pub_clock = self.create_publisher(
             topics.CLOCK.message_class(), topics.CLOCK.name,
-            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE), event_callbacks=lean)
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
+            event_callbacks=lean) if values['clock.publish'] else None
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
         self.create_subscription(topics.FIELD_COMMAND.message_class(),
@@ -256,7 +257,8 @@ class StageSimNode(Node):
         # The measurement first: it is what the loop waits for, so its peers can
         # work while the clock and truth go out (they carry the same stamp).
         self._pub_meas.publish(convert.measurement(ns, stage.measurement))
-        self._pub_clock.publish(convert.clock(ns))
+        if self._pub_clock is not None:
+            self._pub_clock.publish(convert.clock(ns))
         if stage.step_index % self._decimation == 0:
             if sample is None:
                 values = (stage.actuator.displacement, stage.actuator.velocity, stage.polarization,
@@ -302,7 +304,8 @@ class StageSimNode(Node):
         self._finished = True
         self._publish_diagnostics()
         for pub in (self._pub_meas, self._pub_truth, self._pub_clock, self._pub_diag):
-            pub.wait_for_all_acked(Duration(seconds=2.0))
+            if pub is not None:
+                pub.wait_for_all_acked(Duration(seconds=2.0))
         wall = time.monotonic() - (self._first_step_wall or time.monotonic())
         steps = self.stage.step_index
         self.get_logger().info(f'run complete: {steps} steps ({self.awaiting_ns * 1e-9:g} s '

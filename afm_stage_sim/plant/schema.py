@@ -141,6 +141,8 @@ STAGE_PARAMETERS = (
                   low=0.0, high=60.0),
     ParameterSpec('run.duration', 0.0, 'simulated time after which the stage stops and the '
                   'node exits with status 0, s (0: run until stopped)', low=0.0, high=1.0e7),
+    ParameterSpec('clock.publish', True, 'publish /clock (false on all stages but one of a '
+                  'graph that runs several: one clock, the x stage\'s in a scan)'),
 )
 ALL_STAGE_PARAMETERS = STAGE_PARAMETERS + HYSTERESIS_PARAMETERS
 _SPECS = {spec.name: spec for spec in ALL_STAGE_PARAMETERS}

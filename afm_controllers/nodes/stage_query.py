@@ -1,0 +1,68 @@
+"""Ask a running ``stage_sim`` for its actuator, through its parameter service.
+
+The controller (``plant.source: stage``) designs for the stage's actuator and the
+``scanner`` drives an open-loop axis through its static gain: both read the stage's
+``actuator``, ``rod.*``, ``shell.*`` and ``control_period`` parameters and build the same
+model the stage runs (:func:`afm_stage_sim.plant.schema.actuator_from`).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+from rcl_interfaces.srv import GetParameters
+from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
+
+from afm_controllers.errors import ControllerError
+from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS, actuator_from, period_ns
+
+__all__ = ['ACTUATOR_NAMES', 'stage_actuator']
+
+#: The stage parameters that define its actuator.
+ACTUATOR_NAMES = [s.name for s in ALL_STAGE_PARAMETERS
+                  if s.name in ('actuator', 'control_period') or
+                  s.name.startswith(('rod.', 'shell.'))]
+
+
+def stage_actuator(node: Node, stage: str, wait: float, *, why: str,
+                   on_wait: Callable[[], None] = lambda: None, spin: bool = False) -> Any:
+    """Return the actuator model of the stage node ``stage`` (a name relative to ``node``).
+
+    Waits up to ``wait`` wall seconds for its parameter service, calling ``on_wait``
+    about once a second; ``why`` ends the error raised when none answers.  ``spin``:
+    the node is not spinning yet (its ``__init__``), so this call spins it for the answer.
+    """
+    client = node.create_client(GetParameters, f'{stage}/get_parameters')
+    try:
+        deadline = time.monotonic() + wait
+        while not client.wait_for_service(timeout_sec=min(1.0, wait)):
+            if time.monotonic() >= deadline:
+                raise ControllerError(f'no parameter service of node {stage!r} answered within '
+                                      f'{wait:g} s; {why}')
+            on_wait()
+        request = GetParameters.Request(names=ACTUATOR_NAMES)
+        left = max(1.0, deadline - time.monotonic())
+        if spin:
+            import rclpy
+            future = client.call_async(request)
+            rclpy.spin_until_future_complete(node, future, timeout_sec=left)
+            response = future.result() if future.done() else None
+        else:
+            response = client.call(request, timeout_sec=left)
+    finally:
+        node.destroy_client(client)
+    if response is None:
+        raise ControllerError(f'stage {stage!r} did not answer its parameter request')
+    params = {name: parameter_value_to_python(value)
+              for name, value in zip(ACTUATOR_NAMES, response.values)}
+    missing = [name for name, value in params.items() if value is None]
+    if missing:
+        raise ControllerError(f'node {stage!r} has no parameter(s) {", ".join(missing[:3])}: '
+                              'it must be a stage_sim')
+    try:
+        return actuator_from(params, period_ns(params) * 1e-9)
+    except AfmStageError as err:
+        raise ControllerError(f'the actuator of stage {stage!r}: {err}') from err

@@ -1,0 +1,116 @@
+"""The scan on the ROS graph: one parameter file for every node, and the image from a bag.
+
+:func:`graph_parameters` writes what ``scripts/launch_scan.sh`` starts the graph with: the
+``scanner`` section (the scan file's, with the command line's values) and, under ``/x``
+and ``/y``, each axis's ``stage_sim``, ``controller`` and ``inverse_filter`` with the
+overrides applied, ``run.duration`` = the raster's steps, the stages' start conditions,
+and ``clock.publish: false`` on the y stage (one ``/clock``).  File paths are absolute,
+so the file works from anywhere.
+
+:func:`images_from_bag` forms the scan's images from a recording of that graph: each
+axis's truth and measurement at each step (:func:`afm_msgs_py.bag.runs.read_run`), fed
+to the same :class:`~afm_controllers.scan.imaging.ImageAccumulator` as ``afm-scan``,
+so a lockstep graph gives the offline engine's image sample for sample.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Dict
+
+import numpy as np
+
+from afm_controllers.errors import ScanError
+from afm_controllers.scan.engine import ScanRun, check_travel
+from afm_controllers.scan.imaging import ImageAccumulator
+from afm_controllers.scan.schema import AXES, ScanSetup
+from afm_msgs_py.parameters import format_parameter_file
+
+__all__ = ['graph_parameters', 'images_from_bag']
+
+
+def graph_parameters(setup: ScanSetup, *, record: bool = True) -> str:
+    """Return the text of the graph's parameter file; see the module docstring."""
+    check_travel(setup)
+    if setup.filter_kind == 'none':
+        raise ScanError('--filter none (no hysteresis at all) exists offline only: on the '
+                        'graph the stage always has its hysteresis; use model or linear')
+    r = setup.raster
+    feedback = setup.drive == 'feedback'
+    sections: Dict[str, Dict[str, Any]] = {'/scanner': dict(setup.scanner)}
+    for axis in AXES:
+        nodes = setup.axes[axis]
+        stage = dict(nodes['stage_sim'])
+        stage['run.duration'] = r.steps * r.period_ns * 1e-9
+        # The first measurement waits for its subscribers: scanner, controller, recorder.
+        stage['start.measurement_subscribers'] = 1 + int(feedback) + int(record)
+        stage['start.truth_subscribers'] = 1 + int(record)
+        stage['clock.publish'] = axis == 'x'
+        stage['truth.decimation'] = 1
+        sections[f'/{axis}/stage_sim'] = stage
+        controller = dict(nodes['controller'])
+        if setup.controller:
+            controller['controller.type'] = setup.controller
+        if feedback:
+            sections[f'/{axis}/controller'] = controller
+        filt = dict(nodes['inverse_filter'])
+        if setup.filter_kind:
+            filt['filter.type'] = setup.filter_kind
+        sections[f'/{axis}/inverse_filter'] = filt
+    header = (f'The virtual scan\'s graph: {r.pixels} x {r.lines} at {r.line_rate:g} lines/s, '
+              f'{r.steps} steps; written by afm-scan --graph-params.')
+    return '\n'.join(format_parameter_file(node, values, header if node == '/scanner' else '')
+                     for node, values in sections.items())
+
+
+def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
+    """Form the scan's images from a recorded scan (the lines both axes completed)."""
+    from afm_msgs_py.bag.runs import read_run
+    from afm_msgs_py.errors import BagError
+    r = setup.raster
+    series = {}
+    for axis in AXES:
+        try:
+            series[axis] = read_run(path, namespace=f'/{axis}')
+        except BagError as err:
+            raise ScanError(f'{path}: not a recorded scan ({err})') from err
+    k_of = {axis: np.rint(s.time / (r.period_ns * 1e-9)).astype(np.int64)
+            for axis, s in series.items()}
+    # Steps 0..n-1 that both axes recorded, in order and without a gap.
+    n = r.steps
+    for axis in AXES:
+        k = k_of[axis]
+        have = np.zeros(r.steps + 1, dtype=bool)
+        have[k[(k >= 0) & (k <= r.steps)]] = True
+        missing = np.flatnonzero(~have[:r.steps])
+        n = min(n, int(missing[0]) if missing.size else r.steps)
+    if n < 1:
+        raise ScanError(f'{path}: no step of the scan was recorded on both axes')
+    k_all = np.arange(n, dtype=np.int64)
+    values = {}
+    for axis in AXES:
+        index = np.searchsorted(k_of[axis], k_all)
+        values[axis] = (series[axis].measurement[index], series[axis].displacement[index])
+    refs = r.references(k_all)
+    ox, oy = setup.offset
+    p = setup.scanner
+    acc = ImageAccumulator(r, setup.sample, offset=(ox, oy),
+                           placement=str(p['image.placement']),
+                           coupling=(float(p['coupling.y_to_x']), float(p['coupling.x_to_y'])),
+                           noise_rms=float(p['height.noise_rms']), seed=int(p['height.seed']))
+    acc.add(k_all, refs[0], refs[1], values['x'][0], values['y'][0], values['x'][1],
+            values['y'][1])
+    lines = r.lines if n >= r.steps else int(r.phase(np.array([n]))[0][0])
+    if lines < 1:
+        raise ScanError(f'{path}: the recording ends before the scan\'s first line was done')
+    # Fields outside the amplifier's limits, which the stage clamped (both stages share
+    # /diagnostics, so the counters are not told apart there).
+    from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS
+    defaults = {s.name: s.default for s in ALL_STAGE_PARAMETERS}
+    clamped = {}
+    for axis in AXES:
+        stage = dict(defaults, **setup.axes[axis]['stage_sim'])
+        field = series[axis].field[np.searchsorted(k_of[axis], k_all)]
+        clamped[axis] = int(np.count_nonzero((field < float(stage['amplifier.E_min'])) |
+                                             (field > float(stage['amplifier.E_max']))))
+    reports = {axis: f'recorded on the ROS graph ({path})' for axis in AXES}
+    return ScanRun(acc.images(lines), reports, clamped, n, interrupted=lines < r.lines)

@@ -1,0 +1,117 @@
+#!/usr/bin/env bash
+# Launch the virtual AFM scan on the ROS graph -- the scanner and, in the namespaces /x
+# and /y, each axis's stage_sim, controller and inverse_filter -- record it (MCAP), stop
+# it when the raster is done (or on Ctrl-C), and write afm-scan's output folder from the
+# recording.  Takes afm-scan's options.  Exit status: 0 if every node ended cleanly, 1 if
+# one failed, 2 on bad arguments, 130 when interrupted (the lines done are written).
+set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/_graph.sh"
+
+usage() {
+    cat <<USAGE
+usage: $(basename "$0") --bag DIR --output DIR [--params FILE] [--sample NAME|FILE]
+                        [--set NAME=VALUE]... [--size X [Y]] [--offset X Y] [--lines N]
+                        [--pixels M] [--line-rate HZ] [--controller pi|p|onoff|h2|hinf|none]
+                        [--filter model|linear] [--force]
+                        [--domain-id N] [--discovery localhost|subnet] [--timeout S]
+  afm-scan's options (sizes in m); --output DIR receives scan.gwy, the PNGs, metrics.json
+  and report.md, formed from the recording in --bag DIR
+$AFM_COMMON_USAGE
+  (default params: config/scan.yaml; --duration is the raster's own and is not taken)
+USAGE
+}
+
+PARAMS="$AFM_REPO/config/scan.yaml" OUTPUT="" CONTROLLER="" FORCE=0
+declare -a SCAN_ARGS=()
+own_option() {
+    AFM_SHIFT=2
+    case "$1" in
+        --output) OUTPUT="${2:?--output needs a folder}" ;;
+        --controller) CONTROLLER="${2:?--controller needs a type}"; SCAN_ARGS+=("$1" "$2") ;;
+        --sample|--set|--lines|--pixels|--line-rate|--filter)
+            SCAN_ARGS+=("$1" "${2:?$1 needs a value}") ;;
+        --offset) SCAN_ARGS+=("$1" "${2:?--offset needs X Y}" "${3:?--offset needs X Y}"); AFM_SHIFT=3 ;;
+        --size)
+            SCAN_ARGS+=("$1" "${2:?--size needs X [Y]}")
+            if [[ $# -ge 3 && "$3" != --* ]]; then SCAN_ARGS+=("$3"); AFM_SHIFT=3; fi ;;
+        --force) FORCE=1; AFM_SHIFT=1 ;;
+        --duration) echo "error: --duration: a scan lasts as long as its raster" >&2; exit 2 ;;
+        --no-record) echo "error: a scan is formed from its recording: give --bag DIR" >&2; exit 2 ;;
+        *) AFM_SHIFT=0 ;;
+    esac
+}
+afm_parse_options own_option "$@"
+afm_check_common || exit 2
+[[ -n "$OUTPUT" ]] || { echo "error: --output DIR is required" >&2; exit 2; }
+(( FORCE )) && SCAN_ARGS+=(--force)
+
+BIN="$(afm_find_bin)"
+afm_private_dds
+afm_setup
+form_image() {
+    # afm-scan's output folder from the recording (the lines done, if stopped early).
+    "$BIN/afm-scan" --params "$PARAMS" "${SCAN_ARGS[@]}" --bag "$BAG" --output "$OUTPUT" --quiet
+}
+# Ctrl-C: stop the graph, keep the bag, and still form the image of the lines done.
+trap 'trap "" INT TERM; set +e; echo "interrupted: stopping the graph" >&2; afm_stop_all;
+      afm_keep_logs "$BAG"; [[ -d "$BAG" ]] && form_image; afm_cleanup; exit 130' INT TERM
+# One parameter file for the whole graph, checked as afm-scan checks a scan.
+GRAPH="$AFM_LOGS/graph.yaml"
+DURATION="$("$BIN/afm-scan" --params "$PARAMS" "${SCAN_ARGS[@]}" --graph-params "$GRAPH")" ||
+    exit 2
+# The output folder is refused now, not after the scan, if it holds a scan already.
+if (( ! FORCE )) && [[ -e "$OUTPUT/scan.gwy" ]]; then
+    echo "error: $OUTPUT already holds scan.gwy; refusing to overwrite (use --force)" >&2; exit 2
+fi
+echo "scan on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($ROS_AUTOMATIC_DISCOVERY_RANGE): $DURATION s of" \
+     "simulated time, logs in $AFM_LOGS"
+
+P=(--ros-args --params-file "$GRAPH")
+AFM_RECORDER_ARGS="-p topics_regex:=^/(x|y|scan)/" afm_start_recorder
+for axis in x y; do
+    if [[ "$CONTROLLER" != none ]]; then
+        afm_start "controller_$axis" "$BIN/controller" "${P[@]}" -r "__ns:=/$axis"
+    fi
+    afm_start "inverse_filter_$axis" "$BIN/inverse_filter" "${P[@]}" -r "__ns:=/$axis"
+done
+for axis in x y; do
+    afm_wait_line "inverse_filter_$axis" 'inverse_filter ready' "$TIMEOUT"
+    if [[ "$CONTROLLER" != none ]]; then
+        afm_wait_line "controller_$axis" 'controller ready|waiting for stage' "$TIMEOUT"
+    fi
+done
+# Each stage's first measurement waits for its subscribers (controller, scanner, recorder).
+for axis in x y; do
+    afm_start "stage_$axis" "$BIN/stage_sim" "${P[@]}" -r "__ns:=/$axis"
+done
+# Open loop: the scanner asks each stage for its actuator, so it starts after them.
+afm_start scanner "$BIN/scanner" "${P[@]}"
+for axis in x y; do afm_wait_line "stage_$axis" 'stage_sim ready' "$TIMEOUT"; done
+afm_wait_line scanner 'scanner ready' "$TIMEOUT"
+
+# Run until both stages end their raster, watching every other node.
+echo "scanning ..."
+while kill -0 "$(afm_pid stage_x)" 2>/dev/null || kill -0 "$(afm_pid stage_y)" 2>/dev/null; do
+    if [[ -t 2 || "${AFM_PROGRESS:-0}" == 1 ]]; then
+        line="$(grep -h 'scan: ' "$AFM_LOGS/scanner.log" 2>/dev/null | tail -n 1 | sed 's/.*\]: //' || true)"
+        [[ -n "$line" ]] && printf '\r%s' "$line" >&2
+    fi
+    for name in "${AFM_NAMES[@]}"; do
+        [[ "$name" == stage_x || "$name" == stage_y ]] && continue
+        if ! kill -0 "$(afm_pid "$name")" 2>/dev/null; then
+            echo "error: $name stopped during the scan; its log ends:" >&2
+            tail -n 10 "$AFM_LOGS/$name.log" >&2
+            AFM_FAILED=1
+            break 2
+        fi
+    done
+    sleep 0.2
+done
+[[ -t 2 || "${AFM_PROGRESS:-0}" == 1 ]] && printf '\n' >&2
+afm_stop stage_x stage_y
+afm_stop_all
+grep -h 'recorder closed' "$AFM_LOGS/recorder.log" | sed 's/.*\]: //' || true
+afm_keep_logs "$BAG"
+trap - INT TERM
+form_image || AFM_FAILED=1
+exit "$AFM_FAILED"

@@ -1,0 +1,110 @@
+"""The virtual scan on the ROS graph: launch_scan.sh as a user runs it, against afm-scan."""
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from afm_controllers.scan.gwyddion import read_gwy
+from afm_msgs_py.bag.reader import BagReader
+from test_recording_graph import Script, stop_leftover_scripts  # noqa: F401 (autouse)
+
+pytestmark = pytest.mark.ros
+
+REPO = Path(__file__).resolve().parent.parent
+AFM_SCAN = str(Path(sys.executable).with_name('afm-scan'))
+#: 4 lines of 32 pixels over 10 um at 20 lines/s: 4,000 steps per axis.
+SMALL = ['--lines', '4', '--pixels', '32', '--line-rate', '20', '--size', '10e-6',
+         '--set', 'scan.lead_in=0.2']
+
+
+def offline(tmp_path, *args):
+    """Return the channels afm-scan writes for ``args`` offline."""
+    out = tmp_path / 'offline'
+    proc = subprocess.run([AFM_SCAN, '--output', str(out), *args], capture_output=True,
+                          text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    return read_gwy(str(out / 'scan.gwy'))
+
+
+@pytest.mark.parametrize('controller', ['pi', 'none'])
+def test_the_graphs_image_equals_the_offline_engines_sample_for_sample(tmp_path, controller):
+    bag, out = tmp_path / 'bag', tmp_path / 'out'
+    run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), '--controller',
+                 controller, *SMALL)
+    assert run.finish(timeout=400) == 0, run.output
+    assert run.orphans() == [], run.output
+    graph = read_gwy(str(out / 'scan.gwy'))
+    for ours, theirs in zip(graph, offline(tmp_path, '--controller', controller, *SMALL)):
+        assert ours.title == theirs.title
+        assert np.array_equal(ours.values, theirs.values), ours.title
+    # The scanner's own last image, as rqt_image_view or Foxglove show it, is the same.
+    with open(next(bag.glob('*.mcap')), 'rb') as fh:
+        images = [m for _, _, m in make_reader(fh).iter_messages(
+            topics=['/scan/image/trace'])]
+    assert len(images) == 4                                           # one per line
+    last = BagReader(bag)
+    decoded = [last.decode(m) for m in last.messages(['/scan/image/trace'])][-1]
+    assert (decoded.encoding, decoded.height, decoded.width) == ('32FC1', 4, 32)
+    values = np.frombuffer(bytes(decoded.data), dtype='<f4').reshape(4, 32)
+    assert np.array_equal(values, graph[0].values.astype(np.float32))
+    assert (bag / 'logs' / 'scanner.log').is_file()
+
+
+def test_ctrl_c_keeps_the_lines_done_in_the_image_and_the_bag(tmp_path):
+    import rclpy
+    bag, out = tmp_path / 'bag', tmp_path / 'out'
+    run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), '--controller',
+                 'pi', '--lines', '400', '--pixels', '16', '--line-rate', '50', '--size',
+                 '10e-6', '--set', 'scan.lead_in=0.1')
+    run.wait_for('scanning')
+    rclpy.init()
+    try:
+        probe = rclpy.create_node('scan_probe')
+        deadline = time.monotonic() + 60
+
+        def clocks():
+            return [i.node_namespace for i in probe.get_publishers_info_by_topic('/clock')]
+
+        # Both stages known by name (an endpoint can be seen before its node's name).
+        while probe.count_publishers('/y/stage/measurement') < 1 or not clocks() or \
+                any(ns.startswith('_NODE') for ns in clocks()):
+            assert time.monotonic() < deadline, 'the stages were not discovered'
+            rclpy.spin_once(probe, timeout_sec=0.1)
+        # One clock for both axes: the y stage does not publish /clock.
+        assert clocks() == ['/x']
+        probe.destroy_node()
+    finally:
+        rclpy.shutdown()
+    deadline = time.monotonic() + 120
+    while not (bag / 'metadata.yaml').exists() or BagReader(bag).counts.get(
+            '/scan/image/trace', 0) < 3:
+        assert time.monotonic() < deadline, 'the scan did not run'
+        time.sleep(0.5)      # polling the bag on disk: the script offers no other signal
+    run.proc.send_signal(2)
+    assert run.finish(timeout=120) == 130, run.output
+    assert 'Traceback' not in run.output and run.orphans() == [], run.output
+    assert BagReader(bag).complete
+    assert (out / 'scan.gwy').is_file(), run.output
+    trace = read_gwy(str(out / 'scan.gwy'))[0].values
+    assert 3 <= trace.shape[0] < 400 and np.all(np.isfinite(trace))
+
+
+@pytest.mark.parametrize('args, match', [
+    (['--lines', '0'], 'scan.lines = 0 is outside'),
+    (['--filter', 'none'], 'exists offline only'),
+    (['--duration', '3'], 'a scan lasts as long as its raster'),
+    (['--size', '40e-6'], 'outside the sample'),
+])
+def test_bad_scan_arguments_exit_2_before_anything_starts(tmp_path, args, match):
+    env = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent))
+    proc = subprocess.run(['bash', str(REPO / 'scripts' / 'launch_scan.sh'), '--bag',
+                           str(tmp_path / 'b'), '--output', str(tmp_path / 'o'), *args],
+                          env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and match in proc.stderr, proc.stderr
+    assert not (tmp_path / 'b').exists()
