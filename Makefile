@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .PHONY: venv lock demo test bench fidelity filter-model bags table41 chapter7 adaptive \
-	adaptive-loop lint clean
+	adaptive-loop scan-demo lint clean
 
 venv: $(STAMP)
 
@@ -41,6 +41,7 @@ bench: venv
 	$(BIN)/afm-record-bench
 	$(BIN)/afm-identify-bench
 	$(BIN)/afm-sweep-bench
+	$(BIN)/afm-scan-bench
 
 # Regenerate the committed reference bags (refuses to overwrite: remove them first).
 bags: venv
@@ -70,6 +71,11 @@ adaptive: venv
 adaptive-loop: venv
 	$(BIN)/afm-adaptive --closed-loop --params config/closed_loop.yaml --output docs/adaptive_loop \
 		--heating 1e-4 --frequency 10 --duration 6 --force
+
+# The virtual scan's images: no feedback, PI, H-infinity + model inverse at two line rates
+# (docs/scan, about 4 minutes).
+scan-demo: venv
+	$(BIN)/afm-scan-demo --output docs/scan --force
 
 lint: venv
 	$(BIN)/python -m pytest -q test/test_flake8.py test/test_pep257.py

@@ -71,6 +71,8 @@ setup(
             'afm-open-loop-demo = afm_stage_sim.cli.open_loop_demo:main',
             'afm-sim = afm_controllers.cli.sim:main',
             'afm-scan = afm_controllers.cli.scan:main',
+            'afm-scan-demo = afm_controllers.cli.scan_demo:main',
+            'afm-scan-bench = afm_controllers.bench.scan:main',
             'afm-sweep = afm_controllers.cli.sweep:main',
             'controller = afm_controllers.nodes.controller:main',
             'inverse_filter = afm_controllers.nodes.inverse_filter:main',

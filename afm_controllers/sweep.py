@@ -14,6 +14,12 @@ controller; ``filter.*``: the inverse filter; ``reference.*``: the reference;
 everything else of the stage, ``control_period`` included).  Every value is
 checked against its schema before any task is submitted.
 
+A base file with a ``scanner`` section (config/scan.yaml) makes a study of virtual
+scans (:mod:`afm_controllers.scan`, what ``afm-scan`` runs, one process per run): the
+scanner's parameters by name (``scan.line_rate``, ``sample.pitch``), an axis node's
+parameter for one axis with its prefix (``x.controller.Kc``) or for both without one
+(``controller.Kc``); the rows hold the image metrics (:data:`SCAN_METRICS`).
+
 Draws use common random numbers: draw ``i`` is the same for every grid point,
 so designs are compared on the same stages.  Distributions:
 ``normal(mean, std)``, ``lognormal(median, sigma)`` (``ln X ~ N(ln median,
@@ -43,7 +49,8 @@ from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS
 
 __all__ = ['SweepError', 'Distribution', 'Study', 'Run', 'parse_set', 'parse_draw',
-           'section_of', 'run_one', 'scalar_value', 'METRICS', 'DISTRIBUTIONS']
+           'section_of', 'run_one', 'scalar_value', 'study_kind', 'METRICS', 'SCAN_METRICS',
+           'DISTRIBUTIONS']
 
 
 class SweepError(ControllerError):
@@ -53,6 +60,14 @@ class SweepError(ControllerError):
 #: Columns every row has after the varied parameters.
 METRICS = ('rms_error_m', 'max_error_m', 'saturated_s', 'stable_gain_low', 'stable_gain_high',
            'phase_margin_deg', 'disk_margin', 'performance')
+#: Columns of a scan study's rows (afm-scan's metrics.json names).
+SCAN_METRICS = ('x_feature_error_max_m', 'x_feature_error_rms_m', 'trace_retrace_offset_m',
+                'x_pitch_error_pct', 'x_nonlinearity_m', 'x_position_error_rms_m',
+                'y_position_error_rms_m', 'height_rms_error_m', 'features_reliable')
+#: The two figures a report plots and the third it tabulates, per kind of study.
+HEADLINES = {'loop': ('rms_error_m', 'max_error_m', 'saturated_s'),
+             'scan': ('x_position_error_rms_m', 'x_feature_error_max_m',
+                      'trace_retrace_offset_m')}
 DISTRIBUTIONS = ('normal', 'lognormal', 'uniform', 'randint')
 
 _SECTION_OF: Dict[str, Tuple[str, ParameterSpec]] = {}
@@ -65,8 +80,17 @@ for _section, _specs in (('stage_sim', ALL_STAGE_PARAMETERS),
         _SECTION_OF.setdefault(_spec.name, (_section, _spec))
 
 
-def section_of(name: str) -> Tuple[str, ParameterSpec]:
+def study_kind(sections: Dict[str, Dict[str, Any]]) -> str:
+    """Return ``scan`` for a scan file's sections (a ``/scanner`` one), else ``loop``."""
+    return 'scan' if '/scanner' in sections else 'loop'
+
+
+def section_of(name: str, kind: str = 'loop') -> Tuple[str, ParameterSpec]:
     """Return the node section and the schema entry of parameter ``name``.
+
+    In a scan study (``kind='scan'``) the section is ``/scanner``, ``/x/<node>`` or
+    ``/y/<node>`` for a prefixed axis parameter, and ``/*/<node>`` (both axes) for one
+    without a prefix.
 
     Examples
     --------
@@ -74,7 +98,11 @@ def section_of(name: str) -> Tuple[str, ParameterSpec]:
     'controller'
     >>> section_of('hysteresis.eta')[0]
     'stage_sim'
+    >>> section_of('scan.line_rate', 'scan')[0], section_of('x.controller.Kc', 'scan')[0]
+    ('/scanner', '/x/controller')
     """
+    if kind == 'scan':
+        return _scan_section_of(name)
     found = _SECTION_OF.get(name)
     if found is None:
         close = difflib.get_close_matches(name, list(_SECTION_OF), n=3)
@@ -82,6 +110,27 @@ def section_of(name: str) -> Tuple[str, ParameterSpec]:
             ' (names are the nodes\' parameters: controller.Kc, hysteresis.eta, ...)'
         raise SweepError(f'unknown parameter {name!r}{hint}')
     return found
+
+
+def _scan_section_of(name: str) -> Tuple[str, ParameterSpec]:
+    from afm_controllers.scan.schema import SCANNER_PARAMETERS
+    for spec in SCANNER_PARAMETERS:
+        if spec.name == name and name != 'control_period':
+            return '/scanner', spec
+    axis, _, rest = name.partition('.')
+    prefixed = axis in ('x', 'y') and bool(rest)
+    try:
+        section, spec = section_of(rest if prefixed else name)
+    except SweepError:
+        scanner = [s.name for s in SCANNER_PARAMETERS]
+        close = difflib.get_close_matches(name, scanner + list(_SECTION_OF), n=3)
+        hint = f'; did you mean {", ".join(close)}?' if close else ''
+        raise SweepError(f'unknown scan parameter {name!r}{hint} (the scanner\'s, or an axis '
+                         'node\'s: x.controller.Kc for one axis, controller.Kc for both)'
+                         ) from None
+    if section == 'reference':
+        raise SweepError(f'{name}: a scan\'s references are its raster\'s (scan.*)')
+    return (f'/{axis}/{section}' if prefixed else f'/*/{section}'), spec
 
 
 def _coerce(spec: ParameterSpec, value: Any) -> Any:
@@ -114,7 +163,7 @@ def _checked(name: str, spec: ParameterSpec, value: Any, what: str) -> Any:
     return value
 
 
-def parse_set(text: str) -> Tuple[str, List[Any]]:
+def parse_set(text: str, kind: str = 'loop') -> Tuple[str, List[Any]]:
     """Parse ``NAME=V1,V2,...`` of ``--set`` into the name and its checked values.
 
     Examples
@@ -126,7 +175,7 @@ def parse_set(text: str) -> Tuple[str, List[Any]]:
     name = name.strip()
     if not sep or not name or not values.strip():
         raise SweepError(f'--set {text!r}: expected NAME=V1,V2,... (e.g. controller.Kc=200,300)')
-    _, spec = section_of(name)
+    _, spec = section_of(name, kind)
     if isinstance(spec.default, list):
         raise SweepError(f'--set {name}: array parameters cannot be swept')
     parsed = [_checked(name, spec, scalar_value(v), f'--set {name}') for v in values.split(',')]
@@ -155,7 +204,7 @@ class Distribution:
         return int(rng.integers(int(a), int(b), endpoint=True))
 
 
-def parse_draw(text: str) -> Distribution:
+def parse_draw(text: str, study: str = 'loop') -> Distribution:
     """Parse ``NAME=DIST(a,b)`` of ``--draw``.
 
     Examples
@@ -181,7 +230,7 @@ def parse_draw(text: str) -> Distribution:
     if len(args) != 2 or not all(math.isfinite(v) for v in args):
         raise SweepError(f'--draw {name}: {kind} takes two finite numbers, got '
                          f'{match.group(2)!r}')
-    _, spec = section_of(name)
+    _, spec = section_of(name, study)
     integer = isinstance(spec.default, int) and not isinstance(spec.default, bool)
     if integer != (kind == 'randint') or isinstance(spec.default, (bool, str, list)):
         want = 'randint(low, high)' if integer else 'normal, lognormal or uniform'
@@ -224,6 +273,21 @@ class Study:
     controller: Optional[str] = None
     filter_kind: Optional[str] = None
 
+    @property
+    def kind(self) -> str:
+        """Return ``loop`` (closed-loop runs) or ``scan`` (virtual scans)."""
+        return study_kind(self.sections)
+
+    @property
+    def metrics(self) -> Tuple[str, ...]:
+        """Return the figure columns of this kind of study's rows."""
+        return SCAN_METRICS if self.kind == 'scan' else METRICS
+
+    @property
+    def headline(self) -> Tuple[str, str, str]:
+        """Return the two columns a report plots and the third it tabulates."""
+        return HEADLINES[self.kind]
+
     def __post_init__(self) -> None:
         """Check the grid and draws: distinct names, draws with a count, every draw valid."""
         names = [n for n, _ in self.grid] + [d.name for d in self.draws]
@@ -250,7 +314,7 @@ class Study:
         for index in range(self.n_draws):
             values = {}
             for dist in self.draws:
-                spec = section_of(dist.name)[1]
+                spec = section_of(dist.name, self.kind)[1]
                 values[dist.name] = _checked(dist.name, spec, dist.sample(rng),
                                              f'draw {index} of --draw {dist.name}')
             drawn.append(values)
@@ -282,7 +346,14 @@ class Study:
         """Return the base sections with ``run``'s values set in their node sections."""
         out = {name: dict(values) for name, values in self.sections.items()}
         for name, value in run.values.items():
-            out[section_of(name)[0]][name] = value
+            section = section_of(name, self.kind)[0]
+            if section.startswith('/*/'):                  # an axis node's, on both axes
+                for axis in ('x', 'y'):
+                    out.setdefault(f'/{axis}/{section[3:]}', {})[name] = value
+            elif section.startswith(('/x/', '/y/')):
+                out.setdefault(section, {})[name.partition('.')[2]] = value
+            else:
+                out.setdefault(section, {})[name] = value
         return out
 
     def check_first(self) -> None:
@@ -290,6 +361,13 @@ class Study:
         from afm_controllers.engine import build_loop, loop_steps
         first = self.runs()[0]
         try:
+            if self.kind == 'scan':
+                from afm_controllers.scan.engine import check_travel
+                from afm_controllers.scan.schema import ScanSetup
+                check_travel(ScanSetup.from_sections(self.sections_for(first),
+                                                     controller=self.controller,
+                                                     filter_kind=self.filter_kind))
+                return
             parts = build_loop(self.sections_for(first), controller=self.controller,
                                filter_kind=self.filter_kind)
             loop_steps(self.duration, self.after, parts.stage.period)
@@ -313,17 +391,32 @@ def run_one(sections: Dict[str, Dict[str, Any]], duration: float, after: float,
     """
     from afm_controllers.engine import build_loop, loop_steps, run_metrics, simulate
     start = time.perf_counter()
-    row: Dict[str, Any] = dict.fromkeys(METRICS, float('nan'))
+    scan = study_kind(sections) == 'scan'
+    row: Dict[str, Any] = dict.fromkeys(SCAN_METRICS if scan else METRICS, float('nan'))
     row['error'] = ''
     try:
-        parts = build_loop(sections, controller=controller, filter_kind=filter_kind)
-        run = simulate(parts, loop_steps(duration, after, parts.stage.period))
-        row.update(run_metrics(parts, run, after))
+        if scan:
+            row.update(_scan_row(sections, controller, filter_kind))
+        else:
+            parts = build_loop(sections, controller=controller, filter_kind=filter_kind)
+            run = simulate(parts, loop_steps(duration, after, parts.stage.period))
+            row.update(run_metrics(parts, run, after))
     except (AfmStageError, ControllerError, FloatingPointError) as err:
         row['error'] = f'{type(err).__name__}: {err}'
     row['wall_s'] = time.perf_counter() - start
     row['worker'] = _worker_address()
     return row
+
+
+def _scan_row(sections: Dict[str, Dict[str, Any]], controller: Optional[str],
+              filter_kind: Optional[str]) -> Dict[str, Any]:
+    """Scan in this process (a worker's) and return the metrics of :data:`SCAN_METRICS`."""
+    from afm_controllers.cli.scan import scan_metrics
+    from afm_controllers.scan.engine import run_scan
+    from afm_controllers.scan.schema import ScanSetup
+    setup = ScanSetup.from_sections(sections, controller=controller, filter_kind=filter_kind)
+    metrics = scan_metrics(run_scan(setup, workers=1), setup)
+    return {name: float(metrics[name]) for name in SCAN_METRICS}
 
 
 def _worker_address() -> str:

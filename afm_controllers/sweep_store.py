@@ -22,9 +22,8 @@ from afm_controllers.sweep import METRICS, Run, Study, SweepError, section_of
 
 __all__ = ['ResultsFolder', 'COLUMNS_AFTER']
 
-#: Columns after the varied parameters and the draw index.
+#: Columns after the varied parameters and the draw index (a scan study's: its metrics).
 COLUMNS_AFTER = METRICS + ('wall_s', 'worker', 'error')
-_FLOATS = set(METRICS) | {'wall_s'}
 
 
 class ResultsFolder:
@@ -33,8 +32,10 @@ class ResultsFolder:
     def __init__(self, path: str, study: Study, *, force: bool = False) -> None:
         self.path = path
         self.study = study
+        self._after = study.metrics + ('wall_s', 'worker', 'error')
+        self._floats = set(study.metrics) | {'wall_s'}
         self.columns = ['run', *study.varied] + (['draw'] if study.draws else []) + \
-            list(COLUMNS_AFTER)
+            list(self._after)
         self.rows: Dict[str, Dict[str, Any]] = {}
         meta = os.path.join(path, 'study.json')
         if os.path.exists(path) and not os.path.isdir(path):
@@ -71,14 +72,14 @@ class ResultsFolder:
         out: Dict[str, Any] = {}
         for name in self.columns:
             text = row.get(name, '')
-            if name in _FLOATS:
+            if name in self._floats:
                 out[name] = float(text) if text else math.nan
             elif name == 'draw':
                 out[name] = int(text)
             elif name in ('run', 'worker', 'error'):
                 out[name] = text
             else:
-                default = section_of(name)[1].default
+                default = section_of(name, self.study.kind)[1].default
                 kind = type(default)
                 out[name] = (text == 'True') if kind is bool else kind(text)
         return out
@@ -122,8 +123,8 @@ class ResultsFolder:
         row: Dict[str, Any] = {'run': run.key, **run.values}
         if self.study.draws:
             row['draw'] = run.draw
-        row.update({name: result.get(name, math.nan if name in _FLOATS else '')
-                    for name in COLUMNS_AFTER})
+        row.update({name: result.get(name, math.nan if name in self._floats else '')
+                    for name in self._after})
         self.rows[run.key] = row
         with open(self._journal, 'a', newline='', encoding='utf-8') as fh:
             csv.DictWriter(fh, self.columns).writerow(row)

@@ -249,3 +249,16 @@ def test_empty_pixels_are_filled_from_their_row():
 def test_a_scan_off_the_sample_is_refused():
     with pytest.raises(ScanError, match='outside the sample'):
         GRATING.check_covers(-1e-6, 5e-6, 0, 5e-6)
+
+
+def test_a_row_along_a_feature_edge_is_not_measured():
+    # A row whose heights hover around the mid level crosses it at random: the
+    # metrics skip it instead of reporting its spurious edges as misplaced features.
+    r = Raster(**SCAN)
+    im = _image(r, GRATING)
+    trace = im.height_trace.copy()
+    rows = np.flatnonzero(np.ptp(im.truth, axis=1) > 0)
+    trace[rows[0]] = 0.5e-7 + 1e-9 * np.random.default_rng(0).standard_normal(r.pixels)
+    m = image_metrics(trace, im.height_retrace, im.truth, r.pixel_size, sample_pitch=3e-6)
+    assert m['x_rows_skipped'] >= 1
+    assert m['x_feature_error_max_m'] < 0.1 * r.pixel_size[0]

@@ -250,3 +250,53 @@ def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path):
     assert len(final) == 8 and len({r['run'] for r in final}) == 8
     for before in kept:                              # the kept rows were not re-run
         assert next(r for r in final if r['run'] == before['run']) == before
+
+
+SCAN = str(ROOT / 'config' / 'scan.yaml')
+SCAN_SMALL = ['--set', 'scan.lines=4', '--set', 'scan.pixels=32', '--set', 'scan.size_x=10e-6',
+              '--set', 'scan.size_y=10e-6', '--set', 'scan.lead_in=0.2']
+
+
+@pytest.mark.parametrize('name, section', [
+    ('scan.line_rate', '/scanner'),
+    ('sample.pitch', '/scanner'),
+    ('x.controller.Kc', '/x/controller'),
+    ('y.hysteresis.eta', '/y/stage_sim'),
+    ('controller.Kc', '/*/controller'),
+])
+def test_scan_study_names_find_their_node(name, section):
+    from afm_controllers.sweep import section_of
+    assert section_of(name, 'scan')[0] == section
+
+
+@pytest.mark.parametrize('text, match', [
+    ('reference.r0=0.0', "a scan's references are its raster's"),
+    ('x.controler.Kc=1.0', "unknown scan parameter 'x.controler.Kc'"),
+    ('scan.line_rate=-1', r'scan.line_rate = -1.0 is outside'),
+])
+def test_bad_scan_study_values_are_refused(text, match):
+    with pytest.raises(SweepError, match=match):
+        parse_set(text, 'scan')
+
+
+def test_a_scan_study_row_is_afm_scans_metrics(tmp_path, capsys):
+    # Each row is afm-scan with those values: the same image metrics, to the bit.
+    out = tmp_path / 'study'
+    assert sweep(['--params', SCAN, '--controller', 'pi', '--set', 'scan.line_rate=10,20',
+                  *SCAN_SMALL, '--output', str(out), '--workers', '2']) == 0
+    got = rows(out)
+    assert len(got) == 2 and not any(r['error'] for r in got)
+    from afm_controllers.cli.scan import main as afm_scan
+    scan_out = tmp_path / 'scan'
+    capsys.readouterr()
+    assert afm_scan(['--params', SCAN, '--controller', 'pi', '--line-rate', '20', '--lines', '4',
+                     '--pixels', '32', '--size', '10e-6', '--set', 'scan.lead_in=0.2',
+                     '--output', str(scan_out), '--workers', '1']) == 0
+    metrics = json.loads((scan_out / 'metrics.json').read_text())
+    row = next(r for r in got if float(r['scan.line_rate']) == 20.0)
+    for name in ('x_feature_error_max_m', 'trace_retrace_offset_m', 'height_rms_error_m'):
+        assert float(row[name]) == metrics[name], name
+    assert '## Failed runs' not in (out / 'report.md').read_text()
+    # A closed-loop option that means nothing for a scan is refused.
+    assert sweep(['--params', SCAN, '--duration', '1', '--output', str(tmp_path / 'x')]) == 2
+    assert 'a scan lasts as long as its raster' in capsys.readouterr().err

@@ -25,7 +25,8 @@ from typing import Any, Dict, List, Optional
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.schema import CONTROLLER_TYPES
-from afm_controllers.sweep import Run, Study, SweepError, parse_draw, parse_set, run_one
+from afm_controllers.sweep import (Run, Study, SweepError, parse_draw, parse_set, run_one,
+                                   study_kind)
 from afm_controllers.sweep_report import write_report
 from afm_controllers.sweep_store import ResultsFolder
 from afm_stage_sim.errors import AfmStageError
@@ -40,8 +41,10 @@ _WORKER_ENV = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THR
 def parser() -> argparse.ArgumentParser:
     """Return the command line of ``afm-sweep``."""
     p = argparse.ArgumentParser(prog='afm-sweep', description=__doc__.split('\n')[0])
-    p.add_argument('--params', required=True, help='base closed-loop parameter file')
-    p.add_argument('--controller', choices=CONTROLLER_TYPES, help='override controller.type')
+    p.add_argument('--params', required=True, help='base closed-loop parameter file, or a '
+                   'scan file (config/scan.yaml: a study of virtual scans)')
+    p.add_argument('--controller', choices=CONTROLLER_TYPES + ('none',),
+                   help='override controller.type (none: open-loop scans)')
     p.add_argument('--filter', choices=('model', 'linear', 'none'), help='override filter.type')
     p.add_argument('--set', action='append', default=[], metavar='NAME=V1,V2,...',
                    help='grid values of one parameter (repeat: the cartesian product)')
@@ -50,8 +53,8 @@ def parser() -> argparse.ArgumentParser:
                    'lognormal(median,sigma), uniform(low,high), randint(low,high)')
     p.add_argument('--draws', type=int, default=0, help='draws per grid point')
     p.add_argument('--seed', type=int, default=0, help='seed of the draws')
-    p.add_argument('--duration', type=float, default=4.0, help='simulated seconds per run')
-    p.add_argument('--after', type=float, default=2.0, help='errors from this time on, s')
+    p.add_argument('--duration', type=float, help='simulated seconds per run (default 4)')
+    p.add_argument('--after', type=float, help='errors from this time on, s (default 2)')
     p.add_argument('--output', required=True, help='results folder (resumed if it holds '
                    'this study)')
     where = p.add_mutually_exclusive_group()
@@ -67,13 +70,28 @@ def parser() -> argparse.ArgumentParser:
 
 def _study(args: argparse.Namespace) -> Study:
     from afm_controllers.cli.sim import load_closed_loop
+    from afm_stage_sim.io.parameter_file import load_parameter_file
     if args.draws < 0 or args.retries < 0:
         raise SweepError('--draws and --retries must be >= 0')
     if args.workers is not None and args.workers < 1:
         raise SweepError(f'--workers must be >= 1, got {args.workers}')
-    return Study(load_closed_loop(args.params), grid=[parse_set(s) for s in args.set],
-                 draws=[parse_draw(d) for d in args.draw], n_draws=args.draws, seed=args.seed,
-                 duration=args.duration, after=args.after, controller=args.controller,
+    sections = load_parameter_file(args.params)
+    kind = study_kind(sections)
+    if kind == 'scan':
+        if args.duration is not None or args.after is not None:
+            raise SweepError('--duration and --after are for closed-loop studies: a scan '
+                             'lasts as long as its raster (scan.lines, scan.line_rate)')
+        if args.controller == 'none':
+            sections['/scanner'] = dict(sections['/scanner'], **{'scan.drive': 'open_loop'})
+    else:
+        sections = load_closed_loop(args.params)
+        if args.controller == 'none':
+            raise SweepError('--controller none (open loop) is for scan studies')
+    return Study(sections, grid=[parse_set(s, kind) for s in args.set],
+                 draws=[parse_draw(d, kind) for d in args.draw], n_draws=args.draws,
+                 seed=args.seed, duration=4.0 if args.duration is None else args.duration,
+                 after=2.0 if args.after is None else args.after,
+                 controller=None if args.controller == 'none' else args.controller,
                  filter_kind=args.filter)
 
 

@@ -4,7 +4,9 @@ On a grating, features are its edges: along each row (x) and each column (y), th
 crossings of the mid level (halfway between the 5th and 95th percentile heights),
 located to a fraction of a pixel by linear interpolation between the two pixels
 around the crossing.  Positions are in scan coordinates (m, pixel centres at
-``(i + 1/2) dx``).
+``(i + 1/2) dx``).  Only rows that cross the mid level as often as the undistorted
+image's row does are measured (``rows_skipped`` counts the others: rows along a
+feature's edge, whose heights hover around the mid level).
 
 * **pitch** (``pitch_x_m``): the slope of a uniform straight grid ``p = a + n P`` fitted
   by least squares to the rising edges of every row (the edge index ``n`` from the
@@ -148,12 +150,20 @@ def _direction(image: np.ndarray, truth: np.ndarray, pixel: float,
                sample_pitch: Optional[float]) -> Dict[str, float]:
     level = mid_level(truth)
     found, true_edges = _row_edges(image, pixel, level), _row_edges(truth, pixel, level)
+    # A row along a feature's edge (a pillar's side parallel to the row) reads heights
+    # around the mid level and crosses it at random: only rows that show as many
+    # edges as the undistorted image are measured, as a user picks clean profiles.
+    clean = [i for i, (e, t) in enumerate(zip(found, true_edges)) if e.size == t.size]
+    skipped = sum(1 for e, t in zip(found, true_edges) if (e.size or t.size)) - \
+        sum(1 for i in clean if found[i].size)
+    found = [found[i] for i in clean]
+    true_edges = [true_edges[i] for i in clean]
     fft = fft_pitch(image, pixel)
     guess = sample_pitch if sample_pitch else fft
     fit = grid_fit(found, guess) if any(e.size for e in true_edges) else None
     out = {'pitch_fft_m': fft, 'pitch_m': NAN, 'pitch_error_pct': NAN,
            'pitch_spread_pct': NAN, 'nonlinearity_m': NAN, 'feature_error_rms_m': NAN,
-           'feature_error_max_m': NAN, 'edges': 0.0}
+           'feature_error_max_m': NAN, 'edges': 0.0, 'rows_skipped': float(skipped)}
     if fit is None:
         return out
     _, pitch, residuals, local = fit

@@ -1,0 +1,94 @@
+"""``afm-scan-bench``: the virtual scan's speed and image quality against its goals.
+
+Side by side in one run: the offline engine on one process against two (the axes side
+by side) on the same short scan; the full offline scan (``--lines`` x ``--pixels``,
+default 256 x 256 at 1 line/s, the shipped H-infinity + model inverse) with its image
+metrics; and, unless ``--no-graph``, ``scripts/launch_scan.sh`` end to end (start to
+image file) on a 64 x 64 scan at 10 lines/s.  Prints a Markdown table per part with
+PASS/FAIL against the goals of ``docs/benchmarks.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import List, Optional
+
+__all__ = ['main']
+
+_REPO = Path(__file__).resolve().parents[2]
+
+
+def _timed_scan(overrides: dict, workers: int, controller: Optional[str] = None,
+                filter_kind: Optional[str] = None):
+    from afm_controllers.cli.scan import scan_metrics
+    from afm_controllers.scan.engine import run_scan
+    from afm_controllers.scan.schema import load_scan
+    from afm_stage_sim.io.paths import resolve_path
+    setup = load_scan(resolve_path('package://afm_stage/config/scan.yaml'),
+                      overrides=overrides, controller=controller, filter_kind=filter_kind)
+    start = time.perf_counter()
+    run = run_scan(setup, workers=workers)
+    wall = time.perf_counter() - start
+    return wall, setup, scan_metrics(run, setup)
+
+
+def _verdict(ok: bool) -> str:
+    return 'PASS' if ok else 'FAIL'
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run the benches and print the tables."""
+    parser = argparse.ArgumentParser(prog='afm-scan-bench', description=__doc__.split('\n')[0])
+    parser.add_argument('--lines', type=int, default=256, help='lines of the full scan')
+    parser.add_argument('--pixels', type=int, default=256, help='pixels of the full scan')
+    parser.add_argument('--no-graph', action='store_true', help='skip the ROS graph part')
+    args = parser.parse_args(argv)
+    short = {'scan.lines': 16, 'scan.pixels': args.pixels, 'scan.line_rate': 1.0}
+    one, setup, _ = _timed_scan(short, workers=1)
+    two, _, _ = _timed_scan(short, workers=2)
+    steps = setup.raster.steps
+    print('## Offline: one process against two\n')
+    print(f'{short["scan.lines"]} lines x {args.pixels} px at 1 line/s, {steps} steps per axis, '
+          'H-infinity + model inverse on both axes\n')
+    print('| processes | wall (s) | steps/s per axis | speed-up |')
+    print('|---|---|---|---|')
+    print(f'| 1 | {one:.1f} | {2 * steps / one:,.0f} | 1.00x |')
+    print(f'| 2 | {two:.1f} | {steps / two:,.0f} | {one / two:.2f}x |')
+    full = {'scan.lines': args.lines, 'scan.pixels': args.pixels, 'scan.line_rate': 1.0}
+    wall, setup, m = _timed_scan(full, workers=2)
+    sim = setup.raster.duration
+    print(f'\n## Offline: {args.lines} x {args.pixels} at 1 line/s\n')
+    print('| simulated (s) | wall (s) | sim s / wall s | goal | feature max error (nm) | goal '
+          '| trace-retrace (nm) | goal | height RMS error (nm) |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    feat, trr = m['x_feature_error_max_m'], m['trace_retrace_offset_m']
+    print(f'| {sim:.1f} | {wall:.1f} | {sim / wall:.2f} | {_verdict(wall <= 60)} <= 60 s | '
+          f'{feat * 1e9:.1f} | {_verdict(feat < 100e-9)} < 100 | {trr * 1e9:.1f} | '
+          f'{_verdict(abs(trr) < 50e-9)} < 50 | {m["height_rms_error_m"] * 1e9:.1f} |')
+    if not args.no_graph:
+        with tempfile.TemporaryDirectory() as tmp:
+            env = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent))
+            start = time.perf_counter()
+            proc = subprocess.run(
+                ['bash', str(_REPO / 'scripts' / 'launch_scan.sh'), '--bag', f'{tmp}/bag',
+                 '--output', f'{tmp}/out', '--lines', '64', '--pixels', '64', '--line-rate',
+                 '10'], env=env, capture_output=True, text=True)
+            graph = time.perf_counter() - start
+        print('\n## ROS graph: launch_scan.sh, 64 x 64 at 10 lines/s, start to image file\n')
+        print('| wall (s) | exit | goal |')
+        print('|---|---|---|')
+        print(f'| {graph:.0f} | {proc.returncode} | '
+              f'{_verdict(proc.returncode == 0 and graph <= 300)} <= 300 s |')
+        if proc.returncode:
+            print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
