@@ -43,6 +43,8 @@ def test_the_layers_exist_as_subpackages():
         assert f'afm_stage_sim.{layer}' in ALL_MODULES, layer
     for layer in ('ros', 'bag', 'nodes', 'cli'):
         assert f'afm_msgs_py.{layer}' in ALL_MODULES, layer
+    for layer in ('scan', 'nodes', 'cli', 'bench'):
+        assert f'afm_controllers.{layer}' in ALL_MODULES, layer
 
 
 @pytest.mark.parametrize('module', CORE_MODULES)
