@@ -221,16 +221,18 @@ afm_wait_recorder_sees() {
     for topic in "$@"; do afm_wait_line recorder "publishers on $topic\$" "$TIMEOUT"; done
 }
 
-afm_run_until_stage_ends() {
-    # Wait for stage_sim to end its run while watching the others; then stop them all.
-    local stage_pid name line shown=""
-    stage_pid="$(afm_pid stage_sim)"
-    echo "running ${DURATION} s of simulated time ..."
-    while kill -0 "$stage_pid" 2>/dev/null; do
-        # The stage's progress line (steps done / total, steps/s, ETA), on a terminal only
-        # (or with AFM_PROGRESS=1): a run piped into a file stays clean.
+afm_watch_until_ended() {
+    # afm_watch_until_ended LOG PATTERN NAME...: wait until every node NAME has ended while
+    # watching the others (one that stops fails the run); on a terminal (or with
+    # AFM_PROGRESS=1) show LOG's last line matching PATTERN. Then stop the NAMEs.
+    local log="$1" pattern="$2" name own line shown="" running watched
+    shift 2
+    while :; do
+        running=0
+        for name in "$@"; do kill -0 "$(afm_pid "$name")" 2>/dev/null && running=1; done
+        (( running )) || break
         if [[ -t 2 || "${AFM_PROGRESS:-0}" == 1 ]]; then
-            line="$(grep -h 'progress:' "$AFM_LOGS/stage_sim.log" 2>/dev/null | tail -n 1 |
+            line="$(grep -h "$pattern" "$AFM_LOGS/$log.log" 2>/dev/null | tail -n 1 |
                     sed 's/.*\]: //' || true)"
             if [[ -n "$line" && "$line" != "$shown" ]]; then
                 printf '\r%s' "$line" >&2
@@ -238,7 +240,9 @@ afm_run_until_stage_ends() {
             fi
         fi
         for name in "${AFM_NAMES[@]}"; do
-            [[ "$name" == stage_sim ]] && continue
+            watched=1
+            for own in "$@"; do [[ "$name" == "$own" ]] && watched=0; done
+            (( watched )) || continue
             if ! kill -0 "$(afm_pid "$name")" 2>/dev/null; then
                 echo "error: $name stopped during the run; its log ends:" >&2
                 tail -n 10 "$AFM_LOGS/$name.log" >&2
@@ -249,7 +253,13 @@ afm_run_until_stage_ends() {
         sleep 0.2
     done
     [[ -n "$shown" ]] && printf '\n' >&2
-    afm_stop stage_sim
+    afm_stop "$@"
+}
+
+afm_run_until_stage_ends() {
+    # Wait for stage_sim to end its run (its progress lines shown); then stop them all.
+    echo "running ${DURATION} s of simulated time ..."
+    afm_watch_until_ended stage_sim 'progress:' stage_sim
     afm_stop_all
     grep -h 'run complete' "$AFM_LOGS/stage_sim.log" | sed 's/.*\]: //' || true
     if (( RECORD )); then

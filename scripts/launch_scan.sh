@@ -91,24 +91,7 @@ afm_wait_line scanner 'scanner ready' "$TIMEOUT"
 
 # Run until both stages end their raster, watching every other node.
 echo "scanning ..."
-while kill -0 "$(afm_pid stage_x)" 2>/dev/null || kill -0 "$(afm_pid stage_y)" 2>/dev/null; do
-    if [[ -t 2 || "${AFM_PROGRESS:-0}" == 1 ]]; then
-        line="$(grep -h 'scan: ' "$AFM_LOGS/scanner.log" 2>/dev/null | tail -n 1 | sed 's/.*\]: //' || true)"
-        [[ -n "$line" ]] && printf '\r%s' "$line" >&2
-    fi
-    for name in "${AFM_NAMES[@]}"; do
-        [[ "$name" == stage_x || "$name" == stage_y ]] && continue
-        if ! kill -0 "$(afm_pid "$name")" 2>/dev/null; then
-            echo "error: $name stopped during the scan; its log ends:" >&2
-            tail -n 10 "$AFM_LOGS/$name.log" >&2
-            AFM_FAILED=1
-            break 2
-        fi
-    done
-    sleep 0.2
-done
-[[ -t 2 || "${AFM_PROGRESS:-0}" == 1 ]] && printf '\n' >&2
-afm_stop stage_x stage_y
+afm_watch_until_ended scanner 'scan: ' stage_x stage_y
 afm_stop_all
 grep -h 'recorder closed' "$AFM_LOGS/recorder.log" | sed 's/.*\]: //' || true
 afm_keep_logs "$BAG"

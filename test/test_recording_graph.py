@@ -26,34 +26,25 @@ ENV = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent),
            AFM_DOMAIN_ID=os.environ['ROS_DOMAIN_ID'])
 
 
-def children_of(pid):
-    """Return the process ids whose parent is ``pid`` (from /proc)."""
-    out = []
+def _stats():
+    """Yield ``(pid, fields after the command name)`` of every process in /proc."""
     for entry in os.listdir('/proc'):
         if entry.isdigit():
             try:
                 with open(f'/proc/{entry}/stat') as f:
-                    fields = f.read().rsplit(')', 1)[1].split()
+                    yield int(entry), f.read().rsplit(')', 1)[1].split()
             except OSError:
                 continue
-            if int(fields[1]) == pid:
-                out.append(int(entry))
-    return out
+
+
+def children_of(pid):
+    """Return the process ids whose parent is ``pid``."""
+    return [p for p, fields in _stats() if int(fields[1]) == pid]
 
 
 def session_members(sid):
     """Return the live processes of session ``sid`` (a script started in its own session)."""
-    out = []
-    for entry in os.listdir('/proc'):
-        if entry.isdigit():
-            try:
-                with open(f'/proc/{entry}/stat') as f:
-                    fields = f.read().rsplit(')', 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[3]) == sid and fields[0] != 'Z':
-                out.append(int(entry))
-    return out
+    return [p for p, fields in _stats() if int(fields[3]) == sid and fields[0] != 'Z']
 
 
 def alive(pid):

@@ -28,8 +28,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_controllers.errors import ControllerError, ScanError
-from afm_controllers.scan.imaging import ImageAccumulator
-from afm_controllers.scan.schema import (AXES, SCANNER_PARAMETERS, raster_from, sample_from)
+from afm_controllers.scan.schema import (AXES, SCANNER_PARAMETERS, accumulator_from,
+                                         raster_from, sample_from, scan_offset)
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
@@ -66,21 +66,10 @@ class ScannerNode(Node):
         values = resolve_parameter_paths(schema_values(self, SCANNER_PARAMETERS),
                                          self.get_fully_qualified_name(), sys.argv)
         try:
-            self.raster = raster_from(values)
+            self.raster = r = raster_from(values)
             sample = sample_from(values)
-            ox = float(values['scan.offset_x'])  # type: ignore[arg-type]
-            oy = float(values['scan.offset_y'])  # type: ignore[arg-type]
-            offset = (ox if ox >= 0 else 0.5 * sample.width,
-                      oy if oy >= 0 else 0.5 * sample.length)
-            r = self.raster
-            sample.check_covers(offset[0] - r.half_travel_x, offset[0] + r.half_travel_x,
-                                offset[1] - 0.5 * r.size_y, offset[1] + 0.5 * r.size_y)
-            self.images = ImageAccumulator(
-                r, sample, offset=offset, placement=str(values['image.placement']),
-                coupling=(float(values['coupling.y_to_x']),  # type: ignore[arg-type]
-                          float(values['coupling.x_to_y'])),  # type: ignore[arg-type]
-                noise_rms=float(values['height.noise_rms']),  # type: ignore[arg-type]
-                seed=int(values['height.seed']))  # type: ignore[call-overload]
+            sample.check_covers(*r.sample_span(scan_offset(values, sample)))
+            self.images = accumulator_from(values, r, sample)
         except (ScanError, AfmStageError) as err:
             raise ConfigurationError(str(err)) from err
         r = self.raster

@@ -29,7 +29,7 @@ import numpy as np
 from afm_controllers.engine import build_loop
 from afm_controllers.errors import ControllerError, ScanError
 from afm_controllers.loop import run_closed_loop
-from afm_controllers.scan.imaging import ImageAccumulator, ScanImages
+from afm_controllers.scan.imaging import ScanImages
 from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.schema import AXES, ScanSetup
 from afm_stage_sim.errors import AfmStageError
@@ -225,12 +225,7 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
     r = setup.raster
     k_all = np.arange(r.steps, dtype=np.int64)
     refs = dict(zip(AXES, r.references(k_all)))
-    ox, oy = setup.offset
-    p = setup.scanner
-    acc = ImageAccumulator(r, setup.sample, offset=(ox, oy),
-                           placement=str(p['image.placement']),
-                           coupling=(float(p['coupling.y_to_x']), float(p['coupling.x_to_y'])),
-                           noise_rms=float(p['height.noise_rms']), seed=int(p['height.seed']))
+    acc = setup.accumulator()
     loops: Dict[str, Any]
     if workers >= 2:
         loops = {axis: _Remote(axis, setup, refs[axis]) for axis in AXES}

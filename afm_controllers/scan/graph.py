@@ -21,7 +21,6 @@ import numpy as np
 
 from afm_controllers.errors import ScanError
 from afm_controllers.scan.engine import ScanRun, check_travel
-from afm_controllers.scan.imaging import ImageAccumulator
 from afm_controllers.scan.schema import AXES, ScanSetup
 from afm_msgs_py.parameters import format_parameter_file
 
@@ -91,12 +90,7 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
         index = np.searchsorted(k_of[axis], k_all)
         values[axis] = (series[axis].measurement[index], series[axis].displacement[index])
     refs = r.references(k_all)
-    ox, oy = setup.offset
-    p = setup.scanner
-    acc = ImageAccumulator(r, setup.sample, offset=(ox, oy),
-                           placement=str(p['image.placement']),
-                           coupling=(float(p['coupling.y_to_x']), float(p['coupling.x_to_y'])),
-                           noise_rms=float(p['height.noise_rms']), seed=int(p['height.seed']))
+    acc = setup.accumulator()
     acc.add(k_all, refs[0], refs[1], values['x'][0], values['y'][0], values['x'][1],
             values['y'][1])
     lines = r.lines if n >= r.steps else int(r.phase(np.array([n]))[0][0])

@@ -141,6 +141,15 @@ class Raster:
         y = (self.centre_y - 0.5 * self.size_y, self.centre_y + 0.5 * self.size_y)
         return x, y
 
+    def sample_span(self, offset: Tuple[float, float]) -> Tuple[float, float, float, float]:
+        """Return the sample area ``(x_low, x_high, y_low, y_high)`` (m) the commands cover.
+
+        ``offset`` is the scan's centre on the sample; the overscan is included.
+        """
+        ox, oy = offset
+        hx, hy = self.half_travel_x, 0.5 * self.size_y
+        return ox - hx, ox + hx, oy - hy, oy + hy
+
     def times(self, k: np.ndarray) -> np.ndarray:
         """Return ``t_k`` (s) from integer step indices, as the nodes compute it."""
         return np.asarray(k, dtype=np.int64) * self.period_ns * 1e-9

@@ -15,7 +15,7 @@ from typing import Any, Dict, Mapping, Optional, Tuple
 
 from afm_controllers.errors import ScanError
 from afm_controllers.scan.gwyddion import read_sample
-from afm_controllers.scan.imaging import PLACEMENTS
+from afm_controllers.scan.imaging import PLACEMENTS, ImageAccumulator
 from afm_controllers.scan.raster import Y_MOTIONS, Raster
 from afm_controllers.scan.samples import (SAMPLE_KINDS, LineGrating, PillarGrating, Sample,
                                           Step, rough_surface)
@@ -23,7 +23,8 @@ from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.io.parameter_file import load_parameter_file
 
 __all__ = ['AXES', 'AXIS_NODES', 'DRIVES', 'SCANNER_PARAMETERS', 'ScanSetup', 'load_scan',
-           'sample_from', 'raster_from', 'check_scanner_value', 'coerce_scanner_value']
+           'sample_from', 'raster_from', 'scan_offset', 'accumulator_from',
+           'check_scanner_value', 'coerce_scanner_value']
 
 AXES = ('x', 'y')
 AXIS_NODES = ('stage_sim', 'controller', 'inverse_filter')
@@ -147,6 +148,23 @@ def raster_from(params: Mapping[str, Any]) -> Raster:
                   centre_y=float(p['scan.centre_y']))
 
 
+def scan_offset(params: Mapping[str, Any], sample: Sample) -> Tuple[float, float]:
+    """Return the scan's centre on the sample (m): ``scan.offset_*``, negative the centre."""
+    ox, oy = float(params['scan.offset_x']), float(params['scan.offset_y'])
+    return (ox if ox >= 0 else 0.5 * sample.width, oy if oy >= 0 else 0.5 * sample.length)
+
+
+def accumulator_from(params: Mapping[str, Any], raster: Raster,
+                     sample: Sample) -> ImageAccumulator:
+    """Return the empty images of a scan with these scanner parameters."""
+    return ImageAccumulator(raster, sample, offset=scan_offset(params, sample),
+                            placement=str(params['image.placement']),
+                            coupling=(float(params['coupling.y_to_x']),
+                                      float(params['coupling.x_to_y'])),
+                            noise_rms=float(params['height.noise_rms']),
+                            seed=int(params['height.seed']))
+
+
 @dataclass(frozen=True)
 class ScanSetup:
     """Everything a scan needs: the scanner's values, raster, sample and both axes' loops."""
@@ -161,9 +179,11 @@ class ScanSetup:
     @property
     def offset(self) -> Tuple[float, float]:
         """Return the scan's centre on the sample (m)."""
-        ox, oy = float(self.scanner['scan.offset_x']), float(self.scanner['scan.offset_y'])
-        return (ox if ox >= 0 else 0.5 * self.sample.width,
-                oy if oy >= 0 else 0.5 * self.sample.length)
+        return scan_offset(self.scanner, self.sample)
+
+    def accumulator(self) -> ImageAccumulator:
+        """Return the scan's empty images."""
+        return accumulator_from(self.scanner, self.raster, self.sample)
 
     @property
     def drive(self) -> str:
@@ -173,9 +193,7 @@ class ScanSetup:
     def check(self) -> None:
         """Refuse a scan that leaves the sample or whose axes' periods disagree."""
         r = self.raster
-        ox, oy = self.offset
-        hx = r.half_travel_x
-        self.sample.check_covers(ox - hx, ox + hx, oy - 0.5 * r.size_y, oy + 0.5 * r.size_y)
+        self.sample.check_covers(*r.sample_span(self.offset))
         for axis in AXES:
             period = float(self.axes[axis]['stage_sim'].get('control_period', 1e-4))
             if not math.isclose(period, r.period, rel_tol=1e-12):
