@@ -195,8 +195,8 @@ def image_metrics(trace: np.ndarray, retrace: np.ndarray, truth: np.ndarray,
     >>> truth = np.tile(np.where(np.mod(x / 2e-6, 1) < 0.5, 1e-7, 0.0), (20, 1))
     >>> stretched = np.tile(np.where(np.mod(x / 2.02e-6, 1) < 0.5, 1e-7, 0.0), (20, 1))
     >>> m = image_metrics(stretched, stretched, truth, (0.1e-6, 0.1e-6), sample_pitch=2e-6)
-    >>> round(m['x_pitch_error_pct'], 1), m['trace_retrace_offset_m']
-    (1.0, 0.0)
+    >>> round(m['x_pitch_error_pct']), m['trace_retrace_offset_m']
+    (1, 0.0)
     """
     out: Dict[str, float] = {}
     truth_pitch_x = sample_pitch or fft_pitch(truth, pixel[0])

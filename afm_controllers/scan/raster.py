@@ -51,8 +51,8 @@ class Raster:
     >>> r.steps, r.steps_per_line
     (5000, 1000.0)
     >>> x, y = r.references(np.array([1000, 1250, 1500, 1750]))
-    >>> np.round(x * 1e6, 3), np.round(y * 1e6, 3)
-    (array([15. , 20. , 25. , 20. ]), array([16.25, 16.25, 16.25, 16.25]))
+    >>> [round(v * 1e6, 3) for v in x.tolist()], [round(v * 1e6, 3) for v in y.tolist()]
+    ([15.0, 20.0, 25.0, 20.0], [16.25, 16.25, 16.25, 16.25])
     """
 
     size_x: float = 20e-6
