@@ -183,3 +183,37 @@ def test_the_compensated_loop_images_the_grating_where_open_loop_distorts_it():
     assert abs(good['trace_retrace_offset_m']) < 50e-9, good
     assert bad['x_position_error_rms_m'] > 1e-6 and not bad['features_reliable'], bad
     assert good['height_rms_error_m'] < 0.5 * bad['height_rms_error_m']
+
+
+def _recorded(setup, drop):
+    """Each axis's run as read_run returns it from a bag, with the steps ``drop`` missing."""
+    from types import SimpleNamespace
+    from afm_controllers.scan.engine import AxisLoop
+    r = setup.raster
+    refs = r.references(np.arange(r.steps))
+    out = {}
+    for i, axis in enumerate(('x', 'y')):
+        run = AxisLoop(axis, setup, refs[i]).run(r.steps)
+        keep = np.setdiff1d(np.arange(r.steps), drop)
+        out[f'/{axis}'] = SimpleNamespace(
+            time=keep * r.period_ns * 1e-9, measurement=run['measurement'][keep],
+            displacement=run['displacement'][keep], field=run['field'][keep], counters={})
+    return out
+
+
+@pytest.mark.parametrize('drop, lines', [(np.arange(0, 80), 4), (np.array([3000]), 2)])
+def test_a_recording_missing_steps_gives_the_lines_before_the_gap(monkeypatch, drop, lines):
+    # Steps lost in the lead-in (a recorder that matched the stage late) are not imaged:
+    # the image is the offline engine's all the same. A gap later ends the image there.
+    from afm_controllers.scan import graph
+    setup = load_scan(SCAN, overrides={'scan.lines': 4, 'scan.pixels': 32,
+                                       'scan.line_rate': 20.0, 'scan.size_x': 10e-6,
+                                       'scan.size_y': 10e-6, 'scan.lead_in': 0.2},
+                      controller='pi')
+    recorded = _recorded(setup, drop)
+    monkeypatch.setattr('afm_msgs_py.bag.runs.read_run',
+                        lambda path, namespace: recorded[namespace])
+    rebuilt = graph.images_from_bag('a bag', setup)
+    offline = run_scan(setup, workers=1).images
+    assert rebuilt.images.lines_done == lines
+    assert np.array_equal(rebuilt.images.height_trace, offline.height_trace[:lines])

@@ -74,22 +74,30 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
             raise ScanError(f'{path}: not a recorded scan ({err})') from err
     k_of = {axis: np.rint(s.time / (r.period_ns * 1e-9)).astype(np.int64)
             for axis, s in series.items()}
-    # Steps 0..n-1 that both axes recorded, in order and without a gap.
+    # Steps 0..n-1 both axes recorded, without a gap from line 0 on.  The lead-in is not
+    # imaged: a step missing there (a recorder that matched the stage a moment late)
+    # only advances the z noise, which the raster's own position stands in for.
+    lead = r.lead_in_steps
     n = r.steps
+    have = {}
     for axis in AXES:
         k = k_of[axis]
-        have = np.zeros(r.steps + 1, dtype=bool)
-        have[k[(k >= 0) & (k <= r.steps)]] = True
-        missing = np.flatnonzero(~have[:r.steps])
-        n = min(n, int(missing[0]) if missing.size else r.steps)
-    if n < 1:
-        raise ScanError(f'{path}: no step of the scan was recorded on both axes')
+        have[axis] = np.zeros(r.steps, dtype=bool)
+        have[axis][k[(k >= 0) & (k < r.steps)]] = True
+        missing = np.flatnonzero(~have[axis][lead:])
+        n = min(n, lead + int(missing[0]) if missing.size else r.steps)
+    if n <= lead:
+        raise ScanError(f'{path}: the recording ends before the scan\'s first line began')
     k_all = np.arange(n, dtype=np.int64)
-    values = {}
-    for axis in AXES:
-        index = np.searchsorted(k_of[axis], k_all)
-        values[axis] = (series[axis].measurement[index], series[axis].displacement[index])
     refs = r.references(k_all)
+    at = {axis: np.clip(np.searchsorted(k_of[axis], k_all), 0, len(k_of[axis]) - 1)
+          for axis in AXES}
+    values = {}
+    for i, axis in enumerate(AXES):
+        recorded, index = have[axis][:n], at[axis]
+        measured = np.where(recorded, series[axis].measurement[index], refs[i])
+        true = np.where(recorded, series[axis].displacement[index], refs[i])
+        values[axis] = (measured, true)
     acc = setup.accumulator()
     acc.add(k_all, refs[0], refs[1], values['x'][0], values['y'][0], values['x'][1],
             values['y'][1])
@@ -103,7 +111,7 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
     clamped = {}
     for axis in AXES:
         stage = dict(defaults, **setup.axes[axis]['stage_sim'])
-        field = series[axis].field[np.searchsorted(k_of[axis], k_all)]
+        field = np.where(have[axis][:n], series[axis].field[at[axis]], 0.0)
         clamped[axis] = int(np.count_nonzero((field < float(stage['amplifier.E_min'])) |
                                              (field > float(stage['amplifier.E_max']))))
     reports = {axis: f'recorded on the ROS graph ({path})' for axis in AXES}
