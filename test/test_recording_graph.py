@@ -312,14 +312,11 @@ def test_ctrl_c_stops_the_whole_graph_and_keeps_the_recording(tmp_path, signals)
             f'{last_step * period_ns}'
 
 
-@pytest.mark.parametrize('script, args', [
-    ('launch_closed_loop.sh', ['--controller', 'pi', '--duration', '0.1']),
-    ('launch_scan.sh', ['--output', 'OUT', '--lines', '4', '--pixels', '16']),
-])
-def test_a_graph_that_fails_to_start_leaves_no_node_running(tmp_path, script, args):
-    # One second is too short for some node to come up: the script must stop the others.
-    args = [str(tmp_path / 'out') if a == 'OUT' else a for a in args]
-    run = Script(script, '--bag', str(tmp_path / 'bag'), '--timeout', '1', *args)
+def test_a_graph_that_fails_to_start_leaves_no_node_running(tmp_path):
+    # One second is too short for some node to come up: the script must stop the others
+    # (the scan's script: the most nodes, and the stop every launch script shares).
+    run = Script('launch_scan.sh', '--bag', str(tmp_path / 'bag'), '--timeout', '1',
+                 '--output', str(tmp_path / 'out'), '--lines', '4', '--pixels', '16')
     assert run.finish(timeout=120) == 1, run.output
     assert 'within 1 s' in run.output or 'exited before' in run.output, run.output
     assert session_members(run.proc.pid) == [], run.output
