@@ -83,20 +83,36 @@ def test_the_stage_keeps_1khz_realtime_with_a_responder_for_20_seconds(tmp_path)
     config.write_text('stage_sim:\n  ros__parameters:\n    mode: realtime\n'
                       '    control_period: 0.001\n    diagnostics:\n      period: 0.5\n')
     from afm_stage_sim.bench.stage import StealMeter
-    with StealMeter() as steal:
-        r = measure_realtime([[str(bindir / 'stage_sim'), '--ros-args', '--params-file',
-                               str(config)], [str(bindir / 'field_source')]], 20.0,
-                             dict(os.environ), cwd=str(tmp_path))
+
+    def run():
+        with StealMeter() as steal:
+            r = measure_realtime([[str(bindir / 'stage_sim'), '--ros-args', '--params-file',
+                                   str(config)], [str(bindir / 'field_source')]], 20.0,
+                                 dict(os.environ), cwd=str(tmp_path))
+        return r, steal
+
+    def timing_holds(r, steal):
+        # A schedule that drifts or re-arms after each tick has most ticks late (94% was
+        # seen). The < 1% goal is the bench's (afm-stage-bench --realtime): on this VM the
+        # share moves with pauses the steal counter does not show (0.3-2.2% seen at 0.1-0.2%
+        # steal), and a hypervisor that takes CPU time (steal) lands on the ticks.
+        quiet = steal.percent is not None and steal.percent < 0.3
+        return (r['ticks_lost'] == 0 and r['tick_late_median_us'] <= 50 and
+                (not quiet or r['overruns'] < 0.05 * r['steps']))
+
+    # A host pause can spoil one 20 s run (a median lateness of 410 us was seen once in
+    # three CI runs, passing alone): a second run decides. A defect fails both.
+    r, steal = run()
+    first = None
+    if not timing_holds(r, steal):
+        first = (dict(r), str(steal))
+        r, steal = run()
     ticks = r['steps']
     assert ticks >= 19_000
     assert r['speed'] == pytest.approx(1.0, abs=0.01), 'simulated time must keep wall time'
-    assert r['ticks_lost'] == 0, r
-    assert r['tick_late_median_us'] <= 50, r
+    assert r['ticks_lost'] == 0, (r, first)
+    assert r['tick_late_median_us'] <= 50, (r, first)
     # Counted once, at the tick of a step that ran without its own command.
     assert r['late_commands'] <= ticks, r
-    # A schedule that drifts or re-arms after each tick has most ticks late (94% was seen).
-    # The < 1% goal is the bench's (afm-stage-bench --realtime): on this VM the share moves
-    # with pauses the steal counter does not show (0.3-2.2% seen at 0.1-0.2% steal), and a
-    # hypervisor that takes CPU time (steal) lands on the ticks: then only the above holds.
     if steal.percent is not None and steal.percent < 0.3:
-        assert r['overruns'] < 0.05 * ticks, (r, str(steal))
+        assert r['overruns'] < 0.05 * ticks, (r, str(steal), first)
