@@ -72,7 +72,6 @@ class ScannerNode(Node):
             self.images = accumulator_from(values, r, sample)
         except (ScanError, AfmStageError) as err:
             raise ConfigurationError(str(err)) from err
-        r = self.raster
         self._period_ns = r.period_ns
         self._refs = dict(zip(AXES, r.references(np.arange(r.steps + 1))))
         self._axes = {axis: _Axis(r.steps) for axis in AXES}
