@@ -38,7 +38,7 @@ import numpy as np
 from afm_controllers.errors import ControllerError
 from afm_stage_sim.hysteresis.hem import HysteresisState, InverseStatus, RelayHysteresis
 from afm_stage_sim.hysteresis.model import HysteresisModel
-from afm_stage_sim.hysteresis.thermal import ThermalHysteresis, ThermalState
+from afm_stage_sim.hysteresis.thermal import ThermalHysteresis, ThermalKernelView, ThermalState
 
 __all__ = ['FILTER_KINDS', 'InverseFilter']
 
@@ -173,6 +173,13 @@ class InverseFilter:
         self._hem = RelayHysteresis(model, HysteresisState(state.delta, state.field, switched),
                                     field_limits=limits)
         self._hold = None
+
+    def thermal_kernel_view(self) -> ThermalKernelView:
+        """Return the thermal model's packed state, stepped in place by a compiled loop."""
+        if self._thermal is None:
+            raise ControllerError(f'a {self.kind!r} filter without a thermal model has no '
+                                  'thermal kernel')
+        return self._thermal.kernel_view()
 
     @property
     def model_polarization(self) -> float:

@@ -13,6 +13,7 @@ from typing import Callable, NamedTuple, Optional, Protocol
 
 import numpy as np
 
+from afm_controllers.loop_kernel import ROWS, compiled_plan, run_compiled
 from afm_controllers.reference import Reference
 from afm_stage_sim.plant.stage import Stage
 
@@ -58,7 +59,8 @@ class ClosedLoopRun(NamedTuple):
 def run_closed_loop(stage: Stage, controller: Controller,
                     inverse_filter: Optional[FieldFilter], reference: Reference,
                     steps: int, *,
-                    on_progress: Optional[Callable[[int], None]] = None) -> ClosedLoopRun:
+                    on_progress: Optional[Callable[[int], None]] = None,
+                    engine: str = 'auto') -> ClosedLoopRun:
     """Run ``steps`` control periods; arrays hold the values at ``t_k``, k = 0..steps-1.
 
     ``on_progress(n)``, if given, is called with the number of steps just done
@@ -69,50 +71,75 @@ def run_closed_loop(stage: Stage, controller: Controller,
 
     ``inverse_filter=None`` is the thesis's no-disturbance case: the command
     drives the rod as a polarization, with no filter and no hysteresis.
+
+    ``engine``: ``auto`` runs the loop compiled whole where
+    :mod:`afm_controllers.loop_kernel` covers its parts (the same numbers, bit for
+    bit), in Python otherwise; ``python`` always steps it in Python.
     """
+    if engine not in ('auto', 'python'):
+        raise ValueError(f"engine must be 'auto' or 'python', got {engine!r}")
+    plan = compiled_plan(stage, controller, inverse_filter) if engine == 'auto' else None
     out = {name: np.empty(steps) for name in ClosedLoopRun._fields}
+    chunk = max(1, min(steps, _CHUNK))
+    block = np.empty((len(ROWS), chunk)) if plan is not None else None
+    period_ns = int(round(stage.period * 1e9))
+    for start in range(0, steps, chunk):
+        n = min(chunk, steps - start)
+        done = 0
+        if plan is not None and block is not None:
+            t = (stage.step_index + np.arange(n, dtype=np.int64)) * period_ns * 1e-9
+            values = reference.block(t) if hasattr(reference, 'block') else \
+                np.array([reference(v) for v in t.tolist()])
+            done = run_compiled(plan, stage, controller, inverse_filter, values, block)
+            for row, name in enumerate(ROWS):
+                out[name][start:start + done] = block[row, :done]
+            out['temperature'][start:start + done] = stage.temperature
+        if done < n:
+            _python_steps(stage, controller, inverse_filter, reference, n - done, out,
+                          start + done)
+        if on_progress is not None:
+            on_progress(n)
+    return ClosedLoopRun(**out)
+
+
+def _python_steps(stage: Stage, controller: Controller, inverse_filter: Optional[FieldFilter],
+                  reference: Reference, n: int, out: dict, start: int) -> None:
     # Time from integer nanoseconds, as the nodes compute it from their stamps.
     period_ns = int(round(stage.period * 1e9))
     observe = getattr(inverse_filter, 'observe', None)
-    # Local names and list buffers copied out per chunk: a list item is set ~4x
+    # Local names and list buffers copied out at the end: a list item is set ~4x
     # faster than an array item, and this loop is the engine's per-step overhead.
     rod = stage.actuator
     control = controller.step
     invert = inverse_filter.step if inverse_filter is not None else None
-    chunk = max(1, min(steps, _CHUNK))
-    buffers = [[0.0] * chunk for _ in ClosedLoopRun._fields]
+    buffers = [[0.0] * n for _ in ClosedLoopRun._fields]
     t_b, r_b, y_b, x_b, u_b, e_b, v_b, p_b, temp_b, clamp_b = buffers
-    for start in range(0, steps, chunk):
-        n = min(chunk, steps - start)
-        for k in range(n):
-            t = stage.step_index * period_ns * 1e-9
-            r = reference(t)
-            y = stage.measurement
-            u = control(r - y)
-            t_b[k] = t
-            r_b[k] = r
-            y_b[k] = y
-            x_b[k] = rod.displacement
-            u_b[k] = u
-            v_b[k] = rod.velocity
-            p_b[k] = stage.polarization
-            temp_b[k] = stage.temperature
-            if invert is None:
-                e_b[k] = math.nan
-                clamp_b[k] = 0.0
-                stage.advance_polarization(u)
-            else:
-                field = invert(u)
-                e_b[k] = field
-                sample = stage.advance(field)
-                clamp_b[k] = sample.clamped
-                if observe is not None:
-                    observe(sample.measurement)
-        for name, buf in zip(ClosedLoopRun._fields, buffers):
-            out[name][start:start + n] = buf[:n]
-        if on_progress is not None:
-            on_progress(n)
-    return ClosedLoopRun(**out)
+    for k in range(n):
+        t = stage.step_index * period_ns * 1e-9
+        r = reference(t)
+        y = stage.measurement
+        u = control(r - y)
+        t_b[k] = t
+        r_b[k] = r
+        y_b[k] = y
+        x_b[k] = rod.displacement
+        u_b[k] = u
+        v_b[k] = rod.velocity
+        p_b[k] = stage.polarization
+        temp_b[k] = stage.temperature
+        if invert is None:
+            e_b[k] = math.nan
+            clamp_b[k] = 0.0
+            stage.advance_polarization(u)
+        else:
+            field = invert(u)
+            e_b[k] = field
+            sample = stage.advance(field)
+            clamp_b[k] = sample.clamped
+            if observe is not None:
+                observe(sample.measurement)
+    for name, buf in zip(ClosedLoopRun._fields, buffers):
+        out[name][start:start + n] = buf
 
 
 def tracking_errors(run: ClosedLoopRun, after: float = 0.0):

@@ -124,6 +124,10 @@ class StateSpaceController:
         norm = float(c @ c)
         self.x[:] = c * ((u - self._d * error) / norm) if norm > 0 else 0.0
 
+    def kernel_arrays(self):
+        """Return ``(A, b, c, d, L, x, scratch)``: what :func:`_step` takes, the state in place."""
+        return self.A, self._b, self._c, self._d, self.anti_windup, self.x, self._xn
+
     def step(self, error: float) -> float:
         """Return the command ``u_k`` (C/m^2) for the error ``e_k`` (m)."""
         e = float(error)

@@ -153,8 +153,9 @@ def test_numba_kernels_are_cached_by_the_warm_up_the_install_runs():
     assert 'relay_forward_one' in called and 'thermal_forward_packed' in called
     code = ('from afm_controllers.warm import warm_kernels; warm_kernels(); '
             'from afm_stage_sim.hysteresis import _kernels; '
-            'from afm_controllers import statespace; '
-            f'ds = [getattr(_kernels, n) for n in {called!r}] + [statespace._step]; '
+            'from afm_controllers import loop_kernel, statespace; '
+            f'ds = [getattr(_kernels, n) for n in {called!r}] + [statespace._step, '
+            'loop_kernel._block]; '
             'print(sum(len(d.stats.cache_misses) for d in ds), '
             'sum(len(d.stats.cache_hits) for d in ds), '
             "','.join(d.__name__ for d in ds if not d.signatures) or '-')")

@@ -51,14 +51,27 @@ class ArrayReference:
         """Return the value of the step at ``t`` (s)."""
         return self._list[int(round(t * self._rate))]
 
+    def block(self, t: np.ndarray) -> np.ndarray:
+        """Return the values at the times ``t`` (s): :meth:`__call__` of each, at once."""
+        return self.values[np.rint(t * self._rate).astype(np.int64)]
+
 
 class FeedForward:
     """The open-loop drive: ``step(error)`` ignores the error and returns ``r_k / gain``."""
 
     def __init__(self, reference: ArrayReference, gain: float) -> None:
         """Command step ``k``'s reference through the static gain (m per C/m^2)."""
-        self._values = (reference.values / gain).tolist()
+        self._array = reference.values / gain
+        self._values = self._array.tolist()
         self._k = 0
+
+    def kernel_values(self) -> tuple:
+        """Return ``(commands, next index)`` for a compiled loop (C/m^2)."""
+        return self._array, self._k
+
+    def kernel_advance(self, steps: int) -> None:
+        """Account for ``steps`` commands a compiled loop took."""
+        self._k += steps
 
     def step(self, error: float) -> float:
         """Return the next step's polarization command (C/m^2)."""
@@ -106,9 +119,15 @@ def _parts(axis: str, setup: ScanSetup) -> Any:
 class AxisLoop:
     """One lateral axis's closed loop, run a block of steps at a time."""
 
-    def __init__(self, axis: str, setup: ScanSetup, reference: np.ndarray) -> None:
-        """Build the axis's loop from its sections and the raster's references."""
+    def __init__(self, axis: str, setup: ScanSetup, reference: np.ndarray, *,
+                 engine: str = 'auto') -> None:
+        """Build the axis's loop from its sections and the raster's references.
+
+        ``engine`` is :func:`afm_controllers.loop.run_closed_loop`'s: ``auto``
+        (compiled where it can) or ``python``.
+        """
         self.axis = axis
+        self.engine = engine
         open_loop = setup.drive == 'open_loop'
         parts = _parts(axis, setup)
         ref = ArrayReference(reference, parts.stage.period)
@@ -124,16 +143,18 @@ class AxisLoop:
     def run(self, steps: int) -> Dict[str, np.ndarray]:
         """Run ``steps`` more periods; return their measurement, displacement and field."""
         p = self.parts
-        run = run_closed_loop(p.stage, p.controller, p.inverse_filter, p.reference, steps)
+        run = run_closed_loop(p.stage, p.controller, p.inverse_filter, p.reference, steps,
+                              engine=self.engine)
         return {'measurement': run.measurement, 'displacement': run.displacement,
                 'field': run.field, 'clamped': run.clamped}
 
 
-def _worker(conn: Any, axis: str, setup: ScanSetup, reference: np.ndarray) -> None:
+def _worker(conn: Any, axis: str, setup: ScanSetup, reference: np.ndarray,
+            engine: str) -> None:
     # The parent decides what an interrupt means; a worker just answers.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        loop = AxisLoop(axis, setup, reference)
+        loop = AxisLoop(axis, setup, reference, engine=engine)
     except (ScanError, ControllerError, AfmStageError) as err:
         conn.send(('error', str(err)))
         return
@@ -148,10 +169,10 @@ def _worker(conn: Any, axis: str, setup: ScanSetup, reference: np.ndarray) -> No
 class _Remote:
     """An :class:`AxisLoop` in its own process, answering blocks over a pipe."""
 
-    def __init__(self, axis: str, setup: ScanSetup, reference: np.ndarray) -> None:
+    def __init__(self, axis: str, setup: ScanSetup, reference: np.ndarray, engine: str) -> None:
         ctx = multiprocessing.get_context('fork')
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_worker, args=(child, axis, setup, reference),
+        self._proc = ctx.Process(target=_worker, args=(child, axis, setup, reference, engine),
                                  name=f'afm-scan {axis}', daemon=True)
         self._proc.start()
         child.close()
@@ -215,8 +236,12 @@ def _blocks(raster: Raster, lines_per_block: int) -> List[int]:
 
 def run_scan(setup: ScanSetup, *, workers: int = 2,
              on_lines: Optional[Callable[[int], None]] = None,
-             block_steps: int = 20000) -> ScanRun:
+             block_steps: int = 20000, engine: str = 'auto') -> ScanRun:
     """Run the scan; ``on_lines(n)`` after each block of ``n`` lines.
+
+    ``engine``: ``auto`` runs each axis's loop compiled whole where it can
+    (:mod:`afm_controllers.loop_kernel`), ``python`` steps it in Python; the
+    same image either way.
 
     A ``KeyboardInterrupt`` during the scan ends it after the lines done: the
     returned run says ``interrupted`` and holds their image.
@@ -228,9 +253,9 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
     acc = setup.accumulator()
     loops: Dict[str, Any]
     if workers >= 2:
-        loops = {axis: _Remote(axis, setup, refs[axis]) for axis in AXES}
+        loops = {axis: _Remote(axis, setup, refs[axis], engine) for axis in AXES}
     else:
-        loops = {axis: AxisLoop(axis, setup, refs[axis]) for axis in AXES}
+        loops = {axis: AxisLoop(axis, setup, refs[axis], engine=engine) for axis in AXES}
     clamped = dict.fromkeys(AXES, 0)
     lines_per_block = max(1, int(block_steps // r.steps_per_line))
     start, lines_done, interrupted = 0, 0, False

@@ -52,7 +52,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Optional, Tuple
+from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
 import numpy.typing as npt
@@ -65,7 +65,7 @@ from afm_stage_sim.hysteresis.hem import FieldLimited, InverseResult, InverseSta
 from afm_stage_sim.hysteresis.model import HysteresisModel
 
 __all__ = ['well_mean_correction', 'rate_fraction', 'ThermalState', 'ThermalHysteresis',
-           'forward_reference']
+           'ThermalKernelView', 'forward_kernel', 'inverse_kernel', 'forward_reference']
 
 #: |mu| beyond which a barrier counts as high: there r(mu) is exactly 0 in double
 #: precision and g(mu) < 1e-16 (checked in the tests).
@@ -146,6 +146,27 @@ class ThermalState:
         return _records.decode(data, 'thermal', 1, {'positive_fraction': '<f8',
                                                     'active': '<i8'},
                                ('field', 'sum_w', 'sum_w_ee', 'sum_w_x'), build)
+
+
+#: The compiled forward and inverse of the packed state (:class:`ThermalKernelView`), for
+#: a compiled loop that steps a model inside its own kernel: ``forward_kernel(E, dt,
+#: out, fb, ib, g_tab, r_tab, keep, rows)`` and ``inverse_kernel(P, dt, E, status,
+#: trials, fb, ib, g_tab, r_tab, e_lo, e_hi, p_tol, e_tol)``.
+forward_kernel = _kernels.thermal_forward_packed
+inverse_kernel = _kernels.thermal_inverse_packed
+
+
+class ThermalKernelView(NamedTuple):
+    """The packed state of a :class:`ThermalHysteresis` and what its kernels take with it."""
+
+    fb: np.ndarray          # float state (layout: _kernels._unpack)
+    ib: np.ndarray          # integer state
+    g_tab: np.ndarray       # well-mean correction table
+    r_tab: np.ndarray       # switching-rate table
+    e_lo: float             # inverse's field limits (V/m)
+    e_hi: float
+    p_tol: float            # inverse's tolerance on P (C/m^2)
+    e_tol: float            # inverse's bracket width inside a rate jump (V/m)
 
 
 class ThermalHysteresis(FieldLimited):
@@ -409,12 +430,22 @@ class ThermalHysteresis(FieldLimited):
 
     def _inverse(self, P: np.ndarray, steps: np.ndarray, E: np.ndarray, status: np.ndarray,
                  trials: np.ndarray) -> None:
+        k = self.kernel_view()
+        _kernels.thermal_inverse_packed(P, steps, E, status, trials, k.fb, k.ib, k.g_tab,
+                                        k.r_tab, k.e_lo, k.e_hi, k.p_tol, k.e_tol)
+
+    def kernel_view(self) -> ThermalKernelView:
+        """Return the packed state and tables the compiled kernels step in place.
+
+        For a compiled loop that steps this model inside its own kernel
+        (:mod:`afm_controllers.loop_kernel`): the arrays are this object's state,
+        not copies, so the model is where the kernel left it.
+        """
         lo, hi = self._limits
         # Tolerances: the target met to 1e-12 C/m^2, or (inside a rate jump) a
         # bracket of 1e-12 of the field range -- both far below sensor resolution.
-        _kernels.thermal_inverse_packed(P, steps, E, status, trials, self._fb, self._ib,
-                                        self._tables[0], self._tables[2], lo, hi, 1e-12,
-                                        1e-12 * (hi - lo))
+        return ThermalKernelView(self._fb, self._ib, self._tables[0], self._tables[2], lo, hi,
+                                 1e-12, 1e-12 * (hi - lo))
 
     def run_dense(self, field: npt.ArrayLike, dt: float) -> np.ndarray:
         """Apply a field history evaluating every kernel every step (the reference loop).

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -220,6 +220,15 @@ class LinearActuator:
         self._next = np.zeros(A.shape[0])
         self._u = 0.0
         self._v = 0.0
+
+    @property
+    def scalar_coefficients(self) -> Optional[Tuple[float, float, float, float, float, float]]:
+        """Return ``(a00, a01, a10, a11, b0, b1)`` of a two-state actuator's step, else None.
+
+        ``u <- a00 u + a01 v + b0 P``, ``v <- a10 u + a11 v + b1 P``: what
+        :meth:`step` computes, for a compiled loop that steps it itself.
+        """
+        return self._coeffs if self._scalar else None
 
     @property
     def state(self) -> np.ndarray:

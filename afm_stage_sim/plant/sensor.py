@@ -172,6 +172,40 @@ class Sensor:
         self._pos += 1
         return value
 
+    @property
+    def white_scale(self) -> float:
+        """Return the factor (m) from the filtered unit stream to ``n``."""
+        return self._white_scale
+
+    @property
+    def line_components(self) -> np.ndarray:
+        """Return the line noise as rows ``(amplitude m, omega rad/s, phase rad)``."""
+        return np.array(self._line, dtype=float).reshape(-1, 3)
+
+    def upcoming_units(self, count: int) -> np.ndarray:
+        """Return the next ``count`` filtered unit samples without consuming them.
+
+        What :meth:`noise` will scale for the next ``count`` steps, for a
+        compiled loop that makes the noise itself; :meth:`skip_units` then
+        consumes what it used.  Blocks are drawn as :meth:`noise` draws them, so
+        the stream is the same sample for sample.
+        """
+        while len(self._block) - self._pos < count:
+            white = self._rng.standard_normal(_BLOCK)
+            block, self._zi = signal.sosfilt(self._sos, white, zi=self._zi)
+            if self._pos:
+                del self._block[:self._pos]
+                self._pos = 0
+            self._block.extend(block.tolist())
+        return np.array(self._block[self._pos:self._pos + count])
+
+    def skip_units(self, count: int) -> None:
+        """Consume ``count`` samples of the stream (after :meth:`upcoming_units`)."""
+        if not 0 <= count <= len(self._block) - self._pos:
+            raise ModelError(f'cannot skip {count} noise samples: {len(self._block) - self._pos} '
+                             'are drawn')
+        self._pos += count
+
     def noise(self, step: int) -> float:
         """Return ``s + n`` (m) for control step ``step`` (time ``step * period``)."""
         t = step * self.period

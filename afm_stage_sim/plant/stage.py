@@ -267,6 +267,21 @@ class Stage:
             raise ModelError(f'polarization command must be finite, got {polarization!r}')
         return self._drive(P, math.nan, False)
 
+    def commit_steps(self, steps: int, *, polarization: float, field: float,
+                     measurement: float, clamped: int) -> None:
+        """Account for ``steps`` periods a compiled loop ran on this stage's parts.
+
+        The loop stepped the hysteresis, the actuator and the sensor's stream in
+        place (:mod:`afm_controllers.loop_kernel`); this sets what the stage
+        itself keeps: the step count, the last ``P`` (C/m^2), field (V/m) and
+        measurement (m), and the clamped periods.
+        """
+        self.step_index += int(steps)
+        self._P = float(polarization)
+        self._field = float(field)
+        self._measurement = float(measurement)
+        self.clamp_count += int(clamped)
+
     def _drive(self, P: float, e: float, clamped: bool) -> StageSample:
         drive = P
         if self.drift.enabled:
