@@ -25,7 +25,7 @@ _REPO = Path(__file__).resolve().parents[2]
 
 
 def _timed_scan(overrides: dict, workers: int, controller: Optional[str] = None,
-                filter_kind: Optional[str] = None):
+                filter_kind: Optional[str] = None, engine: str = 'auto'):
     from afm_controllers.cli.scan import scan_metrics
     from afm_controllers.scan.engine import run_scan
     from afm_controllers.scan.schema import load_scan
@@ -33,7 +33,7 @@ def _timed_scan(overrides: dict, workers: int, controller: Optional[str] = None,
     setup = load_scan(resolve_path('package://afm_stage/config/scan.yaml'),
                       overrides=overrides, controller=controller, filter_kind=filter_kind)
     start = time.perf_counter()
-    run = run_scan(setup, workers=workers)
+    run = run_scan(setup, workers=workers, engine=engine)
     wall = time.perf_counter() - start
     return wall, setup, scan_metrics(run, setup)
 
@@ -50,16 +50,28 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--no-graph', action='store_true', help='skip the ROS graph part')
     args = parser.parse_args(argv)
     short = {'scan.lines': 16, 'scan.pixels': args.pixels, 'scan.line_rate': 1.0}
-    one, setup, _ = _timed_scan(short, workers=1)
-    two, _, _ = _timed_scan(short, workers=2)
+    # Interleaved, twice each: this host's speed moves by 2x from one block to the next.
+    walls: dict = {}
+    images = {}
+    for _ in range(2):
+        for key in (('python', 1), ('python', 2), ('auto', 1), ('auto', 2)):
+            wall, setup, metrics = _timed_scan(short, workers=key[1], engine=key[0])
+            walls.setdefault(key, []).append(wall)
+            images[key[0]] = metrics
+    best = {key: min(v) for key, v in walls.items()}
     steps = setup.raster.steps
-    print('## Offline: one process against two\n')
+    print('## Offline: the Python loop against the compiled loop, one process against two\n')
     print(f'{short["scan.lines"]} lines x {args.pixels} px at 1 line/s, {steps} steps per axis, '
-          'H-infinity + model inverse on both axes\n')
-    print('| processes | wall (s) | steps/s per axis | speed-up |')
-    print('|---|---|---|---|')
-    print(f'| 1 | {one:.1f} | {2 * steps / one:,.0f} | 1.00x |')
-    print(f'| 2 | {two:.1f} | {steps / two:,.0f} | {one / two:.2f}x |')
+          'H-infinity + model inverse on both axes; best of two interleaved runs\n')
+    print('| loop | processes | wall (s) | steps/s (both axes) | speed-up |')
+    print('|---|---|---|---|---|')
+    base = best[('python', 1)]
+    for (engine, workers), wall in best.items():
+        name = 'compiled' if engine == 'auto' else 'Python'
+        print(f'| {name} | {workers} | {wall:.1f} | {2 * steps / wall:,.0f} | '
+              f'{base / wall:.2f}x |')
+    same = repr(images['python']) == repr(images['auto'])      # NaN == NaN in a repr
+    print(f'\nThe image metrics of both loops are {"identical" if same else "DIFFERENT"}.')
     full = {'scan.lines': args.lines, 'scan.pixels': args.pixels, 'scan.line_rate': 1.0}
     wall, setup, m = _timed_scan(full, workers=2)
     sim = setup.raster.duration
