@@ -17,7 +17,8 @@ from afm_controllers.loop_kernel import ROWS, compiled_plan, run_compiled
 from afm_controllers.reference import Reference
 from afm_stage_sim.plant.stage import Stage
 
-__all__ = ['Controller', 'FieldFilter', 'ClosedLoopRun', 'run_closed_loop', 'tracking_errors']
+__all__ = ['Controller', 'FieldFilter', 'ClosedLoopRun', 'ENGINES', 'check_engine',
+           'run_closed_loop', 'tracking_errors']
 
 #: Steps buffered in lists before they are copied into the run's arrays.
 _CHUNK = 4096
@@ -56,6 +57,16 @@ class ClosedLoopRun(NamedTuple):
     clamped: np.ndarray
 
 
+#: What ``engine`` of :func:`run_closed_loop` accepts.
+ENGINES = ('auto', 'python')
+
+
+def check_engine(engine: str) -> None:
+    """Refuse an ``engine`` other than :data:`ENGINES`, saying which are accepted."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be 'auto' or 'python', got {engine!r}")
+
+
 def run_closed_loop(stage: Stage, controller: Controller,
                     inverse_filter: Optional[FieldFilter], reference: Reference,
                     steps: int, *,
@@ -76,8 +87,7 @@ def run_closed_loop(stage: Stage, controller: Controller,
     :mod:`afm_controllers.loop_kernel` covers its parts (the same numbers, bit for
     bit), in Python otherwise; ``python`` always steps it in Python.
     """
-    if engine not in ('auto', 'python'):
-        raise ValueError(f"engine must be 'auto' or 'python', got {engine!r}")
+    check_engine(engine)
     plan = compiled_plan(stage, controller, inverse_filter) if engine == 'auto' else None
     out = {name: np.empty(steps) for name in ClosedLoopRun._fields}
     chunk = max(1, min(steps, _CHUNK))

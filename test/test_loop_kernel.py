@@ -1,5 +1,7 @@
 """The closed loop compiled whole gives the Python loop's run bit for bit, or is not used."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -9,12 +11,14 @@ from afm_controllers.loop import ClosedLoopRun, run_closed_loop
 from afm_controllers.loop_kernel import compiled_plan
 from afm_controllers.pi import PIController, PIGains
 from afm_controllers.reference import Reference
-from afm_controllers.scan.engine import ArrayReference, FeedForward
+from afm_controllers.scan.engine import ArrayReference, FeedForward, run_scan
+from afm_controllers.scan.schema import load_scan
 from afm_controllers.statespace import StateSpaceController
 from afm_stage_sim.hysteresis.schema import model_from_parameters
 from afm_stage_sim.plant.schema import stage_from_parameters
 
 DT = 1e-4
+SCAN_FILE = Path(__file__).resolve().parents[1] / 'config' / 'scan.yaml'
 THERMAL = {'hysteresis.thermal.enabled': True, 'hysteresis.thermal.beta': 0.005,
            'hysteresis.thermal.tau': 1e-3}
 FILTER_MODEL = model_from_parameters(dict(THERMAL, **{'hysteresis.N_i': 12,
@@ -134,7 +138,10 @@ def test_a_non_finite_error_mid_run_raises_as_the_python_loop_does():
         assert stage.step_index == 500, engine
 
 
-def test_an_unknown_engine_is_refused():
+def test_an_unknown_engine_is_refused_before_anything_runs():
     stage, ctl, filt, ref = _loop('pi', 'none')
-    with pytest.raises(ValueError, match="engine must be 'auto' or 'python'"):
+    with pytest.raises(ValueError, match="engine must be 'auto' or 'python', got 'numba'"):
         run_closed_loop(stage, ctl, filt, ref, 10, engine='numba')
+    assert stage.step_index == 0
+    with pytest.raises(ValueError, match="engine must be 'auto' or 'python'"):
+        run_scan(load_scan(str(SCAN_FILE), overrides={'scan.lines': 2}), engine='fast')

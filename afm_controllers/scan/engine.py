@@ -28,7 +28,7 @@ import numpy as np
 
 from afm_controllers.engine import build_loop
 from afm_controllers.errors import ControllerError, ScanError
-from afm_controllers.loop import run_closed_loop
+from afm_controllers.loop import check_engine, run_closed_loop
 from afm_controllers.scan.imaging import ScanImages
 from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.schema import AXES, ScanSetup
@@ -246,6 +246,7 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
     A ``KeyboardInterrupt`` during the scan ends it after the lines done: the
     returned run says ``interrupted`` and holds their image.
     """
+    check_engine(engine)
     check_travel(setup)
     r = setup.raster
     k_all = np.arange(r.steps, dtype=np.int64)
