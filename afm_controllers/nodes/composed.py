@@ -42,7 +42,8 @@ from afm_controllers.nodes.reference import ReferenceNode
 from afm_msgs_py import topics
 from afm_msgs_py.bag.spool import BagSpool, fields_of
 from afm_msgs_py.parameters import format_parameter_file
-from afm_msgs_py.ros.node import ConfigurationError, RunFinished, ignore_stop_signals
+from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, close_executor,
+                                  ignore_stop_signals)
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
 __all__ = ['LocalBus', 'publish_when_heard', 'main']
@@ -195,6 +196,7 @@ def main(args=None) -> int:
     rclpy.init(args=['afm-closed-loop'] + argv)
     nodes: List[Node] = []
     spool: Optional[BagSpool] = None
+    executor: Optional[SingleThreadedExecutor] = None
     try:
         # Downstream nodes first, so the stage's first measurement finds them.
         for factory in (InverseFilterNode, ControllerNode, ReferenceNode, StageSimNode):
@@ -222,6 +224,7 @@ def main(args=None) -> int:
             spool.close()
             print(f'afm-closed-loop: recorded {spool.captured} messages to {record}',
                   file=sys.stderr)
+        close_executor(executor)
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()

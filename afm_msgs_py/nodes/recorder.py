@@ -34,7 +34,8 @@ from afm_msgs_py.bag import BagWriter, qos as bag_qos
 from afm_msgs_py.bag.writer import COMPRESSIONS
 from afm_msgs_py.errors import BagError
 from afm_msgs_py.parameters import ParameterSpec, format_parameter_file
-from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values)
+from afm_msgs_py.ros.node import (ConfigurationError, close_executor, declare_schema, lean_events,
+                                  schema_values)
 
 __all__ = ['RecorderNode', 'RECORDER_PARAMETERS', 'DEFAULT_TOPICS', 'main']
 
@@ -303,6 +304,7 @@ def main(args=None) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_IGN)
         node.drain_and_close(executor)
+        close_executor(executor)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -20,8 +20,8 @@ from rclpy.parameter import Parameter
 from afm_msgs_py.parameters import ParameterSpec, plain_value
 
 __all__ = ['ConfigurationError', 'RunFinished', 'STANDARD_PARAMETERS', 'declare_schema',
-           'schema_values', 'validating_callback', 'spin_node', 'ignore_stop_signals',
-           'check_parameter_files', 'MAX_PARAMETER_FILE_BYTES']
+           'schema_values', 'validating_callback', 'spin_node', 'close_executor',
+           'ignore_stop_signals', 'check_parameter_files', 'MAX_PARAMETER_FILE_BYTES']
 
 #: Parameters rclpy declares on every node.
 STANDARD_PARAMETERS = ('use_sim_time', 'start_type_description_service')
@@ -178,6 +178,22 @@ def check_parameter_files(argv: List[str]) -> Tuple[Optional[str], List[str]]:
     return None, notes
 
 
+def close_executor(executor) -> None:
+    """Shut ``executor`` (may be None) down while the context lives, its guard conditions too.
+
+    Left to the garbage collector, an executor destroys its SIGINT guard
+    condition after the context is gone and prints a traceback on the way out
+    (rclpy's ``Executor.__del__``); a node stopped by SIGTERM showed it.
+    """
+    if executor is None:
+        return
+    from rclpy._rclpy_pybind11 import InvalidHandle
+    try:
+        executor.shutdown(timeout_sec=1.0)
+    except InvalidHandle:
+        pass        # an external shutdown has destroyed the guard conditions already
+
+
 def spin_node(factory, name: str, args=None) -> int:
     """Run ``factory()`` on a SingleThreadedExecutor until SIGINT (the nodes' ``main``).
 
@@ -211,6 +227,7 @@ def spin_node(factory, name: str, args=None) -> int:
     stop.install()
     node = None
     hot_path = None
+    executor = None
     try:
         node = factory()
         unknown = sorted(set(node._parameter_overrides) - set(node._parameters))
@@ -254,6 +271,8 @@ def spin_node(factory, name: str, args=None) -> int:
                 if on_stop is not None:
                     on_stop()
                 deliver_published(node)
+        close_executor(executor)
+        if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
         ignore_stop_signals()          # try_shutdown puts rclpy's handlers back
