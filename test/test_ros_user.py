@@ -259,6 +259,23 @@ def test_a_bad_parameter_file_exits_2_with_one_line(procs, tmp_path, content, me
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('exe, misspelt', [
+    ('stage_sim', 'sensor.nosie_rms'), ('field_source', 'waveform.amplitud'),
+    ('controller', 'controller.Kp'), ('inverse_filter', 'filter.kind'),
+    ('reference', 'reference.amplitud'), ('scanner', 'scan.line_rat'),
+    ('recorder', 'outptu'),
+])
+def test_a_misspelt_parameter_stops_a_node_before_it_says_ready(procs, exe, misspelt):
+    # The check runs once the node's schema is declared: before the warm-up, the first
+    # step or the "ready" line a user (or a launch script) takes for a good start.
+    proc = procs.start(exe, '--ros-args', '-p', f'{misspelt}:=1.0')
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, err
+    assert f'{misspelt}: not a parameter of {exe}' in err, err
+    assert ' ready' not in out + err and 'Traceback' not in err, err
+
+
+@pytest.mark.ros
 def test_a_key_set_twice_is_a_warning_naming_both_lines(procs, tmp_path):
     from rosgraph import Driver
     path = tmp_path / 'twice.yaml'

@@ -43,7 +43,7 @@ from afm_msgs_py import topics
 from afm_msgs_py.bag.spool import BagSpool, fields_of
 from afm_msgs_py.parameters import format_parameter_file
 from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, close_executor,
-                                  ignore_stop_signals)
+                                  ignore_stop_signals, shared_overrides)
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
 __all__ = ['LocalBus', 'publish_when_heard', 'main']
@@ -199,8 +199,9 @@ def main(args=None) -> int:
     executor: Optional[SingleThreadedExecutor] = None
     try:
         # Downstream nodes first, so the stage's first measurement finds them.
-        for factory in (InverseFilterNode, ControllerNode, ReferenceNode, StageSimNode):
-            nodes.append(factory())
+        with shared_overrides():          # one command line for the four nodes
+            for factory in (InverseFilterNode, ControllerNode, ReferenceNode, StageSimNode):
+                nodes.append(factory())
         if local:
             publish_when_heard(nodes)
             LocalBus(nodes[0]).attach(nodes)

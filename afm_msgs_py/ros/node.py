@@ -8,7 +8,8 @@ turns unusable parameters into exit status 2 with one line.
 
 from __future__ import annotations
 
-from typing import Callable, Dict, Iterable, List, Optional, Tuple
+import contextlib
+from typing import Callable, Dict, Iterable, Iterator, List, Optional, Tuple
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -20,7 +21,8 @@ from rclpy.parameter import Parameter
 from afm_msgs_py.parameters import ParameterSpec, plain_value
 
 __all__ = ['ConfigurationError', 'RunFinished', 'STANDARD_PARAMETERS', 'declare_schema',
-           'schema_values', 'validating_callback', 'spin_node', 'close_executor',
+           'schema_values', 'validating_callback', 'spin_node', 'check_overrides',
+           'shared_overrides', 'close_executor',
            'ignore_stop_signals', 'check_parameter_files', 'MAX_PARAMETER_FILE_BYTES']
 
 #: Parameters rclpy declares on every node.
@@ -63,7 +65,9 @@ def declare_schema(node: Node, specs: Iterable[ParameterSpec]) -> None:
     """Declare every parameter with its default and descriptor.
 
     Raises :class:`ConfigurationError` naming the parameter when an override
-    (params file, ``-p``) has the wrong type or is out of range.
+    (params file, ``-p``) has the wrong type or is out of range, and (but
+    inside :func:`shared_overrides`) when an override names no parameter of the
+    node: a node declares its whole schema in one call.
     """
     for spec in specs:
         try:
@@ -80,6 +84,27 @@ def declare_schema(node: Node, specs: Iterable[ParameterSpec]) -> None:
         except (InvalidParameterValueException, ParameterException) as err:
             raise ConfigurationError(f'parameter {spec.name} is refused: {err}; '
                                      f'{spec.description}') from err
+    if not _SHARED_OVERRIDES:
+        # Now, before the node warms up, starts or says it is ready.
+        check_overrides(node)
+
+
+#: Non-empty inside :func:`shared_overrides`.
+_SHARED_OVERRIDES: List[bool] = []
+
+
+@contextlib.contextmanager
+def shared_overrides() -> Iterator[None]:
+    """Build nodes of one process that share its command line: no node refuses the others'.
+
+    Inside, :func:`declare_schema` does not refuse an override its node does
+    not declare: a ``-p`` given to ``afm-closed-loop`` may be meant for a sibling.
+    """
+    _SHARED_OVERRIDES.append(True)
+    try:
+        yield
+    finally:
+        _SHARED_OVERRIDES.pop()
 
 
 def schema_values(node: Node, specs: Iterable[ParameterSpec]) -> Dict[str, object]:
@@ -178,6 +203,22 @@ def check_parameter_files(argv: List[str]) -> Tuple[Optional[str], List[str]]:
     return None, notes
 
 
+def check_overrides(node: Node) -> None:
+    """Refuse a parameter given to ``node`` (``-p``, ``--params-file``) it does not declare.
+
+    Raises :class:`ConfigurationError` naming the unknown names.  Called once
+    every parameter is declared and before anything starts (by
+    :func:`declare_schema`), so a misspelt name stops the node before it warms
+    up, steps or says it is ready.
+    """
+    unknown = sorted(set(node._parameter_overrides) - set(node._parameters))
+    if unknown:
+        raise ConfigurationError(
+            f'{", ".join(unknown)}: not a parameter of {node.get_name()} (a misspelt '
+            f'name, or a section meant for another node); ros2 param list '
+            f'/{node.get_name()} lists what it takes')
+
+
 def close_executor(executor) -> None:
     """Shut ``executor`` (may be None) down while the context lives, its guard conditions too.
 
@@ -230,12 +271,7 @@ def spin_node(factory, name: str, args=None) -> int:
     executor = None
     try:
         node = factory()
-        unknown = sorted(set(node._parameter_overrides) - set(node._parameters))
-        if unknown:
-            raise ConfigurationError(
-                f'{", ".join(unknown)}: not a parameter of {node.get_name()} (a misspelt '
-                f'name, or a section meant for another node); ros2 param list '
-                f'/{node.get_name()} lists what it takes')
+        check_overrides(node)        # again, for a node that declares more after its schema
         group = getattr(node, 'step_group', None)
         if isinstance(group, StepGroup) and os.environ.get('AFM_HOT_PATH', '1') != '0':
             hot_path = HotPath(node, group)
