@@ -20,7 +20,7 @@ unreadable bag or an unknown topic.  Every chunk's CRC is checked before the
 first publish: a damaged bag exits 1 with one line naming the damaged span,
 unless ``allow_damaged``, which plays around it and logs what it skips.
 
-Run: ``ros2 run afm_stage replay --ros-args -p bag:=bags/pi_crcs``.
+Run: ``ros2 run afm_stage replay --ros-args -p bag:=bags/pi_model_crcs``.
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ class ReplayNode(Node):
         v = schema_values(self, REPLAY_PARAMETERS)
         if not v['bag']:
             raise ConfigurationError('parameter bag is required: the bag folder to play '
-                                     '(e.g. -p bag:=bags/pi_crcs)')
+                                     '(e.g. -p bag:=bags/pi_model_crcs)')
         try:
             self.reader = BagReader(str(v['bag']))
         except BagError as err:
