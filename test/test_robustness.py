@@ -210,9 +210,19 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
         driver.spin_until(lambda: status().get('design_failures') == '1', 60)
         assert status()['designs'] == '0'
         assert 'robust to the hysteresis gain span (0.23, 6.7)' in status()['controller']
-        # Back to a robust value: designed and switched in.
-        assert driver.set_parameters('controller', weights__Wd__gain=0.03)[0].successful
+        # The refused value does not stay as if it ran: the parameter returns to the
+        # running design's, and the diagnostics say WARN with the reason.
+        assert driver.get_parameters('controller', 'weights.Wd.gain') == [0.03]
+        driver.spin_until(lambda: driver.node_level.get('controller: counters', (0,))[0] == 1,
+                          10)
+        level, message = driver.node_level['controller: counters']
+        assert 'new design refused, parameters returned to the running design: NOT ' \
+            'robust' in message
+        # A robust change: designed and switched in, and the warning ends.
+        assert driver.set_parameters('controller', weights__Wd__gain=0.04)[0].successful
         driver.spin_until(lambda: status().get('designs') == '1', 60)
+        driver.spin_until(lambda: driver.node_level['controller: counters'] == (0, 'ok'), 10)
+        assert driver.get_parameters('controller', 'weights.Wd.gain') == [0.04]
     finally:
         driver.close()
     rc, _, err = procs.interrupt(proc)

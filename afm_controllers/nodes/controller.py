@@ -75,6 +75,12 @@ class ControllerNode(Node):
         self.last_design = ''
         self._actuator: Optional[Any] = None     # the stage's, with plant.source: stage
         self._adopting = False                  # setting plant.* from the stage
+        #: The parameter values the running controller was designed from.
+        self._running: Dict[str, object] = {}
+        #: Why the last redesign was refused, until a later change is accepted.
+        self._refused: Optional[str] = None
+        self._changes = 0                       # live changes so far (newest wins)
+        self._design_lock = threading.Lock()
         # Endpoints before the (seconds-long) first design, so discovery runs meanwhile.
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         pub_events, sub_events = lean_events()
@@ -141,8 +147,10 @@ class ControllerNode(Node):
     def _after_set(self, params: List[Parameter]) -> None:
         if self._adopting or not any(p.name in _NAMES for p in params):
             return
+        self._changes += 1
         values = self._values()
-        threading.Thread(target=self._design, args=(values,), daemon=True).start()
+        threading.Thread(target=self._design, args=(values, self._changes),
+                         daemon=True).start()
 
     def _stage_actuator(self, values: Dict[str, object]) -> Any:
         """Read the stage's actuator parameters and build its model (``plant.source: stage``)."""
@@ -177,6 +185,7 @@ class ControllerNode(Node):
             self._startup_error = str(err)
             return
         self.last_design = report
+        self._running = {name: self._values()[name] for name in _NAMES}
         self.controller = controller
         # The state-space step is compiled (or loaded from the cache) before the run.
         self.get_logger().info(f'numerical kernels ready in {warm_controller():.1f} s')
@@ -188,22 +197,45 @@ class ControllerNode(Node):
         if self.controller is not None:
             self._startup_timer.cancel()       # one wake-up less per 0.1 s from now on
 
-    def _design(self, values: Dict[str, object]) -> None:
-        try:
-            new, report = make_controller(values, actuator=self._actuator)
-            span = gain_span_from(values)
-            if new.margins is not None and not new.margins.covers(span):
-                raise NotRobustError(not_robust_reason(new.margins, span))
-        except (ControllerError, AfmStageError) as err:
-            self.counters['design_failures'] += 1
-            self.get_logger().error(f'new design refused, keeping the running controller: '
-                                    f'{err}')
-            return
-        with self._lock:
-            self._pending = new
-        self.counters['designs'] += 1
-        self.last_design = report
-        self.get_logger().info(f'new controller ready, switching bumplessly: {report}')
+    def _design(self, values: Dict[str, object], change: int) -> None:
+        # One design at a time; a change that a newer one overtook is left to that one.
+        with self._design_lock:
+            if change != self._changes:
+                return
+            try:
+                new, report = make_controller(values, actuator=self._actuator)
+                span = gain_span_from(values)
+                if new.margins is not None and not new.margins.covers(span):
+                    raise NotRobustError(not_robust_reason(new.margins, span))
+            except (ControllerError, AfmStageError) as err:
+                self._refuse(str(err), change)
+                return
+            with self._lock:
+                self._pending = new
+            self.counters['designs'] += 1
+            self.last_design = report
+            self._running = {name: values[name] for name in _NAMES}
+            self._refused = None
+            self.get_logger().info(f'new controller ready, switching bumplessly: {report}')
+
+    def _refuse(self, reason: str, change: int) -> None:
+        # The set was accepted before the design could tell: the parameters go back to
+        # the running design's, and diagnostics say WARN with the reason until a later
+        # change is accepted -- a refused value never looks like the running one.
+        self.counters['design_failures'] += 1
+        self._refused = f'new design refused, parameters returned to the running design: ' \
+            f'{reason}'
+        back = [Parameter(name, value=value) for name, value in self._running.items()
+                if self.get_parameter(name).value != value]
+        if back and change == self._changes:
+            self._adopting = True           # not a change: no new design
+            try:
+                self.set_parameters(back)
+            finally:
+                self._adopting = False
+        self.get_logger().error(f'new design refused, keeping the running controller: '
+                                f'{reason}; returned {", ".join(p.name for p in back)} to '
+                                'the running values')
 
     # -- control path ---------------------------------------------------------------------
     def _on_measurement(self, msg) -> None:
@@ -261,8 +293,10 @@ class ControllerNode(Node):
 
     def _diagnostics(self) -> None:
         values: Dict[str, object] = dict(self.counters, controller=self.last_design)
-        self._pub_diag.publish(convert.diagnostics(0, f'{self.get_name()}: counters',
-                                                   'afm_stage', 0, 'ok', values))
+        refused = self._refused
+        self._pub_diag.publish(convert.diagnostics(
+            0, f'{self.get_name()}: counters', 'afm_stage', 1 if refused else 0,
+            refused or 'ok', values))
 
 
 def main(args=None) -> int:
