@@ -81,12 +81,12 @@ class InverseFilterNode(Node):
         self.get_logger().info(f'inverse_filter ready: {self.filter.kind}, field limits '
                                f'[{self.filter.E_min:g}, {self.filter.E_max:g}] V/m')
 
-    @locked
     def _paths(self, values: Dict[str, object]) -> Dict[str, object]:
         # A relative path from a parameter file is relative to that file, not to the
         # directory the node was started in.
         return resolve_parameter_paths(values, self.get_fully_qualified_name(), sys.argv)
 
+    @locked
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values: Dict[str, object] = schema_values(self, FILTER_PARAMETERS)
         for p in params:

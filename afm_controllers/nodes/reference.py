@@ -59,12 +59,12 @@ class ReferenceNode(Node):
                                  callback_group=self.step_group)
         self.get_logger().info('reference ready')
 
-    @locked
     def _paths(self, values: Dict[str, object]) -> Dict[str, object]:
         # A relative path from a parameter file is relative to that file, not to the
         # directory the node was started in.
         return resolve_parameter_paths(values, self.get_fully_qualified_name(), sys.argv)
 
+    @locked
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values: Dict[str, object] = schema_values(self, REFERENCE_PARAMETERS)
         for p in params:
