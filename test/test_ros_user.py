@@ -126,6 +126,86 @@ def test_a_nodes_own_dump_loads_back_through_the_parameter_service(procs, exe):
     assert rc == 0, err
 
 
+def _dump_as_ros2_param_dump(driver, node):
+    # ros2 param dump: every parameter through AsyncParameterClient, names split on '.'
+    # into nested mappings, written with PyYAML under /<node>: ros__parameters.
+    import yaml
+    from rclpy.parameter import parameter_value_to_python
+    from rclpy.parameter_client import AsyncParameterClient
+    client = AsyncParameterClient(driver.node, node)
+    assert client.wait_for_services(timeout_sec=30)
+    listed = client.list_parameters()
+    driver.spin_until(listed.done, 30)
+    names = list(listed.result().result.names)
+    got = client.get_parameters(names)
+    driver.spin_until(got.done, 30)
+    params: dict = {}
+    for name, value in zip(names, got.result().values):
+        *path, leaf = name.split('.')
+        where = params
+        for part in path:
+            where = where.setdefault(part, {})
+        where[leaf] = parameter_value_to_python(value)
+    return yaml.dump({f'/{node}': {'ros__parameters': params}}, default_flow_style=False)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('where', ['source tree', 'install'])
+def test_a_nodes_own_dump_starts_it_again_from_another_folder(procs, tmp_path, where):
+    import shutil
+    from rosgraph import Driver
+    config = CONFIG / 'closed_loop.yaml'        # filter.model_params: a relative path
+    if where == 'install':
+        share = tmp_path / 'share' / 'afm_stage' / 'config'
+        shutil.copytree(CONFIG, share)
+        config = share / 'closed_loop.yaml'
+    proc = procs.start('inverse_filter', '--ros-args', '--params-file', str(config))
+    driver = Driver()
+    try:
+        dump = _dump_as_ros2_param_dump(driver, 'inverse_filter')
+    finally:
+        driver.close()
+    assert procs.interrupt(proc)[0] == 0
+    elsewhere = tmp_path / 'dumps'
+    elsewhere.mkdir()
+    (elsewhere / 'inverse_filter.yaml').write_text(dump)
+    assert 'filter_thermal_n24.yaml' in dump
+    proc = procs.start('inverse_filter', '--ros-args', '--params-file',
+                       str(elsewhere / 'inverse_filter.yaml'))
+    driver = Driver()
+    try:
+        value = driver.get_parameters('inverse_filter', 'filter.model_params')[0]
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+    # Inside the package's share (this source tree, outside an ament prefix): package://;
+    # a copy anywhere else: its absolute path.
+    if where == 'source tree':
+        assert value == 'package://afm_stage/config/filter_thermal_n24.yaml', value
+    else:
+        assert value == str(config.parent / 'filter_thermal_n24.yaml'), value
+
+
+@pytest.mark.ros
+def test_a_path_set_live_is_stored_in_the_form_a_dump_can_start_from(procs, tmp_path):
+    from rosgraph import Driver
+    model = (CONFIG / 'filter_lognormal_n24.yaml').read_text()
+    (Path(procs.cwd) / 'my_model.yaml').write_text(model)
+    proc = procs.start('inverse_filter', '--ros-args', '--params-file',
+                       str(CONFIG / 'closed_loop.yaml'))
+    driver = Driver()
+    try:
+        ok = driver.set_parameters('inverse_filter', filter__model_params='my_model.yaml')[0]
+        assert ok.successful, ok.reason
+        value = driver.get_parameters('inverse_filter', 'filter.model_params')[0]
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+    assert value == str(Path(procs.cwd).resolve() / 'my_model.yaml'), value
+
+
 @pytest.mark.ros
 def test_the_stage_accepts_use_sim_time_false_and_refuses_true_with_the_reason(procs):
     from rosgraph import Driver

@@ -38,7 +38,8 @@ from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_event
                                   spin_node)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hysteresis.warm import warm_kernels
-from afm_stage_sim.io.paths import resolve_parameter_paths
+from afm_stage_sim.nodes.path_parameters import (adopt_portable_paths, keep_paths_portable,
+                                                 resolved_paths)
 
 __all__ = ['InverseFilterNode', 'main']
 
@@ -51,7 +52,8 @@ class InverseFilterNode(Node):
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, FILTER_PARAMETERS)
         try:
-            self.filter = make_filter(self._paths(schema_values(self, FILTER_PARAMETERS)))
+            self.filter = make_filter(adopt_portable_paths(self, schema_values(
+                self, FILTER_PARAMETERS)))
         except (ControllerError, AfmStageError) as err:
             raise ConfigurationError(str(err)) from err
         self.rejected = 0
@@ -62,6 +64,7 @@ class InverseFilterNode(Node):
         self._reported = 0
         self._period_ns = int(round(float(self.get_parameter('control_period').value) * 1e9))
         self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(lambda params: keep_paths_portable(self, params))
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         pub_events, sub_events = lean_events()
         self._pub = self.create_publisher(topics.FIELD_COMMAND.message_class(),
@@ -81,11 +84,6 @@ class InverseFilterNode(Node):
         self.get_logger().info(f'inverse_filter ready: {self.filter.kind}, field limits '
                                f'[{self.filter.E_min:g}, {self.filter.E_max:g}] V/m')
 
-    def _paths(self, values: Dict[str, object]) -> Dict[str, object]:
-        # A relative path from a parameter file is relative to that file, not to the
-        # directory the node was started in.
-        return resolve_parameter_paths(values, self.get_fully_qualified_name(), sys.argv)
-
     @locked
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values: Dict[str, object] = schema_values(self, FILTER_PARAMETERS)
@@ -95,7 +93,7 @@ class InverseFilterNode(Node):
                 return SetParametersResult(successful=False, reason=reason)
             values[p.name] = p.value
         try:
-            new = make_filter(self._paths(values))
+            new = make_filter(resolved_paths(self, values))
         except (ControllerError, AfmStageError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         old, self.filter = self.filter, new

@@ -29,7 +29,8 @@ from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node)
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.io.paths import resolve_parameter_paths
+from afm_stage_sim.nodes.path_parameters import (adopt_portable_paths, keep_paths_portable,
+                                                 resolved_paths)
 
 __all__ = ['ReferenceNode', 'main']
 
@@ -42,11 +43,12 @@ class ReferenceNode(Node):
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, REFERENCE_PARAMETERS)
         try:
-            values = self._paths(schema_values(self, REFERENCE_PARAMETERS))
+            values = adopt_portable_paths(self, schema_values(self, REFERENCE_PARAMETERS))
             self.reference = make_reference(values)
         except (ControllerError, AfmStageError) as err:
             raise ConfigurationError(str(err)) from err
         self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(lambda params: keep_paths_portable(self, params))
         self._period_ns: Optional[int] = None
         self._last_seen: Optional[int] = None
         self._published = -1                    # last stamp a reference went out for
@@ -59,11 +61,6 @@ class ReferenceNode(Node):
                                  callback_group=self.step_group)
         self.get_logger().info('reference ready')
 
-    def _paths(self, values: Dict[str, object]) -> Dict[str, object]:
-        # A relative path from a parameter file is relative to that file, not to the
-        # directory the node was started in.
-        return resolve_parameter_paths(values, self.get_fully_qualified_name(), sys.argv)
-
     @locked
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values: Dict[str, object] = schema_values(self, REFERENCE_PARAMETERS)
@@ -73,7 +70,7 @@ class ReferenceNode(Node):
                 return SetParametersResult(successful=False, reason=reason)
             values[p.name] = p.value
         try:
-            self.reference = make_reference(self._paths(values))
+            self.reference = make_reference(resolved_paths(self, values))
         except (ControllerError, AfmStageError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)

@@ -35,7 +35,7 @@ from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node)
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.io.paths import resolve_parameter_paths
+from afm_stage_sim.nodes.path_parameters import adopt_portable_paths
 
 __all__ = ['ScannerNode', 'main']
 
@@ -63,8 +63,7 @@ class ScannerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('scanner', **kwargs)
         declare_schema(self, SCANNER_PARAMETERS)
-        values = resolve_parameter_paths(schema_values(self, SCANNER_PARAMETERS),
-                                         self.get_fully_qualified_name(), sys.argv)
+        values = adopt_portable_paths(self, schema_values(self, SCANNER_PARAMETERS))
         try:
             self.raster = r = raster_from(values)
             sample = sample_from(values)

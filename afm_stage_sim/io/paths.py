@@ -25,8 +25,8 @@ from typing import Dict, List, Mapping, Optional, Sequence, Union
 
 from afm_stage_sim.errors import ParameterFileError
 
-__all__ = ['PATH_PARAMETERS', 'PACKAGE', 'resolve_path', 'package_share', 'parameter_files',
-           'resolve_parameter_paths']
+__all__ = ['PATH_PARAMETERS', 'PACKAGE', 'resolve_path', 'portable_path', 'package_share',
+           'parameter_files', 'resolve_parameter_paths']
 
 #: Parameters whose string value is a file path (relative ones are resolved).
 PATH_PARAMETERS = ('filter.model_params', 'reference.csv_path', 'waveform.csv_path',
@@ -69,6 +69,29 @@ def resolve_path(value: str, base: Optional[Union[str, os.PathLike]] = None) -> 
     if os.path.isabs(value) or base is None:
         return value
     return os.path.normpath(os.path.join(os.fspath(base), value))
+
+
+def portable_path(path: str) -> str:
+    """Return a resolved ``path`` in a form that means the same from any directory.
+
+    ``package://afm_stage/<rest>`` inside the package's share directory (so a
+    node's dump still starts it after a reinstall elsewhere), else absolute.
+
+    Examples
+    --------
+    >>> portable_path('/opt/configs/filter.yaml')
+    '/opt/configs/filter.yaml'
+    >>> portable_path('package://afm_stage/config/scan.yaml')
+    'package://afm_stage/config/scan.yaml'
+    """
+    if not path or path.startswith(_SCHEME):
+        return path
+    full = os.path.abspath(path)
+    try:
+        rest = Path(full).relative_to(package_share())
+    except ValueError:
+        return full
+    return f'{_SCHEME}{PACKAGE}/{rest.as_posix()}'
 
 
 def parameter_files(argv: Sequence[str]) -> List[str]:

@@ -14,7 +14,7 @@ Run: ``ros2 run afm_stage field_source --ros-args -p waveform.type:=triangle
 from __future__ import annotations
 
 import sys
-from typing import Dict, List
+from typing import List
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -28,7 +28,8 @@ from afm_msgs_py.parameters import ParameterSpec
 from afm_msgs_py.ros.hotpath import StepGroup
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, schema_values, spin_node)
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.io.paths import resolve_parameter_paths
+from afm_stage_sim.nodes.path_parameters import (adopt_portable_paths, keep_paths_portable,
+                                                 resolved_paths)
 from afm_stage_sim.plant.waveforms import WAVEFORM_KINDS, FieldWaveform
 
 __all__ = ['FieldSourceNode', 'main', 'SOURCE_PARAMETERS']
@@ -63,10 +64,12 @@ class FieldSourceNode(Node):
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, SOURCE_PARAMETERS)
         try:
-            self.waveform = _waveform(self._paths(schema_values(self, SOURCE_PARAMETERS)))
+            self.waveform = _waveform(adopt_portable_paths(self, schema_values(
+                self, SOURCE_PARAMETERS)))
         except (ValueError, AfmStageError) as err:
             raise ConfigurationError(str(err)) from err
         self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(lambda params: keep_paths_portable(self, params))
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         # No QoS-event handlers on the per-step topics (polled on every wake-up).
         self._pub = self.create_publisher(
@@ -78,16 +81,11 @@ class FieldSourceNode(Node):
             callback_group=self.step_group)
         self.get_logger().info('field_source ready')
 
-    def _paths(self, values: Dict[str, object]) -> Dict[str, object]:
-        # A relative path from a parameter file is relative to that file, not to the
-        # directory the node was started in.
-        return resolve_parameter_paths(values, self.get_fully_qualified_name(), sys.argv)
-
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
         values = schema_values(self, SOURCE_PARAMETERS)
         values.update({p.name: p.value for p in params})
         try:
-            waveform = _waveform(self._paths(values))
+            waveform = _waveform(resolved_paths(self, values))
         except (ValueError, AfmStageError, TypeError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         self.waveform = waveform
