@@ -188,6 +188,46 @@ def test_a_nodes_own_dump_starts_it_again_from_another_folder(procs, tmp_path, w
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('exe', ['stage_sim', 'field_source', 'controller', 'inverse_filter',
+                                 'reference'])
+def test_ros2_param_load_of_a_nodes_own_dump_sets_every_parameter(procs, tmp_path, exe):
+    # ros2 param load: parameter_dict_from_yaml_file, then set_parameters; it re-reads
+    # each value through str() and YAML 1.1, so the dump's 1.0e-08 arrives as '1e-08'.
+    from rclpy.parameter import parameter_dict_from_yaml_file
+    from rclpy.parameter_client import AsyncParameterClient
+    from rosgraph import Driver
+    args = () if exe == 'field_source' else ('--params-file', str(CONFIG / 'closed_loop.yaml'))
+    proc = procs.start(exe, '--ros-args', *args)
+    driver = Driver()
+    try:
+        dump = tmp_path / 'dump.yaml'
+        dump.write_text(_dump_as_ros2_param_dump(driver, exe))
+        sent = parameter_dict_from_yaml_file(str(dump))
+        assert any(v.value.type == 4 and 'e-' in v.value.string_value
+                   for v in sent.values()) or exe not in ('stage_sim', 'controller')
+        before = {n: driver.get_parameters(exe, n)[0] for n in sent}
+        client = AsyncParameterClient(driver.node, exe)
+        assert client.wait_for_services(timeout_sec=30)
+        future = client.load_parameter_file(str(dump))
+        driver.spin_until(future.done, 60)
+        read_only = {n for n, _, ro in _parameter_dump(driver, exe) if ro}
+        for name, result in zip(sent, future.result().results):
+            if name in read_only:
+                assert not result.successful and 'read-only' in result.reason, name
+            else:
+                assert result.successful, f'{name}: {result.reason}'
+        after = {n: driver.get_parameters(exe, n)[0] for n in sent}
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+    assert {n: list(v) if hasattr(v, '__len__') and not isinstance(v, str) else v
+            for n, v in after.items()} == \
+        {n: list(v) if hasattr(v, '__len__') and not isinstance(v, str) else v
+         for n, v in before.items()}                        # the same values, as doubles
+
+
+@pytest.mark.ros
 def test_a_path_set_live_is_stored_in_the_form_a_dump_can_start_from(procs, tmp_path):
     from rosgraph import Driver
     model = (CONFIG / 'filter_lognormal_n24.yaml').read_text()

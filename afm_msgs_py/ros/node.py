@@ -9,6 +9,7 @@ turns unusable parameters into exit status 2 with one line.
 from __future__ import annotations
 
 import contextlib
+import math
 from typing import Callable, Dict, Iterable, Iterator, List, Optional, Tuple
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -87,6 +88,53 @@ def declare_schema(node: Node, specs: Iterable[ParameterSpec]) -> None:
     if not _SHARED_OVERRIDES:
         # Now, before the node warms up, starts or says it is ready.
         check_overrides(node)
+    node.add_pre_set_parameters_callback(lambda params: [_as_declared(node, p) for p in params])
+
+
+def _float_literal(text: object) -> Optional[float]:
+    # '1e-06' is a string to YAML 1.1 (a float needs a dot there) but a number to Python.
+    if not isinstance(text, str):
+        return None
+    try:
+        number = float(text)
+    except ValueError:
+        return None
+    return number if math.isfinite(number) else None     # 'nan' stays a string, refused
+
+
+def _as_declared(node: Node, param: Parameter) -> Parameter:
+    """Return ``param`` with a number sent as a string turned into the double it means.
+
+    ``ros2 param load`` re-reads every value of the file through ``str()`` and
+    YAML 1.1 (rclpy's ``parameter_dict_from_yaml_file``), so a double whose
+    Python form has no dot (``1e-06``, from a node's own dump) arrives as the
+    string ``'1e-06'``, and an array holding one as a string or a string array.
+    Only a value the declared type can take this way is changed; anything else
+    goes on to the type check and its refusal.
+    """
+    if not node.has_parameter(param.name):
+        return param
+    declared = node.get_parameter(param.name).type_
+    value = param.value
+    if declared == Parameter.Type.DOUBLE and param.type_ == Parameter.Type.STRING:
+        number = _float_literal(value)
+        return param if number is None else Parameter(param.name, Parameter.Type.DOUBLE, number)
+    if declared == Parameter.Type.DOUBLE_ARRAY and param.type_ in (
+            Parameter.Type.STRING, Parameter.Type.STRING_ARRAY):
+        import yaml
+        items = value
+        if param.type_ == Parameter.Type.STRING:
+            try:
+                items = yaml.safe_load(value)
+            except yaml.YAMLError:
+                return param
+        if not isinstance(items, list):
+            return param
+        # Floats and float literals only: an integer is not a double to rcl either.
+        numbers = [v if isinstance(v, float) else _float_literal(v) for v in items]
+        if all(isinstance(v, float) for v in numbers):
+            return Parameter(param.name, Parameter.Type.DOUBLE_ARRAY, numbers)
+    return param
 
 
 #: Non-empty inside :func:`shared_overrides`.
