@@ -96,10 +96,9 @@ def run_closed_loop(stage: Stage, controller: Controller,
     for start in range(0, steps, chunk):
         n = min(chunk, steps - start)
         done = 0
-        if plan is not None and block is not None:
-            t = (stage.step_index + np.arange(n, dtype=np.int64)) * period_ns * 1e-9
-            values = reference.block(t) if hasattr(reference, 'block') else \
-                np.array([reference(v) for v in t.tolist()])
+        values = _reference_block(reference, stage.step_index, n, period_ns) \
+            if plan is not None else None
+        if plan is not None and block is not None and values is not None:
             done = run_compiled(plan, stage, controller, inverse_filter, values, block)
             for row, name in enumerate(ROWS):
                 out[name][start:start + done] = block[row, :done]
@@ -110,6 +109,19 @@ def run_closed_loop(stage: Stage, controller: Controller,
         if on_progress is not None:
             on_progress(n)
     return ClosedLoopRun(**out)
+
+
+def _reference_block(reference: Reference, step: int, n: int,
+                     period_ns: int) -> Optional[np.ndarray]:
+    # r_k of the next n periods at the Python loop's t_k; None when one of them raises,
+    # so the Python loop runs the chunk and raises at that period, as it always did.
+    t = (step + np.arange(n, dtype=np.int64)) * period_ns * 1e-9
+    try:
+        if hasattr(reference, 'block'):
+            return reference.block(t)
+        return np.array([reference(v) for v in t.tolist()], dtype=float)
+    except Exception:       # noqa: BLE001 -- re-raised by the Python loop at its period
+        return None
 
 
 def _python_steps(stage: Stage, controller: Controller, inverse_filter: Optional[FieldFilter],

@@ -236,7 +236,6 @@ def run_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_filt
     """
     n = reference.size
     sensor = stage.sensor
-    units = sensor.upcoming_units(n)
     hysteresis = stage.hysteresis
     assert isinstance(hysteresis, ThermalHysteresis)        # compiled_plan checked it
     truth = hysteresis.kernel_view()
@@ -251,6 +250,8 @@ def run_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_filt
         u_lim = (controller.u_min, controller.u_max)
     elif plan.controller_kind == _CTL_FEED_FORWARD:
         ff, ff_pos = controller.kernel_values()
+        # The kernel does not check bounds: past the commands, the Python loop raises.
+        n = min(n, ff.size - ff_pos)
     else:
         gains = controller.gains
         pi = np.array([gains.Kc, controller.dt, gains.Ti, gains.u_min, gains.u_max, gains.e0,
@@ -264,6 +265,7 @@ def run_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_filt
         inverse = (0.0, 0.0, 0.0, 0.0)
     f_lim = (inverse_filter.E_min, inverse_filter.E_max, inverse_filter.P_max) \
         if inverse_filter is not None else (0.0, 0.0, 1.0)
+    units = sensor.upcoming_units(n)
     prm = np.array((stage.period, sensor.white_scale, limits.E_min, limits.E_max) + u_lim +
                    f_lim + inverse)
     act = stage.actuator
@@ -271,7 +273,7 @@ def run_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_filt
                    stage.field])
     ist = np.array([stage.step_index, int(round(stage.period * 1e9)), 0, 0, ff_pos, 0],
                    dtype=np.int64)
-    done = _block(np.ascontiguousarray(reference, dtype=float), units, sensor.line_components,
+    done = _block(np.ascontiguousarray(reference[:n], dtype=float), units, sensor.line_components,
                   rod, prm, st, ist, out, plan.controller_kind, A, b, c, float(d), g, x, xn, ff,
                   pi, truth.fb, truth.ib, truth.g_tab, truth.r_tab, plan.filter_kind, *f_arrays)
     sensor.skip_units(done)

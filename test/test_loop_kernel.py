@@ -104,6 +104,16 @@ def test_the_scan_drive_runs_compiled_and_matches_python():
     _assert_same_runs(*runs)
 
 
+def test_the_scan_drive_past_its_last_command_raises_as_the_python_loop_does():
+    for engine in ('auto', 'python'):
+        stage, _, filt, _ = _loop('pi', 'linear')
+        ref = ArrayReference(np.full(100, 5e-6), DT)
+        drive = FeedForward(ref, stage.actuator.static_gain)
+        with pytest.raises(IndexError):
+            run_closed_loop(stage, drive, filt, ref, 101, engine=engine)
+        assert stage.step_index == 100, engine
+
+
 @pytest.mark.parametrize('case, change', [
     ('drift', {'drift.enabled': True}),
     ('quantized sensor', {'sensor.quantization': 1e-9}),
