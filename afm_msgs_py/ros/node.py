@@ -23,8 +23,8 @@ from afm_msgs_py.parameters import ParameterSpec, plain_value
 
 __all__ = ['ConfigurationError', 'RunFinished', 'STANDARD_PARAMETERS', 'declare_schema',
            'schema_values', 'validating_callback', 'spin_node', 'check_overrides',
-           'shared_overrides', 'close_executor',
-           'ignore_stop_signals', 'check_parameter_files', 'MAX_PARAMETER_FILE_BYTES']
+           'shared_overrides', 'close_executor', 'ignore_stop_signals', 'check_parameter_files',
+           'MAX_PARAMETER_FILE_BYTES']
 
 #: Parameters rclpy declares on every node.
 STANDARD_PARAMETERS = ('use_sim_time', 'start_type_description_service')
