@@ -225,17 +225,21 @@ class ControllerNode(Node):
         self.counters['design_failures'] += 1
         self._refused = f'new design refused, parameters returned to the running design: ' \
             f'{reason}'
+        current = self._values()            # plain values: arrays as lists
         back = [Parameter(name, value=value) for name, value in self._running.items()
-                if self.get_parameter(name).value != value]
-        if back and change == self._changes:
+                if current[name] != value]
+        if change != self._changes:
+            back = []                       # a newer change decides those values
+        if back:
             self._adopting = True           # not a change: no new design
             try:
                 self.set_parameters(back)
             finally:
                 self._adopting = False
+        returned = f'; returned {", ".join(p.name for p in back)} to the running values' \
+            if back else ''
         self.get_logger().error(f'new design refused, keeping the running controller: '
-                                f'{reason}; returned {", ".join(p.name for p in back)} to '
-                                'the running values')
+                                f'{reason}{returned}')
 
     # -- control path ---------------------------------------------------------------------
     def _on_measurement(self, msg) -> None:
