@@ -58,6 +58,75 @@ ROWS = ('time', 'reference', 'measurement', 'displacement', 'command', 'field', 
 # u_min, u_max, filter E_min, E_max, P_max, inverse e_lo, e_hi, p_tol, e_tol].
 
 
+@njit(cache=True, nogil=True, inline='always')
+def _pi_law(err, pi, p_only, ist):
+    # PIController.step, pi = [K_c, dt, T_i, u_min, u_max, e0, u0, integral, output].
+    if err >= pi[5]:
+        u = pi[4]
+    elif err <= -pi[5]:
+        u = pi[3]
+    elif p_only:
+        u = min(max(pi[6] + pi[0] * err, pi[3]), pi[4])
+    else:
+        candidate = pi[7] + pi[0] * pi[1] / pi[2] * err
+        if err > 0 and candidate + pi[0] * err > pi[4]:
+            candidate = max(pi[7], pi[4] - pi[0] * err)
+        elif err < 0 and candidate + pi[0] * err < pi[3]:
+            candidate = min(pi[7], pi[3] - pi[0] * err)
+        pi[7] = candidate
+        u = min(max(pi[7] + pi[0] * err, pi[3]), pi[4])
+    if u == pi[3] or u == pi[4]:
+        ist[3] += 1
+    pi[8] = u
+    return u
+
+
+@njit(cache=True, nogil=True, inline='always')
+def _command(ctl_kind, err, k, A, b, c, d, g, x, xn, u_min, u_max, ff, pi, ist):
+    # The controller's u_k (C/m^2); NaN, with no state touched, for a non-finite error.
+    if ctl_kind == _CTL_FEED_FORWARD:
+        return ff[ist[4] + k]
+    if not math.isfinite(err):
+        return math.nan
+    if ctl_kind != _CTL_STATE_SPACE:
+        return _pi_law(err, pi, ctl_kind == _CTL_P, ist)
+    v = _step(A, b, c, d, g, x, xn, err, u_min, u_max)
+    if v > u_max or v < u_min:
+        ist[3] += 1
+        return u_max if v > u_max else u_min
+    return v
+
+
+@njit(cache=True, nogil=True, inline='always')
+def _filter_field(f_kind, u, prm, one_e, one_dt, one_out, one_status, one_trials, f_fb, f_ib,
+                  f_g, f_r, ist):
+    # InverseFilter.step: the model's inverse (clamped targets counted) or linear scaling.
+    if f_kind == _FILTER_MODEL:
+        one_e[0] = u
+        inverse_kernel(one_e, one_dt, one_out, one_status, one_trials, f_fb, f_ib, f_g, f_r,
+                       prm[9], prm[10], prm[11], prm[12])
+        if one_status[0] == _CLAMPED_LOW or one_status[0] == _CLAMPED_HIGH:
+            ist[5] += 1
+        return one_out[0]
+    field = u * prm[7] / prm[8]
+    if field > prm[7]:
+        ist[5] += 1
+        return prm[7]
+    if field < prm[6]:
+        ist[5] += 1
+        return prm[6]
+    return field
+
+
+@njit(cache=True, nogil=True, inline='always')
+def _line_noise(line, ts):
+    # s(t) of Sensor.noise: the 60 Hz fundamental and its harmonics (m).
+    s = 0.0
+    for h in range(line.shape[0]):
+        s += line[h, 0] * math.sin(line[h, 1] * ts + line[h, 2])
+    return s
+
+
 @njit(cache=True, nogil=True)
 def _block(ref, units, line, rod, prm, st, ist, out, ctl_kind, A, b, c, d, g, x, xn, ff,
            pi, t_fb, t_ib, t_g, t_r, f_kind, f_fb, f_ib, f_g, f_r):
@@ -67,8 +136,6 @@ def _block(ref, units, line, rod, prm, st, ist, out, ctl_kind, A, b, c, d, g, x,
     white = prm[1]
     e_min = prm[2]
     e_max = prm[3]
-    u_min = prm[4]
-    u_max = prm[5]
     a00, a01, a10, a11, b0, b1 = rod[0], rod[1], rod[2], rod[3], rod[4], rod[5]
     ru, rv, y, p_last, f_last = st[0], st[1], st[2], st[3], st[4]
     step = ist[0]
@@ -84,67 +151,21 @@ def _block(ref, units, line, rod, prm, st, ist, out, ctl_kind, A, b, c, d, g, x,
     for k in range(ref.size):
         t = step * period_ns * 1e-9
         r = ref[k]
-        err = r - y
-        if ctl_kind == _CTL_STATE_SPACE:
-            if not math.isfinite(err):
-                break
-            v = _step(A, b, c, d, g, x, xn, err, u_min, u_max)
-            if v > u_max or v < u_min:
-                ist[3] += 1
-                u = u_max if v > u_max else u_min
-            else:
-                u = v
-        elif ctl_kind == _CTL_FEED_FORWARD:
-            u = ff[ist[4] + k]
-        else:
-            # PIController.step, pi = [K_c, dt, T_i, u_min, u_max, e0, u0, integral, output].
-            if not math.isfinite(err):
-                break
-            if err >= pi[5]:
-                u = pi[4]
-            elif err <= -pi[5]:
-                u = pi[3]
-            elif ctl_kind == _CTL_P:
-                u = min(max(pi[6] + pi[0] * err, pi[3]), pi[4])
-            else:
-                candidate = pi[7] + pi[0] * pi[1] / pi[2] * err
-                if err > 0 and candidate + pi[0] * err > pi[4]:
-                    candidate = max(pi[7], pi[4] - pi[0] * err)
-                elif err < 0 and candidate + pi[0] * err < pi[3]:
-                    candidate = min(pi[7], pi[3] - pi[0] * err)
-                pi[7] = candidate
-                u = min(max(pi[7] + pi[0] * err, pi[3]), pi[4])
-            if u == pi[3] or u == pi[4]:
-                ist[3] += 1
-            pi[8] = u
+        u = _command(ctl_kind, r - y, k, A, b, c, d, g, x, xn, prm[4], prm[5], ff, pi, ist)
+        if not math.isfinite(u):
+            break
+        clamped = 0.0
         if f_kind == _FILTER_NONE:
-            if not math.isfinite(u):
-                break
             field = math.nan
-            clamped = 0.0
+            e = math.nan                    # the stage was driven by P, not a field
             P = u
         else:
-            if not math.isfinite(u):
-                break
-            if f_kind == _FILTER_MODEL:
-                one_e[0] = u
-                inverse_kernel(one_e, one_dt, one_out, one_status, one_trials, f_fb, f_ib, f_g,
-                               f_r, prm[9], prm[10], prm[11], prm[12])
-                field = one_out[0]
-                if one_status[0] == _CLAMPED_LOW or one_status[0] == _CLAMPED_HIGH:
-                    ist[5] += 1
-            else:
-                field = u * prm[7] / prm[8]
-                if field > prm[7]:
-                    ist[5] += 1
-                    field = prm[7]
-                elif field < prm[6]:
-                    ist[5] += 1
-                    field = prm[6]
+            field = _filter_field(f_kind, u, prm, one_e, one_dt, one_out, one_status,
+                                  one_trials, f_fb, f_ib, f_g, f_r, ist)
             if not math.isfinite(field):
                 break
+            # Stage.advance: the amplifier's limits, then the truth's thermal step.
             e = field
-            clamped = 0.0
             if e < e_min:
                 e = e_min
                 clamped = 1.0
@@ -156,7 +177,7 @@ def _block(ref, units, line, rod, prm, st, ist, out, ctl_kind, A, b, c, d, g, x,
             one_e[0] = e
             forward_kernel(one_e, one_dt, one_out, t_fb, t_ib, t_g, t_r, no_keep, no_rows)
             P = one_out[0]
-            f_last = e
+        f_last = e
         out[0, k] = t
         out[1, k] = r
         out[2, k] = y
@@ -166,18 +187,13 @@ def _block(ref, units, line, rod, prm, st, ist, out, ctl_kind, A, b, c, d, g, x,
         out[6, k] = rv
         out[7, k] = p_last
         out[8, k] = clamped
-        if f_kind == _FILTER_NONE:
-            f_last = math.nan
         p_last = P
+        # The lumped rod's lifted step, then the sensor y = u + s + n.
         u_new = a00 * ru + a01 * rv + b0 * P
         rv = a10 * ru + a11 * rv + b1 * P
         ru = u_new
         step += 1
-        ts = step * period
-        s = 0.0
-        for h in range(line.shape[0]):
-            s += line[h, 0] * math.sin(line[h, 1] * ts + line[h, 2])
-        y = ru + (s + white * units[k])
+        y = ru + (_line_noise(line, step * period) + white * units[k])
         done += 1
     st[0] = ru
     st[1] = rv
