@@ -91,21 +91,22 @@ def run_closed_loop(stage: Stage, controller: Controller,
     plan = compiled_plan(stage, controller, inverse_filter) if engine == 'auto' else None
     out = {name: np.empty(steps) for name in ClosedLoopRun._fields}
     chunk = max(1, min(steps, _CHUNK))
-    block = np.empty((len(ROWS), chunk)) if plan is not None else None
+    # Time from integer nanoseconds, as the nodes compute it from their stamps.
+    block = np.empty((len(ROWS), chunk))
     period_ns = int(round(stage.period * 1e9))
     for start in range(0, steps, chunk):
         n = min(chunk, steps - start)
         done = 0
         values = _reference_block(reference, stage.step_index, n, period_ns) \
             if plan is not None else None
-        if plan is not None and block is not None and values is not None:
+        if plan is not None and values is not None:
             done = run_compiled(plan, stage, controller, inverse_filter, values, block)
             for row, name in enumerate(ROWS):
                 out[name][start:start + done] = block[row, :done]
             out['temperature'][start:start + done] = stage.temperature
         if done < n:
             _python_steps(stage, controller, inverse_filter, reference, n - done, out,
-                          start + done)
+                          start + done, period_ns)
         if on_progress is not None:
             on_progress(n)
     return ClosedLoopRun(**out)
@@ -125,9 +126,8 @@ def _reference_block(reference: Reference, step: int, n: int,
 
 
 def _python_steps(stage: Stage, controller: Controller, inverse_filter: Optional[FieldFilter],
-                  reference: Reference, n: int, out: dict, start: int) -> None:
-    # Time from integer nanoseconds, as the nodes compute it from their stamps.
-    period_ns = int(round(stage.period * 1e9))
+                  reference: Reference, n: int, out: dict, start: int,
+                  period_ns: int) -> None:
     observe = getattr(inverse_filter, 'observe', None)
     # Local names and list buffers copied out at the end: a list item is set ~4x
     # faster than an array item, and this loop is the engine's per-step overhead.

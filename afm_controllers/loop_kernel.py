@@ -207,7 +207,7 @@ def _block(ref, units, line, rod, prm, st, ist, out, ctl_kind, A, b, c, d, g, x,
 
 
 class CompiledPlan(NamedTuple):
-    """How :func:`run_compiled` steps a loop: the kinds and the arrays it steps in place."""
+    """How :func:`run_compiled` steps a loop: which controller and which filter kernel."""
 
     controller_kind: int
     filter_kind: int

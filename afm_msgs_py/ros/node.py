@@ -318,8 +318,7 @@ def spin_node(factory, name: str, args=None) -> int:
     hot_path = None
     executor = None
     try:
-        node = factory()
-        check_overrides(node)        # again, for a node that declares more after its schema
+        node = factory()             # declare_schema has refused unknown overrides
         group = getattr(node, 'step_group', None)
         if isinstance(group, StepGroup) and os.environ.get('AFM_HOT_PATH', '1') != '0':
             hot_path = HotPath(node, group)
