@@ -15,7 +15,7 @@ import numpy as np
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop import ClosedLoopRun, run_closed_loop, tracking_errors
 from afm_controllers.margins import filter_gain_span
-from afm_controllers.schema import make_controller, make_filter, make_reference
+from afm_controllers.schema import STAGE_MODES, make_controller, make_filter, make_reference
 from afm_stage_sim.plant.schema import stage_from_parameters
 from afm_stage_sim.plant.stage import Stage
 
@@ -34,6 +34,7 @@ class LoopParts(NamedTuple):
     report: str
     controller_params: Dict[str, Any]
     filter_params: Dict[str, Any]
+    delay_steps: int = 0
 
 
 def build_loop(sections: Sections, *, controller: Optional[str] = None,
@@ -44,8 +45,13 @@ def build_loop(sections: Sections, *, controller: Optional[str] = None,
     ``filter.type`` (``none``: no filter, no hysteresis).  The robustness
     verdict is made against this stage's hysteresis through this filter
     (``design.gain_span`` from :func:`afm_controllers.margins.filter_gain_span`).
+
+    The loop runs as the stage's ``mode`` runs it on the graph: lockstep with no
+    transport delay, realtime one period late (``LoopParts.delay_steps``); the
+    design assumes ``design.delay_steps``, -1 taking the same from the mode.
     """
     stage = stage_from_parameters(sections['stage_sim'])
+    mode = str(sections['stage_sim'].get('mode', 'lockstep'))
     filt_params = dict(sections['inverse_filter'], control_period=stage.period)
     if filter_kind:
         filt_params['filter.type'] = filter_kind
@@ -54,9 +60,9 @@ def build_loop(sections: Sections, *, controller: Optional[str] = None,
     if controller:
         ctl_params['controller.type'] = controller
     ctl_params['design.gain_span'] = list(filter_gain_span(stage, inverse))
-    law, report = make_controller(ctl_params, actuator=stage.actuator)
+    law, report = make_controller(ctl_params, actuator=stage.actuator, stage_mode=mode)
     return LoopParts(stage, law, inverse, make_reference(sections['reference']), report,
-                     ctl_params, filt_params)
+                     ctl_params, filt_params, STAGE_MODES[mode])
 
 
 def loop_steps(duration: float, after: float, period: float) -> int:
@@ -74,7 +80,7 @@ def simulate(parts: LoopParts, steps: int, *,
              on_progress: Optional[Callable[[int], None]] = None) -> ClosedLoopRun:
     """Run the loop of ``parts`` for ``steps`` periods."""
     return run_closed_loop(parts.stage, parts.controller, parts.inverse_filter, parts.reference,
-                           steps, on_progress=on_progress)
+                           steps, on_progress=on_progress, delay_steps=parts.delay_steps)
 
 
 def run_metrics(parts: LoopParts, run: ClosedLoopRun, after: float) -> Dict[str, float]:

@@ -3,21 +3,25 @@
 One step ``k`` (docs/architecture.md, "Data flow"): ``r_k`` from the reference, ``y_k``
 from the stage's sensor, ``e_k = r_k - y_k``, ``u_k`` from the controller (PI
 family or a discretized H2/H-infinity design, C/m^2), ``E_k`` from the inverse
-filter (V/m), then the stage holds ``E_k`` over ``[t_k, t_{k+1})``.
+filter (V/m), then the stage holds ``E_k`` over ``[t_k, t_{k+1})`` -- or, with a
+transport delay of ``d`` periods (the realtime graph's round trip), ``E_{k-d}``.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable, NamedTuple, Optional, Protocol
+from collections import deque
+from typing import Callable, Deque, NamedTuple, Optional, Protocol
 
 import numpy as np
 
 from afm_controllers.loop_kernel import ROWS, compiled_plan, run_compiled
+from afm_controllers.errors import ControllerError
 from afm_controllers.reference import Reference
 from afm_stage_sim.plant.stage import Stage
 
 __all__ = ['Controller', 'FieldFilter', 'ClosedLoopRun', 'ENGINES', 'check_engine',
+           'check_delay_steps',
            'run_closed_loop', 'tracking_errors']
 
 #: Steps buffered in lists before they are copied into the run's arrays.
@@ -67,11 +71,20 @@ def check_engine(engine: str) -> None:
         raise ValueError(f"engine must be 'auto' or 'python', got {engine!r}")
 
 
+def check_delay_steps(delay_steps: int) -> int:
+    """Return ``delay_steps`` as an int; refuse anything but a whole number in 0..100."""
+    if isinstance(delay_steps, bool) or not isinstance(delay_steps, (int, np.integer)) or \
+            not 0 <= delay_steps <= 100:
+        raise ControllerError(f'delay_steps must be a whole number of periods in 0..100, got '
+                              f'{delay_steps!r}')
+    return int(delay_steps)
+
+
 def run_closed_loop(stage: Stage, controller: Controller,
                     inverse_filter: Optional[FieldFilter], reference: Reference,
                     steps: int, *,
                     on_progress: Optional[Callable[[int], None]] = None,
-                    engine: str = 'auto') -> ClosedLoopRun:
+                    engine: str = 'auto', delay_steps: int = 0) -> ClosedLoopRun:
     """Run ``steps`` control periods; arrays hold the values at ``t_k``, k = 0..steps-1.
 
     ``on_progress(n)``, if given, is called with the number of steps just done
@@ -86,9 +99,17 @@ def run_closed_loop(stage: Stage, controller: Controller,
     ``engine``: ``auto`` runs the loop compiled whole where
     :mod:`afm_controllers.loop_kernel` covers its parts (the same numbers, bit for
     bit), in Python otherwise; ``python`` always steps it in Python.
+
+    ``delay_steps`` ``d``: the stage holds the field (or, with no filter, the
+    polarization) computed ``d`` periods before, zero before the first; ``field[k]``
+    is then the one held.  The realtime graph's loop is this with ``d = 1``
+    (:func:`afm_controllers.margins.sampled_loop`); a delayed loop runs in Python.
     """
     check_engine(engine)
-    plan = compiled_plan(stage, controller, inverse_filter) if engine == 'auto' else None
+    delay = check_delay_steps(delay_steps)
+    plan = compiled_plan(stage, controller, inverse_filter) \
+        if engine == 'auto' and not delay else None
+    held: Deque[float] = deque([0.0] * delay)
     out = {name: np.empty(steps) for name in ClosedLoopRun._fields}
     chunk = max(1, min(steps, _CHUNK))
     # Time from integer nanoseconds, as the nodes compute it from their stamps.
@@ -106,7 +127,7 @@ def run_closed_loop(stage: Stage, controller: Controller,
             out['temperature'][start:start + done] = stage.temperature
         if done < n:
             _python_steps(stage, controller, inverse_filter, reference, n - done, out,
-                          start + done, period_ns)
+                          start + done, period_ns, held)
         if on_progress is not None:
             on_progress(n)
     return ClosedLoopRun(**out)
@@ -127,7 +148,7 @@ def _reference_block(reference: Reference, step: int, n: int,
 
 def _python_steps(stage: Stage, controller: Controller, inverse_filter: Optional[FieldFilter],
                   reference: Reference, n: int, out: dict, start: int,
-                  period_ns: int) -> None:
+                  period_ns: int, held: Deque[float]) -> None:
     observe = getattr(inverse_filter, 'observe', None)
     # Local names and list buffers copied out at the end: a list item is set ~4x
     # faster than an array item, and this loop is the engine's per-step overhead.
@@ -152,9 +173,15 @@ def _python_steps(stage: Stage, controller: Controller, inverse_filter: Optional
         if invert is None:
             e_b[k] = math.nan
             clamp_b[k] = 0.0
+            if held:                # the polarization computed d periods before
+                held.append(u)
+                u = held.popleft()
             stage.advance_polarization(u)
         else:
             field = invert(u)
+            if held:                # the field computed d periods before
+                held.append(field)
+                field = held.popleft()
             e_b[k] = field
             sample = stage.advance(field)
             clamp_b[k] = sample.clamped

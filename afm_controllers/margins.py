@@ -3,13 +3,16 @@
 The loop the nodes run is sampled: the controller is a discrete recursion at
 the loop period ``dt`` (Tustin for H2/H-infinity, the PI law's own
 recursion), the plant is the lumped rod (3.63)-(3.68) driven through a
-zero-order hold.  What the hysteresis does to that loop, seen from the
+zero-order hold, and in the realtime graph one more period late: a round trip
+through stage, controller and filter takes about one period, so the stage applies
+the command computed from the previous measurement.  ``delay_steps`` ``d`` puts
+that transport delay in the loop as ``z^-d``.  What the hysteresis does to that loop, seen from the
 controller, is a plant gain ``k`` that moves with the operating point: the
 small-signal slope of the truth's ``P(E)`` times the filter's ``dE/du``
 (:func:`hysteresis_gain_span`).  A design is robust to the hysteresis when the
 closed loop ``1 + k L(z)`` is stable for every ``k`` of that span.
 
-:func:`loop_margins` returns, for the loop transfer ``L(z) = P(z) C(z)``:
+:func:`loop_margins` returns, for the loop transfer ``L(z) = z^-d P(z) C(z)``:
 
 * the interval ``(k_low, k_high)`` around ``k = 1`` of constant plant gains
   for which the closed loop is stable -- its ends are the lower and upper gain
@@ -37,6 +40,7 @@ import control
 import numpy as np
 
 from afm_controllers.errors import DesignError
+from afm_controllers.loop import check_delay_steps
 
 __all__ = ['LoopMargins', 'sampled_loop', 'loop_margins', 'margins_of_loop',
            'stable_gain_interval', 'hysteresis_gain_span', 'filter_gain_span']
@@ -55,13 +59,15 @@ class LoopMargins:
     ``phase_margin`` (deg) is the smallest over the unity-gain crossovers (inf
     if none); ``disk_margin`` the symmetric disk margin ``alpha``;
     ``unstable_controller_poles`` the frequencies (Hz) of the controller's
-    poles outside the unit circle.
+    poles outside the unit circle; ``delay_steps`` the periods of transport delay
+    ``L`` includes (``z^-d``).
     """
 
     gain_interval: Tuple[float, float]
     phase_margin: float
     disk_margin: float
     unstable_controller_poles: Tuple[float, ...]
+    delay_steps: int = 0
 
     def covers(self, span: Tuple[float, float]) -> bool:
         """Return whether every plant gain of ``span = (low, high)`` keeps the loop stable."""
@@ -73,24 +79,32 @@ class LoopMargins:
         db = (lambda g: f'{20 * math.log10(g):+.1f} dB' if 0 < g < math.inf else
               ('-inf dB' if g == 0 else '+inf dB'))
         poles = ', '.join(f'{f:.3g}' for f in self.unstable_controller_poles) or 'none'
-        return (f'stable for plant gain k in ({low:.3g}, {high:.3g}) (gain margins {db(low)}, '
-                f'{db(high)}), phase margin {self.phase_margin:.1f} deg, disk margin '
+        delay = (f'with a loop delay of {self.delay_steps} period'
+                 f'{"s" if self.delay_steps > 1 else ""}' if self.delay_steps else
+                 'with no loop delay')
+        return (f'{delay}: stable for plant gain k in ({low:.3g}, {high:.3g}) (gain margins '
+                f'{db(low)}, {db(high)}), phase margin {self.phase_margin:.1f} deg, disk margin '
                 f'{self.disk_margin:.3g}, unstable controller poles (Hz): {poles}')
 
 
-def sampled_loop(controller: control.StateSpace, plant, dt: float) -> control.StateSpace:
-    """Return ``L(z) = P(z) C(z)``: the controller (discrete, at ``dt``) and the ZOH rod.
+def sampled_loop(controller: control.StateSpace, plant, dt: float,
+                 delay_steps: int = 0) -> control.StateSpace:
+    """Return ``L(z) = z^-d P(z) C(z)``: the controller (discrete, at ``dt``) and the ZOH rod.
 
     ``controller`` maps the error (m) to the command (C/m^2); ``plant`` is a
     :class:`~afm_controllers.robust.PlantParameters` (``m u'' + c u' + k u =
-    gamma_r P``).
+    gamma_r P``); ``delay_steps`` ``d`` periods of transport delay (0: lockstep).
     """
+    d = check_delay_steps(delay_steps)
     if not (isinstance(controller, control.StateSpace) and controller.isdtime(strict=True)):
         raise DesignError('controller must be a discrete-time state-space system')
     if not math.isclose(float(controller.dt), dt, rel_tol=1e-9):
         raise DesignError(f'controller sampled at {controller.dt} s, loop at {dt} s')
     rod = control.ss(control.tf([plant.gamma_r], [plant.m, plant.c, plant.k]))
-    return control.series(controller, control.c2d(rod, dt, method='zoh'))
+    loop = control.series(controller, control.c2d(rod, dt, method='zoh'))
+    if d:
+        loop = control.series(control.ss(control.tf([1.0], [1.0] + [0.0] * d, dt)), loop)
+    return loop
 
 
 def _closed_loop_stable(L: control.StateSpace, k: float) -> bool:
@@ -152,16 +166,23 @@ def _stable_interval(L: control.StateSpace, H: np.ndarray) -> Tuple[float, float
     return (low, high)
 
 
-def loop_margins(controller: control.StateSpace, plant, dt: float) -> LoopMargins:
-    """Return the :class:`LoopMargins` of ``controller`` (discrete, at ``dt``) on ``plant``."""
-    return margins_of_loop(sampled_loop(controller, plant, dt), controller)
+def loop_margins(controller: control.StateSpace, plant, dt: float,
+                 delay_steps: int = 0) -> LoopMargins:
+    """Return the :class:`LoopMargins` of ``controller`` (discrete, at ``dt``) on ``plant``.
+
+    ``delay_steps`` periods of transport delay are in the loop (:func:`sampled_loop`).
+    """
+    return margins_of_loop(sampled_loop(controller, plant, dt, delay_steps), controller,
+                           delay_steps=delay_steps)
 
 
 def margins_of_loop(L: control.StateSpace,
-                    controller: Optional[control.StateSpace] = None) -> LoopMargins:
+                    controller: Optional[control.StateSpace] = None, *,
+                    delay_steps: int = 0) -> LoopMargins:
     """Return the :class:`LoopMargins` of a discrete loop transfer ``L`` (SISO).
 
-    ``controller``, if given, supplies the poles reported as unstable.
+    ``controller``, if given, supplies the poles reported as unstable;
+    ``delay_steps`` is what ``L`` includes of transport delay (reported).
 
     Examples
     --------
@@ -186,7 +207,8 @@ def margins_of_loop(L: control.StateSpace,
     poles = np.linalg.eigvals(controller.A) if controller is not None and \
         controller.nstates else np.array([])
     unstable = sorted(abs(np.log(p)) / (2 * math.pi * dt) for p in poles if abs(p) > 1.0)
-    return LoopMargins(interval, phase_margin, disk, tuple(float(f) for f in unstable))
+    return LoopMargins(interval, phase_margin, disk, tuple(float(f) for f in unstable),
+                       int(delay_steps))
 
 
 #: Secant slopes of ``P(E)`` over field steps of this fraction of ``E_max``: the

@@ -7,7 +7,9 @@ The generalized plant (6.1)-(6.4) is assembled from the lumped-rod design plant
     e     = W_r r - P (W_d d + u) - W_n n - W_s s
     e_hat = W_e e,     u_hat = W_u u
 
-with exogenous inputs ``w = [r, d, n, s]``, control ``u``, regulated outputs
+where ``P`` also carries the loop's transport delay ``e^{-s tau}`` (the
+realtime graph's one period) as its (2, 2) Pade approximant when ``delay`` is
+given; with exogenous inputs ``w = [r, d, n, s]``, control ``u``, regulated outputs
 ``z = [e_hat, u_hat]`` and measurement ``e``.  Before synthesis the standing
 assumptions (i)-(v) after (6.30) are checked -- ``(A, B2)`` stabilizable,
 ``(C2, A)`` detectable, ``D12`` full column rank, ``D21`` full row rank, no
@@ -178,14 +180,26 @@ def _labelled(sys: control.StateSpace, inp: str, out: str) -> control.StateSpace
     return sys
 
 
+#: Order of the Pade approximant of the transport delay in the design plant: (2, 2)
+#: keeps the phase of ``e^{-s tau}`` to within 1 deg up to ``w tau = 1.72`` (for one
+#: period of delay, 0.55 x Nyquist; 13 deg short at Nyquist), for two more controller
+#: states.  The sampled margins use the exact ``z^-d``.
+PADE_ORDER = 2
+
+
 def generalized_plant(plant: PlantParameters, weights: Weights,
-                      length_scale: float = 1e6) -> control.StateSpace:
+                      length_scale: float = 1e6, delay: float = 0.0) -> control.StateSpace:
     """Return ``G`` of (6.1)-(6.4): inputs ``[r, d, n, s, u]``, outputs ``[e_hat, u_hat, e]``.
 
-    Lengths (``r``, ``n``, ``s``, ``e``) are in units of ``1/length_scale`` m.
+    Lengths (``r``, ``n``, ``s``, ``e``) are in units of ``1/length_scale`` m;
+    ``delay`` (s) of transport delay precedes the plant (:data:`PADE_ORDER` Pade).
     """
     P = control.ss(control.tf([plant.gamma_r / plant.m * length_scale],
                               [1.0, plant.c / plant.m, plant.k / plant.m]))
+    if delay < 0.0 or not np.isfinite(delay):
+        raise DesignError(f'the loop delay must be a finite time >= 0 s, got {delay!r}')
+    if delay > 0.0:
+        P = control.series(control.ss(control.tf(*control.pade(delay, PADE_ORDER))), P)
     We = control.ss(control.tf([weights.gamma_e], [1.0, weights.eps_e]))
     Wu = control.ss([], [], [], [[weights.Wu]])
     parts = [_labelled(P, 'up', 'y'), _labelled(We, 'e', 'e_hat'), _labelled(Wu, 'u', 'u_hat'),
@@ -290,14 +304,15 @@ def _run_with_timeout(kind: str, G: control.StateSpace, timeout: float,
 def design(kind: str, plant: PlantParameters = PlantParameters(),
            weights: Weights = Weights(), *, length_scale: float = 1e6,
            min_pole: float = 0.0, gamma_backoff: float = 1.1,
-           timeout: float = 60.0) -> Design:
+           timeout: float = 60.0, delay: float = 0.0) -> Design:
     """Design an H2 (``'h2'``) or H-infinity (``'hinf'``) controller.
 
     ``min_pole`` (rad/s): if the ``W_e`` pole ``eps_e`` is closer to the axis,
     it is moved to ``min_pole`` and a note says so.  ``gamma_backoff`` (H-infinity,
     >= 1): the controller is the suboptimal one at this multiple of the optimal
     gamma (1: the optimum, as ``control.hinfsyn``, whose Riccati solutions are
-    near singular).  Cached by all arguments.
+    near singular).  ``delay`` (s): the loop's transport delay, designed for
+    (:func:`generalized_plant`).  Cached by all arguments.
     """
     if kind not in ('h2', 'hinf'):
         raise DesignError(f"unknown design {kind!r}; choose 'h2' or 'hinf'")
@@ -308,7 +323,9 @@ def design(kind: str, plant: PlantParameters = PlantParameters(),
         notes.append(f'W_e pole moved from {weights.eps_e:g} to {min_pole:g} rad/s')
         weights = Weights(weights.Ws, weights.Wn, weights.Wr, weights.Wd, weights.gamma_e,
                           min_pole, weights.Wu)
-    G = generalized_plant(plant, weights, length_scale)
+    G = generalized_plant(plant, weights, length_scale, delay)
+    if delay > 0.0:
+        notes.append(f'designed for a loop delay of {delay:g} s ((2, 2) Pade in the plant)')
     check_assumptions(G, kind)
     (Ak, Bk, Ck, Dk), gamma, gamma_opt, rcond = _run_with_timeout(kind, G, timeout,
                                                                   gamma_backoff)

@@ -16,6 +16,7 @@ from afm_controllers.pi import LAWS, PIController, PIGains
 from afm_controllers.reference import REFERENCE_KINDS, Reference
 from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.plant.rod import RodParameters
+from afm_stage_sim.plant.schema import MODES
 
 # python-control (with the matplotlib and scipy.signal it loads) takes seconds to
 # import: only the design builders below load it, so the reference and inverse-filter
@@ -29,9 +30,12 @@ __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'REFERENCE_PARAMETERS', 'PLANT_SOURCES', 'gains_from', 'weights_from', 'plant_from',
            'stage_plant',
            'make_controller', 'make_filter', 'make_reference', 'check_value',
-           'default_filter_model', 'gain_span_from', 'robustness_report', 'not_robust_reason']
+           'default_filter_model', 'gain_span_from', 'delay_steps_from', 'STAGE_MODES',
+           'robustness_report', 'not_robust_reason']
 
 CONTROLLER_TYPES = LAWS + ('h2', 'hinf')
+#: The stage's modes, and the transport delay ``design.delay_steps: -1`` makes of each.
+STAGE_MODES = dict(zip(MODES, (0, 1)))
 PLANT_SOURCES = ('parameters', 'stage')
 _P = ParameterSpec
 
@@ -88,6 +92,11 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        'loop must stay stable for: the hysteresis seen through the inverse filter '
        '(docs/closed_loop.md); a live redesign that does not cover it is refused',
        read_only=False, low=1e-6, high=1e6),
+    _P('design.delay_steps', -1, 'periods of transport delay the design and its margins '
+       'assume, an integer: 0 (the lockstep graph: each command is applied at the step it '
+       'was computed for), 1 (realtime: a round trip through the nodes takes about one '
+       'period), or -1: from the stage\'s mode (plant.stage_node: 1 if realtime, else 0; '
+       'the offline engine: its file\'s stage section)', read_only=False, low=-1, high=100),
     _P('design.timeout', 60.0, 'time limit of one synthesis, s', read_only=False, low=0.01,
        high=3600.0),
     _P('plant.source', 'parameters', "where the design plant comes from: parameters "
@@ -215,11 +224,31 @@ def plant_from(p: Mapping[str, Any]) -> PlantParameters:
                            float(_get(p, 'plant.k')), float(_get(p, 'plant.gamma_r')))
 
 
-def make_controller(p: Mapping[str, Any], *, actuator: Any = None):
+def delay_steps_from(p: Mapping[str, Any], stage_mode: str = 'lockstep') -> Tuple[int, str]:
+    """Return ``(d, why)``: the periods of loop delay to design for, and where ``d`` came from.
+
+    ``design.delay_steps`` if it is 0 or more; -1 takes it from ``stage_mode``
+    (:data:`STAGE_MODES`).
+    """
+    value = int(_get(p, 'design.delay_steps'))
+    if value >= 0:
+        return value, 'design.delay_steps'
+    if value != -1 or stage_mode not in STAGE_MODES:
+        raise ControllerError(f'design.delay_steps -1 takes the delay from the stage\'s mode '
+                              f'({" or ".join(STAGE_MODES)}), got {value} and mode '
+                              f'{stage_mode!r}')
+    return STAGE_MODES[stage_mode], f'design.delay_steps -1: the stage runs {stage_mode}'
+
+
+def make_controller(p: Mapping[str, Any], *, actuator: Any = None,
+                    stage_mode: str = 'lockstep'):
     """Return ``(controller, report)``: a PI-family controller or a discretized design.
 
     With ``plant.source: stage`` the design plant is ``actuator``'s
-    (:func:`stage_plant`), which must then be given.
+    (:func:`stage_plant`), which must then be given.  ``stage_mode`` is the
+    stage's ``mode``, for ``design.delay_steps: -1`` (the offline engine's loop is
+    lockstep).  The design plant and the sampled margins both carry the loop
+    delay, and the report says which delay and why.
     """
     import control
 
@@ -241,24 +270,26 @@ def make_controller(p: Mapping[str, Any], *, actuator: Any = None):
         raise ControllerError(f'unknown controller.type {kind!r}; choose one of '
                               f'{", ".join(CONTROLLER_TYPES)}')
     span = gain_span_from(p)
+    delay, why = delay_steps_from(p, stage_mode)
+    delay_note = f'loop delay {delay} period{"" if delay == 1 else "s"} ({why})'
     if kind in LAWS:
         gains = gains_from(p)
         pi = PIController(gains, dt)
         law = pi.linear_law()
         if law is not None:
-            pi.margins = loop_margins(law, plant, dt)
+            pi.margins = loop_margins(law, plant, dt, delay)
         return pi, '; '.join([f'{kind}: Kc = {gains.Kc:g}, Ti = {gains.Ti:g} s',
-                              robustness_report(pi.margins, span), about])
+                              robustness_report(pi.margins, span), delay_note, about])
     result = design(kind, plant, weights_from(p),
                     length_scale=float(_get(p, 'design.length_scale')),
                     gamma_backoff=float(_get(p, 'design.gamma_backoff')),
-                    timeout=float(_get(p, 'design.timeout')))
+                    timeout=float(_get(p, 'design.timeout')), delay=delay * dt)
     ctl = result.discretize(dt, u_min=float(_get(p, 'controller.u_min')),
                             u_max=float(_get(p, 'controller.u_max')))
-    ctl.margins = loop_margins(control.ss(ctl.A, ctl.B, ctl.C, ctl.D, dt), plant, dt)
+    ctl.margins = loop_margins(control.ss(ctl.A, ctl.B, ctl.C, ctl.D, dt), plant, dt, delay)
     ctl.performance = result.performance          # gamma or the H2 norm
     return ctl, '; '.join([result.summary(), robustness_report(ctl.margins, span),
-                           *result.notes, about])
+                           delay_note, *result.notes, about])
 
 
 def gain_span_from(p: Mapping[str, Any]) -> Tuple[float, float]:

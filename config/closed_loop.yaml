@@ -44,6 +44,8 @@ controller:
       # model; afm_controllers.margins).  A live redesign that does not cover it is
       # refused.  Through the linear filter the span is [0.229, 6.93].
       gain_span: [0.822, 1.0]
+      delay_steps: -1           # periods of loop delay: -1 from the stage's mode (0 lockstep,
+                                # 1 realtime); give 0 to run this controller with no stage
 inverse_filter:
   ros__parameters:
     filter:

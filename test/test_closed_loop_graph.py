@@ -1,5 +1,7 @@
 """The closed loop as four ROS 2 processes: equal to the offline engine, live redesign."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -127,6 +129,30 @@ def test_a_controller_designing_for_a_missing_stage_exits_2_with_the_reason(tmp_
     assert proc.returncode == 2, err
     assert "no parameter service of node 'no_stage'" in err
     assert 'Traceback' not in err
+
+
+def test_the_controller_designs_for_the_delay_of_the_mode_the_stage_runs(procs):
+    # Started before its stage, the controller waits for it (a peer that comes late),
+    # then designs for its mode: realtime, one period of loop delay.
+    slow = ['-p', 'control_period:=1e-3']
+    proc = procs.start('controller', '--ros-args', *slow)
+    driver = Driver()
+    status = lambda: driver.node_status.get('controller: counters', {})   # noqa: E731
+    try:
+        driver.spin_until(lambda: 'controller: counters' in driver.node_status, 30)
+        time.sleep(1.5)         # the stimulus: the stage starts well after the controller
+        assert status().get('controller') == ''             # no design without the stage
+        stage = procs.start('stage_sim', '--ros-args', '-p', 'mode:=realtime', *slow)
+        driver.spin_until(lambda: status().get('controller'), 60)
+        report = status()['controller']
+    finally:
+        driver.close()
+    assert 'loop delay 1 period (design.delay_steps -1: the stage runs realtime)' in report
+    assert 'sampled loop with a loop delay of 1 period: stable for' in report
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+    assert "waiting for stage 'stage_sim' to design for the delay of its mode" in err
+    assert procs.interrupt(stage)[0] == 0
 
 
 def test_live_redesign_is_validated_and_switches_bumplessly(config, procs):

@@ -195,8 +195,9 @@ def test_a_bad_gain_span_is_refused_with_the_form_expected(span, match):
 @pytest.mark.ros
 def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_interval(procs):
     from rosgraph import Driver
+    # Alone, with no stage to ask for its mode: the lockstep delay is given.
     proc = procs.start('controller', '--ros-args', '--params-file', SHIPPED,
-                       '-p', 'design.gain_span:=[0.23, 6.7]')
+                       '-p', 'design.gain_span:=[0.23, 6.7]', '-p', 'design.delay_steps:=0')
     driver = Driver()
     status = lambda: driver.node_status.get('controller: counters', {})   # noqa: E731
     try:
@@ -229,3 +230,104 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
     assert rc == 0, err
     assert ('new design refused, keeping the running controller: NOT robust to the '
             'hysteresis: the loop is stable for plant gain k in (0.361, 4.2) only') in err
+
+
+# -- the loop's transport delay (design.delay_steps) ----------------------------------------
+
+@pytest.mark.parametrize('d', [1, 2, 3])
+@pytest.mark.parametrize('Kc, Ti', [(300.0, 2e-5), (600.0, 2e-5), (1000.0, 5e-5)])
+def test_the_delayed_loops_stable_interval_is_where_its_poles_are_inside(Kc, Ti, d):
+    law = make_controller({'controller.type': 'pi', 'control_period': DT, 'controller.Kc': Kc,
+                           'controller.Ti': Ti, 'design.delay_steps': d})[0]
+    m = law.margins
+    assert m.delay_steps == d and f'with a loop delay of {d} period' in m.summary()
+    L = sampled_loop(law.linear_law(), PlantParameters(), DT, d)
+    assert L.nstates == sampled_loop(law.linear_law(), PlantParameters(), DT).nstates + d
+    low, high = m.gain_interval
+    if math.isnan(low):                   # unstable at the nominal gain: and it is
+        assert _closed_loop_radius(L, 1.0) > 1.0
+        return
+    for k in (max(low, 1e-6) * 1.02, 1.0, high * 0.98):
+        assert _closed_loop_radius(L, k) < 1.0
+    assert _closed_loop_radius(L, high * 1.02) > 1.0
+
+
+def _delayed_run(Kc, Ti, delay, seconds=0.1):
+    """Run the shipped stage and model filter with a PI law, the stage ``delay`` periods late."""
+    sec = load_closed_loop(SHIPPED)
+    stage = stage_from_parameters(sec['stage_sim'])
+    inverse = make_filter(dict(sec['inverse_filter'], control_period=stage.period))
+    span = filter_gain_span(stage, inverse)
+    law, report = make_controller(dict(sec['controller'], control_period=stage.period, **{
+        'controller.type': 'pi', 'controller.Kc': Kc, 'controller.Ti': Ti,
+        'design.delay_steps': delay, 'design.gain_span': list(span)}))
+    run = run_closed_loop(stage, law, inverse, lambda t: 10e-6,
+                          int(round(seconds / stage.period)), delay_steps=delay)
+    settled = run.time >= seconds / 2
+    rms = float(np.sqrt(np.mean((run.reference - run.displacement)[settled] ** 2)))
+    return law.margins.covers(span), report, rms
+
+
+# Cases the verdict was not tuned on: a delay helps or breaks a loop by where it puts the
+# rod's resonance in phase, so the verdict must follow the delay, not the gains.
+@pytest.mark.parametrize('Kc, Ti, delay', [
+    (600.0, 2e-5, 0), (600.0, 2e-5, 1), (600.0, 2e-5, 2), (600.0, 2e-5, 3),
+    (1000.0, 5e-5, 0), (1000.0, 5e-5, 1), (300.0, 2e-5, 0), (300.0, 2e-5, 3)])
+def test_the_verdict_for_a_delay_is_what_the_loop_with_that_delay_does(Kc, Ti, delay):
+    robust, report, rms = _delayed_run(Kc, Ti, delay)
+    assert f'loop delay {delay} period' in report
+    if robust:
+        assert rms < 0.1e-6, report       # tracks 10 um to better than 0.1 um
+    else:
+        assert rms > 10e-6, report        # a limit cycle of tens of um
+
+
+@pytest.mark.xfail(strict=True, reason='the frozen-gain verdict misses the hysteresis\'s phase '
+                   'lag: a disk margin of 0.15 leaves a 4 um limit cycle (docs/closed_loop.md)')
+def test_a_robust_verdict_with_a_thin_disk_margin_holds_on_the_delayed_loop():
+    robust, report, rms = _delayed_run(600.0, 2e-5, 4)
+    assert robust and rms < 0.1e-6, (report, rms)
+
+
+def test_a_design_for_the_realtime_delay_is_robust_on_the_delayed_loop():
+    sec = load_closed_loop(SHIPPED)
+    stage = stage_from_parameters(sec['stage_sim'])
+    for kind in ('h2', 'hinf'):
+        ctl, report = make_controller(dict(sec['controller'], control_period=stage.period,
+                                           **{'controller.type': kind}), stage_mode='realtime')
+        assert 'loop delay 1 period (design.delay_steps -1: the stage runs realtime)' in report
+        assert 'designed for a loop delay of 0.0001 s' in report
+        assert ctl.margins.delay_steps == 1 and ctl.margins.covers(
+            tuple(sec['controller']['design.gain_span']))
+        inverse = make_filter(dict(sec['inverse_filter'], control_period=stage.period))
+        run = run_closed_loop(stage, ctl, inverse, lambda t: 10e-6, 2000, delay_steps=1)
+        late = run.time >= 0.1
+        rms = np.sqrt(np.mean((run.reference - run.displacement)[late] ** 2))
+        assert rms < 0.2e-6, (kind, rms)   # settled: no limit cycle (one is tens of um)
+
+
+def test_the_offline_engine_runs_and_designs_a_realtime_file_one_period_late():
+    from afm_controllers.engine import build_loop
+    sec = load_closed_loop(SHIPPED)
+    sec['stage_sim'] = dict(sec['stage_sim'], mode='realtime')
+    parts = build_loop(sec, controller='pi')
+    assert parts.delay_steps == 1 and parts.controller.margins.delay_steps == 1
+    assert 'the stage runs realtime' in parts.report
+    sec['controller'] = dict(sec['controller'], **{'design.delay_steps': 0})
+    parts = build_loop(sec, controller='pi')
+    assert parts.delay_steps == 1 and parts.controller.margins.delay_steps == 0
+    assert 'loop delay 0 periods (design.delay_steps)' in parts.report
+
+
+@pytest.mark.parametrize('call, match', [
+    (lambda: run_closed_loop(None, None, None, None, 1, delay_steps=-1), 'whole number'),
+    (lambda: run_closed_loop(None, None, None, None, 1, delay_steps=1.5), r'0\.\.100'),
+    (lambda: run_closed_loop(None, None, None, None, 1, delay_steps=True), 'got True'),
+    (lambda: make_controller({'controller.type': 'pi', 'control_period': DT},
+                             stage_mode='fast'), "mode 'fast'"),
+    (lambda: make_controller({'controller.type': 'pi', 'control_period': DT,
+                              'design.delay_steps': -2}), 'got -2'),
+])
+def test_a_bad_delay_is_refused_saying_what_is_accepted(call, match):
+    with pytest.raises(ControllerError, match=match):
+        call()

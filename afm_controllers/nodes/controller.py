@@ -22,6 +22,12 @@ and sets its own ``plant.*`` to that model's one-mode plant
 (:meth:`afm_stage_sim.plant.rod.LinearActuator.design_plant`); they are then
 refused live, as they follow the stage.
 
+With ``design.delay_steps: -1`` (the default) the design and its margins assume
+the loop delay of the stage's ``mode``, read from the same parameter service: no
+delay in lockstep, one period in realtime (a round trip through three processes
+takes about one period, so the stage applies the command of the previous
+measurement).  The report says which delay and why.
+
 Run: ``ros2 run afm_stage controller --ros-args --params-file config/closed_loop.yaml``.
 """
 
@@ -37,7 +43,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_controllers.errors import ControllerError, NotRobustError
-from afm_controllers.nodes.stage_query import stage_actuator
+from afm_controllers.nodes.stage_query import stage_actuator, stage_parameters
 from afm_controllers.pi import PIController
 from afm_controllers.robust import check_assumptions, generalized_plant
 from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, gain_span_from,
@@ -74,6 +80,7 @@ class ControllerNode(Node):
         self._r: Dict[int, float] = {}
         self.last_design = ''
         self._actuator: Optional[Any] = None     # the stage's, with plant.source: stage
+        self._stage_mode: Optional[str] = None   # the stage's, with design.delay_steps -1
         self._adopting = False                  # setting plant.* from the stage
         #: The parameter values the running controller was designed from.
         self._running: Dict[str, object] = {}
@@ -175,14 +182,32 @@ class ControllerNode(Node):
             f'{plant["plant.k"]:.4g} N/m, gamma_r = {plant["plant.gamma_r"]:.4g} N per C/m^2')
         return actuator
 
+    def _mode_for(self, values: Dict[str, object]) -> str:
+        """Return the stage's mode, asked once when ``design.delay_steps`` is -1."""
+        if self._stage_mode is None and values['design.delay_steps'] == -1:
+            stage = str(values['plant.stage_node']) or 'stage_sim'
+            self._stage_mode = str(stage_parameters(
+                self, stage, ['mode'], float(values['plant.stage_wait']),  # type: ignore[arg-type]
+                why=('design.delay_steps is -1 (the delay of the stage\'s mode): start the '
+                     'stage, or set design.delay_steps (0 lockstep, 1 realtime)'),
+                on_wait=lambda: self.get_logger().info(
+                    f'waiting for stage {stage!r} to design for the delay of its mode',
+                    throttle_duration_sec=5.0))['mode'])
+        return self._stage_mode or 'lockstep'
+
     def _first_design(self, values: Dict[str, object]) -> None:
         try:
             if values['plant.source'] == 'stage':
                 self._actuator = self._stage_actuator(values)
                 values = self._values()
-            controller, report = make_controller(values, actuator=self._actuator)
+            controller, report = make_controller(values, actuator=self._actuator,
+                                                 stage_mode=self._mode_for(values))
         except (ControllerError, AfmStageError) as err:
             self._startup_error = str(err)
+            return
+        except Exception:       # noqa: BLE001 -- stopped while it waited for the stage
+            if self.context.ok():
+                raise
             return
         self.last_design = report
         self._running = {name: self._values()[name] for name in _NAMES}
@@ -203,7 +228,8 @@ class ControllerNode(Node):
             if change != self._changes:
                 return
             try:
-                new, report = make_controller(values, actuator=self._actuator)
+                new, report = make_controller(values, actuator=self._actuator,
+                                              stage_mode=self._mode_for(values))
                 span = gain_span_from(values)
                 if new.margins is not None and not new.margins.covers(span):
                     raise NotRobustError(not_robust_reason(new.margins, span))

@@ -1,15 +1,17 @@
-"""Ask a running ``stage_sim`` for its actuator, through its parameter service.
+"""Ask a running ``stage_sim`` for its actuator or its mode, through its parameter service.
 
 The controller (``plant.source: stage``) designs for the stage's actuator and the
 ``scanner`` drives an open-loop axis through its static gain: both read the stage's
 ``actuator``, ``rod.*``, ``shell.*`` and ``control_period`` parameters and build the same
-model the stage runs (:func:`afm_stage_sim.plant.schema.actuator_from`).
+model the stage runs (:func:`afm_stage_sim.plant.schema.actuator_from`).  The
+controller (``design.delay_steps: -1``) also reads the stage's ``mode``: the loop's
+transport delay follows it.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Dict, List
 
 from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
@@ -19,7 +21,7 @@ from afm_controllers.errors import ControllerError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS, actuator_from, period_ns
 
-__all__ = ['ACTUATOR_NAMES', 'stage_actuator']
+__all__ = ['ACTUATOR_NAMES', 'stage_actuator', 'stage_parameters']
 
 #: The stage parameters that define its actuator.
 ACTUATOR_NAMES = [s.name for s in ALL_STAGE_PARAMETERS
@@ -31,9 +33,25 @@ def stage_actuator(node: Node, stage: str, wait: float, *, why: str,
                    on_wait: Callable[[], None] = lambda: None, spin: bool = False) -> Any:
     """Return the actuator model of the stage node ``stage`` (a name relative to ``node``).
 
+    Waits as :func:`stage_parameters` does.
+    """
+    params = stage_parameters(node, stage, ACTUATOR_NAMES, wait, why=why, on_wait=on_wait,
+                              spin=spin)
+    try:
+        return actuator_from(params, period_ns(params) * 1e-9)
+    except AfmStageError as err:
+        raise ControllerError(f'the actuator of stage {stage!r}: {err}') from err
+
+
+def stage_parameters(node: Node, stage: str, names: List[str], wait: float, *, why: str,
+                     on_wait: Callable[[], None] = lambda: None,
+                     spin: bool = False) -> Dict[str, Any]:
+    """Return ``{name: value}`` of the stage node ``stage``'s parameters ``names``.
+
     Waits up to ``wait`` wall seconds for its parameter service, calling ``on_wait``
     about once a second; ``why`` ends the error raised when none answers.  ``spin``:
     the node is not spinning yet (its ``__init__``), so this call spins it for the answer.
+    A node without one of ``names`` is not a stage: refused, naming what it lacks.
     """
     client = node.create_client(GetParameters, f'{stage}/get_parameters')
     try:
@@ -43,7 +61,7 @@ def stage_actuator(node: Node, stage: str, wait: float, *, why: str,
                 raise ControllerError(f'no parameter service of node {stage!r} answered within '
                                       f'{wait:g} s; {why}')
             on_wait()
-        request = GetParameters.Request(names=ACTUATOR_NAMES)
+        request = GetParameters.Request(names=list(names))
         left = max(1.0, deadline - time.monotonic())
         if spin:
             import rclpy
@@ -57,12 +75,9 @@ def stage_actuator(node: Node, stage: str, wait: float, *, why: str,
     if response is None:
         raise ControllerError(f'stage {stage!r} did not answer its parameter request')
     params = {name: parameter_value_to_python(value)
-              for name, value in zip(ACTUATOR_NAMES, response.values)}
+              for name, value in zip(names, response.values)}
     missing = [name for name, value in params.items() if value is None]
     if missing:
         raise ControllerError(f'node {stage!r} has no parameter(s) {", ".join(missing[:3])}: '
                               'it must be a stage_sim')
-    try:
-        return actuator_from(params, period_ns(params) * 1e-9)
-    except AfmStageError as err:
-        raise ControllerError(f'the actuator of stage {stage!r}: {err}') from err
+    return params
