@@ -6,6 +6,7 @@ from scipy import signal
 
 from afm_stage_sim.errors import ModelError
 from afm_stage_sim.hysteresis.model import ThermalParameters
+from afm_stage_sim.plant.highpass import butterworth_highpass_sos, sosfilt
 from afm_stage_sim.plant.schema import check_value, stage_from_parameters
 from afm_stage_sim.plant.sensor import Sensor, SensorParameters
 from afm_stage_sim.plant.stage import AmplifierLimits, DriftParameters, Stage, run_open_loop
@@ -145,3 +146,28 @@ def test_stage_from_parameters_and_refusals():
         stage_from_parameters({'control_period': 1.0000001e-4})
     with pytest.raises(ValueError, match=r'unknown stage parameter\(s\) sensr.noise'):
         stage_from_parameters({'sensr.noise': 1.0})
+
+
+@pytest.mark.parametrize('order', range(1, 9))
+@pytest.mark.parametrize('corner, fs', [(150.0, 1e4), (150.0, 1e3), (400.0, 1e3), (10.0, 1e5)])
+def test_the_sensor_high_pass_is_scipys_butterworth(order, corner, fs):
+    ours = butterworth_highpass_sos(order, corner, fs)
+    theirs = signal.butter(order, corner, 'highpass', fs=fs, output='sos')
+    w = np.linspace(0.0, np.pi, 513)
+    np.testing.assert_allclose(np.abs(signal.sosfreqz(ours, w)[1]),
+                               np.abs(signal.sosfreqz(theirs, w)[1]), rtol=1e-9, atol=1e-12)
+    x = np.random.default_rng(order).standard_normal(3000)
+    y, zf = sosfilt(ours, x[:1000], np.zeros((ours.shape[0], 2)))
+    y2, _ = sosfilt(ours, x[1000:], zf)                 # the state carries across blocks
+    expected = signal.sosfilt(theirs, x)
+    np.testing.assert_allclose(np.concatenate([y, y2]), expected, rtol=0,
+                               atol=1e-9 * np.max(np.abs(expected)))
+
+
+@pytest.mark.parametrize('order, corner, match', [(0, 150.0, 'order 1..8'),
+                                                  (9, 150.0, 'order 1..8'),
+                                                  (2, 5000.0, 'corner < fs/2'),
+                                                  (2, 0.0, '0 < corner')])
+def test_a_high_pass_that_cannot_be_made_is_refused(order, corner, match):
+    with pytest.raises(ModelError, match=match):
+        butterworth_highpass_sos(order, corner, 1e4)

@@ -1,6 +1,7 @@
 """Compile (or load from numba's cache) every kernel the nodes and tools run.
 
-The kernels of :mod:`afm_stage_sim.hysteresis._kernels` are compiled on their
+The kernels of :mod:`afm_stage_sim.hysteresis._kernels` (and the sensor's
+high-pass, :mod:`afm_stage_sim.plant.highpass`) are compiled on their
 first call and cached next to the source (``cache=True``).  After an install
 the cache is empty, so a node's first steps would pay 10-20 s of compilation
 while the graph already runs; :func:`warm_kernels` makes those calls on a tiny
@@ -50,6 +51,9 @@ def warm_kernels() -> float:
     thermal.inverse(Pt[::-1], 1e-4)
     thermal.inverse_step(float(Pt[3]), 1e-4)
     thermal.run_dense(field, 1e-4)
+    from afm_stage_sim.plant.highpass import butterworth_highpass_sos, sosfilt
+    sos = butterworth_highpass_sos(2, 150.0, 1e4)
+    sosfilt(sos, field, np.zeros((sos.shape[0], 2)))
     return time.perf_counter() - start
 
 

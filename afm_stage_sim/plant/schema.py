@@ -16,7 +16,6 @@ from afm_stage_sim.errors import ParameterFileError
 from afm_stage_sim.hysteresis.schema import HYSTERESIS_PARAMETERS, model_from_parameters
 from afm_stage_sim.plant.rod import INTEGRATORS, LinearActuator, Rod, RodParameters
 from afm_stage_sim.plant.sensor import SensorParameters
-from afm_stage_sim.plant.shell import Shell, ShellParameters
 from afm_stage_sim.plant.stage import AmplifierLimits, DriftParameters, Stage
 
 __all__ = ['STAGE_PARAMETERS', 'ALL_STAGE_PARAMETERS', 'check_value', 'check_against',
@@ -134,10 +133,11 @@ STAGE_PARAMETERS = (
                   'once stage/measurement has this many matched subscriptions (a launch '
                   'script sets it so the recorder misses nothing)', low=0, high=1000),
     ParameterSpec('start.truth_subscribers', 0, 'likewise for stage/truth', low=0, high=1000),
-    ParameterSpec('start.unique_wait', 1.0, 'before its first measurement the stage looks this '
-                  'long (wall s, overlapping the warm-up) for another node of its name or '
-                  'another publisher on its measurement topic, and refuses to start (exit 2) '
-                  'if it finds one (found later, its diagnostics report ERROR)',
+    ParameterSpec('start.unique_wait', 0.5, 'before its first measurement the stage looks this '
+                  'long (wall s from its creation, overlapping its build and warm-up) for '
+                  'another node of its name or another publisher on its measurement topic, '
+                  'and refuses to start (exit 2) if it finds one (found later, its '
+                  'diagnostics report ERROR)',
                   low=0.0, high=60.0),
     ParameterSpec('run.duration', 0.0, 'simulated time after which the stage stops and the '
                   'node exits with status 0, s (0: run until stopped)', low=0.0, high=1.0e7),
@@ -200,6 +200,9 @@ def actuator_from(params: Mapping[str, Any], period: float) -> LinearActuator:
     """Return the configured actuator (``actuator``: rod or shell) stepped at ``period`` s."""
     kind = _get(params, 'actuator')
     section = f'{kind}.'
+    if kind != 'rod':
+        # Imported here: scipy.interpolate and scipy.linalg cost every start 0.5 s.
+        from afm_stage_sim.plant.shell import Shell, ShellParameters
     dataclass = RodParameters if kind == 'rod' else ShellParameters
     fields = {name[len(section):]: float(_get(params, name)) for name in _SPECS
               if name.startswith(section) and

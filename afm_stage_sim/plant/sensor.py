@@ -21,9 +21,8 @@ from dataclasses import dataclass, field, replace
 from typing import List, Tuple
 
 import numpy as np
-from scipy import signal
-
 from afm_stage_sim.errors import ModelError
+from afm_stage_sim.plant.highpass import butterworth_highpass_sos, sosfilt
 
 __all__ = ['SensorParameters', 'Sensor']
 
@@ -133,11 +132,10 @@ class Sensor:
         if p.noise_corner >= nyquist:
             raise ModelError(f'sensor.noise_corner = {p.noise_corner} Hz must be below the '
                              f'Nyquist frequency {nyquist} Hz of the control period')
-        sos = signal.butter(p.noise_order, p.noise_corner, 'highpass', fs=1.0 / self.period,
-                            output='sos')
+        sos = butterworth_highpass_sos(p.noise_order, p.noise_corner, 1.0 / self.period)
         impulse = np.zeros(1 << 16)
         impulse[0] = 1.0
-        gain = float(np.sqrt(np.sum(signal.sosfilt(sos, impulse) ** 2)))
+        gain = float(np.sqrt(np.sum(sosfilt(sos, impulse, np.zeros((sos.shape[0], 2)))[0] ** 2)))
         return sos, p.noise_rms / gain
 
     def _set_line(self, p: SensorParameters) -> None:
@@ -165,7 +163,7 @@ class Sensor:
     def _next_filtered_unit(self) -> float:
         if self._pos >= len(self._block):
             white = self._rng.standard_normal(_BLOCK)
-            block, self._zi = signal.sosfilt(self._sos, white, zi=self._zi)
+            block, self._zi = sosfilt(self._sos, white, self._zi)
             self._block = block.tolist()
             self._pos = 0
         value = self._block[self._pos]
@@ -192,7 +190,7 @@ class Sensor:
         """
         while len(self._block) - self._pos < count:
             white = self._rng.standard_normal(_BLOCK)
-            block, self._zi = signal.sosfilt(self._sos, white, zi=self._zi)
+            block, self._zi = sosfilt(self._sos, white, self._zi)
             if self._pos:
                 del self._block[:self._pos]
                 self._pos = 0
