@@ -14,7 +14,7 @@ $(STAMP): setup.py setup.cfg package.xml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet -c constraints.txt --upgrade pip
 	$(BIN)/pip install --quiet -c constraints.txt -e '.[pip-ros,dev]'
-	$(BIN)/python -m afm_controllers.warm     # numba's cache, so no node compiles on its first run
+	$(BIN)/python -m afm_controllers.warm --designs config   # numba's cache and the shipped designs: no first start compiles or designs
 	touch $(STAMP)
 
 # Re-resolves setup.py's ranges in a fresh environment and pins the result in constraints.txt.
@@ -42,6 +42,7 @@ bench: venv
 	$(BIN)/afm-identify-bench
 	$(BIN)/afm-sweep-bench
 	$(BIN)/afm-scan-bench
+	$(BIN)/afm-startup-bench
 
 # Regenerate the committed reference bags (refuses to overwrite: remove them first).
 bags: venv

@@ -1,8 +1,13 @@
 """ament_python package afm_stage: a virtual AFM stage as ROS 2 nodes."""
 
+import os
+import subprocess
+import sys
+import tempfile
 from glob import glob
 
 from setuptools import find_packages, setup
+from setuptools.command.install import install
 
 package_name = 'afm_stage'
 
@@ -17,7 +22,34 @@ PIP_ROS = [
     'ros-jazzy-diagnostic-msgs',
 ]
 
+
+class InstallAndWarm(install):
+    """``setup.py install`` (what ``colcon build`` runs), then numba's cache warmed in place.
+
+    numba caches compiled kernels beside the installed sources; without this the
+    first start of every node after a colcon build compiled for 12-13 s.  The
+    shipped files' controller designs go to the design cache too
+    (:mod:`afm_controllers.design_cache`).  ``make
+    venv`` warms its editable install itself; a staging tree (``--root``, as
+    ``bdist_wheel`` uses) is not where the files will run, so it is left alone.
+    """
+
+    def run(self):
+        super().run()
+        if self.root:
+            return
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            p for p in (self.install_lib, os.environ.get('PYTHONPATH', '')) if p))
+        config = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'config')
+        done = subprocess.run([sys.executable, '-m', 'afm_controllers.warm', '--designs', config],
+                              env=env, cwd=tempfile.gettempdir(), check=False)
+        if done.returncode:
+            print('warning: numba\'s cache was not warmed (exit %d): the first start of each '
+                  'node compiles its kernels' % done.returncode, file=sys.stderr)
+
+
 setup(
+    cmdclass={'install': InstallAndWarm},
     name=package_name,
     version='0.1.0',
     packages=find_packages(include=['afm_stage_sim', 'afm_stage_sim.*', 'afm_msgs_py',
@@ -80,6 +112,7 @@ setup(
             'scanner = afm_controllers.nodes.scanner:main',
             'afm-closed-loop = afm_controllers.nodes.composed:main',
             'afm-loop-bench = afm_controllers.bench.loop:main',
+            'afm-startup-bench = afm_controllers.bench.startup:main',
             'afm-sweep-bench = afm_controllers.bench.sweep:main',
             'afm-fidelity = afm_controllers.cli.fidelity:main',
             'recorder = afm_msgs_py.nodes.recorder:main',

@@ -34,13 +34,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import TYPE_CHECKING, Optional, Tuple
 
-import control
 import numpy as np
 
 from afm_controllers.errors import DesignError
 from afm_controllers.loop import check_delay_steps
+
+# python-control (with the matplotlib and scipy.signal it loads) takes 1.5 s to import:
+# loaded where a loop is built, so a controller whose design comes from the cache
+# (afm_controllers.design_cache) starts without it.
+if TYPE_CHECKING:
+    import control
 
 __all__ = ['LoopMargins', 'sampled_loop', 'loop_margins', 'margins_of_loop',
            'stable_gain_interval', 'hysteresis_gain_span', 'filter_gain_span']
@@ -95,6 +100,7 @@ def sampled_loop(controller: control.StateSpace, plant, dt: float,
     :class:`~afm_controllers.robust.PlantParameters` (``m u'' + c u' + k u =
     gamma_r P``); ``delay_steps`` ``d`` periods of transport delay (0: lockstep).
     """
+    import control
     d = check_delay_steps(delay_steps)
     if not (isinstance(controller, control.StateSpace) and controller.isdtime(strict=True)):
         raise DesignError('controller must be a discrete-time state-space system')

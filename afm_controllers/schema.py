@@ -241,24 +241,42 @@ def delay_steps_from(p: Mapping[str, Any], stage_mode: str = 'lockstep') -> Tupl
 
 
 def make_controller(p: Mapping[str, Any], *, actuator: Any = None,
-                    stage_mode: str = 'lockstep'):
+                    stage_mode: str = 'lockstep', cache: bool = False):
     """Return ``(controller, report)``: a PI-family controller or a discretized design.
 
     With ``plant.source: stage`` the design plant is ``actuator``'s
     (:func:`stage_plant`), which must then be given.  ``stage_mode`` is the
     stage's ``mode``, for ``design.delay_steps: -1`` (the offline engine's loop is
     lockstep).  The design plant and the sampled margins both carry the loop
-    delay, and the report says which delay and why.
+    delay, and the report says which delay and why.  ``cache``: take the result
+    from :mod:`afm_controllers.design_cache` when these parameters were designed
+    before (the controller node's start), else design and store it.
     """
-    import control
-
-    from afm_controllers.margins import loop_margins
-    from afm_controllers.robust import design
     if _get(p, 'plant.source') == 'stage':
         if actuator is None:
             raise ControllerError("plant.source is stage, but no stage actuator was given to "
                                   "design for (the offline engine passes the file's stage)")
         p = stage_plant(p, actuator)
+    kind = _get(p, 'controller.type')
+    if kind not in CONTROLLER_TYPES:
+        raise ControllerError(f'unknown controller.type {kind!r}; choose one of '
+                              f'{", ".join(CONTROLLER_TYPES)}')
+    gain_span_from(p)
+    delay_steps_from(p, stage_mode)
+    if not cache:
+        return _design_controller(p, actuator, stage_mode)
+    from afm_controllers.design_cache import cached_controller
+    return cached_controller(
+        {spec.name: _get(p, spec.name) for spec in CONTROLLER_PARAMETERS}, stage_mode,
+        lambda: _design_controller(p, actuator, stage_mode),
+        lambda: PIController(gains_from(p), float(_get(p, 'control_period'))))
+
+
+def _design_controller(p: Mapping[str, Any], actuator: Any, stage_mode: str):
+    import control
+
+    from afm_controllers.margins import loop_margins
+    from afm_controllers.robust import design
     plant = plant_from(p)
     source = (f"the stage's {actuator.describe()}" if _get(p, 'plant.source') == 'stage'
               else 'plant.*')
@@ -266,9 +284,6 @@ def make_controller(p: Mapping[str, Any], *, actuator: Any = None,
              f'k = {plant.k:.4g} N/m, gamma_r = {plant.gamma_r:.4g} N per C/m^2')
     kind = _get(p, 'controller.type')
     dt = float(_get(p, 'control_period'))
-    if kind not in CONTROLLER_TYPES:
-        raise ControllerError(f'unknown controller.type {kind!r}; choose one of '
-                              f'{", ".join(CONTROLLER_TYPES)}')
     span = gain_span_from(p)
     delay, why = delay_steps_from(p, stage_mode)
     delay_note = f'loop delay {delay} period{"" if delay == 1 else "s"} ({why})'

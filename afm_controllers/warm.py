@@ -1,18 +1,23 @@
 """Compile (or load from numba's cache) every kernel the plant and the controllers run.
 
-``python -m afm_controllers.warm`` is what ``make venv`` runs after installing, so the
-numba cache is warm when the first node starts; see :mod:`afm_stage_sim.hysteresis.warm`.
+``python -m afm_controllers.warm [--designs CONFIG_DIR]`` is what ``make venv`` and
+``colcon build`` (``setup.py install``) run after installing, so the numba cache is
+warm when the first node starts (see :mod:`afm_stage_sim.hysteresis.warm`), and --
+with ``--designs`` -- the controller of every shipped parameter file is in the
+design cache (:mod:`afm_controllers.design_cache`) for a lockstep and a realtime
+stage, so its first start does not design.
 """
 
 from __future__ import annotations
 
 import functools
+import sys
 import time
-from typing import Callable, List, TypeVar, cast
+from typing import Callable, List, Optional, TypeVar, cast
 
 import numpy as np
 
-__all__ = ['warm_kernels', 'warm_controller', 'warm_loop']
+__all__ = ['warm_kernels', 'warm_controller', 'warm_loop', 'warm_designs']
 
 _Warm = TypeVar('_Warm', bound=Callable[[], float])
 
@@ -65,5 +70,62 @@ def warm_kernels() -> float:
     return warm_plant() + warm_controller() + warm_loop()
 
 
-if __name__ == '__main__':
+def warm_designs(folder: str) -> List[str]:
+    """Put the controller of every ``*.yaml`` in ``folder`` in the design cache.
+
+    Each ``controller`` section (any namespace) is designed as the controller node
+    would design it from that file -- its own values over the schema's defaults,
+    ``plant.source: stage`` with the file's stage of the same namespace -- for a
+    stage in each mode.  Returns one line per design; a file or section that
+    cannot be designed is reported in its line, not raised.
+    """
+    from pathlib import Path
+
+    from afm_controllers.errors import ControllerError
+    from afm_controllers.schema import STAGE_MODES, make_controller
+    from afm_stage_sim.errors import AfmStageError
+    from afm_stage_sim.io.parameter_file import load_parameter_file
+    from afm_stage_sim.plant.schema import actuator_from, period_ns
+    lines = []
+    for path in sorted(Path(folder).glob('*.yaml')):
+        try:
+            sections = load_parameter_file(str(path))
+        except AfmStageError as err:
+            lines.append(f'{path.name}: not read ({err})')
+            continue
+        for name, values in sorted(sections.items()):
+            if name.rsplit('/', 1)[-1] != 'controller':
+                continue
+            stage = dict(sections.get(f'{name.rsplit("/", 1)[0]}/stage_sim', {}))
+            for mode in STAGE_MODES:
+                start = time.perf_counter()
+                try:
+                    actuator = actuator_from(stage, period_ns(stage) * 1e-9) \
+                        if values.get('plant.source') == 'stage' else None
+                    _, report = make_controller(values, actuator=actuator, stage_mode=mode,
+                                                cache=True)
+                    what = 'cached' if 'design from the cache' in report else \
+                        f'designed in {time.perf_counter() - start:.1f} s'
+                except (ControllerError, AfmStageError) as err:
+                    what = f'not designed ({err})'
+                lines.append(f'{path.name} {name} ({mode}): {what}')
+    return lines
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Warm the kernels (and with ``--designs DIR`` the shipped designs); exit 0."""
+    import argparse
+    parser = argparse.ArgumentParser(prog='python -m afm_controllers.warm',
+                                     description=__doc__.split('\n')[0])
+    parser.add_argument('--designs', metavar='CONFIG_DIR',
+                        help='also cache the controller design of every parameter file here')
+    args = parser.parse_args(argv)
     print(f'numerical kernels ready in {warm_kernels():.1f} s')
+    if args.designs:
+        for line in warm_designs(args.designs):
+            print(f'design cache: {line}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

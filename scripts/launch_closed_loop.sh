@@ -45,8 +45,8 @@ afm_start inverse_filter "$BIN/inverse_filter" "${P[@]}" ${FILTER:+-p "filter.ty
 afm_start reference "$BIN/reference" "${P[@]}"
 afm_wait_line inverse_filter 'inverse_filter ready' "$TIMEOUT"
 afm_wait_line reference 'reference ready' "$TIMEOUT"
-# A controller with plant.source: stage designs only once it has read the stage's
-# actuator: the stage starts as soon as it says it is waiting for it.
+# A controller designs only once it has read the stage's mode (design.delay_steps -1)
+# or actuator (plant.source: stage): the stage starts as soon as it says it waits for it.
 afm_wait_line controller 'controller ready|waiting for stage' "$TIMEOUT"
 afm_wait_recorder_sees /controller/command /stage/field_command /controller/reference
 # The first measurement waits for reference and controller (and the recorder) to

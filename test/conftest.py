@@ -1,6 +1,9 @@
 """Shared fixtures: small and thesis-sized models, random reversal-rich inputs."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
 import numpy as np
 import pytest
@@ -15,6 +18,10 @@ _WORKERS = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
 _WORKER = int(os.environ.get('PYTEST_XDIST_WORKER', 'gw0')[2:])
 os.environ['ROS_DOMAIN_ID'] = str(10 + os.getpid() % max(1, 80 // _WORKERS) * _WORKERS + _WORKER)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+# The controllers' design cache of this run (its nodes share it), not the user's.
+if 'AFM_STAGE_CACHE' not in os.environ:
+    os.environ['AFM_STAGE_CACHE'] = tempfile.mkdtemp(prefix='afm-test-cache-')
+    atexit.register(shutil.rmtree, os.environ['AFM_STAGE_CACHE'], True)
 
 PZT5H = dict(eta=1.03e7, Ec_bar=7.58e5, c=0.239, b=2.98e10, C=1.42e-12)
 

@@ -159,7 +159,9 @@ def test_live_redesign_is_validated_and_switches_bumplessly(config, procs):
     start_graph(procs, config)
     driver = Driver()
     try:
-        driver.spin_until(lambda: 200 * PERIOD_NS in driver.measurements, 90)
+        # The loop runs: 200 steps seen, whichever (the stage does not wait for this
+        # listener, and discovery can take it 2-3 s to hear the first).
+        driver.spin_until(lambda: len(driver.measurements) > 200, 90)
         assert driver.set_parameters('controller', weights__Wu=0.0)[0].successful   # pi: unused
         refused = driver.set_parameters('controller', controller__type='hinf')
         assert not refused[0].successful and '(ii) D12' in refused[0].reason

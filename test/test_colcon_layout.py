@@ -49,3 +49,11 @@ def test_colcon_build_installs_console_scripts_in_lib_package(tmp_path):
     proc = subprocess.run([str(script), '--help'], capture_output=True, text=True, env=env,
                           timeout=60)
     assert proc.returncode == 0 and 'afm-hem' in proc.stdout
+    # The install warmed numba's cache beside the installed sources: the first process
+    # after the build loads every kernel and compiles none (no 12 s first start).
+    from test_ros_user import kernel_cache_probe
+    code, called = kernel_cache_probe()
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         env=env, cwd=tmp_path, timeout=300, check=True).stdout.split()
+    assert int(out[0]) == 0 and int(out[1]) >= len(called) and out[2] == '-', out
+    assert list((site / 'afm_stage_sim' / 'hysteresis' / '__pycache__').glob('*.nbi'))

@@ -264,21 +264,33 @@ def test_the_stage_accepts_use_sim_time_false_and_refuses_true_with_the_reason(p
     assert rc == 0, err
 
 
-def test_numba_kernels_are_cached_by_the_warm_up_the_install_runs():
-    # make venv runs the warm-up; after it, a new process loads every kernel the Python
-    # side calls from the cache and compiles none (a first start pays nothing).
+def kernel_cache_probe():
+    """Return ``(code, called)``: a program printing numba's cache misses, hits and unused kernels.
+
+    It runs the warm-up, then counts over every kernel the Python side calls
+    (``called``: those of hem.py and thermal.py, the state-space step, the compiled
+    loop, the sensor's high-pass).
+    """
     import re
     called = sorted({name for module in ('hem.py', 'thermal.py') for name in re.findall(
         r'_kernels\.(\w+)\(', (ROOT / 'afm_stage_sim' / 'hysteresis' / module).read_text())})
     assert 'relay_forward_one' in called and 'thermal_forward_packed' in called
     code = ('from afm_controllers.warm import warm_kernels; warm_kernels(); '
             'from afm_stage_sim.hysteresis import _kernels; '
+            'from afm_stage_sim.plant import highpass; '
             'from afm_controllers import loop_kernel, statespace; '
             f'ds = [getattr(_kernels, n) for n in {called!r}] + [statespace._step, '
-            'loop_kernel._block]; '
+            'loop_kernel._block, highpass._cascade]; '
             'print(sum(len(d.stats.cache_misses) for d in ds), '
             'sum(len(d.stats.cache_hits) for d in ds), '
             "','.join(d.__name__ for d in ds if not d.signatures) or '-')")
+    return code, called
+
+
+def test_numba_kernels_are_cached_by_the_warm_up_the_install_runs():
+    # make venv runs the warm-up; after it, a new process loads every kernel the Python
+    # side calls from the cache and compiles none (a first start pays nothing).
+    code, called = kernel_cache_probe()
     for _ in range(2):                  # the first run may compile (the code changed)
         out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                              timeout=300, check=True).stdout.split()
@@ -301,11 +313,14 @@ def test_afm_hem_help_does_not_load_the_model():
 
 @pytest.mark.parametrize('module', ['afm_controllers.nodes.reference',
                                     'afm_controllers.nodes.inverse_filter',
+                                    'afm_controllers.nodes.controller',
                                     'afm_stage_sim.nodes.stage_sim'])
-def test_nodes_that_design_nothing_start_without_python_control(module):
-    # python-control and the matplotlib it loads take seconds to import, paid by every
-    # start of these nodes (and every launch) for nothing.
-    assert loaded_by(f'import {module}', ('control', 'matplotlib')) == '[]'
+def test_nodes_start_without_the_libraries_that_cost_seconds_to_import(module):
+    # python-control with the matplotlib it loads (1.5 s), scipy.signal (1.2-1.5 s) and
+    # scipy.interpolate (the shell's, 0.5 s) would be paid by every start of a node, and
+    # the controller needs python-control only when its design is not in the cache.
+    heavy = ('control', 'matplotlib', 'scipy.signal', 'scipy.interpolate')
+    assert loaded_by(f'import {module}', heavy) == '[]'
 
 
 STOPPABLE = [
@@ -464,3 +479,29 @@ def test_a_stage_that_meets_a_second_publisher_later_reports_error_until_it_goes
         driver.spin_until(lambda: _stage_level(driver)[0] == 0, 30)
     finally:
         driver.close()
+
+
+def test_the_first_start_after_an_install_takes_the_shipped_design_from_the_cache(
+        procs, tmp_path, monkeypatch):
+    # What make venv and colcon build run after installing; then the controller of the
+    # shipped file, with its stage, designs nothing at its first start.
+    from rosgraph import Driver
+    monkeypatch.setenv('AFM_STAGE_CACHE', str(tmp_path / 'cache'))
+    out = subprocess.run([sys.executable, '-m', 'afm_controllers.warm', '--designs',
+                          str(CONFIG)], capture_output=True, text=True, check=True,
+                         timeout=300, cwd=tmp_path).stdout
+    assert 'closed_loop.yaml /controller (lockstep): designed in' in out, out
+    config = str(CONFIG / 'closed_loop.yaml')
+    stage = procs.start('stage_sim', '--ros-args', '--params-file', config)
+    controller = procs.start('controller', '--ros-args', '--params-file', config)
+    driver = Driver()
+    status = lambda: driver.node_status.get('controller: counters', {})   # noqa: E731
+    try:
+        driver.spin_until(lambda: status().get('controller'), 60)
+        report = status()['controller']
+    finally:
+        driver.close()
+    assert 'design from the cache' in report and 'hinf: gamma' in report, report
+    assert 'loop delay 0 periods (design.delay_steps -1: the stage runs lockstep)' in report
+    for proc in (controller, stage):
+        assert procs.interrupt(proc)[0] == 0

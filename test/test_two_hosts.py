@@ -148,7 +148,10 @@ def test_stage_and_controller_on_two_hosts_equal_the_offline_engine(two_hosts, t
     P = ['--ros-args', '--params-file', str(config)]
     recorder = two_hosts.start('b', 'recorder', 'recorder', '--ros-args', '-p', f'output:={bag}')
     two_hosts.wait_line(recorder, 'recorder ready')
-    nodes = [two_hosts.start('b', exe, exe, *P)
+    # Ready before the stage starts: the controller is told the lockstep delay (it would
+    # otherwise wait for the stage to learn its mode).
+    lockstep = {'controller': ['-p', 'design.delay_steps:=0']}
+    nodes = [two_hosts.start('b', exe, exe, *P, *lockstep.get(exe, []))
              for exe in ('controller', 'inverse_filter', 'reference')]
     for proc, exe in zip(nodes, ('controller', 'inverse_filter', 'reference')):
         two_hosts.wait_line(proc, f'{exe} ready')

@@ -45,7 +45,6 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from afm_controllers.errors import ControllerError, NotRobustError
 from afm_controllers.nodes.stage_query import stage_actuator, stage_parameters
 from afm_controllers.pi import PIController
-from afm_controllers.robust import check_assumptions, generalized_plant
 from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, gain_span_from,
                                     make_controller, not_robust_reason, plant_from,
                                     stage_plant, weights_from)
@@ -104,7 +103,7 @@ class ControllerNode(Node):
         self.create_timer(1.0, self._diagnostics)
         # Validate now (exit 2 on bad parameters); synthesize off the executor so the
         # node answers its services at once and nothing blocks the DDS side for seconds.
-        reason = self._on_set([]).reason
+        reason = self._check(self._values(), live=False)
         if reason:
             raise ConfigurationError(reason)
         self.controller: Optional[object] = None
@@ -136,10 +135,20 @@ class ControllerNode(Node):
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
             changes[p.name] = p.value
-        values = self._values(changes)
+        reason = self._check(self._values(changes), live=True)
+        return SetParametersResult(successful=not reason, reason=reason)
+
+    def _check(self, values: Dict[str, object], *, live: bool) -> str:
+        """Return why ``values`` cannot be designed ('' if they can).
+
+        A live change also has the standing assumptions of its generalized plant
+        checked (python-control); at start-up the first design checks them, so a
+        design from the cache starts without python-control.
+        """
         kind = str(values['controller.type'])
         try:
-            if kind in ('h2', 'hinf'):
+            if live and kind in ('h2', 'hinf'):
+                from afm_controllers.robust import check_assumptions, generalized_plant
                 scale = float(values['design.length_scale'])  # type: ignore[arg-type]
                 G = generalized_plant(plant_from(values), weights_from(values), scale)
                 check_assumptions(G, kind)
@@ -148,8 +157,8 @@ class ControllerNode(Node):
             if not u_min < u_max:  # type: ignore[operator]
                 raise ControllerError('controller.u_min must be below controller.u_max')
         except (ControllerError, AfmStageError) as err:
-            return SetParametersResult(successful=False, reason=str(err))
-        return SetParametersResult(successful=True)
+            return str(err)
+        return ''
 
     def _after_set(self, params: List[Parameter]) -> None:
         if self._adopting or not any(p.name in _NAMES for p in params):
@@ -196,12 +205,17 @@ class ControllerNode(Node):
         return self._stage_mode or 'lockstep'
 
     def _first_design(self, values: Dict[str, object]) -> None:
+        # numba's start-up (the state-space step from its cache) runs beside the design,
+        # which waits for its synthesis process part of the time.
+        warmed: List[float] = []
+        warm = threading.Thread(target=lambda: warmed.append(warm_controller()), daemon=True)
+        warm.start()
         try:
             if values['plant.source'] == 'stage':
                 self._actuator = self._stage_actuator(values)
                 values = self._values()
             controller, report = make_controller(values, actuator=self._actuator,
-                                                 stage_mode=self._mode_for(values))
+                                                 stage_mode=self._mode_for(values), cache=True)
         except (ControllerError, AfmStageError) as err:
             self._startup_error = str(err)
             return
@@ -211,9 +225,10 @@ class ControllerNode(Node):
             return
         self.last_design = report
         self._running = {name: self._values()[name] for name in _NAMES}
+        warm.join()
         self.controller = controller
         # The state-space step is compiled (or loaded from the cache) before the run.
-        self.get_logger().info(f'numerical kernels ready in {warm_controller():.1f} s')
+        self.get_logger().info(f'numerical kernels ready in {sum(warmed):.1f} s')
         self.get_logger().info(f'controller ready: {report}')
 
     def _check_startup(self) -> None:
@@ -229,7 +244,7 @@ class ControllerNode(Node):
                 return
             try:
                 new, report = make_controller(values, actuator=self._actuator,
-                                              stage_mode=self._mode_for(values))
+                                              stage_mode=self._mode_for(values), cache=True)
                 span = gain_span_from(values)
                 if new.margins is not None and not new.margins.covers(span):
                     raise NotRobustError(not_robust_reason(new.margins, span))
