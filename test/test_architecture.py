@@ -16,6 +16,7 @@ ROS_FRONT_ENDS = ('.nodes.', '.ros.', '.ros')
 ROS_TOOLS = {
     'afm_stage_sim.bench.stage', 'afm_stage_sim.bench.record', 'afm_stage_sim.bench.relay_ring',
     'afm_stage_sim.cli.open_loop_demo', 'afm_controllers.bench.loop',
+    'afm_controllers.bench.startup',
 }
 #: What each package must not import (its layer rule).
 FORBIDDEN = {
