@@ -1,4 +1,4 @@
-"""A cache of finished controller designs on disk, so a controller node starts in a second.
+"""A cache of finished controller designs on disk, so a controller node starts without designing.
 
 A controller node's first design imports python-control (1.5 s, with the
 matplotlib and scipy.signal it loads), synthesizes (a SLICOT child process) and

@@ -51,7 +51,7 @@ def build_loop(sections: Sections, *, controller: Optional[str] = None,
     design assumes ``design.delay_steps``, -1 taking the same from the mode.
     """
     stage = stage_from_parameters(sections['stage_sim'])
-    mode = str(sections['stage_sim'].get('mode', 'lockstep'))
+    mode = str(sections['stage_sim'].get('mode', 'lockstep'))   # checked by the stage
     filt_params = dict(sections['inverse_filter'], control_period=stage.period)
     if filter_kind:
         filt_params['filter.type'] = filter_kind
