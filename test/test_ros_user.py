@@ -505,3 +505,28 @@ def test_the_first_start_after_an_install_takes_the_shipped_design_from_the_cach
     assert 'loop delay 0 periods (design.delay_steps -1: the stage runs lockstep)' in report
     for proc in (controller, stage):
         assert procs.interrupt(proc)[0] == 0
+
+
+@pytest.mark.ros
+def test_a_controller_stopped_while_it_waits_for_its_stage_ends_without_a_traceback(
+        monkeypatch):
+    # Its first design runs in a thread that asks the stage for its mode; the node is
+    # destroyed (a stop signal) while the context still lives, under that thread's client.
+    import threading
+
+    import rclpy
+    from afm_controllers.nodes.controller import ControllerNode
+    escaped = []
+    monkeypatch.setattr(threading, 'excepthook', lambda a: escaped.append(a.exc_type))
+    context = rclpy.Context()
+    rclpy.init(args=['--ros-args', '-p', 'plant.stage_wait:=20.0'], context=context)
+    try:
+        node = ControllerNode(context=context)
+        first = [t for t in threading.enumerate() if '_first_design' in t.name]
+        assert first, 'the first design runs in its own thread'
+        time.sleep(1.5)             # the stimulus: it is waiting for a stage that never comes
+        node.destroy_node()
+        first[0].join(timeout=10)
+        assert not first[0].is_alive() and escaped == [] and node.controller is None
+    finally:
+        rclpy.try_shutdown(context=context)

@@ -87,6 +87,7 @@ class ControllerNode(Node):
         self._refused: Optional[str] = None
         self._changes = 0                       # live changes so far (newest wins)
         self._design_lock = threading.Lock()
+        self._closing = False                   # destroy_node has begun
         # Endpoints before the (seconds-long) first design, so discovery runs meanwhile.
         qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         pub_events, sub_events = lean_events()
@@ -220,7 +221,7 @@ class ControllerNode(Node):
             self._startup_error = str(err)
             return
         except Exception:       # noqa: BLE001 -- stopped while it waited for the stage
-            if self.context.ok():
+            if not self._closing and self.context.ok():
                 raise
             return
         self.last_design = report
@@ -250,6 +251,10 @@ class ControllerNode(Node):
                     raise NotRobustError(not_robust_reason(new.margins, span))
             except (ControllerError, AfmStageError) as err:
                 self._refuse(str(err), change)
+                return
+            except Exception:   # noqa: BLE001 -- stopped while it waited for the stage
+                if not self._closing and self.context.ok():
+                    raise
                 return
             with self._lock:
                 self._pending = new
@@ -281,6 +286,11 @@ class ControllerNode(Node):
             if back else ''
         self.get_logger().error(f'new design refused, keeping the running controller: '
                                 f'{reason}{returned}')
+
+    def destroy_node(self) -> None:
+        """Destroy the node; a design thread still asking the stage then ends quietly."""
+        self._closing = True
+        super().destroy_node()
 
     # -- control path ---------------------------------------------------------------------
     def _on_measurement(self, msg) -> None:
