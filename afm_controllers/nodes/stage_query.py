@@ -23,6 +23,9 @@ from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS, actuator_from, peri
 
 __all__ = ['ACTUATOR_NAMES', 'stage_actuator', 'stage_parameters']
 
+#: Seconds one parameter request may take before it is sent again.
+_ATTEMPT = 2.0
+
 #: The stage parameters that define its actuator.
 ACTUATOR_NAMES = [s.name for s in ALL_STAGE_PARAMETERS
                   if s.name in ('actuator', 'control_period') or
@@ -62,14 +65,21 @@ def stage_parameters(node: Node, stage: str, names: List[str], wait: float, *, w
                                       f'{wait:g} s; {why}')
             on_wait()
         request = GetParameters.Request(names=list(names))
-        left = max(1.0, deadline - time.monotonic())
-        if spin:
-            import rclpy
-            future = client.call_async(request)
-            rclpy.spin_until_future_complete(node, future, timeout_sec=left)
-            response = future.result() if future.done() else None
-        else:
-            response = client.call(request, timeout_sec=left)
+        # The service can be found before its reply can reach us (the reply's reader not
+        # yet matched on the server's side): a request lost so is sent again.
+        response = None
+        end = max(deadline, time.monotonic() + 1.0)
+        while response is None and time.monotonic() < end:
+            attempt = min(_ATTEMPT, max(0.1, end - time.monotonic()))
+            if spin:
+                import rclpy
+                future = client.call_async(request)
+                rclpy.spin_until_future_complete(node, future, timeout_sec=attempt)
+                response = future.result() if future.done() else None
+                if response is None:
+                    client.remove_pending_request(future)
+            else:
+                response = client.call(request, timeout_sec=attempt)
     finally:
         node.destroy_client(client)
     if response is None:
