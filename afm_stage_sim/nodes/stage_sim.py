@@ -96,8 +96,6 @@ class StageSimNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('stage_sim', **kwargs)
-        # Discovery of another stage runs from here, during the model's build and warm-up.
-        looked_from = time.monotonic()
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, ALL_STAGE_PARAMETERS)
         values = schema_values(self, ALL_STAGE_PARAMETERS)
@@ -179,6 +177,9 @@ class StageSimNode(Node):
         self._started = False
         self._first_step_wall: Optional[float] = None
         self._conflict: Optional[str] = None
+        # The wait runs from here, not from the node's creation: its second also lets the
+        # listeners the stage counts as matched (a recorder) match it in turn before step 0.
+        looked_from = time.monotonic()
         # Compiled (or loaded from the cache) now, not during the first steps of the run.
         warm_seconds = warm_kernels()
         # Two stages of one name or on one measurement topic would each take half the
