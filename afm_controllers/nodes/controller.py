@@ -221,7 +221,7 @@ class ControllerNode(Node):
             self._startup_error = str(err)
             return
         except Exception:       # noqa: BLE001 -- stopped while it waited for the stage
-            if not self._closing and self.context.ok():
+            if not self._stopping():
                 raise
             return
         self.last_design = report
@@ -253,7 +253,7 @@ class ControllerNode(Node):
                 self._refuse(str(err), change)
                 return
             except Exception:   # noqa: BLE001 -- stopped while it waited for the stage
-                if not self._closing and self.context.ok():
+                if not self._stopping():
                     raise
                 return
             with self._lock:
@@ -291,6 +291,10 @@ class ControllerNode(Node):
         """Destroy the node; a design thread still asking the stage then ends quietly."""
         self._closing = True
         super().destroy_node()
+
+    def _stopping(self) -> bool:
+        """Return whether the node is going: an error in a design thread is then no fault."""
+        return self._closing or not self.context.ok()
 
     # -- control path ---------------------------------------------------------------------
     def _on_measurement(self, msg) -> None:

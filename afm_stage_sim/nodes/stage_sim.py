@@ -44,7 +44,7 @@ import os
 import sys
 import threading
 import time
-from typing import Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.duration import Duration
@@ -151,25 +151,7 @@ class StageSimNode(Node):
                                  callback_group=self.step_group)
         self._got_command = False
         self._last_progress = time.monotonic()
-        if self._mode == 'lockstep':
-            self.create_timer(float(values['lockstep.resend_period']),  # type: ignore[arg-type]
-                              self._resend)
-            self.create_timer(min(self._timeout / 4.0, 0.05), self._lockstep_watchdog)
-        else:
-            factor = float(values['realtime_factor'])  # type: ignore[arg-type]
-            tick = self._period_ns * 1e-9 / factor
-            spin = min(float(values['realtime_spin']), 0.5 * tick)  # type: ignore[arg-type]
-            self._schedule = TickSchedule(tick, spin=spin)
-            self._priority = int(values['realtime_priority'])  # type: ignore[call-overload]
-            # (stamp ns, field) of the newest command: swapped whole, so no lock is needed.
-            self._command: Tuple[Optional[int], float] = (None, 0.0)
-            self._stop_ticking = threading.Event()
-            self._run_done = threading.Event()
-            self._tick_error: Optional[BaseException] = None
-            # Waiting on the executor for the tick thread's end (or its error).
-            self.create_timer(0.1, self._check_ticker)
-            self._ticker = threading.Thread(target=self._tick_loop, name='stage_sim ticks',
-                                            daemon=True)
+        self._set_up_stepping(values)
         self.create_timer(float(values['diagnostics.period']),  # type: ignore[arg-type]
                           self._publish_diagnostics)
         self._need = (int(values['start.measurement_subscribers']),  # type: ignore[call-overload]
@@ -222,6 +204,28 @@ class StageSimNode(Node):
             self._ticker.start()
 
     @locked
+    def _set_up_stepping(self, values: Dict[str, Any]) -> None:
+        """Make the timers (lockstep) or the tick schedule and thread (realtime) of the mode."""
+        if self._mode == 'lockstep':
+            self.create_timer(float(values['lockstep.resend_period']),
+                              self._resend)
+            self.create_timer(min(self._timeout / 4.0, 0.05), self._lockstep_watchdog)
+        else:
+            factor = float(values['realtime_factor'])
+            tick = self._period_ns * 1e-9 / factor
+            spin = min(float(values['realtime_spin']), 0.5 * tick)
+            self._schedule = TickSchedule(tick, spin=spin)
+            self._priority = int(values['realtime_priority'])
+            # (stamp ns, field) of the newest command: swapped whole, so no lock is needed.
+            self._command: Tuple[Optional[int], float] = (None, 0.0)
+            self._stop_ticking = threading.Event()
+            self._run_done = threading.Event()
+            self._tick_error: Optional[BaseException] = None
+            # Waiting on the executor for the tick thread's end (or its error).
+            self.create_timer(0.1, self._check_ticker)
+            self._ticker = threading.Thread(target=self._tick_loop, name='stage_sim ticks',
+                                            daemon=True)
+
     def _start_when_subscribed(self) -> None:
         if self._started:
             return
