@@ -135,20 +135,27 @@ class Driver:
         return future.result().results
 
     def _call(self, client, request, attempts=5, wait=5.0):
-        """Call a service, re-sending if unanswered.
+        """Call a service, re-sending if unanswered."""
+        return self.answered(lambda: client.call_async(request), attempts, wait,
+                             what=getattr(client, 'srv_name', 'service'),
+                             forget=client.remove_pending_request)
+
+    def answered(self, send, attempts=5, wait=5.0, *, what='service', forget=None):
+        """Return the done future of ``send()``, sent again if unanswered in ``wait`` s.
 
         A request sent while the response path is still being matched can be
-        lost (a known DDS race).
+        lost (a known DDS race): found the service, but its reply never comes.
+        ``forget(future)`` drops an unanswered one.
         """
         for _ in range(attempts):
-            future = client.call_async(request)
+            future = send()
             try:
                 self.spin_until(future.done, wait)
                 return future
             except TimeoutError:
-                client.remove_pending_request(future)
-        raise TimeoutError(f'{getattr(client, "srv_name", "service")} did not answer '
-                           f'{attempts} requests')
+                if forget is not None:
+                    forget(future)
+        raise TimeoutError(f'{what} did not answer {attempts} requests')
 
     def call(self, node_name, service, srv_type, request):
         """Call ``/<node>/<service>`` with ``request``; return the response."""

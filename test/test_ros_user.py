@@ -134,11 +134,10 @@ def _dump_as_ros2_param_dump(driver, node):
     from rclpy.parameter_client import AsyncParameterClient
     client = AsyncParameterClient(driver.node, node)
     assert client.wait_for_services(timeout_sec=30)
-    listed = client.list_parameters()
-    driver.spin_until(listed.done, 30)
+    # A reply lost to the DDS race of a just-found service is asked for again.
+    listed = driver.answered(client.list_parameters, what='list_parameters')
     names = list(listed.result().result.names)
-    got = client.get_parameters(names)
-    driver.spin_until(got.done, 30)
+    got = driver.answered(lambda: client.get_parameters(names), what='get_parameters')
     params: dict = {}
     for name, value in zip(names, got.result().values):
         *path, leaf = name.split('.')
@@ -197,6 +196,8 @@ def test_ros2_param_load_of_a_nodes_own_dump_sets_every_parameter(procs, tmp_pat
     from rclpy.parameter_client import AsyncParameterClient
     from rosgraph import Driver
     args = () if exe == 'field_source' else ('--params-file', str(CONFIG / 'closed_loop.yaml'))
+    if exe == 'controller':     # alone: not waiting (plant.stage_wait) for a stage's mode
+        args += ('-p', 'design.delay_steps:=0')
     proc = procs.start(exe, '--ros-args', *args)
     driver = Driver()
     try:
@@ -208,8 +209,8 @@ def test_ros2_param_load_of_a_nodes_own_dump_sets_every_parameter(procs, tmp_pat
         before = {n: driver.get_parameters(exe, n)[0] for n in sent}
         client = AsyncParameterClient(driver.node, exe)
         assert client.wait_for_services(timeout_sec=30)
-        future = client.load_parameter_file(str(dump))
-        driver.spin_until(future.done, 60)
+        future = driver.answered(lambda: client.load_parameter_file(str(dump)), wait=20,
+                                 what='load_parameter_file')
         read_only = {n for n, _, ro in _parameter_dump(driver, exe) if ro}
         for name, result in zip(sent, future.result().results):
             if name in read_only:
