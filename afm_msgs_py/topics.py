@@ -47,10 +47,17 @@ from typing import Tuple
 __all__ = ['TopicSpec', 'message_class', 'FIELD_COMMAND', 'MEASUREMENT', 'TRUTH', 'CLOCK',
            'DIAGNOSTICS', 'REFERENCE', 'COMMAND', 'TRUTH_FIELDS', 'ALL_TOPICS',
            'SCAN_IMAGE_TRACE', 'SCAN_IMAGE_RETRACE',
-           'CONTROL_QOS_DEPTH']
+           'CONTROL_QOS_DEPTH', 'WRITER_HISTORY_DEPTH']
 
-#: Depth of the keep-last history on the control path.
+#: Depth of the keep-last history a reader keeps on the control path.
 CONTROL_QOS_DEPTH = 10
+
+#: Depth of the keep-last history a writer keeps on the control path: a second of steps
+#: at 1 kHz.  A writer counts a reader as matched (and sends to it) before the reader's
+#: side has matched the writer; what the reader drops meanwhile it gets back by reliable
+#: repair, from this history.  With 10, such a late match lost the first 55-61 of 300
+#: messages in 4 of 12 starts here; with 1000, none in 32 (``docs/decisions.md``).
+WRITER_HISTORY_DEPTH = 1000
 
 #: Order of the quantities in a ``stage/truth`` message.
 TRUTH_FIELDS: Tuple[str, ...] = ('displacement', 'velocity', 'polarization', 'field',

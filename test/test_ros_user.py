@@ -531,3 +531,55 @@ def test_a_controller_stopped_while_it_waits_for_its_stage_ends_without_a_traceb
         assert not first[0].is_alive() and escaped == [] and node.controller is None
     finally:
         rclpy.try_shutdown(context=context)
+
+
+_WRITER = '''
+import time
+import rclpy
+from rclpy.node import Node
+from std_msgs.msg import Int64
+from afm_msgs_py.ros.node import step_qos
+rclpy.init()
+node = Node('early_writer')
+pub = node.create_publisher(Int64, 'first_steps', step_qos()[0])
+while pub.get_subscription_count() < 1:     # as the stage waits for start.*_subscribers
+    rclpy.spin_once(node, timeout_sec=0.001)
+for k in range(300):
+    pub.publish(Int64(data=k))
+    time.sleep(0.001)
+pub.wait_for_all_acked()
+'''
+
+_READER = '''
+import time
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Int64
+import afm_msgs_py.ros.node     # as long to start as the writer: both start together
+rclpy.init()
+node = Node('late_reader')
+got = []
+node.create_subscription(Int64, 'first_steps', lambda m: got.append(m.data),   # a recorder's
+                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+end = time.monotonic() + 5
+while len(got) < 300 and time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.01)
+print(min(got) if got else -1, len(got))
+'''
+
+
+@pytest.mark.ros
+def test_a_reader_the_writer_matched_first_still_gets_every_first_step(tmp_path):
+    # The stage counts a recorder as matched once its own side has matched; the
+    # recorder's side can follow some 60 ms later and drop what came meanwhile. The
+    # writer's history (step_qos) lets reliable repair deliver it: a recording starts
+    # at step 0. Repeated, since discovery decides the order (4 of 12 lost steps before).
+    for _ in range(8):
+        reader = subprocess.Popen([sys.executable, '-c', _READER], stdout=subprocess.PIPE,
+                                  text=True, cwd=tmp_path)
+        writer = subprocess.Popen([sys.executable, '-c', _WRITER], cwd=tmp_path)
+        out, _ = reader.communicate(timeout=60)
+        assert writer.wait(timeout=60) == 0
+        assert reader.returncode == 0
+        assert out.split() == ['0', '300'], out

@@ -40,7 +40,6 @@ from typing import Any, Dict, List, Optional
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_controllers.errors import ControllerError, NotRobustError
 from afm_controllers.nodes.stage_query import stage_actuator, stage_parameters
@@ -53,7 +52,7 @@ from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.hotpath import StepGroup
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
-                                  spin_node)
+                                  spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
 
 __all__ = ['ControllerNode', 'main']
@@ -89,10 +88,10 @@ class ControllerNode(Node):
         self._design_lock = threading.Lock()
         self._closing = False                   # destroy_node has begun
         # Endpoints before the (seconds-long) first design, so discovery runs meanwhile.
-        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        step_pub, qos = step_qos()
         pub_events, sub_events = lean_events()
         self._pub = self.create_publisher(topics.COMMAND.message_class(), topics.COMMAND.name,
-                                          qos, event_callbacks=pub_events)
+                                          step_pub, event_callbacks=pub_events)
         self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
                                  self._on_measurement, qos, event_callbacks=sub_events,
                                  callback_group=self.step_group)

@@ -26,7 +26,6 @@ from typing import Deque, Dict, List, Optional
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.subscription import Subscription
 
 from afm_controllers.errors import ControllerError
@@ -35,7 +34,7 @@ from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
-                                  spin_node)
+                                  spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hysteresis.warm import warm_kernels
 from afm_stage_sim.nodes.path_parameters import (adopt_portable_paths, keep_paths_portable,
@@ -65,10 +64,10 @@ class InverseFilterNode(Node):
         self._period_ns = int(round(float(self.get_parameter('control_period').value) * 1e9))
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(lambda params: keep_paths_portable(self, params))
-        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        step_pub, qos = step_qos()
         pub_events, sub_events = lean_events()
         self._pub = self.create_publisher(topics.FIELD_COMMAND.message_class(),
-                                          topics.FIELD_COMMAND.name, qos,
+                                          topics.FIELD_COMMAND.name, step_pub,
                                           event_callbacks=pub_events)
         self.create_subscription(topics.COMMAND.message_class(), topics.COMMAND.name,
                                  self._on_command, qos, event_callbacks=sub_events,

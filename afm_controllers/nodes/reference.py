@@ -19,7 +19,6 @@ from typing import Dict, List, Optional
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.schema import REFERENCE_PARAMETERS, check_value, make_reference
@@ -27,7 +26,7 @@ from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
-                                  spin_node)
+                                  spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.nodes.path_parameters import (adopt_portable_paths, keep_paths_portable,
                                                  resolved_paths)
@@ -52,10 +51,11 @@ class ReferenceNode(Node):
         self._period_ns: Optional[int] = None
         self._last_seen: Optional[int] = None
         self._published = -1                    # last stamp a reference went out for
-        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        step_pub, qos = step_qos()
         pub_events, sub_events = lean_events()
         self._pub = self.create_publisher(topics.REFERENCE.message_class(),
-                                          topics.REFERENCE.name, qos, event_callbacks=pub_events)
+                                          topics.REFERENCE.name, step_pub,
+                                          event_callbacks=pub_events)
         self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
                                  self._on_measurement, qos, event_callbacks=sub_events,
                                  callback_group=self.step_group)

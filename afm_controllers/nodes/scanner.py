@@ -33,7 +33,7 @@ from afm_controllers.scan.schema import (AXES, SCANNER_PARAMETERS, accumulator_f
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
-                                  spin_node)
+                                  spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.nodes.path_parameters import adopt_portable_paths
 
@@ -79,17 +79,17 @@ class ScannerNode(Node):
         self._ready_to = 0                     # steps both axes have delivered
         self._lines_published = 0
         self._next_line_end = self._line_end(1)
-        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        step_pub, qos = step_qos()
         pub_events, sub_events = lean_events()
         self._pub_ref, self._pub_cmd = {}, {}
         for axis in AXES:
             if self._open_loop:
                 self._axes[axis].gain = self._stage_gain(axis)
                 self._pub_cmd[axis] = self.create_publisher(
-                    topics.COMMAND.message_class(), f'{axis}/{topics.COMMAND.name}', qos,
+                    topics.COMMAND.message_class(), f'{axis}/{topics.COMMAND.name}', step_pub,
                     event_callbacks=pub_events)
             self._pub_ref[axis] = self.create_publisher(
-                topics.REFERENCE.message_class(), f'{axis}/{topics.REFERENCE.name}', qos,
+                topics.REFERENCE.message_class(), f'{axis}/{topics.REFERENCE.name}', step_pub,
                 event_callbacks=pub_events)
             self.create_subscription(
                 topics.MEASUREMENT.message_class(), f'{axis}/{topics.MEASUREMENT.name}',

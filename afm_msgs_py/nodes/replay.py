@@ -40,7 +40,7 @@ from afm_msgs_py.bag.reader import stamp_of
 from afm_msgs_py.errors import BagError
 from afm_msgs_py.parameters import ParameterSpec
 from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schema, schema_values,
-                                  spin_node)
+                                  spin_node, step_qos)
 
 __all__ = ['ReplayNode', 'REPLAY_PARAMETERS', 'main']
 
@@ -120,7 +120,7 @@ class ReplayNode(Node):
         self._delay_ns = int(float(v['delay']) * 1e9)  # type: ignore[arg-type]
         self._need = int(v['start.subscribers'])  # type: ignore[call-overload]
         self._started = False
-        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        step_pub, qos = step_qos()
         self._pubs = {}
         for t in names:
             try:
@@ -129,7 +129,7 @@ class ReplayNode(Node):
                 raise ConfigurationError(f'cannot publish {t}: its type '
                                          f'{self.reader.topics[t]} is not installed here '
                                          f'({err}); leave it out with -p topics:=[...]') from err
-            self._pubs[t] = self.create_publisher(msg_class, t, qos)
+            self._pubs[t] = self.create_publisher(msg_class, t, step_pub)
         self.published = 0
         self._pace = v['pace']
         if self._pace == 'topic':

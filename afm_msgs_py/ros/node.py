@@ -24,7 +24,7 @@ from afm_msgs_py.parameters import ParameterSpec, plain_value
 __all__ = ['ConfigurationError', 'RunFinished', 'STANDARD_PARAMETERS', 'declare_schema',
            'schema_values', 'validating_callback', 'spin_node', 'check_overrides',
            'shared_overrides', 'close_executor', 'ignore_stop_signals', 'check_parameter_files',
-           'MAX_PARAMETER_FILE_BYTES']
+           'MAX_PARAMETER_FILE_BYTES', 'step_qos']
 
 #: Parameters rclpy declares on every node.
 STANDARD_PARAMETERS = ('use_sim_time', 'start_type_description_service')
@@ -413,6 +413,19 @@ def ignore_stop_signals() -> None:
     import signal
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+
+
+def step_qos():
+    """Return the (publisher, subscription) QoS of a per-step topic: reliable, keep-last.
+
+    The publisher's history is :data:`afm_msgs_py.topics.WRITER_HISTORY_DEPTH` deep, so
+    a reader that matched a moment late still receives a run's first steps; the
+    subscription's is :data:`afm_msgs_py.topics.CONTROL_QOS_DEPTH`.
+    """
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from afm_msgs_py import topics
+    return (QoSProfile(depth=topics.WRITER_HISTORY_DEPTH, reliability=ReliabilityPolicy.RELIABLE),
+            QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE))
 
 
 def lean_events():

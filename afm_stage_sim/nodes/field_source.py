@@ -20,13 +20,13 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.parameters import ParameterSpec
 from afm_msgs_py.ros.hotpath import StepGroup
-from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, schema_values, spin_node)
+from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, schema_values, spin_node,
+                                  step_qos)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.nodes.path_parameters import (adopt_portable_paths, keep_paths_portable,
                                                  resolved_paths)
@@ -70,10 +70,10 @@ class FieldSourceNode(Node):
             raise ConfigurationError(str(err)) from err
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(lambda params: keep_paths_portable(self, params))
-        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        step_pub, qos = step_qos()
         # No QoS-event handlers on the per-step topics (polled on every wake-up).
         self._pub = self.create_publisher(
-            topics.FIELD_COMMAND.message_class(), topics.FIELD_COMMAND.name, qos,
+            topics.FIELD_COMMAND.message_class(), topics.FIELD_COMMAND.name, step_pub,
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
         self.create_subscription(
             topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name, self._on_measurement,

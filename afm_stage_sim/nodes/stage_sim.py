@@ -57,7 +57,7 @@ from afm_msgs_py.errors import MessageError
 from afm_msgs_py.realtime import TickSchedule
 from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schema, schema_values,
-                                  spin_node, validating_callback)
+                                  spin_node, step_qos, validating_callback)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hysteresis.warm import warm_kernels
 from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, check_value, drift_from,
@@ -96,6 +96,8 @@ class StageSimNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('stage_sim', **kwargs)
+        # Discovery of another stage runs from here, during the model's build and warm-up.
+        looked_from = time.monotonic()
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, ALL_STAGE_PARAMETERS)
         values = schema_values(self, ALL_STAGE_PARAMETERS)
@@ -129,15 +131,15 @@ class StageSimNode(Node):
         self._last_step = int(round(duration * 1e9 / self._period_ns)) if duration > 0 else None
         self._progress_every = max(1, (self._last_step or 0) // 20)
 
-        qos = QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        step_pub, qos = step_qos()
         # No QoS-event handlers on the per-step topics: each one is polled by the
         # executor on every wake-up (profiled: ~20% of a lockstep step).
         lean = PublisherEventCallbacks(use_default_callbacks=False)
         self._pub_meas = self.create_publisher(topics.MEASUREMENT.message_class(),
-                                               topics.MEASUREMENT.name, qos,
+                                               topics.MEASUREMENT.name, step_pub,
                                                event_callbacks=lean)
         self._pub_truth = self.create_publisher(topics.TRUTH.message_class(),
-                                                topics.TRUTH.name, qos, event_callbacks=lean)
+                                                topics.TRUTH.name, step_pub, event_callbacks=lean)
         self._pub_clock = self.create_publisher(
             topics.CLOCK.message_class(), topics.CLOCK.name,
             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
@@ -159,9 +161,6 @@ class StageSimNode(Node):
         self._started = False
         self._first_step_wall: Optional[float] = None
         self._conflict: Optional[str] = None
-        # The wait runs from here, not from the node's creation: its second also lets the
-        # listeners the stage counts as matched (a recorder) match it in turn before step 0.
-        looked_from = time.monotonic()
         # Compiled (or loaded from the cache) now, not during the first steps of the run.
         warm_seconds = warm_kernels()
         # Two stages of one name or on one measurement topic would each take half the

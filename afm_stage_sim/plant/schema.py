@@ -133,8 +133,8 @@ STAGE_PARAMETERS = (
                   'once stage/measurement has this many matched subscriptions (a launch '
                   'script sets it so the recorder misses nothing)', low=0, high=1000),
     ParameterSpec('start.truth_subscribers', 0, 'likewise for stage/truth', low=0, high=1000),
-    ParameterSpec('start.unique_wait', 1.0, 'before its first measurement the stage looks this '
-                  'long (wall s, overlapping its warm-up) for '
+    ParameterSpec('start.unique_wait', 0.5, 'before its first measurement the stage looks this '
+                  'long (wall s from its creation, overlapping its build and warm-up) for '
                   'another node of its name or another publisher on its measurement topic, '
                   'and refuses to start (exit 2) if it finds one (found later, its '
                   'diagnostics report ERROR)',
