@@ -69,10 +69,12 @@ def copy(tmp_path):
     return folder
 
 
-def test_the_reference_bag_verifies_intact():
-    reader = BagReader(REFERENCE)
+@pytest.mark.parametrize('bag', sorted((REPO / 'bags').glob('*_crcs')), ids=lambda p: p.name)
+def test_every_reference_bag_verifies_intact_with_every_crc(bag):
+    reader = BagReader(bag)
     assert reader.verify() == [] and reader.complete
-    assert bag_cli.main(['check', str(REFERENCE)]) == 0
+    assert reader.missing_crcs() == []
+    assert bag_cli.main(['check', str(bag)]) == 0
 
 
 def test_flipped_bytes_in_a_chunk_are_reported_with_that_chunks_span_and_messages(copy):
@@ -227,6 +229,77 @@ def test_damage_outside_the_chunks_fails_the_data_section_crc(tmp_path):
     damage = reader.verify()
     assert [d.kind for d in damage] == ['data section']
     assert bag_cli.main(['check', str(tmp_path / 'bag')]) == 1
+
+
+def _zero_data_section_crc(data):
+    summary_start, = struct.unpack_from('<Q', data, len(data) - 8 - 20)
+    data[summary_start - 4:summary_start] = bytes(4)       # the Data End record's CRC
+
+
+def _zero_a_chunk_crc(data):
+    from mcap.reader import make_reader
+    index = make_reader(io.BytesIO(bytes(data))).get_summary().chunk_indexes[1]
+    at = index.chunk_start_offset + 9 + 24      # start, end, uncompressed size: then the CRC
+    data[at:at + 4] = bytes(4)
+    _zero_data_section_crc(data)                # (that CRC covers the chunk's header)
+
+
+def _zero_summary_crc(data):
+    data[len(data) - 12:len(data) - 8] = bytes(4)
+
+
+@pytest.mark.parametrize('zero, unverified', [
+    (_zero_data_section_crc, ['the data section has no CRC']),
+    (_zero_a_chunk_crc, ['the data section has no CRC', '1 of 16 chunks have no CRC']),
+    (_zero_summary_crc, ['the summary has no CRC']),
+], ids=['data section', 'a chunk', 'summary'])
+def test_a_part_without_crc_is_reported_and_fails_the_check_unless_allowed(
+        tmp_path, capsys, zero, unverified):
+    # A CRC of 0 is one the writer did not compute: that part is unverified, not intact.
+    file = small_bag(tmp_path / 'bag')
+    data = bytearray(file.read_bytes())
+    zero(data)
+    file.write_bytes(bytes(data))
+    reader = BagReader(tmp_path / 'bag')
+    assert reader.verify() == [] and reader.complete
+    missing = reader.missing_crcs()
+    assert len(missing) == len(unverified)
+    assert all(m.startswith(u) for m, u in zip(missing, unverified)), missing
+    assert 'NO CRC:   ' + missing[0] in reader.describe()
+    assert bag_cli.main(['check', str(tmp_path / 'bag')]) == 1
+    out = capsys.readouterr().out
+    assert 'NOT VERIFIED ' + missing[0] in out and '--allow-missing-crc' in out, out
+    assert bag_cli.main(['check', '--allow-missing-crc', str(tmp_path / 'bag')]) == 0
+    assert 'intact and complete (600 messages, every CRC it has holds)' in \
+        capsys.readouterr().out
+
+
+def _stored_parameter(file):
+    return file.read_bytes().index(b'c: 0.239') + 7         # 0.239 -> 0.23? (one byte)
+
+
+def _message_index(file):
+    index, _ = chunks_of(file)[1]
+    return next(iter(index.message_index_offsets.values())) + 9 + 6 + 1   # an entry's time
+
+
+def _chunk_start_time(file):
+    index, _ = chunks_of(file)[1]
+    return index.chunk_start_offset + 9 + 1                   # its message_start_time
+
+
+@pytest.mark.parametrize('where', [_stored_parameter, _message_index, _chunk_start_time],
+                         ids=['stored parameter', 'message index', 'chunk start time'])
+def test_a_flipped_byte_outside_the_messages_of_a_reference_bag_is_damage(copy, capsys, where):
+    # Outside every chunk's own CRC: only the data-section CRC sees these.
+    file = mcap_of(copy)
+    at = where(file)
+    data = bytearray(file.read_bytes())
+    data[at] ^= 0x01
+    file.write_bytes(bytes(data))
+    assert [d.kind for d in BagReader(copy).verify()] == ['data section']
+    assert bag_cli.main(['check', str(copy)]) == 1
+    assert 'DAMAGED data section' in capsys.readouterr().out
 
 
 @pytest.mark.parametrize('seed', range(6))

@@ -30,6 +30,7 @@ from afm_msgs_py.errors import BagError
 from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.parameter_file import load_parameter_file
+from afm_stage_sim.io.paths import PATH_PARAMETERS, portable_path
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 from afm_stage_sim.io.samples import write_columns
 
@@ -109,6 +110,10 @@ def _write_bag(path: str, run, sections: Dict[str, Dict[str, object]],
     effective = dict(sections, controller=ctl_params, inverse_filter=filt_params)
     for node in ('controller', 'inverse_filter'):   # the stage's period, not theirs
         effective[node] = {k: v for k, v in effective[node].items() if k != 'control_period'}
+    # Stored as a node's dump stores them: a path that means the same on any machine.
+    effective = {node: {k: portable_path(v) if k in PATH_PARAMETERS and isinstance(v, str)
+                        else v for k, v in values.items()}
+                 for node, values in effective.items()}
     parameters = {f'/{node}': format_parameter_file(node, values)
                   for node, values in effective.items()}
     clamps = int(np.sum(run.clamped))

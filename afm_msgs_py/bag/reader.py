@@ -164,6 +164,7 @@ class BagReader:
         self.complete = False
         self.problem: Optional[str] = None
         self._damage: Optional[List[Damage]] = None
+        self._missing_crcs: List[str] = []
         self._origin: Optional[int] = None
         self._read_from_summary = self._read_summary()
         if not self._read_from_summary:
@@ -240,6 +241,7 @@ class BagReader:
                 self.profile = record.profile
         # Only a pass that ran to the end knows all the damage.
         self._damage = list(walk.damage)
+        self._missing_crcs = walk.missing_crcs
         if first:
             self.complete = walk.has_footer and not walk.cut_short
             if walk.cut_short:
@@ -261,6 +263,11 @@ class BagReader:
             for _ in self._scan([]):
                 pass
         return list(self._damage or [])
+
+    def missing_crcs(self) -> List[str]:
+        """Return the parts of the file without a CRC (unverified), one line each."""
+        self.verify()
+        return list(self._missing_crcs)
 
     def origin_ns(self) -> int:
         """Return the log time of the first intact message (0 if none): the report's t = 0."""
@@ -311,6 +318,8 @@ class BagReader:
         damage = self.verify()
         for d in damage:
             lines.append(f'DAMAGED:  {d.describe(self.origin_ns())}')
+        for missing in self.missing_crcs():
+            lines.append(f'NO CRC:   {missing}')
         if damage:
             lines.append('          (counts below: the intact messages)')
         counts = dict(self.counts)

@@ -17,9 +17,10 @@ each chunk whose CRC holds, and the records between chunks -- and collects a
 decompress or fail their CRC, bytes that frame no record (the walk then
 re-synchronises on the next chunk whose CRC holds), a damaged summary or
 data-section CRC.  A file without footer (its writer was killed) ends early;
-that is :attr:`McapWalk.cut_short`, not damage.  What a damaged chunk held --
-its time span and its messages per topic -- comes from the message-index
-records that follow it, or from the chunk indexes of an intact summary.
+that is :attr:`McapWalk.cut_short`, not damage.  A CRC of 0 means "not computed":
+what it would guard is unverified, listed by :attr:`McapWalk.missing_crcs`.  What a
+damaged chunk held -- its time span and its messages per topic -- comes from the
+message-index records that follow it, or from the chunk indexes of an intact summary.
 """
 
 from __future__ import annotations
@@ -144,6 +145,28 @@ class McapWalk:
         self.has_footer = False
         self.channels: Dict[int, str] = {}        # channel id -> topic, as met
         self._summary = _Summary()
+        self._summary_crc = True                  # the summary carries a CRC (or is absent)
+        self._data_crc: Optional[bool] = None     # the Data End's CRC present, once met
+        self._chunks = [0, 0]                     # chunks met, of them without a CRC
+
+    @property
+    def missing_crcs(self) -> List[str]:
+        """Return what the file leaves unverified: each part whose CRC is 0 (not computed).
+
+        Known after :meth:`records` ran to the end.  Without the data-section CRC a
+        flipped byte in a stored parameter, a message index or a chunk's times passes
+        unseen; without a chunk's, one in its messages.
+        """
+        missing = []
+        if self._data_crc is False:
+            missing.append('the data section has no CRC (data_section_crc 0): damage in '
+                           'stored parameters, message indexes and chunk times is not seen')
+        met, without = self._chunks
+        if without:
+            missing.append(f'{without:,} of {met:,} chunks have no CRC (uncompressed_crc 0)')
+        if not self._summary_crc:
+            missing.append('the summary has no CRC (summary_crc 0)')
+        return missing
 
     # -- the pass -------------------------------------------------------------------------
     def records(self) -> Iterator[Any]:
@@ -156,6 +179,7 @@ class McapWalk:
         """
         self.damage = []
         self.cut_short = False
+        self._data_crc, self._chunks = None, [0, 0]
         with open(self.path, 'rb') as f:
             size = f.seek(0, 2)
             if size < len(MAGIC):
@@ -181,6 +205,7 @@ class McapWalk:
 
     def _read_footer(self, data: memoryview) -> None:
         self._summary = _Summary()
+        self._summary_crc = True
         self.has_footer = False
         size = len(data)
         if size < 8 + _FOOTER_LEN + 8 or bytes(data[size - 8:]) != MAGIC:
@@ -198,6 +223,7 @@ class McapWalk:
                                       'the file; the summary is not used'))
             return
         self._summary.start = start
+        self._summary_crc = crc != 0
         if crc and zlib.crc32(data[start:size - 8 - 4]) != crc:
             self.damage.append(Damage('summary', start, size - start, 'summary CRC mismatch; '
                                       'the summary is not used and the messages are counted '
@@ -286,6 +312,8 @@ class McapWalk:
                         counting = None
                     continue
                 counting = None
+                self._chunks[0] += 1
+                self._chunks[1] += _CHUNK_HEAD.unpack_from(body)[3] == 0
                 start_ns, end_ns, records = opened
                 for damage in open_damage:
                     damage.end_ns = start_ns
@@ -304,6 +332,7 @@ class McapWalk:
             elif opcode == _DATA_END:
                 counting = None
                 crc, = struct.unpack_from('<I', body) if len(body) >= 4 else (0,)
+                self._data_crc = crc != 0
                 if crc and zlib.crc32(data[:pos]) != crc and not any(
                         d.loses_messages for d in self.damage):
                     self.damage.append(Damage('data section', 8, pos - 8, 'data-section CRC '

@@ -4,7 +4,8 @@
 complete, whose parameters it holds and any damaged part.  ``afm-bag check
 BAG`` verifies every CRC of the file (chunks, data section, summary) and exits
 0 if the bag is intact and complete, 1 if it is damaged or cut short, naming
-each damaged part with its time span and the messages lost.  ``afm-bag params BAG --output
+each damaged part with its time span and the messages lost, or if a part has
+no CRC to verify (``--allow-missing-crc``: reported, not failed).  ``afm-bag params BAG --output
 FILE.yaml`` writes the run's stored parameters as one params file (pass it to
 the nodes or the launch scripts to repeat the run).  ``afm-bag reindex BAG``
 rewrites a bag cut short by a killed recorder into a complete one (summary,
@@ -65,17 +66,29 @@ def reindex(path: str) -> int:
     return count
 
 
-def check(path: str) -> int:
-    """Print the verdict on a bag; return 0 if intact and complete, else 1."""
+def check(path: str, allow_missing_crc: bool = False) -> int:
+    """Print the verdict on a bag; return 0 if intact, complete and verified, else 1.
+
+    A part without CRC (a writer that did not compute it) cannot be verified: it
+    fails the check unless ``allow_missing_crc``, and is reported either way.
+    """
     reader = BagReader(path)
     damage = reader.verify()
+    missing = reader.missing_crcs()
     for d in damage:
         print(f'{path}: DAMAGED {d.describe(reader.origin_ns())}')
     if not reader.complete:
         print(f'{path}: {reader.problem} (afm-bag reindex makes it complete)')
+    for part in missing:
+        print(f'{path}: NOT VERIFIED {part}')
     if damage or not reader.complete:
         return 1
-    print(f'{path}: intact and complete ({reader.message_count:,} messages, every CRC holds)')
+    if missing and not allow_missing_crc:
+        print(f'{path}: cannot be verified intact ({reader.message_count:,} messages; rewrite '
+              'it with every CRC, or pass --allow-missing-crc to accept what was checked)')
+        return 1
+    verdict = 'every CRC holds' if not missing else 'every CRC it has holds'
+    print(f'{path}: intact and complete ({reader.message_count:,} messages, {verdict})')
     return 0
 
 
@@ -84,8 +97,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog='afm-bag', description=__doc__.split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
     sub.add_parser('info', help='topics, counts, completeness, damage').add_argument('bag')
-    sub.add_parser('check', help='verify every CRC; exit 0 intact, 1 damaged or cut short'
-                   ).add_argument('bag')
+    p = sub.add_parser('check', help='verify every CRC; exit 0 intact, 1 damaged, cut short '
+                       'or without a CRC')
+    p.add_argument('bag')
+    p.add_argument('--allow-missing-crc', action='store_true',
+                   help='accept a bag whose writer left some CRCs out (0): report them, '
+                   'exit 0 if every CRC present holds')
     p = sub.add_parser('params', help="write the run's parameters as a params file")
     p.add_argument('bag')
     p.add_argument('--output', required=True, help='params file to write (must not exist)')
@@ -95,7 +112,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.command == 'info':
             print(BagReader(args.bag).describe())
         elif args.command == 'check':
-            return check(args.bag)
+            return check(args.bag, args.allow_missing_crc)
         elif args.command == 'params':
             params = BagReader(args.bag).parameters()
             if not params:

@@ -160,11 +160,12 @@ rosbag2_bagfile_information:
       2e-08\n      noise_rms: 1e-08\n      seed: 1\n    watchdog:\n      timeout:
       5.0\n"
     afm_stage.parameters./controller: "controller:\n  ros__parameters:\n    controller:\n
-      \     Kc: 300.0\n      Ti: 5e-05\n      type: 'pi'\n    design:\n      gain_span:
-      [0.8216262667572499, 1.0002322116200173]\n      gamma_backoff: 1.1\n    weights:\n
-      \     Wd:\n        gain: 0.03\n      Wu: 1.0\n"
+      \     Kc: 300.0\n      Ti: 5e-05\n      type: 'pi'\n    design:\n      delay_steps:
+      -1\n      gain_span: [0.8216262667572499, 1.0002322116200173]\n      gamma_backoff:
+      1.1\n    weights:\n      Wd:\n        gain: 0.03\n      Wu: 1.0\n"
     afm_stage.parameters./inverse_filter: "inverse_filter:\n  ros__parameters:\n    filter:\n
-      \     model_params: 'config/filter_thermal_n24.yaml'\n      type: 'model'\n"
+      \     model_params: 'package://afm_stage/config/filter_thermal_n24.yaml'\n      type:
+      'model'\n"
     afm_stage.parameters./reference: "reference:\n  ros__parameters:\n    reference:\n
       \     amplitude: 1e-05\n      frequency: 0.25\n      kind: 'crcs'\n      r0:
       0.0\n      r1: 1.5e-05\n      t1: 0.5\n      t2: 1.5\n      t3: 2.0\n"
