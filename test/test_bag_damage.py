@@ -199,6 +199,72 @@ def small_bag(folder, n=600):
     return mcap_of(folder)
 
 
+def test_a_bag_truncated_by_half_is_refused_and_read_with_every_missing_step_counted(copy):
+    # Its metadata.yaml lists the whole run: the file lost what it once held.
+    file = mcap_of(copy)
+    file.write_bytes(file.read_bytes()[:file.stat().st_size // 2])
+    with pytest.raises(DamagedBagError, match=r'holds [\d,]+ of the 8,000 /stage/truth '
+                       r'messages its metadata.yaml lists: truncated; --allow-damaged'):
+        read_run(copy)
+    intact = read_run(REFERENCE)
+    run = read_run(copy, allow_damaged=True)
+    assert run.skipped_steps == len(intact.time) - len(run.time) > 3000
+    first, last, _ = run.gaps[-1]
+    assert (first, last) == pytest.approx((run.time[-1] + 5e-4, intact.time[-1]), abs=1e-9)
+
+
+@pytest.mark.parametrize('where', ['records', 'crc field'])
+def test_damage_in_the_first_chunk_reads_the_rest_on_the_summarys_channels(copy, where):
+    # The first chunk holds every Schema and Channel record; the summary repeats them.
+    file = mcap_of(copy)
+    index, channels = chunks_of(file)[0]
+    at = index.chunk_start_offset + (9 + 24 if where == 'crc field' else 2000)
+    flip(file, at, 1 if where == 'crc field' else 100)
+    lost = messages_in(mcap_of(REFERENCE), index, channels)
+    reader = BagReader(copy)
+    assert [d.kind for d in reader.verify()] == ['chunk']
+    assert len(all_messages(reader)) == 40001 - len(lost)
+    intact = read_run(REFERENCE)
+    run = read_run(copy, allow_damaged=True)
+    (first, last, missing), = run.gaps
+    assert first == 0.0 and missing == len(intact.time) - len(run.time) > 0
+    assert 'simulated time t = 0.000 .. ' in run.damage[0], run.damage
+
+
+def test_without_the_summarys_channels_messages_of_unknown_channels_are_damage(copy):
+    file = mcap_of(copy)
+    index, _ = chunks_of(file)[0]
+    flip(file, index.chunk_start_offset + 2000, 100)
+    flip(file, file.stat().st_size - 100, 1)              # and the summary
+    reader = BagReader(copy)
+    damage = reader.verify()
+    assert [d.kind for d in damage] == ['summary', 'chunk', 'channel']
+    assert all_messages(reader) == []                     # no message without its topic
+    assert damage[2].lost_messages == 40001 - damage[1].lost_messages
+    assert bag_cli.main(['check', str(copy)]) == 1
+
+
+def test_damage_spans_and_missing_steps_read_on_one_clock(tmp_path):
+    # A recorder's log time is its wall receive time, not the run's simulated time.
+    reference = BagReader(REFERENCE)
+    shifted = tmp_path / 'shifted'
+    offset = 1_700_000_000 * 10**9
+    with BagWriter(shifted, chunk_size=64 * 1024) as bag:
+        for topic, type_name in reference.topics.items():
+            bag.add_topic(topic, type_name)
+        for m in reference.messages():
+            bag.write(m.topic, m.data, m.log_time + offset + 7 * (m.log_time // 10**6))
+    file = mcap_of(shifted)
+    index, _ = chunks_of(file)[len(chunks_of(file)) // 2]
+    flip(file, index.chunk_start_offset + index.chunk_length // 2, 64)
+    run = read_run(shifted, allow_damaged=True)
+    (first, last, _), = run.gaps
+    import re
+    span = re.search(r'simulated time t = ([\d.]+) \.\. ([\d.]+) s', run.damage[0])
+    assert span, run.damage
+    assert (float(span[1]), float(span[2])) == pytest.approx((first, last), abs=1e-3)
+
+
 def test_without_a_summary_a_damaged_chunk_is_counted_from_its_message_indexes(tmp_path):
     file = small_bag(tmp_path / 'bag')
     chunks = chunks_of(file)
@@ -302,6 +368,39 @@ def test_a_flipped_byte_outside_the_messages_of_a_reference_bag_is_damage(copy, 
     assert 'DAMAGED data section' in capsys.readouterr().out
 
 
+def _count_off_by_one(text):
+    return text.replace('message_count: 40001', 'message_count: 40002')
+
+
+@pytest.mark.parametrize('damage, problem', [
+    (None, 'metadata.yaml is missing'),
+    (lambda text: '', 'metadata.yaml is empty'),
+    (lambda text: '\0' * 300, 'metadata.yaml does not parse as YAML (unacceptable character'),
+    (lambda text: 'a: 1\n', 'metadata.yaml holds no rosbag2_bagfile_information mapping'),
+    (lambda text: 'rosbag2_bagfile_information: {version: 9}\n',
+     'metadata.yaml lacks storage_identifier, relative_file_paths, message_count'),
+    (_count_off_by_one, 'metadata.yaml says 40002 messages, pi_model_crcs_0.mcap holds 40,001'),
+], ids=['missing', 'empty', 'zero-filled', 'not rosbag2', 'incomplete', 'wrong count'])
+def test_a_bad_metadata_yaml_fails_the_check_and_reindex_rewrites_it(
+        copy, capsys, damage, problem):
+    # rosbag2 opens a bag folder through metadata.yaml: the folder is not intact without it.
+    from rosbags.rosbag2 import Reader
+    metadata = copy / 'metadata.yaml'
+    if damage is None:
+        metadata.unlink()
+    else:
+        metadata.write_text(damage(metadata.read_text()))
+    reader = BagReader(copy)
+    assert reader.message_count == 40001 and reader.verify() == []    # the .mcap holds
+    assert reader.metadata_problem.startswith(problem), reader.metadata_problem
+    assert bag_cli.main(['check', str(copy)]) == 1
+    assert f'DAMAGED {problem}' in capsys.readouterr().out
+    assert bag_cli.main(['reindex', str(copy)]) == 0
+    assert bag_cli.main(['check', str(copy)]) == 0
+    with Reader(copy) as rosbag2:                   # an independent reader opens it again
+        assert rosbag2.message_count == 40001
+
+
 @pytest.mark.parametrize('seed', range(6))
 def test_random_damage_never_yields_a_message_that_was_not_recorded(tmp_path, seed):
     import random
@@ -320,6 +419,34 @@ def test_random_damage_never_yields_a_message_that_was_not_recorded(tmp_path, se
     read = all_messages(reader)
     assert set(read) <= original
     assert reader.verify() or not reader.complete or len(read) == len(original)
+
+
+def _passes_as_intact(file):
+    try:
+        reader = BagReader(file)
+        return reader.verify() == [] and reader.complete and reader.missing_crcs() == []
+    except BagError:                     # refused outright (its magic flipped): not intact
+        return False
+
+
+def test_no_single_flipped_bit_passes_as_intact(tmp_path):
+    # 200 seeds over the four reference bags and 200 over a fresh bag of ours: one bit
+    # anywhere in the file, the verdict must never be "intact".
+    import random
+    fresh = small_bag(tmp_path / 'fresh')
+    sources = [mcap_of(b) for b in sorted((REPO / 'bags').glob('*_crcs'))]
+    target = tmp_path / 'flipped.mcap'
+    passed = []
+    for seed in range(400):
+        source = fresh if seed >= 200 else sources[seed % len(sources)]
+        data = bytearray(source.read_bytes())
+        rng = random.Random(seed)
+        at = rng.randrange(len(data))
+        data[at] ^= 1 << rng.randrange(8)
+        target.write_bytes(bytes(data))
+        if _passes_as_intact(target):
+            passed.append((source.name, at))
+    assert passed == []
 
 
 def test_reindex_of_a_cut_short_bag_then_verifies_intact(tmp_path):

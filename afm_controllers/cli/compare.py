@@ -85,10 +85,10 @@ def _notes(runs: Sequence[RunSeries]) -> List[str]:
     out = []
     for run in runs:
         if not run.complete:
-            out.append(f'{run.source} was cut short (recorder killed); read up to its last '
-                       'flushed chunk')
+            out.append(f'{run.source} was cut short (its writer killed, or the file '
+                       'truncated); read up to its last complete chunk')
         out += [f'{run.source}: damaged {line}' for line in run.damage]
-        out += [f'{run.source}: {n} steps missing, t = {a:.4f} .. {b:.4f} s'
+        out += [f'{run.source}: {n} steps missing, simulated time t = {a:.4f} .. {b:.4f} s'
                 for a, b, n in run.gaps]
     return out
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Dict, List, Mapping, Optional, Sequence
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import yaml
 
@@ -18,7 +18,8 @@ import yaml
 _DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 _LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
-__all__ = ['VERSION', 'TopicRecord', 'bag_information', 'write_metadata', 'read_metadata']
+__all__ = ['VERSION', 'TopicRecord', 'bag_information', 'write_metadata', 'read_metadata',
+           'load_metadata']
 
 #: rosbag2 metadata version written (Jazzy's).
 VERSION = 9
@@ -79,12 +80,46 @@ def write_metadata(folder: Path, information: Mapping[str, object]) -> None:
 
 
 def read_metadata(folder: Path) -> Optional[Dict[str, object]]:
-    """Return the ``rosbag2_bagfile_information`` mapping, or ``None`` without a file."""
-    path = folder / 'metadata.yaml'
+    """Return the ``rosbag2_bagfile_information`` mapping, or ``None`` without a usable one."""
+    return load_metadata(folder)[0]
+
+
+#: What a rosbag2 reader needs of ``rosbag2_bagfile_information`` to open the folder.
+_REQUIRED = ('version', 'storage_identifier', 'relative_file_paths', 'message_count',
+             'topics_with_message_count')
+
+
+def load_metadata(folder: Path) -> Tuple[Optional[Dict[str, object]], Optional[str]]:
+    """Return ``(information, problem)`` of ``folder/metadata.yaml``.
+
+    ``problem`` is ``None`` for a file rosbag2 can use, else one line saying why it
+    cannot (missing, empty, not YAML, not the rosbag2 layout); ``information`` is the
+    mapping whenever it parsed as one.
+    """
+    info, problem = _load(folder / 'metadata.yaml')
+    return info, problem and f'{problem}: rosbag2 readers cannot open the folder'
+
+
+def _load(path: Path) -> Tuple[Optional[Dict[str, object]], Optional[str]]:
     if not path.exists():
-        return None
-    with open(path, encoding='utf-8') as f:
-        data = yaml.load(f, Loader=_LOADER)
-    if not isinstance(data, dict) or 'rosbag2_bagfile_information' not in data:
-        return None
-    return dict(data['rosbag2_bagfile_information'])
+        return None, 'metadata.yaml is missing'
+    try:
+        text = path.read_text(encoding='utf-8')
+    except UnicodeDecodeError:
+        return None, 'metadata.yaml is not UTF-8 text'
+    except OSError as err:
+        return None, f'metadata.yaml cannot be read ({err.strerror})'
+    try:
+        data = yaml.load(text, Loader=_LOADER)
+    except yaml.YAMLError as err:
+        what = str(err).splitlines()[0] if str(err) else type(err).__name__
+        return None, f'metadata.yaml does not parse as YAML ({what})'
+    if data is None:
+        return None, 'metadata.yaml is empty'
+    info = data.get('rosbag2_bagfile_information') if isinstance(data, dict) else None
+    if not isinstance(info, dict):
+        return None, 'metadata.yaml holds no rosbag2_bagfile_information mapping'
+    missing = [key for key in _REQUIRED if key not in info]
+    if missing:
+        return dict(info), f'metadata.yaml lacks {", ".join(missing)}'
+    return dict(info), None

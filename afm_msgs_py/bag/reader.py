@@ -145,7 +145,7 @@ class BagReader:
         if not self.path.exists():
             raise BagError(f'bag {self.path} does not exist')
         if self.path.is_dir():
-            self.metadata = meta.read_metadata(self.path)
+            self.metadata, self._metadata_problem = meta.load_metadata(self.path)
             listed = (self.metadata or {}).get('relative_file_paths')
             files = [self.path / str(f) for f in (listed if isinstance(listed, list) else [])]
             files = [f for f in files if f.exists()] or sorted(self.path.glob('*.mcap'))
@@ -154,7 +154,7 @@ class BagReader:
                                'bag folder with metadata.yaml and <name>_0.mcap')
             self.file = files[0]
         else:
-            self.metadata = None
+            self.metadata, self._metadata_problem = None, None
             self.file = self.path
         self.topics: Dict[str, str] = {}
         self.counts: Dict[str, int] = {}
@@ -217,8 +217,22 @@ class BagReader:
         channels: Dict[int, tuple] = {}
         first = not with_data
         walk = McapWalk(self.file)
+        unknown: Dict[int, int] = {}             # messages per channel no record names
         for record in walk.records():
             if isinstance(record, Message):
+                if record.channel_id not in channels:
+                    # Its Channel record went with a damaged chunk: the summary's, if any.
+                    known = walk.summary_channel(record.channel_id)
+                    if known is None:
+                        unknown[record.channel_id] = unknown.get(record.channel_id, 0) + 1
+                        continue
+                    schema_name = known[1].name if known[1] is not None else ''
+                    channels[record.channel_id] = (known[0].topic, schema_name)
+                    if first:
+                        self.topics.setdefault(known[0].topic, schema_name)
+                        self.counts.setdefault(known[0].topic, 0)
+                        self.qos.setdefault(known[0].topic, known[0].metadata.get(
+                            'offered_qos_profiles', ''))
                 topic, type_name = channels[record.channel_id]
                 if first:
                     self.counts[topic] = self.counts.get(topic, 0) + 1
@@ -241,6 +255,12 @@ class BagReader:
                 self.profile = record.profile
         # Only a pass that ran to the end knows all the damage.
         self._damage = list(walk.damage)
+        if unknown:
+            at = min((d.offset for d in self._damage), default=0)
+            self._damage.append(Damage(
+                'channel', at, 0, f'messages of channel {", ".join(map(str, sorted(unknown)))} '
+                'whose Channel record was lost with the damage above and no intact summary '
+                'names: skipped', lost={f'channel {c}': n for c, n in unknown.items()}))
         self._missing_crcs = walk.missing_crcs
         if first:
             self.complete = walk.has_footer and not walk.cut_short
@@ -264,15 +284,52 @@ class BagReader:
                 pass
         return list(self._damage or [])
 
+    @property
+    def metadata_problem(self) -> Optional[str]:
+        """Return why a bag folder's ``metadata.yaml`` fails rosbag2, or ``None``.
+
+        Missing, empty, not YAML, not the rosbag2 layout, or (a complete bag whose
+        summary holds) counts that disagree with the ``.mcap``'s.  The messages are
+        read from the ``.mcap`` either way; ``afm-bag reindex`` rewrites the file.
+        """
+        if self._metadata_problem or self.metadata is None or not self._read_from_summary:
+            return self._metadata_problem
+        listed = self.metadata.get('relative_file_paths')
+        if not isinstance(listed, list) or self.file.name not in [str(f) for f in listed]:
+            return f'metadata.yaml does not list {self.file.name} in relative_file_paths'
+        said = self.metadata.get('message_count')
+        if said != self.message_count:
+            return (f'metadata.yaml says {said} messages, {self.file.name} holds '
+                    f'{self.message_count:,}')
+        entries = self.metadata.get('topics_with_message_count')
+        named: Dict[str, Tuple[object, object]] = {}
+        for entry in entries if isinstance(entries, list) else []:
+            topic = entry.get('topic_metadata') if isinstance(entry, dict) else None
+            if not isinstance(topic, dict):
+                return 'metadata.yaml has a topics_with_message_count entry without topic_metadata'
+            named[str(topic.get('name'))] = (topic.get('type'), entry.get('message_count'))
+        held = {t: (self.topics[t], self.counts.get(t, 0)) for t in self.topics}
+        for topic in sorted(set(named) | set(held)):
+            if named.get(topic) != held.get(topic):
+                return (f'metadata.yaml lists {topic} as {named.get(topic, "absent")}, '
+                        f'{self.file.name} holds {held.get(topic, "none")} (type, messages)')
+        return None
+
     def missing_crcs(self) -> List[str]:
         """Return the parts of the file without a CRC (unverified), one line each."""
         self.verify()
         return list(self._missing_crcs)
 
     def origin_ns(self) -> int:
-        """Return the log time of the first intact message (0 if none): the report's t = 0."""
+        """Return the log time the bag begins at (0 if empty): the report's t = 0.
+
+        The first intact message's, or a damaged part's before it (damage in the
+        first chunk does not move the bag's start).
+        """
         if self._origin is None:
-            self._origin = next((m.log_time for m in self._scan(None)), 0)
+            first = next((m.log_time for m in self._scan(None)), None)
+            starts = [d.start_ns for d in self.verify() if d.start_ns is not None]
+            self._origin = min(starts + ([first] if first is not None else []), default=0)
         return self._origin
 
     def messages(self, topics: Optional[Iterable[str]] = None) -> Iterator[RecordedMessage]:
@@ -320,6 +377,8 @@ class BagReader:
             lines.append(f'DAMAGED:  {d.describe(self.origin_ns())}')
         for missing in self.missing_crcs():
             lines.append(f'NO CRC:   {missing}')
+        if self.metadata_problem:
+            lines.append(f'DAMAGED:  {self.metadata_problem} (afm-bag reindex rewrites it)')
         if damage:
             lines.append('          (counts below: the intact messages)')
         counts = dict(self.counts)

@@ -6,12 +6,14 @@ messages the ROS graph publishes (same topics, types, stamps ``t_k``; log time
 aligns a bag's contract topics on the truth's stamps: ``reference``,
 ``measurement``, ``command`` and ``field`` (the field command held over
 ``[t_k, t_{k+1})``) at ``t_k``; messages re-sent with the same stamp count once;
-a missing value is NaN.
+a missing value is NaN.  Steps are missing against the run's own extent: from
+stamp 0 (a stage's first step) to the stored ``run.duration`` of its stage, or
+to as many truth messages as ``metadata.yaml`` lists.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass, field as dc_field, replace
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Tuple, Union
 
@@ -22,6 +24,7 @@ from afm_msgs_py.bag.qos import profile
 from afm_msgs_py.bag.reader import (BagReader, names_block, positions_layout, positions_named,
                                     stamp_of, x_after_header, x_offset)
 from afm_msgs_py.bag.schemas import typestore
+from afm_msgs_py.bag.verify import Damage
 from afm_msgs_py.bag.writer import BagWriter
 from afm_msgs_py.errors import BagError, DamagedBagError
 
@@ -207,6 +210,8 @@ def read_run(path: Union[str, Path], namespace: str = '',
                                 topics.FIELD_COMMAND)]
     columns: Dict[str, Dict[int, float]] = {name: {} for name in picks}
     truth: Dict[int, tuple] = {}
+    truth_read = 0                                 # re-sent ones included
+    truth_logged: Dict[int, int] = {}              # log time -> stamp, for damage spans
     counters: Dict[str, Dict[str, str]] = {}
     wanted = [t for t in list(picks) + [names[topics.TRUTH], names[topics.DIAGNOSTICS]]
               if reader.counts.get(t, 0)]
@@ -217,6 +222,8 @@ def read_run(path: Union[str, Path], namespace: str = '',
             continue
         ns = stamp_of(msg.data)
         if msg.topic == names[topics.TRUTH]:
+            truth_read += 1
+            truth_logged.setdefault(msg.log_time, ns)
             if ns not in truth:                   # re-sent samples count once
                 fast = positions_named(msg.data, _TRUTH_NAMES, len(topics.TRUTH_FIELDS))
                 if fast is not None:
@@ -230,11 +237,29 @@ def read_run(path: Union[str, Path], namespace: str = '',
             columns[msg.topic][ns] = x_after_header(msg.data)
     grid = sorted(truth)
     damage = reader.verify()          # known already: the pass above checked every chunk
-    lost = [d for d in damage if d.loses_messages]
+    listed = _listed_count(reader, names[topics.TRUTH])
+    # More truth messages listed than the file holds, its footer gone: truncated, not
+    # a killed recorder (whose metadata.yaml is written after the chunks it counts).
+    truncated = listed is not None and not reader.complete and listed > truth_read
+    # The run's extent: its stage's run.duration, or as many steps as truth messages
+    # were written (read, lost in damaged parts, or listed by a truncated file's metadata).
+    written = truth_read + sum((d.lost or {}).get(names[topics.TRUTH], 0) for d in damage)
+    if truncated and listed is not None:
+        written = max(written, listed)
+    period = _period(grid)
+    end_ns = _run_end_ns(reader.parameters(), namespace)
+    if period and written > truth_read:
+        end_ns = max(end_ns or 0, (written - (truth_read - len(grid)) - 1) * period)
+    lines = [_on_run_clock(d, truth_logged, end_ns) for d in damage]
+    lost = [line for d, line in zip(damage, lines) if d.loses_messages]
+    if truncated:
+        lines.append(f'the file holds {truth_read:,} of the {listed:,} {names[topics.TRUTH]} '
+                     'messages its metadata.yaml lists: truncated')
+        lost.append(lines[-1])
     if lost and not allow_damaged:
         more = f' (and {len(lost) - 1} more damaged part(s))' if len(lost) > 1 else ''
-        raise DamagedBagError(f'bag {path} is damaged: {lost[0].describe(reader.origin_ns())}'
-                              f'{more}; --allow-damaged reads around it')
+        raise DamagedBagError(f'bag {path} is damaged: {lost[0]}{more}; --allow-damaged '
+                              'reads around it')
 
     def column(spec) -> np.ndarray:
         values = columns[names[spec]]
@@ -247,19 +272,86 @@ def read_run(path: Union[str, Path], namespace: str = '',
         polarization=np.array([truth[ns][1] for ns in grid], dtype=float),
         command=column(topics.COMMAND), field=column(topics.FIELD_COMMAND),
         counters=counters, parameters=reader.parameters(), complete=reader.complete,
-        damage=[d.describe(reader.origin_ns()) for d in damage], gaps=_gaps(grid))
+        damage=lines, gaps=_gaps(grid, period, end_ns))
 
 
-def _gaps(grid: List[int]) -> List[Tuple[float, float, int]]:
-    """Return the runs of steps missing from a uniform grid (ns): (first s, last s, count)."""
+def _on_run_clock(damage: Damage, logged: Mapping[int, int], end_ns: Optional[int]) -> str:
+    """Describe ``damage`` with its span in simulated time (its steps, not its log time).
+
+    The span runs from the step after the last intact truth logged before the
+    damage to the one before the first logged after it (``logged``: log time ->
+    stamp; after the last, the run's end ``end_ns`` when known), so it reads on
+    the clock of the run's missing steps.
+    """
+    if damage.start_ns is None or damage.end_ns is None or not logged:
+        return damage.describe(clock='simulated time')
+    logs = np.fromiter(sorted(logged), dtype=np.int64)
+    stamps = np.array([logged[t] for t in logs], dtype=np.int64)
+    period = int(np.median(np.diff(stamps))) if len(stamps) > 2 else 0
+    i = int(np.searchsorted(logs, damage.start_ns, side='left'))
+    j = int(np.searchsorted(logs, damage.end_ns, side='right'))
+    start = int(stamps[i - 1]) + period if i > 0 else 0
+    end = int(stamps[j]) - period if j < len(stamps) else (
+        end_ns if end_ns is not None else int(stamps[-1]) + period)
+    return replace(damage, start_ns=start, end_ns=max(start, end)).describe(
+        clock='simulated time')
+
+
+def _listed_count(reader: BagReader, topic: str) -> Optional[int]:
+    """Return the messages of ``topic`` that the bag's ``metadata.yaml`` lists, if any."""
+    if reader.metadata is None or reader.metadata_problem:
+        return None
+    entries = reader.metadata.get('topics_with_message_count')
+    for entry in entries if isinstance(entries, list) else []:
+        try:
+            if entry['topic_metadata']['name'] == topic:
+                return int(entry['message_count'])
+        except (KeyError, TypeError, ValueError):
+            return None
+    return None
+
+
+def _run_end_ns(parameters: Mapping[str, str], namespace: str) -> Optional[int]:
+    """Return the last step's stamp of a run whose stage stored ``run.duration``, ns."""
+    import yaml
+    text = parameters.get(_abs(namespace, 'stage_sim'))
+    if not text:
+        return None
+    try:
+        section = next(iter(yaml.safe_load(text).values()))['ros__parameters']
+        duration = float(section.get('run', {}).get('duration', 0.0))
+        period = float(section['control_period'])
+    except (yaml.YAMLError, AttributeError, KeyError, StopIteration, TypeError, ValueError):
+        return None
+    if not duration > 0 or not period > 0:
+        return None
+    return int(round(duration / period)) * int(round(period * _NS))
+
+
+def _period(grid: List[int]) -> int:
+    """Return the step of a uniform grid of stamps (ns; its median spacing), 0 if unknown."""
     if len(grid) < 3:
-        return []
-    steps = np.diff(np.asarray(grid, dtype=np.int64))
-    period = int(np.median(steps))
+        return 0
+    return max(0, int(np.median(np.diff(np.asarray(grid, dtype=np.int64)))))
+
+
+def _gaps(grid: List[int], period: int,
+          end_ns: Optional[int] = None) -> List[Tuple[float, float, int]]:
+    """Return the runs of steps missing from a uniform grid (ns): (first s, last s, count).
+
+    The run begins at stamp 0 and ends at ``end_ns`` when known: steps missing
+    before the first or after the last stamp count too.
+    """
     if period <= 0:
         return []
+    diffs = np.diff(np.asarray(grid, dtype=np.int64))
     out = []
-    for k in np.flatnonzero(steps > period * 3 // 2):
-        missing = int(round(steps[k] / period)) - 1
+    if grid[0] >= period:
+        out.append((0.0, (grid[0] - period) * 1e-9, int(round(grid[0] / period))))
+    for k in np.flatnonzero(diffs > period * 3 // 2):
+        missing = int(round(diffs[k] / period)) - 1
         out.append(((grid[k] + period) * 1e-9, (grid[k + 1] - period) * 1e-9, missing))
+    if end_ns is not None and end_ns - grid[-1] >= period:
+        out.append(((grid[-1] + period) * 1e-9, end_ns * 1e-9,
+                    int(round((end_ns - grid[-1]) / period))))
     return out

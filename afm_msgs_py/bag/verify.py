@@ -59,7 +59,9 @@ class Damage:
     ----------
     kind : str
         ``'chunk'`` (a chunk that fails to decompress or its CRC), ``'bytes'``
-        (bytes that frame no record), ``'summary'`` (summary CRC mismatch: the
+        (bytes that frame no record), ``'channel'`` (intact messages of a channel
+        whose Channel record was lost with damage, and no intact summary names
+        it: skipped), ``'summary'`` (summary CRC mismatch: the
         index is not used; no message is lost) or ``'data section'`` (the
         data-section CRC fails although every chunk holds: damage outside the
         chunks, in metadata or message indexes).
@@ -85,20 +87,24 @@ class Damage:
     @property
     def loses_messages(self) -> bool:
         """Whether messages were skipped (summary-only damage loses none)."""
-        return self.kind in ('chunk', 'bytes')
+        return self.kind in ('chunk', 'bytes', 'channel')
 
     @property
     def lost_messages(self) -> Optional[int]:
         """Return the number of messages lost, or ``None`` when unknown."""
         return None if self.lost is None else sum(self.lost.values())
 
-    def describe(self, origin_ns: int = 0) -> str:
-        """Return one line: what, where, the time span (s after ``origin_ns``), what was lost."""
+    def describe(self, origin_ns: int = 0, clock: str = 'log time') -> str:
+        """Return one line: what, where, the time span (s after ``origin_ns``), what was lost.
+
+        ``clock`` names the time ``start_ns`` and ``end_ns`` are on: the bag's log
+        time (a recorder's receive time), or a run's simulated time.
+        """
         text = f'{self.kind} at byte {self.offset:,} ({self.length:,} bytes): {self.reason}'
         if not self.loses_messages:
             return text
         if self.start_ns is not None and self.end_ns is not None:
-            text += (f'; t = {(self.start_ns - origin_ns) / 1e9:.3f} .. '
+            text += (f'; {clock} t = {(self.start_ns - origin_ns) / 1e9:.3f} .. '
                      f'{(self.end_ns - origin_ns) / 1e9:.3f} s')
         if self.lost is None:
             text += '; messages lost: unknown'
@@ -114,6 +120,8 @@ class _Summary:
     intact: bool = False
     chunk_indexes: List[Any] = field(default_factory=list)
     channels: Dict[int, str] = field(default_factory=dict)
+    channel_records: Dict[int, Any] = field(default_factory=dict)
+    schema_records: Dict[int, Any] = field(default_factory=dict)
 
 
 class McapWalk:
@@ -252,8 +260,19 @@ class McapWalk:
                     view.release()
         return self._summary.intact
 
+    def summary_channel(self, channel_id: int) -> Optional[Tuple[Any, Any]]:
+        """Return ``(Channel, Schema or None)`` of ``channel_id`` from an intact summary.
+
+        The summary repeats the Channel and Schema records, which a writer put in
+        the first chunk: with that chunk damaged, they are known from here only.
+        """
+        if not self._summary.intact or channel_id not in self._summary.channel_records:
+            return None
+        channel = self._summary.channel_records[channel_id]
+        return channel, self._summary.schema_records.get(channel.schema_id)
+
     def _read_summary_records(self, data: memoryview, start: int, end: int) -> None:
-        from mcap.records import Channel, ChunkIndex
+        from mcap.records import Channel, ChunkIndex, Schema
         pos = start
         while pos + 9 <= end:
             opcode, length = _HEAD.unpack_from(data, pos)
@@ -263,6 +282,10 @@ class McapWalk:
             elif opcode == _CHANNEL:
                 channel = Channel.read(_stream(body))
                 self._summary.channels[channel.id] = channel.topic
+                self._summary.channel_records[channel.id] = channel
+            elif opcode == _SCHEMA:
+                schema = Schema.read(_stream(body))
+                self._summary.schema_records[schema.id] = schema
             pos += 9 + length
 
     def _walk(self, data: memoryview) -> Iterator[Any]:

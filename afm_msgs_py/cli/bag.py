@@ -2,15 +2,16 @@
 
 ``afm-bag info BAG`` prints topics, types, counts, whether the file is
 complete, whose parameters it holds and any damaged part.  ``afm-bag check
-BAG`` verifies every CRC of the file (chunks, data section, summary) and exits
-0 if the bag is intact and complete, 1 if it is damaged or cut short, naming
-each damaged part with its time span and the messages lost, or if a part has
-no CRC to verify (``--allow-missing-crc``: reported, not failed).  ``afm-bag params BAG --output
-FILE.yaml`` writes the run's stored parameters as one params file (pass it to
-the nodes or the launch scripts to repeat the run).  ``afm-bag reindex BAG``
-rewrites a bag cut short by a killed recorder into a complete one (summary,
-footer, metadata.yaml), like ``ros2 bag reindex``.  Exit 2 with one line on a
-missing, corrupt or unusable bag.
+BAG`` verifies every CRC of the file (chunks, data section, summary) and the
+folder's ``metadata.yaml``, and exits 0 if the bag is intact and complete, 1 if
+it is damaged or cut short, naming each damaged part with its time span and the
+messages lost, or if a part has no CRC to verify (``--allow-missing-crc``:
+reported, not failed).  ``afm-bag params BAG --output FILE.yaml`` writes the
+run's stored parameters as one params file (pass it to the nodes or the launch
+scripts to repeat the run).  ``afm-bag reindex BAG`` rewrites a bag cut short by
+a killed recorder, or one whose ``metadata.yaml`` rosbag2 cannot use, into a
+complete one (summary, footer, metadata.yaml), like ``ros2 bag reindex``.  Exit
+2 with one line on a missing, corrupt or unusable bag.
 """
 
 from __future__ import annotations
@@ -32,9 +33,9 @@ __all__ = ['check', 'main', 'reindex']
 
 
 def reindex(path: str) -> int:
-    """Rewrite a cut-short bag as a complete one in place; return its message count."""
+    """Rewrite a cut-short bag (or a bad metadata.yaml) as a complete one; return its count."""
     reader = BagReader(path)
-    if reader.complete:
+    if reader.complete and not reader.metadata_problem:
         raise BagError(f'bag {path} is complete already; nothing to reindex')
     folder = Path(path)
     if not folder.is_dir():
@@ -81,7 +82,10 @@ def check(path: str, allow_missing_crc: bool = False) -> int:
         print(f'{path}: {reader.problem} (afm-bag reindex makes it complete)')
     for part in missing:
         print(f'{path}: NOT VERIFIED {part}')
-    if damage or not reader.complete:
+    if reader.metadata_problem:
+        print(f'{path}: DAMAGED {reader.metadata_problem} (afm-bag reindex rewrites it from '
+              'the .mcap)')
+    if damage or not reader.complete or reader.metadata_problem:
         return 1
     if missing and not allow_missing_crc:
         print(f'{path}: cannot be verified intact ({reader.message_count:,} messages; rewrite '
