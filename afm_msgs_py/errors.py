@@ -1,6 +1,7 @@
 """Exceptions raised by :mod:`afm_msgs_py`."""
 
-__all__ = ['MessageError', 'BagError', 'BagExistsError', 'DamagedBagError']
+__all__ = ['MessageError', 'BagError', 'BagExistsError', 'DamagedBagError',
+           'ParameterTextError']
 
 
 class MessageError(ValueError):
@@ -17,3 +18,7 @@ class BagExistsError(BagError, FileExistsError):
 
 class DamagedBagError(BagError):
     """A bag has damaged parts (CRC mismatch, unreadable bytes) that lost messages."""
+
+
+class ParameterTextError(ValueError):
+    """A parameter file is refused before it is read as YAML: too large, not text, aliases."""

@@ -111,8 +111,9 @@ def test_bad_hysteresis_parameters_say_what_is_wrong(body, error, match):
 
 
 @pytest.mark.parametrize('text, match', [
-    ('', 'the file is empty'),
-    ('stage_sim: [1, 2', 'malformed YAML'),
+    ('', 'is empty; expected'),
+    ('# nothing here\n', 'is empty; expected'),
+    ('stage_sim: [1, 2', 'is not valid YAML'),
     ('stage_sim:\n  other: 1\n', 'ros__parameters'),
     ('stage_sim:\n  ros__parameters:\n    x: [1, 2.0]\n', 'sequence mixes types'),
     ('stage_sim:\n  ros__parameters:\n    x:\n', 'no value at line 3'),

@@ -44,6 +44,8 @@ def test_refuses_to_overwrite_and_leaves_nothing_half_written(tmp_path, ext):
     ('t,X\n0,1\n', r'missing column\(s\) E; the header has t,X, expected t,E'),
     ('t,E\n', 'no data rows after the header'),
     ('', 'is empty; expected a header row with columns t,E'),
+    ('t,E,E\n0,1,2\n', r'column\(s\) E appear more than once in the header \(t,E,E\); name '
+     'each column once'),
 ])
 def test_bad_csv_names_what_is_wrong(tmp_path, text, message):
     path = tmp_path / 'bad.csv'

@@ -24,7 +24,7 @@ from afm_msgs_py.parameters import ParameterSpec, plain_value
 __all__ = ['ConfigurationError', 'RunFinished', 'STANDARD_PARAMETERS', 'declare_schema',
            'schema_values', 'validating_callback', 'spin_node', 'check_overrides',
            'shared_overrides', 'close_executor', 'ignore_stop_signals', 'check_parameter_files',
-           'MAX_PARAMETER_FILE_BYTES', 'step_qos']
+           'step_qos']
 
 #: Parameters rclpy declares on every node.
 STANDARD_PARAMETERS = ('use_sim_time', 'start_type_description_service')
@@ -196,43 +196,28 @@ def validating_callback(
     return callback
 
 
-#: A parameter file of this suite is a few kB; rcl takes minutes over a huge one and ignores
-#: SIGINT meanwhile, so a larger file is refused before rcl sees it.
-MAX_PARAMETER_FILE_BYTES = 1 << 20
-
-
 def check_parameter_files(argv: List[str]) -> Tuple[Optional[str], List[str]]:
     """Return ``(problem, warnings)`` for the ``--params-file`` arguments of ``argv``.
 
-    ``problem`` (or ``None``) is why rcl must not be given them: a missing or
-    unreadable file, one over :data:`MAX_PARAMETER_FILE_BYTES`, YAML rcl cannot
-    parse (a tab in the indentation, say), with its line.  ``warnings`` name a
-    key set twice in one mapping, with both lines (rcl silently takes the last).
+    ``problem`` (or ``None``) is why rcl must not be given them: what
+    :func:`afm_msgs_py.param_screen.screen_parameter_file` refuses (missing, too
+    large, not text, empty, not YAML, too deeply nested, anchors and aliases), in
+    the words the offline tools use.  ``warnings`` name a key set twice in one
+    mapping, with both lines (rcl silently takes the last).
     """
-    import os
-
     import yaml
+
+    from afm_msgs_py.errors import ParameterTextError
+    from afm_msgs_py.param_screen import screen_parameter_file
     files = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == '--params-file']
     notes: List[str] = []
     for path in files:
         try:
-            size = os.path.getsize(path)
-        except OSError as err:
-            return f'cannot read parameter file {path}: {err.strerror}', notes
-        if size > MAX_PARAMETER_FILE_BYTES:
-            return (f'parameter file {path} is {size:,} bytes; a parameter file of this suite '
-                    f'is at most {MAX_PARAMETER_FILE_BYTES:,} (is it the right file?)'), notes
-        try:
-            with open(path, encoding='utf-8') as fh:
-                root = yaml.compose(fh.read(), Loader=yaml.SafeLoader)
-        except (OSError, UnicodeDecodeError) as err:
-            return f'cannot read parameter file {path}: {err}', notes
-        except yaml.YAMLError as err:
-            mark = getattr(err, 'problem_mark', None)
-            where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
-            what = getattr(err, 'problem', None) or str(err)
-            return (f'parameter file {path} is not valid YAML{where}: {what} (indent with '
-                    'spaces; ROS parameter files are YAML)'), notes
+            text = screen_parameter_file(path)
+        except ParameterTextError as err:
+            return str(err), notes
+        # Screened: no alias to expand, nesting bounded, so composing is safe and quick.
+        root = yaml.compose(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
         stack = [root] if root is not None else []
         while stack:
             node = stack.pop()

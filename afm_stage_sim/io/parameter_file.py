@@ -27,6 +27,8 @@ from typing import Any, Dict, Optional
 
 import yaml
 
+from afm_msgs_py.errors import ParameterTextError
+from afm_msgs_py.param_screen import screen_parameter_file, screen_parameter_text
 from afm_stage_sim.errors import ParameterFileError
 
 __all__ = ['load_parameter_file', 'parse_parameters', 'select_node']
@@ -148,9 +150,11 @@ def parse_parameters(text: str, source: str = '<string>') -> Dict[str, Dict[str,
     {'/stage_sim': {'eta': 10300000.0}}
     """
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.YAMLError as err:
-        raise ParameterFileError(f'{source}: malformed YAML: {err}') from err
+        screen_parameter_text(text, source)
+    except ParameterTextError as err:
+        raise ParameterFileError(str(err)) from err
+    # Screened (no aliases, bounded nesting): composing cannot blow up.
+    root = yaml.compose(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
     if root is None:
         raise ParameterFileError(f'{source}: the file is empty; expected '
                                  '"node_name: ros__parameters: ..."')
@@ -173,10 +177,9 @@ def load_parameter_file(path: str, *, resolve_paths: bool = True) -> Dict[str, D
     package's share directory.
     """
     try:
-        with open(os.fspath(path), encoding='utf-8') as fh:
-            text = fh.read()
-    except OSError as err:
-        raise ParameterFileError(f'cannot read parameter file {path}: {err.strerror}') from err
+        text = screen_parameter_file(path)
+    except ParameterTextError as err:
+        raise ParameterFileError(str(err)) from err
     params = parse_parameters(text, source=str(path))
     if resolve_paths:
         from afm_stage_sim.io.paths import PATH_PARAMETERS, resolve_path

@@ -43,6 +43,10 @@ def read_columns(path: str, required: Sequence[str],
     any cell that is not a finite number (naming its line).
     """
     header = _parquet_header(path) if is_parquet(path) else _csv_header(path, required)
+    twice = sorted({c for c in header if header.count(c) > 1})
+    if twice:
+        raise InputDataError(f'{path}: column(s) {",".join(twice)} appear more than once in '
+                             f'the header ({",".join(header)}); name each column once')
     missing = [c for c in required if c not in header]
     if missing:
         raise InputDataError(f'{path}: missing column(s) {",".join(missing)}; the header has '
