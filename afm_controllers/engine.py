@@ -8,6 +8,7 @@ row is ``afm-sim`` with those parameters, exactly.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, Dict, NamedTuple, Optional
 
 import numpy as np
@@ -65,9 +66,25 @@ def build_loop(sections: Sections, *, controller: Optional[str] = None,
                      ctl_params, filt_params, STAGE_MODES[mode])
 
 
+#: Steps an offline run may hold: every step's arrays stay in memory (about 100 bytes a
+#: step with the recording), so 5e7 steps is some 5 GB, over an hour at 10 kHz.
+MAX_LOOP_STEPS = 50_000_000
+
+
 def loop_steps(duration: float, after: float, period: float) -> int:
-    """Return the steps of ``duration`` s; refuse an ``after`` outside ``[0, duration)``."""
-    if not 0.0 <= after < duration:
+    """Return the steps of ``duration`` s; refuse an ``after`` outside ``[0, duration)``.
+
+    ``duration`` must be finite, positive and at most :data:`MAX_LOOP_STEPS` periods.
+    """
+    if not math.isfinite(duration) or duration <= 0.0:
+        raise ControllerError(f'--duration = {duration} s: expected a finite number of '
+                              'seconds above 0')
+    if duration / period > MAX_LOOP_STEPS:
+        raise ControllerError(
+            f'--duration = {duration:g} s is {duration / period:.3g} steps of {period:g} s; an '
+            f'offline run keeps every step in memory, at most {MAX_LOOP_STEPS:.0e} steps '
+            f'({MAX_LOOP_STEPS * period:g} s at this period): split it into shorter runs')
+    if not math.isfinite(after) or not 0.0 <= after < duration:
         raise ControllerError(f'--after = {after} s must lie in [0, --duration = '
                               f'{duration} s): errors are measured from then on')
     steps = int(round(duration / period))

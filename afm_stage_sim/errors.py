@@ -14,6 +14,7 @@ __all__ = [
     'OutOfRangeError',
     'ParameterFileError',
     'InputDataError',
+    'OutputError',
 ]
 
 
@@ -47,3 +48,7 @@ class ParameterFileError(AfmStageError, ValueError):
 
 class InputDataError(AfmStageError, ValueError):
     """Input data (CSV columns, arrays) is missing, non-finite or mismatched."""
+
+
+class OutputError(AfmStageError, OSError):
+    """An output file cannot be written where asked: its folder is missing or read-only."""

@@ -61,7 +61,13 @@ def test_compare_writes_plots_and_a_report_and_never_overwrites_it(pi_bags, tmp_
     report = (out / 'report.md').read_text()
     assert '| pi_model (pi / model) |' in report and '![tracking.png](tracking.png)' in report
     assert compare.main(bags + ['--output', str(out)]) == 2
-    assert 'report.md exists' in capsys.readouterr().err
+    assert 'holds report.md, tracking.png, error.png, field.png already' in \
+        capsys.readouterr().err
+    (out / 'report.md').unlink()            # the plots alone are not replaced unasked either
+    before = (out / 'error.png').read_bytes()
+    assert compare.main(bags + ['--output', str(out), '--after', '0.1']) == 2
+    assert 'holds tracking.png, error.png, field.png already' in capsys.readouterr().err
+    assert (out / 'error.png').read_bytes() == before and not (out / 'report.md').exists()
     assert compare.main(bags + ['--output', str(out), '--force', '--after', '0.3']) == 0
 
 

@@ -28,6 +28,7 @@ from afm_controllers.errors import ControllerError
 from afm_controllers.metrics import RunMetrics, as_row, run_metrics
 from afm_controllers.plots import plot_runs
 from afm_msgs_py.bag.runs import ROLES, RunSeries, read_run
+from afm_msgs_py.cli.pipes import tolerate_closed_stdout
 from afm_msgs_py.errors import BagError, DamagedBagError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.parameter_file import parse_parameters
@@ -95,6 +96,7 @@ def _notes(runs: Sequence[RunSeries]) -> List[str]:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Run; exit 0, 1 for a damaged bag, or 2 with a message."""
+    tolerate_closed_stdout()                     # its report files are written all the same
     parser = argparse.ArgumentParser(prog='afm-compare', description=__doc__.split('\n')[0])
     parser.add_argument('bags', nargs='+', metavar='BAG', help='bag folders to compare')
     parser.add_argument('--output', help='folder for the plots and report.md')
@@ -123,10 +125,14 @@ def main(argv: Optional[List[str]] = None) -> int:
             parser.error(f'--topic {item!r}: expected ROLE=TOPIC with ROLE one of '
                          f'{", ".join(ROLES)}')
         overrides[role] = name
-    if args.output and not args.force and (Path(args.output) / 'report.md').exists():
-        print(f'afm-compare: error: {args.output}/report.md exists; use --force or a new '
-              'folder', file=sys.stderr)
-        return 2
+    if args.output and not args.force:
+        # Any of the files it writes, not only report.md: a PNG is never replaced unasked.
+        there = [name for name in ('report.md',) + _PLOTS
+                 if (Path(args.output) / name).exists()]
+        if there:
+            print(f'afm-compare: error: {args.output} holds {", ".join(there)} already; use '
+                  '--force or a new folder', file=sys.stderr)
+            return 2
     runs: List[RunSeries] = []
     rows: List[Dict[str, str]] = []
     figures: List[RunMetrics] = []

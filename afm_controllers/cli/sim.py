@@ -27,8 +27,10 @@ from afm_controllers.plots import plot_run
 from afm_controllers.schema import CONTROLLER_TYPES
 from afm_msgs_py.bag.runs import write_run
 from afm_msgs_py.errors import BagError
+from afm_msgs_py.cli.pipes import tolerate_closed_stdout
 from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.output import check_output_file
 from afm_stage_sim.io.parameter_file import load_parameter_file
 from afm_stage_sim.io.paths import PATH_PARAMETERS, portable_path
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
@@ -46,6 +48,7 @@ def load_closed_loop(path: str) -> Dict[str, Dict[str, object]]:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Run; exit 0, or 2 with a message on bad input."""
+    tolerate_closed_stdout()
     parser = argparse.ArgumentParser(prog='afm-sim', description=__doc__.split('\n')[0])
     parser.add_argument('--params', required=True, help='closed-loop parameter file')
     parser.add_argument('--controller', choices=CONTROLLER_TYPES, help='override controller.type')
@@ -65,13 +68,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     if not args.output and not args.bag and not args.plot:
         parser.error('give --bag DIR, --output FILE.csv and/or --plot FILE.png')
-    if args.plot and os.path.exists(args.plot) and not args.force:
-        print(f'afm-sim: error: {args.plot} exists; refusing to overwrite it (use --force)',
-              file=sys.stderr)
-        return 2
     if args.bag and os.path.exists(args.bag):
         print(f'afm-sim: error: bag {args.bag} exists already; choose a new folder',
               file=sys.stderr)
+        return 2
+    try:        # before the run: a result that cannot be written wastes it
+        for path in (args.output, args.plot, args.bag):
+            if path:
+                check_output_file(path, overwrite=args.force)
+    except (AfmStageError, FileExistsError) as err:
+        print(f'afm-sim: error: {err}', file=sys.stderr)
         return 2
     try:
         sec = load_closed_loop(args.params)

@@ -27,6 +27,7 @@ import yaml
 
 from afm_msgs_py.bag import BagReader, BagWriter
 from afm_msgs_py.bag.metadata import read_metadata, write_metadata
+from afm_msgs_py.cli.pipes import tolerate_closed_stdout
 from afm_msgs_py.errors import BagError
 
 __all__ = ['check', 'main', 'reindex']
@@ -98,6 +99,7 @@ def check(path: str, allow_missing_crc: bool = False) -> int:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Run; exit 0, or 2 with a message."""
+    tolerate_closed_stdout()                     # afm-bag info BAG | head
     parser = argparse.ArgumentParser(prog='afm-bag', description=__doc__.split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
     sub.add_parser('info', help='topics, counts, completeness, damage').add_argument('bag')

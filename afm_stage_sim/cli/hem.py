@@ -14,12 +14,13 @@ output is written.
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import sys
 from typing import TYPE_CHECKING, List, Optional
 
+from afm_msgs_py.cli.pipes import tolerate_closed_stdout
 from afm_stage_sim.errors import AfmStageError, InputDataError
+from afm_stage_sim.io.output import check_output_file
 from afm_stage_sim.io.progress import add_progress_options
 
 if TYPE_CHECKING:
@@ -58,6 +59,7 @@ def _time_steps(t: np.ndarray) -> np.ndarray:
 def _forward(args: argparse.Namespace) -> int:
     from afm_stage_sim.hysteresis.hem import RelayHysteresis
     from afm_stage_sim.io.samples import read_columns, write_columns
+    check_output_file(args.output, overwrite=args.force)
     model = _load_model(args)
     data = read_columns(args.input, ('t', 'E'))
     if model.thermal is not None:
@@ -74,6 +76,7 @@ def _inverse(args: argparse.Namespace) -> int:
 
     from afm_stage_sim.hysteresis.hem import InverseStatus, RelayHysteresis
     from afm_stage_sim.io.samples import read_columns, write_columns
+    check_output_file(args.output, overwrite=args.force)
     model = _load_model(args)
     if model.thermal is not None:
         raise InputDataError('afm-hem inverse inverts the rate-independent model (Algorithms '
@@ -93,8 +96,7 @@ def _inverse(args: argparse.Namespace) -> int:
 
 def _loops(args: argparse.Namespace) -> int:
     from afm_stage_sim.io.plots import plot_loop_family
-    if os.path.exists(args.output) and not args.force:
-        raise FileExistsError(f'{args.output} exists; refusing to overwrite it (use --force)')
+    check_output_file(args.output, overwrite=args.force)
     model = _load_model(args)
     plot_loop_family(model, args.output, E_max=args.amplitude)
     print(f'wrote {args.output}')
@@ -157,6 +159,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Entry point; returns the exit status (2 for bad input)."""
+    tolerate_closed_stdout()
     args = _parser().parse_args(argv)
     try:
         return args.func(args)

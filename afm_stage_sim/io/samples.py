@@ -25,6 +25,7 @@ from typing import Dict, List, Mapping, Optional, Sequence
 import numpy as np
 
 from afm_stage_sim.errors import InputDataError
+from afm_stage_sim.io.output import check_output_file
 
 __all__ = ['read_columns', 'write_columns', 'write_text', 'is_parquet']
 
@@ -150,8 +151,7 @@ def write_columns(path: str, columns: Mapping[str, np.ndarray], *, overwrite: bo
     applied per value, for small files).  Refuses to replace an existing file
     unless ``overwrite``.
     """
-    if os.path.exists(path) and not overwrite:
-        raise FileExistsError(f'{path} exists; refusing to overwrite it (use --force)')
+    check_output_file(path, overwrite=overwrite)
     names = list(columns)
     formats = dict(formats or {})
     directory = os.path.dirname(os.path.abspath(path))
@@ -209,6 +209,7 @@ def _write_csv_formatted(tmp: str, names: List[str], columns: Mapping[str, np.nd
 
 def write_text(path: str, text: str) -> None:
     """Write a text file (a report) atomically: a reader never sees half of it."""
+    check_output_file(path, overwrite=True)
     tmp = path + '.tmp'
     with open(tmp, 'w', encoding='utf-8') as fh:
         fh.write(text)
