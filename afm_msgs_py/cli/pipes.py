@@ -57,4 +57,4 @@ class _ClosedPipeTolerant:
 def tolerate_closed_stdout() -> None:
     """Make ``sys.stdout`` tolerate a reader that closes the pipe early (idempotent)."""
     if not isinstance(sys.stdout, _ClosedPipeTolerant) and sys.stdout is not None:
-        sys.stdout = _ClosedPipeTolerant(sys.stdout)  # type: ignore[assignment]
+        sys.stdout = _ClosedPipeTolerant(sys.stdout)
