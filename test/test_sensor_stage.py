@@ -171,3 +171,18 @@ def test_the_sensor_high_pass_is_scipys_butterworth(order, corner, fs):
 def test_a_high_pass_that_cannot_be_made_is_refused(order, corner, match):
     with pytest.raises(ModelError, match=match):
         butterworth_highpass_sos(order, corner, 1e4)
+
+
+@pytest.mark.parametrize('field, target, expected', [
+    (7.0e5, 0.0, 6.9e5),              # down by rate * period
+    (-7.0e5, 0.0, -6.9e5),            # up, from below
+    (5.0e3, 0.0, 0.0),                # within one step: lands, never overshoots
+    (0.0, 1.0e5, 1.0e4),              # toward a nonzero safe field
+    (float('nan'), 1.0e5, 1.0e5),     # no field yet: the safe field at once
+])
+def test_the_watchdog_ramp_moves_one_period_of_its_rate_toward_the_safe_field(
+        field, target, expected):
+    from afm_stage_sim.plant.safe_field import ramp_seconds, ramp_toward
+    assert ramp_toward(field, target, rate=1.0e8, period=1.0e-4) == pytest.approx(expected)
+    if field == field:
+        assert ramp_seconds(field, target, 1.0e8) == pytest.approx(abs(target - field) / 1e8)

@@ -113,10 +113,12 @@ def test_live_reconfiguration_is_validated_and_the_node_keeps_running(params_fil
         driver.close()
 
 
-def test_bad_commands_are_counted_and_the_watchdog_applies_the_safe_field(params_file, procs):
+def test_bad_commands_are_counted_and_the_watchdog_ramps_to_the_safe_field(params_file, procs):
     # A short wall-clock timeout: a slow peer would trip it, so only this test uses it.
+    # 2e6 -> 1e5 V/m at 2e9 V/m/s: 2e5 V/m a period (1e-4 s), ten watchdog steps.
     procs.start('stage_sim', '--ros-args', '--params-file', params_file, '-p',
-                'diagnostics.period:=0.1', '-p', 'watchdog.timeout:=0.3')
+                'diagnostics.period:=0.1', '-p', 'watchdog.timeout:=0.1', '-p',
+                'watchdog.ramp_rate:=2.0e9')
     driver = Driver(answer=lambda k, ns: 2.0e6 if k < 3 else None)
     driver.period_ns = PERIOD_NS
     try:
@@ -124,9 +126,12 @@ def test_bad_commands_are_counted_and_the_watchdog_applies_the_safe_field(params
         driver.send(3 * PERIOD_NS, float('nan'))           # non-finite: rejected
         driver.send(1 * PERIOD_NS, 1.0e6)                  # stale stamp: rejected
         driver.send(3 * PERIOD_NS, 1.0e6, y=1.0)           # reserved axis used: rejected
-        # Then silence: after 0.3 s the stage steps with the safe field.
-        driver.spin_until(lambda: 4 * PERIOD_NS in driver.truth, 10)
-        assert driver.truth[4 * PERIOD_NS]['field'] == 1.0e5
+        # Then silence: after 0.1 s the stage steps toward the safe field, a ramp.
+        driver.spin_until(lambda: 14 * PERIOD_NS in driver.truth, 30)
+        ramp = [driver.truth[k * PERIOD_NS]['field'] for k in range(3, 15)]
+        assert ramp[0] == 2.0e6                               # the last command's
+        assert ramp[1:] == pytest.approx([1.8e6 - 2.0e5 * i for i in range(9)] + [1.0e5] * 2,
+                                         rel=0, abs=1e-3)
         driver.spin_until(lambda: driver.diagnostics and
                           int(driver.diagnostics[-1]['watchdog_trips']) >= 1 and
                           int(driver.diagnostics[-1]['rejected_nonfinite']) >= 1, 10)

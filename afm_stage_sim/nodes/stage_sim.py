@@ -12,8 +12,10 @@ Modes (``mode``):
   with another stamp are rejected and counted.  While waiting, the measurement
   is re-published every ``lockstep.resend_period`` wall seconds (so a late
   subscriber gets it).  Once commands have started, a silence longer than
-  ``watchdog.timeout`` wall seconds advances the stage with
-  ``watchdog.safe_field`` (a trip, counted), again after every further timeout.
+  ``watchdog.timeout`` wall seconds advances the stage one period toward
+  ``watchdog.safe_field`` (a trip, counted), again after every further timeout:
+  the field ramps at ``watchdog.ramp_rate``
+  (:func:`afm_stage_sim.plant.safe_field.ramp_toward`), it does not jump.
 * ``realtime``: a thread of its own ticks on an absolute monotonic schedule
   (tick ``k`` due at ``t0 + k control_period / realtime_factor``,
   :class:`afm_msgs_py.realtime.TickSchedule`) and advances with the latest
@@ -21,8 +23,8 @@ Modes (``mode``):
   catches up, so sim time keeps wall time); one more than 0.1 s behind drops
   the missed ticks (``ticks_lost``).  A step advanced before the command
   stamped for it arrived is a late command (counted once, at that tick); a
-  command older than ``watchdog.timeout`` of simulated time gives
-  ``watchdog.safe_field``.  Ticks that start more than half a period late
+  command older than ``watchdog.timeout`` of simulated time starts the ramp
+  to ``watchdog.safe_field``.  Ticks that start more than half a period late
   are overruns; the diagnostics carry the lateness median, 99th percentile
   and maximum (``tick_late_*_us``).
 
@@ -63,6 +65,7 @@ from afm_stage_sim.hysteresis.warm import warm_kernels
 from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, check_value, drift_from,
                                         ineffective_reason, limits_from, period_ns, sensor_from,
                                         stage_from_parameters)
+from afm_stage_sim.plant.safe_field import ramp_seconds, ramp_toward
 from afm_stage_sim.plant.stage import StageSample
 
 __all__ = ['StageSimNode', 'main']
@@ -125,6 +128,7 @@ class StageSimNode(Node):
         self._decimation = int(values['truth.decimation'])  # type: ignore[call-overload]
         self._timeout = float(values['watchdog.timeout'])  # type: ignore[arg-type]
         self._safe_field = float(values['watchdog.safe_field'])  # type: ignore[arg-type]
+        self._ramp_rate = float(values['watchdog.ramp_rate'])  # type: ignore[arg-type]
         self._tripped = False
         self._finished = False                  # run.duration reached: no more steps
         duration = float(values['run.duration'])  # type: ignore[arg-type]
@@ -249,6 +253,7 @@ class StageSimNode(Node):
             self.stage.set_drift(drift_from(values))
         self._timeout = float(values['watchdog.timeout'])  # type: ignore[arg-type]
         self._safe_field = float(values['watchdog.safe_field'])  # type: ignore[arg-type]
+        self._ramp_rate = float(values['watchdog.ramp_rate'])  # type: ignore[arg-type]
 
     # -- stepping -------------------------------------------------------------------------
     @property
@@ -359,13 +364,24 @@ class StageSimNode(Node):
                 time.monotonic() - self._last_progress < self._timeout:
             return
         if not self._tripped:
-            self.counters['watchdog_trips'] += 1
-            self._tripped = True
-            self.get_logger().warn(f'no command for {self._timeout} s: applying safe field '
-                                   f'{self._safe_field} V/m')
+            self._trip(f'no command for {self._timeout} s of wall time')
         self.counters['watchdog_steps'] += 1
         self._last_progress = time.monotonic()
-        self._advance(self._safe_field)
+        self._advance(self._safe_step())
+
+    def _trip(self, why: str) -> None:
+        self.counters['watchdog_trips'] += 1
+        self._tripped = True
+        field = self.stage.field
+        self.get_logger().warn(
+            f'{why}: ramping the field from {field:.4g} to the safe field {self._safe_field:.4g} '
+            f'V/m at {self._ramp_rate:.3g} V/m/s (watchdog.ramp_rate; '
+            f'{ramp_seconds(field, self._safe_field, self._ramp_rate) * 1e3:.3g} ms simulated)')
+
+    def _safe_step(self) -> float:
+        """Return the field of a watchdog step: one period of the ramp to the safe field."""
+        return ramp_toward(self.stage.field, self._safe_field, rate=self._ramp_rate,
+                           period=self._period_ns * 1e-9)
 
     def _tick_loop(self) -> None:
         """Realtime mode's thread: wait for the start, then one step per deadline."""
@@ -396,10 +412,10 @@ class StageSimNode(Node):
                 self.counters['late_commands'] += 1
         if self._got_command and (stamp is None or awaiting - stamp > self._timeout * 1e9):
             if not self._tripped:
-                self.counters['watchdog_trips'] += 1
-                self._tripped = True
+                # Logged from the tick thread once per trip; rclpy's logger is thread-safe.
+                self._trip(f'no command for {self._timeout} s of simulated time')
             self.counters['watchdog_steps'] += 1
-            field = self._safe_field
+            field = self._safe_step()
         elif self._got_command:
             self._tripped = False
         self._advance(field)
@@ -472,7 +488,7 @@ class StageSimNode(Node):
                 tick_late_median_us=f'{schedule.lateness_quantile(0.5) * 1e6:.0f}',
                 tick_late_p99_us=f'{schedule.lateness_quantile(0.99) * 1e6:.0f}',
                 tick_late_max_us=f'{schedule.max_lateness * 1e6:.0f}')
-        message = 'watchdog tripped: safe field applied' if self._tripped else 'ok'
+        message = 'watchdog tripped: ramping to the safe field' if self._tripped else 'ok'
         if self._conflict is not None:
             level, message = 2, self._conflict
         self._pub_diag.publish(convert.diagnostics(

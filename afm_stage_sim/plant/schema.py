@@ -120,8 +120,12 @@ STAGE_PARAMETERS = (
     ParameterSpec('watchdog.timeout', 1.0, 'no command for this long (s: sim time in '
                   'realtime, wall time in lockstep) drives the field to watchdog.safe_field',
                   read_only=False, low=1e-4, high=3600.0),
-    ParameterSpec('watchdog.safe_field', 0.0, 'field applied when the watchdog trips, V/m',
-                  read_only=False, low=-1e8, high=1e8),
+    ParameterSpec('watchdog.safe_field', 0.0, 'field the watchdog brings the stage to when it '
+                  'trips, V/m', read_only=False, low=-1e8, high=1e8),
+    ParameterSpec('watchdog.ramp_rate', 1.0e8, 'rate at which a tripped watchdog ramps the '
+                  'field to watchdog.safe_field, V/m/s of simulated time (1e8: 1 MV/m in '
+                  '10 ms; a jump would ring the rod at its resonance)', read_only=False,
+                  low=1.0, high=1.0e15),
     ParameterSpec('lockstep.resend_period', 0.2, 'lockstep: re-publish the waiting '
                   'measurement after this many wall seconds without a command', low=1e-3,
                   high=60.0),
