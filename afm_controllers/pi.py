@@ -148,6 +148,17 @@ class PIController:
         elif gains.law == 'pi':
             self.integral = self.output
 
+    def match_output(self, u: float, error: float = 0.0) -> None:
+        """Set ``u_I`` so the next :meth:`step` with ``error`` returns ``u`` (bumpless switch-in).
+
+        ``u_k = u_I + K_c (1 + dt/T_i) e_k`` inside the limits, so
+        ``u_I = u - K_c (1 + dt/T_i) e``; P and on/off hold no state to set.
+        """
+        g = self.gains
+        self.output = u
+        if g.law == 'pi':
+            self.integral = u - g.Kc * (1.0 + self.dt / g.Ti) * error
+
     def step(self, error: float) -> float:
         """Return the command ``u_k`` (C/m^2) for the error ``e_k = r_k - y_k`` (m)."""
         e = float(error)

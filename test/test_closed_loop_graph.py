@@ -255,3 +255,54 @@ def test_the_adaptive_inverse_filter_learns_inside_the_four_process_loop(tmp_pat
     rc, _, err = procs.interrupt(filt)
     assert rc == 0, err
     assert 'adaptive inverse: weights updated, held-out window misfit' in err
+
+
+def test_a_restarted_controller_joins_the_running_stage_without_a_kick(config, procs):
+    # The stage waits (lockstep, watchdog 10 s) while its controller is down; the new
+    # controller continues from the filter's last command, so the run goes on as the
+    # uninterrupted one (the offline engine) would, not from a zero state (a 15-24 um kick).
+    start_graph(procs, config, '-p', 'start.measurement_subscribers:=3')   # as offline
+    controller = procs.procs[1]
+    driver = Driver()
+    try:
+        driver.spin_until(lambda: len(driver.truth) > 400, 90)
+        assert procs.interrupt(controller)[0] == 0
+        # The driver's backlog drains; the stage, without its controller, stops stepping.
+        seen = {'last': max(driver.truth), 'since': time.monotonic()}
+
+        def quiet():
+            if max(driver.truth) != seen['last']:
+                seen['last'], seen['since'] = max(driver.truth), time.monotonic()
+            return time.monotonic() - seen['since'] > 1.0
+        driver.spin_until(quiet, 60)
+        stopped = max(driver.truth) // PERIOD_NS
+        again = procs.start('controller', '--ros-args', '--params-file', config)
+        driver.spin_until(lambda: max(driver.truth) >= (stopped + 300) * PERIOD_NS, 90)
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(again)
+    assert rc == 0, err
+    import re
+    joined = re.search(r'joining a running stage at t = ([\d.]+) s: starting from [-\d.e]+ '
+                       r'C/m\^2, the last command /inverse_filter stepped', err)
+    assert joined, err
+    first = int(round(float(joined[1]) / 1e-4))          # the step it answered first
+    assert first == stopped        # truth k+1 came from the old controller's command k
+    sec = load_closed_loop(config)
+    stage = stage_from_parameters(sec['stage_sim'])
+    pi, _ = make_controller(dict(sec['controller'], control_period=stage.period))
+    offline = run_closed_loop(stage, pi, make_filter(sec['inverse_filter']),
+                              make_reference(sec['reference']), first + 201)
+    # Truth t_k is the offline run's displacement[k]: the same run up to the restart.
+    before = range(first - 200, first + 1)
+    x = np.array([driver.truth[k * PERIOD_NS]['displacement'] for k in before])
+    np.testing.assert_array_equal(x, offline.displacement[before.start:before.stop])
+    # Step `first` is the new controller's first command: from t_{first+1} on, the
+    # tracking error is the uninterrupted run's (here 4.6 um at worst; a zero-state
+    # start kicked the stage by 24 um).
+    after = range(first + 1, first + 201)
+    x = np.array([driver.truth[k * PERIOD_NS]['displacement'] for k in after])
+    r = offline.reference[after.start:after.stop]
+    joined = np.max(np.abs(x - r))
+    uninterrupted = np.max(np.abs(offline.displacement[after.start:after.stop] - r))
+    assert joined < 1.25 * uninterrupted + 0.1e-6, (joined, uninterrupted)

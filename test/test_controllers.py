@@ -290,3 +290,12 @@ def test_afm_sim_runs_the_shipped_closed_loop_and_refuses_bad_input(tmp_path):
     assert proc.returncode == 2
     assert "unknown controller.type 'pid'; choose one of pi, p, onoff, h2, hinf" in proc.stderr
     assert not (tmp_path / 'x.csv').exists()
+
+
+@pytest.mark.parametrize('u, error', [(0.13, 2e-6), (-0.05, -1e-6), (0.0, 0.0)])
+def test_a_matched_pi_continues_from_the_given_output(u, error):
+    # Bumpless switch-in (a live redesign, a restarted controller): the first output is u.
+    pi = PIController(PIGains(Kc=300.0, Ti=1e-4), dt=1e-4)
+    pi.match_output(u, error)
+    assert pi.step(error) == pytest.approx(u, rel=1e-12, abs=1e-15)
+    assert pi.step(0.0) == pytest.approx(u - 300.0 * error, rel=1e-12, abs=1e-15)

@@ -7,11 +7,14 @@ live is validated first (ranges; for H2/H-infinity the standing assumptions
 of the new generalized plant), refused with the reason if invalid, and
 otherwise designed off the control path in a worker thread; the new controller
 takes over bumplessly (matched to the last output) at the next step once it
-is ready.  A synthesis that fails, or a design whose sampled loop is not stable
-over ``design.gain_span`` (the hysteresis's small-signal gain through the
-filter: "not robust to the hysteresis", naming both intervals), leaves the
-running controller in place and is reported in the log and in ``/diagnostics``.
-At start-up the design's margins and robustness are logged.
+is ready.  A controller that joins a running stage (a restart: its first step is
+not step 0) starts from the command that holds the stage where it is
+(``plant.k y / plant.gamma_r``), not from a zero state.  A synthesis that
+fails, or a design whose sampled loop is not stable over ``design.gain_span``
+(the hysteresis's small-signal gain through the filter: "not robust to the
+hysteresis", naming both intervals), leaves the running controller in place
+and is reported in the log and in ``/diagnostics``.  At start-up the design's
+margins and robustness are logged.
 
 With ``plant.source: stage`` the controller designs for the stage it runs
 with: before the first design it reads the actuator parameters (``actuator``,
@@ -35,7 +38,8 @@ from __future__ import annotations
 
 import sys
 import threading
-from typing import Any, Dict, List, Optional
+import time
+from typing import Any, Dict, List, Optional, Tuple
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -43,7 +47,6 @@ from rclpy.parameter import Parameter
 
 from afm_controllers.errors import ControllerError, NotRobustError
 from afm_controllers.nodes.stage_query import stage_actuator, stage_parameters
-from afm_controllers.pi import PIController
 from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, gain_span_from,
                                     make_controller, not_robust_reason, plant_from,
                                     stage_plant, weights_from)
@@ -101,6 +104,12 @@ class ControllerNode(Node):
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
         self.create_timer(1.0, self._diagnostics)
+        # The filter's last command, for a restart that joins a running stage (bumpless).
+        self._filter_node = f'{self.get_namespace().rstrip("/")}/inverse_filter'
+        self._filter_last: Optional[Tuple[int, float]] = None
+        self._joining_since: Optional[float] = None
+        self.create_subscription(topics.DIAGNOSTICS.message_class(), topics.DIAGNOSTICS.name,
+                                 self._on_diagnostics, qos)
         # Validate now (exit 2 on bad parameters); synthesize off the executor so the
         # node answers its services at once and nothing blocks the DDS side for seconds.
         reason = self._check(self._values(), live=False)
@@ -330,24 +339,74 @@ class ControllerNode(Node):
             return
         if ns < self._done or ns not in self._y or ns not in self._r:
             return
+        joining = self._done < 0 and ns > 0
+        if joining and self._filter_last is None:
+            # Wait (the stage waits or holds its field) for the filter's last command, a
+            # diagnostics period or so; then join from the holding command instead.
+            now = time.monotonic()
+            self._joining_since = self._joining_since or now
+            if now - self._joining_since < _JOIN_WAIT:
+                return
         self._done = ns
-        error = self._r.pop(ns) - self._y.pop(ns)
+        y = self._y.pop(ns)
+        error = self._r.pop(ns) - y
         for store in (self._y, self._r):          # forget steps that will never pair
             for old in [k for k in store if k < ns]:
                 del store[old]
         if self._pending is not None:
             with self._lock:
                 new, self._pending = self._pending, None
-            if isinstance(new, PIController):
-                new.integral = self._last_u
-                new.output = self._last_u
-            else:
-                new.match_output(self._last_u, error)  # type: ignore[attr-defined]
+            _match(new, self._last_u, error)
             self.controller = new
+        elif joining:
+            # The stage ran before this controller (a restart): continue from the last
+            # command (a zero state kicked the stage by 15 um), or from the one holding it
+            # where it is when the watchdog stepped it meanwhile.
+            self._last_u, source = self._joining_command(ns, y)
+            _match(self.controller, self._last_u, error)
+            self.get_logger().info(f'joining a running stage at t = {ns * 1e-9:.4f} s: '
+                                   f'starting from {self._last_u:.4g} C/m^2, {source}')
         u = self.controller.step(error)  # type: ignore[attr-defined]
         self._last_u = u
         self.counters['steps'] += 1
         self._pub.publish(convert.vector_x(ns, u))
+
+    def _on_diagnostics(self, msg) -> None:
+        if self._done >= 0:
+            return                              # needed before the first step only
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if values.get('node') != self._filter_node or 'last_command' not in values:
+                continue
+            try:
+                self._filter_last = (int(values['last_command_stamp']),
+                                     float(values['last_command']))
+            except (KeyError, ValueError):
+                continue
+
+    def _joining_command(self, ns: int, y: float) -> Tuple[float, str]:
+        """Return the command a joining controller continues from, and where it came from."""
+        period = int(round(float(self.get_parameter('control_period').value) * 1e9))
+        if self._filter_last is not None and 0 < ns - self._filter_last[0] <= 2 * period:
+            return self._filter_last[1], f'the last command {self._filter_node} stepped'
+        u = self._holding_command(y)
+        why = ('no last command from ' + self._filter_node if self._filter_last is None else
+               'the stage stepped without commands meanwhile (its watchdog)')
+        return u, f'the command holding y = {y * 1e6:.4g} um ({why})'
+
+    def _holding_command(self, y: float) -> float:
+        """Return the command (C/m^2) whose static response is the displacement ``y`` (m).
+
+        The design plant ``m u'' + c u' + k u = gamma_r P`` at rest has the static
+        gain ``gamma_r / k``, and the inverse filter maps a command to the field that
+        gives it; clipped to the controller's output limits.
+        """
+        def value(name: str) -> float:
+            held = self._running.get(name, self.get_parameter(name).value)
+            return float(held)  # type: ignore[arg-type]
+
+        u = value('plant.k') * y / value('plant.gamma_r')
+        return min(max(u, value('controller.u_min')), value('controller.u_max'))
 
     def _diagnostics(self) -> None:
         values: Dict[str, object] = dict(self.counters, controller=self.last_design)
@@ -355,6 +414,16 @@ class ControllerNode(Node):
         self._pub_diag.publish(convert.diagnostics(
             0, f'{self.get_name()}: counters', 'afm_stage', 1 if refused else 0,
             refused or 'ok', values))
+
+
+#: Wall seconds a joining controller waits for its filter's last command (diagnostics
+#: come once a second; a first discovery can take 2-3 s here).
+_JOIN_WAIT = 3.0
+
+
+def _match(controller: Any, u: float, error: float) -> None:
+    """Set ``controller``'s state so its next output for ``error`` is ``u`` (bumpless)."""
+    controller.match_output(u, error)
 
 
 def main(args=None) -> int:

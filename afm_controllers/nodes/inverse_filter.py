@@ -60,6 +60,7 @@ class InverseFilterNode(Node):
         self._observed = -1
         self._recent: Deque[int] = deque(maxlen=8)      # stamps of the last fields
         self._last_field = 0.0
+        self._last_command = 0.0                # u of the last command stepped, C/m^2
         self._reported = 0
         self._period_ns = int(round(float(self.get_parameter('control_period').value) * 1e9))
         self.add_on_set_parameters_callback(self._on_set)
@@ -149,7 +150,12 @@ class InverseFilterNode(Node):
     @locked
     def _diagnostics(self) -> None:
         values: Dict[str, object] = {'rejected': self.rejected,
-                                     'clamped': self.filter.clamp_count}
+                                     'clamped': self.filter.clamp_count,
+                                     'node': self.get_fully_qualified_name()}
+        if self._done >= 0:
+            # What a controller that restarts continues from (bumpless re-join).
+            values['last_command'] = repr(self._last_command)
+            values['last_command_stamp'] = self._done
         updates = getattr(self.filter, 'updates', None)
         if updates is not None:
             values['adaptive_updates'] = sum(1 for u in updates if u.weights is not None)
@@ -176,6 +182,7 @@ class InverseFilterNode(Node):
             self._pub.publish(convert.field_command(ns, self._last_field))
             return
         self._done = ns
+        self._last_command = u
         self._last_field = self.filter.step(u)
         self._recent.append(ns)
         self._pub.publish(convert.field_command(ns, self._last_field))
