@@ -71,9 +71,10 @@ def design_key(values: Mapping[str, Any], stage_mode: str) -> str:
         digest.update((here / name).read_bytes())
     for package in _VERSIONS:
         digest.update(f'{package}={_version(package)};'.encode())
+    from afm_controllers.schema import NOT_DESIGN
     inputs = {name: (list(value) if isinstance(value, (list, tuple)) or
                      hasattr(value, 'tolist') else value)
-              for name, value in sorted(values.items())}
+              for name, value in sorted(values.items()) if name not in NOT_DESIGN}
     digest.update(json.dumps([_FORMAT, stage_mode, inputs], sort_keys=True,
                              default=repr).encode())
     return digest.hexdigest()

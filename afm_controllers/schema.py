@@ -31,7 +31,7 @@ __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'stage_plant',
            'make_controller', 'make_filter', 'make_reference', 'check_value',
            'default_filter_model', 'gain_span_from', 'delay_steps_from', 'STAGE_MODES',
-           'robustness_report', 'not_robust_reason']
+           'robustness_report', 'not_robust_reason', 'WATCH_PARAMETER', 'NOT_DESIGN']
 
 CONTROLLER_TYPES = LAWS + ('h2', 'hinf')
 #: The stage's modes, and the transport delay ``design.delay_steps: -1`` makes of each.
@@ -39,7 +39,16 @@ STAGE_MODES = dict(zip(MODES, (0, 1)))
 PLANT_SOURCES = ('parameters', 'stage')
 _P = ParameterSpec
 
+#: Every node of the loop but the stage watches its per-step input (one source for all).
+WATCH_PARAMETER = _P('watch.timeout', 2.0, 'wall seconds without its per-step input (a stage '
+                     'stalled or gone) after which the node logs an error and its '
+                     'diagnostics report ERROR, s', read_only=False, low=0.01, high=3600.0)
+
+#: Controller parameters that are not part of its design (no redesign, no new cache key).
+NOT_DESIGN = (WATCH_PARAMETER.name,)
+
 CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
+    WATCH_PARAMETER,
     _P('controller.type', 'pi', 'control law: pi | p | onoff (5.1)-(5.7), h2 | hinf (Ch. 6)',
        read_only=False, choices=CONTROLLER_TYPES),
     _P('control_period', 1.0e-4, 'loop period, s (the stage\'s control_period)', low=1e-6,
@@ -119,6 +128,7 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
 )
 
 FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
+    WATCH_PARAMETER,
     _P('filter.type', 'model', 'model (HEM inverse) | linear (scaling) | none (Fig. 5.3)',
        read_only=False, choices=FILTER_KINDS),
     _P('filter.model_params', '', 'parameter file of the identified model (hysteresis.*); '
@@ -147,6 +157,7 @@ FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
 )
 
 REFERENCE_PARAMETERS: Tuple[ParameterSpec, ...] = (
+    WATCH_PARAMETER,
     _P('reference.kind', 'crcs', 'crcs (constant-ramp-constant-sine) | triangle | sine | step '
        '| csv', read_only=False, choices=REFERENCE_KINDS),
     _P('reference.r0', 0.0, 'crcs: first constant, m', read_only=False, low=-1.0, high=1.0),

@@ -306,3 +306,38 @@ def test_a_restarted_controller_joins_the_running_stage_without_a_kick(config, p
     joined = np.max(np.abs(x - r))
     uninterrupted = np.max(np.abs(offline.displacement[after.start:after.stop] - r))
     assert joined < 1.25 * uninterrupted + 0.1e-6, (joined, uninterrupted)
+
+
+def test_a_stalled_stage_is_an_error_in_every_peers_diagnostics_until_it_steps_again(
+        config, procs):
+    import os
+    import signal
+    start_graph(procs, config)
+    stage = procs.procs[3]
+    driver = Driver()
+    levels = {name: f'{name}: counters' for name in ('controller', 'inverse_filter',
+                                                     'reference')}
+
+    def all_at(level):
+        return all(driver.node_level.get(status, (None,))[0] == level
+                   for status in levels.values())
+    try:
+        driver.spin_until(lambda: len(driver.measurements) > 200 and all_at(0), 90)
+        os.kill(stage.pid, signal.SIGSTOP)             # a stage that stalls (not gone)
+        try:
+            driver.spin_until(lambda: all_at(2), 30)   # watch.timeout 2 s, then ERROR
+        finally:
+            os.kill(stage.pid, signal.SIGCONT)
+        messages = {name: driver.node_level[status][1] for name, status in levels.items()}
+        assert messages['controller'].startswith('no stage/measurement for ')
+        assert messages['reference'].startswith('no stage/measurement for ')
+        assert messages['inverse_filter'].startswith('no controller/command for ')
+        seen = len(driver.measurements)
+        driver.spin_until(lambda: all_at(0) and len(driver.measurements) > seen + 200, 60)
+    finally:
+        driver.close()
+    for name, proc in zip(('inverse_filter', 'controller', 'reference'), procs.procs):
+        rc, _, err = procs.interrupt(proc)
+        assert rc == 0, err
+        assert 'is the stage stalled or gone?' in err and 'arrives again: recovered' in err, \
+            (name, err)

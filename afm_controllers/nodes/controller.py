@@ -47,13 +47,14 @@ from rclpy.parameter import Parameter
 
 from afm_controllers.errors import ControllerError, NotRobustError
 from afm_controllers.nodes.stage_query import stage_actuator, stage_parameters
-from afm_controllers.schema import (CONTROLLER_PARAMETERS, check_value, gain_span_from,
+from afm_controllers.schema import (CONTROLLER_PARAMETERS, NOT_DESIGN, check_value, gain_span_from,
                                     make_controller, not_robust_reason, plant_from,
                                     stage_plant, weights_from)
 from afm_controllers.warm import warm_controller
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.hotpath import StepGroup
+from afm_msgs_py.ros.input_watch import ERROR, InputWatch
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
@@ -61,6 +62,8 @@ from afm_stage_sim.errors import AfmStageError
 __all__ = ['ControllerNode', 'main']
 
 _NAMES = [s.name for s in CONTROLLER_PARAMETERS]
+#: The parameters a live change redesigns for.
+_DESIGN = [name for name in _NAMES if name not in NOT_DESIGN]
 _PLANT = ('plant.m', 'plant.c', 'plant.k', 'plant.gamma_r')
 
 
@@ -104,6 +107,8 @@ class ControllerNode(Node):
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
         self.create_timer(1.0, self._diagnostics)
+        self._watch = InputWatch(self, topics.MEASUREMENT.name,
+                                 float(self.get_parameter('watch.timeout').value))
         # The filter's last command, for a restart that joins a running stage (bumpless).
         self._filter_node = f'{self.get_namespace().rstrip("/")}/inverse_filter'
         self._filter_last: Optional[Tuple[int, float]] = None
@@ -144,6 +149,8 @@ class ControllerNode(Node):
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
             changes[p.name] = p.value
+        if all(name in NOT_DESIGN for name in changes):
+            return SetParametersResult(successful=True)     # nothing to design
         reason = self._check(self._values(changes), live=True)
         return SetParametersResult(successful=not reason, reason=reason)
 
@@ -170,7 +177,8 @@ class ControllerNode(Node):
         return ''
 
     def _after_set(self, params: List[Parameter]) -> None:
-        if self._adopting or not any(p.name in _NAMES for p in params):
+        self._watch.timeout = float(self.get_parameter('watch.timeout').value)
+        if self._adopting or not any(p.name in _DESIGN for p in params):
             return
         self._changes += 1
         values = self._values()
@@ -312,6 +320,7 @@ class ControllerNode(Node):
             self.counters['rejected'] += 1
             return
         self._y[ns] = y
+        self._watch.heard()
         self.counters['measurements'] += 1
         self._try_step(ns)
 
@@ -410,10 +419,11 @@ class ControllerNode(Node):
 
     def _diagnostics(self) -> None:
         values: Dict[str, object] = dict(self.counters, controller=self.last_design)
-        refused = self._refused
+        refused, stalled = self._refused, self._watch.check()
+        level = ERROR if stalled else 1 if refused else 0
         self._pub_diag.publish(convert.diagnostics(
-            0, f'{self.get_name()}: counters', 'afm_stage', 1 if refused else 0,
-            refused or 'ok', values))
+            0, f'{self.get_name()}: counters', 'afm_stage', level, stalled or refused or 'ok',
+            values))
 
 
 #: Wall seconds a joining controller waits for its filter's last command (diagnostics

@@ -29,10 +29,11 @@ from rclpy.parameter import Parameter
 from rclpy.subscription import Subscription
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.schema import FILTER_PARAMETERS, check_value, make_filter
+from afm_controllers.schema import FILTER_PARAMETERS, WATCH_PARAMETER, check_value, make_filter
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.hotpath import StepGroup, locked
+from afm_msgs_py.ros.input_watch import ERROR, InputWatch
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
@@ -78,6 +79,8 @@ class InverseFilterNode(Node):
         self._listen_if_adaptive()
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
+        self._watch = InputWatch(self, topics.COMMAND.name,
+                                 float(self.get_parameter(WATCH_PARAMETER.name).value))
         self.create_timer(1.0, self._diagnostics)
         # Compiled (or loaded from the cache) now, not during the first steps of the run.
         self.get_logger().info(f'numerical kernels ready in {warm_kernels():.1f} s')
@@ -86,6 +89,9 @@ class InverseFilterNode(Node):
 
     @locked
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
+        if all(p.name == WATCH_PARAMETER.name for p in params):
+            self._watch.timeout = float(params[-1].value)    # the filter's state stays
+            return SetParametersResult(successful=True)
         values: Dict[str, object] = schema_values(self, FILTER_PARAMETERS)
         for p in params:
             reason = check_value(p.name, p.value) if p.name.startswith('filter.') else None
@@ -161,8 +167,10 @@ class InverseFilterNode(Node):
             values['adaptive_updates'] = sum(1 for u in updates if u.weights is not None)
             values['adaptive_refused'] = sum(1 for u in updates if u.reason)
             values['adaptive_skipped'] = self.filter.skipped  # type: ignore[union-attr]
-        self._pub_diag.publish(convert.diagnostics(0, f'{self.get_name()}: counters',
-                                                   'afm_stage', 0, 'ok', values))
+        stalled = self._watch.check()
+        self._pub_diag.publish(convert.diagnostics(
+            0, f'{self.get_name()}: counters', 'afm_stage', ERROR if stalled else 0,
+            stalled or 'ok', values))
 
     def destroy_node(self) -> None:
         """Stop an adaptive filter's worker, then the node."""
@@ -177,6 +185,7 @@ class InverseFilterNode(Node):
             self.rejected += 1
             self.get_logger().warn(f'command rejected: {err}', throttle_duration_sec=1.0)
             return
+        self._watch.heard()
         if ns <= self._done:
             # The model inverse has state: a duplicate must not advance it again.
             self._pub.publish(convert.field_command(ns, self._last_field))

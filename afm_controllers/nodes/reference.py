@@ -21,10 +21,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.schema import REFERENCE_PARAMETERS, check_value, make_reference
+from afm_controllers.schema import (REFERENCE_PARAMETERS, WATCH_PARAMETER, check_value,
+                                    make_reference)
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.hotpath import StepGroup, locked
+from afm_msgs_py.ros.input_watch import ERROR, InputWatch
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
@@ -59,10 +61,25 @@ class ReferenceNode(Node):
         self.create_subscription(topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name,
                                  self._on_measurement, qos, event_callbacks=sub_events,
                                  callback_group=self.step_group)
+        # Its diagnostics say whether the stage still steps (watch.timeout).
+        self._watch = InputWatch(self, topics.MEASUREMENT.name,
+                                 float(self.get_parameter(WATCH_PARAMETER.name).value))
+        self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
+                                               topics.DIAGNOSTICS.name, qos)
+        self.create_timer(1.0, self._diagnostics)
         self.get_logger().info('reference ready')
+
+    def _diagnostics(self) -> None:
+        stalled = self._watch.check()
+        self._pub_diag.publish(convert.diagnostics(
+            0, f'{self.get_name()}: counters', 'afm_stage', ERROR if stalled else 0,
+            stalled or 'ok', {'published_to': self._published}))
 
     @locked
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
+        if all(p.name == WATCH_PARAMETER.name for p in params):
+            self._watch.timeout = float(params[-1].value)
+            return SetParametersResult(successful=True)
         values: Dict[str, object] = schema_values(self, REFERENCE_PARAMETERS)
         for p in params:
             reason = check_value(p.name, p.value) if p.name.startswith('reference.') else None
@@ -80,6 +97,7 @@ class ReferenceNode(Node):
             ns, _ = convert.read_measurement(msg)
         except MessageError:
             return
+        self._watch.heard()
         # The step is learnt from consecutive stamps (no second copy of the
         # stage's period to fall out of step with it).  A re-published
         # measurement means a peer may have missed the answer (a controller
