@@ -8,8 +8,10 @@ of the new generalized plant), refused with the reason if invalid, and
 otherwise designed off the control path in a worker thread; the new controller
 takes over bumplessly (matched to the last output) at the next step once it
 is ready.  A controller that joins a running stage (a restart: its first step is
-not step 0) starts from the command that holds the stage where it is
-(``plant.k y / plant.gamma_r``), not from a zero state.  A synthesis that
+not step 0) continues from the last command its inverse filter stepped (the
+filter's diagnostics carry it), or, when the stage was stepped without commands
+meanwhile, from the command that holds the stage where it is
+(``plant.k y / plant.gamma_r``); never from a zero state.  A synthesis that
 fails, or a design whose sampled loop is not stable over ``design.gain_span``
 (the hysteresis's small-signal gain through the filter: "not robust to the
 hysteresis", naming both intervals), leaves the running controller in place
@@ -350,7 +352,7 @@ class ControllerNode(Node):
             return
         joining = self._done < 0 and ns > 0
         if joining and self._filter_last is None:
-            # Wait (the stage waits or holds its field) for the filter's last command, a
+            # Wait (the stage waits or holds its field) for word from the filter, a
             # diagnostics period or so; then join from the holding command instead.
             now = time.monotonic()
             self._joining_since = self._joining_since or now
@@ -396,12 +398,16 @@ class ControllerNode(Node):
     def _joining_command(self, ns: int, y: float) -> Tuple[float, str]:
         """Return the command a joining controller continues from, and where it came from."""
         period = int(round(float(self.get_parameter('control_period').value) * 1e9))
-        if self._filter_last is not None and 0 < ns - self._filter_last[0] <= 2 * period:
-            return self._filter_last[1], f'the last command {self._filter_node} stepped'
-        u = self._holding_command(y)
-        why = ('no last command from ' + self._filter_node if self._filter_last is None else
-               'the stage stepped without commands meanwhile (its watchdog)')
-        return u, f'the command holding y = {y * 1e6:.4g} um ({why})'
+        last = self._filter_last
+        if last is not None and last[0] >= 0 and 0 < ns - last[0] <= 2 * period:
+            return last[1], f'the last command {self._filter_node} stepped'
+        if last is None:
+            why = f'no word from {self._filter_node}'
+        elif last[0] < 0:
+            why = f'{self._filter_node} has stepped no command: the loop starts here'
+        else:
+            why = 'the stage stepped without commands meanwhile (its watchdog)'
+        return self._holding_command(y), f'the command holding y = {y * 1e6:.4g} um ({why})'
 
     def _holding_command(self, y: float) -> float:
         """Return the command (C/m^2) whose static response is the displacement ``y`` (m).

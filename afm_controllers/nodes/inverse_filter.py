@@ -158,10 +158,10 @@ class InverseFilterNode(Node):
         values: Dict[str, object] = {'rejected': self.rejected,
                                      'clamped': self.filter.clamp_count,
                                      'node': self.get_fully_qualified_name()}
-        if self._done >= 0:
-            # What a controller that restarts continues from (bumpless re-join).
-            values['last_command'] = repr(self._last_command)
-            values['last_command_stamp'] = self._done
+        # What a controller that restarts continues from (bumpless re-join); stamp -1:
+        # no command stepped yet, the stage has not been driven through this filter.
+        values['last_command'] = repr(self._last_command)
+        values['last_command_stamp'] = self._done
         updates = getattr(self.filter, 'updates', None)
         if updates is not None:
             values['adaptive_updates'] = sum(1 for u in updates if u.weights is not None)
