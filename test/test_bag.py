@@ -295,6 +295,19 @@ def test_a_run_round_trips_through_a_bag(tmp_path):
     np.testing.assert_array_equal(half.reference, arrays['reference'][::2])
 
 
+@pytest.mark.parametrize('stepped, missing', [(49, []), (20, []), (80, [(0.005, 0.008, 31)])],
+                         ids=['ran its steps', 'stopped early', 'lost its tail'])
+def test_steps_count_as_missing_only_where_the_stage_had_stepped(tmp_path, stepped, missing):
+    # A stage with run.duration 1 s, stopped (Ctrl-C) after what its last counters say:
+    # the steps it never ran are not missing; ones it ran and the bag lacks are.
+    stage = ('stage_sim:\n  ros__parameters:\n    control_period: 0.0001\n'
+             '    run:\n      duration: 1.0\n')
+    write_run(tmp_path / 'run', run_arrays(), {'/stage_sim': stage},
+              {'stage_sim': {'steps': stepped}})
+    gaps = read_run(tmp_path / 'run').gaps
+    assert [(round(a, 9), round(b, 9), n) for a, b, n in gaps] == missing
+
+
 def _decimated(tmp_path, arrays):
     write_run(tmp_path / 'half', arrays, decimation=2)
     return tmp_path / 'half'

@@ -247,7 +247,7 @@ def read_run(path: Union[str, Path], namespace: str = '',
     if truncated and listed is not None:
         written = max(written, listed)
     period = _period(grid)
-    end_ns = _run_end_ns(reader.parameters(), namespace)
+    end_ns = _run_end_ns(reader.parameters(), namespace, counters.get('stage_sim', {}))
     if period and written > truth_read:
         end_ns = max(end_ns or 0, (written - (truth_read - len(grid)) - 1) * period)
     lines = [_on_run_clock(d, truth_logged, end_ns) for d in damage]
@@ -311,8 +311,14 @@ def _listed_count(reader: BagReader, topic: str) -> Optional[int]:
     return None
 
 
-def _run_end_ns(parameters: Mapping[str, str], namespace: str) -> Optional[int]:
-    """Return the last step's stamp of a run whose stage stored ``run.duration``, ns."""
+def _run_end_ns(parameters: Mapping[str, str], namespace: str,
+                stage_counters: Mapping[str, str]) -> Optional[int]:
+    """Return the last step's stamp of a run whose stage stored ``run.duration``, ns.
+
+    A run stopped before its duration (Ctrl-C) ends where the stage's last
+    recorded counters say it had stepped to, if that is earlier: steps never run
+    are not missing.
+    """
     import yaml
     text = parameters.get(_abs(namespace, 'stage_sim'))
     if not text:
@@ -325,7 +331,12 @@ def _run_end_ns(parameters: Mapping[str, str], namespace: str) -> Optional[int]:
         return None
     if not duration > 0 or not period > 0:
         return None
-    return int(round(duration / period)) * int(round(period * _NS))
+    steps = int(round(duration / period))
+    try:
+        steps = min(steps, int(stage_counters['steps']))
+    except (KeyError, ValueError):
+        pass
+    return steps * int(round(period * _NS))
 
 
 def _period(grid: List[int]) -> int:
