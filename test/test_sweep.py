@@ -152,10 +152,13 @@ def test_local_cluster_rows_equal_the_offline_engine_and_failures_are_rows(tmp_p
     assert len(rows(out)) == 4
 
 
-def start(argv, log):
-    """Start a process in its own session with SIGINT at its default, as from a terminal."""
+def start(argv, log, sigint=signal.SIG_DFL):
+    """Start a process in its own session with SIGINT at its default, as from a terminal.
+
+    ``sigint=signal.SIG_IGN``: as a shell's ``&`` starts it.
+    """
     return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, sigint),
                             cwd=str(ROOT))
 
 
@@ -220,21 +223,28 @@ def test_a_running_scheduler_with_two_workers_returns_the_serial_rows(tmp_path, 
         assert (out / 'plots' / plot).stat().st_size > 1000
 
 
-def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path):
+@pytest.mark.parametrize('started, stop_signal', [
+    (signal.SIG_DFL, signal.SIGINT), (signal.SIG_IGN, signal.SIGINT),
+    (signal.SIG_DFL, signal.SIGTERM)], ids=['Ctrl-C', 'SIGINT after &', 'SIGTERM'])
+def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path, started,
+                                                                     stop_signal):
     out = tmp_path / 'interrupted'
     argv = [str(BIN / 'afm-sweep'), '--params', CONFIG, '--output', str(out), '--duration',
             '0.4', '--after', '0.1', '--controller', 'pi', '--set',
             'controller.Kc=100,150,200,250,300,350,400,450', '--workers', '2', '--quiet']
     log_path = tmp_path / 'sweep.log'
     with open(log_path, 'w') as log:
-        proc = start(argv, log)
+        proc = start(argv, log, started)
         try:
             deadline = time.monotonic() + 120
             while not (out / 'results.csv').exists() or len(rows(out)) < 2:
                 assert proc.poll() is None, log_path.read_text()
                 assert time.monotonic() < deadline, 'no run finished'
                 time.sleep(0.1)   # polling the journal: the stimulus is the second row on disk
-            os.killpg(proc.pid, signal.SIGINT)
+            if stop_signal == signal.SIGINT:     # a terminal's Ctrl-C: the whole group
+                os.killpg(proc.pid, signal.SIGINT)
+            else:                                 # `kill PID`: the command only
+                os.kill(proc.pid, signal.SIGTERM)
             assert proc.wait(timeout=60) == 130
         finally:
             stop(proc)
@@ -242,6 +252,7 @@ def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path):
     assert 'interrupted: kept' in text and 'Traceback' not in text
     kept = rows(out)
     assert 2 <= len(kept) < 8
+    assert (out / 'results.parquet').exists() and (out / 'report.md').exists()
     assert all(r['error'] == '' for r in kept)
     done = subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=str(ROOT))
     assert done.returncode == 0, done.stderr

@@ -142,7 +142,14 @@ def _submit(client, study: Study, runs: List[Run], retries: int) -> Dict[Any, Ru
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    """Run the study; exit 0, 1 if a run failed, 2 on bad input, 130 when interrupted."""
+    """Run the study; exit 0, 1 if a run failed, 2 on bad input, 130 when interrupted.
+
+    SIGINT and SIGTERM both interrupt it as Ctrl-C does: the finished rows are kept,
+    the tables and the report written, and the same command resumes.
+    """
+    # Started with '&', a command inherits SIGINT ignored; SIGTERM would end it at once.
+    previous = (signal.signal(signal.SIGINT, signal.default_int_handler),
+                signal.signal(signal.SIGTERM, _interrupt))
     try:
         return _main(argv)
     except KeyboardInterrupt:
@@ -150,6 +157,13 @@ def main(argv: Optional[List[str]] = None) -> int:
         # the journal holds every finished row.
         print('afm-sweep: interrupted', file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f'signal {signum}')
 
 
 def _main(argv: Optional[List[str]]) -> int:
