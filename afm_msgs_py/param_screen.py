@@ -5,7 +5,7 @@ and refuses anchors and aliases ("Will not support aliasing").  PyYAML's
 composer, which the offline tools and the nodes' own pre-checks use, expands
 them -- a "billion laughs" file of a few hundred bytes then grows without bound
 -- and recurses once per nesting level (10,000 levels: ``RecursionError``).
-:func:`screen_parameter_file` reads only the event stream (libyaml's, when
+:func:`screen_parameter_text` reads only the event stream (libyaml's, when
 PyYAML has it), in a loop, before any of that: a file over
 :data:`MAX_PARAMETER_FILE_BYTES`, one that is not UTF-8 text, empty, not YAML,
 nested deeper than :data:`MAX_NESTING`, or using an anchor or alias is refused
@@ -30,8 +30,8 @@ import yaml
 
 from afm_msgs_py.errors import ParameterTextError
 
-__all__ = ['MAX_PARAMETER_FILE_BYTES', 'MAX_NESTING', 'screen_parameter_file',
-           'screen_parameter_text']
+__all__ = ['MAX_PARAMETER_FILE_BYTES', 'MAX_NESTING', 'read_parameter_file',
+           'screen_parameter_text', 'compose_parameter_text']
 
 #: A parameter file of this suite is a few kB; rcl takes minutes over a huge one and ignores
 #: SIGINT meanwhile, so a larger file is refused before rcl (or a tool) reads it.
@@ -41,18 +41,18 @@ MAX_PARAMETER_FILE_BYTES = 1 << 20
 #: parameter namespaces need well under ten.
 MAX_NESTING = 64
 
-_EVENTS_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+#: libyaml's loader when PyYAML has it: the events and the composing both run in C.
+_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
-def screen_parameter_file(path: Union[str, 'os.PathLike[str]']) -> str:
-    """Return the text of the parameter file ``path`` once it passes the screen.
+def read_parameter_file(path: Union[str, 'os.PathLike[str]']) -> str:
+    """Return the text of the parameter file ``path``, for :func:`compose_parameter_text`.
 
     Raises
     ------
     ParameterTextError
         The file is missing or unreadable, larger than
-        :data:`MAX_PARAMETER_FILE_BYTES`, not UTF-8, or fails
-        :func:`screen_parameter_text`.
+        :data:`MAX_PARAMETER_FILE_BYTES`, or not UTF-8.
     """
     name = os.fspath(path)
     try:
@@ -72,7 +72,17 @@ def screen_parameter_file(path: Union[str, 'os.PathLike[str]']) -> str:
         raise ParameterTextError(
             f'parameter file {name} is not UTF-8 text (byte 0x{raw[err.start]:02x} at offset '
             f'{err.start:,}); a ROS parameter file is YAML text') from err
-    return screen_parameter_text(text, name)
+    return text
+
+
+def compose_parameter_text(text: str, source: str = '<string>') -> yaml.Node:
+    """Return the YAML node tree of ``text`` once :func:`screen_parameter_text` passes it.
+
+    Screened, it holds no alias to expand and its nesting is bounded: composing
+    (which recurses once per level) is safe and quick.
+    """
+    screen_parameter_text(text, source)
+    return yaml.compose(text, Loader=_LOADER)
 
 
 def screen_parameter_text(text: str, source: str = '<string>') -> str:
@@ -93,7 +103,7 @@ def screen_parameter_text(text: str, source: str = '<string>') -> str:
         raise empty
     depth, content = 0, False
     try:
-        for event in yaml.parse(text, Loader=_EVENTS_LOADER):
+        for event in yaml.parse(text, Loader=_LOADER):
             content = content or isinstance(event, yaml.NodeEvent)
             anchor = getattr(event, 'anchor', None)
             if anchor is not None:

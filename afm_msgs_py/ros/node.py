@@ -200,7 +200,7 @@ def check_parameter_files(argv: List[str]) -> Tuple[Optional[str], List[str]]:
     """Return ``(problem, warnings)`` for the ``--params-file`` arguments of ``argv``.
 
     ``problem`` (or ``None``) is why rcl must not be given them: what
-    :func:`afm_msgs_py.param_screen.screen_parameter_file` refuses (missing, too
+    :mod:`afm_msgs_py.param_screen` refuses (missing, too
     large, not text, empty, not YAML, too deeply nested, anchors and aliases), in
     the words the offline tools use.  ``warnings`` name a key set twice in one
     mapping, with both lines (rcl silently takes the last).
@@ -208,16 +208,14 @@ def check_parameter_files(argv: List[str]) -> Tuple[Optional[str], List[str]]:
     import yaml
 
     from afm_msgs_py.errors import ParameterTextError
-    from afm_msgs_py.param_screen import screen_parameter_file
+    from afm_msgs_py.param_screen import compose_parameter_text, read_parameter_file
     files = [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == '--params-file']
     notes: List[str] = []
     for path in files:
         try:
-            text = screen_parameter_file(path)
+            root = compose_parameter_text(read_parameter_file(path), path)
         except ParameterTextError as err:
             return str(err), notes
-        # Screened: no alias to expand, nesting bounded, so composing is safe and quick.
-        root = yaml.compose(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
         stack = [root] if root is not None else []
         while stack:
             node = stack.pop()

@@ -28,7 +28,7 @@ from typing import Any, Dict, Optional
 import yaml
 
 from afm_msgs_py.errors import ParameterTextError
-from afm_msgs_py.param_screen import screen_parameter_file, screen_parameter_text
+from afm_msgs_py.param_screen import compose_parameter_text, read_parameter_file
 from afm_stage_sim.errors import ParameterFileError
 
 __all__ = ['load_parameter_file', 'parse_parameters', 'select_node']
@@ -150,11 +150,9 @@ def parse_parameters(text: str, source: str = '<string>') -> Dict[str, Dict[str,
     {'/stage_sim': {'eta': 10300000.0}}
     """
     try:
-        screen_parameter_text(text, source)
+        root = compose_parameter_text(text, source)
     except ParameterTextError as err:
         raise ParameterFileError(str(err)) from err
-    # Screened (no aliases, bounded nesting): composing cannot blow up.
-    root = yaml.compose(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
     if root is None:
         raise ParameterFileError(f'{source}: the file is empty; expected '
                                  '"node_name: ros__parameters: ..."')
@@ -177,7 +175,7 @@ def load_parameter_file(path: str, *, resolve_paths: bool = True) -> Dict[str, D
     package's share directory.
     """
     try:
-        text = screen_parameter_file(path)
+        text = read_parameter_file(path)
     except ParameterTextError as err:
         raise ParameterFileError(str(err)) from err
     params = parse_parameters(text, source=str(path))
