@@ -115,8 +115,43 @@ def _table(experiment) -> str:
     return '\n'.join(lines)
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    """Run the experiment; see the module docstring for the exit status."""
+def _write_models(args: argparse.Namespace, experiment, stage) -> List[str]:
+    """Write the identified models' parameter files; return their lines of the table."""
+    from afm_msgs_py.parameters import format_parameter_file
+    from afm_stage_sim.hysteresis.schema import model_to_parameters
+    fits = []
+    for frequency, fit in experiment.fits.items():
+        name = f'model_{frequency:g}Hz.yaml'
+        header = (f'identified by afm-chapter7 from bags/identification_{frequency:g}Hz: '
+                  f'general densities, N = {args.N}, residual (4.1) {fit.residual:.4g} C/m^2, '
+                  f'{"converged" if fit.converged else "NOT CONVERGED"}')
+        with open(os.path.join(args.output, name), 'w', encoding='utf-8') as fh:
+            fh.write(format_parameter_file('inverse_filter', model_to_parameters(
+                fit.model, nu_1=fit.parameters['nu_1'], nu_2=fit.parameters['nu_2']),
+                header=header))
+        fits.append(f'- {frequency} Hz: residual (4.1) {fit.residual:.4g} C/m^2 '
+                    f'({fit.residual * 1e6 * stage.actuator.static_gain:.3f} um), '
+                    f'{"converged" if fit.converged else "NOT converged"} -> [{name}]({name})')
+    thermal = experiment.thermal_fit
+    if thermal is not None:
+        th = thermal.model.thermal
+        assert th is not None
+        summary = (f'general densities with thermal activation, N = {args.thermal_N}, from all '
+                   f'three runs: residual (4.1) {thermal.residual:.4g} C/m^2 (rate-independent '
+                   f'start {thermal.parameters["start_residual"]:.4g}), eta = '
+                   f'{thermal.model.eta:.4g} V m/C, beta = {th.beta:.4g} C/m^2, tau = '
+                   f'{th.tau:.4g} s, {"converged" if thermal.converged else "NOT converged"}')
+        with open(os.path.join(args.output, 'model_thermal.yaml'), 'w', encoding='utf-8') as fh:
+            fh.write(format_parameter_file('inverse_filter', model_to_parameters(
+                thermal.model, nu_1=thermal.parameters['nu_1'],
+                nu_2=thermal.parameters['nu_2']), header='identified by afm-chapter7: ' + summary))
+        fits.append(f'- one model for all rates: {summary} -> '
+                    '[model_thermal.yaml](model_thermal.yaml)')
+    return fits
+
+
+def _parser() -> argparse.ArgumentParser:
+    """Return the command line of ``afm-chapter7``."""
     parser = argparse.ArgumentParser(prog='afm-chapter7', description=__doc__.split('\n')[0])
     parser.add_argument('--params', required=True, help='parameter file with a stage_sim '
                         'section (the truth stage; e.g. config/chapter7.yaml)')
@@ -134,14 +169,18 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='skip the adaptive inverse (one learning run per case)')
     parser.add_argument('--force', action='store_true', help='replace an existing output')
     add_progress_options(parser)
+    return parser
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run the experiment; see the module docstring for the exit status."""
+    parser = _parser()
     args = parser.parse_args(argv)
     if args.thermal_N < 0:
         parser.error(f'--thermal-N must be >= 0, got {args.thermal_N}')
     from afm_controllers.cli._runbags import bag_recorder
     from afm_controllers.open_loop import CASES, run_experiment
     from afm_stage_sim.io.samples import write_text
-    from afm_msgs_py.parameters import format_parameter_file
-    from afm_stage_sim.hysteresis.schema import model_to_parameters
     from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
     from afm_stage_sim.plant.schema import stage_from_parameters
     table_path = os.path.join(args.output, 'table.md')
@@ -181,34 +220,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     finally:
         bar.close()
-    fits = []
-    for frequency, fit in experiment.fits.items():
-        name = f'model_{frequency:g}Hz.yaml'
-        header = (f'identified by afm-chapter7 from bags/identification_{frequency:g}Hz: '
-                  f'general densities, N = {args.N}, residual (4.1) {fit.residual:.4g} C/m^2, '
-                  f'{"converged" if fit.converged else "NOT CONVERGED"}')
-        with open(os.path.join(args.output, name), 'w', encoding='utf-8') as fh:
-            fh.write(format_parameter_file('inverse_filter', model_to_parameters(
-                fit.model, nu_1=fit.parameters['nu_1'], nu_2=fit.parameters['nu_2']),
-                header=header))
-        fits.append(f'- {frequency} Hz: residual (4.1) {fit.residual:.4g} C/m^2 '
-                    f'({fit.residual * 1e6 * stage.actuator.static_gain:.3f} um), '
-                    f'{"converged" if fit.converged else "NOT converged"} -> [{name}]({name})')
+    fits = _write_models(args, experiment, stage)
     thermal = experiment.thermal_fit
-    if thermal is not None:
-        th = thermal.model.thermal
-        assert th is not None
-        summary = (f'general densities with thermal activation, N = {args.thermal_N}, from all '
-                   f'three runs: residual (4.1) {thermal.residual:.4g} C/m^2 (rate-independent '
-                   f'start {thermal.parameters["start_residual"]:.4g}), eta = '
-                   f'{thermal.model.eta:.4g} V m/C, beta = {th.beta:.4g} C/m^2, tau = '
-                   f'{th.tau:.4g} s, {"converged" if thermal.converged else "NOT converged"}')
-        with open(os.path.join(args.output, 'model_thermal.yaml'), 'w', encoding='utf-8') as fh:
-            fh.write(format_parameter_file('inverse_filter', model_to_parameters(
-                thermal.model, nu_1=thermal.parameters['nu_1'],
-                nu_2=thermal.parameters['nu_2']), header='identified by afm-chapter7: ' + summary))
-        fits.append(f'- one model for all rates: {summary} -> '
-                    '[model_thermal.yaml](model_thermal.yaml)')
     figures = []
     for case in experiment.cases:
         name = f'case_{case.frequency:g}Hz_{case.amplitude * 1e6:.2f}um.png'
