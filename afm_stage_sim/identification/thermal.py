@@ -163,12 +163,25 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
     >>> bool(fit.residual < 1e-3)
     True
     """
-    from scipy.optimize import least_squares
     E, P = check_data(field, polarization)
     steps = _time_steps(dt, E.size)
     mask = _samples_used(use, E.size)
-    keep = np.arange(E.size) if mask is None else np.flatnonzero(mask)
-    target = P[keep]
+    _check_starts(tau_starts, beta, tau, compressed)
+    use_compression = N <= COMPRESS_MAX_N if compressed is None else compressed
+    say = progress or (lambda done, total, what: None)
+    say(0, max_evaluations * len(tau_starts), f'thermal N={N}: rate-independent start')
+    start = fit_general(E, P, N=N, Ec_max=Ec_max, Ee_max=Ee_max, P_R=P_R, use=mask)
+    problem = _ThermalProblem(E, P, steps, mask, start, N=N, Ec_max=Ec_max, Ee_max=Ee_max,
+                              P_R=P_R, eps=eps, beta=beta, tau=tau, free_eta=free_eta,
+                              compressed=use_compression, say=say,
+                              total=max_evaluations * len(tau_starts))
+    sol = problem.search(tau_starts, max_evaluations)
+    return problem.result(sol, start)
+
+
+def _check_starts(tau_starts: Sequence[float], beta: float, tau: float,
+                  compressed: Optional[bool]) -> None:
+    """Refuse start values and options :func:`fit_thermal` cannot use, naming them."""
     if not tau_starts or any(not (isinstance(f, (int, float)) and f > 0) for f in tau_starts):
         raise IdentificationError(f'tau_starts must be positive factors, got {tau_starts!r}')
     for name, value in (('beta', beta), ('tau', tau)):
@@ -177,46 +190,82 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
             raise IdentificationError(f'start {name} = {value!r} lies outside ({lo}, {hi})')
     if compressed is not None and not isinstance(compressed, bool):
         raise IdentificationError(f'compressed must be True, False or None, got {compressed!r}')
-    use_compression = N <= COMPRESS_MAX_N if compressed is None else compressed
-    say = progress or (lambda done, total, what: None)
-    say(0, max_evaluations * len(tau_starts), f'thermal N={N}: rate-independent start')
-    start = fit_general(E, P, N=N, Ec_max=Ec_max, Ee_max=Ee_max, P_R=P_R, use=mask)
-    grid = start.model
-    v, w = _quadrature_weights(grid)
-    half = N // 2
 
-    def unpack(x: np.ndarray) -> Tuple[float, float, float, np.ndarray, np.ndarray]:
+
+class _ThermalProblem:
+    """:func:`fit_thermal`'s separable least squares: densities inside, ``theta`` outside.
+
+    ``theta`` is ``log(eta beta, tau)`` (with ``log eta`` first when ``free_eta``);
+    each outer evaluation fits the densities for it (:meth:`inner`), and the outer
+    Jacobian is Kaufman's variable projection (:meth:`jac`).
+    """
+
+    def __init__(self, E: np.ndarray, P: np.ndarray, steps: np.ndarray,
+                 mask: Optional[np.ndarray], start: FitResult, *, N: int, Ec_max: float,
+                 Ee_max: float, P_R: float, eps: float, beta: float, tau: float,
+                 free_eta: bool, compressed: bool, say: Progress, total: int) -> None:
+        self.E, self.steps = E, steps
+        self.keep = np.arange(E.size) if mask is None else np.flatnonzero(mask)
+        self.target = P[self.keep]
+        self.N, self.half = N, N // 2
+        self.Ec_max, self.Ee_max, self.P_R, self.eps = Ec_max, Ee_max, P_R, eps
+        self.compressed, self.say, self.total = compressed, say, total
+        self.v, self.w = _quadrature_weights(start.model)
+        self.scale_d = np.concatenate([
+            np.full(N, max(float(np.max(start.parameters['nu_1'])), 1e-300)),
+            np.ones(self.half)])
+        self.d = np.concatenate([start.parameters['nu_1'],
+                                 np.asarray(start.parameters['nu_2'])[:self.half]])
+        self.calls = 0
+        self.memo: dict = {}
+        self.full0 = np.log([start.parameters['eta'], start.parameters['eta'] * beta, tau])
+        self.outer = slice(0, 3) if free_eta else slice(1, 3)
+        eta_lo, eta_hi = THERMAL_BOUNDS['eta']
+        self.lower = np.log([eta_lo, eta_lo * THERMAL_BOUNDS['beta'][0],
+                             THERMAL_BOUNDS['tau'][0]])
+        self.upper = np.log([eta_hi, eta_hi * THERMAL_BOUNDS['beta'][1],
+                             THERMAL_BOUNDS['tau'][1]])
+
+    # -- the model of a parameter vector -------------------------------------------------
+    def unpack(self, x: np.ndarray) -> Tuple[float, float, float, np.ndarray, np.ndarray]:
+        """Return ``eta, beta, tau, nu_1, nu_2`` of ``x = [log theta (3), densities]``."""
         # x[:3] = log(eta, eta beta, tau): the data fix the thermal field width
         # eta beta (V/m) far better than eta and beta apart (measured).
+        N = self.N
         eta_, width, tau_ = np.exp(x[:3])
         beta_ = width / eta_
         nu2h = x[3 + N:]
         return float(eta_), float(beta_), float(tau_), x[3:3 + N], \
             np.concatenate([nu2h, nu2h[::-1]])
 
-    def model_of(x: np.ndarray) -> HysteresisModel:
-        eta_, beta_, tau_, nu1, nu2 = unpack(x)
-        return HysteresisModel.general(eta=eta_, nu_1=nu1, nu_2=nu2, P_R=P_R, N_i=N, N_j=N,
-                                       Ec_max=Ec_max, Ee_max=Ee_max,
-                                       thermal=ThermalParameters(beta=beta_, tau=tau_, eps=eps))
+    def model_of(self, x: np.ndarray) -> HysteresisModel:
+        """Return the thermal general-density model of ``x``."""
+        eta_, beta_, tau_, nu1, nu2 = self.unpack(x)
+        return HysteresisModel.general(
+            eta=eta_, nu_1=nu1, nu_2=nu2, P_R=self.P_R, N_i=self.N, N_j=self.N,
+            Ec_max=self.Ec_max, Ee_max=self.Ee_max,
+            thermal=ThermalParameters(beta=beta_, tau=tau_, eps=self.eps))
 
-    def predict(x: np.ndarray) -> np.ndarray:
-        return ThermalHysteresis(model_of(x)).run(E, steps)[keep]
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """Return the model's polarization on the samples used."""
+        return ThermalHysteresis(self.model_of(x)).run(self.E, self.steps)[self.keep]
 
-    def rows_of(log_theta: np.ndarray) -> np.ndarray:
-        # Kernel outputs of the nonlinear parameters (the densities do not enter).
-        unit = model_of(np.concatenate([log_theta, np.ones(N), np.ones(half)]))
-        return ThermalHysteresis(unit).kernel_outputs(E, steps, keep)
+    def rows_of(self, log_theta: np.ndarray) -> np.ndarray:
+        """Return the kernel outputs of ``log_theta`` (the densities do not enter)."""
+        unit = self.model_of(np.concatenate([log_theta, np.ones(self.N), np.ones(self.half)]))
+        return ThermalHysteresis(unit).kernel_outputs(self.E, self.steps, self.keep)
 
-    def both_ways(flat: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        # Rows as (sample, i, j) and (sample, j, i): each contraction in
-        # density_jacobian is then one matrix-vector product, 3x faster than einsum
-        # over the (sample, i, j) array (measured at 22,000 samples).
-        rows = flat.reshape(-1, N, N)
+    def both_ways(self, flat: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Return the rows as (sample, i, j) and (sample, j, i)."""
+        # Each contraction in density_jacobian is then one matrix-vector product, 3x
+        # faster than einsum over the (sample, i, j) array (measured at 22,000 samples).
+        rows = flat.reshape(-1, self.N, self.N)
         return rows, np.ascontiguousarray(rows.transpose(0, 2, 1))
 
-    def density_jacobian(rows: Tuple[np.ndarray, Optional[np.ndarray]], nu1: np.ndarray,
-                         nu2: np.ndarray) -> np.ndarray:
+    def density_jacobian(self, rows: Tuple[np.ndarray, Optional[np.ndarray]],
+                         nu1: np.ndarray, nu2: np.ndarray) -> np.ndarray:
+        """Return the Jacobian of the prediction in the free densities."""
+        N, half, v, w = self.N, self.half, self.v, self.w
         by_i, by_j = rows
         d_nu1 = v[None, :] * (by_i.reshape(-1, N) @ (w * nu2)).reshape(-1, N)
         if by_j is None:                             # once per inner fit: no (j, i) copy
@@ -225,18 +274,15 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
             j2 = w[None, :] * (by_j.reshape(-1, N) @ (v * nu1)).reshape(-1, N)
         return np.column_stack([d_nu1, j2[:, :half] + j2[:, ::-1][:, :half]])
 
-    scale_d = np.concatenate([np.full(N, max(float(np.max(start.parameters['nu_1'])), 1e-300)),
-                              np.ones(half)])
-    state = {'d': np.concatenate([start.parameters['nu_1'],
-                                  np.asarray(start.parameters['nu_2'])[:half]])}
-    calls = [0]
-
-    def inner(log_theta: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        # Densities for fixed (eta, beta, tau): bounded least squares, warm-started.
-        flat = rows_of(log_theta)
-        small_rows, small_target = compress(flat, target) if use_compression else \
+    # -- inner and outer fits -------------------------------------------------------------
+    def inner(self, log_theta: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fit the densities for fixed ``(eta, beta, tau)``: bounded, warm-started."""
+        from scipy.optimize import least_squares
+        N, v, w, target = self.N, self.v, self.w, self.target
+        flat = self.rows_of(log_theta)
+        small_rows, small_target = compress(flat, target) if self.compressed else \
             (flat, target)
-        small = both_ways(small_rows)
+        small = self.both_ways(small_rows)
 
         def split(d: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
             return d[:N], np.concatenate([d[N:], d[N:][::-1]])
@@ -245,45 +291,45 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
             nu1, nu2 = split(d)
             return small_rows @ np.outer(v * nu1, w * nu2).ravel() - small_target
 
-        sol_d = least_squares(fun_d, state['d'], jac=lambda d: density_jacobian(small, *split(d)),
-                              bounds=(0.0, np.inf), method='trf', x_scale=scale_d,
+        sol_d = least_squares(fun_d, self.d,
+                              jac=lambda d: self.density_jacobian(small, *split(d)),
+                              bounds=(0.0, np.inf), method='trf', x_scale=self.scale_d,
                               max_nfev=20, tr_solver='exact')
-        state['d'] = sol_d.x
+        self.d = sol_d.x
         nu1, nu2 = split(sol_d.x)
         residual = flat @ np.outer(v * nu1, w * nu2).ravel() - target
-        return residual, density_jacobian((flat.reshape(-1, N, N), None), nu1, nu2), sol_d.x
+        return residual, self.density_jacobian((flat.reshape(-1, N, N), None), nu1, nu2), \
+            sol_d.x
 
-    memo: dict = {}
-    names = ('eta', 'beta', 'tau')
-    full0 = np.log([start.parameters['eta'], start.parameters['eta'] * beta, tau])
-    outer = slice(0, 3) if free_eta else slice(1, 3)
-
-    def full(theta: np.ndarray) -> np.ndarray:
-        out = full0.copy()
-        out[outer] = theta
+    def full(self, theta: np.ndarray) -> np.ndarray:
+        """Return all three log parameters, the held ones from the start."""
+        out = self.full0.copy()
+        out[self.outer] = theta
         return out
 
-    def fun(theta: np.ndarray) -> np.ndarray:
-        calls[0] += 1
-        say(calls[0], max_evaluations * len(tau_starts), f'thermal N={N}')
-        r, J_d, d = inner(full(theta))
-        memo.update(key=tuple(theta), r=r, J_d=J_d, d=d)
+    def fun(self, theta: np.ndarray) -> np.ndarray:
+        """Return the residual at ``theta`` (the inner fit's), remembering its Jacobian."""
+        self.calls += 1
+        self.say(self.calls, self.total, f'thermal N={self.N}')
+        r, J_d, d = self.inner(self.full(theta))
+        self.memo.update(key=tuple(theta), r=r, J_d=J_d, d=d)
         return r
 
-    def jac(theta: np.ndarray) -> np.ndarray:
-        # Kaufman's variable-projection Jacobian: the derivative of the prediction at
-        # fixed densities, projected off the span of the density columns (the inner
-        # optimum absorbs that part).  Free densities only: bounds hold the rest.
-        if memo.get('key') != tuple(theta):
-            fun(theta)
-        r, J_d, d = memo['r'], memo['J_d'], memo['d']
-        x = np.concatenate([full(theta), d])
-        base = r + target
+    def jac(self, theta: np.ndarray) -> np.ndarray:
+        """Return Kaufman's variable-projection Jacobian at ``theta``."""
+        # The derivative of the prediction at fixed densities, projected off the span
+        # of the density columns (the inner optimum absorbs that part).  Free densities
+        # only: bounds hold the rest.
+        if self.memo.get('key') != tuple(theta):
+            self.fun(theta)
+        r, J_d, d = self.memo['r'], self.memo['J_d'], self.memo['d']
+        x = np.concatenate([self.full(theta), d])
+        base = r + self.target
         cols = []
-        for q in range(3)[outer]:
+        for q in range(3)[self.outer]:
             shifted = x.copy()
             shifted[q] += LOG_STEP
-            cols.append((predict(shifted) - base) / LOG_STEP)
+            cols.append((self.predict(shifted) - base) / LOG_STEP)
         J = np.column_stack(cols)
         free = J_d[:, d > 0.0]
         if free.shape[1]:
@@ -291,41 +337,50 @@ def fit_thermal(field: npt.ArrayLike, polarization: npt.ArrayLike, dt: npt.Array
             J = J - Q @ (Q.T @ J)
         return J
 
-    lower = np.log([THERMAL_BOUNDS['eta'][0], THERMAL_BOUNDS['eta'][0] * THERMAL_BOUNDS['beta'][0],
-                    THERMAL_BOUNDS['tau'][0]])
-    upper = np.log([THERMAL_BOUNDS['eta'][1], THERMAL_BOUNDS['eta'][1] * THERMAL_BOUNDS['beta'][1],
-                    THERMAL_BOUNDS['tau'][1]])
-    # The residual has a flat valley along tau (measured on the Chapter 7 runs: R
-    # 1.08e-3 C/m^2 for tau from 0.04 to 1.1 ms, 1.2e-3 where a start at tau ended):
-    # the search runs from each start and the lowest residual wins.
-    d0 = state['d'].copy()
-    best = None
-    for factor in tau_starts:
-        state['d'] = d0.copy()
-        start_full = full0.copy()
-        start_full[2] += np.log(factor)
-        theta0 = np.clip(start_full, lower + 1e-9, upper - 1e-9)[outer]
-        # Tolerances 1e-6: the log parameters to 1e-6 relative, the cost to 1e-6 of itself.
-        sol = least_squares(fun, theta0, jac=jac, bounds=(lower[outer], upper[outer]),
-                            method='trf', max_nfev=max_evaluations,
-                            x_scale=np.ones(theta0.size), ftol=1e-6, xtol=1e-6)
-        if memo.get('key') != tuple(sol.x):
-            fun(sol.x)
-        cost = float(np.sum(memo['r'] ** 2))
-        if best is None or cost < best[0]:
-            best = (cost, sol, np.concatenate([full(sol.x), memo['d']]))
-    assert best is not None
-    _, sol, x_best = best
-    sol.x = x_best
-    model = model_of(sol.x)
-    eta_, beta_, tau_, nu1, nu2 = unpack(sol.x)
-    pred = ThermalHysteresis(model).run(E, steps)[keep]
-    R = float(np.sqrt(np.mean((pred - target) ** 2)))
-    at_bound = [n for q, n in list(enumerate(names))[outer]
-                if min(sol.x[q] - lower[q], upper[q] - sol.x[q]) < 1e-6]
-    message = str(sol.message)
-    if at_bound:
-        message += f'; {", ".join(at_bound)} at the search bound: the data do not determine it'
-    return FitResult(model, R, bool(sol.success) and not at_bound, message, int(sol.nfev),
-                     {'eta': eta_, 'beta': beta_, 'tau': tau_, 'nu_1': nu1, 'nu_2': nu2,
-                      'start_residual': start.residual})
+    def search(self, tau_starts: Sequence[float], max_evaluations: int):
+        """Run the outer fit from each ``tau`` start; return the lowest residual's solution.
+
+        Its ``x`` is the whole parameter vector, densities included.
+        """
+        from scipy.optimize import least_squares
+        lower, upper, outer = self.lower, self.upper, self.outer
+        # The residual has a flat valley along tau (measured on the Chapter 7 runs: R
+        # 1.08e-3 C/m^2 for tau from 0.04 to 1.1 ms, 1.2e-3 where a start at tau ended):
+        # the search runs from each start and the lowest residual wins.
+        d0 = self.d.copy()
+        best = None
+        for factor in tau_starts:
+            self.d = d0.copy()
+            start_full = self.full0.copy()
+            start_full[2] += np.log(factor)
+            theta0 = np.clip(start_full, lower + 1e-9, upper - 1e-9)[outer]
+            # Tolerances 1e-6: the log parameters to 1e-6 relative, the cost to 1e-6 of itself.
+            sol = least_squares(self.fun, theta0, jac=self.jac,
+                                bounds=(lower[outer], upper[outer]), method='trf',
+                                max_nfev=max_evaluations, x_scale=np.ones(theta0.size),
+                                ftol=1e-6, xtol=1e-6)
+            if self.memo.get('key') != tuple(sol.x):
+                self.fun(sol.x)
+            cost = float(np.sum(self.memo['r'] ** 2))
+            if best is None or cost < best[0]:
+                best = (cost, sol, np.concatenate([self.full(sol.x), self.memo['d']]))
+        assert best is not None
+        _, sol, x_best = best
+        sol.x = x_best
+        return sol
+
+    def result(self, sol, start: FitResult) -> FitResult:
+        """Return the fit of ``sol`` (a :meth:`search` solution), its residual and verdict."""
+        model = self.model_of(sol.x)
+        eta_, beta_, tau_, nu1, nu2 = self.unpack(sol.x)
+        pred = ThermalHysteresis(model).run(self.E, self.steps)[self.keep]
+        R = float(np.sqrt(np.mean((pred - self.target) ** 2)))
+        at_bound = [n for q, n in list(enumerate(('eta', 'beta', 'tau')))[self.outer]
+                    if min(sol.x[q] - self.lower[q], self.upper[q] - sol.x[q]) < 1e-6]
+        message = str(sol.message)
+        if at_bound:
+            message += (f'; {", ".join(at_bound)} at the search bound: the data do not '
+                        'determine it')
+        return FitResult(model, R, bool(sol.success) and not at_bound, message, int(sol.nfev),
+                         {'eta': eta_, 'beta': beta_, 'tau': tau_, 'nu_1': nu1, 'nu_2': nu2,
+                          'start_residual': start.residual})
