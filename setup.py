@@ -78,6 +78,7 @@ setup(
         'tqdm>=4.60',
         'pyarrow>=14',
         'distributed>=2024.1',
+        'cryptography>=41',
         'gwyfile>=0.3',
         'gsffile>=0.5',
     ],

@@ -96,6 +96,15 @@ def test_draws_are_reproducible_checked_and_shared_by_the_grid():
     (['--workers', '0'], '--workers must be >= 1'),
     (['--draw', 'hysteresis.eta=normal(1e7,1e5)'], '--draw needs --draws'),
     (['--scheduler', 'tcp://127.0.0.1:9'], 'cannot reach the Dask scheduler tcp://127.0.0.1:9'),
+    (['--scheduler', 'tcp://192.0.2.1:8786'], 'plain TCP to another host: .* Use a tls://'),
+    (['--scheduler', 'worker.example.org:8786'], 'plain TCP to another host'),
+    (['--scheduler', 'tls://127.0.0.1:9'], 'is a TLS scheduler: give --tls-ca-file, --tls-cert'),
+    (['--scheduler', 'tcp://127.0.0.1:9', '--tls-ca-file', CONFIG, '--tls-cert', CONFIG,
+      '--tls-key', CONFIG], r'--tls-\* given, but tcp://127.0.0.1:9 is not a tls://'),
+    (['--tls-cert', CONFIG], 'TLS needs all of .* missing --tls-ca-file, --tls-key'),
+    (['--scheduler', 'tls://127.0.0.1:9', '--tls-ca-file', '/nonexistent/ca.pem',
+      '--tls-cert', CONFIG, '--tls-key', CONFIG], '--tls-ca-file /nonexistent/ca.pem: cannot'),
+    (['--insecure'], '--tls-\\* and --insecure are for --scheduler'),
 ])
 def test_bad_input_exits_2_with_one_line_and_starts_nothing(tmp_path, capsys, args, match):
     out = tmp_path / 'study'
@@ -117,7 +126,7 @@ def test_local_cluster_rows_equal_the_offline_engine_and_failures_are_rows(tmp_p
     assert len(got) == 4
     assert [r['controller.Kc'] for r in got] == ['200.0', '200.0', '300.0', '300.0']
     for row in got:
-        assert row['worker'].startswith('tcp://')
+        assert row['worker'].startswith('tls://127.0.0.1:')
         if row['amplifier.E_min'] == '3500000.0':
             assert 'E_min' in row['error'] and row['max_error_m'] == 'nan'
             continue
@@ -175,13 +184,66 @@ def stop(*procs):
             proc.wait()
 
 
+def test_the_local_cluster_listens_on_the_loopback_and_admits_only_its_own_credentials():
+    import psutil
+    from distributed import Client
+    from distributed.security import Security
+
+    from afm_controllers.sweep_cluster import local_cluster
+    me = psutil.Process()
+    with local_cluster(2) as cluster:
+        assert cluster.scheduler_address.startswith('tls://127.0.0.1:')
+        with Client(cluster, timeout=30) as client:
+            client.wait_for_workers(2, timeout=60)
+            assert client.submit(sum, [1, 2], pure=False).result() == 3
+        processes = [me] + me.children(recursive=True)
+        listening = [c.laddr for p in processes for c in p.net_connections(kind='inet')
+                     if c.status == psutil.CONN_LISTEN]
+        # The scheduler (TLS and HTTP), two nannies, two workers (TLS and HTTP each).
+        assert len(listening) >= 5
+        assert {addr.ip for addr in listening} == {'127.0.0.1'}, listening
+        assert all(addr.port != 8787 for addr in listening)
+        # Another user of this machine: no credentials, or credentials of their own.
+        for security in (None, Security.temporary()):
+            with pytest.raises((OSError, TimeoutError, TypeError)):
+                Client(cluster.scheduler_address, timeout=3, security=security)
+
+
+def test_tls_credentials_are_written_owner_only_and_never_over_a_file(tmp_path, capsys):
+    folder = tmp_path / 'tls'
+    with pytest.raises(SystemExit) as done:
+        sweep(['--tls-credentials', str(folder)])
+    assert done.value.code == 0
+    assert '--tls-ca-file, --tls-cert and --tls-key' in capsys.readouterr().out
+    assert oct((folder / 'key.pem').stat().st_mode & 0o777) == '0o600'
+    assert 'BEGIN CERTIFICATE' in (folder / 'cert.pem').read_text()
+    before = (folder / 'key.pem').read_bytes()
+    with pytest.raises(SystemExit) as again:
+        sweep(['--tls-credentials', str(folder)])
+    assert again.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'ca.pem exists: remove it or choose another folder' in err
+    assert (folder / 'key.pem').read_bytes() == before
+
+
 @pytest.fixture
 def dask_cluster(tmp_path):
-    """Start a ``dask scheduler`` and two ``dask worker`` processes on localhost."""
+    """Start a TLS ``dask scheduler`` and two ``dask worker`` processes on localhost.
+
+    Yields the address, the worker addresses and the ``--tls-*`` options.
+    """
+    with pytest.raises(SystemExit) as made:
+        sweep(['--tls-credentials', str(tmp_path / 'tls')])
+    assert made.value.code == 0
+    tls = []
+    for option, name in (('--tls-ca-file', 'ca.pem'), ('--tls-cert', 'cert.pem'),
+                         ('--tls-key', 'key.pem')):
+        tls += [option, str(tmp_path / 'tls' / name)]
     info = tmp_path / 'scheduler.json'
     log = open(tmp_path / 'dask.log', 'w')
     procs = [start([str(BIN / 'dask'), 'scheduler', '--scheduler-file', str(info), '--host',
-                    '127.0.0.1', '--port', '0', '--no-dashboard'], log)]
+                    '127.0.0.1', '--port', '0', '--protocol', 'tls', *tls, '--no-dashboard',
+                    '--dashboard-address', '127.0.0.1:0'], log)]
     try:
         deadline = time.monotonic() + 60
         while not info.exists():
@@ -189,13 +251,16 @@ def dask_cluster(tmp_path):
             time.sleep(0.1)       # polling a file the scheduler writes: it has no other signal
         for name in ('w1', 'w2'):
             procs.append(start([str(BIN / 'dask'), 'worker', '--scheduler-file', str(info),
-                                '--nthreads', '1', '--no-dashboard', '--name', name], log))
+                                '--nthreads', '1', '--no-dashboard', '--name', name,
+                                '--host', '127.0.0.1', *tls], log))
         from distributed import Client
+
+        from afm_controllers.sweep_cluster import tls_security
         address = json.loads(info.read_text())['address']
-        with Client(address, timeout=30) as client:
+        with Client(address, timeout=30, security=tls_security(*tls[1::2])) as client:
             client.wait_for_workers(2, timeout=60)
             workers = set(client.scheduler_info()['workers'])
-        yield address, workers
+        yield address, workers, tls
     finally:
         stop(*procs[1:])          # the workers first, so none waits for a scheduler gone
         stop(procs[0])
@@ -203,11 +268,13 @@ def dask_cluster(tmp_path):
 
 
 def test_a_running_scheduler_with_two_workers_returns_the_serial_rows(tmp_path, dask_cluster):
-    address, workers = dask_cluster
+    address, workers, tls = dask_cluster
+    assert address.startswith('tls://127.0.0.1:')
     out = tmp_path / 'remote'
     assert sweep(['--params', CONFIG, '--output', str(out), *SHORT, '--controller', 'pi',
                   '--set', 'controller.Kc=150,350', '--draw', 'sensor.seed=randint(0,999)',
-                  '--draws', '2', '--seed', '7', '--scheduler', address, '--quiet']) == 0
+                  '--draws', '2', '--seed', '7', '--scheduler', address, *tls,
+                  '--quiet']) == 0
     got = rows(out)
     assert len(got) == 4 and {r['draw'] for r in got} == {'0', '1'}
     for row in got:

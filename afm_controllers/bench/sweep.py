@@ -5,7 +5,8 @@ over a grid of ``weights.Wd.gain``, so every run designs its controller, as in
 a tuning study.  Measured in one run, in this order: the same runs serially in
 this process (the per-run cost), on a ``LocalCluster`` of 1 and of 2 worker
 processes (after one warm-up run per worker: imports, compiled kernels), the
-scheduler's overhead per task (no-op tasks on the 2 workers), and one run of
+scheduler's overhead per task (no-op tasks on the 2 workers, over the
+cluster's TLS and, beside it, over plain TCP), and one run of
 the length a study uses (``--study-duration``).  From them it prints what a
 1,000-run study would cost on 50 workers: ``ceil(1000 / 50)`` runs per worker
 plus 1,000 tasks through one scheduler.
@@ -21,7 +22,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 from afm_controllers.cli.sim import load_closed_loop
-from afm_controllers.cli.sweep import local_cluster
+from afm_controllers.sweep_cluster import local_cluster
 from afm_controllers.sweep import Study, parse_set, run_one
 
 __all__ = ['main']
@@ -40,7 +41,7 @@ def _study(duration: float, runs: int) -> Study:
 
 
 def _on_cluster(study: Study, workers: int) -> Dict[str, Any]:
-    from distributed import Client, wait
+    from distributed import Client
     with local_cluster(workers) as cluster, Client(cluster) as client:
         warm = study.sections_for(study.runs()[0])
         # One warm-up run on every worker: imports, kernels, a first synthesis.
@@ -54,11 +55,23 @@ def _on_cluster(study: Study, workers: int) -> Dict[str, Any]:
         out: Dict[str, Any] = {'runs_per_s': len(runs) / elapsed, 'elapsed': elapsed,
                                'errors': sum(1 for r in rows if r['error'])}
         if workers > 1:
-            n = 2000
-            t0 = time.perf_counter()
-            wait([client.submit(_noop, pure=False) for _ in range(n)])
-            out['overhead'] = (time.perf_counter() - t0) / n
+            out['overhead'] = _overhead(client)
     return out
+
+
+def _overhead(client, n: int = 2000) -> float:
+    """Return the seconds per no-op task through ``client``'s scheduler."""
+    from distributed import wait
+    t0 = time.perf_counter()
+    wait([client.submit(_noop, pure=False) for _ in range(n)])
+    return (time.perf_counter() - t0) / n
+
+
+def _plain_tcp_overhead(workers: int) -> float:
+    from distributed import Client
+    with local_cluster(workers, tls=False) as cluster, Client(cluster) as client:
+        client.wait_for_workers(workers)
+        return _overhead(client)
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -81,6 +94,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     serial = (time.perf_counter() - t0) / len(sections)
     one = _on_cluster(study, 1)
     two = _on_cluster(study, 2)
+    plain = _plain_tcp_overhead(2)
     t0 = time.perf_counter()
     run_one(sections[0], args.study_duration, args.study_duration / 2, None, None)
     per_study_run = time.perf_counter() - t0
@@ -98,7 +112,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     per_worker = math.ceil(1000 / 50)
     estimate = per_worker * per_study_run + 1000 * overhead
     print()
-    print(f'scheduler overhead per task (2,000 no-op tasks, 2 workers): {overhead * 1e3:.2f} ms')
+    print(f'scheduler overhead per task (2,000 no-op tasks, 2 workers): {overhead * 1e3:.2f} ms '
+          f'over TLS (the cluster afm-sweep starts), {plain * 1e3:.2f} ms over plain TCP '
+          f'({overhead / plain:.2f}x)')
     print(f'one {args.study_duration:g} s run (H-infinity design + loop): {per_study_run:.2f} s')
     print(f'1,000 such runs on 50 workers: {per_worker} runs per worker x {per_study_run:.2f} s '
           f'+ 1,000 tasks x {overhead * 1e3:.2f} ms = {estimate:.0f} s '

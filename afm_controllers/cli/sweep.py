@@ -5,17 +5,20 @@ with the base file's parameters and that run's values; see
 :mod:`afm_controllers.sweep` for the grid, the draws and the parameter names,
 and :mod:`afm_controllers.sweep_store` for the results folder and resuming.
 Without ``--scheduler`` a ``LocalCluster`` of ``--workers`` processes (default:
-the core count) runs them; with ``--scheduler tcp://HOST:PORT`` an existing
-cluster does (``dask scheduler``, ``dask worker`` on other machines, each with
-this package installed and the parameter file's paths readable).  Every value
-is checked before anything is submitted: exit 2 with one line.  Ctrl-C cancels
+the core count) runs them, on the loopback and over TLS with credentials of its
+own; with ``--scheduler`` an existing cluster does (``dask scheduler``, ``dask
+worker`` on other machines, each with this package installed and the parameter
+file's paths readable): ``tls://HOST:PORT`` with ``--tls-ca-file``,
+``--tls-cert`` and ``--tls-key`` (``--tls-credentials DIR`` writes a set), or
+plain ``tcp://`` on the loopback (elsewhere only with ``--insecure``); see
+:mod:`afm_controllers.sweep_cluster`.  Every value is checked before anything
+is submitted: exit 2 with one line.  Ctrl-C cancels
 what is queued, keeps the finished rows (exit 130); the same command resumes.
 """
 
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import shlex
 import signal
@@ -27,15 +30,14 @@ from afm_controllers.errors import ControllerError
 from afm_controllers.schema import CONTROLLER_TYPES
 from afm_controllers.sweep import (Run, Study, SweepError, parse_draw, parse_set, run_one,
                                    study_kind)
+from afm_controllers.sweep_cluster import (check_address, connect, local_cluster,
+                                           tls_security, write_credentials)
 from afm_controllers.sweep_report import write_report
 from afm_controllers.sweep_store import ResultsFolder
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
-__all__ = ['main', 'parser', 'local_cluster']
-
-#: One thread of BLAS per worker process: the workers are the parallelism.
-_WORKER_ENV = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
+__all__ = ['main', 'parser']
 
 
 def parser() -> argparse.ArgumentParser:
@@ -58,14 +60,39 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--output', required=True, help='results folder (resumed if it holds '
                    'this study)')
     where = p.add_mutually_exclusive_group()
-    where.add_argument('--scheduler', metavar='ADDRESS', help='run on this Dask scheduler '
-                       '(tcp://host:port)')
+    where.add_argument('--scheduler', metavar='ADDRESS', help='run on this Dask scheduler: '
+                       'tls://host:port with the --tls-* files, or tcp://127.0.0.1:port')
     where.add_argument('--workers', type=int, help='local cluster size (default: the cores)')
+    tls = p.add_argument_group('a TLS scheduler (the files dask scheduler and dask worker '
+                               'were given)')
+    tls.add_argument('--tls-ca-file', metavar='PEM', help='CA certificate(s)')
+    tls.add_argument('--tls-cert', metavar='PEM', help='this client\'s certificate')
+    tls.add_argument('--tls-key', metavar='PEM', help='this client\'s private key')
+    tls.add_argument('--insecure', action='store_true', help='allow a plain tcp:// '
+                     'scheduler on another host (unauthenticated: anyone who can reach it '
+                     'can run code there)')
+    tls.add_argument('--tls-credentials', metavar='DIR', action=_WriteCredentials,
+                     help='write a new ca.pem, cert.pem and key.pem for a TLS cluster into '
+                     'DIR and exit')
     p.add_argument('--retries', type=int, default=1, help='re-runs of a task whose worker '
                    'failed (a run whose parameters fail is a row, not retried)')
     p.add_argument('--force', action='store_true', help='start over in --output')
     add_progress_options(p)
     return p
+
+
+class _WriteCredentials(argparse.Action):
+    """``--tls-credentials DIR``: write the files and exit, as ``--version`` would."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        try:
+            paths = write_credentials(str(values))
+        except SweepError as err:
+            parser.exit(2, f'afm-sweep: error: {err}\n')
+        print(f'afm-sweep: wrote {paths["ca"]}, {paths["cert"]} and {paths["key"]} '
+              '(owner-only); give them to dask scheduler, dask worker and afm-sweep as '
+              '--tls-ca-file, --tls-cert and --tls-key')
+        parser.exit(0)
 
 
 def _study(args: argparse.Namespace) -> Study:
@@ -95,40 +122,26 @@ def _study(args: argparse.Namespace) -> Study:
                  filter_kind=args.filter)
 
 
-def _client(args: argparse.Namespace):
+def _security(args: argparse.Namespace):
+    """Return the ``--tls-*`` files' ``Security`` (or None), once ``--scheduler`` is checked."""
+    security = tls_security(args.tls_ca_file, args.tls_cert, args.tls_key)
+    if args.scheduler:
+        check_address(args.scheduler, security, allow_insecure=args.insecure)
+    elif security is not None or args.insecure:
+        raise SweepError('--tls-* and --insecure are for --scheduler; the local cluster '
+                         'makes credentials of its own')
+    return security
+
+
+def _client(args: argparse.Namespace, security):
     """Return ``(client, cluster or None, worker count)``."""
     from distributed import Client
     if args.scheduler:
-        try:
-            client = Client(args.scheduler, timeout=10)
-        except (OSError, TimeoutError) as err:
-            raise SweepError(f'cannot reach the Dask scheduler {args.scheduler}: {err}') from err
-        try:
-            client.wait_for_workers(1, timeout=60)
-        except TimeoutError as err:
-            client.close()
-            raise SweepError(f'the Dask scheduler {args.scheduler} has had no worker for 60 s '
-                             '(start one: dask worker ' + args.scheduler + ')') from err
-        return client, None, len(client.scheduler_info()['workers'])
+        client, workers = connect(args.scheduler, security, allow_insecure=args.insecure)
+        return client, None, workers
     workers = args.workers or os.cpu_count() or 1
     cluster = local_cluster(workers)
     return Client(cluster), cluster, workers
-
-
-def local_cluster(workers: int):
-    """Start a ``LocalCluster`` of ``workers`` one-thread processes that ignore SIGINT.
-
-    A terminal's Ctrl-C reaches the whole process group: this process, not each
-    worker, handles it (the workers inherit the ignored signal).
-    """
-    from distributed import LocalCluster
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                            dashboard_address=None, silence_logs=logging.ERROR,
-                            env=_WORKER_ENV)
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def _submit(client, study: Study, runs: List[Run], retries: int) -> Dict[Any, Run]:
@@ -170,6 +183,7 @@ def _main(argv: Optional[List[str]]) -> int:
     args = parser().parse_args(argv)
     command = 'afm-sweep ' + ' '.join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     try:
+        security = _security(args)
         study = _study(args)
         folder = ResultsFolder(args.output, study, force=args.force)
         runs = study.runs()
@@ -184,7 +198,7 @@ def _main(argv: Optional[List[str]]) -> int:
     client, cluster, workers = None, None, 0
     if pending:
         try:
-            client, cluster, workers = _client(args)
+            client, cluster, workers = _client(args, security)
         except SweepError as err:
             print(f'afm-sweep: error: {err}', file=sys.stderr)
             return 2
