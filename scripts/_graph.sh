@@ -18,8 +18,24 @@ afm_find_bin() {
 
 afm_private_dds() {
     # A private DDS domain on this host unless the caller chose one (--domain-id / env).
+    # LOCALHOST, the default, keeps every socket on the loopback through a Fast DDS profile:
+    # the rmw's own LOCALHOST mode limits discovery, yet binds 0.0.0.0 and the LAN address.
+    # AFM_DDS_SCOPE says which the nodes got.
     export ROS_DOMAIN_ID="${AFM_DOMAIN_ID:-$(( 100 + $$ % 100 ))}"
-    export ROS_AUTOMATIC_DISCOVERY_RANGE="${AFM_DISCOVERY_RANGE:-LOCALHOST}"
+    local range="${AFM_DISCOVERY_RANGE:-LOCALHOST}"
+    AFM_DDS_SCOPE="$range"
+    if [[ "$range" == LOCALHOST ]]; then
+        if [[ "${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}" != rmw_fastrtps_cpp ]]; then
+            AFM_DDS_SCOPE="LOCALHOST; $RMW_IMPLEMENTATION may bind every interface"
+        elif [[ -n "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ]]; then
+            AFM_DDS_SCOPE="LOCALHOST, with your FASTRTPS_DEFAULT_PROFILES_FILE"
+        else
+            export FASTRTPS_DEFAULT_PROFILES_FILE="$AFM_REPO/config/fastdds_loopback.xml"
+            range=SYSTEM_DEFAULT        # the profile decides; the rmw adds nothing
+            AFM_DDS_SCOPE="loopback only"
+        fi
+    fi
+    export ROS_AUTOMATIC_DISCOVERY_RANGE="$range"
 }
 
 declare -a AFM_PIDS=() AFM_NAMES=()

@@ -35,7 +35,7 @@ case "$FILTER" in ""|model|linear|none) ;; *) echo "error: --filter must be mode
 BIN="$(afm_find_bin)"
 afm_private_dds
 afm_setup
-echo "closed loop on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($ROS_AUTOMATIC_DISCOVERY_RANGE), logs in $AFM_LOGS"
+echo "closed loop on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($AFM_DDS_SCOPE), logs in $AFM_LOGS"
 
 P=(--ros-args --params-file "$PARAMS")
 afm_start_recorder

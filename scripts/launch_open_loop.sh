@@ -49,7 +49,7 @@ OFFSET="$(as_double --offset "$OFFSET")"
 BIN="$(afm_find_bin)"
 afm_private_dds
 afm_setup
-echo "open loop on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($ROS_AUTOMATIC_DISCOVERY_RANGE), logs in $AFM_LOGS"
+echo "open loop on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($AFM_DDS_SCOPE), logs in $AFM_LOGS"
 
 afm_start_recorder
 afm_start field_source "$BIN/field_source" --ros-args -p "waveform.type:=$WAVEFORM" \

@@ -63,7 +63,7 @@ DURATION="$("$BIN/afm-scan" --params "$PARAMS" "${SCAN_ARGS[@]}" --graph-params 
 if (( ! FORCE )) && [[ -e "$OUTPUT/scan.gwy" ]]; then
     echo "error: $OUTPUT already holds scan.gwy; refusing to overwrite (use --force)" >&2; exit 2
 fi
-echo "scan on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($ROS_AUTOMATIC_DISCOVERY_RANGE): $DURATION s of" \
+echo "scan on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($AFM_DDS_SCOPE): $DURATION s of" \
      "simulated time, logs in $AFM_LOGS"
 
 P=(--ros-args --params-file "$GRAPH")

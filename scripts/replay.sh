@@ -68,7 +68,7 @@ fi
 BIN="$(afm_find_bin)"
 afm_private_dds
 afm_setup
-echo "replay on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($ROS_AUTOMATIC_DISCOVERY_RANGE), logs in $AFM_LOGS"
+echo "replay on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($AFM_DDS_SCOPE), logs in $AFM_LOGS"
 
 if [[ -z "$STAGE_PARAMS" ]]; then
     afm_start replay "$BIN/replay" --ros-args -p "bag:=$SOURCE_BAG" -p "rate:=$RATE" \

@@ -277,6 +277,22 @@ def test_closed_loop_script_runs_the_shell_config_designed_for_the_shell(tmp_pat
     assert "actuator: 'shell'" in BagReader(bag).parameters()['/stage_sim']
 
 
+def test_the_launched_graph_keeps_every_socket_on_the_loopback(tmp_path):
+    import psutil
+    run = Script('launch_closed_loop.sh', '--no-record', '--controller', 'pi',
+                 '--duration', '100')
+    run.wait_for('running')
+    assert '(loopback only)' in run.output
+    nodes = [psutil.Process(pid) for pid in session_members(run.proc.pid)
+             if pid != run.proc.pid]
+    sockets = [(p.name(), c.laddr) for p in nodes for c in p.net_connections(kind='inet')]
+    run.proc.send_signal(signal.SIGINT)
+    assert run.finish(timeout=90) == 130, run.output
+    # Each of the four nodes opens its DDS sockets: discovery, user data, the SHM port lock.
+    assert len({name for name, _ in sockets}) >= 4 and len(sockets) >= 12, sockets
+    assert [s for s in sockets if s[1].ip != '127.0.0.1'] == [], sockets
+
+
 @pytest.mark.parametrize('signals', [(signal.SIGINT,), (signal.SIGINT, signal.SIGINT),
                                      (signal.SIGTERM,)],
                          ids=['Ctrl-C', 'double Ctrl-C', 'SIGTERM'])
