@@ -47,7 +47,7 @@ from typing import Tuple
 __all__ = ['TopicSpec', 'message_class', 'FIELD_COMMAND', 'MEASUREMENT', 'TRUTH', 'CLOCK',
            'DIAGNOSTICS', 'REFERENCE', 'COMMAND', 'TRUTH_FIELDS', 'ALL_TOPICS',
            'SCAN_IMAGE_TRACE', 'SCAN_IMAGE_RETRACE',
-           'CONTROL_QOS_DEPTH', 'WRITER_HISTORY_DEPTH']
+           'CONTROL_QOS_DEPTH', 'WRITER_HISTORY_DEPTH', 'starts_a_new_run']
 
 #: Depth of the keep-last history a reader keeps on the control path.
 CONTROL_QOS_DEPTH = 10
@@ -58,6 +58,23 @@ CONTROL_QOS_DEPTH = 10
 #: repair, from this history.  With 10, such a late match lost the first 55-61 of 300
 #: messages in 4 of 12 starts here; with 1000, none in 32 (``docs/decisions.md``).
 WRITER_HISTORY_DEPTH = 1000
+
+
+def starts_a_new_run(stamp_ns: int, last_ns: int) -> bool:
+    """Return whether a per-step message stamped ``stamp_ns`` begins a new run.
+
+    The stage owns simulation time and starts every run at ``t_0 = 0``, so a stamp 0
+    after a later step (``last_ns > 0``) means a new stage (a restart) began a run: a
+    node downstream starts over as a fresh one would.  It is never a late duplicate of
+    the old run's step 0: one writer's reliable messages arrive in order.
+
+    Examples
+    --------
+    >>> starts_a_new_run(0, 400_000), starts_a_new_run(0, 0), starts_a_new_run(100, 400)
+    (True, False, False)
+    """
+    return stamp_ns == 0 and last_ns > 0
+
 
 #: Order of the quantities in a ``stage/truth`` message.
 TRUTH_FIELDS: Tuple[str, ...] = ('displacement', 'velocity', 'polarization', 'field',

@@ -61,6 +61,23 @@ def start_graph(procs, config, *stage_args):
     procs.start('stage_sim', '--ros-args', '--params-file', config, *stage_args)
 
 
+def offline_run(config, steps):
+    """Return the offline engine's run of ``config``'s loop over ``steps`` steps."""
+    sec = load_closed_loop(config)
+    stage = stage_from_parameters(sec['stage_sim'])
+    controller, _ = make_controller(dict(sec['controller'], control_period=stage.period))
+    return run_closed_loop(stage, controller, make_filter(sec['inverse_filter']),
+                           make_reference(sec['reference']), steps)
+
+
+def assert_equals_offline(measurements, config, steps):
+    """Assert the first ``steps`` measurements (by stamp) are the offline run's; return them."""
+    got = np.array([measurements[k * PERIOD_NS] for k in range(steps)])
+    np.testing.assert_allclose(got, offline_run(config, steps).measurement, rtol=0,
+                               atol=1e-12 * 40e-6)
+    return got
+
+
 def test_four_process_loop_equals_the_offline_engine(config, procs):
     steps = 600
     # Step 0 is compared too: the stage waits for controller, reference and this test.
@@ -70,13 +87,7 @@ def test_four_process_loop_equals_the_offline_engine(config, procs):
         driver.spin_until(lambda: steps * PERIOD_NS in driver.measurements, 90)
     finally:
         driver.close()
-    sec = load_closed_loop(config)
-    stage = stage_from_parameters(sec['stage_sim'])
-    controller, _ = make_controller(dict(sec['controller'], control_period=stage.period))
-    offline = run_closed_loop(stage, controller, make_filter(sec['inverse_filter']),
-                              make_reference(sec['reference']), steps)
-    got = np.array([driver.measurements[k * PERIOD_NS] for k in range(steps)])
-    np.testing.assert_allclose(got, offline.measurement, rtol=0, atol=1e-12 * 40e-6)
+    got = assert_equals_offline(driver.measurements, config, steps)
     assert np.ptp(got) > 5e-6
 
 
@@ -212,11 +223,7 @@ def test_composed_loop_with_the_local_bus_equals_the_offline_engine(config, proc
     assert rc == 0, err
     seen = sorted(driver.measurements)
     steps = seen[-1] // PERIOD_NS + 1
-    sec = load_closed_loop(config)
-    stage = stage_from_parameters(sec['stage_sim'])
-    controller, _ = make_controller(dict(sec['controller'], control_period=stage.period))
-    offline = run_closed_loop(stage, controller, make_filter(sec['inverse_filter']),
-                              make_reference(sec['reference']), steps)
+    offline = offline_run(config, steps)
     got = np.array([driver.measurements[ns] for ns in seen])
     expected = offline.measurement[[ns // PERIOD_NS for ns in seen]]
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * 40e-6)
@@ -288,11 +295,7 @@ def test_a_restarted_controller_joins_the_running_stage_without_a_kick(config, p
     assert joined, err
     first = int(round(float(joined[1]) / 1e-4))          # the step it answered first
     assert first == stopped        # truth k+1 came from the old controller's command k
-    sec = load_closed_loop(config)
-    stage = stage_from_parameters(sec['stage_sim'])
-    pi, _ = make_controller(dict(sec['controller'], control_period=stage.period))
-    offline = run_closed_loop(stage, pi, make_filter(sec['inverse_filter']),
-                              make_reference(sec['reference']), first + 201)
+    offline = offline_run(config, first + 201)
     # Truth t_k is the offline run's displacement[k]: the same run up to the restart.
     before = range(first - 200, first + 1)
     x = np.array([driver.truth[k * PERIOD_NS]['displacement'] for k in before])
@@ -306,6 +309,41 @@ def test_a_restarted_controller_joins_the_running_stage_without_a_kick(config, p
     joined = np.max(np.abs(x - r))
     uninterrupted = np.max(np.abs(offline.displacement[after.start:after.stop] - r))
     assert joined < 1.25 * uninterrupted + 0.1e-6, (joined, uninterrupted)
+
+
+def test_a_stage_that_crashed_and_restarts_runs_its_new_run_as_a_fresh_graph_would(
+        config, procs):
+    # A new stage begins at t = 0; the controller, filter and reference, still running from
+    # the old run, start over, so the new run is the offline engine's from its first step
+    # (before, they took stamp 0 for an old step and the new stage waited for ever).
+    import os
+    import signal
+    start_graph(procs, config, '-p', 'start.measurement_subscribers:=3')
+    stage = procs.procs[3]
+    driver = Driver()
+    steps = 400
+    try:
+        driver.spin_until(lambda: len(driver.measurements) > 300, 90)
+        os.kill(stage.pid, signal.SIGKILL)                   # a crash, not a clean stop
+        stage.wait()
+        count = {'n': len(driver.measurements), 'since': time.monotonic()}
+
+        def drained():                                  # what it sent before has arrived
+            if len(driver.measurements) != count['n']:
+                count['n'], count['since'] = len(driver.measurements), time.monotonic()
+            return time.monotonic() - count['since'] > 0.5
+        driver.spin_until(drained, 30)
+        driver.measurements.clear()
+        procs.start('stage_sim', '--ros-args', '--params-file', config,
+                    '-p', 'start.measurement_subscribers:=3')
+        driver.spin_until(lambda: steps * PERIOD_NS in driver.measurements, 90)
+    finally:
+        driver.close()
+    assert_equals_offline(driver.measurements, config, steps)
+    for name, proc in zip(('inverse_filter', 'controller', 'reference'), procs.procs):
+        rc, _, err = procs.interrupt(proc)
+        assert rc == 0, err
+        assert 'the stage began a new run at t = 0 (it restarted)' in err, (name, err)
 
 
 def test_a_stalled_stage_is_an_error_in_every_peers_diagnostics_until_it_steps_again(

@@ -77,7 +77,8 @@ class ControllerNode(Node):
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, CONTROLLER_PARAMETERS)
         self.counters: Dict[str, int] = dict(steps=0, measurements=0, references=0, repeats=0,
-                                             rejected=0, designs=0, design_failures=0)
+                                             rejected=0, designs=0, design_failures=0,
+                                             restarts=0)
         self._pending: Optional[object] = None
         self._lock = threading.Lock()
         self._last_u = 0.0
@@ -321,10 +322,26 @@ class ControllerNode(Node):
         except MessageError:
             self.counters['rejected'] += 1
             return
+        if topics.starts_a_new_run(ns, self._done):
+            self._start_over()
         self._y[ns] = y
         self._watch.heard()
         self.counters['measurements'] += 1
         self._try_step(ns)
+
+    def _start_over(self) -> None:
+        """Start as a fresh controller would: the stage restarted and runs from t = 0."""
+        if self.controller is not None:
+            self.controller.reset()  # type: ignore[attr-defined]
+        self._last_u = 0.0
+        self._done = -1
+        self._filter_last, self._joining_since = None, None
+        for store in (self._y, self._r):      # the old run's pairs; a new r_0 stays
+            for old in [k for k in store if k > 0]:
+                del store[old]
+        self.counters['restarts'] += 1
+        self.get_logger().warn('the stage began a new run at t = 0 (it restarted): the '
+                               'controller starts over from its initial state')
 
     def _on_reference(self, msg) -> None:
         try:

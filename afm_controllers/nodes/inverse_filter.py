@@ -110,6 +110,28 @@ class InverseFilterNode(Node):
             old.close(wait=False)
         return SetParametersResult(successful=True)
 
+    def _start_over(self) -> None:
+        """Start as a fresh filter would: the stage restarted and runs from t = 0.
+
+        The truth of a new stage starts from its initial (virgin) state, so the model
+        inverse is built again from the running parameters to start from its own.
+        """
+        try:
+            new = make_filter(resolved_paths(self, schema_values(self, FILTER_PARAMETERS)))
+        except (ControllerError, AfmStageError) as err:     # the files changed meanwhile
+            self.get_logger().error(f'the stage began a new run, but the filter cannot be '
+                                    f'built again ({err}): it goes on from its state')
+            new = self.filter
+        old, self.filter = self.filter, new
+        if old is not new and hasattr(old, 'close'):
+            old.close(wait=False)
+        self._done, self._observed = -1, -1
+        self._last_field, self._last_command = 0.0, 0.0
+        self._recent.clear()
+        self._reported = 0
+        self.get_logger().warn('the stage began a new run at t = 0 (it restarted): the '
+                               'filter starts over from its initial state')
+
     def _listen_if_adaptive(self) -> None:
         # Only an adaptive filter needs the measurements: every other filter stays
         # off that topic (one more wake-up per step on the loop's critical path).
@@ -186,6 +208,8 @@ class InverseFilterNode(Node):
             self.get_logger().warn(f'command rejected: {err}', throttle_duration_sec=1.0)
             return
         self._watch.heard()
+        if topics.starts_a_new_run(ns, self._done):
+            self._start_over()
         if ns <= self._done:
             # The model inverse has state: a duplicate must not advance it again.
             self._pub.publish(convert.field_command(ns, self._last_field))

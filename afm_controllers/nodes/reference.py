@@ -98,6 +98,11 @@ class ReferenceNode(Node):
         except MessageError:
             return
         self._watch.heard()
+        if self._last_seen is not None and topics.starts_a_new_run(ns, self._last_seen):
+            # The stage restarted: start as a fresh reference node would.
+            self._period_ns, self._last_seen, self._published = None, None, -1
+            self.get_logger().warn('the stage began a new run at t = 0 (it restarted): '
+                                   'the reference starts over')
         # The step is learnt from consecutive stamps (no second copy of the
         # stage's period to fall out of step with it).  A re-published
         # measurement means a peer may have missed the answer (a controller
