@@ -279,3 +279,53 @@ def test_afm_identify_reports_the_residual_of_each_loop_the_csv_numbers(tmp_path
     line = next(x for x in header.splitlines() if 'residual (4.1) per loop' in x)
     values = [float(part.split(': ')[1]) for part in line.split('C/m^2): ')[1].split(', ')]
     assert len(values) == 7 and all(0.0 < v < 0.05 for v in values)
+
+
+def _quadratic(centre):
+    return (lambda x: (x - centre) ** 2), (lambda x: 2.0 * (x - centre))
+
+
+def _jumping_slope(centre):
+    # V has its minimum at centre, but the slope the solver reports jumps and never
+    # brackets it (positive far below, negative everywhere else): NNLS's envelope
+    # slope where the active set changes.
+    return (lambda x: (x - centre) ** 2), (lambda x: 1.0 if x < centre - 0.4 else -1.0)
+
+
+@pytest.mark.parametrize('functions, centre, bounds, found, at, words', [
+    (_quadratic(16.52), 16.5, (13.8, 18.4), True, 16.52, 'changed sign'),
+    (_jumping_slope(16.62), 16.5, (13.8, 18.4), True, 16.62,
+     'a bounded search on V over .* found its minimum'),
+    (_quadratic(19.0), 18.3, (13.8, 18.4), False, 18.4,
+     'V still falls at the upper search bound eta = 9.795e[+]07'),
+    (_quadratic(13.0), 13.9, (13.8, 18.4), False, 13.8,
+     'V still falls at the lower search bound'),
+], ids=['slope root', 'slope jumps: search on V', 'upper bound', 'lower bound'])
+def test_the_eta_refinement_finds_the_minimum_or_says_truly_why_not(functions, centre, bounds,
+                                                                    found, at, words):
+    import re
+    value, slope = functions
+    log_eta, converged, how = identify._refine_log_eta(value, slope, centre, bounds)
+    assert converged is found
+    assert log_eta == pytest.approx(at, abs=5e-3)
+    assert re.search(words, how), how
+
+
+def test_afm_identify_writes_an_unconverged_fit_only_when_asked(tmp_path, capsys):
+    # A truth whose eta lies beyond the joint fit's search bounds (1e6-1e8 V m/C): the
+    # value still falls at the upper bound, so the fit cannot converge.
+    truth = HysteresisModel.lognormal_normal(N_i=8, N_j=8, **dict(PZT5H, eta=3.0e8))
+    E = 3.0e6 * np.sin(np.linspace(0.0, 6.0 * np.pi, 600))
+    csv = tmp_path / 'beyond.csv'
+    write_columns(str(csv), {'t': np.arange(E.size) * 1e-3, 'E': E,
+                             'P': RelayHysteresis(truth).run(E)})
+    out = tmp_path / 'fit.yaml'
+    argv = ['--input', str(csv), '--density', 'joint', '--N', '8', '--output', str(out)]
+    assert identify_cli.main(argv) == 1
+    captured = capsys.readouterr()
+    assert 'NOT CONVERGED' in captured.out
+    assert 'nothing written to' in captured.err and 'search bound' in captured.err
+    assert not out.exists()
+    assert identify_cli.main(argv + ['--write-unconverged']) == 1
+    assert 'NOT CONVERGED' in out.read_text()
+    assert '(NOT CONVERGED)' in capsys.readouterr().out

@@ -121,19 +121,21 @@ def test_command_line_refuses_a_time_column_that_does_not_increase(tmp_path, cap
     assert 'time t must increase from sample to sample; t[7]' in capsys.readouterr().err
 
 
-def test_the_compressed_inner_fit_takes_the_steps_of_the_uncompressed_one(two_rates):
-    # The QR compression is exact, so both take the same steps up to rounding; the
-    # ill-conditioned inner fit (20 steps, three times) magnifies that to ~2e-4 (measured)
-    # in the residual and up to 60% in the densities at the grid's edge.
+def test_the_compressed_inner_problem_is_the_uncompressed_one(two_rates):
+    # The inner fit solves the same problem on the QR-compressed kernel outputs: every
+    # density's residual norm is the one over all samples, to rounding. (Two fits stopped
+    # after three outer evaluations are not compared: their ill-conditioned inner fits
+    # magnify rounding into ~1% differences, a property of where a solver stops.)
     E, P, use = two_rates
-    kwargs = dict(N=12, beta=0.02, tau=5e-3, use=use, tau_starts=(1.0,), max_evaluations=3)
+    keep = np.flatnonzero(use)
     assert 12 <= identify_thermal.COMPRESS_MAX_N              # compressed by default
-    compressed = fit_thermal(E, P, DT, **kwargs)
-    plain = fit_thermal(E, P, DT, compressed=False, **kwargs)
-    assert compressed.residual == pytest.approx(plain.residual, rel=2e-3)
-    for name in ('beta', 'tau'):
-        assert compressed.parameters[name] == pytest.approx(plain.parameters[name], rel=2e-3)
-    # The densities at the grid's edge are barely determined; what the model predicts is.
-    difference = ThermalHysteresis(compressed.model).run(E, DT) - \
-        ThermalHysteresis(plain.model).run(E, DT)
-    assert np.sqrt(np.mean(difference ** 2)) < 0.05 * plain.residual
+    unit = HysteresisModel.general(eta=TRUTH.eta, nu_1=np.ones(12), nu_2=np.ones(12), N_i=12,
+                                   N_j=12, thermal=TRUTH.thermal)
+    rows = ThermalHysteresis(unit).kernel_outputs(E, DT, keep)
+    small, small_target = identify_thermal.compress(rows.copy(), P[keep].copy())
+    assert small.shape[0] == rows.shape[1] + 1 < rows.shape[0] / 4
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        weights = TRUTH.kernel_weights.ravel() * rng.uniform(0.0, 2.0, rows.shape[1])
+        full = np.linalg.norm(rows @ weights - P[keep])
+        assert np.linalg.norm(small @ weights - small_target) == pytest.approx(full, rel=1e-9)

@@ -13,7 +13,8 @@ fits general densities to the slowest run instead).  The result is a parameter
 file ``filter.model_params`` reads -- the model-inverse filter of the closed
 loop identified from data, as the thesis does, rather than the truth's own
 model.  Refuses an existing output without ``--force``.  Exit 0, 1 if the fit
-did not converge (the file is still written, marked so), 2 on bad input.
+did not converge (nothing written unless ``--write-unconverged``, which writes
+it marked so), 2 on bad input.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from typing import List, Optional
 from afm_controllers.errors import ControllerError
 from afm_msgs_py.errors import BagError
 from afm_stage_sim.errors import AfmStageError
+from afm_stage_sim.io.output import refuse_unconverged
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
 __all__ = ['main']
@@ -50,6 +52,9 @@ def main(argv: Optional[List[str]] = None) -> int:
                         '0.279 Hz run')
     parser.add_argument('--node', default='inverse_filter', help='node name of the output file')
     parser.add_argument('--force', action='store_true', help='overwrite the output')
+    parser.add_argument('--write-unconverged', action='store_true',
+                        help='write the best model of a fit that did not converge (exit 1 '
+                        'still); without it nothing is written then')
     add_progress_options(parser)
     args = parser.parse_args(argv)
     from afm_controllers.cli._runbags import bag_recorder
@@ -105,10 +110,13 @@ def main(argv: Optional[List[str]] = None) -> int:
               f'{what};\nresidual (4.1) R = {fit.residual:.4g} C/m^2 '
               f'({fit.residual * gain * 1e6:.3f} um), '
               f'{"converged" if fit.converged else "NOT CONVERGED"} ({fit.message})')
+    print(report)
+    if refuse_unconverged('afm-identify-stage', fit.converged, fit.message, args.output,
+                          args.write_unconverged):
+        return 1
     write_text(args.output, format_parameter_file(args.node, model_to_parameters(
         fit.model, nu_1=fit.parameters['nu_1'], nu_2=fit.parameters['nu_2']), header=report))
-    print(report)
-    print(f'wrote {args.output}')
+    print(f'wrote {args.output}{"" if fit.converged else " (NOT CONVERGED)"}')
     return 0 if fit.converged else 1
 
 

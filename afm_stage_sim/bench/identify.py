@@ -6,6 +6,11 @@ density truth at N = 120, 1e-3 C/m^2 noise).  Prints one row per fit: seconds,
 the goal and the ratio to it, residual (4.1), convergence, and the process's
 peak resident memory after it.
 
+Then fits on data from truths outside the fitted family
+(:mod:`afm_stage_sim.identification.unseen`: 17,078 samples of an irregular
+general-density truth and of Table 4.1's joint truth), each with its residual on
+the training record and on a held-out loop family.
+
 Then the thermally activated fit (:func:`afm_stage_sim.identification.thermal.fit_thermal`)
 on a synthetic two-rate record of a thermal truth, its inner density fits on
 compressed and on uncompressed data side by side (same data, one ``tau``
@@ -59,8 +64,35 @@ def main(argv: Optional[List[str]] = None) -> int:
         target = f'< {goal:.0f} | {secs / goal:.2f}' if goal else '- | -'
         print(f'| {name} | {n} | {secs:.1f} | {target} | {result.residual:.3g} | '
               f'{"yes" if result.converged else "NO"} | {peak:.0f} |', flush=True)
+    _unseen_table()
     _thermal_table()
     return 0
+
+
+def _unseen_table() -> None:
+    import numpy as np
+
+    from afm_stage_sim.identification import unseen
+    print('\nunseen truths (17,078 training samples, noise 1e-3 C/m^2); held-out: a decaying '
+          'biased sine from the depoled state\n')
+    print('| truth | density | N | time (s) | goal (s) | evaluations | converged | '
+          'residual (4.1) | held-out residual (% of range) | peak RSS (MB) |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
+    cases = [('general', 'general', 80, 10.0), ('general', 'joint', 48, None),
+             ('joint', 'general', 80, None)]
+    for truth_name, density, n, goal in cases:
+        truth = unseen.general_truth() if truth_name == 'general' else unseen.joint_truth()
+        train, held = unseen.training_record(truth), unseen.held_out_record(truth)
+        t0 = time.perf_counter()
+        fit = (identify.fit_general(train['E'], train['P'], N=n) if density == 'general'
+               else identify.fit_joint(train['E'], train['P'], N=n))
+        secs = time.perf_counter() - t0
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        out = unseen.held_out_residual(fit.model, held)
+        target = f'< {goal:.0f}: {"PASS" if secs < goal else "FAIL"}' if goal else '-'
+        print(f'| {truth_name} | {density} | {n} | {secs:.1f} | {target} | {fit.evaluations} | '
+              f'{"yes" if fit.converged else "NO"} | {fit.residual:.4g} | {out:.4g} '
+              f'({100 * out / np.ptp(held["P"]):.2f}%) | {peak:.0f} |', flush=True)
 
 
 def _thermal_table() -> None:

@@ -12,8 +12,11 @@ file that the inverse filter (``filter.model_params``), ``stage_sim`` and
 ``afm-hem --params`` read,
 with the fit report in its header (the residual of each loop when the CSV has a
 ``loop`` column numbering them, 0 for history).  ``--plot
-FILE.png`` draws data and model.  Exit 0 on a converged fit, 1 if the solver
-did not converge (the file is still written, marked so), 2 on bad input.
+FILE.png`` draws data and model.  Exit 0 on a converged fit (the file
+written), 1 if the fit did not converge, 2 on bad input.  A fit that did not
+converge is reported (why, in the estimator's words) and its model written only
+with ``--write-unconverged``, marked so in the file's header: never silently as a
+usable file.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.errors import AfmStageError, InputDataError
 from afm_stage_sim.hysteresis.densities import DENSITY_KINDS
 from afm_stage_sim.hysteresis.schema import model_to_parameters
+from afm_stage_sim.io.output import refuse_unconverged
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
 __all__ = ['main', 'load_bag', 'load_bag_displacement', 'bag_period', 'time_steps']
@@ -197,6 +201,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--output', required=True, help='parameter file to write')
     parser.add_argument('--plot', help='PNG of data vs model and the identified weights')
     parser.add_argument('--force', action='store_true', help='overwrite the output')
+    parser.add_argument('--write-unconverged', action='store_true',
+                        help='write the best model of a fit that did not converge (exit 1 '
+                        'still); without it nothing is written then')
     add_progress_options(parser)
     args = parser.parse_args(argv)
     joint_only = [name for name, given in (('--regularize', args.regularize),
@@ -268,14 +275,18 @@ def main(argv: Optional[List[str]] = None) -> int:
                    f'(rate-independent start: R = {fit.parameters["start_residual"]:.4g})')
     elif loops is not None:
         report += '\n' + _loop_residuals(fit.model, E, P, loops)
-    params = model_to_parameters(fit.model, **arrays)
-    with open(args.output, 'w', encoding='utf-8') as f:
-        f.write(format_parameter_file(args.node, params, header=report))
     if args.plot:
         from afm_stage_sim.io.plots import plot_fit
         plot_fit(args.plot, E, P, fit.model, dt=steps)
     print(report)
-    print(f'eta = {fit.model.eta:.6g} V m/C; wrote {args.output}')
+    if refuse_unconverged('afm-identify', fit.converged, fit.message, args.output,
+                          args.write_unconverged):
+        return 1
+    params = model_to_parameters(fit.model, **arrays)
+    with open(args.output, 'w', encoding='utf-8') as f:
+        f.write(format_parameter_file(args.node, params, header=report))
+    print(f'eta = {fit.model.eta:.6g} V m/C; wrote {args.output}'
+          f'{"" if fit.converged else " (NOT CONVERGED)"}')
     return 0 if fit.converged else 1
 
 

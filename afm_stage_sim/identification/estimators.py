@@ -406,11 +406,16 @@ def fit_general(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 8
         W = np.outer(v * nu1, w * np.concatenate([nu2h, nu2h[::-1]])).ravel()
         lin = f_rows * W.sum() + o_rows * (W @ reg.ee)
         inv_eta = max(float(lin @ (h - reg.D @ W) / (lin @ lin)), 1e-12 / eta)
-    x0 = np.concatenate([[inv_eta], nu1, nu2h])
+    # The solver works in units of each parameter's size: 'trf' moves a start on the
+    # bound 0 (NNLS leaves zeros) to 1e-10 inside it, which in SI units is 70 times a
+    # typical nu_1 (~1.4e-12) and undid the warm start (residual 0.005 -> 0.026 C/m^2;
+    # 119 evaluations to recover it).
     scale = np.concatenate([[1.0 / eta], np.full(N, 1.4e-12), np.ones(half)])
-    sol = least_squares(fun, x0, jac=jac, bounds=(0.0, np.inf), method='trf',
-                        x_scale=scale, max_nfev=max_evaluations, tr_solver=TR_SOLVER)
-    inv_eta, nu1, nu2 = unpack(sol.x)
+    y0 = np.concatenate([[inv_eta], nu1, nu2h]) / scale
+    sol = least_squares(lambda y: fun(y * scale), y0, jac=lambda y: jac(y * scale) * scale,
+                        bounds=(0.0, np.inf), method='trf', max_nfev=max_evaluations,
+                        tr_solver=TR_SOLVER)
+    inv_eta, nu1, nu2 = unpack(sol.x * scale)
     W = np.outer(v * nu1, w * nu2).ravel()
     if not inv_eta > 0.0:
         raise IdentificationError('the fit drove 1/eta to 0: the data do not determine the '
@@ -541,32 +546,60 @@ def _tikhonov_nonnegative(K: np.ndarray, h: np.ndarray, alpha: float,
     return np.maximum(K.T @ sol.x, 0.0) / alpha, sol.x
 
 
-def _refine_log_eta(slope: Callable[[float], float], centre: float,
-                    bounds: Tuple[float, ...], width: float = 0.05) -> Tuple[float, bool]:
-    """Return the ``log eta`` where ``dV/dlog(eta) = 0`` near ``centre``, and whether found.
+def _refine_log_eta(value: Callable[[float], float], slope: Callable[[float], float],
+                    centre: float, bounds: Tuple[float, ...],
+                    width: float = 0.05) -> Tuple[float, bool, str]:
+    """Return the ``log eta`` minimizing the value ``V`` near ``centre``, whether found, how.
 
-    A bracket of +-``width`` around the coarse grid's value, moved (up to three
-    times) towards the falling side until the slope changes sign, then Brent's
-    root finder on the slope (:func:`scipy.optimize.brentq`): about six solves
-    where a derivative-free search on the value took thirteen.
+    First a bracket of +-``width`` around the coarse grid's value, moved (up to three
+    times) towards the falling side until the slope ``dV/dlog(eta)`` changes sign,
+    then Brent's root finder on the slope (:func:`scipy.optimize.brentq`): about six
+    solves where a derivative-free search on the value took thirteen.  The slope
+    comes from NNLS through the envelope theorem and jumps where the active set
+    changes, so it can fail to change sign where ``V`` still has its minimum; then
+    a bounded search on the value itself (:func:`scipy.optimize.minimize_scalar`)
+    over the range the bracket explored, widened by ``width``, decides.  The third
+    element says what happened, in words a user can act on.
     """
-    from scipy.optimize import brentq
+    from scipy.optimize import brentq, minimize_scalar
+
+    def eta_of(log_eta: float) -> str:
+        return f'{np.exp(log_eta):.4g}'
+
     lo, hi = max(bounds[0], centre - width), min(bounds[1], centre + width)
+    seen = [lo, hi]
+    s_lo = s_hi = 0.0
     for _ in range(4):
         s_lo, s_hi = slope(lo), slope(hi)
+        seen += [lo, hi]
         if s_lo <= 0.0 <= s_hi:
+            how = (f'the slope dV/dlog(eta) changed sign between eta = {eta_of(lo)} and '
+                   f'{eta_of(hi)} V m/C')
             if s_lo == 0.0 or s_hi == 0.0:
-                return (lo if s_lo == 0.0 else hi), True
-            return float(brentq(slope, lo, hi, xtol=4e-3)), True
+                return (lo if s_lo == 0.0 else hi), True, how
+            return float(brentq(slope, lo, hi, xtol=4e-3)), True, how + ' (Brent root)'
         if s_hi < 0.0:                               # still falling at hi: move up
             if hi >= bounds[1]:
-                return hi, False
+                return hi, False, (f'V still falls at the upper search bound eta = '
+                                   f'{eta_of(hi)} V m/C (widen eta_bounds)')
             lo, hi = hi, min(bounds[1], hi + 2.0 * width)
         else:                                        # rising at lo: move down
             if lo <= bounds[0]:
-                return lo, False
+                return lo, False, (f'V still falls at the lower search bound eta = '
+                                   f'{eta_of(lo)} V m/C (widen eta_bounds)')
             lo, hi = max(bounds[0], lo - 2.0 * width), lo
-    return (lo if slope(lo) > 0.0 else hi), False
+    left, right = max(bounds[0], min(seen) - width), min(bounds[1], max(seen) + width)
+    search = minimize_scalar(value, bounds=(left, right), method='bounded',
+                             options={'xatol': 2e-3})
+    x = float(search.x)
+    edge = min(x - left, right - x) < 1e-2
+    why = (f'the slope did not change sign in four brackets (last: {s_lo:.3g} at eta = '
+           f'{eta_of(lo)}, {s_hi:.3g} at {eta_of(hi)} V m/C); a bounded search on V over '
+           f'eta = {eta_of(left)}-{eta_of(right)} V m/C ')
+    if search.success and not edge:
+        return x, True, why + f'found its minimum at {eta_of(x)} in {search.nfev} solves'
+    return x, False, why + (f'ended at the edge of that range, {eta_of(x)}' if edge else
+                            f'stopped: {search.message}')
 
 
 def fit_joint(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 24,
@@ -659,15 +692,17 @@ def fit_joint(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 24,
         if coarse is None:
             search = minimize_scalar(lambda le: solve(le, a_used)[1], bounds=bounds,
                                      method='bounded', options={'xatol': 2e-3})
-            log_eta, converged = float(search.x), bool(search.success)
+            log_eta = float(search.x)
+            at_bound = min(abs(log_eta - bounds[0]), abs(log_eta - bounds[1])) <= 1e-2
+            converged = bool(search.success) and not at_bound
+            how = (f'eta ended at a search bound {eta_bounds} V m/C (widen eta_bounds)'
+                   if at_bound else f'bounded search on V: {search.message}')
         else:
-            log_eta, converged = _refine_log_eta(lambda le: solve(le, a_used)[2],
-                                                 float(np.log(coarse.parameters['eta'])), bounds)
+            log_eta, converged, how = _refine_log_eta(
+                lambda le: solve(le, a_used)[1], lambda le: solve(le, a_used)[2],
+                float(np.log(coarse.parameters['eta'])), bounds)
         eta_fit = float(np.exp(log_eta))
-        at_bound = min(abs(log_eta - bounds[0]), abs(log_eta - bounds[1]))
-        converged = converged and at_bound > 1e-2
-        message = 'eta search converged' if converged else \
-            f'eta ended at a search bound {eta_bounds} V m/C (widen eta_bounds)'
+        message = f'eta search {"converged" if converged else "NOT converged"}: {how}'
     else:
         log_eta, eta_fit, converged, message = float(np.log(eta)), float(eta), True, 'eta fixed'
         if regularize and alpha is None:

@@ -17,11 +17,12 @@ afm_stage_sim.errors.OutputError: cannot write /no/such/folder/run.csv: its fold
 from __future__ import annotations
 
 import os
+import sys
 from typing import Union
 
 from afm_stage_sim.errors import OutputError
 
-__all__ = ['check_output_file']
+__all__ = ['check_output_file', 'refuse_unconverged']
 
 
 def check_output_file(path: Union[str, 'os.PathLike[str]'], *, overwrite: bool = False) -> None:
@@ -45,3 +46,17 @@ def check_output_file(path: Union[str, 'os.PathLike[str]'], *, overwrite: bool =
     if not os.access(folder, os.W_OK | os.X_OK):
         raise OutputError(f'cannot write {name}: its folder {folder} is not writable by this '
                           'user (choose another)')
+
+
+def refuse_unconverged(tool: str, converged: bool, message: str, output: str,
+                       write_anyway: bool) -> bool:
+    """Return True (having said why on stderr) if a fit's model must not be written.
+
+    A model from a fit that did not converge is written only when asked
+    (``--write-unconverged``), never silently as a usable file.
+    """
+    if converged or write_anyway:
+        return False
+    print(f'{tool}: the fit did NOT converge ({message}); nothing written to {output} '
+          '(--write-unconverged writes its best model anyway)', file=sys.stderr)
+    return True
