@@ -39,8 +39,8 @@ import numpy as np
 __all__ = ['cache_folder', 'design_key', 'cached_controller']
 
 #: Modules whose source is part of every key: they compute a design or its margins.
-_SOURCES = ('robust.py', '_synth.py', 'margins.py', 'schema.py', 'statespace.py', 'pi.py',
-            'design_cache.py')
+_SOURCES = ('robust.py', 'weights.py', '_synth.py', 'margins.py', 'schema.py', 'statespace.py',
+            'pi.py', 'design_cache.py')
 _VERSIONS = ('control', 'slycot', 'numpy', 'scipy')
 _FORMAT = 1
 

@@ -14,9 +14,10 @@ from afm_controllers.errors import ControllerError
 from afm_controllers.inverse_filter import FILTER_KINDS, InverseFilter
 from afm_controllers.pi import LAWS, PIController, PIGains
 from afm_controllers.reference import REFERENCE_KINDS, Reference
+from afm_controllers.weights import BandPass, Butterworth, PlantParameters, Weights
 from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.plant.rod import RodParameters
-from afm_stage_sim.plant.schema import MODES
+from afm_stage_sim.plant.schema import MODES, STAGE_PARAMETERS
 
 # python-control (with the matplotlib and scipy.signal it loads) takes seconds to
 # import: only the design builders below load it, so the reference and inverse-filter
@@ -24,7 +25,6 @@ from afm_stage_sim.plant.schema import MODES
 if TYPE_CHECKING:
     from afm_controllers.adaptive_loop import OnlineInverse
     from afm_controllers.margins import LoopMargins
-    from afm_controllers.robust import PlantParameters, Weights
 
 __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'REFERENCE_PARAMETERS', 'PLANT_SOURCES', 'gains_from', 'weights_from', 'plant_from',
@@ -38,6 +38,10 @@ CONTROLLER_TYPES = LAWS + ('h2', 'hinf')
 STAGE_MODES = dict(zip(MODES, (0, 1)))
 PLANT_SOURCES = ('parameters', 'stage')
 _P = ParameterSpec
+#: The defaults the design's parameters take (one source: the dataclasses' own).
+_W, _PLANT = Weights(), PlantParameters()
+#: The stage's control_period, which the controller and the filter share (its default, range).
+_PERIOD = next(spec for spec in STAGE_PARAMETERS if spec.name == 'control_period')
 
 #: Every node of the loop but the stage watches its per-step input (one source for all).
 WATCH_PARAMETER = _P('watch.timeout', 2.0, 'wall seconds without its per-step input (a stage '
@@ -51,8 +55,8 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     WATCH_PARAMETER,
     _P('controller.type', 'pi', 'control law: pi | p | onoff (5.1)-(5.7), h2 | hinf (Ch. 6)',
        read_only=False, choices=CONTROLLER_TYPES),
-    _P('control_period', 1.0e-4, 'loop period, s (the stage\'s control_period)', low=1e-6,
-       high=1.0),
+    _P('control_period', _PERIOD.default, 'loop period, s (the stage\'s control_period)',
+       low=_PERIOD.low, high=_PERIOD.high),
     _P('controller.Kc', 300.0, 'PI/P gain K_c, C/m^2 per m', read_only=False, low=1e-9,
        high=1e12),
     _P('controller.Ti', 1.0e-4, 'PI reset time T_i, s', read_only=False, low=1e-9, high=1e6),
@@ -64,33 +68,33 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        high=10.0),
     _P('controller.u_max', 0.37, 'highest command, C/m^2', read_only=False, low=-10.0,
        high=10.0),
-    _P('weights.Ws.order', 6, 'W_s Chebyshev band-pass order (even)', read_only=False, low=2,
-       high=20),
-    _P('weights.Ws.low', 55.0, 'W_s lower edge, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Ws.high', 65.0, 'W_s upper edge, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Ws.gain', 1.0, 'W_s gain: line noise s, design length units '
+    _P('weights.Ws.order', _W.Ws.order, 'W_s Chebyshev band-pass order (even)',
+       read_only=False, low=2, high=20),
+    _P('weights.Ws.low', _W.Ws.low, 'W_s lower edge, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Ws.high', _W.Ws.high, 'W_s upper edge, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Ws.gain', _W.Ws.gain, 'W_s gain: line noise s, design length units '
        '(design.length_scale: um) per unit input', read_only=False, low=0.0, high=1e6),
-    _P('weights.Wn.order', 2, 'W_n Butterworth high-pass order', read_only=False, low=1,
+    _P('weights.Wn.order', _W.Wn.order, 'W_n Butterworth high-pass order', read_only=False, low=1,
        high=10),
-    _P('weights.Wn.corner', 150.0, 'W_n corner, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Wn.gain', 1.0, 'W_n gain: sensor noise n, design length units (um) per unit '
+    _P('weights.Wn.corner', _W.Wn.corner, 'W_n corner, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Wn.gain', _W.Wn.gain, 'W_n gain: sensor noise n, design length units (um) per '
+       'unit input', read_only=False, low=0.0, high=1e6),
+    _P('weights.Wr.order', _W.Wr.order, 'W_r Chebyshev band-pass order (even)',
+       read_only=False, low=2, high=20),
+    _P('weights.Wr.low', _W.Wr.low, 'W_r lower edge, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Wr.high', _W.Wr.high, 'W_r upper edge, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Wr.gain', _W.Wr.gain, 'W_r gain: reference r, design length units (um) per unit '
        'input', read_only=False, low=0.0, high=1e6),
-    _P('weights.Wr.order', 6, 'W_r Chebyshev band-pass order (even)', read_only=False, low=2,
-       high=20),
-    _P('weights.Wr.low', 0.125, 'W_r lower edge, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Wr.high', 0.375, 'W_r upper edge, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Wr.gain', 1.0, 'W_r gain: reference r, design length units (um) per unit '
-       'input', read_only=False, low=0.0, high=1e6),
-    _P('weights.Wd.order', 2, 'W_d Butterworth low-pass order', read_only=False, low=1,
+    _P('weights.Wd.order', _W.Wd.order, 'W_d Butterworth low-pass order', read_only=False, low=1,
        high=10),
-    _P('weights.Wd.corner', 10.0, 'W_d corner, Hz', read_only=False, low=1e-6, high=1e6),
-    _P('weights.Wd.gain', 0.03, 'W_d gain: disturbance d at the plant input, C/m^2 per unit '
+    _P('weights.Wd.corner', _W.Wd.corner, 'W_d corner, Hz', read_only=False, low=1e-6, high=1e6),
+    _P('weights.Wd.gain', _W.Wd.gain, 'W_d gain: disturbance d at the plant input, C/m^2 per unit '
        'input (the thesis in these units: 1e-6, see docs/closed_loop.md)', read_only=False,
        low=0.0, high=1e6),
-    _P('weights.gamma_e', 10.0, 'W_e = gamma_e / (s + eps_e) on the error e in design length '
-       'units (um): gain, rad/s', read_only=False, low=1e-9, high=1e9),
-    _P('weights.eps_e', 1.0e-8, 'W_e pole, rad/s', read_only=False, low=0.0, high=1e6),
-    _P('weights.Wu', 1.0, 'W_u on the command u: per C/m^2, against W_e e (the thesis in '
+    _P('weights.gamma_e', _W.gamma_e, 'W_e = gamma_e / (s + eps_e) on the error e in design '
+       'length units (um): gain, rad/s', read_only=False, low=1e-9, high=1e9),
+    _P('weights.eps_e', _W.eps_e, 'W_e pole, rad/s', read_only=False, low=0.0, high=1e6),
+    _P('weights.Wu', _W.Wu, 'W_u on the command u: per C/m^2, against W_e e (the thesis in '
        'these units: 5)', read_only=False, low=0.0, high=1e9),
     _P('design.length_scale', 1.0e6, 'length unit of the design, 1/m (1e6: micrometres)',
        low=1.0, high=1e12),
@@ -118,13 +122,13 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        'the controller node reads (relative names resolve in its namespace)'),
     _P('plant.stage_wait', 30.0, 'plant.source stage: how long the controller node waits for '
        "that node's parameter service before it gives up (exit 2), s", low=0.1, high=3600.0),
-    _P('plant.m', 0.0505, 'design plant mass m, kg (3.64)', read_only=False, low=1e-9,
+    _P('plant.m', _PLANT.m, 'design plant mass m, kg (3.64)', read_only=False, low=1e-9,
        high=1e6),
-    _P('plant.c', 123.0, 'design plant damping c, N s/m', read_only=False, low=0.0, high=1e12),
-    _P('plant.k', 3.0e7, 'design plant stiffness k, N/m', read_only=False, low=1e-9,
+    _P('plant.c', _PLANT.c, 'design plant damping c, N s/m', read_only=False, low=0.0, high=1e12),
+    _P('plant.k', _PLANT.k, 'design plant stiffness k, N/m', read_only=False, low=1e-9,
        high=1e15),
-    _P('plant.gamma_r', 3243.0, 'design plant coupling gamma_r, N per C/m^2', read_only=False,
-       low=1e-12, high=1e12),
+    _P('plant.gamma_r', _PLANT.gamma_r, 'design plant coupling gamma_r, N per C/m^2',
+       read_only=False, low=1e-12, high=1e12),
 )
 
 FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
@@ -141,8 +145,8 @@ FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        high=1e8),
     _P('filter.P_max', 0.375, 'linear filter: polarization at E_max, C/m^2', read_only=False,
        low=1e-9, high=10.0),
-    _P('control_period', 1.0e-4, 'loop period, s (the stage\'s control_period): the time step '
-       'of a model with thermal activation', low=1e-6, high=1.0),
+    _P('control_period', _PERIOD.default, 'loop period, s (the stage\'s control_period): the '
+       'time step of a model with thermal activation', low=_PERIOD.low, high=_PERIOD.high),
     _P('filter.adaptive', False, 'model filter: re-identify the kernel weights online from the '
        'fields applied and the stage/measurement they produced (afm_controllers.adaptive_loop)',
        read_only=False),
@@ -198,7 +202,6 @@ def gains_from(p: Mapping[str, Any]) -> PIGains:
 
 def weights_from(p: Mapping[str, Any]) -> Weights:
     """Return the Chapter 6 weights of a flat mapping."""
-    from afm_controllers.robust import BandPass, Butterworth, Weights
 
     def g(name: str) -> Any:
         return _get(p, f'weights.{name}')
@@ -230,7 +233,6 @@ def stage_plant(p: Mapping[str, Any], actuator: Any) -> Dict[str, Any]:
 
 def plant_from(p: Mapping[str, Any]) -> PlantParameters:
     """Return the lumped-rod design plant of a flat mapping."""
-    from afm_controllers.robust import PlantParameters
     return PlantParameters(float(_get(p, 'plant.m')), float(_get(p, 'plant.c')),
                            float(_get(p, 'plant.k')), float(_get(p, 'plant.gamma_r')))
 
