@@ -164,10 +164,8 @@ def _fit_rate_independent(identify: Any, args: argparse.Namespace, E: np.ndarray
     return fit, {'nu': fit.parameters['nu']}
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    """Run one fit; see the module docstring for the exit status."""
-    from afm_stage_sim.identification import estimators as identify
-    from afm_stage_sim.io.samples import read_columns
+def _parser() -> argparse.ArgumentParser:
+    """Return the command line of ``afm-identify``."""
     parser = argparse.ArgumentParser(prog='afm-identify', description=__doc__.split('\n')[0])
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument('--input', help='CSV with columns t, E, P')
@@ -205,7 +203,11 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='write the best model of a fit that did not converge (exit 1 '
                         'still); without it nothing is written then')
     add_progress_options(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def _check_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse options that do not go together (``parser.error``: exit 2)."""
     joint_only = [name for name, given in (('--regularize', args.regularize),
                                            ('--alpha', args.alpha is not None),
                                            ('--eta', args.eta is not None),
@@ -222,43 +224,47 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error('--beta and --tau apply to --thermal only')
     if args.decimate < 1:
         parser.error(f'--decimate must be >= 1, got {args.decimate}')
-    if os.path.exists(args.output) and not args.force:
-        print(f'afm-identify: error: {args.output} exists; use --force to overwrite',
-              file=sys.stderr)
-        return 2
+
+
+def _fit(args: argparse.Namespace) -> Tuple[Any, ...]:
+    """Read the data and fit; return ``(E, P, loops, steps, fit, arrays)``."""
+    from afm_stage_sim.identification import estimators as identify
+    from afm_stage_sim.io.samples import read_columns
     loops = None
-    try:
-        if args.input:
-            cols = read_columns(args.input, ('t', 'E', 'P'), optional=('loop',))
-            E, P = cols['E'], cols['P']
-            steps = time_steps(cols['t']) if args.thermal else None
-            loops = cols.get('loop')
-            if loops is not None and not args.thermal:
-                loops = loops[::args.decimate]
+    if args.input:
+        cols = read_columns(args.input, ('t', 'E', 'P'), optional=('loop',))
+        E, P = cols['E'], cols['P']
+        steps = time_steps(cols['t']) if args.thermal else None
+        loops = cols.get('loop')
+        if loops is not None and not args.thermal:
+            loops = loops[::args.decimate]
+    else:
+        if args.signal == 'displacement':
+            E, P = load_bag_displacement(args.bag, dynamic=args.dynamic)
         else:
-            if args.signal == 'displacement':
-                E, P = load_bag_displacement(args.bag, dynamic=args.dynamic)
-            else:
-                E, P = load_bag(args.bag)
-            steps = np.full(E.size, bag_period(args.bag)) if args.thermal else None
-        bar = _ProgressBar(progress_enabled(args))
-        common = dict(N=args.N, Ec_max=args.Ec_max, Ee_max=args.Ee_max, progress=bar)
-        if args.thermal:
-            # The relaxation ODE steps with the sampling: decimation thins the objective.
-            from afm_stage_sim.identification.thermal import fit_thermal
-            E, P = identify.check_data(E, P)
-            use = np.zeros(E.size, dtype=bool)
-            use[::args.decimate] = True
-            assert steps is not None
-            fit = fit_thermal(E, P, steps, beta=args.beta, tau=args.tau, use=use, **common)
-            arrays = {'nu_1': fit.parameters['nu_1'], 'nu_2': fit.parameters['nu_2']}
-        else:
-            E, P = identify.check_data(E[::args.decimate], P[::args.decimate])
-            fit, arrays = _fit_rate_independent(identify, args, E, P, common)
-        bar.close()
-    except (AfmStageError, OSError) as err:
-        print(f'afm-identify: error: {err}', file=sys.stderr)
-        return 2
+            E, P = load_bag(args.bag)
+        steps = np.full(E.size, bag_period(args.bag)) if args.thermal else None
+    bar = _ProgressBar(progress_enabled(args))
+    common = dict(N=args.N, Ec_max=args.Ec_max, Ee_max=args.Ee_max, progress=bar)
+    if args.thermal:
+        # The relaxation ODE steps with the sampling: decimation thins the objective.
+        from afm_stage_sim.identification.thermal import fit_thermal
+        E, P = identify.check_data(E, P)
+        use = np.zeros(E.size, dtype=bool)
+        use[::args.decimate] = True
+        assert steps is not None
+        fit = fit_thermal(E, P, steps, beta=args.beta, tau=args.tau, use=use, **common)
+        arrays = {'nu_1': fit.parameters['nu_1'], 'nu_2': fit.parameters['nu_2']}
+    else:
+        E, P = identify.check_data(E[::args.decimate], P[::args.decimate])
+        fit, arrays = _fit_rate_independent(identify, args, E, P, common)
+    bar.close()
+    return E, P, loops, steps, fit, arrays
+
+
+def _report(args: argparse.Namespace, fit: Any, E: np.ndarray, P: np.ndarray,
+            loops: Optional[np.ndarray]) -> str:
+    """Return the fit report (also the output file's header)."""
     report = (f'identified by afm-identify from {args.input or args.bag} ({E.size} samples)\n'
               f'density {args.density}{" with thermal activation" if args.thermal else ""}, '
               f'N = {args.N}: residual (4.1) R = {fit.residual:.4g} '
@@ -275,6 +281,24 @@ def main(argv: Optional[List[str]] = None) -> int:
                    f'(rate-independent start: R = {fit.parameters["start_residual"]:.4g})')
     elif loops is not None:
         report += '\n' + _loop_residuals(fit.model, E, P, loops)
+    return report
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run one fit; see the module docstring for the exit status."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    _check_options(parser, args)
+    if os.path.exists(args.output) and not args.force:
+        print(f'afm-identify: error: {args.output} exists; use --force to overwrite',
+              file=sys.stderr)
+        return 2
+    try:
+        E, P, loops, steps, fit, arrays = _fit(args)
+    except (AfmStageError, OSError) as err:
+        print(f'afm-identify: error: {err}', file=sys.stderr)
+        return 2
+    report = _report(args, fit, E, P, loops)
     if args.plot:
         from afm_stage_sim.io.plots import plot_fit
         plot_fit(args.plot, E, P, fit.model, dt=steps)
