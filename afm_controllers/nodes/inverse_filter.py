@@ -102,13 +102,17 @@ class InverseFilterNode(Node):
             new = make_filter(resolved_paths(self, values))
         except (ControllerError, AfmStageError) as err:
             return SetParametersResult(successful=False, reason=str(err))
+        self._swap_filter(new)
+        return SetParametersResult(successful=True)
+
+    def _swap_filter(self, new) -> None:
+        """Run ``new`` from the next step on; close the old one (an adaptive one's worker)."""
         old, self.filter = self.filter, new
         self._reported = 0
         self._recent.clear()                    # those fields were the old filter's
         self._listen_if_adaptive()
-        if hasattr(old, 'close'):
+        if old is not new and hasattr(old, 'close'):
             old.close(wait=False)
-        return SetParametersResult(successful=True)
 
     def _start_over(self) -> None:
         """Start as a fresh filter would: the stage restarted and runs from t = 0.
@@ -117,18 +121,13 @@ class InverseFilterNode(Node):
         inverse is built again from the running parameters to start from its own.
         """
         try:
-            new = make_filter(resolved_paths(self, schema_values(self, FILTER_PARAMETERS)))
+            self._swap_filter(make_filter(resolved_paths(self, schema_values(
+                self, FILTER_PARAMETERS))))
         except (ControllerError, AfmStageError) as err:     # the files changed meanwhile
             self.get_logger().error(f'the stage began a new run, but the filter cannot be '
                                     f'built again ({err}): it goes on from its state')
-            new = self.filter
-        old, self.filter = self.filter, new
-        if old is not new and hasattr(old, 'close'):
-            old.close(wait=False)
         self._done, self._observed = -1, -1
         self._last_field, self._last_command = 0.0, 0.0
-        self._recent.clear()
-        self._reported = 0
         self.get_logger().warn('the stage began a new run at t = 0 (it restarted): the '
                                'filter starts over from its initial state')
 
