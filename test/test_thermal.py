@@ -161,6 +161,31 @@ def test_inverse_step_equals_the_batch_inverse():
     np.testing.assert_array_equal(fields, batch)
 
 
+def test_the_inverse_first_guess_changes_the_path_not_the_answer():
+    # The inverse starts each search from the last step's slope and creep; a state
+    # set in between starts it without.  Both must give the same fields to the
+    # method's tolerance and meet every target as tightly, past the limits too.
+    model = lognormal(24, thermal=THERMAL)
+    E = np.clip(reversal_rich_field(1200, seed=3, scale=2.5e6), -3e6, 3e6)
+    P = ThermalHysteresis(model).run(E, 1e-4)
+    P[400:420] = 10.0                       # unreachable: clamped, then back in range
+    limits = (-3e6, 3e6)
+    guided = ThermalHysteresis(model, field_limits=limits).inverse(P, 1e-4)
+    fresh = ThermalHysteresis(model, field_limits=limits)
+    fields, status = [], []
+    for p in P:
+        fresh.set_state(fresh.get_state())
+        field, st = fresh.inverse_step(p, 1e-4)
+        fields.append(field)
+        status.append(st)
+    np.testing.assert_array_equal(status, guided.status)
+    assert np.all(guided.status[400:420] == InverseStatus.CLAMPED_HIGH)
+    np.testing.assert_allclose(fields, guided.field, rtol=0, atol=1e-3)   # V/m
+    exact = guided.status == InverseStatus.EXACT
+    replay = ThermalHysteresis(model).run(guided.field, 1e-4)
+    assert np.max(np.abs(replay - P)[exact]) <= 1e-12
+
+
 def test_inverse_clamps_unreachable_targets_or_raises_and_keeps_the_state():
     model = lognormal(16, thermal=THERMAL)
     th = ThermalHysteresis(model, field_limits=(0.0, 1e6))

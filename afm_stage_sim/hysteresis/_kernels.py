@@ -13,6 +13,8 @@ the relay kernels:
 * ``lin = [phi, offset, P_R]``: ``P = phi E + offset + P_R S``.
 """
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -228,6 +230,7 @@ def thermal_forward(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_
     mq = prm[4]
     snap = prm[5]
     snap_hi = 1.0 - snap
+    inv_eta = 1.0 / eta
     inv_eb = 1.0 / (eta * beta)
     g0 = g_meta[0]
     g_ih = g_meta[1]
@@ -244,7 +247,7 @@ def thermal_forward(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_
             xp = x[m]
             if mu_p > mq and mu_n < -mq:
                 # Both barriers high: rates and well corrections vanish.
-                total += weight[m] * (eloc / eta + pr * (2.0 * xp - 1.0))
+                total += weight[m] * (eloc * inv_eta + pr * (2.0 * xp - 1.0))
                 continue
             # Positive well: mean correction and rate to the negative well.
             if mu_p >= mq:
@@ -278,7 +281,7 @@ def thermal_forward(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_
             elif p_mp == 0.0 and p_pm > 0.0 and xp <= snap:
                 xp = 0.0
             x[m] = xp
-            lin = eloc / eta
+            lin = eloc * inv_eta
             p_pos = pr + lin + beta * gp
             p_neg = -pr + lin - beta * gn
             total += weight[m] * (xp * p_pos + (1.0 - xp) * p_neg)
@@ -332,6 +335,7 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
     mq = prm[4]
     snap = prm[5]
     snap_hi = 1.0 - snap
+    inv_eta = 1.0 / eta
     inv_eb = 1.0 / (eta * beta)
     g0 = g_meta[0]
     g_ih = g_meta[1]
@@ -412,7 +416,7 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
                 pos[m] = -1
                 ist[2] -= 1
                 continue
-            lin = eloc / eta
+            lin = eloc * inv_eta
             p_pos = pr + lin + beta * gp
             p_neg = -pr + lin - beta * gn
             kout = xp * p_pos + (1.0 - xp) * p_neg
@@ -428,12 +432,16 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
             kp += 1
 
 
-# Packed state of one thermal model: a call unboxes 9 arrays instead of 22 (numba's
-# unboxing measured ~0.25 us an array).  With n kernels:
+# Packed state of one thermal model: a call unboxes 9 arrays instead of 23 (numba's
+# unboxing costs about as much an array as a kernel visit, docs/benchmarks.md).  With n
+# kernels:
 #   fb = [ec | ee | weight | x | up_k | dn_k | thr (2n) | agg (4) | prm (6) | g_meta (2) |
-#         r_meta (2)]
+#         r_meta (2) | hint (6)]
 #   ib = [perm (2n) | pos | active | ist (3)]
-PACKED_FLOAT_EXTRA = 14
+# hint = [P at the current state (NaN: unknown), the last inverse step's slope dP/dE
+# (0: unknown), its creep, and three floats of scratch]: the inverse's first guess, and
+# its step's one-sample arrays without an allocation a call (measured 1.2 us a period).
+PACKED_FLOAT_EXTRA = 20
 PACKED_INT_EXTRA = 3
 
 
@@ -444,20 +452,22 @@ def _unpack(fb, ib):
     return (fb[0:n], fb[n:2 * n], fb[2 * n:3 * n], fb[3 * n:4 * n], fb[4 * n:5 * n],
             fb[5 * n:6 * n], fb[6 * n:t], fb[t:t + 4], fb[t + 4:t + 10], fb[t + 10:t + 12],
             fb[t + 12:t + 14], ib[0:2 * n], ib[2 * n:3 * n], ib[3 * n:4 * n],
-            ib[4 * n:4 * n + 3])
+            ib[4 * n:4 * n + 3], fb[t + 14:t + 20])
 
 
 @njit(cache=True, nogil=True)
 def thermal_forward_packed(E, dt, out, fb, ib, g_tab, r_tab, keep, rows):
     """:func:`thermal_forward_sparse` on the packed state ``fb``, ``ib`` (layout above)."""
-    ec, ee, weight, x, up_k, dn_k, thr, agg, prm, g_meta, r_meta, perm, pos, active, ist = \
-        _unpack(fb, ib)
+    ec, ee, weight, x, up_k, dn_k, thr, agg, prm, g_meta, r_meta, perm, pos, active, ist, \
+        hint = _unpack(fb, ib)
     thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
                            thr, perm, up_k, dn_k, pos, active, ist, agg, keep, rows)
+    if E.size:
+        hint[0] = out[E.size - 1]
 
 
 @njit(cache=True, nogil=True, inline='always')
-def _thermal_output(e, h, xm, ecm, eem, eta, pr, beta, inv_tau, mq, snap, inv_eb,
+def _thermal_output(e, h, xm, ecm, eem, inv_eta, pr, beta, inv_tau, mq, snap, inv_eb,
                     g_tab, g0, g_ih, r_tab, r_ih):
     # One kernel's output (2.14) after a step of h at field e from x_+ = xm,
     # without writing the state (the inverse's trial steps).  The forward loops
@@ -497,7 +507,7 @@ def _thermal_output(e, h, xm, ecm, eem, eta, pr, beta, inv_tau, mq, snap, inv_eb
         xp = 1.0
     elif p_mp == 0.0 and p_pm > 0.0 and xp <= snap:
         xp = 0.0
-    lin = eloc / eta
+    lin = eloc * inv_eta
     return xp * (pr + lin + beta * gp) + (1.0 - xp) * (-pr + lin - beta * gn)
 
 
@@ -514,6 +524,7 @@ def _thermal_trial(e, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
     inv_tau = 1.0 / prm[3]
     mq = prm[4]
     snap = prm[5]
+    inv_eta = 1.0 / eta
     inv_eb = 1.0 / (eta * beta)
     g0 = g_meta[0]
     g_ih = g_meta[1]
@@ -533,7 +544,7 @@ def _thermal_trial(e, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
                 s0 -= w
                 s1 -= w * ee[r]
                 s2 -= w * (2.0 * x[r] - 1.0)
-                total += w * _thermal_output(e, h, x[r], ec[r], ee[r], eta, pr, beta, inv_tau,
+                total += w * _thermal_output(e, h, x[r], ec[r], ee[r], inv_eta, pr, beta, inv_tau,
                                              mq, snap, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
             ia += 1
     elif e < e_prev:
@@ -546,11 +557,11 @@ def _thermal_trial(e, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
                 s0 -= w
                 s1 -= w * ee[r]
                 s2 -= w * (2.0 * x[r] - 1.0)
-                total += w * _thermal_output(e, h, x[r], ec[r], ee[r], eta, pr, beta, inv_tau,
+                total += w * _thermal_output(e, h, x[r], ec[r], ee[r], inv_eta, pr, beta, inv_tau,
                                              mq, snap, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
     for i in range(ist[2]):
         m = active[i]
-        total += weight[m] * _thermal_output(e, h, x[m], ec[m], ee[m], eta, pr, beta, inv_tau,
+        total += weight[m] * _thermal_output(e, h, x[m], ec[m], ee[m], inv_eta, pr, beta, inv_tau,
                                              mq, snap, inv_eb, g_tab, g0, g_ih, r_tab, r_ih)
     return total + (e * s0 + s1) / eta + pr * s2
 
@@ -558,111 +569,105 @@ def _thermal_trial(e, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
 @njit(cache=True, nogil=True)
 def thermal_inverse_sparse(P, dt, E_out, status, trials, ec, ee, weight, x, prm, g_tab, g_meta,
                            r_tab, r_meta, thr, perm, up_k, dn_k, pos, active, ist, agg,
-                           e_lo, e_hi, p_tol, e_tol):
+                           e_lo, e_hi, p_tol, e_tol, hint):
     """Inverse of one thermal step per target: the field ``E_k`` with ``P(E_k) = P_k``.
 
     For a step of ``dt`` from a given state, ``P`` is strictly increasing in
     ``E`` (both well means and ``x_+`` increase with it), so each target has at
-    most one field, found in ``[e_lo, e_hi]`` by bracketing from the last
-    field (steps growing fourfold from the reversible-slope estimate) and the
-    Illinois variant of regula falsi (bisection when it stalls), to ``|P(E) -
-    P_k| <= p_tol``.  ``P`` jumps where a kernel's switching rate jumps to
-    ``1/tau`` past its coercive field (2.9); a target inside such a jump ends
-    with a bracket narrower than ``e_tol`` and gets the nearer side and status
-    ``SWITCHING_FIELD``.  Trial steps leave the state untouched
-    (:func:`_thermal_trial`), then the step is taken at ``E_k``.  An unreachable
-    target gets the limit and a clamped status.  ``trials[k]`` counts the trial
-    steps.
+    most one field in ``[e_lo, e_hi]``.  The first trial is the last field moved
+    by ``(P_k - P - c) / s``: ``P`` the polarization at the current state, ``s``
+    and ``c`` the last step's slope ``dP/dE`` and creep (what ``P`` moved that
+    the field did not), kept in ``hint``; unknown (after a state is set), the
+    last field with the reversible slope ``sum(W)/eta``.  Then secant steps to
+    ``|P(E) - P_k| <= p_tol``, kept inside the bracket once trials on both
+    sides give one, bisection when they leave it or stall; not bracketed after
+    two secant steps, the step grows fourfold from the reversible-slope
+    estimate until the bracket or the limit.  ``P`` jumps where a kernel's
+    switching rate jumps to ``1/tau`` past its coercive field (2.9); a target
+    inside such a jump ends with a bracket narrower than ``e_tol`` and gets the
+    nearer side and status ``SWITCHING_FIELD``.  Trial steps leave the state
+    untouched (:func:`_thermal_trial`), then the step is taken at ``E_k``.  An
+    unreachable target gets the limit and a clamped status.  ``trials[k]`` counts the trial steps.
     """
     eta = prm[0]
-    one_e = np.empty(1)
-    one_dt = np.empty(1)
-    one_out = np.empty(1)
-    no_keep = np.empty(0, dtype=np.int64)
-    no_rows = np.empty((0, 0))
+    one_e = hint[3:4]
+    one_dt = hint[4:5]
+    one_out = hint[5:6]
+    no_keep = ist[0:0]
+    no_rows = hint[0:0].reshape((0, 0))
+    slope_rev = 0.0         # sum(W)/eta, summed when first needed
     for k in range(P.size):
         h = dt[k]
         target = P[k]
-        e0 = agg[3]
-        count = 1
-        f0 = _thermal_trial(e0, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
-                            thr, perm, pos, active, ist, agg) - target
+        e_last = agg[3]
+        known = math.isfinite(hint[0]) and hint[1] > 0.0
+        if not known and slope_rev == 0.0:
+            slope_rev = weight.sum() / eta
+        s = hint[1] if known else slope_rev
+        e = e_last + (target - hint[0] - hint[2]) / s if known else e_last
+        e = min(max(e, e_lo), e_hi)
+        lo = e_lo
+        hi = e_hi
+        f_lo = -math.inf        # P(lo) - target, known once have_lo
+        f_hi = math.inf
+        have_lo = False
+        have_hi = False
+        e_p = 0.0               # the previous trial, for the secant
+        f_p = 0.0
+        count = 0
         st = STATUS_EXACT
-        e = e0
-        if abs(f0) > p_tol:
-            # Reversible slope sum(W)/eta: a first guess of the distance.
-            slope = weight.sum() / eta
-            d = abs(f0) / slope
-            side = -1.0 if f0 > 0.0 else 1.0
-            limit = e_lo if f0 > 0.0 else e_hi
-            a = e0
-            fa = f0
-            b = e0
-            fb = f0
-            bracketed = False
-            while True:
-                b = e0 + side * d
-                if (side > 0.0 and b >= limit) or (side < 0.0 and b <= limit):
-                    b = limit
-                fb = _thermal_trial(b, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab,
-                                    r_meta, thr, perm, pos, active, ist, agg) - target
-                count += 1
-                if fb * fa <= 0.0:
-                    bracketed = True
+        while True:
+            f = _thermal_trial(e, h, ec, ee, weight, x, prm, g_tab, g_meta, r_tab, r_meta,
+                               thr, perm, pos, active, ist, agg) - target
+            count += 1
+            if abs(f) <= p_tol:
+                break
+            if f < 0.0:
+                if e >= e_hi:
+                    st = STATUS_CLAMPED_HIGH
                     break
-                if b == limit:
-                    break
-                a = b
-                fa = fb
-                d *= 4.0
-            if not bracketed:
-                e = limit
-                st = STATUS_CLAMPED_LOW if side < 0.0 else STATUS_CLAMPED_HIGH
+                lo, f_lo, have_lo = e, f, True
             else:
-                e = b
-                if abs(fb) > p_tol:
-                    # Illinois: regula falsi, halving the weight of a retained end
-                    # (ga, gb: the weights; fa, fb: the true values); bisection
-                    # when two steps in a row do not halve the bracket -- P jumps
-                    # where a kernel's rate jumps to 1/tau past its coercive field.
-                    ga = fa
-                    gb = fb
-                    slow = 0
-                    met = False
-                    while abs(b - a) > e_tol and count < 200:
-                        width = abs(b - a)
-                        if slow >= 2:
-                            c = 0.5 * (a + b)
-                        else:
-                            c = b - gb * (b - a) / (gb - ga)
-                        fc = _thermal_trial(c, h, ec, ee, weight, x, prm, g_tab, g_meta,
-                                            r_tab, r_meta, thr, perm, pos, active, ist,
-                                            agg) - target
-                        count += 1
-                        if abs(fc) <= p_tol:
-                            e = c
-                            met = True
-                            break
-                        if fc * fb < 0.0:
-                            a = b
-                            fa = fb
-                            ga = gb
-                        else:
-                            ga *= 0.5
-                        b = c
-                        fb = fc
-                        gb = fc
-                        slow = slow + 1 if abs(b - a) > 0.5 * width else 0
-                    if not met:
-                        # A jump at the bracket: the nearer side, as the relay
-                        # inverse returns the switching field.
-                        e = b if abs(fb) <= abs(fa) else a
-                        st = STATUS_SWITCHING_FIELD
+                if e <= e_lo:
+                    st = STATUS_CLAMPED_LOW
+                    break
+                hi, f_hi, have_hi = e, f, True
+            bracketed = have_lo and have_hi
+            if (bracketed and hi - lo <= e_tol) or count >= 200:
+                # A jump inside the bracket: the nearer side, as the relay
+                # inverse returns the switching field.
+                e = hi if f_hi <= -f_lo else lo
+                st = STATUS_SWITCHING_FIELD
+                break
+            if count > 1 and f != f_p and e != e_p and (f - f_p) / (e - e_p) > 0.0:
+                s = (f - f_p) / (e - e_p)
+            e_p, f_p = e, f
+            e_next = e - f / s
+            if bracketed:
+                if count > 6 or not lo < e_next < hi:
+                    e_next = 0.5 * (lo + hi)
+            elif count > 3:
+                if slope_rev == 0.0:
+                    slope_rev = weight.sum() / eta
+                e_next = e - f / slope_rev * 4.0 ** (count - 3)
+            e = min(max(e_next, e_lo), e_hi)
+        if st == STATUS_CLAMPED_LOW:
+            e = e_lo
+        elif st == STATUS_CLAMPED_HIGH:
+            e = e_hi
         one_e[0] = e
         one_dt[0] = h
         thermal_forward_sparse(one_e, one_dt, one_out, ec, ee, weight, x, prm, g_tab, g_meta,
                                r_tab, r_meta, thr, perm, up_k, dn_k, pos, active, ist, agg,
                                no_keep, no_rows)
+        if st == STATUS_EXACT and count > 1:
+            p_was = hint[0]
+            hint[2] = target - p_was - s * (e - e_last) if math.isfinite(p_was) else 0.0
+            hint[1] = s
+        elif st != STATUS_EXACT:
+            hint[1] = 0.0
+            hint[2] = 0.0
+        hint[0] = one_out[0]
         E_out[k] = e
         status[k] = st
         trials[k] = count
@@ -672,8 +677,8 @@ def thermal_inverse_sparse(P, dt, E_out, status, trials, ec, ee, weight, x, prm,
 def thermal_inverse_packed(P, dt, E_out, status, trials, fb, ib, g_tab, r_tab, e_lo, e_hi,
                            p_tol, e_tol):
     """:func:`thermal_inverse_sparse` on the packed state ``fb``, ``ib``."""
-    ec, ee, weight, x, up_k, dn_k, thr, agg, prm, g_meta, r_meta, perm, pos, active, ist = \
-        _unpack(fb, ib)
+    ec, ee, weight, x, up_k, dn_k, thr, agg, prm, g_meta, r_meta, perm, pos, active, ist, \
+        hint = _unpack(fb, ib)
     thermal_inverse_sparse(P, dt, E_out, status, trials, ec, ee, weight, x, prm, g_tab, g_meta,
                            r_tab, r_meta, thr, perm, up_k, dn_k, pos, active, ist, agg, e_lo,
-                           e_hi, p_tol, e_tol)
+                           e_hi, p_tol, e_tol, hint)

@@ -38,9 +38,12 @@ As ``beta -> 0`` and ``tau -> 0`` the kernels become the relays of
 Inverse (beyond the thesis, whose Algorithms 5-7 invert the relay model): for
 one backward-Euler step of ``dt`` from a given state, ``P`` is strictly
 increasing in ``E``, so each target polarization has at most one field;
-:meth:`ThermalHysteresis.inverse` finds it by bracketing and the Illinois
-regula falsi on trial steps that leave the state untouched
+:meth:`ThermalHysteresis.inverse` finds it by secant steps from a first guess
+(the last step's slope and creep), kept inside a bracket once one is found, on
+trial steps that leave the state untouched
 (:func:`afm_stage_sim.hysteresis._kernels.thermal_inverse_sparse`), then takes the step.
+The guess only shortens the search: :meth:`ThermalHysteresis.set_state` starts it
+over, and the answer is the same to the inverse's tolerance either way.
 ``P`` is continuous but where a kernel's switching rate jumps from
 ``r(0)/tau`` to ``1/tau`` at its coercive field (2.9): a step jumps there by
 at most ``2 P_R W_ij min(1, dt/tau)``, and a target inside that jump gets the
@@ -213,7 +216,7 @@ class ThermalHysteresis(FieldLimited):
         self._ib = np.zeros(4 * n + _kernels.PACKED_INT_EXTRA, dtype=np.int64)
         (self._ec, self._ee, self._weight, self._x, self._up_k, self._dn_k, self._thr,
          self._agg, self._prm, g_meta, r_meta, self._perm, self._pos, self._active,
-         self._ist) = _kernels._unpack(self._fb, self._ib)
+         self._ist, self._hint) = _kernels._unpack(self._fb, self._ib)
         # ist = [ia, jb, n_active]; agg = [sum w, sum w Ee, sum w (2x - 1), E]
         self._ec[:] = np.repeat(model.coercive_fields, n_j)
         self._ee[:] = np.tile(model.effective_fields, n_i)
@@ -295,6 +298,8 @@ class ThermalHysteresis(FieldLimited):
             self._agg[1] = (w * self._ee[frozen]).sum()
             self._agg[2] = (w * (2.0 * self._x[frozen] - 1.0)).sum()
         self._agg[3] = e
+        # The inverse's first guess starts over from this state (_kernels' layout).
+        self._hint[:3] = (math.nan, 0.0, 0.0)
         self._ist[0] = np.searchsorted(self._thr[:n], e, side='right')
         self._ist[1] = np.searchsorted(self._thr[n:], e, side='left')
         self._ist[2] = n_active
