@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .PHONY: venv lock demo test bench fidelity filter-model bags table41 chapter7 adaptive \
-	adaptive-loop scan-demo lint clean
+	adaptive-loop scan-demo lint clean clean-numba
 
 venv: $(STAMP)
 
@@ -83,3 +83,7 @@ lint: venv
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info
+
+# numba does not see edits to the kernels a cached function inlines (docs/testing.md).
+clean-numba:
+	find afm_stage_sim afm_controllers -name '*.nbi' -delete -o -name '*.nbc' -delete
