@@ -64,17 +64,20 @@ def _version(package: str) -> str:
 
 
 def design_key(values: Mapping[str, Any], stage_mode: str) -> str:
-    """Return the key (hex) of the design of ``values`` for a stage in ``stage_mode``."""
+    """Return the key (hex) of the design of ``values`` for a stage in ``stage_mode``.
+
+    ``values`` are the parameters the design depends on, and only those (the
+    caller leaves out what does not change a design, ``schema.NOT_DESIGN``).
+    """
     here = Path(__file__).resolve().parent
     digest = hashlib.sha256()
     for name in _SOURCES:
         digest.update((here / name).read_bytes())
     for package in _VERSIONS:
         digest.update(f'{package}={_version(package)};'.encode())
-    from afm_controllers.schema import NOT_DESIGN
     inputs = {name: (list(value) if isinstance(value, (list, tuple)) or
                      hasattr(value, 'tolist') else value)
-              for name, value in sorted(values.items()) if name not in NOT_DESIGN}
+              for name, value in sorted(values.items())}
     digest.update(json.dumps([_FORMAT, stage_mode, inputs], sort_keys=True,
                              default=repr).encode())
     return digest.hexdigest()

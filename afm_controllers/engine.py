@@ -17,12 +17,23 @@ from afm_controllers.errors import ControllerError
 from afm_controllers.loop import ClosedLoopRun, run_closed_loop, tracking_errors
 from afm_controllers.margins import filter_gain_span
 from afm_controllers.schema import STAGE_MODES, make_controller, make_filter, make_reference
+from afm_stage_sim.io.parameter_file import load_parameter_file
 from afm_stage_sim.plant.schema import stage_from_parameters
 from afm_stage_sim.plant.stage import Stage
 
-__all__ = ['LoopParts', 'build_loop', 'loop_steps', 'simulate', 'run_metrics']
+__all__ = ['LoopParts', 'load_closed_loop', 'build_loop', 'loop_steps', 'simulate',
+           'run_metrics']
 
 Sections = Dict[str, Dict[str, Any]]
+
+#: The node sections of a closed-loop parameter file.
+LOOP_NODES = ('stage_sim', 'controller', 'inverse_filter', 'reference')
+
+
+def load_closed_loop(path: str) -> Sections:
+    """Return the four node sections of a closed-loop parameter file (missing: empty)."""
+    sections = load_parameter_file(path)
+    return {name: dict(sections.get(f'/{name}', {})) for name in LOOP_NODES}
 
 
 class LoopParts(NamedTuple):

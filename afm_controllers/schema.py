@@ -16,6 +16,7 @@ from afm_controllers.pi import LAWS, PIController, PIGains
 from afm_controllers.reference import REFERENCE_KINDS, Reference
 from afm_controllers.weights import BandPass, Butterworth, PlantParameters, Weights
 from afm_msgs_py.parameters import ParameterSpec, check_named
+from afm_stage_sim.io.paths import resolve_path
 from afm_stage_sim.plant.rod import RodParameters
 from afm_stage_sim.plant.schema import MODES, STAGE_PARAMETERS
 
@@ -29,7 +30,7 @@ if TYPE_CHECKING:
 __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'REFERENCE_PARAMETERS', 'PLANT_SOURCES', 'gains_from', 'weights_from', 'plant_from',
            'stage_plant',
-           'make_controller', 'make_filter', 'make_reference', 'check_value',
+           'make_controller', 'make_filter', 'make_reference', 'check_control_value',
            'default_filter_model', 'gain_span_from', 'delay_steps_from', 'STAGE_MODES',
            'robustness_report', 'not_robust_reason', 'WATCH_PARAMETER', 'NOT_DESIGN']
 
@@ -183,7 +184,7 @@ REFERENCE_PARAMETERS: Tuple[ParameterSpec, ...] = (
 _SPECS = {s.name: s for s in CONTROLLER_PARAMETERS + FILTER_PARAMETERS + REFERENCE_PARAMETERS}
 
 
-def check_value(name: str, value: Any) -> Optional[str]:
+def check_control_value(name: str, value: Any) -> Optional[str]:
     """Return why ``value`` is not acceptable for ``name``, or ``None``."""
     return check_named(_SPECS, name, value)
 
@@ -280,7 +281,8 @@ def make_controller(p: Mapping[str, Any], *, actuator: Any = None,
         return _design_controller(p, actuator, stage_mode)
     from afm_controllers.design_cache import cached_controller
     return cached_controller(
-        {spec.name: _get(p, spec.name) for spec in CONTROLLER_PARAMETERS}, stage_mode,
+        {spec.name: _get(p, spec.name) for spec in CONTROLLER_PARAMETERS
+         if spec.name not in NOT_DESIGN}, stage_mode,
         lambda: _design_controller(p, actuator, stage_mode),
         lambda: PIController(gains_from(p), float(_get(p, 'control_period'))))
 
@@ -346,18 +348,13 @@ def not_robust_reason(margins: LoopMargins, span: Tuple[float, float]) -> str:
             f'({span[0]:.3g}, {span[1]:.3g}) (design.gain_span)')
 
 
+#: The filter model a ``model`` filter inverts when ``filter.model_params`` is empty.
+DEFAULT_FILTER_MODEL = 'package://afm_stage/config/filter_lognormal_n48.yaml'
+
+
 def default_filter_model() -> str:
     """Return the shipped filter model file (installed share/ or the source tree)."""
-    from pathlib import Path
-    name = 'filter_lognormal_n48.yaml'
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        installed = Path(get_package_share_directory('afm_stage')) / 'config' / name
-        if installed.is_file():
-            return str(installed)
-    except (ImportError, LookupError, ValueError, OSError):  # not in an ament prefix
-        pass
-    return str(Path(__file__).resolve().parents[1] / 'config' / name)
+    return resolve_path(DEFAULT_FILTER_MODEL)
 
 
 def make_filter(p: Mapping[str, Any]) -> Union[InverseFilter, 'OnlineInverse']:

@@ -411,8 +411,7 @@ def run_one(sections: Dict[str, Dict[str, Any]], duration: float, after: float,
 def _scan_row(sections: Dict[str, Dict[str, Any]], controller: Optional[str],
               filter_kind: Optional[str]) -> Dict[str, Any]:
     """Scan in this process (a worker's) and return the metrics of :data:`SCAN_METRICS`."""
-    from afm_controllers.cli.scan import scan_metrics
-    from afm_controllers.scan.engine import run_scan
+    from afm_controllers.scan.engine import run_scan, scan_metrics
     from afm_controllers.scan.schema import ScanSetup
     setup = ScanSetup.from_sections(sections, controller=controller, filter_kind=filter_kind)
     metrics = scan_metrics(run_scan(setup, workers=1), setup)

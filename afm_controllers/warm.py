@@ -66,8 +66,8 @@ def warm_kernels() -> float:
 
     Returns the seconds it took.
     """
-    from afm_stage_sim.hysteresis.warm import warm_kernels as warm_plant
-    return warm_plant() + warm_controller() + warm_loop()
+    from afm_stage_sim.hysteresis.warm import warm_hysteresis_kernels
+    return warm_hysteresis_kernels() + warm_controller() + warm_loop()
 
 
 def warm_designs(folder: str) -> List[str]:

@@ -1,8 +1,11 @@
 """The package rules of docs/architecture.md: cores are ROS-free, imports go one way."""
 
+import ast
+import importlib.util
 import pkgutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -69,3 +72,58 @@ def test_ros_front_ends_keep_the_layer_rule(module):
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip() == '', proc.stdout + proc.stderr
+
+
+def _imports(module, path, known):
+    # Every project module `module` imports, at the top or inside a function; imports
+    # only a type checker runs (`if TYPE_CHECKING:`) are not dependencies.
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and 'TYPE_CHECKING' in ast.unparse(node.test):
+            node.body = []
+    package = module if path.name == '__init__.py' else module.rpartition('.')[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ''
+            if node.level:
+                parts = package.split('.')[:len(package.split('.')) - node.level + 1]
+                base = '.'.join(parts + ([base] if base else []))
+            names = [f'{base}.{a.name}' if f'{base}.{a.name}' in known else base
+                     for a in node.names]
+        else:
+            continue
+        for name in names:
+            while name and name not in known:
+                name = name.rpartition('.')[0]
+            if name and name != module and known[name].name != '__init__.py':
+                yield name
+
+
+def test_no_two_modules_import_each_other_even_inside_a_function():
+    # An import inside a function hides a cycle from the import system, not from a reader:
+    # each module's dependencies go one way (docs/architecture.md).
+    known = {m: Path(importlib.util.find_spec(m).origin) for m in ALL_MODULES}
+    graph = {m: set(_imports(m, path, known)) for m, path in known.items()}
+    cycles = []
+    for start in graph:                     # a path back to start is a cycle
+        seen, todo = set(), [(start, (start,))]
+        while todo:
+            node, trail = todo.pop()
+            for nxt in graph[node]:
+                if nxt == start:
+                    cycles.append(' -> '.join(trail + (start,)))
+                elif nxt not in seen:
+                    seen.add(nxt)
+                    todo.append((nxt, trail + (nxt,)))
+    assert not cycles, 'import cycles:\n' + '\n'.join(sorted(set(cycles))[:10])
+
+
+def test_only_command_line_modules_import_command_line_modules():
+    # A tool's module holds its parser and its report; what another module needs from it
+    # belongs in a library module (docs/architecture.md).
+    known = {m: Path(importlib.util.find_spec(m).origin) for m in ALL_MODULES}
+    wrong = sorted(f'{m} imports {n}' for m, path in known.items() if '.cli' not in m
+                   for n in _imports(m, path, known) if '.cli.' in n + '.')
+    assert not wrong, '\n'.join(wrong)

@@ -7,7 +7,7 @@ import control
 import numpy as np
 import pytest
 
-from afm_controllers.cli.sim import load_closed_loop
+from afm_controllers.engine import load_closed_loop
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop import run_closed_loop
 from afm_controllers.margins import (filter_gain_span, hysteresis_gain_span, loop_margins,

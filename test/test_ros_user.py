@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from afm_stage_sim.errors import ParameterFileError
-from afm_stage_sim.io.parameter_file import load_parameter_file
-from afm_stage_sim.io.paths import (package_share, parameter_files, resolve_parameter_paths,
-                                    resolve_path)
+from afm_stage_sim.io.parameter_file import (load_parameter_file, parameter_files,
+                                             resolve_parameter_paths)
+from afm_stage_sim.io.paths import package_share, resolve_path
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config'

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from afm_controllers.scan.engine import run_scan
+from afm_controllers.scan.engine import run_scan, scan_metrics
 from afm_controllers.scan.gwyddion import read_gwy
 from afm_controllers.scan.schema import load_scan
 
@@ -170,7 +170,6 @@ def test_the_compensated_loop_images_the_grating_where_open_loop_distorts_it():
     # 100 nm of the truth and trace and retrace within 50 nm with H-infinity + model
     # inverse; the open-loop scanner (the model inverse alone) misses by micrometres,
     # and says its feature figures cannot be trusted.
-    from afm_controllers.cli.scan import scan_metrics
     base = {'scan.lines': 4, 'scan.pixels': 256, 'scan.line_rate': 1.0,
             'sample.kind': 'lines'}
     results = {}

@@ -7,7 +7,7 @@ from scipy import signal
 from afm_stage_sim.errors import ModelError
 from afm_stage_sim.hysteresis.model import ThermalParameters
 from afm_stage_sim.plant.highpass import butterworth_highpass_sos, sosfilt
-from afm_stage_sim.plant.schema import check_value, stage_from_parameters
+from afm_stage_sim.plant.schema import check_stage_value, stage_from_parameters
 from afm_stage_sim.plant.sensor import Sensor, SensorParameters
 from afm_stage_sim.plant.stage import AmplifierLimits, DriftParameters, Stage, run_open_loop
 from conftest import lognormal
@@ -137,11 +137,12 @@ def test_stage_from_parameters_and_refusals():
     stage = stage_from_parameters({'hysteresis.N_i': 8, 'hysteresis.N_j': 8,
                                    'sensor.noise_rms': 1e-8, 'rod.model': 'complete'})
     assert stage.actuator.model == 'complete'
-    assert check_value('sensor.noise_rms', -1.0).startswith('sensor.noise_rms = -1.0 is outside')
-    assert 'one of lockstep, realtime' in check_value('mode', 'fast')
-    assert 'must be a double' in check_value('amplifier.E_max', 'high')
+    assert check_stage_value('sensor.noise_rms', -1.0).startswith(
+        'sensor.noise_rms = -1.0 is outside')
+    assert 'one of lockstep, realtime' in check_stage_value('mode', 'fast')
+    assert 'must be a double' in check_stage_value('amplifier.E_max', 'high')
     # As rcl and the node: an integer is not a double.
-    assert 'got the integer value 3000000' in check_value('amplifier.E_max', 3000000)
+    assert 'got the integer value 3000000' in check_stage_value('amplifier.E_max', 3000000)
     with pytest.raises(ValueError, match='whole number of nanoseconds'):
         stage_from_parameters({'control_period': 1.0000001e-4})
     with pytest.raises(ValueError, match=r'unknown stage parameter\(s\) sensr.noise'):

@@ -26,8 +26,7 @@ _REPO = Path(__file__).resolve().parents[2]
 
 def _timed_scan(overrides: dict, workers: int, controller: Optional[str] = None,
                 filter_kind: Optional[str] = None, engine: str = 'auto'):
-    from afm_controllers.cli.scan import scan_metrics
-    from afm_controllers.scan.engine import run_scan
+    from afm_controllers.scan.engine import run_scan, scan_metrics
     from afm_controllers.scan.schema import load_scan
     from afm_stage_sim.io.paths import resolve_path
     setup = load_scan(resolve_path('package://afm_stage/config/scan.yaml'),

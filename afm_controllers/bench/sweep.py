@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
-from afm_controllers.cli.sim import load_closed_loop
+from afm_controllers.engine import load_closed_loop
 from afm_controllers.sweep_cluster import local_cluster
 from afm_controllers.sweep import Study, parse_set, run_one
 

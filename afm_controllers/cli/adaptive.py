@@ -80,7 +80,7 @@ def _plot_loop(path: str, result) -> None:
 
 def _closed_loop(args, params_path: str, table_path: str) -> None:
     from afm_controllers.adaptive_loop import run_adaptive_loop
-    from afm_controllers.cli.sim import load_closed_loop
+    from afm_controllers.engine import load_closed_loop
     from afm_controllers.schema import make_controller, make_filter
     from afm_controllers.reference import Reference
     from afm_stage_sim.plant.schema import stage_from_parameters

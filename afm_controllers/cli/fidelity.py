@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 from typing import List, Optional, Tuple
 
-from afm_controllers.cli.sim import load_closed_loop
+from afm_controllers.engine import load_closed_loop
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop import run_closed_loop, tracking_errors
 from afm_controllers.margins import LoopMargins, filter_gain_span

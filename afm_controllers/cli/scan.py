@@ -24,7 +24,7 @@ from afm_controllers.errors import ControllerError, ScanError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
-__all__ = ['main', 'scan_metrics', 'parse_overrides']
+__all__ = ['main', 'parse_overrides']
 
 DEFAULT_PARAMS = 'package://afm_stage/config/scan.yaml'
 
@@ -61,29 +61,6 @@ def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
         reason = check_scanner_value(name, value)
         if reason:
             raise ScanError(reason)
-    return out
-
-
-def scan_metrics(run: Any, setup: Any) -> Dict[str, Any]:
-    """Return the image metrics and the run's counters, as ``metrics.json`` holds them."""
-    from afm_controllers.scan.image_metrics import image_metrics
-    im = run.images
-    pitch = getattr(setup.sample, 'pitch', None)
-    out: Dict[str, Any] = image_metrics(im.height_trace, im.height_retrace, im.truth,
-                                        setup.raster.pixel_size, sample_pitch=pitch)
-    for axis in ('x', 'y'):
-        both = np.concatenate([getattr(im, f'{axis}_error_trace').ravel(),
-                               getattr(im, f'{axis}_error_retrace').ravel()])
-        out[f'{axis}_position_error_rms_m'] = float(np.sqrt(np.mean(both ** 2)))
-        out[f'{axis}_position_error_max_m'] = float(np.max(np.abs(both)))
-        out[f'{axis}_clamped_steps'] = run.clamped_steps[axis]
-    # Edges are matched to their nearest neighbour: beyond half a pitch of error a
-    # periodic sample's features are matched to the wrong ones.
-    worst = max(out['x_position_error_max_m'], out['y_position_error_max_m'])
-    out['features_reliable'] = bool(pitch is None or worst < 0.4 * pitch)
-    out.update(lines_done=im.lines_done, lines=setup.raster.lines,
-               empty_pixels=im.empty_pixels, off_sample_steps=im.off_sample_steps,
-               steps=run.steps, interrupted=run.interrupted)
     return out
 
 
@@ -144,7 +121,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     if not args.output and not args.graph_params:
         parser.error('give --output DIR (or --graph-params FILE)')
-    from afm_controllers.scan.engine import run_scan
+    from afm_controllers.scan.engine import run_scan, scan_metrics
     from afm_controllers.scan.output import prepare_folder, write_outputs
     from afm_controllers.scan.schema import load_scan
     from afm_stage_sim.io.paths import resolve_path

@@ -54,8 +54,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--force', action='store_true', help='overwrite the figure and table')
     add_progress_options(parser)
     args = parser.parse_args(argv)
-    from afm_controllers.cli.scan import scan_metrics
-    from afm_controllers.scan.engine import run_scan
+    from afm_controllers.scan.engine import run_scan, scan_metrics
     from afm_controllers.scan.schema import load_scan
     from afm_stage_sim.io.paths import resolve_path
     figure = os.path.join(args.output, 'scan_demo.png')

@@ -20,7 +20,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from afm_controllers.engine import build_loop, loop_steps, simulate
+from afm_controllers.engine import build_loop, load_closed_loop, loop_steps, simulate
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop import tracking_errors
 from afm_controllers.plots import plot_run
@@ -31,19 +31,11 @@ from afm_msgs_py.cli.pipes import tolerate_closed_stdout
 from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.output import check_output_file
-from afm_stage_sim.io.parameter_file import load_parameter_file
 from afm_stage_sim.io.paths import PATH_PARAMETERS, portable_path
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 from afm_stage_sim.io.samples import write_columns
 
-__all__ = ['main', 'load_closed_loop']
-
-
-def load_closed_loop(path: str) -> Dict[str, Dict[str, object]]:
-    """Return the four node sections of a closed-loop parameter file (missing: empty)."""
-    sections = load_parameter_file(path)
-    return {name: dict(sections.get(f'/{name}', {})) for name in
-            ('stage_sim', 'controller', 'inverse_filter', 'reference')}
+__all__ = ['main']
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -96,7 +96,7 @@ class _WriteCredentials(argparse.Action):
 
 
 def _study(args: argparse.Namespace) -> Study:
-    from afm_controllers.cli.sim import load_closed_loop
+    from afm_controllers.engine import load_closed_loop
     from afm_stage_sim.io.parameter_file import load_parameter_file
     if args.draws < 0 or args.retries < 0:
         raise SweepError('--draws and --retries must be >= 0')

@@ -49,8 +49,8 @@ from rclpy.parameter import Parameter
 
 from afm_controllers.errors import ControllerError, NotRobustError
 from afm_controllers.nodes.stage_query import stage_actuator, stage_parameters
-from afm_controllers.schema import (CONTROLLER_PARAMETERS, NOT_DESIGN, check_value, gain_span_from,
-                                    make_controller, not_robust_reason, plant_from,
+from afm_controllers.schema import (CONTROLLER_PARAMETERS, NOT_DESIGN, check_control_value,
+                                    gain_span_from, make_controller, not_robust_reason, plant_from,
                                     stage_plant, weights_from)
 from afm_controllers.warm import warm_controller
 from afm_msgs_py import convert, topics
@@ -148,7 +148,7 @@ class ControllerNode(Node):
                 return SetParametersResult(
                     successful=False, reason=f'{p.name} follows the stage (plant.source: '
                     'stage); start the controller with plant.source: parameters to set it')
-            reason = check_value(p.name, p.value)
+            reason = check_control_value(p.name, p.value)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
             changes[p.name] = p.value

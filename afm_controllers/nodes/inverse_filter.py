@@ -29,7 +29,8 @@ from rclpy.parameter import Parameter
 from rclpy.subscription import Subscription
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.schema import FILTER_PARAMETERS, WATCH_PARAMETER, check_value, make_filter
+from afm_controllers.schema import (FILTER_PARAMETERS, WATCH_PARAMETER, check_control_value,
+                                    make_filter)
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.hotpath import StepGroup, locked
@@ -37,7 +38,7 @@ from afm_msgs_py.ros.input_watch import ERROR, InputWatch
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
                                   spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.hysteresis.warm import warm_kernels
+from afm_stage_sim.hysteresis.warm import warm_hysteresis_kernels
 from afm_stage_sim.nodes.path_parameters import (adopt_portable_paths, keep_paths_portable,
                                                  resolved_paths)
 
@@ -83,7 +84,7 @@ class InverseFilterNode(Node):
                                  float(self.get_parameter(WATCH_PARAMETER.name).value))
         self.create_timer(1.0, self._diagnostics)
         # Compiled (or loaded from the cache) now, not during the first steps of the run.
-        self.get_logger().info(f'numerical kernels ready in {warm_kernels():.1f} s')
+        self.get_logger().info(f'numerical kernels ready in {warm_hysteresis_kernels():.1f} s')
         self.get_logger().info(f'inverse_filter ready: {self.filter.kind}, field limits '
                                f'[{self.filter.E_min:g}, {self.filter.E_max:g}] V/m')
 
@@ -94,7 +95,7 @@ class InverseFilterNode(Node):
             return SetParametersResult(successful=True)
         values: Dict[str, object] = schema_values(self, FILTER_PARAMETERS)
         for p in params:
-            reason = check_value(p.name, p.value) if p.name.startswith('filter.') else None
+            reason = check_control_value(p.name, p.value) if p.name.startswith('filter.') else None
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
             values[p.name] = p.value

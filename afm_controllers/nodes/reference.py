@@ -21,7 +21,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.schema import (REFERENCE_PARAMETERS, WATCH_PARAMETER, check_value,
+from afm_controllers.schema import (REFERENCE_PARAMETERS, WATCH_PARAMETER, check_control_value,
                                     make_reference)
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
@@ -82,7 +82,8 @@ class ReferenceNode(Node):
             return SetParametersResult(successful=True)
         values: Dict[str, object] = schema_values(self, REFERENCE_PARAMETERS)
         for p in params:
-            reason = check_value(p.name, p.value) if p.name.startswith('reference.') else None
+            reason = check_control_value(p.name, p.value) \
+                if p.name.startswith('reference.') else None
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
             values[p.name] = p.value

@@ -34,8 +34,8 @@ from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.schema import AXES, ScanSetup
 from afm_stage_sim.errors import AfmStageError
 
-__all__ = ['ArrayReference', 'FeedForward', 'AxisLoop', 'ScanRun', 'run_scan', 'axis_travel',
-           'check_travel']
+__all__ = ['ArrayReference', 'FeedForward', 'AxisLoop', 'ScanRun', 'run_scan', 'scan_metrics',
+           'axis_travel', 'check_travel']
 
 
 class ArrayReference:
@@ -291,3 +291,26 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
             for loop in loops.values():
                 loop.close(wait=not interrupted)
     return ScanRun(acc.images(lines_done), reports, clamped, start, interrupted)
+
+
+def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
+    """Return the image metrics and the run's counters, as ``metrics.json`` holds them."""
+    from afm_controllers.scan.image_metrics import image_metrics
+    im = run.images
+    pitch = getattr(setup.sample, 'pitch', None)
+    out: Dict[str, Any] = image_metrics(im.height_trace, im.height_retrace, im.truth,
+                                        setup.raster.pixel_size, sample_pitch=pitch)
+    for axis in ('x', 'y'):
+        both = np.concatenate([getattr(im, f'{axis}_error_trace').ravel(),
+                               getattr(im, f'{axis}_error_retrace').ravel()])
+        out[f'{axis}_position_error_rms_m'] = float(np.sqrt(np.mean(both ** 2)))
+        out[f'{axis}_position_error_max_m'] = float(np.max(np.abs(both)))
+        out[f'{axis}_clamped_steps'] = run.clamped_steps[axis]
+    # Edges are matched to their nearest neighbour: beyond half a pitch of error a
+    # periodic sample's features are matched to the wrong ones.
+    worst = max(out['x_position_error_max_m'], out['y_position_error_max_m'])
+    out['features_reliable'] = bool(pitch is None or worst < 0.4 * pitch)
+    out.update(lines_done=im.lines_done, lines=setup.raster.lines,
+               empty_pixels=im.empty_pixels, off_sample_steps=im.off_sample_steps,
+               steps=run.steps, interrupted=run.interrupted)
+    return out

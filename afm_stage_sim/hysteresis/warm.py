@@ -4,7 +4,7 @@ The kernels of :mod:`afm_stage_sim.hysteresis._kernels` (and the sensor's
 high-pass, :mod:`afm_stage_sim.plant.highpass`) are compiled on their
 first call and cached next to the source (``cache=True``).  After an install
 the cache is empty, so a node's first steps would pay 10-20 s of compilation
-while the graph already runs; :func:`warm_kernels` makes those calls on a tiny
+while the graph already runs; :func:`warm_hysteresis_kernels` makes those calls on a tiny
 model first.  ``make venv`` runs it once (``python -m
 afm_stage_sim.hysteresis.warm``), so the cache is warm after an install, and the
 nodes call it before they report ready, so a cold cache is paid before the
@@ -17,13 +17,13 @@ import time
 
 import numpy as np
 
-__all__ = ['warm_kernels']
+__all__ = ['warm_hysteresis_kernels']
 
 
 _WARM = False          # once per process: the composed loop builds several nodes
 
 
-def warm_kernels() -> float:
+def warm_hysteresis_kernels() -> float:
     """Run every compiled kernel once on a small model; return the seconds it took.
 
     A second call in the same process does nothing and returns 0.
@@ -58,4 +58,4 @@ def warm_kernels() -> float:
 
 
 if __name__ == '__main__':
-    print(f'numerical kernels ready in {warm_kernels():.1f} s')
+    print(f'numerical kernels ready in {warm_hysteresis_kernels():.1f} s')

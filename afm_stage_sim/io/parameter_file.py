@@ -15,6 +15,11 @@ with PyYAML and types every scalar by rcl's rules (``parse.c: get_value``):
 Sequences must be homogeneous (rcl refuses mixed arrays).  The layout is
 ``[namespace:] node: ros__parameters: {...}``; nested mappings become dotted
 names (``hysteresis: {eta: 1}`` -> ``hysteresis.eta``).
+
+A node learns which file set a value from its command line
+(:func:`parameter_files`: the ``--params-file`` arguments, later files overriding
+earlier ones, as rcl applies them), and so where a relative path it holds points
+(:func:`resolve_parameter_paths`, by the rules of :mod:`afm_stage_sim.io.paths`).
 """
 
 from __future__ import annotations
@@ -23,15 +28,18 @@ import math
 import os
 import re
 import sys
-from typing import Any, Dict, Optional
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import yaml
 
 from afm_msgs_py.errors import ParameterTextError
 from afm_msgs_py.param_screen import compose_parameter_text, read_parameter_file
 from afm_stage_sim.errors import ParameterFileError
+from afm_stage_sim.io.paths import PATH_PARAMETERS, resolve_path
 
-__all__ = ['load_parameter_file', 'parse_parameters', 'select_node']
+__all__ = ['load_parameter_file', 'parse_parameters', 'select_node', 'parameter_files',
+           'resolve_parameter_paths']
 
 _TRUE = {'Y', 'y', 'yes', 'Yes', 'YES', 'true', 'True', 'TRUE', 'on', 'On', 'ON'}
 _FALSE = {'N', 'n', 'no', 'No', 'NO', 'false', 'False', 'FALSE', 'off', 'Off', 'OFF'}
@@ -180,7 +188,6 @@ def load_parameter_file(path: str, *, resolve_paths: bool = True) -> Dict[str, D
         raise ParameterFileError(str(err)) from err
     params = parse_parameters(text, source=str(path))
     if resolve_paths:
-        from afm_stage_sim.io.paths import PATH_PARAMETERS, resolve_path
         base = os.path.dirname(os.path.abspath(os.fspath(path)))
         for section in params.values():
             for name in PATH_PARAMETERS:
@@ -207,3 +214,47 @@ def select_node(params: Dict[str, Dict[str, Any]], node: Optional[str] = None,
             return section
     raise ParameterFileError(f'no node section has "{prefix.rstrip(".")}" parameters; '
                              f'sections: {", ".join(params)}')
+
+
+def parameter_files(argv: Sequence[str]) -> List[str]:
+    """Return the ``--params-file`` arguments of a ROS command line, in order."""
+    files: List[str] = []
+    inside = False
+    for i, arg in enumerate(argv):
+        if arg == '--ros-args':
+            inside = True
+        elif arg == '--':
+            inside = False
+        elif inside and arg == '--params-file' and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
+def resolve_parameter_paths(values: Mapping[str, object], node: str,
+                            argv: Sequence[str]) -> Dict[str, object]:
+    """Return ``values`` with each relative path parameter resolved where it was set.
+
+    ``node`` is the node's fully qualified name (``/inverse_filter``); a value
+    equal to what the last parameter file setting it for this node (or for
+    ``/**``) holds is resolved against that file's directory, any other against
+    the working directory.
+    """
+    out = dict(values)
+    files = parameter_files(argv)
+    sections = []
+    for path in files:
+        try:
+            sections.append((path, load_parameter_file(path, resolve_paths=False)))
+        except ParameterFileError:
+            continue                      # rcl read it, or the node would not run
+    for name in PATH_PARAMETERS:
+        value = out.get(name)
+        if not isinstance(value, str) or not value:
+            continue
+        base = None
+        for path, params in sections:
+            for key in ('/**', node):
+                if params.get(key, {}).get(name) == value:
+                    base = Path(path).resolve().parent
+        out[name] = resolve_path(value, base if base is not None else Path.cwd())
+    return out

@@ -12,21 +12,19 @@ parameter (:data:`PATH_PARAMETERS`) resolves as:
 * relative, set on the command line (``-p``): against the working directory,
   as any command-line path.
 
-A node learns which file set a value from its command line
-(:func:`parameter_files`: the ``--params-file`` arguments, later files
-overriding earlier ones, as rcl applies them).
+Which file set a value a node holds, and so which directory a relative path
+is relative to, is :func:`afm_stage_sim.io.parameter_file.resolve_parameter_paths`'s.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Dict, List, Mapping, Optional, Sequence, Union
+from typing import Optional, Union
 
 from afm_stage_sim.errors import ParameterFileError
 
-__all__ = ['PATH_PARAMETERS', 'PACKAGE', 'resolve_path', 'portable_path', 'package_share',
-           'parameter_files', 'resolve_parameter_paths']
+__all__ = ['PATH_PARAMETERS', 'PACKAGE', 'resolve_path', 'portable_path', 'package_share']
 
 #: Parameters whose string value is a file path (relative ones are resolved).
 PATH_PARAMETERS = ('filter.model_params', 'reference.csv_path', 'waveform.csv_path',
@@ -92,48 +90,3 @@ def portable_path(path: str) -> str:
     except ValueError:
         return full
     return f'{_SCHEME}{PACKAGE}/{rest.as_posix()}'
-
-
-def parameter_files(argv: Sequence[str]) -> List[str]:
-    """Return the ``--params-file`` arguments of a ROS command line, in order."""
-    files: List[str] = []
-    inside = False
-    for i, arg in enumerate(argv):
-        if arg == '--ros-args':
-            inside = True
-        elif arg == '--':
-            inside = False
-        elif inside and arg == '--params-file' and i + 1 < len(argv):
-            files.append(argv[i + 1])
-    return files
-
-
-def resolve_parameter_paths(values: Mapping[str, object], node: str,
-                            argv: Sequence[str]) -> Dict[str, object]:
-    """Return ``values`` with each relative path parameter resolved where it was set.
-
-    ``node`` is the node's fully qualified name (``/inverse_filter``); a value
-    equal to what the last parameter file setting it for this node (or for
-    ``/**``) holds is resolved against that file's directory, any other against
-    the working directory.
-    """
-    from afm_stage_sim.io.parameter_file import load_parameter_file
-    out = dict(values)
-    files = parameter_files(argv)
-    sections = []
-    for path in files:
-        try:
-            sections.append((path, load_parameter_file(path, resolve_paths=False)))
-        except ParameterFileError:
-            continue                      # rcl read it, or the node would not run
-    for name in PATH_PARAMETERS:
-        value = out.get(name)
-        if not isinstance(value, str) or not value:
-            continue
-        base = None
-        for path, params in sections:
-            for key in ('/**', node):
-                if params.get(key, {}).get(name) == value:
-                    base = Path(path).resolve().parent
-        out[name] = resolve_path(value, base if base is not None else Path.cwd())
-    return out

@@ -1,7 +1,7 @@
 """A node's path parameters: resolved where they were set, stored to start it from anywhere.
 
 A relative ``filter.model_params`` in a parameter file is relative to that file
-(:func:`afm_stage_sim.io.paths.resolve_parameter_paths`).  Kept relative, the
+(:func:`afm_stage_sim.io.parameter_file.resolve_parameter_paths`).  Kept relative, the
 node's own ``ros2 param dump``, saved in another folder, would resolve it against
 that folder and fail to start; so a node stores each path it resolved in its
 portable form (:func:`afm_stage_sim.io.paths.portable_path`: ``package://afm_stage/...``
@@ -16,7 +16,8 @@ from typing import Dict, List, Mapping
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from afm_stage_sim.io.paths import PATH_PARAMETERS, portable_path, resolve_parameter_paths
+from afm_stage_sim.io.parameter_file import resolve_parameter_paths
+from afm_stage_sim.io.paths import PATH_PARAMETERS, portable_path
 
 __all__ = ['resolved_paths', 'adopt_portable_paths', 'keep_paths_portable']
 

@@ -61,8 +61,8 @@ from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schema, schema_values,
                                   spin_node, step_qos, validating_callback)
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.hysteresis.warm import warm_kernels
-from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, check_value, drift_from,
+from afm_stage_sim.hysteresis.warm import warm_hysteresis_kernels
+from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, check_stage_value, drift_from,
                                         ineffective_reason, limits_from, period_ns, sensor_from,
                                         stage_from_parameters)
 from afm_stage_sim.plant.safe_field import ramp_seconds, ramp_toward
@@ -116,7 +116,7 @@ class StageSimNode(Node):
         if reason:
             raise ConfigurationError(reason)
         self.add_on_set_parameters_callback(validating_callback(
-            check_value, _cross_check, lambda: schema_values(self, ALL_STAGE_PARAMETERS),
+            check_stage_value, _cross_check, lambda: schema_values(self, ALL_STAGE_PARAMETERS),
             standard_check=_own_clock))
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.counters = dict.fromkeys(_COUNTERS, 0)
@@ -166,7 +166,7 @@ class StageSimNode(Node):
         self._first_step_wall: Optional[float] = None
         self._conflict: Optional[str] = None
         # Compiled (or loaded from the cache) now, not during the first steps of the run.
-        warm_seconds = warm_kernels()
+        warm_seconds = warm_hysteresis_kernels()
         # Two stages of one name or on one measurement topic would each take half the
         # commands; discovery needs a moment, spent during the warm-up where it can.
         wait_until = looked_from + float(values['start.unique_wait'])  # type: ignore[arg-type]

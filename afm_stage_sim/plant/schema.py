@@ -2,7 +2,7 @@
 
 One schema, :data:`STAGE_PARAMETERS` (plus the ``hysteresis.*`` schema of
 :mod:`afm_stage_sim.hysteresis.schema`): name, default, description with SI unit,
-range, and whether a live change is allowed.  :func:`check_value` is the one
+range, and whether a live change is allowed.  :func:`check_stage_value` is the one
 validator the node's set-parameters callback and the offline reader share, so
 a value refused live is refused in a file too, with the same reason.
 """
@@ -18,7 +18,7 @@ from afm_stage_sim.plant.rod import INTEGRATORS, LinearActuator, Rod, RodParamet
 from afm_stage_sim.plant.sensor import SensorParameters
 from afm_stage_sim.plant.stage import AmplifierLimits, DriftParameters, Stage
 
-__all__ = ['STAGE_PARAMETERS', 'ALL_STAGE_PARAMETERS', 'check_value', 'check_against',
+__all__ = ['STAGE_PARAMETERS', 'ALL_STAGE_PARAMETERS', 'check_stage_value', 'check_against',
            'sensor_from',
            'drift_from', 'limits_from', 'actuator_from', 'stage_from_parameters', 'MODES',
            'ACTUATORS', 'ineffective_parameters', 'ineffective_reason']
@@ -152,7 +152,7 @@ ALL_STAGE_PARAMETERS = STAGE_PARAMETERS + HYSTERESIS_PARAMETERS
 _SPECS = {spec.name: spec for spec in ALL_STAGE_PARAMETERS}
 
 
-def check_value(name: str, value: Any) -> Optional[str]:
+def check_stage_value(name: str, value: Any) -> Optional[str]:
     """Return why ``value`` is not acceptable for ``name``, or ``None`` if it is."""
     return check_named(_SPECS, name, value)
 
@@ -249,7 +249,7 @@ def stage_from_parameters(params: Mapping[str, Any], *, strict: bool = True) -> 
             raise ParameterFileError(f'unknown stage parameter(s) {", ".join(unknown)}')
     for name, value in params.items():
         if name in _SPECS:
-            reason = check_value(name, value)
+            reason = check_stage_value(name, value)
             if reason:
                 raise ParameterFileError(reason)
     if strict:
