@@ -11,18 +11,15 @@ from __future__ import annotations
 import math
 from typing import Any, Callable, Dict, NamedTuple, Optional
 
-import numpy as np
-
 from afm_controllers.errors import ControllerError
-from afm_controllers.loop import ClosedLoopRun, run_closed_loop, tracking_errors
+from afm_controllers.loop import ClosedLoopRun, run_closed_loop
 from afm_controllers.margins import filter_gain_span
 from afm_controllers.schema import STAGE_MODES, make_controller, make_filter, make_reference
 from afm_stage_sim.io.parameter_file import load_parameter_file
 from afm_stage_sim.plant.schema import stage_from_parameters
 from afm_stage_sim.plant.stage import Stage
 
-__all__ = ['LoopParts', 'load_closed_loop', 'build_loop', 'loop_steps', 'simulate',
-           'run_metrics']
+__all__ = ['LoopParts', 'load_closed_loop', 'build_loop', 'loop_steps', 'simulate']
 
 Sections = Dict[str, Dict[str, Any]]
 
@@ -109,32 +106,3 @@ def simulate(parts: LoopParts, steps: int, *,
     """Run the loop of ``parts`` for ``steps`` periods."""
     return run_closed_loop(parts.stage, parts.controller, parts.inverse_filter, parts.reference,
                            steps, on_progress=on_progress, delay_steps=parts.delay_steps)
-
-
-def run_metrics(parts: LoopParts, run: ClosedLoopRun, after: float) -> Dict[str, float]:
-    """Return the figures of one run: tracking errors, saturation time, design margins.
-
-    ``saturated_s`` is the time the loop spent saturated: the amplifier clamped
-    the field or the command sat at ``controller.u_min``/``u_max``.  The
-    margins are the sampled loop's (:class:`afm_controllers.margins.LoopMargins`;
-    NaN for on/off, which is not a linear law); ``performance`` is gamma
-    (H-infinity) or the closed-loop H2 norm, NaN for the PI family.
-    """
-    rms, worst = tracking_errors(run, after)
-    ctl = parts.controller
-    u_min = float(getattr(ctl, 'u_min', getattr(getattr(ctl, 'gains', None), 'u_min', -np.inf)))
-    u_max = float(getattr(ctl, 'u_max', getattr(getattr(ctl, 'gains', None), 'u_max', np.inf)))
-    span = 1e-9 * max(abs(u_min), abs(u_max), 1.0)
-    saturated = run.clamped.astype(bool) | (run.command >= u_max - span) | \
-        (run.command <= u_min + span)
-    margins = getattr(ctl, 'margins', None)
-    nan = float('nan')
-    return {
-        'rms_error_m': rms, 'max_error_m': worst,
-        'saturated_s': float(np.count_nonzero(saturated)) * parts.stage.period,
-        'stable_gain_low': margins.gain_interval[0] if margins else nan,
-        'stable_gain_high': margins.gain_interval[1] if margins else nan,
-        'phase_margin_deg': margins.phase_margin if margins else nan,
-        'disk_margin': margins.disk_margin if margins else nan,
-        'performance': float(getattr(ctl, 'performance', nan)),
-    }

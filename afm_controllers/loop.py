@@ -22,7 +22,7 @@ from afm_stage_sim.plant.stage import Stage
 
 __all__ = ['Controller', 'FieldFilter', 'ClosedLoopRun', 'ENGINES', 'check_engine',
            'check_delay_steps',
-           'run_closed_loop', 'tracking_errors']
+           'run_closed_loop']
 
 #: Steps buffered in lists before they are copied into the run's arrays.
 _CHUNK = 4096
@@ -189,10 +189,3 @@ def _python_steps(stage: Stage, controller: Controller, inverse_filter: Optional
                 observe(sample.measurement)
     for name, buf in zip(ClosedLoopRun._fields, buffers):
         out[name][start:start + n] = buf
-
-
-def tracking_errors(run: ClosedLoopRun, after: float = 0.0):
-    """Return ``(rms, max)`` of ``r - u`` (true displacement, m) for ``t >= after``."""
-    sel = run.time >= after
-    err = run.reference[sel] - run.displacement[sel]
-    return float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err)))

@@ -1,5 +1,9 @@
 """How well a run tracked: the figures of the thesis's Chapters 5-7, per run.
 
+The one module of the figures of merit: ``afm-sim`` and ``afm-fidelity``
+(:func:`tracking_errors`), every ``afm-sweep`` row (:func:`loop_figures`) and
+``afm-compare`` on recorded runs (:func:`run_metrics`) take them from here.
+
 * tracking error ``e_k = r_k - u_k`` (reference minus true displacement):
   RMS and max over the window ``[after, until]`` (after the transient);
 * the residual (4.1), ``R = [1/N_d sum_k |u_k - r_k|^2]^(1/2)``, over the
@@ -7,21 +11,91 @@
 * the error the controller saw, ``r_k - y_k`` (measured, with sensor noise);
 * control effort: RMS and max of the field ``E_k`` (V/m) and RMS of the
   controller output (C/m^2);
-* time in saturation: the time the field command lay outside the amplifier
-  limits ``[E_min, E_max]`` (the stage clamped it), and the stage's counters
-  (clamps, late and rejected commands, watchdog trips) when recorded.
+* time in saturation (:func:`saturated`, the one definition): the steps at
+  which the loop could not do what its law asked -- the stage clamped the field
+  at the amplifier's limits ``[E_min, E_max]``, or the controller's output sat at
+  its own limit ``[u_min, u_max]`` -- times the period;
+* the stage's counters (clamps, late and rejected commands, watchdog trips) when
+  recorded;
+* for a sweep's row, the design's sampled margins and performance.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Dict, Mapping, Optional
+from typing import TYPE_CHECKING, Any, Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
 from afm_controllers.errors import ControllerError
 
-__all__ = ['RunMetrics', 'run_metrics', 'as_row']
+if TYPE_CHECKING:
+    from afm_controllers.loop import ClosedLoopRun
+
+__all__ = ['RunMetrics', 'run_metrics', 'as_row', 'tracking_errors', 'saturated',
+           'command_limits', 'loop_figures']
+
+_ALL = (-np.inf, np.inf)
+
+
+def tracking_errors(run: 'ClosedLoopRun', after: float = 0.0) -> Tuple[float, float]:
+    """Return ``(rms, max)`` of ``r - u`` (true displacement, m) for ``t >= after``."""
+    sel = run.time >= after
+    err = run.reference[sel] - run.displacement[sel]
+    return float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err)))
+
+
+def saturated(clamped: np.ndarray, command: np.ndarray,
+              limits: Tuple[float, float] = _ALL) -> np.ndarray:
+    """Return, per step, whether the loop could not do what its law asked (module docstring).
+
+    ``clamped``: the stage clamped the field at the amplifier's limits;
+    ``command`` (C/m^2) with the controller's output ``limits`` ``(u_min, u_max)``:
+    a command within 1e-9 of the larger limit's size of a limit sat at it.
+
+    Examples
+    --------
+    >>> saturated(np.array([0, 1, 0, 0]), np.array([0.0, 0.0, 0.2, -0.1]), (-0.2, 0.2))
+    array([False,  True,  True, False])
+    """
+    u_min, u_max = limits
+    finite = [abs(v) for v in limits if math.isfinite(v)]
+    span = 1e-9 * max(finite + [1.0])
+    command = np.asarray(command, dtype=float)
+    return np.asarray(clamped).astype(bool) | (command >= u_max - span) | \
+        (command <= u_min + span)
+
+
+def command_limits(controller: Any) -> Tuple[float, float]:
+    """Return a controller's output limits ``(u_min, u_max)`` (C/m^2); none: infinite."""
+    gains = getattr(controller, 'gains', None)
+    return (float(getattr(controller, 'u_min', getattr(gains, 'u_min', -np.inf))),
+            float(getattr(controller, 'u_max', getattr(gains, 'u_max', np.inf))))
+
+
+def loop_figures(run: 'ClosedLoopRun', controller: Any, period: float,
+                 after: float) -> Dict[str, float]:
+    """Return a sweep row's figures of one run: tracking errors, saturation, design margins.
+
+    ``saturated_s`` is :func:`saturated`'s steps times ``period`` (s).  The margins
+    are the sampled loop's (:class:`afm_controllers.margins.LoopMargins`; NaN for
+    on/off, which is not a linear law); ``performance`` is gamma (H-infinity) or
+    the closed-loop H2 norm, NaN for the PI family.
+    """
+    rms, worst = tracking_errors(run, after)
+    steps = saturated(run.clamped, run.command, command_limits(controller))
+    margins = getattr(controller, 'margins', None)
+    nan = float('nan')
+    return {
+        'rms_error_m': rms, 'max_error_m': worst,
+        'saturated_s': float(np.count_nonzero(steps)) * period,
+        'stable_gain_low': margins.gain_interval[0] if margins else nan,
+        'stable_gain_high': margins.gain_interval[1] if margins else nan,
+        'phase_margin_deg': margins.phase_margin if margins else nan,
+        'disk_margin': margins.disk_margin if margins else nan,
+        'performance': float(getattr(controller, 'performance', nan)),
+    }
 
 
 @dataclass(frozen=True)
@@ -62,9 +136,13 @@ def _counter(counters: Mapping[str, Mapping[str, str]], *keys: str) -> int:
 def run_metrics(time: np.ndarray, reference: np.ndarray, displacement: np.ndarray,
                 measurement: np.ndarray, field: np.ndarray, command: np.ndarray, *,
                 after: float = 0.0, until: Optional[float] = None,
-                limits: tuple = (-3.0e6, 3.0e6),
+                limits: tuple = (-3.0e6, 3.0e6), controller_limits: tuple = _ALL,
                 counters: Optional[Mapping[str, Mapping[str, str]]] = None) -> RunMetrics:
     """Return the figures of a run; arrays are per step ``t_k`` (see module docstring).
+
+    ``limits`` are the amplifier's ``(E_min, E_max)`` (V/m): a field outside them
+    is one the stage clamped; ``controller_limits`` the controller's ``(u_min,
+    u_max)`` (C/m^2), when known.
 
     Examples
     --------
@@ -105,7 +183,8 @@ def run_metrics(time: np.ndarray, reference: np.ndarray, displacement: np.ndarra
         rms_measured_error=_rms((reference - measurement)[window]),
         rms_field=_rms(field[window]), max_field=_max_abs(field[window]),
         rms_command=_rms(command[window]),
-        saturation_time=float(np.sum(outside[whole])) * period,
+        saturation_time=float(np.count_nonzero(
+            saturated(outside, command, controller_limits)[whole])) * period,
         clamps=clamps,
         late_commands=_counter(counters, 'late_commands'),
         rejected_commands=_counter(counters, 'rejected_nonfinite', 'rejected_invalid',

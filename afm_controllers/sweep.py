@@ -389,7 +389,8 @@ def run_one(sections: Dict[str, Dict[str, Any]], duration: float, after: float,
     (with NaN figures) instead of raising: a failed run is a row, not a crash.
     Anything else (a worker lost, a bug) raises, and Dask retries the task.
     """
-    from afm_controllers.engine import build_loop, loop_steps, run_metrics, simulate
+    from afm_controllers.engine import build_loop, loop_steps, simulate
+    from afm_controllers.metrics import loop_figures
     start = time.perf_counter()
     scan = study_kind(sections) == 'scan'
     row: Dict[str, Any] = dict.fromkeys(SCAN_METRICS if scan else METRICS, float('nan'))
@@ -400,7 +401,7 @@ def run_one(sections: Dict[str, Dict[str, Any]], duration: float, after: float,
         else:
             parts = build_loop(sections, controller=controller, filter_kind=filter_kind)
             run = simulate(parts, loop_steps(duration, after, parts.stage.period))
-            row.update(run_metrics(parts, run, after))
+            row.update(loop_figures(run, parts.controller, parts.stage.period, after))
     except (AfmStageError, ControllerError, FloatingPointError) as err:
         row['error'] = f'{type(err).__name__}: {err}'
     row['wall_s'] = time.perf_counter() - start

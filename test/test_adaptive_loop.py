@@ -184,7 +184,7 @@ def test_the_online_inverse_refuses_bad_settings(kwargs, match):
 
 
 def drifting_loop_sections(heating: float = 1e-4):
-    from afm_controllers.cli.sim import load_closed_loop
+    from afm_controllers.engine import load_closed_loop
     sections = load_closed_loop('config/closed_loop.yaml')
     sections['stage_sim'].update({'drift.enabled': True, 'drift.heating': heating})
     return sections

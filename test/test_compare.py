@@ -129,3 +129,31 @@ def test_compare_reads_roles_from_other_topics_and_refuses_bad_roles(pi_bags, ca
     with pytest.raises(SystemExit) as exc:
         compare.main([bag, '--topic', 'pose=/x'])
     assert exc.value.code == 2
+
+
+def test_a_sweep_row_and_afm_compare_count_the_same_saturated_steps(tmp_path):
+    # One definition of saturation: a step where the stage clamped the field or the
+    # controller's output sat at its limit.  A PI whose output limit is below what the
+    # reference needs saturates; the sweep's figures of the run (in memory) and
+    # afm-compare's (from its bag) must say the same time.
+    from afm_controllers.engine import build_loop, load_closed_loop, loop_steps, simulate
+    from afm_controllers.metrics import loop_figures
+    from afm_msgs_py.parameters import format_parameter_file
+    sections = load_closed_loop(PARAMS)
+    sections['controller']['controller.u_max'] = 0.005     # C/m^2: the ramp needs 0.013
+    params = tmp_path / 'saturating.yaml'
+    params.write_text('\n'.join(format_parameter_file(f'/{name}', values)
+                                for name, values in sections.items() if values))
+    bag = tmp_path / 'run'
+    assert sim.main(['--params', str(params), '--controller', 'pi', '--duration', '0.6',
+                     '--after', '0.3', '--bag', str(bag)]) == 0
+    parts = build_loop(load_closed_loop(str(params)), controller='pi')
+    run = simulate(parts, loop_steps(0.6, 0.3, parts.stage.period))
+    swept = loop_figures(run, parts.controller, parts.stage.period, 0.3)['saturated_s']
+    recorded = read_run(bag)
+    compared = run_metrics(recorded.time, recorded.reference, recorded.displacement,
+                           recorded.measurement, recorded.field, recorded.command,
+                           limits=compare._limits(recorded),
+                           controller_limits=compare._controller_limits(recorded))
+    assert swept > 0.03                                     # s of the 0.6 s run
+    assert compared.saturation_time == pytest.approx(swept, abs=1e-9)

@@ -8,7 +8,8 @@ import pytest
 from afm_controllers import loop
 from afm_controllers.errors import AssumptionError, ControllerError, DesignError, SynthesisTimeout
 from afm_controllers.inverse_filter import InverseFilter
-from afm_controllers.loop import run_closed_loop, tracking_errors
+from afm_controllers.loop import run_closed_loop
+from afm_controllers.metrics import tracking_errors
 from afm_controllers.pi import PIController, PIGains
 from afm_controllers.reference import Reference
 from afm_controllers.robust import Butterworth, Weights, design, generalized_plant

@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from afm_controllers.cli.sim import load_closed_loop
+from afm_controllers.engine import load_closed_loop
 from afm_controllers.cli.sweep import main as sweep
-from afm_controllers.engine import build_loop, loop_steps, run_metrics, simulate
+from afm_controllers.engine import build_loop, loop_steps, simulate
+from afm_controllers.metrics import loop_figures
 from afm_controllers.sweep import Study, SweepError, parse_draw, parse_set
 from afm_stage_sim.io.progress import progress  # noqa: F401 - the bar the command uses
 
@@ -34,8 +35,8 @@ def serial(values, controller='pi', duration=0.3, after=0.1):
     study = Study(load_closed_loop(CONFIG), duration=duration, after=after, controller=controller)
     sections = study.sections_for(type('R', (), {'values': values})())
     parts = build_loop(sections, controller=controller)
-    return run_metrics(parts, simulate(parts, loop_steps(duration, after, parts.stage.period)),
-                       after)
+    run = simulate(parts, loop_steps(duration, after, parts.stage.period))
+    return loop_figures(run, parts.controller, parts.stage.period, after)
 
 
 @pytest.mark.parametrize('text, match', [

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from afm_controllers.cli.sim import load_closed_loop
+from afm_controllers.engine import load_closed_loop
 from afm_controllers.loop import run_closed_loop
 from afm_controllers.schema import make_controller, make_filter, make_reference
 from afm_msgs_py.bag.runs import read_run

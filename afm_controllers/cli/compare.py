@@ -19,6 +19,7 @@ one line on a missing, unreadable or unsuitable bag.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -26,6 +27,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.metrics import RunMetrics, as_row, run_metrics
+from afm_controllers.schema import CONTROLLER_PARAMETERS
 from afm_controllers.plots import plot_runs
 from afm_msgs_py.bag.runs import ROLES, RunSeries, read_run
 from afm_msgs_py.cli.pipes import tolerate_closed_stdout
@@ -61,6 +63,18 @@ def _limits(run: RunSeries) -> Tuple[float, float]:
     stage = _node_params(run, 'stage_sim')
     return (float(stage.get('amplifier.E_min', -3.0e6)),  # type: ignore[arg-type]
             float(stage.get('amplifier.E_max', 3.0e6)))  # type: ignore[arg-type]
+
+
+def _controller_limits(run: RunSeries) -> Tuple[float, float]:
+    # The controller's output limits, as its node held them; a run without a
+    # recorded controller (an open-loop drive) has none.
+    params = _node_params(run, 'controller')
+    if not params:
+        return (-math.inf, math.inf)
+    default = {spec.name: spec.default for spec in CONTROLLER_PARAMETERS}
+    names = ('controller.u_min', 'controller.u_max')
+    low, high = (params.get(name, default[name]) for name in names)
+    return float(low), float(high)  # type: ignore[arg-type]
 
 
 def markdown_table(rows: Sequence[Dict[str, str]]) -> str:
@@ -147,7 +161,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         for run, label in zip(runs, labels):
             m = run_metrics(run.time, run.reference, run.displacement, run.measurement,
                             run.field, run.command, after=args.after, until=args.until,
-                            limits=_limits(run), counters=run.counters)
+                            limits=_limits(run), controller_limits=_controller_limits(run),
+                            counters=run.counters)
             figures.append(m)
             rows.append(dict(as_row(label, m), skipped=f'{run.skipped_steps}'))
     except DamagedBagError as err:

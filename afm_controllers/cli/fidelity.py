@@ -32,8 +32,9 @@ from typing import List, Optional, Tuple
 
 from afm_controllers.engine import load_closed_loop
 from afm_controllers.errors import ControllerError
-from afm_controllers.loop import run_closed_loop, tracking_errors
+from afm_controllers.loop import run_closed_loop
 from afm_controllers.margins import LoopMargins, filter_gain_span
+from afm_controllers.metrics import tracking_errors
 from afm_controllers.plots import plot_run
 from afm_controllers.reference import Reference
 from afm_controllers.schema import make_controller, make_filter
