@@ -6,9 +6,10 @@ slycot -- SB10AD for H-infinity (:func:`hinf_backed_off`), SB10HD for H2 (what
 gamma_opt, rcond)`` or ``('error', message)`` pickled on stdout.  A separate
 interpreter (not a fork) so a node's DDS/BLAS threads cannot deadlock it and a
 script without a ``__main__`` guard is not re-imported.  It imports numpy and
-slycot only: ``import control`` alone (matplotlib, scipy.signal) cost 3.7 s of
-the child's 4.3 s start; the closed loop, its poles and its norm are computed by
-the parent, which has python-control loaded already.
+slycot only: ``import control`` alone (matplotlib, scipy.signal) was most of the
+child's start (docs/benchmarks.md, choices in the code); the closed loop, its
+poles and its norm are computed by the parent, which has python-control loaded
+already.
 """
 
 import pickle

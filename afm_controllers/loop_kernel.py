@@ -1,8 +1,8 @@
 """The offline closed loop of Figure 6.1 compiled whole: stage, filter, controller, one kernel.
 
 :func:`afm_controllers.loop.run_closed_loop` steps the loop in Python, one call per
-part and period; measured, that call path costs as much as the model arithmetic
-itself (about 20 of 42 us a period on the shipped scan axis, docs/benchmarks.md).
+part and period; that call path cost as much as the model arithmetic itself
+(docs/benchmarks.md, choices in the code).
 :func:`run_compiled` runs the same periods in one numba call per block, with the same
 arithmetic in the same order, so the arrays it returns equal the Python loop's bit
 for bit (tested), for the configurations it covers:

@@ -41,7 +41,7 @@ import numpy as np
 from afm_controllers.errors import DesignError
 from afm_controllers.loop import check_delay_steps
 
-# python-control (with the matplotlib and scipy.signal it loads) takes 1.5 s to import:
+# python-control (with the matplotlib and scipy.signal it loads) is slow to import:
 # loaded where a loop is built, so a controller whose design comes from the cache
 # (afm_controllers.design_cache) starts without it.
 if TYPE_CHECKING:

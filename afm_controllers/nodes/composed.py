@@ -111,8 +111,8 @@ def publish_when_heard(nodes: List[Node], names=PER_STEP_TOPICS) -> None:
     """Let the nodes' publishers of ``names`` skip DDS while no subscription is matched.
 
     Why: in one process the loop's messages reach the nodes by the local bus, so
-    a DDS publish with nobody matched is pure cost (measured: 20 us a publish,
-    3 us the matched-count check; six per step).  The topics are volatile, so a
+    a DDS publish with nobody matched is pure cost, several times the matched-count
+    check, six a step (docs/benchmarks.md, choices in the code).  The topics are volatile, so a
     subscriber that has not matched yet would get nothing from that publish
     anyway; one that matches gets every later message, as before.  Applied
     before the bus and the spool wrap the publishers, so local delivery and

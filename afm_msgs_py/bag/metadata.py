@@ -14,7 +14,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import yaml
 
 # libyaml's emitter and parser when PyYAML has them: the pure-Python dumper
-# made each refresh ~0.1 s with a run's parameters in custom_data (profiled).
+# made each refresh slow with a run's parameters in custom_data (docs/benchmarks.md).
 _DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 _LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 

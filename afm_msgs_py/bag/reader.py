@@ -59,8 +59,8 @@ def x_after_header(data: bytes) -> float:
 
     ``PointStamped`` and ``Vector3Stamped`` are ``Header`` (stamp, ``frame_id``
     string) followed by three doubles; CDR aligns the first double to 8 bytes of
-    the payload after the string.  Reading it directly is ~10x faster than a
-    full decode (profiled: decoding was a third of ``afm-compare``'s time); the
+    the payload after the string.  Reading it directly is much faster than a
+    full decode, which dominated ``afm-compare`` (docs/benchmarks.md); the
     tests check it against the ``rosbags`` deserializer.
     """
     little = data[1]
@@ -96,8 +96,8 @@ def positions_named(data: bytes, block: bytes, count: int) -> Optional[tuple]:
     ``block`` is :func:`names_block` of the expected names (``count`` of
     them).  The truth topic's names are fixed by the contract, so a
     recorded sample is its header, that block and ``count`` doubles; this reads
-    them without a full decode (which was a quarter of :func:`read_run`'s time,
-    profiled).  Anything else -- other names or order, big endian, another
+    them without a full decode (a large part of :func:`read_run`'s time,
+    docs/benchmarks.md).  Anything else -- other names or order, big endian, another
     length -- returns ``None`` and the caller decodes.  Tested against the
     ``rosbags`` deserializer.
     """

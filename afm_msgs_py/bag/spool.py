@@ -6,7 +6,7 @@ to :meth:`BagSpool.capture`; every ``flush_period`` the batch goes through a
 queue to a writer process (started with ``spawn``: no inherited DDS or BLAS
 threads) that builds the CDR messages with the ``rosbags`` type store and
 writes them with :class:`afm_msgs_py.bag.BagWriter`.  The serialization cost
-(~20 us a message) is paid on the other core, not on the loop's.
+(docs/benchmarks.md, choices in the code) is paid on the other core, not on the loop's.
 """
 
 from __future__ import annotations

@@ -175,7 +175,7 @@ class RecorderNode(Node):
     def _drain(self, limit: int = 5000) -> None:
         # Take everything queued on every topic in this one wake-up (after letting
         # batch_period of messages collect): the executor's per-message wake-up is
-        # what a recorder spends its time on (profiled: ~75%), and it competes for
+        # what a recorder spends most of its time on, and it competes for
         # the cores with the loop it records.  DDS keeps queueing meanwhile (depth).
         taken = 0
         while taken < limit:

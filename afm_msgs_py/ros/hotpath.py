@@ -5,9 +5,8 @@ from all of a node's entities (six parameter services, timers, subscriptions)
 and wraps the callback in a task; a lockstep step of the closed loop crosses
 three processes, so that cost is paid three times per step.  A thread that
 waits on the per-step subscriptions alone and calls their callbacks directly
-halves a cross-process round trip (measured here: 1,246 -> 2,590 round trips
-per second with two processes).  Parameter services, timers and everything
-else stay on the node's executor.
+halves a cross-process round trip (docs/benchmarks.md, choices in the code).
+Parameter services, timers and everything else stay on the node's executor.
 
 A node puts its per-step subscriptions in a :class:`StepGroup`.  Until a
 :class:`HotPath` takes that group over the executor runs it like any other

@@ -415,7 +415,8 @@ def lean_events():
     """Return (publisher, subscription) event callbacks with no QoS-event handlers.
 
     The executor polls every event handler on each wake-up; on per-step topics
-    that costs ~15% of a lockstep step (profiled), so they are left out there.
+    that is a noticeable part of a lockstep step (docs/benchmarks.md), so they are left
+    out there.
     """
     from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
     return (PublisherEventCallbacks(use_default_callbacks=False),

@@ -325,8 +325,8 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
     identification, which are linear in the weights for fixed ``eta, beta, tau``.
 
     The per-kernel update is written out again here rather than shared with
-    :func:`thermal_forward` through a helper: measured, a numba helper returning
-    a tuple doubled the time per sample (22 -> 44 us at N = 80).
+    :func:`thermal_forward` through a helper: a numba helper returning a tuple
+    doubled the time per sample (docs/benchmarks.md, choices in the code).
     """
     eta = prm[0]
     pr = prm[1]
@@ -432,15 +432,14 @@ def thermal_forward_sparse(E, dt, out, ec, ee, weight, x, prm, g_tab, g_meta, r_
             kp += 1
 
 
-# Packed state of one thermal model: a call unboxes 9 arrays instead of 23 (numba's
-# unboxing costs about as much an array as a kernel visit, docs/benchmarks.md).  With n
-# kernels:
+# Packed state of one thermal model: a call unboxes 9 arrays instead of 23 (numba
+# unboxes each array argument of a call from Python, docs/benchmarks.md).  With n kernels:
 #   fb = [ec | ee | weight | x | up_k | dn_k | thr (2n) | agg (4) | prm (6) | g_meta (2) |
 #         r_meta (2) | hint (6)]
 #   ib = [perm (2n) | pos | active | ist (3)]
 # hint = [P at the current state (NaN: unknown), the last inverse step's slope dP/dE
 # (0: unknown), its creep, and three floats of scratch]: the inverse's first guess, and
-# its step's one-sample arrays without an allocation a call (measured 1.2 us a period).
+# its step's one-sample arrays without an allocation a call.
 PACKED_FLOAT_EXTRA = 20
 PACKED_INT_EXTRA = 3
 
@@ -472,8 +471,7 @@ def _thermal_output(e, h, xm, ecm, eem, inv_eta, pr, beta, inv_tau, mq, snap, in
     # One kernel's output (2.14) after a step of h at field e from x_+ = xm,
     # without writing the state (the inverse's trial steps).  The forward loops
     # keep their own copy of this update: sharing it there as an inlined helper
-    # returning (x_+, output) doubled their time per sample (measured: 1.8 -> 3.8
-    # us at N = 24, 12.9 -> 26.5 us at N = 64).
+    # returning (x_+, output) doubled their time per sample (docs/benchmarks.md).
     eloc = e + eem
     mu_p = (eloc + ecm) * inv_eb
     mu_n = (eloc - ecm) * inv_eb

@@ -46,8 +46,8 @@ __all__ = ['FitResult', 'IdentificationError', 'kernel_states', 'check_data', 'r
            'polarization_from_displacement',
            'JOINT_MAX_ELEMENTS']
 
-#: Trust-region sub-solver of the general fit: 'exact' spends 60% of an N = 80 fit in SVDs
-#: (profiled), but 'lsmr' stopped short of the optimum after 200 evaluations (measured).
+#: Trust-region sub-solver of the general fit: 'exact' spends most of a fit in SVDs, but
+#: 'lsmr' stopped short of the optimum (docs/benchmarks.md, choices in the code).
 TR_SOLVER = 'exact'
 
 #: Largest compressed state matrix (distinct states x kernels) the joint fit forms (~0.5 GB).
@@ -392,7 +392,7 @@ def fit_general(field: npt.ArrayLike, polarization: npt.ArrayLike, *, N: int = 8
     # fields ended in a local minimum twice as far from its data (measured).  A few
     # sweeps of alternating nonnegative least squares (P is linear in nu_1 for fixed
     # nu_2 and the other way round) follow: the trust-region solver then needs far
-    # fewer iterations, each of which costs an SVD of the Jacobian (profiled: 60%).
+    # fewer iterations, each of which costs an SVD of the Jacobian (most of a fit).
     start = fit_lognormal_normal(field, polarization, N=N, Ec_max=Ec_max, Ee_max=Ee_max,
                                  P_R=P_R, guess={'eta': eta}, use=use).parameters
     inv_eta = 1.0 / start['eta']

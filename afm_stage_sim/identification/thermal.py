@@ -257,8 +257,8 @@ class _ThermalProblem:
 
     def both_ways(self, flat: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Return the rows as (sample, i, j) and (sample, j, i)."""
-        # Each contraction in density_jacobian is then one matrix-vector product, 3x
-        # faster than einsum over the (sample, i, j) array (measured at 22,000 samples).
+        # Each contraction in density_jacobian is then one matrix-vector product,
+        # faster than einsum over the (sample, i, j) array (docs/benchmarks.md).
         rows = flat.reshape(-1, self.N, self.N)
         return rows, np.ascontiguousarray(rows.transpose(0, 2, 1))
 

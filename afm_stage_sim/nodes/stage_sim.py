@@ -137,7 +137,7 @@ class StageSimNode(Node):
 
         step_pub, qos = step_qos()
         # No QoS-event handlers on the per-step topics: each one is polled by the
-        # executor on every wake-up (profiled: ~20% of a lockstep step).
+        # executor on every wake-up (docs/benchmarks.md, choices in the code).
         lean = PublisherEventCallbacks(use_default_callbacks=False)
         self._pub_meas = self.create_publisher(topics.MEASUREMENT.message_class(),
                                                topics.MEASUREMENT.name, step_pub,

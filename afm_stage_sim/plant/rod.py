@@ -208,7 +208,7 @@ class LinearActuator:
         self._tip = int(tip)                      # tip displacement index
         self._tip_velocity = n + int(tip)
         # The two-state lumped rod steps in Python floats: a 2x2 numpy product
-        # costs more in call overhead than the arithmetic (measured 7 us vs 0.3).
+        # costs far more in call overhead than the arithmetic (docs/benchmarks.md).
         self._scalar = A.shape[0] == 2
         self._coeffs = (float(A_d[0, 0]), float(A_d[0, 1]), float(A_d[1, 0]), float(A_d[1, 1]),
                         float(B_d[0]), float(B_d[1]))

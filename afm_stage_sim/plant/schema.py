@@ -205,7 +205,7 @@ def actuator_from(params: Mapping[str, Any], period: float) -> LinearActuator:
     kind = _get(params, 'actuator')
     section = f'{kind}.'
     if kind != 'rod':
-        # Imported here: scipy.interpolate and scipy.linalg cost every start 0.5 s.
+        # Imported here: scipy.interpolate and scipy.linalg would slow every start.
         from afm_stage_sim.plant.shell import Shell, ShellParameters
     dataclass = RodParameters if kind == 'rod' else ShellParameters
     fields = {name[len(section):]: float(_get(params, name)) for name in _SPECS

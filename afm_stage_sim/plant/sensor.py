@@ -122,7 +122,7 @@ class Sensor:
         self._rng = np.random.default_rng(params.seed)
         self._sos, self._white_scale = self._design(params)
         self._zi = np.zeros((self._sos.shape[0], 2))
-        # A list: one item of it is read per step, ~3x faster than an array item.
+        # A list: one item of it is read per step, faster than an array item.
         self._block: List[float] = []
         self._pos = 0
         self._set_line(params)
