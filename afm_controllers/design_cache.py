@@ -39,8 +39,8 @@ import numpy as np
 __all__ = ['cache_folder', 'design_key', 'cached_controller']
 
 #: Modules whose source is part of every key: they compute a design or its margins.
-_SOURCES = ('robust.py', 'weights.py', '_synth.py', 'margins.py', 'schema.py', 'statespace.py',
-            'pi.py', 'design_cache.py')
+_SOURCES = ('design/robust.py', 'design/weights.py', 'design/_synth.py', 'design/margins.py',
+            'schema.py', 'design/statespace.py', 'design/pi.py', 'design_cache.py')
 _VERSIONS = ('control', 'slycot', 'numpy', 'scipy')
 _FORMAT = 1
 
@@ -111,8 +111,8 @@ def _store(path: Path, controller: Any, report: str) -> None:
 
 
 def _load(path: Path, pi_controller: Callable[[], Any]) -> Tuple[Any, str]:
-    from afm_controllers.margins import LoopMargins
-    from afm_controllers.statespace import StateSpaceController
+    from afm_controllers.design.margins import LoopMargins
+    from afm_controllers.design.statespace import StateSpaceController
     with np.load(path, allow_pickle=False) as data:
         fields = json.loads(str(data['fields']))
         if 'state_space' in fields:

@@ -2,7 +2,7 @@
 
 A run is anything with the arrays ``time``, ``reference``, ``displacement``,
 ``measurement`` and ``field`` (SI units): a
-:class:`~afm_controllers.loop.ClosedLoopRun` of the offline engine or a
+:class:`~afm_controllers.loop.loop.ClosedLoopRun` of the offline engine or a
 :class:`~afm_msgs_py.bag.runs.RunSeries` read from a bag, so a run looks the
 same whichever engine made it.
 

@@ -11,10 +11,10 @@ import math
 from typing import TYPE_CHECKING, Any, Dict, Mapping, Optional, Tuple, Union
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.inverse_filter import FILTER_KINDS, InverseFilter
-from afm_controllers.pi import LAWS, PIController, PIGains
-from afm_controllers.reference import REFERENCE_KINDS, Reference
-from afm_controllers.weights import BandPass, Butterworth, PlantParameters, Weights
+from afm_controllers.filters.inverse_filter import FILTER_KINDS, InverseFilter
+from afm_controllers.design.pi import LAWS, PIController, PIGains
+from afm_controllers.filters.reference import REFERENCE_KINDS, Reference
+from afm_controllers.design.weights import BandPass, Butterworth, PlantParameters, Weights
 from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.io.paths import resolve_path
 from afm_stage_sim.plant.rod import RodParameters
@@ -24,8 +24,8 @@ from afm_stage_sim.plant.schema import MODES, STAGE_PARAMETERS
 # import: only the design builders below load it, so the reference and inverse-filter
 # nodes, which need the schemas alone, start without it.
 if TYPE_CHECKING:
-    from afm_controllers.adaptive_loop import OnlineInverse
-    from afm_controllers.margins import LoopMargins
+    from afm_controllers.loop.adaptive_loop import OnlineInverse
+    from afm_controllers.design.margins import LoopMargins
 
 __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'REFERENCE_PARAMETERS', 'PLANT_SOURCES', 'gains_from', 'weights_from', 'plant_from',
@@ -149,7 +149,8 @@ FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('control_period', _PERIOD.default, 'loop period, s (the stage\'s control_period): the '
        'time step of a model with thermal activation', low=_PERIOD.low, high=_PERIOD.high),
     _P('filter.adaptive', False, 'model filter: re-identify the kernel weights online from the '
-       'fields applied and the stage/measurement they produced (afm_controllers.adaptive_loop)',
+       'fields applied and the stage/measurement they produced '
+       '(afm_controllers.loop.adaptive_loop)',
        read_only=False),
     _P('filter.adaptive_window', 0.5, 'adaptive: length of each re-identification window, s',
        read_only=False, low=1e-3, high=1e3),
@@ -290,8 +291,8 @@ def make_controller(p: Mapping[str, Any], *, actuator: Any = None,
 def _design_controller(p: Mapping[str, Any], actuator: Any, stage_mode: str):
     import control
 
-    from afm_controllers.margins import loop_margins
-    from afm_controllers.robust import design
+    from afm_controllers.design.margins import loop_margins
+    from afm_controllers.design.robust import design
     plant = plant_from(p)
     source = (f"the stage's {actuator.describe()}" if _get(p, 'plant.source') == 'stage'
               else 'plant.*')
@@ -361,7 +362,7 @@ def make_filter(p: Mapping[str, Any]) -> Union[InverseFilter, 'OnlineInverse']:
     """Return the inverse filter of a flat mapping (loads the identified model file).
 
     An :class:`InverseFilter`, or with ``filter.adaptive`` an
-    :class:`afm_controllers.adaptive_loop.OnlineInverse` (same ``step``; it also
+    :class:`afm_controllers.loop.adaptive_loop.OnlineInverse` (same ``step``; it also
     ``observe``s measurements).
     """
     kind = _get(p, 'filter.type')
@@ -375,7 +376,7 @@ def make_filter(p: Mapping[str, Any]) -> Union[InverseFilter, 'OnlineInverse']:
     if bool(_get(p, 'filter.adaptive')):
         if model is None:
             raise ControllerError(f"filter.adaptive needs filter.type 'model', got {kind!r}")
-        from afm_controllers.adaptive_loop import OnlineInverse
+        from afm_controllers.loop.adaptive_loop import OnlineInverse
         return OnlineInverse(model, gain=float(_get(p, 'filter.rod_gain')),
                              E_min=float(_get(p, 'filter.E_min')),
                              E_max=float(_get(p, 'filter.E_max')),

@@ -38,7 +38,7 @@ def _once(warm: _Warm) -> _Warm:
 @_once
 def warm_controller() -> float:
     """Run the state-space step once (what a controller node needs); return the seconds."""
-    from afm_controllers.statespace import StateSpaceController
+    from afm_controllers.design.statespace import StateSpaceController
     start = time.perf_counter()
     one = np.ones((1, 1))
     StateSpaceController(0.5 * one, one, one, one, dt=1e-4).step(0.0)
@@ -48,10 +48,10 @@ def warm_controller() -> float:
 @_once
 def warm_loop() -> float:
     """Run the compiled closed loop a few periods (what ``afm-sim`` and ``afm-scan`` need)."""
-    from afm_controllers.inverse_filter import InverseFilter
-    from afm_controllers.loop import run_closed_loop
-    from afm_controllers.pi import PIController, PIGains
-    from afm_controllers.reference import Reference
+    from afm_controllers.filters.inverse_filter import InverseFilter
+    from afm_controllers.loop.loop import run_closed_loop
+    from afm_controllers.design.pi import PIController, PIGains
+    from afm_controllers.filters.reference import Reference
     from afm_stage_sim.plant.schema import stage_from_parameters
     start = time.perf_counter()
     stage = stage_from_parameters({'hysteresis.N_i': 4, 'hysteresis.N_j': 4,

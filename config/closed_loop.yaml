@@ -41,7 +41,7 @@ controller:
       gamma_backoff: 1.1        # H-infinity at 1.1 x the optimal gamma
       # Plant gains the sampled loop must stay stable for: the truth's hysteresis seen
       # through the model filter below (reversible and steepest slopes, truth over
-      # model; afm_controllers.margins).  A live redesign that does not cover it is
+      # model; afm_controllers.design.margins).  A live redesign that does not cover it is
       # refused.  Through the linear filter the span is [0.229, 6.93].
       gain_span: [0.822, 1.0]
       delay_steps: -1           # periods of loop delay: -1 from the stage's mode (0 lockstep,

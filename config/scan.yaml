@@ -69,7 +69,7 @@ x:
         gamma_backoff: 1.1        # H-infinity at 1.1 x the optimal gamma
         # Plant gains the sampled loop must stay stable for: the truth's hysteresis seen
         # through the model filter below (reversible and steepest slopes, truth over
-        # model; afm_controllers.margins).  A live redesign that does not cover it is
+        # model; afm_controllers.design.margins).  A live redesign that does not cover it is
         # refused.  Through the linear filter the span is [0.229, 6.93].
         gain_span: [0.822, 1.0]
   inverse_filter:
@@ -123,7 +123,7 @@ y:
         gamma_backoff: 1.1        # H-infinity at 1.1 x the optimal gamma
         # Plant gains the sampled loop must stay stable for: the truth's hysteresis seen
         # through the model filter below (reversible and steepest slopes, truth over
-        # model; afm_controllers.margins).  A live redesign that does not cover it is
+        # model; afm_controllers.design.margins).  A live redesign that does not cover it is
         # refused.  Through the linear filter the span is [0.229, 6.93].
         gain_span: [0.822, 1.0]
   inverse_filter:

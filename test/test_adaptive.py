@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from afm_controllers import adaptive
+from afm_controllers.loop import adaptive
 from afm_controllers.cli import adaptive as adaptive_cli
 from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
 from afm_stage_sim.plant.schema import stage_from_parameters

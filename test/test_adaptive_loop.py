@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from afm_controllers.adaptive_loop import OnlineInverse, kernel_rows, update_weights
+from afm_controllers.loop.adaptive_loop import OnlineInverse, kernel_rows, update_weights
 from afm_controllers.errors import ControllerError
-from afm_controllers.inverse_filter import InverseFilter
+from afm_controllers.filters.inverse_filter import InverseFilter
 from afm_stage_sim.hysteresis.model import HysteresisModel, ThermalParameters
 
 PERIOD = 1e-4
@@ -184,7 +184,7 @@ def test_the_online_inverse_refuses_bad_settings(kwargs, match):
 
 
 def drifting_loop_sections(heating: float = 1e-4):
-    from afm_controllers.engine import load_closed_loop
+    from afm_controllers.loop.engine import load_closed_loop
     sections = load_closed_loop('config/closed_loop.yaml')
     sections['stage_sim'].update({'drift.enabled': True, 'drift.heating': heating})
     return sections
@@ -192,9 +192,9 @@ def drifting_loop_sections(heating: float = 1e-4):
 
 @pytest.mark.slow
 def test_inside_the_hinf_loop_the_online_inverse_keeps_the_accuracy_drift_takes_from_the_fixed():
-    from afm_controllers.adaptive_loop import run_adaptive_loop
+    from afm_controllers.loop.adaptive_loop import run_adaptive_loop
     from afm_controllers.schema import make_controller, make_filter
-    from afm_controllers.reference import Reference
+    from afm_controllers.filters.reference import Reference
     from afm_stage_sim.plant.schema import stage_from_parameters
     sec = drifting_loop_sections()
     controller = dict(sec['controller'], control_period=PERIOD)

@@ -47,7 +47,7 @@ def test_the_layers_exist_as_subpackages():
         assert f'afm_stage_sim.{layer}' in ALL_MODULES, layer
     for layer in ('ros', 'bag', 'nodes', 'cli'):
         assert f'afm_msgs_py.{layer}' in ALL_MODULES, layer
-    for layer in ('scan', 'nodes', 'cli', 'bench'):
+    for layer in ('design', 'filters', 'loop', 'scan', 'study', 'nodes', 'cli', 'bench'):
         assert f'afm_controllers.{layer}' in ALL_MODULES, layer
 
 
@@ -127,3 +127,23 @@ def test_only_command_line_modules_import_command_line_modules():
     wrong = sorted(f'{m} imports {n}' for m, path in known.items() if '.cli' not in m
                    for n in _imports(m, path, known) if '.cli.' in n + '.')
     assert not wrong, '\n'.join(wrong)
+
+
+#: afm_controllers' layers, lowest first: a layer imports only the layers before it (and the
+#: package's own top-level modules: errors, schema, the design cache, plots).
+CONTROLLER_LAYERS = ('design', 'filters', 'loop', 'scan', 'study')
+
+
+def test_afm_controllers_layers_import_only_the_layers_below():
+    known = {m: Path(importlib.util.find_spec(m).origin) for m in ALL_MODULES}
+    wrong = []
+    for module, path in known.items():
+        parts = module.split('.')
+        if parts[0] != 'afm_controllers' or len(parts) < 3 or parts[1] not in CONTROLLER_LAYERS:
+            continue
+        rank = CONTROLLER_LAYERS.index(parts[1])
+        for name in _imports(module, path, known):
+            layer = name.split('.')[1] if name.startswith('afm_controllers.') else None
+            if layer in CONTROLLER_LAYERS and CONTROLLER_LAYERS.index(layer) > rank:
+                wrong.append(f'{module} imports {name}')
+    assert not wrong, '\n'.join(sorted(wrong))

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from afm_controllers import open_loop
+from afm_controllers.loop import open_loop
 from afm_controllers.cli import chapter7
 from afm_stage_sim.hysteresis.schema import model_from_parameters
 from afm_stage_sim.io.parameter_file import load_parameter_file, select_node

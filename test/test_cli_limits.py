@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from afm_controllers.engine import MAX_LOOP_STEPS, loop_steps
+from afm_controllers.loop.engine import MAX_LOOP_STEPS, loop_steps
 from afm_controllers.errors import ControllerError
 from afm_stage_sim.errors import OutputError
 from afm_stage_sim.io.output import check_output_file

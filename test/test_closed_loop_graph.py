@@ -5,8 +5,8 @@ import time
 import numpy as np
 import pytest
 
-from afm_controllers.engine import load_closed_loop
-from afm_controllers.loop import run_closed_loop
+from afm_controllers.loop.engine import load_closed_loop
+from afm_controllers.loop.loop import run_closed_loop
 from afm_controllers.schema import make_controller, make_filter, make_reference
 from afm_stage_sim.plant.schema import stage_from_parameters
 from rosgraph import Driver

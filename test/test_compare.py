@@ -5,7 +5,7 @@ import pytest
 
 from afm_controllers.cli import compare, sim
 from afm_controllers.errors import ControllerError
-from afm_controllers.metrics import run_metrics
+from afm_controllers.loop.metrics import run_metrics
 from afm_msgs_py.bag.runs import read_run
 from afm_stage_sim.io.samples import read_columns
 
@@ -136,8 +136,8 @@ def test_a_sweep_row_and_afm_compare_count_the_same_saturated_steps(tmp_path):
     # controller's output sat at its limit.  A PI whose output limit is below what the
     # reference needs saturates; the sweep's figures of the run (in memory) and
     # afm-compare's (from its bag) must say the same time.
-    from afm_controllers.engine import build_loop, load_closed_loop, loop_steps, simulate
-    from afm_controllers.metrics import loop_figures
+    from afm_controllers.loop.engine import build_loop, load_closed_loop, loop_steps, simulate
+    from afm_controllers.loop.metrics import loop_figures
     from afm_msgs_py.parameters import format_parameter_file
     sections = load_closed_loop(PARAMS)
     sections['controller']['controller.u_max'] = 0.005     # C/m^2: the ramp needs 0.013

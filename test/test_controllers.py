@@ -5,15 +5,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from afm_controllers import loop
+from afm_controllers.loop import loop
 from afm_controllers.errors import AssumptionError, ControllerError, DesignError, SynthesisTimeout
-from afm_controllers.inverse_filter import InverseFilter
-from afm_controllers.loop import run_closed_loop
-from afm_controllers.metrics import tracking_errors
-from afm_controllers.pi import PIController, PIGains
-from afm_controllers.reference import Reference
-from afm_controllers.robust import Butterworth, Weights, design, generalized_plant
-from afm_controllers.robust import PlantParameters, check_assumptions
+from afm_controllers.filters.inverse_filter import InverseFilter
+from afm_controllers.loop.loop import run_closed_loop
+from afm_controllers.loop.metrics import tracking_errors
+from afm_controllers.design.pi import PIController, PIGains
+from afm_controllers.filters.reference import Reference
+from afm_controllers.design.robust import Butterworth, Weights, design, generalized_plant
+from afm_controllers.design.robust import PlantParameters, check_assumptions
 from afm_controllers.schema import make_controller
 from afm_stage_sim.hysteresis.hem import InverseStatus, RelayHysteresis
 from afm_stage_sim.hysteresis.schema import model_from_parameters
@@ -171,7 +171,7 @@ def test_synthesis_has_a_time_limit():
 
 def test_h2_design_reports_the_finite_norm_its_near_axis_weight_pole_hides():
     from dataclasses import replace
-    from afm_controllers.robust import h2_norm_by_quadrature
+    from afm_controllers.design.robust import h2_norm_by_quadrature
     import control
     d = design('h2')                        # W_e pole at -1e-8 rad/s: Lyapunov is singular
     assert np.isfinite(d.performance) and f'H2 norm = {d.performance:.4g}' in d.summary()
@@ -211,7 +211,7 @@ def test_hinf_bisection_starts_at_an_admissible_bracket_and_finds_the_optimum(Wu
     # closed loop keeps W_e's pole at -1e-8 rad/s, so SB10AD's admissibility test there
     # decides on rounding: its bisection stopped 2.4e-8 and 3.5e-5 above W_u under two
     # OpenBLAS kernels.  GAMMA_TOL bounds that, far inside the bracket's decade.
-    from afm_controllers._synth import admissible_gamma
+    from afm_controllers.design._synth import admissible_gamma
     weights = replace(THESIS_WD, Wu=Wu)
     G = generalized_plant(PlantParameters(), weights)
     n, m, p = G.nstates, G.ninputs, G.noutputs

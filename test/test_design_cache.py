@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from afm_controllers.design_cache import cache_folder
-from afm_controllers.engine import load_closed_loop
+from afm_controllers.loop.engine import load_closed_loop
 from afm_controllers.schema import make_controller
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -19,7 +19,7 @@ SHIPPED = str(ROOT / 'config' / 'closed_loop.yaml')
 _START = '''
 import json, sys
 import numpy as np
-from afm_controllers.engine import load_closed_loop
+from afm_controllers.loop.engine import load_closed_loop
 from afm_controllers.schema import make_controller
 values = dict(load_closed_loop(sys.argv[1])['controller'], control_period=1e-4,
               **json.loads(sys.argv[2]))

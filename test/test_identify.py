@@ -247,7 +247,7 @@ def test_the_dynamic_data_path_recovers_the_polarization_that_drove_the_rod():
 
 
 def test_afm_identify_fits_the_measured_displacement_through_the_recorded_rod(tmp_path, capsys):
-    from afm_controllers.open_loop import drive, triangle
+    from afm_controllers.loop.open_loop import drive, triangle
     from afm_msgs_py.bag.runs import write_run
     from afm_msgs_py.parameters import format_parameter_file
     from afm_stage_sim.plant.schema import stage_from_parameters

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.inverse_filter import InverseFilter
-from afm_controllers.loop import ClosedLoopRun, run_closed_loop
-from afm_controllers.loop_kernel import compiled_plan
-from afm_controllers.pi import PIController, PIGains
-from afm_controllers.reference import Reference
+from afm_controllers.filters.inverse_filter import InverseFilter
+from afm_controllers.loop.loop import ClosedLoopRun, run_closed_loop
+from afm_controllers.loop.loop_kernel import compiled_plan
+from afm_controllers.design.pi import PIController, PIGains
+from afm_controllers.filters.reference import Reference
 from afm_controllers.scan.engine import ArrayReference, FeedForward, run_scan
 from afm_controllers.scan.schema import load_scan
-from afm_controllers.statespace import StateSpaceController
+from afm_controllers.design.statespace import StateSpaceController
 from afm_stage_sim.hysteresis.schema import model_from_parameters
 from afm_stage_sim.plant.schema import stage_from_parameters
 

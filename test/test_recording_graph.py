@@ -221,8 +221,8 @@ def test_replay_feeds_the_recorded_commands_into_a_new_stage(open_loop_bag, tmp_
 
 
 def test_closed_loop_script_recording_equals_the_offline_engine(tmp_path):
-    from afm_controllers.engine import load_closed_loop
-    from afm_controllers.loop import run_closed_loop
+    from afm_controllers.loop.engine import load_closed_loop
+    from afm_controllers.loop.loop import run_closed_loop
     from afm_controllers.schema import make_controller, make_filter, make_reference
     from afm_stage_sim.plant.schema import stage_from_parameters
     bag = tmp_path / 'pi'
@@ -250,8 +250,8 @@ def test_closed_loop_script_recording_equals_the_offline_engine(tmp_path):
 
 
 def test_closed_loop_script_runs_the_shell_config_designed_for_the_shell(tmp_path):
-    from afm_controllers.engine import load_closed_loop
-    from afm_controllers.loop import run_closed_loop
+    from afm_controllers.loop.engine import load_closed_loop
+    from afm_controllers.loop.loop import run_closed_loop
     from afm_controllers.schema import make_controller, make_filter, make_reference
     from afm_stage_sim.plant.schema import stage_from_parameters
     bag = tmp_path / 'shell'
@@ -480,8 +480,8 @@ def test_replay_refuses_a_damaged_bag_naming_the_span_and_plays_around_it_if_all
 
 
 def test_the_composed_loop_records_in_process_and_equals_the_offline_engine(procs, tmp_path):
-    from afm_controllers.engine import load_closed_loop
-    from afm_controllers.loop import run_closed_loop
+    from afm_controllers.loop.engine import load_closed_loop
+    from afm_controllers.loop.loop import run_closed_loop
     from afm_controllers.schema import make_controller, make_filter, make_reference
     from afm_stage_sim.plant.schema import stage_from_parameters
     bag = tmp_path / 'composed'

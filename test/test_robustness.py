@@ -7,14 +7,14 @@ import control
 import numpy as np
 import pytest
 
-from afm_controllers.engine import load_closed_loop
+from afm_controllers.loop.engine import load_closed_loop
 from afm_controllers.errors import ControllerError
-from afm_controllers.loop import run_closed_loop
-from afm_controllers.margins import (filter_gain_span, hysteresis_gain_span, loop_margins,
-                                     margins_of_loop, sampled_loop)
-from afm_controllers.robust import Butterworth, PlantParameters, Weights, design
+from afm_controllers.loop.loop import run_closed_loop
+from afm_controllers.design.margins import (filter_gain_span, hysteresis_gain_span, loop_margins,
+                                            margins_of_loop, sampled_loop)
+from afm_controllers.design.robust import Butterworth, PlantParameters, Weights, design
 from afm_controllers.schema import make_controller, make_filter
-from afm_controllers.statespace import anti_windup_gain
+from afm_controllers.design.statespace import anti_windup_gain
 from afm_stage_sim.plant.schema import stage_from_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -307,7 +307,7 @@ def test_a_design_for_the_realtime_delay_is_robust_on_the_delayed_loop():
 
 
 def test_the_offline_engine_runs_and_designs_a_realtime_file_one_period_late():
-    from afm_controllers.engine import build_loop
+    from afm_controllers.loop.engine import build_loop
     sec = load_closed_loop(SHIPPED)
     sec['stage_sim'] = dict(sec['stage_sim'], mode='realtime')
     parts = build_loop(sec, controller='pi')

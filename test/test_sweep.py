@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from afm_controllers.engine import load_closed_loop
+from afm_controllers.loop.engine import load_closed_loop
 from afm_controllers.cli.sweep import main as sweep
-from afm_controllers.engine import build_loop, loop_steps, simulate
-from afm_controllers.metrics import loop_figures
-from afm_controllers.sweep import Study, SweepError, parse_draw, parse_set
+from afm_controllers.loop.engine import build_loop, loop_steps, simulate
+from afm_controllers.loop.metrics import loop_figures
+from afm_controllers.study.sweep import Study, SweepError, parse_draw, parse_set
 from afm_stage_sim.io.progress import progress  # noqa: F401 - the bar the command uses
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -190,7 +190,7 @@ def test_the_local_cluster_listens_on_the_loopback_and_admits_only_its_own_crede
     from distributed import Client
     from distributed.security import Security
 
-    from afm_controllers.sweep_cluster import local_cluster
+    from afm_controllers.study.sweep_cluster import local_cluster
     me = psutil.Process()
     with local_cluster(2) as cluster:
         assert cluster.scheduler_address.startswith('tls://127.0.0.1:')
@@ -256,7 +256,7 @@ def dask_cluster(tmp_path):
                                 '--host', '127.0.0.1', *tls], log))
         from distributed import Client
 
-        from afm_controllers.sweep_cluster import tls_security
+        from afm_controllers.study.sweep_cluster import tls_security
         address = json.loads(info.read_text())['address']
         with Client(address, timeout=30, security=tls_security(*tls[1::2])) as client:
             client.wait_for_workers(2, timeout=60)
@@ -344,7 +344,7 @@ SCAN_SMALL = ['--set', 'scan.lines=4', '--set', 'scan.pixels=32', '--set', 'scan
     ('controller.Kc', '/*/controller'),
 ])
 def test_scan_study_names_find_their_node(name, section):
-    from afm_controllers.sweep import section_of
+    from afm_controllers.study.sweep import section_of
     assert section_of(name, 'scan')[0] == section
 
 

@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 from typing import List, Optional
 
-from afm_controllers.loop import run_closed_loop
-from afm_controllers.robust import PlantParameters, Weights, design, generalized_plant
+from afm_controllers.loop.loop import run_closed_loop
+from afm_controllers.design.robust import PlantParameters, Weights, design, generalized_plant
 from afm_controllers.schema import make_controller, make_filter, make_reference
 from afm_stage_sim.bench.stage import StealMeter, measure_graph, measure_ring, spin_up
 from afm_stage_sim.io.parameter_file import parse_parameters

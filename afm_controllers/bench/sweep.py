@@ -21,9 +21,9 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
-from afm_controllers.engine import load_closed_loop
-from afm_controllers.sweep_cluster import local_cluster
-from afm_controllers.sweep import Study, parse_set, run_one
+from afm_controllers.loop.engine import load_closed_loop
+from afm_controllers.study.sweep_cluster import local_cluster
+from afm_controllers.study.sweep import Study, parse_set, run_one
 
 __all__ = ['main']
 

@@ -1,7 +1,7 @@
 """``afm-adaptive``: the fixed against the adaptive model inverse on a drifting stage.
 
 ``afm-adaptive --params config/chapter7.yaml --output DIR [--heating 1e-5]
-[--frequency 2.79] [--runs 8]`` runs :func:`afm_controllers.adaptive.run_adaptive`:
+[--frequency 2.79] [--runs 8]`` runs :func:`afm_controllers.loop.adaptive.run_adaptive`:
 repeated open-loop tracking runs (a triangle of 60% of the travel) on two
 copies of the ``stage_sim`` section's stage, one with the inverse identified
 once, one re-identifying after every run; writes ``DIR/table.md`` (residual per
@@ -12,11 +12,11 @@ make the drift visible within a few runs.  Refuses an existing table without
 
 ``afm-adaptive --closed-loop --params config/closed_loop.yaml --output DIR
 [--heating H] [--frequency 10] [--duration 8] [--window 0.5]`` runs
-:func:`afm_controllers.adaptive_loop.run_adaptive_loop` instead: the
+:func:`afm_controllers.loop.adaptive_loop.run_adaptive_loop` instead: the
 ``controller`` section's controller (H-infinity in the shipped file) tracking
 the constant-ramp-constant-sine reference on two copies of the ``stage_sim``
 stage with drift on, one with the ``inverse_filter`` section's fixed model
-inverse, one with :class:`~afm_controllers.adaptive_loop.OnlineInverse`
+inverse, one with :class:`~afm_controllers.loop.adaptive_loop.OnlineInverse`
 starting from the same model; writes the error per window, the stack's
 temperature and the time per online update.
 """
@@ -79,10 +79,10 @@ def _plot_loop(path: str, result) -> None:
 
 
 def _closed_loop(args, params_path: str, table_path: str) -> None:
-    from afm_controllers.adaptive_loop import run_adaptive_loop
-    from afm_controllers.engine import load_closed_loop
+    from afm_controllers.loop.adaptive_loop import run_adaptive_loop
+    from afm_controllers.loop.engine import load_closed_loop
     from afm_controllers.schema import make_controller, make_filter
-    from afm_controllers.reference import Reference
+    from afm_controllers.filters.reference import Reference
     from afm_stage_sim.plant.schema import stage_from_parameters
     sec = load_closed_loop(params_path)
     stage_params = dict(sec['stage_sim'], **{'drift.enabled': True})
@@ -164,7 +164,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error(f'--frequency must lie in (0, 100] Hz, got {args.frequency}')
     if not (0.0 < args.window < args.duration):
         parser.error(f'--window must lie in (0, --duration), got {args.window}')
-    from afm_controllers.adaptive import run_adaptive
+    from afm_controllers.loop.adaptive import run_adaptive
     from afm_stage_sim.io.samples import write_text
     from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
     from afm_stage_sim.plant.schema import stage_from_parameters

@@ -1,7 +1,7 @@
 """``afm-chapter7``: the thesis's open-loop inverse experiment (Chapter 7) on the virtual stage.
 
 ``afm-chapter7 --params config/chapter7.yaml --output DIR`` runs
-:func:`afm_controllers.open_loop.run_experiment` on the ``stage_sim`` section's
+:func:`afm_controllers.loop.open_loop.run_experiment` on the ``stage_sim`` section's
 truth stage (drift on): the identification runs are written as bags
 (``DIR/bags/identification_*Hz``) and identification reads them back; the
 identified models go to ``DIR/model_*Hz.yaml`` (files ``filter.model_params``
@@ -71,7 +71,7 @@ def _repeatability(path: str, experiment) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    from afm_controllers.open_loop import IDENTIFICATION_RUNS
+    from afm_controllers.loop.open_loop import IDENTIFICATION_RUNS
     fig, ax = plt.subplots(1, 2, figsize=(10, 4), dpi=80)
     for axis, index, repeat, res in zip(ax, (0, 2), experiment.repeats,
                                         experiment.repeat_residuals):
@@ -92,7 +92,7 @@ def _repeatability(path: str, experiment) -> None:
 
 
 def _table(experiment) -> str:
-    from afm_controllers.open_loop import THESIS_TABLE_71
+    from afm_controllers.loop.open_loop import THESIS_TABLE_71
     lines = ['| frequency (Hz) | amplitude (um) | linear R (um) | model R (um) | ratio | '
              f'ratio <= {GOAL_RATIO} | thermal model R (um) | thermal ratio | '
              'adaptive R (um) | adaptive ratio | thesis: amplitude, model, linear, ratio |',
@@ -179,7 +179,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.thermal_N < 0:
         parser.error(f'--thermal-N must be >= 0, got {args.thermal_N}')
     from afm_controllers.cli._runbags import bag_recorder
-    from afm_controllers.open_loop import CASES, run_experiment
+    from afm_controllers.loop.open_loop import CASES, run_experiment
     from afm_stage_sim.io.samples import write_text
     from afm_stage_sim.io.parameter_file import load_parameter_file, select_node
     from afm_stage_sim.plant.schema import stage_from_parameters
@@ -208,7 +208,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             shutil.rmtree(bags)                      # --force given (or no table yet)
         os.makedirs(bags)
 
-        from afm_controllers.adaptive import track_adaptive
+        from afm_controllers.loop.adaptive import track_adaptive
         experiment = run_experiment(stage, E_max=E_max, N=args.N, dynamic=args.dynamic,
                                     Ee_max=args.Ee_max, record=bag_recorder(bags, params),
                                     thermal_N=args.thermal_N or None,

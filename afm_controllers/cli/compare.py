@@ -4,7 +4,7 @@
 the ROS graph or a bag of ``afm-sim``) and prints one table row per run: RMS
 and max tracking error after the transient, the residual (4.1) / Table 7.1
 over the run, the measured error, control effort, time in saturation, clamps,
-late and rejected commands, watchdog trips (see :mod:`afm_controllers.metrics`).
+late and rejected commands, watchdog trips (see :mod:`afm_controllers.loop.metrics`).
 With ``--output`` it also writes PNG plots (reference vs displacement, error,
 field; runs overlaid, the error one panel per run when the runs' errors differ by more than
 20x, :mod:`afm_controllers.plots`) and ``report.md``.  Reading large bags shows progress on
@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.metrics import RunMetrics, as_row, run_metrics
+from afm_controllers.loop.metrics import RunMetrics, as_row, run_metrics
 from afm_controllers.schema import CONTROLLER_PARAMETERS
 from afm_controllers.plots import plot_runs
 from afm_msgs_py.bag.runs import ROLES, RunSeries, read_run

@@ -19,7 +19,7 @@ cases at 1 Hz (PI) and 0.25 Hz (H2, H-infinity) -- the thesis reached < 2 um --,
 < 1 um for H-infinity with the model inverse at 10 Hz, and < 2 um (the thesis's
 figure) for H2 and H-infinity with the uncompensated hysteresis at 0.25 Hz.
 A second table gives each case's sampled-loop margins against the hysteresis's
-small-signal gain span through its filter (:mod:`afm_controllers.margins`).
+small-signal gain span through its filter (:mod:`afm_controllers.design.margins`).
 """
 
 from __future__ import annotations
@@ -30,13 +30,13 @@ import time
 from pathlib import Path
 from typing import List, Optional, Tuple
 
-from afm_controllers.engine import load_closed_loop
+from afm_controllers.loop.engine import load_closed_loop
 from afm_controllers.errors import ControllerError
-from afm_controllers.loop import run_closed_loop
-from afm_controllers.margins import LoopMargins, filter_gain_span
-from afm_controllers.metrics import tracking_errors
+from afm_controllers.loop.loop import run_closed_loop
+from afm_controllers.design.margins import LoopMargins, filter_gain_span
+from afm_controllers.loop.metrics import tracking_errors
 from afm_controllers.plots import plot_run
-from afm_controllers.reference import Reference
+from afm_controllers.filters.reference import Reference
 from afm_controllers.schema import make_controller, make_filter
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled

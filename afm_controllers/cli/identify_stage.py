@@ -3,11 +3,11 @@
 ``afm-identify-stage --params config/closed_loop.yaml --output FILE.yaml`` drives
 the ``stage_sim`` section's truth stage open loop with Chapter 7's
 identification runs (triangles ``0 -> E_max -> 0`` at 0.279, 2.79 and 27.9 Hz,
-:data:`afm_controllers.open_loop.IDENTIFICATION_RUNS`), records each as a bag
+:data:`afm_controllers.loop.open_loop.IDENTIFICATION_RUNS`), records each as a bag
 (``--bags DIR``; without it in a temporary folder, removed afterwards), reads
 the bags back and fits one model with thermal activation to the field and
 measured displacement of all three
-(:func:`afm_controllers.open_loop.identify_thermal_from_runs`: general
+(:func:`afm_controllers.loop.open_loop.identify_thermal_from_runs`: general
 densities, ``eta beta`` and ``tau`` by variable projection; ``--rate-independent``
 fits general densities to the slowest run instead).  The result is a parameter
 file ``filter.model_params`` reads -- the model-inverse filter of the closed
@@ -58,8 +58,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     add_progress_options(parser)
     args = parser.parse_args(argv)
     from afm_controllers.cli._runbags import bag_recorder
-    from afm_controllers.open_loop import (IDENTIFICATION_RUNS, drive, identify_from_runs,
-                                           identify_thermal_from_runs, triangle)
+    from afm_controllers.loop.open_loop import (IDENTIFICATION_RUNS, drive, identify_from_runs,
+                                                identify_thermal_from_runs, triangle)
     from afm_stage_sim.io.samples import write_text
     bar = progress(len(IDENTIFICATION_RUNS) + 1, 'afm-identify-stage',
                    enabled=progress_enabled(args), unit='stage')

@@ -32,7 +32,7 @@ DEFAULT_PARAMS = 'package://afm_stage/config/scan.yaml'
 def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
     """Return the scanner parameters the command line sets (``--set`` last)."""
     from afm_controllers.scan.schema import check_scanner_value, coerce_scanner_value
-    from afm_controllers.sweep import scalar_value
+    from afm_controllers.study.sweep import scalar_value
     out: Dict[str, Any] = {}
     if args.sample is not None:
         from afm_controllers.scan.samples import SAMPLE_KINDS

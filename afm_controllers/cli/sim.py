@@ -20,9 +20,9 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from afm_controllers.engine import build_loop, load_closed_loop, loop_steps, simulate
+from afm_controllers.loop.engine import build_loop, load_closed_loop, loop_steps, simulate
 from afm_controllers.errors import ControllerError
-from afm_controllers.metrics import tracking_errors
+from afm_controllers.loop.metrics import tracking_errors
 from afm_controllers.plots import plot_run
 from afm_controllers.schema import CONTROLLER_TYPES
 from afm_msgs_py.bag.runs import write_run

@@ -2,8 +2,8 @@
 
 Each run is one Dask task calling the offline engine (what ``afm-sim`` runs)
 with the base file's parameters and that run's values; see
-:mod:`afm_controllers.sweep` for the grid, the draws and the parameter names,
-and :mod:`afm_controllers.sweep_store` for the results folder and resuming.
+:mod:`afm_controllers.study.sweep` for the grid, the draws and the parameter names,
+and :mod:`afm_controllers.study.sweep_store` for the results folder and resuming.
 Without ``--scheduler`` a ``LocalCluster`` of ``--workers`` processes (default:
 the core count) runs them, on the loopback and over TLS with credentials of its
 own; with ``--scheduler`` an existing cluster does (``dask scheduler``, ``dask
@@ -11,7 +11,7 @@ worker`` on other machines, each with this package installed and the parameter
 file's paths readable): ``tls://HOST:PORT`` with ``--tls-ca-file``,
 ``--tls-cert`` and ``--tls-key`` (``--tls-credentials DIR`` writes a set), or
 plain ``tcp://`` on the loopback (elsewhere only with ``--insecure``); see
-:mod:`afm_controllers.sweep_cluster`.  Every value is checked before anything
+:mod:`afm_controllers.study.sweep_cluster`.  Every value is checked before anything
 is submitted: exit 2 with one line.  Ctrl-C cancels
 what is queued, keeps the finished rows (exit 130); the same command resumes.
 """
@@ -28,12 +28,12 @@ from typing import Any, Dict, List, Optional
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.schema import CONTROLLER_TYPES
-from afm_controllers.sweep import (Run, Study, SweepError, parse_draw, parse_set, run_one,
-                                   study_kind)
-from afm_controllers.sweep_cluster import (check_address, connect, local_cluster,
-                                           tls_security, write_credentials)
-from afm_controllers.sweep_report import write_report
-from afm_controllers.sweep_store import ResultsFolder
+from afm_controllers.study.sweep import (Run, Study, SweepError, parse_draw, parse_set, run_one,
+                                         study_kind)
+from afm_controllers.study.sweep_cluster import (check_address, connect, local_cluster,
+                                                 tls_security, write_credentials)
+from afm_controllers.study.sweep_report import write_report
+from afm_controllers.study.sweep_store import ResultsFolder
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
@@ -96,7 +96,7 @@ class _WriteCredentials(argparse.Action):
 
 
 def _study(args: argparse.Namespace) -> Study:
-    from afm_controllers.engine import load_closed_loop
+    from afm_controllers.loop.engine import load_closed_loop
     from afm_stage_sim.io.parameter_file import load_parameter_file
     if args.draws < 0 or args.retries < 0:
         raise SweepError('--draws and --retries must be >= 0')

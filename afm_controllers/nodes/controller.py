@@ -167,7 +167,7 @@ class ControllerNode(Node):
         kind = str(values['controller.type'])
         try:
             if live and kind in ('h2', 'hinf'):
-                from afm_controllers.robust import check_assumptions, generalized_plant
+                from afm_controllers.design.robust import check_assumptions, generalized_plant
                 scale = float(values['design.length_scale'])  # type: ignore[arg-type]
                 G = generalized_plant(plant_from(values), weights_from(values), scale)
                 check_assumptions(G, kind)

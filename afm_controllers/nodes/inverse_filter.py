@@ -7,7 +7,7 @@
 cannot be built is refused with the reason.
 
 With ``filter.adaptive`` the model's kernel weights are re-identified online
-(:class:`afm_controllers.adaptive_loop.OnlineInverse`): the node also listens to
+(:class:`afm_controllers.loop.adaptive_loop.OnlineInverse`): the node also listens to
 ``stage/measurement`` and gives the filter each ``y_{k+1}`` that follows the
 field it published for ``t_k``; each window's fit runs in a worker thread and is
 swapped in bumplessly.  Updates, refusals and skipped windows are logged and

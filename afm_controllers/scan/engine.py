@@ -1,6 +1,6 @@
 """The offline scan: both lateral closed loops of Figure 6.1 driven by the raster, imaged.
 
-Each axis is the offline closed-loop engine (:mod:`afm_controllers.engine`, what
+Each axis is the offline closed-loop engine (:mod:`afm_controllers.loop.engine`, what
 ``afm-sim`` runs) built from its sections of the scan file, its reference the raster's
 (:class:`ArrayReference`: the value for each step index, computed once).  With
 ``scan.drive: open_loop`` the axis has no controller: :class:`FeedForward` commands the
@@ -26,9 +26,9 @@ from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
 
-from afm_controllers.engine import build_loop
+from afm_controllers.loop.engine import build_loop
 from afm_controllers.errors import ControllerError, ScanError
-from afm_controllers.loop import check_engine, run_closed_loop
+from afm_controllers.loop.loop import check_engine, run_closed_loop
 from afm_controllers.scan.imaging import ScanImages
 from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.schema import AXES, ScanSetup
@@ -123,7 +123,7 @@ class AxisLoop:
                  engine: str = 'auto') -> None:
         """Build the axis's loop from its sections and the raster's references.
 
-        ``engine`` is :func:`afm_controllers.loop.run_closed_loop`'s: ``auto``
+        ``engine`` is :func:`afm_controllers.loop.loop.run_closed_loop`'s: ``auto``
         (compiled where it can) or ``python``.
         """
         self.axis = axis
@@ -240,7 +240,7 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
     """Run the scan; ``on_lines(n)`` after each block of ``n`` lines.
 
     ``engine``: ``auto`` runs each axis's loop compiled whole where it can
-    (:mod:`afm_controllers.loop_kernel`), ``python`` steps it in Python; the
+    (:mod:`afm_controllers.loop.loop_kernel`), ``python`` steps it in Python; the
     same image either way.
 
     A ``KeyboardInterrupt`` during the scan ends it after the lines done: the

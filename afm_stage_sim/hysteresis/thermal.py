@@ -443,7 +443,7 @@ class ThermalHysteresis(FieldLimited):
         """Return the packed state and tables the compiled kernels step in place.
 
         For a compiled loop that steps this model inside its own kernel
-        (:mod:`afm_controllers.loop_kernel`): the arrays are this object's state,
+        (:mod:`afm_controllers.loop.loop_kernel`): the arrays are this object's state,
         not copies, so the model is where the kernel left it.
         """
         lo, hi = self._limits

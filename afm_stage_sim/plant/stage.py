@@ -272,7 +272,7 @@ class Stage:
         """Account for ``steps`` periods a compiled loop ran on this stage's parts.
 
         The loop stepped the hysteresis, the actuator and the sensor's stream in
-        place (:mod:`afm_controllers.loop_kernel`); this sets what the stage
+        place (:mod:`afm_controllers.loop.loop_kernel`); this sets what the stage
         itself keeps: the step count, the last ``P`` (C/m^2), field (V/m) and
         measurement (m), and the clamped periods.
         """

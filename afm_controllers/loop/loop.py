@@ -15,13 +15,12 @@ from typing import Callable, Deque, NamedTuple, Optional, Protocol
 
 import numpy as np
 
-from afm_controllers.loop_kernel import ROWS, compiled_plan, run_compiled
-from afm_controllers.errors import ControllerError
-from afm_controllers.reference import Reference
+from afm_controllers.design.margins import check_delay_steps
+from afm_controllers.filters.reference import Reference
+from afm_controllers.loop.loop_kernel import ROWS, compiled_plan, run_compiled
 from afm_stage_sim.plant.stage import Stage
 
 __all__ = ['Controller', 'FieldFilter', 'ClosedLoopRun', 'ENGINES', 'check_engine',
-           'check_delay_steps',
            'run_closed_loop']
 
 #: Steps buffered in lists before they are copied into the run's arrays.
@@ -71,15 +70,6 @@ def check_engine(engine: str) -> None:
         raise ValueError(f"engine must be 'auto' or 'python', got {engine!r}")
 
 
-def check_delay_steps(delay_steps: int) -> int:
-    """Return ``delay_steps`` as an int; refuse anything but a whole number in 0..100."""
-    if isinstance(delay_steps, bool) or not isinstance(delay_steps, (int, np.integer)) or \
-            not 0 <= delay_steps <= 100:
-        raise ControllerError(f'delay_steps must be a whole number of periods in 0..100, got '
-                              f'{delay_steps!r}')
-    return int(delay_steps)
-
-
 def run_closed_loop(stage: Stage, controller: Controller,
                     inverse_filter: Optional[FieldFilter], reference: Reference,
                     steps: int, *,
@@ -97,13 +87,13 @@ def run_closed_loop(stage: Stage, controller: Controller,
     drives the rod as a polarization, with no filter and no hysteresis.
 
     ``engine``: ``auto`` runs the loop compiled whole where
-    :mod:`afm_controllers.loop_kernel` covers its parts (the same numbers, bit for
+    :mod:`afm_controllers.loop.loop_kernel` covers its parts (the same numbers, bit for
     bit), in Python otherwise; ``python`` always steps it in Python.
 
     ``delay_steps`` ``d``: the stage holds the field (or, with no filter, the
     polarization) computed ``d`` periods before, zero before the first; ``field[k]``
     is then the one held.  The realtime graph's loop is this with ``d = 1``
-    (:func:`afm_controllers.margins.sampled_loop`); a delayed loop runs in Python.
+    (:func:`afm_controllers.design.margins.sampled_loop`); a delayed loop runs in Python.
     """
     check_engine(engine)
     delay = check_delay_steps(delay_steps)

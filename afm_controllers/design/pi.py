@@ -30,7 +30,7 @@ from afm_controllers.errors import ControllerError
 if TYPE_CHECKING:
     import control
 
-    from afm_controllers.margins import LoopMargins
+    from afm_controllers.design.margins import LoopMargins
 
 __all__ = ['PIGains', 'PIController', 'LAWS']
 

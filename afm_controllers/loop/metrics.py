@@ -31,7 +31,7 @@ import numpy as np
 from afm_controllers.errors import ControllerError
 
 if TYPE_CHECKING:
-    from afm_controllers.loop import ClosedLoopRun
+    from afm_controllers.loop.loop import ClosedLoopRun
 
 __all__ = ['RunMetrics', 'run_metrics', 'as_row', 'tracking_errors', 'saturated',
            'command_limits', 'loop_figures']
@@ -79,7 +79,7 @@ def loop_figures(run: 'ClosedLoopRun', controller: Any, period: float,
     """Return a sweep row's figures of one run: tracking errors, saturation, design margins.
 
     ``saturated_s`` is :func:`saturated`'s steps times ``period`` (s).  The margins
-    are the sampled loop's (:class:`afm_controllers.margins.LoopMargins`; NaN for
+    are the sampled loop's (:class:`afm_controllers.design.margins.LoopMargins`; NaN for
     on/off, which is not a linear law); ``performance`` is gamma (H-infinity) or
     the closed-loop H2 norm, NaN for the PI family.
     """

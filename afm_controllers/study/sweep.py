@@ -3,7 +3,7 @@
 A :class:`Study` is a base closed-loop parameter file, a grid (the cartesian
 product of ``--set NAME=V1,V2,...``) and optional Monte Carlo draws
 (``--draw NAME=DIST(args)``, ``N`` draws from one seed).  Each run is the
-offline engine (:mod:`afm_controllers.engine`, what ``afm-sim`` runs) on the
+offline engine (:mod:`afm_controllers.loop.engine`, what ``afm-sim`` runs) on the
 base sections with that run's values, returned as one row: the varied values
 under their dotted names, the tracking errors, the saturation time, the design's
 margins, the wall time and the Dask worker that ran it.
@@ -358,7 +358,7 @@ class Study:
 
     def check_first(self) -> None:
         """Build the first run's loop (stage, filter, controller), to fail before submitting."""
-        from afm_controllers.engine import build_loop, loop_steps
+        from afm_controllers.loop.engine import build_loop, loop_steps
         first = self.runs()[0]
         try:
             if self.kind == 'scan':
@@ -389,8 +389,8 @@ def run_one(sections: Dict[str, Dict[str, Any]], duration: float, after: float,
     (with NaN figures) instead of raising: a failed run is a row, not a crash.
     Anything else (a worker lost, a bug) raises, and Dask retries the task.
     """
-    from afm_controllers.engine import build_loop, loop_steps, simulate
-    from afm_controllers.metrics import loop_figures
+    from afm_controllers.loop.engine import build_loop, loop_steps, simulate
+    from afm_controllers.loop.metrics import loop_figures
     start = time.perf_counter()
     scan = study_kind(sections) == 'scan'
     row: Dict[str, Any] = dict.fromkeys(SCAN_METRICS if scan else METRICS, float('nan'))

@@ -17,7 +17,7 @@ imaginary-axis zeros of ``G12``/``G21`` (sampled along the axis) -- and for H2
 ``D11 = 0``; the first failure is reported by name (:class:`AssumptionError`).
 Synthesis (SLICOT SB10AD, what ``control.hinfsyn`` calls, and SB10HD, what
 ``control.h2syn`` calls, through slycot) runs in a separate interpreter
-(:mod:`afm_controllers._synth`) with a time limit (a rank-deficient problem can
+(:mod:`afm_controllers.design._synth`) with a time limit (a rank-deficient problem can
 make SB10AD loop for ever).  Lengths are
 scaled to micrometres inside the design (``length_scale``) so the plant gain
 is O(100), and the result is converted
@@ -41,8 +41,8 @@ import control
 import numpy as np
 
 from afm_controllers.errors import AssumptionError, DesignError, SynthesisTimeout
-from afm_controllers.statespace import StateSpaceController
-from afm_controllers.weights import BandPass, Butterworth, PlantParameters, Weights
+from afm_controllers.design.statespace import StateSpaceController
+from afm_controllers.design.weights import BandPass, Butterworth, PlantParameters, Weights
 
 __all__ = ['BandPass', 'Butterworth', 'Weights', 'PlantParameters', 'Design',
            'generalized_plant', 'check_assumptions', 'design', 'RCOND_WARN']
@@ -202,8 +202,9 @@ def _run_with_timeout(kind: str, G: control.StateSpace, timeout: float,
     # endless loop killable.
     request = pickle.dumps((kind, G.A, G.B, G.C, G.D, gamma_backoff))
     try:
-        proc = subprocess.run([sys.executable, '-m', 'afm_controllers._synth'], input=request,
-                              capture_output=True, timeout=timeout, check=False)
+        proc = subprocess.run([sys.executable, '-m', 'afm_controllers.design._synth'],
+                              input=request, capture_output=True, timeout=timeout,
+                              check=False)
     except subprocess.TimeoutExpired as err:
         raise SynthesisTimeout(f'{kind} synthesis did not return within {timeout} s') from err
     try:

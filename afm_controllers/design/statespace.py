@@ -29,7 +29,7 @@ from scipy import linalg
 from afm_controllers.errors import ControllerError
 
 if TYPE_CHECKING:
-    from afm_controllers.margins import LoopMargins
+    from afm_controllers.design.margins import LoopMargins
 
 __all__ = ['StateSpaceController', 'anti_windup_gain']
 

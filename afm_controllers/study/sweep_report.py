@@ -14,7 +14,7 @@ from typing import Any, Dict, List, Sequence
 
 import numpy as np
 
-from afm_controllers.sweep import Study, quantiles
+from afm_controllers.study.sweep import Study, quantiles
 
 __all__ = ['write_report']
 

@@ -1,6 +1,6 @@
 """The offline closed loop of Figure 6.1 compiled whole: stage, filter, controller, one kernel.
 
-:func:`afm_controllers.loop.run_closed_loop` steps the loop in Python, one call per
+:func:`afm_controllers.loop.loop.run_closed_loop` steps the loop in Python, one call per
 part and period; that call path cost as much as the model arithmetic itself
 (docs/benchmarks.md, choices in the code).
 :func:`run_compiled` runs the same periods in one numba call per block, with the same
@@ -13,9 +13,9 @@ for bit (tested), for the configurations it covers:
   ``y = u + s + n`` (Section 6.1) without quantization: the line noise ``s`` is
   computed here, the high-pass noise ``n`` is the sensor's own stream, drawn ahead
   and consumed as used;
-* the controller: a :class:`~afm_controllers.statespace.StateSpaceController`
+* the controller: a :class:`~afm_controllers.design.statespace.StateSpaceController`
   (H2 / H-infinity with anti-windup), the PI or P law of
-  :class:`~afm_controllers.pi.PIController` (5.7), or the scan's open-loop
+  :class:`~afm_controllers.design.pi.PIController` (5.7), or the scan's open-loop
   feed-forward;
 * the filter: the thermal model's inverse (Algorithm 7's bracketing, one target a
   period), the linear filter, or none (the command drives the rod as ``P``).
@@ -34,8 +34,8 @@ from typing import Any, NamedTuple, Optional
 import numpy as np
 from numba import njit
 
-from afm_controllers.pi import PIController
-from afm_controllers.statespace import StateSpaceController, _step
+from afm_controllers.design.pi import PIController
+from afm_controllers.design.statespace import StateSpaceController, _step
 from afm_stage_sim.hysteresis.hem import InverseStatus
 from afm_stage_sim.hysteresis.thermal import ThermalHysteresis, forward_kernel, inverse_kernel
 from afm_stage_sim.plant.stage import Stage
@@ -229,7 +229,7 @@ def compiled_plan(stage: Stage, controller: Any, inverse_filter: Any) -> Optiona
         ctl = _CTL_FEED_FORWARD         # the scan's open-loop drive
     else:
         return None
-    from afm_controllers.inverse_filter import InverseFilter
+    from afm_controllers.filters.inverse_filter import InverseFilter
     if inverse_filter is None:
         kind = _FILTER_NONE
     elif type(inverse_filter) is not InverseFilter:

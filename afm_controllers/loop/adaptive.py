@@ -3,7 +3,7 @@
 "The use of adaptive control algorithms is one possible option to account for
 the non-repeatability of data in the open loop experiment" (Chapter 8).
 :class:`AdaptiveInverse` is the open-loop model inverse of
-:mod:`afm_controllers.open_loop` whose model is re-identified from the stream it
+:mod:`afm_controllers.loop.open_loop` whose model is re-identified from the stream it
 drives: after each run the fields it applied and the displacements measured
 (``P = y / gain``, the quasi-static rod) are fitted again -- general densities,
 bounded least squares (3.15), a windowed update over the last run -- in a
@@ -31,9 +31,9 @@ from typing import Callable, List, Optional, Tuple
 
 import numpy as np
 
-from afm_controllers.inverse_filter import InverseFilter
-from afm_controllers.open_loop import (TRACKING_PERIODS, ahead, condition, drive,
-                                       identify_from_runs, triangle)
+from afm_controllers.filters.inverse_filter import InverseFilter
+from afm_controllers.loop.open_loop import (TRACKING_PERIODS, ahead, condition, drive,
+                                            identify_from_runs, triangle)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hysteresis.hem import RelayHysteresis
 from afm_stage_sim.hysteresis.model import HysteresisModel
@@ -172,7 +172,7 @@ def _track(stage: Stage, inverse, frequency: float, amplitude: float, gain: floa
 
 def track_adaptive(stage: Stage, model: HysteresisModel, frequency: float, amplitude: float,
                    *, learning_runs: int = 1, N: int = 32, Ee_max: float = 1.2e6) -> float:
-    """Track as :func:`afm_controllers.open_loop.track` does, after ``learning_runs`` updates.
+    """Track as :func:`afm_controllers.loop.open_loop.track` does, after ``learning_runs`` updates.
 
     The adaptive inverse starts from ``model``, tracks ``learning_runs`` times
     (re-identifying after each), then once more; returns that run's residual (m).

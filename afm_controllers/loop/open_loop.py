@@ -28,7 +28,7 @@ Section 7.1's design, step by step, on one truth stage whose drift (Figure
 4. **Residual** of each run: ``R = [mean (y_k - u_d,k)^2]^(1/2)`` over the
    tracking samples (um), for the model and for linear scaling, and their
    ratio (the thesis: 0.14-0.36); optionally also with an ``adaptive``
-   tracker (:func:`afm_controllers.adaptive.track_adaptive`).
+   tracker (:func:`afm_controllers.loop.adaptive.track_adaptive`).
 5. **Repeat** the 0.279 Hz and 27.9 Hz identification runs after the
    experiment and report how far they moved (Figure 7.7: R = 1.51 and 1.97).
 """
@@ -40,7 +40,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from afm_controllers.inverse_filter import InverseFilter
+from afm_controllers.filters.inverse_filter import InverseFilter
 from afm_stage_sim.hysteresis.model import HysteresisModel
 from afm_stage_sim.identification import estimators as identify
 from afm_stage_sim.identification.thermal import fit_thermal

@@ -2,7 +2,7 @@
 
 :class:`Weights` holds the six weights of the generalized plant (6.1)-(6.4),
 :class:`PlantParameters` the lumped-rod plant ``m u'' + c u' + k u = gamma_r P``.
-They live apart from :mod:`afm_controllers.robust` so that the parameter schemas
+They live apart from :mod:`afm_controllers.design.robust` so that the parameter schemas
 take their defaults from them (one source for each default) without importing
 python-control, which only :meth:`BandPass.system` and
 :meth:`Butterworth.system` load.
@@ -84,7 +84,7 @@ class Weights:
     on this stage that design is stable only for plant gains of about 0.9-1.2,
     far inside what the hysteresis presents.  The defaults keep the thesis's
     shapes and choose ``W_u = 1`` and a ``W_d`` gain of ``0.03`` by the
-    robustness criterion of :mod:`afm_controllers.margins`: open-loop stable
+    robustness criterion of :mod:`afm_controllers.design.margins`: open-loop stable
     controllers whose sampled loops stay stable over the hysteresis's
     small-signal gain span even without an inverse filter
     (``docs/closed_loop.md``).

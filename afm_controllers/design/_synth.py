@@ -1,4 +1,4 @@
-"""Child-process entry of one H2 / H-infinity synthesis (see :mod:`afm_controllers.robust`).
+"""Child-process entry of one H2 / H-infinity synthesis (see :mod:`afm_controllers.design.robust`).
 
 Reads ``(kind, A, B, C, D, gamma_backoff)`` pickled on stdin, calls SLICOT through
 slycot -- SB10AD for H-infinity (:func:`hinf_backed_off`), SB10HD for H2 (what

@@ -12,8 +12,8 @@ import math
 from typing import Any, Callable, Dict, NamedTuple, Optional
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.loop import ClosedLoopRun, run_closed_loop
-from afm_controllers.margins import filter_gain_span
+from afm_controllers.loop.loop import ClosedLoopRun, run_closed_loop
+from afm_controllers.design.margins import filter_gain_span
 from afm_controllers.schema import STAGE_MODES, make_controller, make_filter, make_reference
 from afm_stage_sim.io.parameter_file import load_parameter_file
 from afm_stage_sim.plant.schema import stage_from_parameters
@@ -53,7 +53,7 @@ def build_loop(sections: Sections, *, controller: Optional[str] = None,
     ``controller`` and ``filter_kind`` override ``controller.type`` and
     ``filter.type`` (``none``: no filter, no hysteresis).  The robustness
     verdict is made against this stage's hysteresis through this filter
-    (``design.gain_span`` from :func:`afm_controllers.margins.filter_gain_span`).
+    (``design.gain_span`` from :func:`afm_controllers.design.margins.filter_gain_span`).
 
     The loop runs as the stage's ``mode`` runs it on the graph: lockstep with no
     transport delay, realtime one period late (``LoopParts.delay_steps``); the

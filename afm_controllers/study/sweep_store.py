@@ -18,7 +18,7 @@ import os
 import shutil
 from typing import Any, Dict, List, Sequence
 
-from afm_controllers.sweep import METRICS, Run, Study, SweepError, section_of
+from afm_controllers.study.sweep import METRICS, Run, Study, SweepError, section_of
 
 __all__ = ['ResultsFolder', 'COLUMNS_AFTER']
 

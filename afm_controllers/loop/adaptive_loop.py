@@ -1,6 +1,6 @@
 """The adaptive model inverse inside the closed loop (the thesis's Chapter 8 future work).
 
-:mod:`afm_controllers.adaptive` re-identifies between open-loop runs, each of
+:mod:`afm_controllers.loop.adaptive` re-identifies between open-loop runs, each of
 which starts by driving the field to ``E_max``.  Inside a feedback loop there is
 no such reset and no pause, so :class:`OnlineInverse` updates the running
 model from the loop's own stream instead, window by window, off the control
@@ -51,9 +51,9 @@ from typing import Callable, List, NamedTuple, Optional, Tuple
 import numpy as np
 
 from afm_controllers.errors import ControllerError
-from afm_controllers.inverse_filter import InverseFilter
-from afm_controllers.loop import ClosedLoopRun, Controller, run_closed_loop
-from afm_controllers.reference import Reference
+from afm_controllers.filters.inverse_filter import InverseFilter
+from afm_controllers.loop.loop import ClosedLoopRun, Controller, run_closed_loop
+from afm_controllers.filters.reference import Reference
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hysteresis.model import HysteresisModel
 from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
@@ -200,7 +200,7 @@ class OnlineInverse:
 
     Call :meth:`step` with each command and :meth:`observe` with the
     measurement the field produced (a missing one only leaves that sample out
-    of the fit); :func:`afm_controllers.loop.run_closed_loop` does.  A window
+    of the fit); :func:`afm_controllers.loop.loop.run_closed_loop` does.  A window
     of ``window`` seconds of fields is handed to a worker thread when full; its
     result is swapped in at the first step after it is ready.  A window that arrives
     while a fit is still running is skipped (counted), never queued.

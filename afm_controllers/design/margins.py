@@ -38,8 +38,7 @@ from typing import TYPE_CHECKING, Optional, Tuple
 
 import numpy as np
 
-from afm_controllers.errors import DesignError
-from afm_controllers.loop import check_delay_steps
+from afm_controllers.errors import ControllerError, DesignError
 
 # python-control (with the matplotlib and scipy.signal it loads) is slow to import:
 # loaded where a loop is built, so a controller whose design comes from the cache
@@ -48,10 +47,20 @@ if TYPE_CHECKING:
     import control
 
 __all__ = ['LoopMargins', 'sampled_loop', 'loop_margins', 'margins_of_loop',
-           'stable_gain_interval', 'hysteresis_gain_span', 'filter_gain_span']
+           'stable_gain_interval', 'hysteresis_gain_span', 'filter_gain_span',
+           'check_delay_steps']
 
 #: Frequency points of the loop's response on ``(0, pi/dt)``, log spaced.
 _POINTS = 20001
+
+
+def check_delay_steps(delay_steps: int) -> int:
+    """Return ``delay_steps`` as an int; refuse anything but a whole number in 0..100."""
+    if isinstance(delay_steps, bool) or not isinstance(delay_steps, (int, np.integer)) or \
+            not 0 <= delay_steps <= 100:
+        raise ControllerError(f'delay_steps must be a whole number of periods in 0..100, got '
+                              f'{delay_steps!r}')
+    return int(delay_steps)
 
 
 @dataclass(frozen=True)
@@ -97,7 +106,7 @@ def sampled_loop(controller: control.StateSpace, plant, dt: float,
     """Return ``L(z) = z^-d P(z) C(z)``: the controller (discrete, at ``dt``) and the ZOH rod.
 
     ``controller`` maps the error (m) to the command (C/m^2); ``plant`` is a
-    :class:`~afm_controllers.robust.PlantParameters` (``m u'' + c u' + k u =
+    :class:`~afm_controllers.design.robust.PlantParameters` (``m u'' + c u' + k u =
     gamma_r P``); ``delay_steps`` ``d`` periods of transport delay (0: lockstep).
     """
     import control
@@ -281,7 +290,7 @@ def hysteresis_gain_span(truth, filter_kind: str, filter_model=None, *, E_max: f
 def filter_gain_span(stage, inverse_filter) -> Tuple[float, float]:
     """Return :func:`hysteresis_gain_span` of a stage's truth seen through a filter object.
 
-    ``inverse_filter`` is an :class:`~afm_controllers.inverse_filter.InverseFilter`
+    ``inverse_filter`` is an :class:`~afm_controllers.filters.inverse_filter.InverseFilter`
     (or the adaptive filter, which inverts its model like ``model``), or
     ``None``: no filter, the command drives the rod as a polarization.
     """

@@ -35,7 +35,7 @@ import signal
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple
 
-from afm_controllers.sweep import SweepError
+from afm_controllers.study.sweep import SweepError
 
 __all__ = ['CREDENTIAL_FILES', 'check_address', 'connect', 'is_loopback', 'local_cluster',
            'tls_security', 'write_credentials']
