@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>afm_stage</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>Virtual atomic-force-microscope stage: homogenized-energy PZT hysteresis, rod
     actuator, sensor noise, PI/H2/H-infinity control with a model-inverse filter, MCAP recording.</description>
   <maintainer email="afm-stage@example.com">afm_stage developers</maintainer>

@@ -51,7 +51,7 @@ class InstallAndWarm(install):
 setup(
     cmdclass={'install': InstallAndWarm},
     name=package_name,
-    version='0.1.0',
+    version='0.2.0',
     packages=find_packages(include=['afm_stage_sim', 'afm_stage_sim.*', 'afm_msgs_py',
                                     'afm_msgs_py.*', 'afm_controllers', 'afm_controllers.*']),
     package_data={'afm_stage_sim': ['py.typed'], 'afm_msgs_py': ['py.typed'],
