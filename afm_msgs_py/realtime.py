@@ -9,19 +9,23 @@ are the missed deadlines dropped and counted as lost, so sim time stays locked
 to wall time.
 
 Lateness is kept as a histogram of 10 us bins up to 100 ms (fixed memory for a
-soak of any length) plus the exact maximum.
+soak of any length) plus the exact maximum.  :class:`RealtimeTicker` is the thread
+that keeps such a schedule for a node.
 """
 
 from __future__ import annotations
 
+import gc
 import math
+import os
+import sys
 import threading
 import time
-from typing import Callable, Optional
+from typing import Callable, ContextManager, Optional
 
 import numpy as np
 
-__all__ = ['TickSchedule']
+__all__ = ['TickSchedule', 'RealtimeTicker', 'tune_for_realtime']
 
 _BIN_S = 10e-6
 _BINS = 10_000
@@ -148,3 +152,83 @@ class TickSchedule:
             return 0.0
         k = int(np.searchsorted(np.cumsum(self._histogram), max(1, math.ceil(q * total))))
         return min((k + 1) * _BIN_S, self.max_lateness) if k < _BINS else self.max_lateness
+
+
+def tune_for_realtime(priority: int = 0,
+                      warn: Callable[[str], None] = lambda text: None) -> None:
+    """Set this process up for a tick thread: GIL hand-over, scheduling, no GC pauses.
+
+    Call from the thread that starts the node's other threads, just before them:
+    ``priority`` > 0 asks ``SCHED_FIFO`` for it and every thread started after it
+    (``warn`` says why when refused), so the GIL's holder never waits for a core.
+    """
+    # A thread that wants the GIL waits up to the switch interval (5 ms by default)
+    # for the one holding it: far more than half a tick.
+    sys.setswitchinterval(1e-4)
+    if priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as err:
+            warn(f'realtime_priority {priority} refused ({err.strerror}): normal '
+                 'scheduling (run as root or grant CAP_SYS_NICE)')
+    # What exists now lives for the run: no collection pause walks it again.
+    gc.freeze()
+
+
+class RealtimeTicker:
+    """A thread that runs ``step()`` once a tick of ``schedule``, holding ``lock``.
+
+    It waits until ``ready()`` is true, starts the schedule, then steps on each
+    deadline until ``step`` returns False (the run's end) or :meth:`stop`.  An
+    exception in ``step`` ends the thread and is kept in :attr:`error` for the
+    owner to raise where it can (a node: on its executor).
+    """
+
+    def __init__(self, schedule: TickSchedule, lock: ContextManager,
+                 ready: Callable[[], bool], step: Callable[[], bool],
+                 name: str = 'ticks') -> None:
+        self.schedule = schedule
+        self._lock = lock
+        self._ready = ready
+        self._step = step
+        self._stop = threading.Event()
+        self._done = threading.Event()
+        #: What ended the thread, if ``step`` raised.
+        self.error: Optional[BaseException] = None
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    @property
+    def done(self) -> bool:
+        """Return whether the thread has ended (the run's end, a stop or an error)."""
+        return self._done.is_set()
+
+    def start(self) -> None:
+        """Start the thread (after :func:`tune_for_realtime`, in a realtime node)."""
+        self._thread.start()
+
+    def wait(self, timeout: Optional[float] = None) -> bool:
+        """Wait up to ``timeout`` s for the thread's end; return whether it ended."""
+        return self._done.wait(timeout)
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop ticking and wait up to ``timeout`` s for the thread."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=timeout)
+
+    def _run(self) -> None:
+        try:
+            while not self._ready():
+                if self._stop.wait(0.005):
+                    return
+            self.schedule.start()
+            while self.schedule.wait(self._stop):
+                with self._lock:
+                    going = self._step()
+                if not going:
+                    return
+        except Exception as err:  # noqa: B902 - handed to the owner, which ends the node
+            if not self._stop.is_set():
+                self.error = err
+        finally:
+            self._done.set()

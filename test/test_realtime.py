@@ -2,11 +2,12 @@
 
 import os
 import sys
+import threading
 from pathlib import Path
 
 import pytest
 
-from afm_msgs_py.realtime import TickSchedule
+from afm_msgs_py.realtime import RealtimeTicker, TickSchedule
 
 
 class FakeClock:
@@ -76,6 +77,38 @@ def test_bad_schedules_are_refused(kwargs, match):
 
 @pytest.mark.ros
 @pytest.mark.slow
+def test_the_ticker_steps_after_ready_under_the_lock_until_the_run_ends():
+    # The stage's tick thread: nothing before ready(), every step holding the step lock,
+    # the end of the run (step returns False) ends the thread.
+    lock = threading.Lock()
+    ready, ended = threading.Event(), threading.Event()
+    held = []
+
+    def step():
+        held.append(lock.locked())
+        if len(held) == 20:
+            ended.set()
+            return False
+        return True
+    ticker = RealtimeTicker(TickSchedule(1e-3), lock, ready.is_set, step)
+    ticker.start()
+    assert not ticker.done and held == []           # waiting for ready
+    ready.set()
+    assert ended.wait(5.0) and ticker.wait(5.0)
+    assert ticker.error is None
+    assert held == [True] * 20 and ticker.schedule.ticks == 20
+
+
+def test_a_ticker_step_that_raises_ends_the_thread_and_keeps_the_error():
+    def step():
+        raise RuntimeError('stage broke')
+    ticker = RealtimeTicker(TickSchedule(1e-3), threading.Lock(), lambda: True, step)
+    ticker.start()
+    assert ticker.wait(5.0)
+    with pytest.raises(RuntimeError, match='stage broke'):
+        raise ticker.error
+
+
 def test_the_stage_keeps_1khz_realtime_with_a_responder_for_20_seconds(tmp_path):
     from afm_stage_sim.bench.stage import measure_realtime
     bindir = Path(sys.executable).parent

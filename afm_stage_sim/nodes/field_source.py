@@ -17,43 +17,20 @@ import sys
 from typing import List
 
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
-from afm_msgs_py.parameters import ParameterSpec
 from afm_msgs_py.ros.hotpath import StepGroup
-from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, schema_values, spin_node,
-                                  step_qos)
+from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events,
+                                  schema_values, spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.nodes.path_parameters import (adopt_portable_paths, keep_paths_portable,
                                                  resolved_paths)
-from afm_stage_sim.plant.waveforms import WAVEFORM_KINDS, FieldWaveform
+from afm_stage_sim.plant.schema import WAVEFORM_PARAMETERS, waveform_from
 
-__all__ = ['FieldSourceNode', 'main', 'SOURCE_PARAMETERS']
-
-SOURCE_PARAMETERS = (
-    ParameterSpec('waveform.type', 'triangle', 'waveform kind', read_only=False,
-                  choices=WAVEFORM_KINDS),
-    ParameterSpec('waveform.amplitude', 2.5e6, 'amplitude (triangle: peak above offset), V/m',
-                  read_only=False, low=-1e8, high=1e8),
-    ParameterSpec('waveform.frequency', 2.79, 'frequency, Hz', read_only=False, low=1e-6,
-                  high=1e5),
-    ParameterSpec('waveform.offset', 0.0, 'offset, V/m', read_only=False, low=-1e8, high=1e8),
-    ParameterSpec('waveform.duration', 0.0, 'after this many s the field is the offset '
-                  '(0: forever)', read_only=False, low=0.0, high=1e7),
-    ParameterSpec('waveform.csv_path', '', 'CSV file with columns t (s), E (V/m) for type csv',
-                  read_only=False),
-)
-
-
-def _waveform(values) -> FieldWaveform:
-    return FieldWaveform(values['waveform.type'], amplitude=values['waveform.amplitude'],
-                         frequency=values['waveform.frequency'], offset=values['waveform.offset'],
-                         duration=values['waveform.duration'],
-                         csv_path=values['waveform.csv_path'])
+__all__ = ['FieldSourceNode', 'main']
 
 
 class FieldSourceNode(Node):
@@ -62,30 +39,30 @@ class FieldSourceNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('field_source', **kwargs)
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
-        declare_schema(self, SOURCE_PARAMETERS)
+        declare_schema(self, WAVEFORM_PARAMETERS)
         try:
-            self.waveform = _waveform(adopt_portable_paths(self, schema_values(
-                self, SOURCE_PARAMETERS)))
+            self.waveform = waveform_from(adopt_portable_paths(self, schema_values(
+                self, WAVEFORM_PARAMETERS)))
         except (ValueError, AfmStageError) as err:
             raise ConfigurationError(str(err)) from err
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(lambda params: keep_paths_portable(self, params))
         step_pub, qos = step_qos()
         # No QoS-event handlers on the per-step topics (polled on every wake-up).
+        pub_events, sub_events = lean_events()
         self._pub = self.create_publisher(
             topics.FIELD_COMMAND.message_class(), topics.FIELD_COMMAND.name, step_pub,
-            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+            event_callbacks=pub_events)
         self.create_subscription(
             topics.MEASUREMENT.message_class(), topics.MEASUREMENT.name, self._on_measurement,
-            qos, event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False),
-            callback_group=self.step_group)
+            qos, event_callbacks=sub_events, callback_group=self.step_group)
         self.get_logger().info('field_source ready')
 
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:
-        values = schema_values(self, SOURCE_PARAMETERS)
+        values = schema_values(self, WAVEFORM_PARAMETERS)
         values.update({p.name: p.value for p in params})
         try:
-            waveform = _waveform(resolved_paths(self, values))
+            waveform = waveform_from(resolved_paths(self, values))
         except (ValueError, AfmStageError, TypeError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         self.waveform = waveform

@@ -41,14 +41,10 @@ Run: ``ros2 run afm_stage stage_sim --ros-args --params-file config/stage.yaml``
 
 from __future__ import annotations
 
-import gc
-import os
 import sys
-import threading
 import time
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -56,15 +52,16 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
-from afm_msgs_py.realtime import TickSchedule
+from afm_msgs_py.realtime import RealtimeTicker, TickSchedule, tune_for_realtime
 from afm_msgs_py.ros.hotpath import StepGroup, locked
-from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schema, schema_values,
-                                  spin_node, step_qos, validating_callback)
+from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schema, lean_events,
+                                  schema_values, spin_node, step_qos, validating_callback)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hysteresis.warm import warm_hysteresis_kernels
-from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, check_stage_value, drift_from,
-                                        ineffective_reason, limits_from, period_ns, sensor_from,
-                                        stage_from_parameters)
+from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, StageNodeSettings,
+                                        check_stage_value, drift_from, ineffective_reason,
+                                        limits_from, node_settings_from, sensor_from,
+                                        stage_from_parameters, watchdog_from)
 from afm_stage_sim.plant.safe_field import ramp_seconds, ramp_toward
 from afm_stage_sim.plant.stage import StageSample
 
@@ -108,7 +105,7 @@ class StageSimNode(Node):
         if reason:
             raise ConfigurationError(reason)
         try:
-            self._period_ns = period_ns(values)
+            self.settings: StageNodeSettings = node_settings_from(values)
             self.stage = stage_from_parameters(values, strict=False)
         except AfmStageError as err:
             raise ConfigurationError(str(err)) from err
@@ -119,57 +116,67 @@ class StageSimNode(Node):
             check_stage_value, _cross_check, lambda: schema_values(self, ALL_STAGE_PARAMETERS),
             standard_check=_own_clock))
         self.add_post_set_parameters_callback(self._apply_parameters)
+        settings = self.settings
         self.counters = dict.fromkeys(_COUNTERS, 0)
         actuator = self.stage.actuator
         self._actuator_facts = dict(actuator=actuator.kind,
                                     first_resonance_hz=f'{actuator.first_resonance():.1f}',
                                     static_gain_m_per_C_m2=f'{actuator.static_gain:.6g}')
-        self._mode = values['mode']
-        self._decimation = int(values['truth.decimation'])  # type: ignore[call-overload]
-        self._timeout = float(values['watchdog.timeout'])  # type: ignore[arg-type]
-        self._safe_field = float(values['watchdog.safe_field'])  # type: ignore[arg-type]
-        self._ramp_rate = float(values['watchdog.ramp_rate'])  # type: ignore[arg-type]
+        self._period_ns = settings.period_ns
+        self._watchdog = settings.watchdog          # replaced whole on a live change
         self._tripped = False
         self._finished = False                  # run.duration reached: no more steps
-        duration = float(values['run.duration'])  # type: ignore[arg-type]
-        self._last_step = int(round(duration * 1e9 / self._period_ns)) if duration > 0 else None
+        self._last_step = settings.last_step
         self._progress_every = max(1, (self._last_step or 0) // 20)
-
-        step_pub, qos = step_qos()
-        # No QoS-event handlers on the per-step topics: each one is polled by the
-        # executor on every wake-up (docs/benchmarks.md, choices in the code).
-        lean = PublisherEventCallbacks(use_default_callbacks=False)
-        self._pub_meas = self.create_publisher(topics.MEASUREMENT.message_class(),
-                                               topics.MEASUREMENT.name, step_pub,
-                                               event_callbacks=lean)
-        self._pub_truth = self.create_publisher(topics.TRUTH.message_class(),
-                                                topics.TRUTH.name, step_pub, event_callbacks=lean)
-        self._pub_clock = self.create_publisher(
-            topics.CLOCK.message_class(), topics.CLOCK.name,
-            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
-            event_callbacks=lean) if values['clock.publish'] else None
-        self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
-                                               topics.DIAGNOSTICS.name, qos)
-        self.create_subscription(topics.FIELD_COMMAND.message_class(),
-                                 topics.FIELD_COMMAND.name, self._on_command, qos,
-                                 event_callbacks=SubscriptionEventCallbacks(
-                                     use_default_callbacks=False),
-                                 callback_group=self.step_group)
+        self._make_topics()
         self._got_command = False
         self._last_progress = time.monotonic()
-        self._set_up_stepping(values)
-        self.create_timer(float(values['diagnostics.period']),  # type: ignore[arg-type]
-                          self._publish_diagnostics)
-        self._need = (int(values['start.measurement_subscribers']),  # type: ignore[call-overload]
-                      int(values['start.truth_subscribers']))  # type: ignore[call-overload]
+        self._ticker: Optional[RealtimeTicker] = None
+        self._set_up_stepping()
+        self.create_timer(settings.diagnostics_period, self._publish_diagnostics)
         self._started = False
         self._first_step_wall: Optional[float] = None
         self._conflict: Optional[str] = None
         # Compiled (or loaded from the cache) now, not during the first steps of the run.
         warm_seconds = warm_hysteresis_kernels()
+        self._refuse_a_second_stage(looked_from + settings.unique_wait)
+        self.get_logger().info(f'numerical kernels ready in {warm_seconds:.1f} s')
+        self.create_timer(1.0, self._watch_for_other_stage)
+        self._start_timer = self.create_timer(0.01, self._start_when_subscribed)
+        self._start_when_subscribed()
+        self.get_logger().info(
+            f'stage_sim ready: {settings.mode}, period {self._period_ns * 1e-9:g} s, '
+            f'{self.stage.model.density} N={self.stage.model.shape[0]}x'
+            f'{self.stage.model.shape[1]}, thermal '
+            f'{"on" if self.stage.model.thermal else "off"}, {self.stage.actuator.describe()}')
+        if self._ticker is not None:
+            tune_for_realtime(settings.realtime_priority, self.get_logger().warn)
+            self._ticker.start()
+
+    def _make_topics(self) -> None:
+        step_pub, qos = step_qos()
+        # No QoS-event handlers on the per-step topics: each one is polled by the
+        # executor on every wake-up (docs/benchmarks.md, choices in the code).
+        pub_events, sub_events = lean_events()
+        self._pub_meas = self.create_publisher(topics.MEASUREMENT.message_class(),
+                                               topics.MEASUREMENT.name, step_pub,
+                                               event_callbacks=pub_events)
+        self._pub_truth = self.create_publisher(topics.TRUTH.message_class(),
+                                                topics.TRUTH.name, step_pub,
+                                                event_callbacks=pub_events)
+        self._pub_clock = self.create_publisher(
+            topics.CLOCK.message_class(), topics.CLOCK.name,
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
+            event_callbacks=pub_events) if self.settings.publish_clock else None
+        self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
+                                               topics.DIAGNOSTICS.name, qos)
+        self.create_subscription(topics.FIELD_COMMAND.message_class(),
+                                 topics.FIELD_COMMAND.name, self._on_command, qos,
+                                 event_callbacks=sub_events, callback_group=self.step_group)
+
+    def _refuse_a_second_stage(self, wait_until: float) -> None:
         # Two stages of one name or on one measurement topic would each take half the
         # commands; discovery needs a moment, spent during the warm-up where it can.
-        wait_until = looked_from + float(values['start.unique_wait'])  # type: ignore[arg-type]
         while True:
             other = self._other_stage()
             if other is not None:
@@ -177,63 +184,32 @@ class StageSimNode(Node):
                                          'name or namespace (--ros-args -r __ns:=/other) or '
                                          'ROS_DOMAIN_ID')
             if time.monotonic() >= wait_until:
-                break
+                return
             time.sleep(0.02)
-        self.get_logger().info(f'numerical kernels ready in {warm_seconds:.1f} s')
-        self.create_timer(1.0, self._watch_for_other_stage)
-        self._start_timer = self.create_timer(0.01, self._start_when_subscribed)
-        self._start_when_subscribed()
-        self.get_logger().info(
-            f'stage_sim ready: {self._mode}, period {self._period_ns * 1e-9:g} s, '
-            f'{self.stage.model.density} N={self.stage.model.shape[0]}x'
-            f'{self.stage.model.shape[1]}, thermal '
-            f'{"on" if self.stage.model.thermal else "off"}, {self.stage.actuator.describe()}')
-        if self._mode == 'realtime':
-            # A thread that wants the GIL waits up to the switch interval (5 ms by
-            # default) for the thread holding it: far more than half a tick.
-            sys.setswitchinterval(1e-4)
-            if self._priority:
-                # The calling thread and every thread started after it (the tick thread,
-                # the hot path) share the priority, so the GIL's holder is never the one
-                # that waits for a core.
-                try:
-                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._priority))
-                except OSError as err:
-                    self.get_logger().warn(f'realtime_priority {self._priority} refused '
-                                           f'({err.strerror}): normal scheduling (run as '
-                                           'root or grant CAP_SYS_NICE)')
-            # What exists now lives for the run: no collection pause walks it again.
-            gc.freeze()
-            self._ticker.start()
 
     @locked
-    def _set_up_stepping(self, values: Dict[str, Any]) -> None:
+    def _set_up_stepping(self) -> None:
         """Make the timers (lockstep) or the tick schedule and thread (realtime) of the mode."""
-        if self._mode == 'lockstep':
-            self.create_timer(float(values['lockstep.resend_period']),
-                              self._resend)
-            self.create_timer(min(self._timeout / 4.0, 0.05), self._lockstep_watchdog)
-        else:
-            factor = float(values['realtime_factor'])
-            tick = self._period_ns * 1e-9 / factor
-            spin = min(float(values['realtime_spin']), 0.5 * tick)
-            self._schedule = TickSchedule(tick, spin=spin)
-            self._priority = int(values['realtime_priority'])
-            # (stamp ns, field) of the newest command: swapped whole, so no lock is needed.
-            self._command: Tuple[Optional[int], float] = (None, 0.0)
-            self._stop_ticking = threading.Event()
-            self._run_done = threading.Event()
-            self._tick_error: Optional[BaseException] = None
-            # Waiting on the executor for the tick thread's end (or its error).
-            self.create_timer(0.1, self._check_ticker)
-            self._ticker = threading.Thread(target=self._tick_loop, name='stage_sim ticks',
-                                            daemon=True)
+        settings = self.settings
+        if settings.mode == 'lockstep':
+            self.create_timer(settings.resend_period, self._resend)
+            self.create_timer(min(self._watchdog.timeout / 4.0, 0.05), self._lockstep_watchdog)
+            return
+        tick = self._period_ns * 1e-9 / settings.realtime_factor
+        schedule = TickSchedule(tick, spin=min(settings.realtime_spin, 0.5 * tick))
+        # (stamp ns, field) of the newest command: swapped whole, so no lock is needed.
+        self._command: Tuple[Optional[int], float] = (None, 0.0)
+        self._ticker = RealtimeTicker(schedule, self.step_group.lock, lambda: self._started,
+                                      self._tick_step, name='stage_sim ticks')
+        # Waiting on the executor for the tick thread's end (or its error).
+        self.create_timer(0.1, self._check_ticker)
 
     def _start_when_subscribed(self) -> None:
         if self._started:
             return
-        if self._pub_meas.get_subscription_count() < self._need[0] or \
-                self._pub_truth.get_subscription_count() < self._need[1]:
+        need_measurement, need_truth = self.settings.start_subscribers
+        if self._pub_meas.get_subscription_count() < need_measurement or \
+                self._pub_truth.get_subscription_count() < need_truth:
             return
         self._started = True
         self.destroy_timer(self._start_timer)
@@ -251,9 +227,7 @@ class StageSimNode(Node):
             self.stage.set_limits(limits_from(values))
         if any(n.startswith('drift.') for n in names):
             self.stage.set_drift(drift_from(values))
-        self._timeout = float(values['watchdog.timeout'])  # type: ignore[arg-type]
-        self._safe_field = float(values['watchdog.safe_field'])  # type: ignore[arg-type]
-        self._ramp_rate = float(values['watchdog.ramp_rate'])  # type: ignore[arg-type]
+        self._watchdog = watchdog_from(values)
 
     # -- stepping -------------------------------------------------------------------------
     @property
@@ -269,7 +243,7 @@ class StageSimNode(Node):
         self._pub_meas.publish(convert.measurement(ns, stage.measurement))
         if self._pub_clock is not None:
             self._pub_clock.publish(convert.clock(ns))
-        if stage.step_index % self._decimation == 0:
+        if stage.step_index % self.settings.truth_decimation == 0:
             if sample is None:
                 values = (stage.actuator.displacement, stage.actuator.velocity, stage.polarization,
                           stage.field, stage.temperature)
@@ -291,7 +265,7 @@ class StageSimNode(Node):
         self._publish(sample)
         if self._last_step is not None:
             if self.stage.step_index >= self._last_step:
-                if self._mode == 'realtime':
+                if self._ticker is not None:
                     self._finished = True        # the executor ends the run (_check_ticker)
                 else:
                     self._finish()
@@ -331,7 +305,7 @@ class StageSimNode(Node):
             self.counters[key] += 1
             self.get_logger().warn(f'command rejected: {err}', throttle_duration_sec=1.0)
             return
-        if self._mode == 'realtime':
+        if self._ticker is not None:
             held = self._command[0]
             if held is not None and stamp <= held:
                 self.counters['rejected_stale'] += 1
@@ -360,11 +334,12 @@ class StageSimNode(Node):
 
     @locked
     def _lockstep_watchdog(self) -> None:
+        timeout = self._watchdog.timeout
         if self._finished or not self._got_command or \
-                time.monotonic() - self._last_progress < self._timeout:
+                time.monotonic() - self._last_progress < timeout:
             return
         if not self._tripped:
-            self._trip(f'no command for {self._timeout} s of wall time')
+            self._trip(f'no command for {timeout} s of wall time')
         self.counters['watchdog_steps'] += 1
         self._last_progress = time.monotonic()
         self._advance(self._safe_step())
@@ -372,36 +347,24 @@ class StageSimNode(Node):
     def _trip(self, why: str) -> None:
         self.counters['watchdog_trips'] += 1
         self._tripped = True
-        field = self.stage.field
+        field, dog = self.stage.field, self._watchdog
         self.get_logger().warn(
-            f'{why}: ramping the field from {field:.4g} to the safe field {self._safe_field:.4g} '
-            f'V/m at {self._ramp_rate:.3g} V/m/s (watchdog.ramp_rate; '
-            f'{ramp_seconds(field, self._safe_field, self._ramp_rate) * 1e3:.3g} ms simulated)')
+            f'{why}: ramping the field from {field:.4g} to the safe field {dog.safe_field:.4g} '
+            f'V/m at {dog.ramp_rate:.3g} V/m/s (watchdog.ramp_rate; '
+            f'{ramp_seconds(field, dog.safe_field, dog.ramp_rate) * 1e3:.3g} ms simulated)')
 
     def _safe_step(self) -> float:
         """Return the field of a watchdog step: one period of the ramp to the safe field."""
-        return ramp_toward(self.stage.field, self._safe_field, rate=self._ramp_rate,
+        dog = self._watchdog
+        return ramp_toward(self.stage.field, dog.safe_field, rate=dog.ramp_rate,
                            period=self._period_ns * 1e-9)
 
-    def _tick_loop(self) -> None:
-        """Realtime mode's thread: wait for the start, then one step per deadline."""
-        try:
-            while not self._started:
-                if self._stop_ticking.wait(0.005):
-                    return
-            self._schedule.start()
-            while self._schedule.wait(self._stop_ticking):
-                with self.step_group.lock:
-                    if self._finished:
-                        return
-                    self._tick()
-                if self._finished:
-                    return
-        except Exception as err:  # noqa: B902 - handed to the executor to end the node
-            if not self._stop_ticking.is_set():
-                self._tick_error = err
-        finally:
-            self._run_done.set()
+    def _tick_step(self) -> bool:
+        """Realtime mode: one tick (the ticker holds the step lock); False once the run ended."""
+        if self._finished:
+            return False
+        self._tick()
+        return not self._finished
 
     def _tick(self) -> None:
         stamp, field = self._command
@@ -410,10 +373,11 @@ class StageSimNode(Node):
             self._got_command = True
             if stamp != awaiting:
                 self.counters['late_commands'] += 1
-        if self._got_command and (stamp is None or awaiting - stamp > self._timeout * 1e9):
+        timeout = self._watchdog.timeout
+        if self._got_command and (stamp is None or awaiting - stamp > timeout * 1e9):
             if not self._tripped:
                 # Logged from the tick thread once per trip; rclpy's logger is thread-safe.
-                self._trip(f'no command for {self._timeout} s of simulated time')
+                self._trip(f'no command for {timeout} s of simulated time')
             self.counters['watchdog_steps'] += 1
             field = self._safe_step()
         elif self._got_command:
@@ -422,26 +386,23 @@ class StageSimNode(Node):
 
     def _check_ticker(self) -> None:
         # On the executor: the tick thread's run end or error ends spin.
-        if self._tick_error is not None:
-            raise self._tick_error
-        if self._run_done.is_set() and self._finished:
+        assert self._ticker is not None
+        if self._ticker.error is not None:
+            raise self._ticker.error
+        if self._ticker.done and self._finished:
             self._finish()
 
     def on_stop(self) -> None:
         """Stop stepping (a stop signal arrived) and log the last step, which is delivered next."""
-        if self._mode == 'realtime':
-            self._stop_ticking.set()
-            if self._ticker.is_alive():
-                self._ticker.join(timeout=2.0)
+        if self._ticker is not None:
+            self._ticker.stop()
         self.get_logger().info(f'stopped at step {self.stage.step_index} '
                                f'(t = {self.awaiting_ns * 1e-9:.6f} s simulated)')
 
     def destroy_node(self) -> None:
         """Stop the tick thread (realtime) before the node's entities go."""
-        if self._mode == 'realtime':
-            self._stop_ticking.set()
-            if self._ticker.is_alive():
-                self._ticker.join(timeout=2.0)
+        if self._ticker is not None:
+            self._ticker.stop()
         super().destroy_node()
 
     def _other_stage(self) -> Optional[str]:
@@ -475,14 +436,14 @@ class StageSimNode(Node):
     @locked
     def _publish_diagnostics(self) -> None:
         level = 1 if self._tripped else 0
-        if self._mode == 'realtime':
-            schedule = self._schedule
+        schedule = self._ticker.schedule if self._ticker is not None else None
+        if schedule is not None:
             self.counters['overruns'] = schedule.overruns
             self.counters['ticks_lost'] = schedule.lost
         values: Dict[str, object] = dict(self.counters)
-        values.update(mode=self._mode, sim_time=f'{self.awaiting_ns * 1e-9:.6f}',
+        values.update(mode=self.settings.mode, sim_time=f'{self.awaiting_ns * 1e-9:.6f}',
                       **self._actuator_facts)
-        if self._mode == 'realtime':
+        if schedule is not None:
             values.update(
                 wall_elapsed=f'{schedule.elapsed():.6f}',
                 tick_late_median_us=f'{schedule.lateness_quantile(0.5) * 1e6:.0f}',

@@ -9,7 +9,8 @@ a value refused live is refused in a file too, with the same reason.
 
 from __future__ import annotations
 
-from typing import Any, List, Mapping, Optional
+from dataclasses import dataclass
+from typing import Any, List, Mapping, Optional, Tuple
 
 from afm_msgs_py.parameters import ParameterSpec, check_against, check_named
 from afm_stage_sim.errors import ParameterFileError
@@ -17,11 +18,14 @@ from afm_stage_sim.hysteresis.schema import HYSTERESIS_PARAMETERS, model_from_pa
 from afm_stage_sim.plant.rod import INTEGRATORS, LinearActuator, Rod, RodParameters
 from afm_stage_sim.plant.sensor import SensorParameters
 from afm_stage_sim.plant.stage import AmplifierLimits, DriftParameters, Stage
+from afm_stage_sim.plant.waveforms import WAVEFORM_KINDS, FieldWaveform
 
 __all__ = ['STAGE_PARAMETERS', 'ALL_STAGE_PARAMETERS', 'check_stage_value', 'check_against',
            'sensor_from',
            'drift_from', 'limits_from', 'actuator_from', 'stage_from_parameters', 'MODES',
-           'ACTUATORS', 'ineffective_parameters', 'ineffective_reason']
+           'ACTUATORS', 'ineffective_parameters', 'ineffective_reason', 'WatchdogSettings',
+           'StageNodeSettings', 'watchdog_from', 'node_settings_from', 'WAVEFORM_PARAMETERS',
+           'waveform_from']
 
 MODES = ('lockstep', 'realtime')
 ACTUATORS = ('rod', 'shell')
@@ -260,3 +264,87 @@ def stage_from_parameters(params: Mapping[str, Any], *, strict: bool = True) -> 
     return Stage(model_from_parameters(params, strict=strict), period,
                  sensor=sensor_from(params), limits=limits_from(params),
                  drift=drift_from(params), actuator=actuator_from(params, period))
+
+
+@dataclass(frozen=True)
+class WatchdogSettings:
+    """What a silent controller makes the stage do (``watchdog.*``)."""
+
+    timeout: float          # s without a command (wall s in lockstep, simulated in realtime)
+    safe_field: float       # V/m the stage ramps to
+    ramp_rate: float        # V/m per simulated s
+
+
+@dataclass(frozen=True)
+class StageNodeSettings:
+    """The ``stage_sim`` node's own parameters (not the stage's), parsed once and typed."""
+
+    mode: str
+    period_ns: int
+    truth_decimation: int
+    watchdog: WatchdogSettings
+    run_duration: float                 # simulated s; 0: run until stopped
+    diagnostics_period: float           # wall s
+    start_subscribers: Tuple[int, int]  # (measurement, truth) subscriptions to wait for
+    unique_wait: float                  # wall s spent looking for another stage
+    publish_clock: bool
+    resend_period: float                # lockstep: wall s
+    realtime_factor: float
+    realtime_spin: float                # s
+    realtime_priority: int
+
+    @property
+    def last_step(self) -> Optional[int]:
+        """Return the step index at which a ``run.duration`` run ends (None: never)."""
+        if self.run_duration <= 0:
+            return None
+        return int(round(self.run_duration * 1e9 / self.period_ns))
+
+
+def watchdog_from(params: Mapping[str, Any]) -> WatchdogSettings:
+    """Return the watchdog settings of a flat mapping."""
+    return WatchdogSettings(float(_get(params, 'watchdog.timeout')),
+                            float(_get(params, 'watchdog.safe_field')),
+                            float(_get(params, 'watchdog.ramp_rate')))
+
+
+def node_settings_from(params: Mapping[str, Any]) -> StageNodeSettings:
+    """Return the ``stage_sim`` node's settings of a flat mapping (values checked already)."""
+    return StageNodeSettings(
+        mode=str(_get(params, 'mode')), period_ns=period_ns(params),
+        truth_decimation=int(_get(params, 'truth.decimation')),
+        watchdog=watchdog_from(params),
+        run_duration=float(_get(params, 'run.duration')),
+        diagnostics_period=float(_get(params, 'diagnostics.period')),
+        start_subscribers=(int(_get(params, 'start.measurement_subscribers')),
+                           int(_get(params, 'start.truth_subscribers'))),
+        unique_wait=float(_get(params, 'start.unique_wait')),
+        publish_clock=bool(_get(params, 'clock.publish')),
+        resend_period=float(_get(params, 'lockstep.resend_period')),
+        realtime_factor=float(_get(params, 'realtime_factor')),
+        realtime_spin=float(_get(params, 'realtime_spin')),
+        realtime_priority=int(_get(params, 'realtime_priority')))
+
+
+#: The ``field_source`` node's parameters: the open-loop field it plays.
+WAVEFORM_PARAMETERS = (
+    ParameterSpec('waveform.type', 'triangle', 'waveform kind', read_only=False,
+                  choices=WAVEFORM_KINDS),
+    ParameterSpec('waveform.amplitude', 2.5e6, 'amplitude (triangle: peak above offset), V/m',
+                  read_only=False, low=-1e8, high=1e8),
+    ParameterSpec('waveform.frequency', 2.79, 'frequency, Hz', read_only=False, low=1e-6,
+                  high=1e5),
+    ParameterSpec('waveform.offset', 0.0, 'offset, V/m', read_only=False, low=-1e8, high=1e8),
+    ParameterSpec('waveform.duration', 0.0, 'after this many s the field is the offset '
+                  '(0: forever)', read_only=False, low=0.0, high=1e7),
+    ParameterSpec('waveform.csv_path', '', 'CSV file with columns t (s), E (V/m) for type csv',
+                  read_only=False),
+)
+
+
+def waveform_from(values: Mapping[str, Any]) -> FieldWaveform:
+    """Return the field waveform of a flat mapping of ``waveform.*`` values."""
+    return FieldWaveform(values['waveform.type'], amplitude=values['waveform.amplitude'],
+                         frequency=values['waveform.frequency'], offset=values['waveform.offset'],
+                         duration=values['waveform.duration'],
+                         csv_path=values['waveform.csv_path'])
