@@ -25,6 +25,7 @@ from afm_stage_sim.plant.schema import MODES, STAGE_PARAMETERS
 # nodes, which need the schemas alone, start without it.
 if TYPE_CHECKING:
     from afm_controllers.loop.adaptive_loop import OnlineInverse
+    from afm_controllers.design.describing import DescribingVerdict
     from afm_controllers.design.margins import LoopMargins
 
 __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
@@ -332,21 +333,47 @@ def gain_span_from(p: Mapping[str, Any]) -> Tuple[float, float]:
     return (span[0], span[1])
 
 
-def robustness_report(margins: Optional[LoopMargins], span: Tuple[float, float]) -> str:
-    """Return the margins and whether they cover the hysteresis's gain ``span``."""
+def robustness_report(margins: Optional[LoopMargins], span: Tuple[float, float],
+                      describing: Optional['DescribingVerdict'] = None) -> str:
+    """Return the margins, the frozen-gain check of ``span`` and the robustness verdict.
+
+    The frozen-gain check (the interval of constant plant gains against the
+    hysteresis's gain ``span``) does not see the hysteresis's lag, so it never says
+    "robust" alone: the verdict is the describing function's (``describing``, from
+    :func:`afm_controllers.design.describing.describe_loop`), or, without one, the
+    report says the lag was not checked.
+    """
     if margins is None:
         return 'margins: none (on/off is not a linear law)'
-    verdict = (f'robust to the hysteresis gain span ({span[0]:.3g}, {span[1]:.3g})'
-               if margins.covers(span) else not_robust_reason(margins, span))
-    return f'sampled loop {margins.summary()}; {verdict}'
+    frozen = (f'stable with frozen gains over the hysteresis gain span ({span[0]:.3g}, '
+              f'{span[1]:.3g})' if margins.covers(span) else not_robust_reason(margins, span))
+    if describing is None:
+        verdict = ('the hysteresis\'s lag not checked (the describing function: '
+                   'afm-sim --describe, design.verdict)')
+    elif describing.robust:
+        verdict = f'{describing.summary()}: robust to the hysteresis'
+    else:
+        verdict = f'NOT robust to the hysteresis: {describing.summary()}'
+    return f'sampled loop {margins.summary()}; {frozen}; {verdict}'
+
+
+def report_with_verdict(report: str, margins: Optional[LoopMargins], span: Tuple[float, float],
+                        describing: Optional['DescribingVerdict']) -> str:
+    """Return a design ``report`` whose robustness part carries ``describing``'s verdict.
+
+    The report (of :func:`make_controller`, or the design cache's, made by the same
+    code) holds :func:`robustness_report` without a verdict; that part is replaced.
+    """
+    return report.replace(robustness_report(margins, span),
+                          robustness_report(margins, span, describing))
 
 
 def not_robust_reason(margins: LoopMargins, span: Tuple[float, float]) -> str:
-    """Return why a design with ``margins`` is not robust to the gain ``span``."""
+    """Return why the frozen-gain interval of ``margins`` does not cover the gain ``span``."""
     low, high = margins.gain_interval
-    return (f'NOT robust to the hysteresis: the loop is stable for plant gain k in '
-            f'({low:.3g}, {high:.3g}) only, and the hysteresis through the filter spans '
-            f'({span[0]:.3g}, {span[1]:.3g}) (design.gain_span)')
+    return (f'NOT stable with frozen gains over the hysteresis gain span: the loop is stable '
+            f'for plant gain k in ({low:.3g}, {high:.3g}) only, and the hysteresis through the '
+            f'filter spans ({span[0]:.3g}, {span[1]:.3g}) (design.gain_span)')
 
 
 #: The filter model a ``model`` filter inverts when ``filter.model_params`` is empty.

@@ -157,7 +157,7 @@ def test_the_hysteresis_gain_span_through_each_filter():
     assert shipped == pytest.approx(list(model), rel=0.01)
 
 
-def test_the_shipped_designs_are_robust_even_without_an_inverse_filter():
+def test_the_shipped_designs_are_stable_with_frozen_gains_even_without_an_inverse_filter():
     sec = load_closed_loop(SHIPPED)
     stage = stage_from_parameters(sec['stage_sim'])
     linear = filter_gain_span(stage, make_filter(dict(sec['inverse_filter'],
@@ -169,7 +169,7 @@ def test_the_shipped_designs_are_robust_even_without_an_inverse_filter():
                                               'design.gain_span': list(linear)}))
         assert ctl.margins.covers(linear), report
         assert ctl.margins.unstable_controller_poles == ()
-        assert 'robust to the hysteresis gain span' in report
+        assert 'stable with frozen gains over the hysteresis gain span' in report
 
 
 def test_the_thesis_weights_mapped_exactly_are_reported_not_robust():
@@ -181,7 +181,8 @@ def test_the_thesis_weights_mapped_exactly_are_reported_not_robust():
                                        **{'design.gain_span': [0.229, 6.93]}))
     low, high = ctl.margins.gain_interval
     assert 0.8 < low and high < 1.3                 # stable only near the nominal gain
-    assert 'NOT robust to the hysteresis' in report and f'({low:.3g}, {high:.3g})' in report
+    assert 'NOT stable with frozen gains over the hysteresis gain span' in report
+    assert f'({low:.3g}, {high:.3g})' in report
 
 
 @pytest.mark.parametrize('span, match', [([1.0], r'\[low, high\]'), ([2.0, 1.0], 'low <= high'),
@@ -203,14 +204,16 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
     try:
         # The first design runs in a thread: diagnostics before it carry an empty report.
         driver.spin_until(lambda: status().get('controller'), 60)
-        assert 'robust to the hysteresis gain span (0.23, 6.7)' in status()['controller']
+        assert 'stable with frozen gains over the hysteresis gain span (0.23, 6.7)' in \
+            status()['controller']
         # The thesis's W_d gain makes H-infinity open-loop unstable and stable only for
         # k in (0.36, 4.2): accepted as a value, refused as a design.
         result = driver.set_parameters('controller', weights__Wd__gain=1.0)
         assert result[0].successful, result[0].reason
         driver.spin_until(lambda: status().get('design_failures') == '1', 60)
         assert status()['designs'] == '0'
-        assert 'robust to the hysteresis gain span (0.23, 6.7)' in status()['controller']
+        assert 'stable with frozen gains over the hysteresis gain span (0.23, 6.7)' in \
+            status()['controller']
         # The refused value does not stay as if it ran: the parameter returns to the
         # running design's, and the diagnostics say WARN with the reason.
         assert driver.get_parameters('controller', 'weights.Wd.gain') == [0.03]
@@ -218,7 +221,7 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
                           10)
         level, message = driver.node_level['controller: counters']
         assert 'new design refused, parameters returned to the running design: NOT ' \
-            'robust' in message
+            'stable with frozen gains' in message
         # A robust change: designed and switched in, and the warning ends.
         assert driver.set_parameters('controller', weights__Wd__gain=0.04)[0].successful
         driver.spin_until(lambda: status().get('designs') == '1', 60)
@@ -228,8 +231,9 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
         driver.close()
     rc, _, err = procs.interrupt(proc)
     assert rc == 0, err
-    assert ('new design refused, keeping the running controller: NOT robust to the '
-            'hysteresis: the loop is stable for plant gain k in (0.361, 4.2) only') in err
+    assert ('new design refused, keeping the running controller: NOT stable with frozen '
+            'gains over the hysteresis gain span: the loop is stable for plant gain k in '
+            '(0.361, 4.2) only') in err
 
 
 # -- the loop's transport delay (design.delay_steps) ----------------------------------------
@@ -280,13 +284,6 @@ def test_the_verdict_for_a_delay_is_what_the_loop_with_that_delay_does(Kc, Ti, d
         assert rms < 0.1e-6, report       # tracks 10 um to better than 0.1 um
     else:
         assert rms > 10e-6, report        # a limit cycle of tens of um
-
-
-@pytest.mark.xfail(strict=True, reason='the frozen-gain verdict misses the hysteresis\'s phase '
-                   'lag: a disk margin of 0.15 leaves a 4 um limit cycle (docs/closed_loop.md)')
-def test_a_robust_verdict_with_a_thin_disk_margin_holds_on_the_delayed_loop():
-    robust, report, rms = _delayed_run(600.0, 2e-5, 4)
-    assert robust and rms < 0.1e-6, (report, rms)
 
 
 def test_a_design_for_the_realtime_delay_is_robust_on_the_delayed_loop():

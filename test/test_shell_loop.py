@@ -20,7 +20,8 @@ def test_the_shipped_shell_loop_tracks_the_reference_within_0_2_um(kind, tmp_pat
     assert worst < 0.2
     # Designed for the shell (its one-mode plant), with margins that cover the hysteresis.
     assert "design plant (the stage's shell, 8 splines, 4139 Hz)" in out
-    assert 'robust to the hysteresis gain span' in out and 'phase margin' in out
+    assert 'stable with frozen gains over the hysteresis gain span' in out
+    assert 'phase margin' in out
 
 
 def test_plant_source_stage_needs_the_stage_and_takes_its_plant():

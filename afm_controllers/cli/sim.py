@@ -54,6 +54,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--bag', help='bag folder to write the run to (must not exist)')
     parser.add_argument('--decimation', type=int, default=1,
                         help='write every n-th step to the bag (small reference bags)')
+    parser.add_argument('--describe', action='store_true',
+                        help='also give the describing-function verdict: whether the '
+                             'hysteresis through the filter closes a limit cycle (seconds '
+                             'to a minute more)')
     parser.add_argument('--plot', help='PNG of the run: reference, true and measured '
                         'displacement, error, field')
     add_progress_options(parser)
@@ -73,7 +77,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     try:
         sec = load_closed_loop(args.params)
-        parts = build_loop(sec, controller=args.controller, filter_kind=args.filter)
+        parts = build_loop(sec, controller=args.controller, filter_kind=args.filter,
+                           describe=args.describe)
         ctl_params, filt_params, report = (parts.controller_params, parts.filter_params,
                                            parts.report)
         steps = loop_steps(args.duration, args.after, parts.stage.period)
@@ -95,6 +100,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     rms, worst = tracking_errors(run, args.after)
     print(report)
+    if args.describe and parts.verdict is None:
+        print('describing function: nothing to describe (no filter, so no hysteresis, or no '
+              'linear law)')
     wrote = ' and '.join(p for p in (args.bag, args.output, args.plot) if p)
     print(f'tracking error after {args.after} s: RMS {rms * 1e6:.3f} um, max {worst * 1e6:.3f} um;'
           f' wrote {wrote}')

@@ -11,15 +11,23 @@ from __future__ import annotations
 import math
 from typing import Any, Callable, Dict, NamedTuple, Optional
 
+import numpy as np
+
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop.loop import ClosedLoopRun, run_closed_loop
-from afm_controllers.design.margins import filter_gain_span
-from afm_controllers.schema import STAGE_MODES, make_controller, make_filter, make_reference
+from afm_controllers.loop.metrics import command_limits
+from afm_controllers.design.describing import (DescribingVerdict, describe_loop,
+                                               hysteresis_through_filter)
+from afm_controllers.design.margins import filter_gain_span, sampled_loop
+from afm_controllers.schema import (STAGE_MODES, gain_span_from, make_controller, make_filter,
+                                    make_reference, plant_from, report_with_verdict,
+                                    stage_plant)
 from afm_stage_sim.io.parameter_file import load_parameter_file
 from afm_stage_sim.plant.schema import stage_from_parameters
 from afm_stage_sim.plant.stage import Stage
 
-__all__ = ['LoopParts', 'load_closed_loop', 'build_loop', 'loop_steps', 'simulate']
+__all__ = ['LoopParts', 'load_closed_loop', 'build_loop', 'describe_hysteresis',
+           'loop_steps', 'simulate']
 
 Sections = Dict[str, Dict[str, Any]]
 
@@ -44,10 +52,11 @@ class LoopParts(NamedTuple):
     controller_params: Dict[str, Any]
     filter_params: Dict[str, Any]
     delay_steps: int = 0
+    verdict: Optional[DescribingVerdict] = None
 
 
 def build_loop(sections: Sections, *, controller: Optional[str] = None,
-               filter_kind: Optional[str] = None) -> LoopParts:
+               filter_kind: Optional[str] = None, describe: bool = False) -> LoopParts:
     """Build stage, controller, inverse filter and reference from the node sections.
 
     ``controller`` and ``filter_kind`` override ``controller.type`` and
@@ -58,6 +67,9 @@ def build_loop(sections: Sections, *, controller: Optional[str] = None,
     The loop runs as the stage's ``mode`` runs it on the graph: lockstep with no
     transport delay, realtime one period late (``LoopParts.delay_steps``); the
     design assumes ``design.delay_steps``, -1 taking the same from the mode.
+    ``describe``: also judge the loop with its hysteresis by the describing function
+    (:func:`describe_hysteresis`, seconds to a minute), ``LoopParts.verdict``, and
+    give that verdict in the report.
     """
     stage = stage_from_parameters(sections['stage_sim'])
     mode = str(sections['stage_sim'].get('mode', 'lockstep'))   # checked by the stage
@@ -70,8 +82,44 @@ def build_loop(sections: Sections, *, controller: Optional[str] = None,
         ctl_params['controller.type'] = controller
     ctl_params['design.gain_span'] = list(filter_gain_span(stage, inverse))
     law, report = make_controller(ctl_params, actuator=stage.actuator, stage_mode=mode)
-    return LoopParts(stage, law, inverse, make_reference(sections['reference']), report,
-                     ctl_params, filt_params, STAGE_MODES[mode])
+    parts = LoopParts(stage, law, inverse, make_reference(sections['reference']), report,
+                      ctl_params, filt_params, STAGE_MODES[mode])
+    if not describe:
+        return parts
+    verdict = describe_hysteresis(parts)
+    return parts._replace(verdict=verdict, report=report_with_verdict(
+        report, getattr(law, 'margins', None), gain_span_from(ctl_params), verdict))
+
+
+def describe_hysteresis(parts: LoopParts) -> Optional[DescribingVerdict]:
+    """Return the describing-function verdict of the loop with its hysteresis.
+
+    The truth's hysteresis seen through the loop's filter
+    (:func:`~afm_controllers.design.describing.hysteresis_through_filter`) against the
+    sampled loop the margins use, with the delay the loop runs with, over the
+    controller's command range.  ``None`` where there is nothing to describe: no
+    filter (no hysteresis) or a law with no linear part (on/off).
+    """
+    import control
+    ctl = parts.controller
+    if parts.inverse_filter is None:
+        return None
+    if hasattr(ctl, 'linear_law'):
+        law = ctl.linear_law()
+        if law is None:
+            return None
+    else:
+        law = control.ss(ctl.A, ctl.B, ctl.C, ctl.D, parts.stage.period)
+    dt = parts.stage.period
+    plant = plant_from(stage_plant(parts.controller_params, parts.stage.actuator))
+    rod = control.c2d(control.tf([plant.gamma_r], [plant.m, plant.c, plant.k]), dt, 'zoh')
+
+    def rod_response(f: Any) -> Any:
+        return rod(np.exp(2j * math.pi * np.asarray(f) * dt))
+
+    return describe_loop(sampled_loop(law, plant, dt, parts.delay_steps),
+                         hysteresis_through_filter(parts.stage.model, parts.inverse_filter),
+                         command_range=command_limits(ctl), plant_response=rod_response)
 
 
 #: Steps an offline run may hold: every step's arrays stay in memory (about 100 bytes a

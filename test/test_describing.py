@@ -1,0 +1,178 @@
+"""The describing-function verdict: harmonic balance on known loops, and what the engine does."""
+
+import math
+from pathlib import Path
+
+import control
+import numpy as np
+import pytest
+
+from afm_controllers.design.describing import (describe_loop, describing_function,
+                                               hysteresis_through_filter)
+from afm_controllers.errors import DesignError
+from afm_controllers.filters.reference import Reference
+from afm_controllers.loop.engine import build_loop, describe_hysteresis, load_closed_loop, simulate
+from afm_controllers.loop.metrics import tracking_errors
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIPPED = str(ROOT / 'config' / 'closed_loop.yaml')
+
+
+def _relay(u, dt):
+    # +-1 with 0 taken as +: sampled on a sine's zeros it stays odd-symmetric, so a
+    # coarse cycle gives it no false lag.
+    return np.where(u >= 0.0, 1.0, -1.0)
+
+
+def _saturation(u, dt):
+    return np.clip(u, -0.2, 0.2)
+
+
+@pytest.mark.parametrize('nonlinearity, amplitude, expected', [
+    (lambda u, dt: 3.0 * u, 0.4, 3.0),                   # a gain is its own describing function
+    (_relay, 0.5, 4.0 / (math.pi * 0.5)),                # relay: 4 M / (pi a)
+    (_saturation, 0.1, 1.0),                             # inside the saturation: linear
+    # saturation at s = 0.2, a = 0.4: (2/pi)(asin(s/a) + (s/a) sqrt(1 - (s/a)^2))
+    (_saturation, 0.4, 2 / math.pi * (math.asin(0.5) + 0.5 * math.sqrt(0.75))),
+])
+def test_the_describing_function_of_textbook_nonlinearities(nonlinearity, amplitude, expected):
+    N = describing_function(nonlinearity, 0.0, amplitude, 5.0, samples=4000)
+    assert N.real == pytest.approx(expected, rel=2e-3)
+    assert abs(N.imag) < 2e-3 * expected          # memoryless: no lag
+
+
+def test_a_hysteresis_lags_and_its_gain_grows_past_the_coercive_field():
+    sec = load_closed_loop(SHIPPED)
+    parts = build_loop(sec, controller='pi', filter_kind='linear')
+    nl = hysteresis_through_filter(parts.stage.model, parts.inverse_filter)
+    small = describing_function(nl, 0.0, 0.005, 10.0)
+    large = describing_function(nl, 0.0, 0.12, 10.0)
+    # Small loops stay reversible (the truth's reversible slope through the filter, 0.229);
+    # a loop past the coercive field switches kernels: larger gain, and a lag.
+    assert abs(small) == pytest.approx(0.229, rel=0.05) and abs(np.angle(small)) < 0.05
+    assert abs(large) > 0.8 and math.degrees(np.angle(large)) < -20.0
+
+
+@pytest.mark.parametrize('call, match', [
+    (lambda: describing_function(_relay, 0.0, 0.0, 1.0), 'amplitude > 0'),
+    (lambda: describing_function(_relay, 0.0, 1.0, -1.0), 'frequency > 0 Hz'),
+    (lambda: describing_function(_relay, 0.0, 1.0, 1.0, samples=4), 'samples >= 8'),
+    (lambda: describe_loop(control.ss([], [], [], [[0.5]], 1e-3), _relay,
+                           command_range=(1.0, -1.0), plant_response=np.ones_like),
+     'command_range must be'),
+])
+def test_bad_input_says_what_is_accepted(call, match):
+    with pytest.raises(DesignError, match=match):
+        call()
+
+
+def _relay_loop(gain):
+    """Return ``gain / (s (s + 1) (s + 2))`` sampled at 1 ms.
+
+    Its Nyquist curve meets the negative real axis at w = sqrt(2) rad/s, ``|L| = gain / 6``.
+    """
+    plant = control.tf([gain], [1.0, 3.0, 2.0, 0.0])
+    return control.ss(control.c2d(plant, 1e-3, 'zoh'))
+
+
+def test_a_relay_around_a_third_order_plant_cycles_where_the_textbook_says():
+    gain = 3.0
+    amplitudes = np.geomspace(0.02, 2.0, 60)
+    verdict = describe_loop(_relay_loop(gain), _relay, command_range=(-2.0, 2.0),
+                            plant_response=np.ones_like, biases=1, amplitudes=amplitudes,
+                            frequencies=(0.05, 1.0))
+    assert not verdict.robust
+    cycle = verdict.cycles[0]
+    # Harmonic balance: 4 / (pi a) * gain / 6 = 1 at w = sqrt(2) rad/s.
+    assert cycle.frequency == pytest.approx(math.sqrt(2) / (2 * math.pi), rel=0.03)
+    assert cycle.amplitude == pytest.approx(4 * gain / (6 * math.pi), rel=0.1)
+    assert 'predicts a limit cycle at 0.22' in verdict.summary()
+
+
+def test_a_saturation_in_a_loop_stable_at_full_gain_closes_no_cycle():
+    # The same plant at a gain of 3 is stable (it loses stability at 6); a saturation's
+    # describing function is at most 1, so no amplitude can balance it.
+    L = _relay_loop(3.0)
+    verdict = describe_loop(L, _saturation, command_range=(-2.0, 2.0),
+                            plant_response=np.ones_like, biases=3, frequencies=(0.05, 1.0))
+    assert verdict.robust and not verdict.cycles
+    # Nearest at small amplitudes, where the saturation is linear: the loop's own 1 / max |S|.
+    f = np.geomspace(0.01, 10.0, 20001)
+    H = np.asarray(L(np.exp(2j * math.pi * f * 1e-3))).ravel()
+    assert verdict.closest == pytest.approx(float(np.min(np.abs(1.0 + H))), rel=0.01)
+    assert 'no limit cycle' in verdict.summary()
+
+
+# -- the verdict against the offline engine ---------------------------------------------
+#: References of the table the verdict is held to (lengths in m): triangles and a sine at
+#: scan rates over the travel, run 3 s, errors from 1 s on.
+REFERENCES = {
+    'triangle 1 Hz, 10 -> 30 um': Reference('triangle', frequency=1.0, offset=10e-6,
+                                            amplitude=20e-6),
+    'triangle 5 Hz, 10 -> 30 um': Reference('triangle', frequency=5.0, offset=10e-6,
+                                            amplitude=20e-6),
+    'sine 3 Hz, 18 +- 9 um': Reference('sine', frequency=3.0, offset=18e-6, amplitude=9e-6),
+}
+
+
+def _loop(controller, filter_kind, **controller_params):
+    sec = load_closed_loop(SHIPPED)
+    sec['controller'].update(controller_params)
+    return build_loop(sec, controller=controller, filter_kind=filter_kind)
+
+
+def _max_error(controller, filter_kind, reference):
+    """Max error after 1 s of a 3 s run of fresh parts (a run leaves its parts' state)."""
+    parts = _loop(controller, filter_kind)
+    run = simulate(parts._replace(reference=reference), 30000)
+    return tracking_errors(run, 1.0)[1]
+
+
+@pytest.mark.parametrize('controller', ['hinf', 'h2'])
+def test_the_robust_designs_on_the_linear_filter_are_called_what_they_do(controller):
+    """The frozen-gain interval calls both robust; they limit-cycle at 75-85 Hz."""
+    parts = _loop(controller, 'linear')
+    verdict = describe_hysteresis(parts)
+    assert not verdict.robust
+    assert 'limit cycle' in verdict.summary()
+    assert any(60.0 < c.frequency < 100.0 and c.displacement > 3e-6 for c in verdict.cycles)
+    worst = _max_error(controller, 'linear', REFERENCES['triangle 1 Hz, 10 -> 30 um'])
+    assert worst > 5e-6          # the engine: a cycle of about +-10 um
+
+
+def test_pi_on_the_linear_filter_is_called_robust_and_tracks():
+    parts = _loop('pi', 'linear')
+    verdict = describe_hysteresis(parts)
+    assert verdict.robust, verdict.summary()
+    for name, reference in REFERENCES.items():
+        if name.startswith('triangle 5'):
+            continue                       # a PI lag, not a cycle: not what is held here
+        assert _max_error('pi', 'linear', reference) < 1.0e-6, name
+
+
+def test_h_infinity_with_the_model_inverse_is_called_robust_and_tracks():
+    parts = _loop('hinf', 'model')
+    verdict = describe_hysteresis(parts)
+    assert verdict.robust, verdict.summary()
+    for name, reference in REFERENCES.items():
+        assert _max_error('hinf', 'model', reference) < 1.0e-6, name
+
+
+def test_a_thin_disk_margin_the_frozen_gain_calls_robust_is_caught():
+    """PI Kc = 600, Ti = 20 us, four periods of delay, on the model filter.
+
+    Stable over the span by the frozen-gain interval (disk margin 0.15), a 4 um limit
+    cycle in the engine.
+    """
+    parts = _loop('pi', 'model', **{'controller.Kc': 600.0, 'controller.Ti': 2e-5,
+                                    'design.delay_steps': 4})
+    parts = parts._replace(delay_steps=4)
+    assert 'stable with frozen gains over the hysteresis gain span' in parts.report
+    verdict = describe_hysteresis(parts)
+    assert not verdict.robust
+    assert any(400.0 < c.frequency < 800.0 for c in verdict.cycles), verdict.summary()
+    rest = Reference('step', offset=10e-6, t1=10.0, t2=10.0, t3=10.0)     # 10 um throughout
+    run = simulate(parts._replace(reference=rest), 1000)
+    late = run.time >= 0.05
+    rms = float(np.sqrt(np.mean((run.reference - run.displacement)[late] ** 2)))
+    assert rms > 1e-6
