@@ -33,7 +33,8 @@ __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'stage_plant',
            'make_controller', 'make_filter', 'make_reference', 'check_control_value',
            'default_filter_model', 'gain_span_from', 'delay_steps_from', 'STAGE_MODES',
-           'robustness_report', 'not_robust_reason', 'WATCH_PARAMETER', 'NOT_DESIGN']
+           'robustness_report', 'not_robust_reason', 'report_with_verdict', 'WATCH_PARAMETER',
+           'NOT_DESIGN', 'VERDICTS']
 
 CONTROLLER_TYPES = LAWS + ('h2', 'hinf')
 #: The stage's modes, and the transport delay ``design.delay_steps: -1`` makes of each.
@@ -50,8 +51,11 @@ WATCH_PARAMETER = _P('watch.timeout', 2.0, 'wall seconds without its per-step in
                      'stalled or gone) after which the node logs an error and its '
                      'diagnostics report ERROR, s', read_only=False, low=0.01, high=3600.0)
 
+#: How the controller node judges a live redesign against the hysteresis.
+VERDICTS = ('describing_function', 'frozen_gain')
+
 #: Controller parameters that are not part of its design (no redesign, no new cache key).
-NOT_DESIGN = (WATCH_PARAMETER.name,)
+NOT_DESIGN = (WATCH_PARAMETER.name, 'design.verdict', 'design.filter_node')
 
 CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     WATCH_PARAMETER,
@@ -114,6 +118,15 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        'the offline engine: its file\'s stage section)', read_only=False, low=-1, high=100),
     _P('design.timeout', 60.0, 'time limit of one synthesis, s', read_only=False, low=0.01,
        high=3600.0),
+    _P('design.verdict', VERDICTS[0], 'what a live redesign must pass to be switched in: '
+       'describing_function (the stage\'s hysteresis through the filter node\'s filter, its '
+       'lag included, must close no limit cycle; the node reads both nodes\' parameters, '
+       'plant.stage_node and design.filter_node, and waits plant.stage_wait s for them) or '
+       'frozen_gain (the sampled loop stable for constant plant gains over design.gain_span)',
+       read_only=False, choices=VERDICTS),
+    _P('design.filter_node', 'inverse_filter', 'design.verdict describing_function: the '
+       'inverse-filter node whose filter.* parameters the verdict uses (relative names '
+       'resolve in the controller\'s namespace)', read_only=False),
     _P('plant.source', 'parameters', "where the design plant comes from: parameters "
        "(plant.m, plant.c, plant.k, plant.gamma_r) or stage (the one-mode plant of the stage's "
        "configured actuator, rod or shell: LinearActuator.design_plant; the controller node "

@@ -39,6 +39,8 @@ controller:
       Wu: 5.0                   # the thesis's 5e-6 with lengths in um
       Wd:
         gain: 1.0e-6            # the thesis's 1 with lengths in um
+      Wn:
+        corner: 150.0           # Hz, the thesis's (the shipped weights: 50)
     design:
       gamma_backoff: 1.1        # H-infinity at 1.1 x the optimal gamma
       # Plant gains the sampled loop must stay stable for: the truth's hysteresis seen

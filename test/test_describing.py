@@ -13,6 +13,8 @@ from afm_controllers.errors import DesignError
 from afm_controllers.filters.reference import Reference
 from afm_controllers.loop.engine import build_loop, describe_hysteresis, load_closed_loop, simulate
 from afm_controllers.loop.metrics import tracking_errors
+from afm_controllers.study.robustness_matrix import (MATRIX_REFERENCES, MatrixRow, matrix_table,
+                                                     robustness_matrix)
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = str(ROOT / 'config' / 'closed_loop.yaml')
@@ -104,15 +106,22 @@ def test_a_saturation_in_a_loop_stable_at_full_gain_closes_no_cycle():
 
 
 # -- the verdict against the offline engine ---------------------------------------------
-#: References of the table the verdict is held to (lengths in m): triangles and a sine at
-#: scan rates over the travel, run 3 s, errors from 1 s on.
+#: References the verdict and the designs are held to (lengths in m), with the max error
+#: after the first second the shipped H2 and H-infinity designs must keep on the linear
+#: filter: triangles and a sine at scan rates over the travel, run 3 s.
 REFERENCES = {
-    'triangle 1 Hz, 10 -> 30 um': Reference('triangle', frequency=1.0, offset=10e-6,
-                                            amplitude=20e-6),
-    'triangle 5 Hz, 10 -> 30 um': Reference('triangle', frequency=5.0, offset=10e-6,
-                                            amplitude=20e-6),
-    'sine 3 Hz, 18 +- 9 um': Reference('sine', frequency=3.0, offset=18e-6, amplitude=9e-6),
+    'triangle 1 Hz, 10 -> 30 um': (Reference('triangle', frequency=1.0, offset=10e-6,
+                                             amplitude=20e-6), 1.0e-6),
+    'triangle 1 Hz, 0 -> 10 um': (Reference('triangle', frequency=1.0, offset=0.0,
+                                            amplitude=10e-6), 1.0e-6),
+    'triangle 5 Hz, 10 -> 30 um': (Reference('triangle', frequency=5.0, offset=10e-6,
+                                             amplitude=20e-6), 2.0e-6),
+    'sine 3 Hz, 18 +- 9 um': (Reference('sine', frequency=3.0, offset=18e-6, amplitude=9e-6),
+                              2.0e-6),
 }
+
+#: The weights of the earlier release: W_n's corner at the thesis's 150 Hz.
+EARLIER = {'weights.Wn.corner': 150.0}
 
 
 def _loop(controller, filter_kind, **controller_params):
@@ -121,30 +130,49 @@ def _loop(controller, filter_kind, **controller_params):
     return build_loop(sec, controller=controller, filter_kind=filter_kind)
 
 
-def _max_error(controller, filter_kind, reference):
+def _max_error(controller, filter_kind, reference, **controller_params):
     """Max error after 1 s of a 3 s run of fresh parts (a run leaves its parts' state)."""
-    parts = _loop(controller, filter_kind)
+    parts = _loop(controller, filter_kind, **controller_params)
     run = simulate(parts._replace(reference=reference), 30000)
     return tracking_errors(run, 1.0)[1]
 
 
 @pytest.mark.parametrize('controller', ['hinf', 'h2'])
-def test_the_robust_designs_on_the_linear_filter_are_called_what_they_do(controller):
-    """The frozen-gain interval calls both robust; they limit-cycle at 75-85 Hz."""
-    parts = _loop(controller, 'linear')
+def test_the_earlier_designs_on_the_linear_filter_are_called_what_they_do(controller):
+    """The frozen-gain interval calls both stable over the span; they limit-cycle at 80 Hz."""
+    parts = _loop(controller, 'linear', **EARLIER)
+    assert 'stable with frozen gains over the hysteresis gain span' in parts.report
     verdict = describe_hysteresis(parts)
     assert not verdict.robust
     assert 'limit cycle' in verdict.summary()
     assert any(60.0 < c.frequency < 100.0 and c.displacement > 3e-6 for c in verdict.cycles)
-    worst = _max_error(controller, 'linear', REFERENCES['triangle 1 Hz, 10 -> 30 um'])
-    assert worst > 5e-6          # the engine: a cycle of about +-10 um
+    reference = REFERENCES['triangle 1 Hz, 10 -> 30 um'][0]
+    assert _max_error(controller, 'linear', reference, **EARLIER) > 5e-6   # +-10 um cycle
+
+
+@pytest.mark.parametrize('controller', ['hinf', 'h2'])
+def test_the_shipped_designs_are_called_robust_without_an_inverse(controller):
+    verdict = describe_hysteresis(_loop(controller, 'linear'))
+    assert verdict.robust, verdict.summary()
+    assert 'no limit cycle' in verdict.summary()
+
+
+@pytest.mark.parametrize('name', list(REFERENCES))
+@pytest.mark.parametrize('controller', ['hinf', 'h2'])
+def test_the_shipped_designs_track_without_an_inverse_and_no_worse_with_it(controller, name):
+    reference, goal = REFERENCES[name]
+    assert _max_error(controller, 'linear', reference) < goal
+    # With the model inverse: no worse than the earlier weights' design by more than 10%,
+    # or than the 60 Hz line's 20 nm where both sit at the sensor-noise floor (~0.1 um).
+    earlier = _max_error(controller, 'model', reference, **EARLIER)
+    assert _max_error(controller, 'model', reference) < max(1.1 * earlier, earlier + 20e-9)
 
 
 def test_pi_on_the_linear_filter_is_called_robust_and_tracks():
     parts = _loop('pi', 'linear')
     verdict = describe_hysteresis(parts)
     assert verdict.robust, verdict.summary()
-    for name, reference in REFERENCES.items():
+    for name, (reference, _) in REFERENCES.items():
         if name.startswith('triangle 5'):
             continue                       # a PI lag, not a cycle: not what is held here
         assert _max_error('pi', 'linear', reference) < 1.0e-6, name
@@ -154,7 +182,7 @@ def test_h_infinity_with_the_model_inverse_is_called_robust_and_tracks():
     parts = _loop('hinf', 'model')
     verdict = describe_hysteresis(parts)
     assert verdict.robust, verdict.summary()
-    for name, reference in REFERENCES.items():
+    for name, (reference, _) in REFERENCES.items():
         assert _max_error('hinf', 'model', reference) < 1.0e-6, name
 
 
@@ -176,3 +204,23 @@ def test_a_thin_disk_margin_the_frozen_gain_calls_robust_is_caught():
     late = run.time >= 0.05
     rms = float(np.sqrt(np.mean((run.reference - run.displacement)[late] ** 2)))
     assert rms > 1e-6
+
+
+def test_the_matrix_tells_the_earlier_design_s_cycle_from_the_shipped_one_s_tracking():
+    one = [r for r in MATRIX_REFERENCES if r[0] == 'triangle 1 Hz, 10 -> 30 um']
+    laws = (('hinf', 'hinf', {}), ('earlier', 'hinf', EARLIER))
+    shipped, earlier = robustness_matrix(load_closed_loop(SHIPPED), controllers=laws,
+                                         filters=('linear',), references=one)
+    assert shipped.robust and not shipped.oscillates and shipped.agreement == 'yes'
+    assert earlier.robust is False and earlier.oscillates and earlier.agreement == 'yes'
+    assert earlier.verdict.startswith('NOT robust: cycles to')
+    table = matrix_table([shipped, earlier])
+    assert len(table) == 4 and table[3].startswith('| earlier | linear | triangle 1 Hz, 10 -> 30')
+
+
+@pytest.mark.parametrize('robust, oscillation, agreement', [
+    (True, 0.0, 'yes'), (True, 1e-6, '**NO**'), (False, 1e-6, 'yes'),
+    (False, 0.0, 'conservative'), (None, 1e-6, '-')])
+def test_a_matrix_row_says_whether_its_verdict_held(robust, oscillation, agreement):
+    row = MatrixRow('hinf', 'linear', 'a reference', 0.0, 0.0, oscillation, robust, '')
+    assert row.agreement == agreement

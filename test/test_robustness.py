@@ -196,9 +196,11 @@ def test_a_bad_gain_span_is_refused_with_the_form_expected(span, match):
 @pytest.mark.ros
 def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_interval(procs):
     from rosgraph import Driver
-    # Alone, with no stage to ask for its mode: the lockstep delay is given.
+    # Alone, with no stage to ask for its mode (the lockstep delay is given) nor for its
+    # hysteresis: the frozen-gain verdict.
     proc = procs.start('controller', '--ros-args', '--params-file', SHIPPED,
-                       '-p', 'design.gain_span:=[0.23, 6.7]', '-p', 'design.delay_steps:=0')
+                       '-p', 'design.gain_span:=[0.23, 6.7]', '-p', 'design.delay_steps:=0',
+                       '-p', 'design.verdict:=frozen_gain')
     driver = Driver()
     status = lambda: driver.node_status.get('controller: counters', {})   # noqa: E731
     try:
@@ -206,8 +208,8 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
         driver.spin_until(lambda: status().get('controller'), 60)
         assert 'stable with frozen gains over the hysteresis gain span (0.23, 6.7)' in \
             status()['controller']
-        # The thesis's W_d gain makes H-infinity open-loop unstable and stable only for
-        # k in (0.36, 4.2): accepted as a value, refused as a design.
+        # The thesis's W_d gain makes H-infinity stable only for k in (0.27, 3.9):
+        # accepted as a value, refused as a design.
         result = driver.set_parameters('controller', weights__Wd__gain=1.0)
         assert result[0].successful, result[0].reason
         driver.spin_until(lambda: status().get('design_failures') == '1', 60)
@@ -233,7 +235,40 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
     assert rc == 0, err
     assert ('new design refused, keeping the running controller: NOT stable with frozen '
             'gains over the hysteresis gain span: the loop is stable for plant gain k in '
-            '(0.361, 4.2) only') in err
+            '(0.271, 3.87) only') in err
+
+
+@pytest.mark.ros
+def test_a_live_redesign_the_hysteresis_would_drive_into_a_limit_cycle_is_refused(procs):
+    """The node judges with the describing function of the running stage and filter."""
+    from rosgraph import Driver
+    procs.start('stage_sim', '--ros-args', '--params-file', SHIPPED)
+    procs.start('inverse_filter', '--ros-args', '--params-file', SHIPPED,
+                '-p', 'filter.type:=linear')
+    proc = procs.start('controller', '--ros-args', '--params-file', SHIPPED)
+    driver = Driver()
+    status = lambda: driver.node_status.get('controller: counters', {})   # noqa: E731
+    try:
+        driver.spin_until(lambda: status().get('controller'), 60)
+        # The earlier W_n corner: stable with frozen gains over any span here, but the
+        # hysteresis through the linear filter closes an 80 Hz cycle: refused.
+        assert driver.set_parameters('controller', weights__Wn__corner=150.0)[0].successful
+        driver.spin_until(lambda: status().get('design_failures') == '1', 120)
+        assert driver.get_parameters('controller', 'weights.Wn.corner') == [50.0]
+        # One the describing function clears: designed, judged and switched in.
+        assert driver.set_parameters('controller', weights__Wn__corner=40.0)[0].successful
+        driver.spin_until(lambda: status().get('designs') == '1', 120)
+        assert 'no limit cycle' in status()['controller'] and \
+            'robust to the hysteresis' in status()['controller']
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+    assert "judging the new design with the hysteresis of 'stage_sim' through " \
+        "'inverse_filter'" in err
+    assert 'new design refused, keeping the running controller: NOT robust to the ' \
+        'hysteresis: describing function of the hysteresis through the filter predicts' in err
+    assert 'limit cycle' in err
 
 
 # -- the loop's transport delay (design.delay_steps) ----------------------------------------

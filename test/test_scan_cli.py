@@ -216,3 +216,26 @@ def test_a_recording_missing_steps_gives_the_lines_before_the_gap(monkeypatch, d
     offline = run_scan(setup, workers=1).images
     assert rebuilt.images.lines_done == lines
     assert np.array_equal(rebuilt.images.height_trace, offline.height_trace[:lines])
+
+
+@pytest.mark.slow
+def test_h_infinity_without_an_inverse_images_the_grating_instead_of_oscillating():
+    # The earlier H-infinity design (W_n at 150 Hz) limit-cycled at +-10 um on a raster
+    # with the linear filter; the shipped one scans the grating to the 100 nm goal.
+    from afm_controllers.scan.schema import ScanSetup
+    from afm_stage_sim.io.parameter_file import load_parameter_file
+    base = {'scan.lines': 4, 'scan.pixels': 256, 'scan.line_rate': 1.0, 'sample.kind': 'lines'}
+
+    def metrics(**weights):
+        sections = load_parameter_file(SCAN)
+        for axis in ('x', 'y'):
+            sections[f'/{axis}/controller'].update(weights)
+        setup = ScanSetup.from_sections(sections, overrides=base, controller='hinf',
+                                        filter_kind='linear')
+        return scan_metrics(run_scan(setup, workers=2), setup)
+
+    shipped, earlier = metrics(), metrics(**{'weights.Wn.corner': 150.0})
+    assert earlier['x_position_error_rms_m'] > 3e-6 and not earlier['features_reliable']
+    assert shipped['features_reliable'], shipped
+    assert shipped['x_feature_error_max_m'] < 100e-9, shipped
+    assert shipped['x_position_error_rms_m'] < 0.1e-6, shipped

@@ -50,7 +50,7 @@ if TYPE_CHECKING:
     import control
 
 __all__ = ['DF_MARGIN', 'LimitCycle', 'DescribingVerdict', 'describing_function',
-           'hysteresis_through_filter', 'describe_loop']
+           'hysteresis_through_filter', 'describe_loop', 'describe_controller']
 
 #: Least ``|1 + N L|`` over the grid a loop must keep to be called free of limit cycles:
 #: the describing function's first-harmonic approximation and the grid's spacing
@@ -306,3 +306,26 @@ def describe_loop(L: control.StateSpace, nonlinearity: Nonlinearity, *,
     assert best[1] is not None
     cycles.sort(key=lambda c: (-c[1].displacement, c[0]))
     return DescribingVerdict(tuple(c for _, c in cycles), best[0], best[1], margin, grows)
+
+
+def describe_controller(law: control.StateSpace, plant, dt: float, delay_steps: int,
+                        nonlinearity: Nonlinearity,
+                        command_range: Tuple[float, float]) -> DescribingVerdict:
+    """Return the :class:`DescribingVerdict` of a discrete controller on the ZOH rod.
+
+    ``law`` is the controller's linear law (discrete, at ``dt``), ``plant`` the
+    :class:`~afm_controllers.design.weights.PlantParameters` it was designed for,
+    ``delay_steps`` the loop's transport delay: the loop of
+    :func:`~afm_controllers.design.margins.sampled_loop`, the one the margins use.
+    The offline engine and the controller node's live redesign both judge through here.
+    """
+    import control
+
+    from afm_controllers.design.margins import sampled_loop
+    rod = control.c2d(control.tf([plant.gamma_r], [plant.m, plant.c, plant.k]), dt, 'zoh')
+
+    def rod_response(f: np.ndarray) -> np.ndarray:
+        return np.asarray(rod(np.exp(2j * math.pi * np.asarray(f) * dt)))
+
+    return describe_loop(sampled_loop(law, plant, dt, delay_steps), nonlinearity,
+                         command_range=command_range, plant_response=rod_response)

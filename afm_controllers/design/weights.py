@@ -86,12 +86,16 @@ class Weights:
     shapes and choose ``W_u = 1`` and a ``W_d`` gain of ``0.03`` by the
     robustness criterion of :mod:`afm_controllers.design.margins`: open-loop stable
     controllers whose sampled loops stay stable over the hysteresis's
-    small-signal gain span even without an inverse filter
-    (``docs/closed_loop.md``).
+    small-signal gain span even without an inverse filter.  ``W_n``'s corner is
+    50 Hz instead of 150 Hz: the sensor noise is weighted from below the 60 Hz
+    line, so the controller rolls off past the loop's bandwidth and the loop keeps
+    its damping against the hysteresis's lag; with 150 Hz both designs limit-cycle
+    at about 80 Hz without an inverse filter (the describing-function verdict,
+    :mod:`afm_controllers.design.describing`; ``docs/closed_loop.md``).
     """
 
     Ws: BandPass = BandPass(6, 55.0, 65.0)
-    Wn: Butterworth = Butterworth(2, 150.0, 'highpass')
+    Wn: Butterworth = Butterworth(2, 50.0, 'highpass')
     Wr: BandPass = BandPass(6, 0.125, 0.375)
     Wd: Butterworth = Butterworth(2, 10.0, 'lowpass', 0.03)
     gamma_e: float = 10.0

@@ -11,14 +11,12 @@ from __future__ import annotations
 import math
 from typing import Any, Callable, Dict, NamedTuple, Optional
 
-import numpy as np
-
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop.loop import ClosedLoopRun, run_closed_loop
 from afm_controllers.loop.metrics import command_limits
-from afm_controllers.design.describing import (DescribingVerdict, describe_loop,
+from afm_controllers.design.describing import (DescribingVerdict, describe_controller,
                                                hysteresis_through_filter)
-from afm_controllers.design.margins import filter_gain_span, sampled_loop
+from afm_controllers.design.margins import filter_gain_span
 from afm_controllers.schema import (STAGE_MODES, gain_span_from, make_controller, make_filter,
                                     make_reference, plant_from, report_with_verdict,
                                     stage_plant)
@@ -26,7 +24,7 @@ from afm_stage_sim.io.parameter_file import load_parameter_file
 from afm_stage_sim.plant.schema import stage_from_parameters
 from afm_stage_sim.plant.stage import Stage
 
-__all__ = ['LoopParts', 'load_closed_loop', 'build_loop', 'describe_hysteresis',
+__all__ = ['LoopParts', 'load_closed_loop', 'build_loop', 'describe_hysteresis', 'linear_law',
            'loop_steps', 'simulate']
 
 Sections = Dict[str, Dict[str, Any]]
@@ -100,26 +98,24 @@ def describe_hysteresis(parts: LoopParts) -> Optional[DescribingVerdict]:
     controller's command range.  ``None`` where there is nothing to describe: no
     filter (no hysteresis) or a law with no linear part (on/off).
     """
-    import control
     ctl = parts.controller
     if parts.inverse_filter is None:
         return None
-    if hasattr(ctl, 'linear_law'):
-        law = ctl.linear_law()
-        if law is None:
-            return None
-    else:
-        law = control.ss(ctl.A, ctl.B, ctl.C, ctl.D, parts.stage.period)
-    dt = parts.stage.period
+    law = linear_law(ctl, parts.stage.period)
+    if law is None:
+        return None
     plant = plant_from(stage_plant(parts.controller_params, parts.stage.actuator))
-    rod = control.c2d(control.tf([plant.gamma_r], [plant.m, plant.c, plant.k]), dt, 'zoh')
+    return describe_controller(law, plant, parts.stage.period, parts.delay_steps,
+                               hysteresis_through_filter(parts.stage.model, parts.inverse_filter),
+                               command_limits(ctl))
 
-    def rod_response(f: Any) -> Any:
-        return rod(np.exp(2j * math.pi * np.asarray(f) * dt))
 
-    return describe_loop(sampled_loop(law, plant, dt, parts.delay_steps),
-                         hysteresis_through_filter(parts.stage.model, parts.inverse_filter),
-                         command_range=command_limits(ctl), plant_response=rod_response)
+def linear_law(controller: Any, dt: float) -> Any:
+    """Return a controller's discrete linear law (``control.StateSpace``), ``None`` for on/off."""
+    if hasattr(controller, 'linear_law'):
+        return controller.linear_law()
+    import control
+    return control.ss(controller.A, controller.B, controller.C, controller.D, dt)
 
 
 #: Steps an offline run may hold: every step's arrays stay in memory (about 100 bytes a

@@ -33,8 +33,8 @@ from afm_controllers.errors import ControllerError
 if TYPE_CHECKING:
     from afm_controllers.loop.loop import ClosedLoopRun
 
-__all__ = ['RunMetrics', 'run_metrics', 'as_row', 'tracking_errors', 'saturated',
-           'command_limits', 'loop_figures']
+__all__ = ['RunMetrics', 'run_metrics', 'as_row', 'tracking_errors', 'oscillation_rms',
+           'saturated', 'command_limits', 'loop_figures']
 
 _ALL = (-np.inf, np.inf)
 
@@ -44,6 +44,36 @@ def tracking_errors(run: 'ClosedLoopRun', after: float = 0.0) -> Tuple[float, fl
     sel = run.time >= after
     err = run.reference[sel] - run.displacement[sel]
     return float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err)))
+
+
+def oscillation_rms(run: 'ClosedLoopRun', after: float, above: float) -> float:
+    """Return the RMS (m) of the error ``r - u`` above ``above`` Hz for ``t >= after``.
+
+    A limit cycle's share of the error, apart from a tracking lag: the lag lives at
+    the reference's harmonics, so ``above`` is chosen past the ones that matter (the
+    Hann-windowed spectrum, its power scaled back to the signal's).
+
+    Examples
+    --------
+    An 80 Hz oscillation of amplitude 1 on a 1 Hz lag: the RMS above 20 Hz is 1/sqrt(2).
+
+    >>> from types import SimpleNamespace
+    >>> t = np.arange(0.0, 2.0, 1e-4)
+    >>> run = SimpleNamespace(time=t, reference=np.sin(2 * np.pi * t) +
+    ...                       np.sin(2 * np.pi * 80 * t), displacement=np.zeros_like(t))
+    >>> round(oscillation_rms(run, 0.0, 20.0), 3)
+    0.707
+    """
+    sel = run.time >= after
+    err = run.reference[sel] - run.displacement[sel]
+    if err.size < 8:
+        return 0.0
+    window = np.hanning(err.size)
+    spectrum = np.fft.rfft((err - err.mean()) * window)
+    freq = np.fft.rfftfreq(err.size, float(np.median(np.diff(run.time))))
+    power = np.abs(spectrum[freq > above]) ** 2
+    # Parseval, one-sided, corrected for the window's energy.
+    return float(np.sqrt(2.0 * np.sum(power) / (err.size * np.sum(window ** 2))))
 
 
 def saturated(clamped: np.ndarray, command: np.ndarray,

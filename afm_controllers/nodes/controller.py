@@ -12,10 +12,16 @@ not step 0) continues from the last command its inverse filter stepped (the
 filter's diagnostics carry it), or, when the stage was stepped without commands
 meanwhile, from the command that holds the stage where it is
 (``plant.k y / plant.gamma_r``); never from a zero state.  A synthesis that
-fails, or a design whose sampled loop is not stable over ``design.gain_span``
-(the hysteresis's small-signal gain through the filter: "not robust to the
-hysteresis", naming both intervals), leaves the running controller in place
-and is reported in the log and in ``/diagnostics``.  At start-up the design's
+fails, or a design the verdict refuses, leaves the running controller in place
+and is reported in the log and in ``/diagnostics``.  The verdict
+(``design.verdict``) is by default the describing function's
+(:mod:`afm_controllers.design.describing`): the node reads the hysteresis of
+``plant.stage_node`` and the filter of ``design.filter_node`` from their
+parameter services, and refuses a design whose loop that hysteresis would drive
+into a limit cycle ("NOT robust to the hysteresis", with the cycle's frequency
+and amplitude) -- the offline engine's verdict; ``frozen_gain`` refuses one whose
+sampled loop is not stable over ``design.gain_span`` for constant plant gains,
+naming both intervals.  At start-up the design's
 margins and robustness are logged.
 
 With ``plant.source: stage`` the controller designs for the stage it runs
@@ -48,9 +54,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from afm_controllers.errors import ControllerError, NotRobustError
-from afm_controllers.nodes.stage_query import stage_actuator, stage_parameters
+from afm_controllers.design.describing import describe_controller, hysteresis_through_filter
+from afm_controllers.loop.engine import linear_law
+from afm_controllers.loop.metrics import command_limits
+from afm_controllers.nodes.stage_query import loop_hysteresis, stage_actuator, stage_parameters
 from afm_controllers.schema import (CONTROLLER_PARAMETERS, NOT_DESIGN, check_control_value,
-                                    gain_span_from, make_controller, not_robust_reason, plant_from,
+                                    delay_steps_from, gain_span_from, make_controller,
+                                    not_robust_reason, plant_from, report_with_verdict,
                                     stage_plant, weights_from)
 from afm_controllers.warm import warm_controller
 from afm_msgs_py import convert, topics
@@ -265,9 +275,7 @@ class ControllerNode(Node):
             try:
                 new, report = make_controller(values, actuator=self._actuator,
                                               stage_mode=self._mode_for(values), cache=True)
-                span = gain_span_from(values)
-                if new.margins is not None and not new.margins.covers(span):
-                    raise NotRobustError(not_robust_reason(new.margins, span))
+                report = self._judge(new, report, values)
             except (ControllerError, AfmStageError) as err:
                 self._refuse(str(err), change)
                 return
@@ -282,6 +290,36 @@ class ControllerNode(Node):
             self._running = {name: values[name] for name in _NAMES}
             self._refused = None
             self.get_logger().info(f'new controller ready, switching bumplessly: {report}')
+
+    def _judge(self, controller: Any, report: str, values: Dict[str, object]) -> str:
+        """Return the report with its verdict; raise NotRobustError for a design to refuse."""
+        margins = controller.margins
+        span = gain_span_from(values)
+        if margins is None:
+            return report                   # on/off: no linear law to judge
+        if values['design.verdict'] == 'frozen_gain':
+            if not margins.covers(span):
+                raise NotRobustError(not_robust_reason(margins, span))
+            return report
+        stage = str(values['plant.stage_node']) or 'stage_sim'
+        filter_node = str(values['design.filter_node']) or 'inverse_filter'
+        self.get_logger().info(f'judging the new design with the hysteresis of {stage!r} '
+                               f'through {filter_node!r} (design.verdict describing_function)')
+        model_stage, inverse = loop_hysteresis(
+            self, stage, filter_node, float(values['plant.stage_wait']),  # type: ignore[arg-type]
+            why=('design.verdict is describing_function: start the stage and the inverse '
+                 'filter (or set plant.stage_node, design.filter_node), or set '
+                 'design.verdict: frozen_gain'))
+        if inverse is None:
+            return report                   # no filter: the command is the polarization
+        dt = float(values['control_period'])  # type: ignore[arg-type]
+        delay, _ = delay_steps_from(values, self._mode_for(values))
+        verdict = describe_controller(linear_law(controller, dt), plant_from(values), dt, delay,
+                                      hysteresis_through_filter(model_stage.model, inverse),
+                                      command_limits(controller))
+        if not verdict.robust:
+            raise NotRobustError(f'NOT robust to the hysteresis: {verdict.summary()}')
+        return report_with_verdict(report, margins, span, verdict)
 
     def _refuse(self, reason: str, change: int) -> None:
         # The set was accepted before the design could tell: the parameters go back to

@@ -1,27 +1,32 @@
-"""Ask a running ``stage_sim`` for its actuator or its mode, through its parameter service.
+"""Ask a running ``stage_sim`` (or ``inverse_filter``) for its parameters, through its service.
 
 The controller (``plant.source: stage``) designs for the stage's actuator and the
 ``scanner`` drives an open-loop axis through its static gain: both read the stage's
 ``actuator``, ``rod.*``, ``shell.*`` and ``control_period`` parameters and build the same
 model the stage runs (:func:`afm_stage_sim.plant.schema.actuator_from`).  The
 controller (``design.delay_steps: -1``) also reads the stage's ``mode``: the loop's
-transport delay follows it.
+transport delay follows it; and (``design.verdict: describing_function``) the stage's
+and the inverse filter's parameters, to judge a redesign with the hysteresis the loop
+really has (:func:`loop_hysteresis`).
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any, Callable, Dict, List
+from typing import Any, Callable, Dict, List, Tuple
 
 from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 
 from afm_controllers.errors import ControllerError
+from afm_controllers.schema import FILTER_PARAMETERS, make_filter
 from afm_stage_sim.errors import AfmStageError
-from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS, actuator_from, period_ns
+from afm_stage_sim.io.paths import resolve_path
+from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, actuator_from, period_ns,
+                                        stage_from_parameters)
 
-__all__ = ['ACTUATOR_NAMES', 'stage_actuator', 'stage_parameters']
+__all__ = ['ACTUATOR_NAMES', 'stage_actuator', 'stage_parameters', 'loop_hysteresis']
 
 #: Seconds one parameter request may take before it is sent again.
 _ATTEMPT = 2.0
@@ -46,15 +51,42 @@ def stage_actuator(node: Node, stage: str, wait: float, *, why: str,
         raise ControllerError(f'the actuator of stage {stage!r}: {err}') from err
 
 
+def loop_hysteresis(node: Node, stage: str, filter_node: str, wait: float, *,
+                    why: str) -> Tuple[Any, Any]:
+    """Return ``(stage, inverse_filter)`` built from the two nodes' parameters.
+
+    The stage (:class:`afm_stage_sim.plant.stage.Stage`, its truth's hysteresis in
+    ``stage.model``) and the filter (:func:`afm_controllers.schema.make_filter`) as the
+    running nodes have them; each node waited for as :func:`stage_parameters` does.
+    """
+    values = stage_parameters(node, stage, [s.name for s in ALL_STAGE_PARAMETERS], wait,
+                              why=why)
+    try:
+        model_stage = stage_from_parameters(values, strict=False)
+    except AfmStageError as err:
+        raise ControllerError(f'the parameters of stage {stage!r}: {err}') from err
+    names = [s.name for s in FILTER_PARAMETERS if s.name != 'control_period']
+    params = stage_parameters(node, filter_node, names, wait, why=why, kind='inverse_filter')
+    if params.get('filter.model_params'):
+        # Stored portable by the filter node (package:// or absolute).
+        params['filter.model_params'] = resolve_path(str(params['filter.model_params']))
+    try:
+        inverse = make_filter(dict(params, control_period=model_stage.period))
+    except (ControllerError, AfmStageError) as err:
+        raise ControllerError(f'the filter of node {filter_node!r}: {err}') from err
+    return model_stage, (None if params.get('filter.type') == 'none' else inverse)
+
+
 def stage_parameters(node: Node, stage: str, names: List[str], wait: float, *, why: str,
                      on_wait: Callable[[], None] = lambda: None,
-                     spin: bool = False) -> Dict[str, Any]:
+                     spin: bool = False, kind: str = 'stage_sim') -> Dict[str, Any]:
     """Return ``{name: value}`` of the stage node ``stage``'s parameters ``names``.
 
     Waits up to ``wait`` wall seconds for its parameter service, calling ``on_wait``
     about once a second; ``why`` ends the error raised when none answers.  ``spin``:
     the node is not spinning yet (its ``__init__``), so this call spins it for the answer.
-    A node without one of ``names`` is not a stage: refused, naming what it lacks.
+    A node without one of ``names`` is not a ``kind`` (a stage): refused, naming what it
+    lacks.
     """
     client = node.create_client(GetParameters, f'{stage}/get_parameters')
     try:
@@ -89,5 +121,5 @@ def stage_parameters(node: Node, stage: str, names: List[str], wait: float, *, w
     missing = [name for name, value in params.items() if value is None]
     if missing:
         raise ControllerError(f'node {stage!r} has no parameter(s) {", ".join(missing[:3])}: '
-                              'it must be a stage_sim')
+                              f'it must be a {kind}')
     return params
