@@ -75,8 +75,6 @@ def test_bad_schedules_are_refused(kwargs, match):
         TickSchedule(**kwargs)
 
 
-@pytest.mark.ros
-@pytest.mark.slow
 def test_the_ticker_steps_after_ready_under_the_lock_until_the_run_ends():
     # The stage's tick thread: nothing before ready(), every step holding the step lock,
     # the end of the run (step returns False) ends the thread.
@@ -109,6 +107,8 @@ def test_a_ticker_step_that_raises_ends_the_thread_and_keeps_the_error():
         raise ticker.error
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 def test_the_stage_keeps_1khz_realtime_with_a_responder_for_20_seconds(tmp_path):
     from afm_stage_sim.bench.stage import measure_realtime
     bindir = Path(sys.executable).parent
