@@ -224,3 +224,15 @@ def test_the_matrix_tells_the_earlier_design_s_cycle_from_the_shipped_one_s_trac
 def test_a_matrix_row_says_whether_its_verdict_held(robust, oscillation, agreement):
     row = MatrixRow('hinf', 'linear', 'a reference', 0.0, 0.0, oscillation, robust, '')
     assert row.agreement == agreement
+
+
+def test_the_adaptive_filter_is_judged_by_the_model_it_inverts():
+    sec = load_closed_loop(SHIPPED)
+    sec['inverse_filter']['filter.adaptive'] = True
+    parts = build_loop(sec, controller='hinf', filter_kind='model')
+    try:
+        adaptive = describe_hysteresis(parts)
+    finally:
+        parts.inverse_filter.close()
+    fixed = describe_hysteresis(_loop('hinf', 'model'))
+    assert adaptive.robust and adaptive.closest == pytest.approx(fixed.closest, rel=1e-9)

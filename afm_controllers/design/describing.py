@@ -179,13 +179,16 @@ def hysteresis_through_filter(truth, inverse_filter) -> Nonlinearity:
     ``truth`` is the stage's :class:`~afm_stage_sim.hysteresis.model.HysteresisModel`
     (thermal activation, if it has it, at the call's ``dt``); ``inverse_filter`` an
     :class:`~afm_controllers.filters.inverse_filter.InverseFilter` (or the adaptive
-    filter), copied fresh for every call, or ``None`` (the command is the polarization).
+    filter, judged by the model it inverts now), copied fresh for every call, or ``None``
+    (the command is the polarization).
     """
     from afm_stage_sim.hysteresis.hem import RelayHysteresis
     from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
     if inverse_filter is None:
         return lambda u, dt: np.asarray(u, dtype=float)
-    prototype = copy.deepcopy(inverse_filter)
+    # The adaptive filter wraps the InverseFilter of its current model (and a worker
+    # thread, which cannot be copied): it is judged by that model.
+    prototype = copy.deepcopy(getattr(inverse_filter, 'filter', inverse_filter))
     kind = getattr(prototype, 'kind', 'model')
 
     def respond(u: np.ndarray, dt: float) -> np.ndarray:
