@@ -231,8 +231,11 @@ def test_the_adaptive_filter_is_judged_by_the_model_it_inverts():
     sec['inverse_filter']['filter.adaptive'] = True
     parts = build_loop(sec, controller='hinf', filter_kind='model')
     try:
-        adaptive = describe_hysteresis(parts)
+        adaptive = hysteresis_through_filter(parts.stage.model, parts.inverse_filter)
     finally:
         parts.inverse_filter.close()
-    fixed = describe_hysteresis(_loop('hinf', 'model'))
-    assert adaptive.robust and adaptive.closest == pytest.approx(fixed.closest, rel=1e-9)
+    fixed = _loop('hinf', 'model')
+    fixed = hysteresis_through_filter(fixed.stage.model, fixed.inverse_filter)
+    for bias, amplitude, frequency in ((0.0, 0.1, 30.0), (0.1, 0.02, 300.0)):
+        assert describing_function(adaptive, bias, amplitude, frequency) == \
+            describing_function(fixed, bias, amplitude, frequency)
