@@ -136,13 +136,15 @@ class McapWalk:
     --------
     >>> import tempfile, pathlib
     >>> from afm_msgs_py.bag import BagWriter
-    >>> folder = pathlib.Path(tempfile.mkdtemp()) / 'b'
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> folder = pathlib.Path(tmp.name) / 'b'
     >>> with BagWriter(folder) as bag:
     ...     bag.add_topic('/t', 'std_msgs/msg/String')
     ...     bag.write('/t', b'\\x00\\x01\\x00\\x00\\x02\\x00\\x00\\x00a\\x00', 1)
     >>> walk = McapWalk(next(folder.glob('*.mcap')))
     >>> sum(1 for r in walk.records() if type(r).__name__ == 'Message'), walk.damage
     (1, [])
+    >>> tmp.cleanup()
     """
 
     def __init__(self, path: Union[str, Path]) -> None:
