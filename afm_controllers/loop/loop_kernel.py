@@ -40,7 +40,8 @@ from afm_stage_sim.hysteresis.hem import InverseStatus
 from afm_stage_sim.hysteresis.thermal import ThermalHysteresis, forward_kernel, inverse_kernel
 from afm_stage_sim.plant.stage import Stage
 
-__all__ = ['CompiledPlan', 'compiled_plan', 'run_compiled']
+__all__ = ['CompiledPlan', 'PackedParts', 'compiled_plan', 'commit_parts', 'pack_parts',
+           'part_kinds', 'run_compiled', 'stage_covered']
 
 # Kinds of controller and filter the kernel steps.
 _CTL_STATE_SPACE, _CTL_FEED_FORWARD, _CTL_PI, _CTL_P = 0, 1, 2, 3
@@ -119,6 +120,33 @@ def _filter_field(f_kind, u, prm, one_e, one_dt, one_out, one_status, one_trials
 
 
 @njit(cache=True, nogil=True, inline='always')
+def _polarization(f_kind, u, prm, one_e, one_dt, one_out, one_status, one_trials, f_fb, f_ib,
+                  f_g, f_r, t_fb, t_ib, t_g, t_r, no_keep, no_rows, ist):
+    # The filter's field for u, then Stage.advance: the amplifier's limits and the
+    # truth's thermal step.  Returns (ok, field commanded, field held, P, clamped); not
+    # ok for a non-finite field, nothing stepped.  Without a filter u drives as P.
+    if f_kind == _FILTER_NONE:
+        return True, math.nan, math.nan, u, 0.0
+    field = _filter_field(f_kind, u, prm, one_e, one_dt, one_out, one_status, one_trials,
+                          f_fb, f_ib, f_g, f_r, ist)
+    if not math.isfinite(field):
+        return False, field, field, math.nan, 0.0
+    e = field
+    clamped = 0.0
+    if e < prm[2]:
+        e = prm[2]
+        clamped = 1.0
+    elif e > prm[3]:
+        e = prm[3]
+        clamped = 1.0
+    if clamped:
+        ist[2] += 1
+    one_e[0] = e
+    forward_kernel(one_e, one_dt, one_out, t_fb, t_ib, t_g, t_r, no_keep, no_rows)
+    return True, field, e, one_out[0], clamped
+
+
+@njit(cache=True, nogil=True, inline='always')
 def _line_noise(line, ts):
     # s(t) of Sensor.noise: the 60 Hz fundamental and its harmonics (m).
     s = 0.0
@@ -134,8 +162,6 @@ def _block(ref, units, line, rod, prm, st, ist, out, ctl_kind, A, b, c, d, g, x,
     # parts' step() inlined, in their order of operations.  Returns the periods done.
     period = prm[0]
     white = prm[1]
-    e_min = prm[2]
-    e_max = prm[3]
     a00, a01, a10, a11, b0, b1 = rod[0], rod[1], rod[2], rod[3], rod[4], rod[5]
     ru, rv, y, p_last, f_last = st[0], st[1], st[2], st[3], st[4]
     step = ist[0]
@@ -154,29 +180,11 @@ def _block(ref, units, line, rod, prm, st, ist, out, ctl_kind, A, b, c, d, g, x,
         u = _command(ctl_kind, r - y, k, A, b, c, d, g, x, xn, prm[4], prm[5], ff, pi, ist)
         if not math.isfinite(u):
             break
-        clamped = 0.0
-        if f_kind == _FILTER_NONE:
-            field = math.nan
-            e = math.nan                    # the stage was driven by P, not a field
-            P = u
-        else:
-            field = _filter_field(f_kind, u, prm, one_e, one_dt, one_out, one_status,
-                                  one_trials, f_fb, f_ib, f_g, f_r, ist)
-            if not math.isfinite(field):
-                break
-            # Stage.advance: the amplifier's limits, then the truth's thermal step.
-            e = field
-            if e < e_min:
-                e = e_min
-                clamped = 1.0
-            elif e > e_max:
-                e = e_max
-                clamped = 1.0
-            if clamped:
-                ist[2] += 1
-            one_e[0] = e
-            forward_kernel(one_e, one_dt, one_out, t_fb, t_ib, t_g, t_r, no_keep, no_rows)
-            P = one_out[0]
+        ok, field, e, P, clamped = _polarization(
+            f_kind, u, prm, one_e, one_dt, one_out, one_status, one_trials, f_fb, f_ib, f_g,
+            f_r, t_fb, t_ib, t_g, t_r, no_keep, no_rows, ist)
+        if not ok:
+            break
         f_last = e
         out[0, k] = t
         out[1, k] = r
@@ -213,14 +221,22 @@ class CompiledPlan(NamedTuple):
     filter_kind: int
 
 
-def compiled_plan(stage: Stage, controller: Any, inverse_filter: Any) -> Optional[CompiledPlan]:
-    """Return how the compiled kernel runs this loop, or None when it does not cover it."""
+def stage_covered(stage: Stage, *, two_state: bool = True) -> bool:
+    """Return whether the kernels step this stage: thermal truth, no drift, no quantization.
+
+    ``two_state``: the lateral kernel's actuator must also be the two-state lumped rod
+    (the z loop's steps any linear actuator).
+    """
     actuator = getattr(stage, 'actuator', None)
     if type(stage) is not Stage or stage.drift.enabled or \
             not isinstance(stage.hysteresis, ThermalHysteresis) or \
-            getattr(actuator, 'scalar_coefficients', None) is None or \
             stage.sensor.params.quantization > 0:
-        return None
+        return False
+    return not two_state or getattr(actuator, 'scalar_coefficients', None) is not None
+
+
+def part_kinds(controller: Any, inverse_filter: Any) -> Optional[CompiledPlan]:
+    """Return the kernel kinds of a controller and a filter, or None when one is not covered."""
     if isinstance(controller, StateSpaceController):
         ctl = _CTL_STATE_SPACE
     elif isinstance(controller, PIController) and controller.gains.law in ('pi', 'p'):
@@ -243,6 +259,72 @@ def compiled_plan(stage: Stage, controller: Any, inverse_filter: Any) -> Optiona
     return CompiledPlan(ctl, kind)
 
 
+def compiled_plan(stage: Stage, controller: Any, inverse_filter: Any) -> Optional[CompiledPlan]:
+    """Return how the compiled kernel runs this loop, or None when it does not cover it."""
+    if not stage_covered(stage):
+        return None
+    return part_kinds(controller, inverse_filter)
+
+
+class PackedParts(NamedTuple):
+    """A controller's and a filter's state and constants as the kernels take them."""
+
+    controller: tuple       # (A, b, c, d, g, x, xn) of a state-space law, else empty
+    u_limits: tuple
+    feed_forward: np.ndarray
+    feed_forward_at: int
+    pi: np.ndarray          # [K_c, dt, T_i, u_min, u_max, e0, u0, integral, output]
+    filter_arrays: tuple
+    inverse: tuple          # (e_lo, e_hi, p_tol, e_tol) of the model's inverse
+    filter_limits: tuple    # (E_min, E_max, P_max)
+
+
+def pack_parts(plan: CompiledPlan, controller: Any, inverse_filter: Any,
+               truth: Any) -> PackedParts:
+    """Return the kernels' view of the controller and filter of ``plan``.
+
+    ``truth`` (the stage's thermal kernel view) stands in for the filter's arrays
+    where the kernel does not read them but needs arrays of their types.
+    """
+    empty = np.zeros(0)
+    ss: tuple = (np.zeros((0, 0)), empty, empty, 0.0, empty, empty, empty)
+    u_lim = (-np.inf, np.inf)
+    ff, ff_pos, pi = empty, 0, empty
+    if plan.controller_kind == _CTL_STATE_SPACE:
+        A, b, c, d, g, x, xn = controller.kernel_arrays()
+        ss = (A, b, c, float(d), g, x, xn)
+        u_lim = (controller.u_min, controller.u_max)
+    elif plan.controller_kind == _CTL_FEED_FORWARD:
+        ff, ff_pos = controller.kernel_values()
+    else:
+        gains = controller.gains
+        pi = np.array([gains.Kc, controller.dt, gains.Ti, gains.u_min, gains.u_max, gains.e0,
+                       gains.u0, controller.integral, controller.output])
+    if plan.filter_kind == _FILTER_MODEL:
+        view = inverse_filter.thermal_kernel_view()
+        f_arrays = (view.fb, view.ib, view.g_tab, view.r_tab)
+        inverse = (view.e_lo, view.e_hi, view.p_tol, view.e_tol)
+    else:
+        f_arrays = tuple(truth[:4])
+        inverse = (0.0, 0.0, 0.0, 0.0)
+    f_lim = (inverse_filter.E_min, inverse_filter.E_max, inverse_filter.P_max) \
+        if inverse_filter is not None else (0.0, 0.0, 1.0)
+    return PackedParts(ss, u_lim, ff, ff_pos, pi, f_arrays, inverse, f_lim)
+
+
+def commit_parts(plan: CompiledPlan, controller: Any, inverse_filter: Any, packed: PackedParts,
+                 ist: np.ndarray) -> None:
+    """Write back what a kernel block did to the controller and filter (``ist`` its counters)."""
+    if plan.controller_kind == _CTL_FEED_FORWARD:
+        controller.kernel_advance(int(ist[4]) - packed.feed_forward_at)
+    else:
+        controller.saturated_steps += int(ist[3])
+    if packed.pi.size:
+        controller.integral, controller.output = float(packed.pi[7]), float(packed.pi[8])
+    if inverse_filter is not None:
+        inverse_filter.clamp_count += int(ist[5])
+
+
 def run_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_filter: Any,
                  reference: np.ndarray, out: np.ndarray) -> int:
     """Run ``reference.size`` periods into ``out`` (rows :data:`ROWS`); return the periods done.
@@ -257,51 +339,27 @@ def run_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_filt
     truth = hysteresis.kernel_view()
     rod = np.array(stage.actuator.scalar_coefficients)
     limits = stage.limits
-    u_lim = (-np.inf, np.inf)
-    empty = np.zeros(0)
-    A, b, c, d, g, x, xn = np.zeros((0, 0)), empty, empty, 0.0, empty, empty, empty
-    ff, ff_pos, pi = empty, 0, empty
-    if plan.controller_kind == _CTL_STATE_SPACE:
-        A, b, c, d, g, x, xn = controller.kernel_arrays()
-        u_lim = (controller.u_min, controller.u_max)
-    elif plan.controller_kind == _CTL_FEED_FORWARD:
-        ff, ff_pos = controller.kernel_values()
+    packed = pack_parts(plan, controller, inverse_filter, truth)
+    if plan.controller_kind == _CTL_FEED_FORWARD:
         # The kernel does not check bounds: past the commands, the Python loop raises.
-        n = min(n, ff.size - ff_pos)
-    else:
-        gains = controller.gains
-        pi = np.array([gains.Kc, controller.dt, gains.Ti, gains.u_min, gains.u_max, gains.e0,
-                       gains.u0, controller.integral, controller.output])
-    if plan.filter_kind == _FILTER_MODEL:
-        view = inverse_filter.thermal_kernel_view()
-        f_arrays = (view.fb, view.ib, view.g_tab, view.r_tab)
-        inverse = (view.e_lo, view.e_hi, view.p_tol, view.e_tol)
-    else:
-        f_arrays = truth[:4]      # not read: the kernel needs arrays of these types
-        inverse = (0.0, 0.0, 0.0, 0.0)
-    f_lim = (inverse_filter.E_min, inverse_filter.E_max, inverse_filter.P_max) \
-        if inverse_filter is not None else (0.0, 0.0, 1.0)
+        n = min(n, packed.feed_forward.size - packed.feed_forward_at)
     units = sensor.upcoming_units(n)
-    prm = np.array((stage.period, sensor.white_scale, limits.E_min, limits.E_max) + u_lim +
-                   f_lim + inverse)
+    prm = np.array((stage.period, sensor.white_scale, limits.E_min, limits.E_max) +
+                   packed.u_limits + packed.filter_limits + packed.inverse)
     act = stage.actuator
     st = np.array([act.displacement, act.velocity, stage.measurement, stage.polarization,
                    stage.field])
-    ist = np.array([stage.step_index, int(round(stage.period * 1e9)), 0, 0, ff_pos, 0],
-                   dtype=np.int64)
+    ist = np.array([stage.step_index, int(round(stage.period * 1e9)), 0, 0,
+                    packed.feed_forward_at, 0], dtype=np.int64)
+    A, b, c, d, g, x, xn = packed.controller
+    f_fb, f_ib, f_g, f_r = packed.filter_arrays
     done = _block(np.ascontiguousarray(reference[:n], dtype=float), units, sensor.line_components,
-                  rod, prm, st, ist, out, plan.controller_kind, A, b, c, float(d), g, x, xn, ff,
-                  pi, truth.fb, truth.ib, truth.g_tab, truth.r_tab, plan.filter_kind, *f_arrays)
+                  rod, prm, st, ist, out, plan.controller_kind, A, b, c, d, g, x, xn,
+                  packed.feed_forward, packed.pi, truth.fb, truth.ib, truth.g_tab, truth.r_tab,
+                  plan.filter_kind, f_fb, f_ib, f_g, f_r)
     sensor.skip_units(done)
     act.state = st[:2]
     stage.commit_steps(done, polarization=st[3], field=st[4], measurement=st[2],
                        clamped=int(ist[2]))
-    if plan.controller_kind == _CTL_FEED_FORWARD:
-        controller.kernel_advance(int(ist[4]) - ff_pos)
-    else:
-        controller.saturated_steps += int(ist[3])
-    if pi.size:
-        controller.integral, controller.output = float(pi[7]), float(pi[8])
-    if inverse_filter is not None:
-        inverse_filter.clamp_count += int(ist[5])
+    commit_parts(plan, controller, inverse_filter, packed, ist)
     return int(done)

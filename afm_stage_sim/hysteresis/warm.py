@@ -54,6 +54,8 @@ def warm_hysteresis_kernels() -> float:
     from afm_stage_sim.plant.highpass import butterworth_highpass_sos, sosfilt
     sos = butterworth_highpass_sos(2, 150.0, 1e4)
     sosfilt(sos, field, np.zeros((sos.shape[0], 2)))
+    from afm_stage_sim.plant.rod import lifted_product
+    lifted_product(np.eye(2, 3), np.zeros(2), 1.0, np.zeros(2))
     return time.perf_counter() - start
 
 

@@ -27,12 +27,30 @@ from dataclasses import dataclass, replace
 from typing import Optional, Tuple
 
 import numpy as np
+from numba import njit
 
 from afm_stage_sim._validation import as_nonnegative_float, as_positive_float
 from afm_stage_sim.errors import ModelError
 
 __all__ = ['RodParameters', 'complete_rod_matrices', 'lumped_rod_matrices', 'step_matrices',
-           'first_order_system', 'LinearActuator', 'Rod', 'INTEGRATORS']
+           'first_order_system', 'LinearActuator', 'Rod', 'INTEGRATORS', 'lifted_product']
+
+
+@njit(cache=True, nogil=True)
+def lifted_product(lifted: np.ndarray, y: np.ndarray, P: float, out: np.ndarray) -> None:
+    """Set ``out = [A_d B_d] [y; P]``, each row summed from ``B_d P`` on in index order.
+
+    One summation order for every caller -- :meth:`LinearActuator.step` and the z loop
+    compiled whole (:mod:`afm_controllers.scan.z_kernel`) -- so both give the same
+    state bit for bit, as BLAS, whose order depends on the CPU, would not.
+    """
+    n = y.size
+    for i in range(n):
+        acc = lifted[i, n] * P
+        for j in range(n):
+            acc += lifted[i, j] * y[j]
+        out[i] = acc
+
 
 #: Time-stepping rules: (3.60)-(3.62) and (3.67)-(3.68).
 INTEGRATORS = ('trapezoid', 'backward_euler')
@@ -212,11 +230,9 @@ class LinearActuator:
         self._scalar = A.shape[0] == 2
         self._coeffs = (float(A_d[0, 0]), float(A_d[0, 1]), float(A_d[1, 0]), float(A_d[1, 1]),
                         float(B_d[0]), float(B_d[1]))
-        # One product per period, y <- [A_d B_d] [y; P], into a buffer: a third
-        # less than ``A_d @ y + B_d * P`` (two temporaries) at the shell's size.
+        # One product per period, y <- [A_d B_d] [y; P], into a buffer.
         self._lifted = np.ascontiguousarray(np.hstack([A_d, B_d[:, None]]))
-        self._augmented = np.zeros(A.shape[0] + 1)     # [y; P]
-        self._y = self._augmented[:-1]                 # a view
+        self._y = np.zeros(A.shape[0])
         self._next = np.zeros(A.shape[0])
         self._u = 0.0
         self._v = 0.0
@@ -229,6 +245,16 @@ class LinearActuator:
         :meth:`step` computes, for a compiled loop that steps it itself.
         """
         return self._coeffs if self._scalar else None
+
+    @property
+    def lifted_step(self) -> np.ndarray:
+        """Return ``[A_d B_d]``: one period's step ``y <- A_d y + B_d P`` (a copy)."""
+        return self._lifted.copy()
+
+    @property
+    def tip_index(self) -> int:
+        """Return the index in the state of the displacement the stage measures."""
+        return self._tip
 
     @property
     def state(self) -> np.ndarray:
@@ -257,9 +283,8 @@ class LinearActuator:
             self._u = a00 * u + a01 * v + b0 * polarization
             self._v = a10 * u + a11 * v + b1 * polarization
             return self._u
-        augmented, y = self._augmented, self._next
-        augmented[-1] = polarization
-        np.dot(self._lifted, augmented, out=y)
+        y = self._next
+        lifted_product(self._lifted, self._y, float(polarization), y)
         self._y[:] = y
         self._u = float(y[self._tip])
         self._v = float(y[self._tip_velocity])
