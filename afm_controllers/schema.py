@@ -55,7 +55,8 @@ WATCH_PARAMETER = _P('watch.timeout', 2.0, 'wall seconds without its per-step in
 VERDICTS = ('describing_function', 'frozen_gain')
 
 #: Controller parameters that are not part of its design (no redesign, no new cache key).
-NOT_DESIGN = (WATCH_PARAMETER.name, 'design.verdict', 'design.filter_node')
+NOT_DESIGN = (WATCH_PARAMETER.name, 'design.verdict', 'design.filter_node',
+              'controller.error_sign')
 
 CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     WATCH_PARAMETER,
@@ -72,6 +73,9 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        low=-10.0, high=10.0),
     _P('controller.u_min', -0.37, 'lowest command, C/m^2', read_only=False, low=-10.0,
        high=10.0),
+    _P('controller.error_sign', 1, 'the error is error_sign (r_k - y_k): 1 for a stage\'s '
+       'position; -1 where the measurement falls as the command rises (the cantilever\'s '
+       'deflection over the z tube: e = d - delta_sp), dimensionless', low=-1, high=1),
     _P('controller.u_max', 0.37, 'highest command, C/m^2', read_only=False, low=-10.0,
        high=10.0),
     _P('weights.Ws.order', _W.Ws.order, 'W_s Chebyshev band-pass order (even)',

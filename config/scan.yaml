@@ -1,7 +1,9 @@
 # The virtual AFM scan: the scanner and both lateral axes, each the closed loop of
 # config/closed_loop.yaml (thermal truth, H-infinity, identified model filter), each
-# stage's sensor with its own seed.  Read by the nodes (--params-file; the axes run in
-# the /x and /y namespaces) and by `afm-scan` alike.
+# stage's sensor with its own seed; and the z axis of contact mode, used with
+# scan.z_loop: true (afm-scan --z-loop): the tube with its own truth, filter and PI
+# holding the cantilever's deflection.  Read by the nodes (--params-file; the axes run
+# in the /x, /y and /z namespaces) and by `afm-scan` alike.
 scanner:
   ros__parameters:
     sample:
@@ -27,6 +29,14 @@ scanner:
       seed: 7
     image:
       placement: reference      # reference | sensor
+      # (the z loop: scan.z_loop: true, or afm-scan --z-loop)
+    cantilever:
+      spring_constant: 0.2      # N/m
+      setpoint: 50.0e-9         # m of deflection held (10 nN)
+      approach: 0.0             # m: the cantilever base above the sample's zero, tube at rest
+      adhesion: 0.0             # N: pull-off force
+      noise_rms: 0.05e-9        # m: the optical lever's noise
+      seed: 11
 x:
   stage_sim:
     ros__parameters:
@@ -126,6 +136,52 @@ y:
         # model; afm_controllers.design.margins).  A live redesign that does not cover it is
         # refused.  Through the linear filter the span is [0.229, 6.93].
         gain_span: [0.822, 1.0]
+  inverse_filter:
+    ros__parameters:
+      filter:
+        type: model               # model | linear | none
+        # Identified from open-loop runs of the truth stage above at three rates
+        # (`make filter-model`): general densities with thermal activation, N = 24 --
+        # not the truth's own density family, grid or parameters.  The thesis's
+        # rate-independent PZT5H fit: config/filter_lognormal_n48.yaml.
+        model_params: filter_thermal_n24.yaml   # relative to this file
+z:
+  stage_sim:
+    ros__parameters:
+      mode: lockstep
+      actuator: shell             # the tube: the cylindrical z-shell (shell.*)
+      control_period: 1.0e-4      # s
+      sensor:
+        line_amplitude: 2.0e-10   # m, 60 Hz noise s of the tube's height sensor
+        noise_rms: 1.0e-10        # m, noise n above 150 Hz
+        seed: 3
+      watchdog:
+        timeout: 5.0              # s of wall time
+      hysteresis:                 # the same PZT as x and y
+        density: lognormal_normal
+        eta: 1.03e7
+        P_R: 1.0
+        Ec_bar: 7.58e5
+        c: 0.239
+        b: 2.98e10
+        C: 1.42e-12
+        N_i: 80
+        N_j: 80
+        Ec_max: 4.0e6
+        Ee_max: 6.0e5
+        thermal:
+          enabled: true
+          beta: 0.005             # C/m^2
+          tau: 1.0e-3             # s
+  controller:
+    ros__parameters:
+      controller:
+        type: pi                  # pi | h2 | hinf
+        error_sign: -1            # e = deflection - setpoint: a step up retracts the tube
+        # The tube's first resonance (4.1 kHz, 7.7 x its static gain) bounds the loop:
+        # gain margin 3.8 dB, integral gain K_c/T_i g = 1280 /s (docs/scan.md).
+        Kc: 200.0                 # C/m^2 per m
+        Ti: 1.7e-5                # s
   inverse_filter:
     ros__parameters:
       filter:

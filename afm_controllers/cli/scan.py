@@ -5,6 +5,10 @@ sample with both lateral axes (each the closed loop of its sections; ``--control
 none`` drives them open loop through the filter alone) and writes ``DIR/scan.gwy``
 (every channel with its physical size and units; channel 0 ``Height (trace)``), PNGs of
 the trace, retrace and position-error images, ``metrics.json`` and ``report.md``.
+``--z-loop`` closes the z loop of contact mode (the ``/z`` sections and
+``cantilever.*``): the heights are then the z loop's, with the z sensor's heights and
+the deflection error as further channels, the step metrics, and the contact lost
+counted and said.
 ``--bag B`` forms the same image from a recorded scan instead (``launch_scan.sh``).
 Sizes in m.  Exit 0; 2 on bad input, with one line; 130 on Ctrl-C, after writing the
 lines done.
@@ -47,6 +51,8 @@ def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
             raise ScanError(f'--size takes X [Y] in m, got {len(args.size)} values')
     if args.offset is not None:
         out['scan.offset_x'], out['scan.offset_y'] = args.offset
+    if getattr(args, 'z_loop', False):
+        out['scan.z_loop'] = True
     for flag, name in (('lines', 'scan.lines'), ('pixels', 'scan.pixels'),
                        ('line_rate', 'scan.line_rate')):
         if getattr(args, flag) is not None:
@@ -67,7 +73,8 @@ def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
 def _meta(setup: Any, args: argparse.Namespace, loops: Dict[str, str]) -> Dict[str, str]:
     r = setup.raster
     ox, oy = setup.offset
-    return {'Sample': setup.sample.describe(),
+    lever = {'Cantilever': setup.cantilever().describe()} if setup.z_loop else {}
+    return {**lever, 'Sample': setup.sample.describe(),
             'Scan': f'{r.size_x * 1e6:g} x {r.size_y * 1e6:g} um at ({ox * 1e6:g}, '
                     f'{oy * 1e6:g}) um on the sample',
             'Raster': f'{r.pixels} px x {r.lines} lines, {r.line_rate:g} lines/s, '
@@ -85,6 +92,10 @@ def _loops(setup: Any) -> Dict[str, str]:
             setup.controller or sec['controller'].get('controller.type', 'pi'))
         filt = setup.filter_kind or sec['inverse_filter'].get('filter.type', 'model')
         out[axis] = f'{law} / {filt}'
+    if setup.z is not None:
+        law = setup.z_controller or setup.z['controller'].get('controller.type', 'pi')
+        filt = setup.z_filter or setup.z['inverse_filter'].get('filter.type', 'model')
+        out['z'] = f'{law} / {filt}'
     return out
 
 
@@ -109,6 +120,13 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='both axes\' controller.type; none: open loop through the filter')
     parser.add_argument('--filter', choices=('model', 'linear', 'none'),
                         help='both axes\' filter.type')
+    parser.add_argument('--z-loop', action='store_true',
+                        help='close the z loop of contact mode (scan.z_loop: the /z sections '
+                        'and cantilever.*)')
+    parser.add_argument('--z-controller', choices=('pi', 'p', 'h2', 'hinf'),
+                        help='the z axis\'s controller.type (with --z-loop)')
+    parser.add_argument('--z-filter', choices=('model', 'linear', 'none'),
+                        help='the z axis\'s filter.type (with --z-loop)')
     parser.add_argument('--output', help='output folder (required but with --graph-params)')
     parser.add_argument('--force', action='store_true', help='overwrite the output files')
     parser.add_argument('--workers', type=int, default=2,
@@ -121,7 +139,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     if not args.output and not args.graph_params:
         parser.error('give --output DIR (or --graph-params FILE)')
-    from afm_controllers.scan.engine import run_scan, scan_metrics
+    from afm_controllers.scan.engine import check_travel, check_z_reach, run_scan, scan_metrics
     from afm_controllers.scan.output import prepare_folder, write_outputs
     from afm_controllers.scan.schema import load_scan
     from afm_stage_sim.io.paths import resolve_path
@@ -130,7 +148,10 @@ def main(argv: Optional[List[str]] = None) -> int:
             raise ScanError(f'--workers must be >= 1, got {args.workers}')
         overrides = parse_overrides(args)
         setup = load_scan(resolve_path(args.params), overrides=overrides,
-                          controller=args.controller, filter_kind=args.filter)
+                          controller=args.controller, filter_kind=args.filter,
+                          z_controller=args.z_controller, z_filter=args.z_filter)
+        check_travel(setup)
+        check_z_reach(setup)
         if args.graph_params:
             return _write_graph_params(args.graph_params, setup, force=args.force)
         prepare_folder(args.output, force=args.force)
@@ -158,6 +179,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'afm-scan: error: {err}', file=sys.stderr)
         return 2
     done = run.images.lines_done
+    if run.images.z_loop:
+        print(_z_line(metrics), file=sys.stderr if metrics.get('free_intervals') else sys.stdout)
     print(f'afm-scan: {done} of {setup.raster.lines} lines in {wall:.1f} s; '
           f'x features {_nm(metrics.get("x_feature_error_max_m"))} max from the truth, '
           f'trace-retrace {_nm(metrics.get("trace_retrace_offset_m"))}, height RMS error '
@@ -178,6 +201,24 @@ def _write_graph_params(path: str, setup: Any, *, force: bool) -> int:
     r = setup.raster
     print(f'{r.steps * r.period_ns * 1e-9!r}')
     return 0
+
+
+def _z_line(metrics: Dict[str, Any]) -> str:
+    """Return the z loop's summary: step height, edges and the contact lost, said plainly."""
+    line = (f'afm-scan: z loop: step height {_nm(metrics.get("step_height_m"))} '
+            f'({_pct(metrics.get("step_height_error_pct"))} from the sample), edges '
+            f'{_nm(metrics.get("edge_width_up_m"))} up / '
+            f'{_nm(metrics.get("edge_width_down_m"))} down (10-90%)')
+    intervals = int(metrics.get('free_intervals') or 0)
+    if not intervals:
+        return line + '; the tip stayed in contact'
+    return (line + f'; WARNING: the tip lost contact {intervals} times ('
+            f'{metrics.get("free_steps")} steps), parachuting up to '
+            f'{_nm(metrics.get("parachuting_max_m"))} after steps down')
+
+
+def _pct(value: Any) -> str:
+    return f'{value:+.2f} %' if isinstance(value, float) and np.isfinite(value) else '-'
 
 
 def _nm(value: Any) -> str:

@@ -15,6 +15,11 @@ Without coupling the axes do not interact (the coupling acts at the tip,
 block of lines at a time; the image is formed from each block as it arrives, so a scan
 stopped early keeps the lines done.  ``workers=1`` runs both in this process: the same
 numbers.
+
+With ``scan.z_loop`` the z loop of contact mode (:mod:`afm_controllers.scan.z_loop`)
+runs in this process on each block the lateral axes return -- the heights under the
+tip are known only then -- while they run the next one: on two cores the three loops
+take about what two take one after the other.
 """
 
 from __future__ import annotations
@@ -31,11 +36,11 @@ from afm_controllers.errors import ControllerError, ScanError
 from afm_controllers.loop.loop import check_engine, run_closed_loop
 from afm_controllers.scan.imaging import ScanImages
 from afm_controllers.scan.raster import Raster
-from afm_controllers.scan.schema import AXES, ScanSetup
+from afm_controllers.scan.schema import AXES, Z_AXIS, ScanSetup
 from afm_stage_sim.errors import AfmStageError
 
 __all__ = ['ArrayReference', 'FeedForward', 'AxisLoop', 'ScanRun', 'run_scan', 'scan_metrics',
-           'axis_travel', 'check_travel']
+           'axis_travel', 'check_travel', 'check_z_reach', 'height_range']
 
 
 class ArrayReference:
@@ -104,6 +109,35 @@ def check_travel(setup: ScanSetup) -> None:
                 f'{want[1] * 1e6:.2f} um; its travel is {low * 1e6:.2f} to {high * 1e6:.2f} um '
                 '(controller.u_min/u_max times the actuator\'s static gain): a smaller scan '
                 f'or scan.centre_{axis} nearer the travel\'s middle')
+
+
+def height_range(setup: ScanSetup) -> tuple:
+    """Return the lowest and highest sample heights (m) over the area the scan commands."""
+    x0, x1, y0, y1 = setup.raster.sample_span(setup.offset)
+    heights = setup.sample.render(np.linspace(x0, x1, 512), np.linspace(y0, y1, 256))
+    return float(np.min(heights)), float(np.max(heights))
+
+
+def check_z_reach(setup: ScanSetup) -> None:
+    """Refuse a z loop whose tube cannot hold the setpoint over the sample's heights.
+
+    In contact at the setpoint the tube is at ``z = h - z_a - delta_sp``
+    (:mod:`afm_controllers.scan.contact`) for every height ``h`` scanned.
+    """
+    if setup.z is None:
+        return
+    lever = setup.cantilever()
+    low, high = axis_travel(setup.z)
+    h_low, h_high = height_range(setup)
+    need = (h_low - lever.approach - lever.setpoint, h_high - lever.approach - lever.setpoint)
+    if need[0] < low or need[1] > high:
+        raise ScanError(
+            f'the tube cannot hold the setpoint over this sample: it needs z from '
+            f'{need[0] * 1e6:.3f} to {need[1] * 1e6:.3f} um (heights minus '
+            'cantilever.approach and cantilever.setpoint); its travel is '
+            f'{low * 1e6:.3f} to {high * 1e6:.3f} um: set cantilever.approach within '
+            f'[{(h_high - lever.setpoint - high) * 1e6:.3f}, '
+            f'{(h_low - lever.setpoint - low) * 1e6:.3f}] um')
 
 
 def _parts(axis: str, setup: ScanSetup) -> Any:
@@ -219,6 +253,31 @@ class ScanRun:
     clamped_steps: Dict[str, int]
     steps: int
     interrupted: bool
+    #: With the z loop: ``free_steps`` and ``free_intervals`` while imaging (lost contact).
+    contact: Optional[Dict[str, int]] = None
+
+
+class ContactCount:
+    """Count the imaging steps the tip was free and the times it lost contact."""
+
+    def __init__(self) -> None:
+        """Start with no step seen (the tip counts as in contact before the first)."""
+        self.free_steps = 0
+        self.free_intervals = 0
+        self._was_free = False
+
+    def add(self, free: np.ndarray, imaging: np.ndarray) -> None:
+        """Count a block's steps: ``free`` 1 where out of contact, ``imaging`` in a line."""
+        lost = (np.asarray(free) > 0.5) & np.asarray(imaging, dtype=bool)
+        if lost.size:
+            starts = lost & ~np.concatenate([[self._was_free], lost[:-1]])
+            self.free_intervals += int(np.count_nonzero(starts))
+            self.free_steps += int(np.count_nonzero(lost))
+            self._was_free = bool(lost[-1])
+
+    def as_dict(self) -> Dict[str, int]:
+        """Return the counts, as ``metrics.json`` names them."""
+        return {'free_steps': self.free_steps, 'free_intervals': self.free_intervals}
 
 
 def _blocks(raster: Raster, lines_per_block: int) -> List[int]:
@@ -246,35 +305,53 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
     A ``KeyboardInterrupt`` during the scan ends it after the lines done: the
     returned run says ``interrupted`` and holds their image.
     """
+    from afm_controllers.scan.z_loop import ZLoop
     check_engine(engine)
     check_travel(setup)
+    check_z_reach(setup)
     r = setup.raster
     k_all = np.arange(r.steps, dtype=np.int64)
     refs = dict(zip(AXES, r.references(k_all)))
     acc = setup.accumulator()
+    z = ZLoop(setup.z, setup.cantilever(), controller=setup.z_controller,
+              filter_kind=setup.z_filter, engine=engine) if setup.z is not None else None
+    counts = ContactCount()
     loops: Dict[str, Any]
     if workers >= 2:
         loops = {axis: _Remote(axis, setup, refs[axis], engine) for axis in AXES}
     else:
         loops = {axis: AxisLoop(axis, setup, refs[axis], engine=engine) for axis in AXES}
-    clamped = dict.fromkeys(AXES, 0)
+    clamped = dict.fromkeys(AXES + ((Z_AXIS,) if z else ()), 0)
     lines_per_block = max(1, int(block_steps // r.steps_per_line))
     start, lines_done, interrupted = 0, 0, False
+    ends = _blocks(r, lines_per_block)
     try:
         reports = {axis: (loop.ready() if workers >= 2 else loop.report)
                    for axis, loop in loops.items()}
-        for end in _blocks(r, lines_per_block):
+        if z is not None:
+            reports[Z_AXIS] = z.report
+        if workers >= 2:
+            for loop in loops.values():
+                loop.send(ends[0])
+        for i, end in enumerate(ends):
             n = end - start
             if workers >= 2:
-                for loop in loops.values():
-                    loop.send(n)
                 out = {axis: loop.result() for axis, loop in loops.items()}
+                if i + 1 < len(ends):       # the next block runs while this one is imaged
+                    for loop in loops.values():
+                        loop.send(ends[i + 1] - end)
             else:
                 out = {axis: loop.run(n) for axis, loop in loops.items()}
             k = k_all[start:end]
+            z_values = None
+            if z is not None:
+                z_run = z.run(acc.surface(out['x']['displacement'], out['y']['displacement']))
+                z_values = z.images_of(z_run)
+                clamped[Z_AXIS] += int(np.count_nonzero(z_run['clamped']))
+                counts.add(z_run['free'], r.phase(k)[0] >= 0)
             acc.add(k, refs['x'][start:end], refs['y'][start:end],
                     out['x']['measurement'], out['y']['measurement'],
-                    out['x']['displacement'], out['y']['displacement'])
+                    out['x']['displacement'], out['y']['displacement'], z=z_values)
             for axis in AXES:
                 clamped[axis] += int(np.count_nonzero(out[axis]['clamped']))
             start = end
@@ -290,7 +367,8 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
         if workers >= 2:
             for loop in loops.values():
                 loop.close(wait=not interrupted)
-    return ScanRun(acc.images(lines_done), reports, clamped, start, interrupted)
+    return ScanRun(acc.images(lines_done), reports, clamped, start, interrupted,
+                   counts.as_dict() if z is not None else None)
 
 
 def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
@@ -310,6 +388,17 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
     # periodic sample's features are matched to the wrong ones.
     worst = max(out['x_position_error_max_m'], out['y_position_error_max_m'])
     out['features_reliable'] = bool(pitch is None or worst < 0.4 * pitch)
+    if im.z_loop:
+        from afm_controllers.scan.z_metrics import z_metrics
+        dx = setup.raster.pixel_size[0]
+        out.update(z_metrics(im.height_trace, im.truth, dx, im.free_trace))
+        # The z sensor's image: what a closed-loop instrument shows of the same steps.
+        assert im.height_sensor_trace is not None
+        sensor = z_metrics(im.height_sensor_trace, im.truth, dx)
+        out['z_sensor_step_height_m'] = sensor['step_height_m']
+        out['z_sensor_step_height_error_pct'] = sensor['step_height_error_pct']
+        out['z_clamped_steps'] = run.clamped_steps.get(Z_AXIS, 0)
+        out.update(run.contact or {})
     out.update(lines_done=im.lines_done, lines=setup.raster.lines,
                empty_pixels=im.empty_pixels, off_sample_steps=im.off_sample_steps,
                steps=run.steps, interrupted=run.interrupted)

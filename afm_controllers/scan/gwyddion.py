@@ -7,6 +7,8 @@ Gwyddion (the analysis tool of our users) expects, and :func:`write_gwy` writes:
   corner, all in metres with ``si_unit_xy = "m"``; ``si_unit_z`` the values' base SI
   unit (``m`` for heights and position errors), never a prefixed one;
 * row 0 at the top, ``y`` growing downward; the scan's first line is row 0;
+* a channel's mask (Gwyddion's red overlay, 1 where set) at ``/N/mask``, a field of
+  the channel's shape and size with no z unit;
 * the acquisition parameters as strings in the ``/N/meta`` container (Gwyddion's
   "Metadata" browser), and channel 0 visible on opening.
 
@@ -35,11 +37,16 @@ SAMPLE_FILE_TYPES = ('.gwy', '.gsf', '.npy', '.png')
 
 @dataclass(frozen=True)
 class Channel:
-    """One image channel: title, values ``(rows, columns)`` and their SI unit."""
+    """One image channel: title, values ``(rows, columns)``, their SI unit and a mask.
+
+    ``mask`` (optional, the values' shape): 1 where a pixel is marked (the z loop marks
+    where the tip lost contact), 0 elsewhere.
+    """
 
     title: str
     values: np.ndarray
     unit: str = 'm'
+    mask: Optional[np.ndarray] = None
 
 
 def write_gwy(path: str, channels: Sequence[Channel], *, xreal: float, yreal: float,
@@ -61,6 +68,15 @@ def write_gwy(path: str, channels: Sequence[Channel], *, xreal: float, yreal: fl
                                                xoff=float(xoff), yoff=float(yoff),
                                                si_unit_xy='m', si_unit_z=channel.unit)
         container[f'/{n}/data/title'] = channel.title
+        if channel.mask is not None:
+            mask = np.ascontiguousarray(channel.mask, dtype=np.float64)
+            if mask.shape != shape:
+                raise ScanError(f'the mask of {channel.title!r} has shape {mask.shape}, '
+                                f'not {shape}')
+            container[f'/{n}/mask'] = GwyDataField(mask, xreal=float(xreal),
+                                                   yreal=float(yreal), xoff=float(xoff),
+                                                   yoff=float(yoff), si_unit_xy='m',
+                                                   si_unit_z='')
         container[f'/{n}/base/palette'] = 'Gwyddion.net'
         if meta:
             container[f'/{n}/meta'] = GwyContainer({k: str(v) for k, v in meta.items()})
@@ -85,11 +101,15 @@ def _load(path: str):
 
 
 def read_gwy(path: str) -> List[Channel]:
-    """Return every data field of a ``.gwy`` file as channels (title, values, z unit)."""
+    """Return every data field of a ``.gwy`` file as channels (title, values, unit, mask)."""
     container, fields = _load(path)
-    return [Channel(str(container.get(f'{key}/title', key)), np.array(field.data),
-                    field.si_unit_z.unitstr if field.si_unit_z is not None else '')
-            for key, field in fields.items()]
+    out = []
+    for key, field in fields.items():
+        mask = container.get(key.replace('/data', '/mask'))
+        out.append(Channel(str(container.get(f'{key}/title', key)), np.array(field.data),
+                           field.si_unit_z.unitstr if field.si_unit_z is not None else '',
+                           np.array(mask.data) if mask is not None else None))
+    return out
 
 
 def _field_of(path: str, channel: str):

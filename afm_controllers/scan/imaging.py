@@ -20,12 +20,21 @@ which every metric is measured against, is formed the same way from 16 readings 
 evenly across each pixel at its row's centre.  The position-error
 images hold the mean of ``believed - true`` position over the same readings.  Readings
 in the overscan and the lead-in are not imaged.
+
+With the z loop closed (:mod:`afm_controllers.scan.z_loop`) the height is not read
+directly: the z loop's outputs are imaged instead, each step's
+(:data:`Z_QUANTITIES`): ``height`` the z command through the tube's static gain plus
+``z_a + delta_sp`` (what an ordinary instrument shows), ``height_sensor`` the tube's
+sensor plus the same (a closed-loop instrument's), ``deflection`` the lever's reading
+minus the setpoint (the error image) and ``free`` 1 where the tip was out of contact
+(each pixel the fraction of its readings: the height channels' mask marks pixels
+free for half of them or more).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List, Tuple
+from typing import Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
 
@@ -34,11 +43,13 @@ from afm_controllers.scan.gwyddion import Channel
 from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.samples import Sample
 
-__all__ = ['PLACEMENTS', 'ImageAccumulator', 'ScanImages', 'fill_empty']
+__all__ = ['PLACEMENTS', 'Z_QUANTITIES', 'ImageAccumulator', 'ScanImages', 'fill_empty']
 
 PLACEMENTS = ('reference', 'sensor')
 #: The per-pixel quantities accumulated, each for the trace and the retrace.
 _QUANTITIES = ('height', 'x_error', 'y_error')
+#: The z loop's per-step quantities imaged besides (``height`` replaces the reading).
+Z_QUANTITIES = ('height', 'height_sensor', 'deflection', 'free')
 #: Readings per pixel of the undistorted image.
 _SUBSAMPLES = 16
 
@@ -70,6 +81,17 @@ class ScanImages:
     empty_pixels: int
     off_sample_steps: int
     lines_done: int
+    height_sensor_trace: Optional[np.ndarray] = None
+    height_sensor_retrace: Optional[np.ndarray] = None
+    deflection_trace: Optional[np.ndarray] = None
+    deflection_retrace: Optional[np.ndarray] = None
+    free_trace: Optional[np.ndarray] = None
+    free_retrace: Optional[np.ndarray] = None
+
+    @property
+    def z_loop(self) -> bool:
+        """Return whether the heights are the z loop's (contact mode), not read directly."""
+        return self.deflection_trace is not None
 
     @property
     def size(self) -> Tuple[float, float]:
@@ -77,10 +99,32 @@ class ScanImages:
         dx, dy = self.raster.pixel_size
         return self.raster.size_x, self.lines_done * dy
 
+    def lost_contact(self, trace: bool = True) -> Optional[np.ndarray]:
+        """Return the mask of pixels the tip was free for half their readings or more."""
+        free = self.free_trace if trace else self.free_retrace
+        return None if free is None else (free >= 0.5).astype(float)
+
     def channels(self) -> List[Channel]:
-        """Return the channels in file order; channel 0 is the trace height."""
-        return [Channel('Height (trace)', self.height_trace),
-                Channel('Height (retrace)', self.height_retrace),
+        """Return the channels in file order; channel 0 is the trace height.
+
+        With the z loop the heights are the z command's, masked where contact was lost,
+        followed by the z sensor's heights and the deflection error.
+        """
+        if not self.z_loop:
+            heights = [Channel('Height (trace)', self.height_trace),
+                       Channel('Height (retrace)', self.height_retrace)]
+        else:
+            assert self.height_sensor_trace is not None and self.deflection_retrace is not None
+            assert self.height_sensor_retrace is not None and self.deflection_trace is not None
+            heights = [Channel('Height (trace)', self.height_trace,
+                               mask=self.lost_contact(True)),
+                       Channel('Height (retrace)', self.height_retrace,
+                               mask=self.lost_contact(False)),
+                       Channel('Height, z sensor (trace)', self.height_sensor_trace),
+                       Channel('Height, z sensor (retrace)', self.height_sensor_retrace),
+                       Channel('Deflection error (trace)', self.deflection_trace),
+                       Channel('Deflection error (retrace)', self.deflection_retrace)]
+        return heights + [
                 Channel('X error (trace)', self.x_error_trace),
                 Channel('X error (retrace)', self.x_error_retrace),
                 Channel('Y error (trace)', self.y_error_trace),
@@ -92,12 +136,13 @@ class ImageAccumulator:
     """Bin each step's reading into its pixel; see the module docstring.
 
     Feed the steps in order (:meth:`add`, any chunking: the z noise is drawn in
-    step order from ``height.seed``), then take :meth:`images`.
+    step order from ``height.seed``), then take :meth:`images`.  With ``z_loop`` every
+    :meth:`add` brings the z loop's :data:`Z_QUANTITIES` and no noise is drawn.
     """
 
     def __init__(self, raster: Raster, sample: Sample, *, offset: Tuple[float, float],
                  placement: str = 'reference', coupling: Tuple[float, float] = (0.0, 0.0),
-                 noise_rms: float = 0.0, seed: int = 1) -> None:
+                 noise_rms: float = 0.0, seed: int = 1, z_loop: bool = False) -> None:
         """Set up empty images; ``coupling = (c_yx, c_xy)``, ``offset`` on the sample (m)."""
         if placement not in PLACEMENTS:
             raise ScanError(f'image.placement must be one of {", ".join(PLACEMENTS)}, '
@@ -110,9 +155,11 @@ class ImageAccumulator:
         self.coupling = (float(coupling[0]), float(coupling[1]))
         self.noise_rms = float(noise_rms)
         self._rng = np.random.default_rng(seed)
+        self.z_loop = bool(z_loop)
+        self._quantities = _QUANTITIES + (Z_QUANTITIES[1:] if z_loop else ())
         cells = raster.lines * raster.pixels
         self._sums: Dict[Tuple[str, bool], np.ndarray] = {
-            (q, trace): np.zeros(cells) for q in _QUANTITIES for trace in (True, False)}
+            (q, trace): np.zeros(cells) for q in self._quantities for trace in (True, False)}
         self._counts = {trace: np.zeros(cells) for trace in (True, False)}
         self.off_sample_steps = 0
         self.steps = 0
@@ -125,10 +172,21 @@ class ImageAccumulator:
         y_tip = y_true + c_xy * x_true - r.centre_y
         return self.offset[0] + x_tip, self.offset[1] + y_tip
 
+    def surface(self, x_true: np.ndarray, y_true: np.ndarray) -> np.ndarray:
+        """Return the sample's height (m) under the tip: what the z loop follows."""
+        return self.sample.heights(*self.tip(np.asarray(x_true, float),
+                                             np.asarray(y_true, float)))
+
     def add(self, k: np.ndarray, x_ref: np.ndarray, y_ref: np.ndarray, x_meas: np.ndarray,
-            y_meas: np.ndarray, x_true: np.ndarray, y_true: np.ndarray) -> np.ndarray:
-        """Image the steps ``k`` (consecutive, in order); return their heights (m)."""
+            y_meas: np.ndarray, x_true: np.ndarray, y_true: np.ndarray,
+            z: Optional[Mapping[str, np.ndarray]] = None) -> np.ndarray:
+        """Image the steps ``k`` (consecutive, in order); return their heights (m).
+
+        ``z``: the z loop's :data:`Z_QUANTITIES` of the same steps (with ``z_loop``).
+        """
         k = np.asarray(k, dtype=np.int64)
+        if (z is not None) != self.z_loop:
+            raise ScanError('the z loop\'s values are imaged exactly when the z loop is closed')
         if k.size == 0:
             return np.empty(0)
         if k[0] != self.steps:
@@ -141,9 +199,13 @@ class ImageAccumulator:
         # Off the sample while imaging (the lead-in starts from rest, wherever that is).
         self.off_sample_steps += int(np.count_nonzero(
             (line >= 0) & ((sx < 0) | (sx > s.width) | (sy < 0) | (sy > s.length))))
-        z = s.heights(sx, sy)
-        if self.noise_rms > 0:
-            z = z + self.noise_rms * self._rng.standard_normal(k.size)
+        if z is not None:
+            z_values = {q: np.asarray(z[q], dtype=float) for q in Z_QUANTITIES}
+            heights = z_values['height']
+        else:
+            heights = s.heights(sx, sy)
+            if self.noise_rms > 0:
+                heights = heights + self.noise_rms * self._rng.standard_normal(k.size)
         tip_x = sx - self.offset[0]
         tip_y = sy - self.offset[1]
         if self.placement == 'reference':
@@ -156,15 +218,17 @@ class ImageAccumulator:
         valid = (line >= 0) & (row >= 0) & (row < r.lines) & (col >= 0) & (col < r.pixels)
         cell = row * r.pixels + col
         cells = r.lines * r.pixels
-        values = {'height': z, 'x_error': bx - tip_x, 'y_error': by - tip_y}
+        values = {'height': heights, 'x_error': bx - tip_x, 'y_error': by - tip_y}
+        if z is not None:
+            values.update((q, z_values[q]) for q in Z_QUANTITIES[1:])
         for trace in (True, False):
             sel = valid & ((phi < 0.5) if trace else (phi >= 0.5))
             idx = cell[sel]
             self._counts[trace] += np.bincount(idx, minlength=cells)
-            for q in _QUANTITIES:
+            for q in self._quantities:
                 self._sums[(q, trace)] += np.bincount(idx, weights=values[q][sel],
                                                       minlength=cells)
-        return z
+        return heights
 
     def images(self, lines_done: int) -> ScanImages:
         """Return the images of the first ``lines_done`` lines (rows)."""
@@ -178,7 +242,7 @@ class ImageAccumulator:
             count = self._counts[trace].reshape(shape)[:lines_done]
             empty += int(np.count_nonzero(count == 0))
             with np.errstate(invalid='ignore', divide='ignore'):
-                for q in _QUANTITIES:
+                for q in self._quantities:
                     mean = self._sums[(q, trace)].reshape(shape)[:lines_done] / count
                     out[f'{q}_{"trace" if trace else "retrace"}'] = fill_empty(mean)
         xc, yc = r.pixel_centres()

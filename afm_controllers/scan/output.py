@@ -20,7 +20,7 @@ from afm_controllers.scan.imaging import ScanImages
 __all__ = ['OUTPUT_FILES', 'prepare_folder', 'write_outputs', 'plot_images', 'metric_rows']
 
 OUTPUT_FILES = ('scan.gwy', 'trace.png', 'retrace.png', 'x_error.png', 'y_error.png',
-                'metrics.json', 'report.md')
+                'z_loop.png', 'metrics.json', 'report.md')
 
 
 def prepare_folder(path: str, *, force: bool) -> None:
@@ -57,12 +57,14 @@ def plot_images(path: str, panels: Sequence[Tuple[str, np.ndarray]],
                              squeeze=False)
     extent = (0.0, size[0] * 1e6, size[1] * 1e6, 0.0)
     for ax, (title, values) in zip(axes[0], panels):
-        im = ax.imshow(values * scale, extent=extent, cmap='afmhot' if 'eight' in title
-                       else 'coolwarm', interpolation='nearest', aspect='equal')
+        im = ax.imshow(values * (1.0 if 'fraction' in title else scale), extent=extent,
+                       cmap='afmhot' if 'eight' in title else 'coolwarm',
+                       interpolation='nearest', aspect='equal')
         ax.set_title(title, fontsize=9)
         ax.set_xlabel('x (um)')
         ax.set_ylabel('y (um)')
-        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label=unit)
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04,
+                     label='' if 'fraction' in title else unit)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -75,6 +77,8 @@ def _fmt(key: str, value: float) -> str:
         return f'{value * 1e9:.1f} nm'
     if key.endswith('_pct'):
         return f'{value:.2f} %'
+    if key.endswith('_px'):
+        return f'{value:.2f} px'
     return f'{value:g}'
 
 
@@ -98,6 +102,12 @@ def write_outputs(path: str, images: ScanImages, metrics: Dict[str, Any], *,
                               ('X error (retrace)', images.x_error_retrace)],
               'y_error.png': [('Y error (trace)', images.y_error_trace),
                               ('Y error (retrace)', images.y_error_retrace)]}
+    if images.z_loop:
+        assert images.height_sensor_trace is not None and images.deflection_trace is not None
+        assert images.free_trace is not None
+        panels['z_loop.png'] = [('Height, z sensor (trace)', images.height_sensor_trace),
+                                ('Deflection error (trace)', images.deflection_trace),
+                                ('Contact lost (trace), fraction', images.free_trace)]
     for name, items in panels.items():
         plot_images(os.path.join(path, name), items, (xreal, yreal))
     with open(os.path.join(path, 'metrics.json'), 'x', encoding='utf-8') as fh:
@@ -113,7 +123,10 @@ def write_outputs(path: str, images: ScanImages, metrics: Dict[str, Any], *,
     lines += ['', '| metric | value |', '|---|---|']
     lines += [f'| {k} | {v} |' for k, v in metric_rows(metrics) if not k.startswith('meta.')]
     lines += ['', '![trace](trace.png)', '', '![retrace](retrace.png)', '',
-              '![x error](x_error.png)', '', '![y error](y_error.png)', '', '## Designs', '']
+              '![x error](x_error.png)', '', '![y error](y_error.png)', '']
+    if images.z_loop:
+        lines += ['![z loop](z_loop.png)', '']
+    lines += ['## Designs', '']
     for axis, report in reports.items():
         lines += [f'{axis}:', '', '```', report, '```', '']
     with open(os.path.join(path, 'report.md'), 'x', encoding='utf-8') as fh:

@@ -3,8 +3,10 @@
 A scan parameter file holds, as ROS sections, the ``scanner`` and each lateral axis's
 closed loop under its namespace: ``/x/stage_sim``, ``/x/controller``,
 ``/x/inverse_filter`` and the same under ``/y`` (config/scan.yaml: the shipped closed
-loop on both axes, each sensor with its own seed).  The nodes read their sections with
-``--params-file``; ``afm-scan`` reads the same file.
+loop on both axes, each sensor with its own seed).  With ``scan.z_loop`` the z axis of
+contact mode joins them under ``/z`` (the tube: ``actuator: shell``, its filter and its
+controller, which holds the cantilever's deflection, ``cantilever.*``).  The nodes read
+their sections with ``--params-file``; ``afm-scan`` reads the same file.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any, Dict, Mapping, Optional, Tuple
 
 from afm_controllers.errors import ScanError
+from afm_controllers.scan.contact import Cantilever
 from afm_controllers.scan.gwyddion import read_sample
 from afm_controllers.scan.imaging import PLACEMENTS, ImageAccumulator
 from afm_controllers.scan.raster import Y_MOTIONS, Raster
@@ -22,11 +25,14 @@ from afm_controllers.scan.samples import (SAMPLE_KINDS, LineGrating, PillarGrati
 from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.io.parameter_file import load_parameter_file
 
-__all__ = ['AXES', 'AXIS_NODES', 'DRIVES', 'SCANNER_PARAMETERS', 'ScanSetup', 'load_scan',
-           'sample_from', 'raster_from', 'scan_offset', 'accumulator_from',
-           'check_scanner_value', 'coerce_scanner_value']
+__all__ = ['AXES', 'Z_AXIS', 'AXIS_NODES', 'DRIVES', 'SCANNER_PARAMETERS', 'ScanSetup',
+           'load_scan', 'sample_from', 'raster_from', 'scan_offset', 'accumulator_from',
+           'cantilever_from', 'check_scanner_value', 'coerce_scanner_value']
 
+#: The lateral axes, which the raster drives.
 AXES = ('x', 'y')
+#: The axis the z loop drives (the tube), with ``scan.z_loop``.
+Z_AXIS = 'z'
 AXIS_NODES = ('stage_sim', 'controller', 'inverse_filter')
 #: ``feedback``: each axis's controller; ``open_loop``: the reference through the filter.
 DRIVES = ('feedback', 'open_loop')
@@ -72,6 +78,18 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        high=1e-3),
     _P('scan.drive', 'feedback', 'feedback (each axis\'s controller) | open_loop (the '
        'reference through the inverse filter alone)', choices=DRIVES),
+    _P('scan.z_loop', False, 'close the z loop of contact mode (the /z sections and '
+       'cantilever.*): heights from the z loop, not read directly'),
+    _P('cantilever.spring_constant', 0.2, 'spring constant k_c, N/m', low=1e-6, high=1e4),
+    _P('cantilever.setpoint', 50e-9, 'deflection the z loop holds, delta_sp, m', low=1e-12,
+       high=1e-4),
+    _P('cantilever.approach', 0.0, 'height of the cantilever base above the sample\'s zero '
+       'level with the tube at rest, z_a, m', low=-1e-3, high=1e-3),
+    _P('cantilever.adhesion', 0.0, 'adhesion (pull-off) force, N (0: none)', low=0.0,
+       high=1e-3),
+    _P('cantilever.noise_rms', 0.05e-9, 'optical lever white noise, RMS, m', low=0.0,
+       high=1e-6),
+    _P('cantilever.seed', 11, 'optical lever noise seed', low=0, high=2 ** 31 - 1),
     _P('coupling.y_to_x', 0.0, 'fraction of the y stage\'s displacement the tip moves in x',
        low=-1.0, high=1.0),
     _P('coupling.x_to_y', 0.0, 'fraction of the x stage\'s displacement the tip moves in y',
@@ -162,7 +180,19 @@ def accumulator_from(params: Mapping[str, Any], raster: Raster,
                             coupling=(float(params['coupling.y_to_x']),
                                       float(params['coupling.x_to_y'])),
                             noise_rms=float(params['height.noise_rms']),
-                            seed=int(params['height.seed']))
+                            seed=int(params['height.seed']),
+                            z_loop=bool(params['scan.z_loop']))
+
+
+def cantilever_from(params: Mapping[str, Any]) -> Cantilever:
+    """Build the cantilever of the ``cantilever.*`` parameters."""
+    p = _values(params)
+    return Cantilever(spring_constant=float(p['cantilever.spring_constant']),
+                      setpoint=float(p['cantilever.setpoint']),
+                      approach=float(p['cantilever.approach']),
+                      adhesion=float(p['cantilever.adhesion']),
+                      noise_rms=float(p['cantilever.noise_rms']),
+                      seed=int(p['cantilever.seed']))
 
 
 @dataclass(frozen=True)
@@ -175,6 +205,19 @@ class ScanSetup:
     axes: Dict[str, Dict[str, Dict[str, Any]]]
     controller: Optional[str] = None
     filter_kind: Optional[str] = None
+    #: The z axis's node sections (``scan.z_loop``), else ``None``.
+    z: Optional[Dict[str, Dict[str, Any]]] = None
+    z_controller: Optional[str] = None
+    z_filter: Optional[str] = None
+
+    @property
+    def z_loop(self) -> bool:
+        """Return whether the z loop of contact mode is closed."""
+        return self.z is not None
+
+    def cantilever(self) -> Cantilever:
+        """Return the cantilever of ``cantilever.*``."""
+        return cantilever_from(self.scanner)
 
     @property
     def offset(self) -> Tuple[float, float]:
@@ -194,20 +237,27 @@ class ScanSetup:
         """Refuse a scan that leaves the sample or whose axes' periods disagree."""
         r = self.raster
         self.sample.check_covers(*r.sample_span(self.offset))
-        for axis in AXES:
-            period = float(self.axes[axis]['stage_sim'].get('control_period', 1e-4))
+        stages = {axis: self.axes[axis]['stage_sim'] for axis in AXES}
+        if self.z is not None:
+            stages[Z_AXIS] = self.z['stage_sim']
+        for axis, stage in stages.items():
+            period = float(stage.get('control_period', 1e-4))
             if not math.isclose(period, r.period, rel_tol=1e-12):
                 raise ScanError(f'/{axis}/stage_sim control_period = {period!r} s differs from '
-                                f'the scanner\'s {r.period!r} s: both axes run on one clock')
+                                f'the scanner\'s {r.period!r} s: the axes run on one clock')
 
     @classmethod
     def from_sections(cls, sections: Mapping[str, Mapping[str, Any]], *,
                       overrides: Optional[Mapping[str, Any]] = None,
                       controller: Optional[str] = None,
-                      filter_kind: Optional[str] = None) -> 'ScanSetup':
+                      filter_kind: Optional[str] = None,
+                      z_controller: Optional[str] = None,
+                      z_filter: Optional[str] = None) -> 'ScanSetup':
         """Build from a scan file's sections; ``overrides`` are scanner parameters.
 
-        ``controller='none'`` drives both axes open loop (``scan.drive: open_loop``).
+        ``controller='none'`` drives both axes open loop (``scan.drive: open_loop``);
+        ``z_controller`` and ``z_filter`` override the z axis's ``controller.type`` and
+        ``filter.type``.
         """
         scanner = dict(sections.get('/scanner', {}))
         scanner.update(overrides or {})
@@ -224,8 +274,18 @@ class ScanSetup:
             scanner['control_period'] = float(axes['x']['stage_sim'].get('control_period',
                                                                          1e-4))
         values = _values(scanner)
+        z = None
+        if values['scan.z_loop']:
+            z = {node: dict(sections.get(f'/{Z_AXIS}/{node}', {})) for node in AXIS_NODES}
+            if not z['stage_sim']:
+                raise ScanError('scan.z_loop needs a /z/stage_sim section: the tube, '
+                                'actuator: shell (see config/scan.yaml)')
+            cantilever_from(values)
+        elif z_controller or z_filter:
+            raise ScanError('a z controller or filter was given but the z loop is open: set '
+                            'scan.z_loop (afm-scan --z-loop)')
         setup = cls(values, raster_from(values), sample_from(values), axes, controller,
-                    filter_kind)
+                    filter_kind, z, z_controller, z_filter)
         setup.check()
         return setup
 

@@ -1,0 +1,122 @@
+"""The z loop of contact mode: the tube holds the cantilever's deflection as the sample passes.
+
+The z axis is the offline closed-loop engine's parts (:func:`afm_controllers.loop.engine.
+build_loop`) built from the scan file's ``/z`` sections: the tube (``actuator: shell``,
+the cylindrical z-shell of Sections 2.5.2 and 3.5, stepped as (3.69)-(3.72)), its
+hysteresis truth (2.9)-(2.14), its inverse filter (Algorithm 7's inverse, or the
+linear scaling) and its controller -- PI (5.7) by default, or an H2 / H-infinity
+design of Chapter 6.  Where the lateral loops track the raster, this one tracks the
+cantilever's setpoint: at step ``k`` the lever reads the deflection of
+:mod:`afm_controllers.scan.contact` at the tip's true position (the lateral stages'
+truth at ``t_k``), and the controller answers ``e_k = d_k - delta_sp``.  Its inputs
+are the heights ``h_k`` under the tip, known once the lateral axes have run a block,
+so the z loop runs a block behind them and does not slow them.
+
+``ZLoop.run`` returns each step's lever reading, contact, tube sensor, tube
+displacement, command, field and clamping; :meth:`ZLoop.images_of` turns them into
+what :class:`~afm_controllers.scan.imaging.ImageAccumulator` images.  ``engine='auto'``
+runs the block compiled (:mod:`afm_controllers.scan.z_kernel`) where it covers the parts;
+``python`` steps it here: the same numbers, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Dict, Optional
+
+import numpy as np
+
+from afm_controllers.errors import ControllerError, ScanError
+from afm_controllers.loop.engine import build_loop
+from afm_controllers.loop.loop import check_engine
+from afm_controllers.scan.contact import Cantilever, contact_step
+from afm_controllers.scan.z_kernel import Z_ROWS, run_z_compiled, z_plan
+from afm_stage_sim.errors import AfmStageError
+
+__all__ = ['ZLoop', 'Z_ERROR_SIGN']
+
+#: ``controller.error_sign`` of the z controller: its error is ``d_k - delta_sp``, the
+#: setpoint minus the reading negated (the deflection falls as the tube rises).
+Z_ERROR_SIGN = -1
+
+
+class ZLoop:
+    """The z axis of contact mode, run a block of steps at a time; see the module docstring."""
+
+    def __init__(self, sections: Dict[str, Dict[str, Any]], cantilever: Cantilever, *,
+                 controller: Optional[str] = None, filter_kind: Optional[str] = None,
+                 engine: str = 'auto') -> None:
+        """Build the tube's loop from the ``/z`` sections; the keywords override types."""
+        check_engine(engine)
+        sign = sections['controller'].get('controller.error_sign', Z_ERROR_SIGN)
+        if sign != Z_ERROR_SIGN:
+            raise ScanError(f'/z/controller controller.error_sign must be {Z_ERROR_SIGN}, got '
+                            f'{sign!r}: the z loop\'s error is the deflection minus the '
+                            'setpoint (a step up must retract the tube)')
+        try:
+            parts = build_loop(dict(sections, reference={}), controller=controller,
+                               filter_kind=filter_kind)
+        except (ControllerError, AfmStageError) as err:
+            raise ScanError(f'axis z: {err}') from err
+        self.parts = parts
+        self.cantilever = cantilever
+        self.engine = engine
+        self.report = f'{parts.report}\n{cantilever.describe()}'
+        self.gain = float(parts.stage.actuator.static_gain)
+        self.in_contact = False
+        self._rng = np.random.default_rng(cantilever.seed)
+        self._plan = z_plan(parts.stage, parts.controller, parts.inverse_filter) \
+            if engine == 'auto' else None
+        lever = cantilever
+        self._constants = np.array([lever.setpoint, lever.approach, lever.pull_off,
+                                    lever.noise_rms])
+
+    def run(self, heights: np.ndarray) -> Dict[str, np.ndarray]:
+        """Run one period per height ``h_k`` (m, under the tip at ``t_k``); see :data:`Z_ROWS`."""
+        h = np.ascontiguousarray(heights, dtype=float)
+        n = h.size
+        lever = self._rng.standard_normal(n)
+        out = np.empty((len(Z_ROWS), n))
+        done = 0
+        if self._plan is not None and n:
+            p = self.parts
+            done, self.in_contact = run_z_compiled(self._plan, p.stage, p.controller,
+                                                   p.inverse_filter, h, lever,
+                                                   self._constants, self.in_contact, out)
+        if done < n:
+            self._python(h[done:], lever[done:], out[:, done:])
+        return {name: out[row] for row, name in enumerate(Z_ROWS)}
+
+    def _python(self, h: np.ndarray, lever: np.ndarray, out: np.ndarray) -> None:
+        p = self.parts
+        stage, tube = p.stage, p.stage.actuator
+        control = p.controller.step
+        invert = p.inverse_filter.step if p.inverse_filter is not None else None
+        setpoint, approach, pull_off, rms = self._constants.tolist()
+        period_ns = int(round(stage.period * 1e9))
+        contact = self.in_contact
+        for k in range(h.size):
+            z = tube.displacement
+            contact, bent = contact_step(float(h[k]) - (z + approach), contact, pull_off)
+            reading = bent + rms * float(lever[k])
+            out[0, k] = stage.step_index * period_ns * 1e-9
+            out[1, k] = reading
+            out[2, k] = 0.0 if contact else 1.0
+            out[3, k] = stage.measurement
+            out[4, k] = z
+            u = control(reading - setpoint)
+            out[5, k] = u
+            if invert is None:
+                out[6, k] = math.nan
+                out[7, k] = 0.0
+                stage.advance_polarization(u)
+            else:
+                field = invert(u)
+                out[6, k] = field
+                out[7, k] = float(stage.advance(field).clamped)
+        self.in_contact = contact
+
+    def images_of(self, run: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
+        """Return a block's imaged quantities (:meth:`Cantilever.imaged`)."""
+        return self.cantilever.imaged(self.gain, run['command'], run['measurement'],
+                                      run['deflection'], run['free'])
