@@ -46,7 +46,7 @@ from typing import Tuple
 
 __all__ = ['TopicSpec', 'message_class', 'FIELD_COMMAND', 'MEASUREMENT', 'TRUTH', 'CLOCK',
            'DIAGNOSTICS', 'REFERENCE', 'COMMAND', 'TRUTH_FIELDS', 'ALL_TOPICS',
-           'SCAN_IMAGE_TRACE', 'SCAN_IMAGE_RETRACE',
+           'SCAN_IMAGE_TRACE', 'SCAN_IMAGE_RETRACE', 'DEFLECTION', 'SCAN_Z_IMAGES',
            'CONTROL_QOS_DEPTH', 'WRITER_HISTORY_DEPTH', 'starts_a_new_run']
 
 #: Depth of the keep-last history a reader keeps on the control path.
@@ -120,3 +120,19 @@ SCAN_IMAGE_TRACE = TopicSpec('scan/image/trace', 'sensor_msgs/msg/Image',
                              '32FC1 height (m) of the trace, row j = line j; stamp: sim time')
 SCAN_IMAGE_RETRACE = TopicSpec('scan/image/retrace', 'sensor_msgs/msg/Image',
                                '32FC1 height (m) of the retrace; stamp: sim time')
+#: The cantilever's deflection as the optical lever reads it: what the z controller of
+#: contact mode holds (remapped onto its ``stage/measurement``).
+DEFLECTION = TopicSpec('cantilever/deflection', 'geometry_msgs/msg/PointStamped',
+                       'point.x: the lever\'s reading d_k (m) at stamp t_k; point.y: 1 while '
+                       'the tip is out of contact, else 0')
+#: The z loop's further images, by channel (``scan.z_loop``): ``(trace, retrace)``.
+SCAN_Z_IMAGES = {
+    'height_sensor': (TopicSpec('scan/image/height_sensor/trace', 'sensor_msgs/msg/Image',
+                                '32FC1 height (m) from the tube\'s sensor, trace'),
+                      TopicSpec('scan/image/height_sensor/retrace', 'sensor_msgs/msg/Image',
+                                '32FC1 height (m) from the tube\'s sensor, retrace')),
+    'deflection': (TopicSpec('scan/image/deflection/trace', 'sensor_msgs/msg/Image',
+                             '32FC1 deflection error d - delta_sp (m), trace'),
+                   TopicSpec('scan/image/deflection/retrace', 'sensor_msgs/msg/Image',
+                             '32FC1 deflection error d - delta_sp (m), retrace')),
+}

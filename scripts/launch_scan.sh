@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Launch the virtual AFM scan on the ROS graph -- the scanner and, in the namespaces /x
-# and /y, each axis's stage_sim, controller and inverse_filter -- record it (MCAP), stop
+# and /y, each axis's stage_sim, controller and inverse_filter; with --z-loop also the
+# tube's in /z, its controller taking the cantilever's deflection -- record it (MCAP), stop
 # it when the raster is done (or on Ctrl-C), and write afm-scan's output folder from the
 # recording.  Takes afm-scan's options.  Exit status: 0 if every node ended cleanly, 1 if
 # one failed, 2 on bad arguments, 130 when interrupted (the lines done are written).
@@ -12,7 +13,8 @@ usage() {
 usage: $(basename "$0") --bag DIR --output DIR [--params FILE] [--sample NAME|FILE]
                         [--set NAME=VALUE]... [--size X [Y]] [--offset X Y] [--lines N]
                         [--pixels M] [--line-rate HZ] [--controller pi|p|onoff|h2|hinf|none]
-                        [--filter model|linear] [--force]
+                        [--filter model|linear] [--z-loop [--z-controller pi|p|h2|hinf]
+                        [--z-filter model|linear]] [--force]
                         [--domain-id N] [--discovery localhost|subnet] [--timeout S]
   afm-scan's options (sizes in m); --output DIR receives scan.gwy, the PNGs, metrics.json
   and report.md, formed from the recording in --bag DIR
@@ -28,7 +30,8 @@ own_option() {
     case "$1" in
         --output) OUTPUT="${2:?--output needs a folder}" ;;
         --controller) CONTROLLER="${2:?--controller needs a type}"; SCAN_ARGS+=("$1" "$2") ;;
-        --sample|--set|--lines|--pixels|--line-rate|--filter)
+        --z-loop) SCAN_ARGS+=("$1"); AFM_SHIFT=1 ;;
+        --sample|--set|--lines|--pixels|--line-rate|--filter|--z-controller|--z-filter)
             SCAN_ARGS+=("$1" "${2:?$1 needs a value}") ;;
         --offset) SCAN_ARGS+=("$1" "${2:?--offset needs X Y}" "${3:?--offset needs X Y}"); AFM_SHIFT=3 ;;
         --size)
@@ -67,31 +70,41 @@ echo "scan on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($AFM_DDS_SCOPE): $DURATION s of" \
      "simulated time, logs in $AFM_LOGS"
 
 P=(--ros-args --params-file "$GRAPH")
-AFM_RECORDER_ARGS="-p topics_regex:=^/(x|y|scan)/" afm_start_recorder
-for axis in x y; do
+# The z loop is closed when the graph's file has the tube (--z-loop, or scan.z_loop).
+AXES=(x y)
+if grep -q '^/z/stage_sim:' "$GRAPH"; then AXES=(x y z); fi
+AFM_RECORDER_ARGS="-p topics_regex:=^/(x|y|z|scan)/" afm_start_recorder
+for axis in "${AXES[@]}"; do
+    if [[ "$axis" == z ]]; then
+        # The tube's controller holds the lever's deflection, not the tube's position.
+        afm_start controller_z "$BIN/controller" "${P[@]}" -r __ns:=/z \
+            -r stage/measurement:=cantilever/deflection
+        afm_start inverse_filter_z "$BIN/inverse_filter" "${P[@]}" -r __ns:=/z
+        continue
+    fi
     if [[ "$CONTROLLER" != none ]]; then
         afm_start "controller_$axis" "$BIN/controller" "${P[@]}" -r "__ns:=/$axis"
     fi
     afm_start "inverse_filter_$axis" "$BIN/inverse_filter" "${P[@]}" -r "__ns:=/$axis"
 done
-for axis in x y; do
+for axis in "${AXES[@]}"; do
     afm_wait_line "inverse_filter_$axis" 'inverse_filter ready' "$TIMEOUT"
-    if [[ "$CONTROLLER" != none ]]; then
+    if [[ "$CONTROLLER" != none || "$axis" == z ]]; then
         afm_wait_line "controller_$axis" 'controller ready|waiting for stage' "$TIMEOUT"
     fi
 done
 # Each stage's first measurement waits for its subscribers (controller, scanner, recorder).
-for axis in x y; do
+for axis in "${AXES[@]}"; do
     afm_start "stage_$axis" "$BIN/stage_sim" "${P[@]}" -r "__ns:=/$axis"
 done
-# Open loop: the scanner asks each stage for its actuator, so it starts after them.
+# Open loop and the z loop: the scanner asks stages for their actuators: it starts after.
 afm_start scanner "$BIN/scanner" "${P[@]}"
-for axis in x y; do afm_wait_line "stage_$axis" 'stage_sim ready' "$TIMEOUT"; done
+for axis in "${AXES[@]}"; do afm_wait_line "stage_$axis" 'stage_sim ready' "$TIMEOUT"; done
 afm_wait_line scanner 'scanner ready' "$TIMEOUT"
 
-# Run until both stages end their raster, watching every other node.
+# Run until every stage ends its raster, watching every other node.
 echo "scanning ..."
-afm_watch_until_ended scanner 'scan: ' stage_x stage_y
+afm_watch_until_ended scanner 'scan: ' "${AXES[@]/#/stage_}"
 afm_stop_all
 grep -h 'recorder closed' "$AFM_LOGS/recorder.log" | sed 's/.*\]: //' || true
 afm_keep_logs "$BAG"

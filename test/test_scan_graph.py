@@ -56,6 +56,32 @@ def test_the_graphs_image_equals_the_offline_engines_sample_for_sample(tmp_path,
     assert (bag / 'logs' / 'scanner.log').is_file()
 
 
+def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tmp_path):
+    bag, out = tmp_path / 'bag', tmp_path / 'out'
+    args = ['--z-loop', '--controller', 'pi', *SMALL]
+    run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), *args)
+    assert run.finish(timeout=400) == 0, run.output
+    assert run.orphans() == [], run.output
+    graph = read_gwy(str(out / 'scan.gwy'))
+    offline_channels = offline(tmp_path, *args)
+    assert [c.title for c in graph] == [c.title for c in offline_channels]
+    for ours, theirs in zip(graph, offline_channels):
+        assert np.array_equal(ours.values, theirs.values), ours.title
+        assert (ours.mask is None) == (theirs.mask is None), ours.title
+        if ours.mask is not None:
+            assert np.array_equal(ours.mask, theirs.mask), ours.title
+    reader = BagReader(bag)
+    # The tube's loop ran on the graph: its controller answered every lever reading.
+    deflections = [reader.decode(m) for m in reader.messages(['/z/cantilever/deflection'])]
+    commands = reader.counts.get('/z/controller/command', 0)
+    assert len(deflections) >= 4000 and commands >= 4000
+    assert any(d.point.y == 1.0 for d in deflections)          # the tip lost contact
+    last = [reader.decode(m) for m in reader.messages(['/scan/image/deflection/trace'])][-1]
+    values = np.frombuffer(bytes(last.data), dtype='<f4').reshape(4, 32)
+    assert np.array_equal(values, graph[4].values.astype(np.float32))
+    assert reader.counts.get('/scan/image/height_sensor/retrace', 0) == 4
+
+
 def test_ctrl_c_keeps_the_lines_done_in_the_image_and_the_bag(tmp_path):
     import rclpy
     bag, out = tmp_path / 'bag', tmp_path / 'out'
@@ -100,6 +126,8 @@ def test_ctrl_c_keeps_the_lines_done_in_the_image_and_the_bag(tmp_path):
     (['--filter', 'none'], 'exists offline only'),
     (['--duration', '3'], 'a scan lasts as long as its raster'),
     (['--size', '40e-6'], 'outside the sample'),
+    (['--z-loop', '--set', 'cantilever.setpoint=0'], 'cantilever.setpoint = 0.0 is outside'),
+    (['--z-loop', '--z-filter', 'none'], 'exists offline only'),
 ])
 def test_bad_scan_arguments_exit_2_before_anything_starts(tmp_path, args, match):
     env = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent))

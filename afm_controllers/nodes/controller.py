@@ -1,8 +1,10 @@
 """``controller``: PI, P, on/off, H2 or H-infinity control of the stage.
 
 Pairs ``stage/measurement`` ``y_k`` with ``controller/reference`` ``r_k`` by
-stamp and publishes ``controller/command`` ``u_k = K(r_k - y_k)`` (C/m^2)
-stamped ``t_k``.  Changing ``controller.type``, gains, weights or the plant
+stamp and publishes ``controller/command`` ``u_k = K(s (r_k - y_k))`` (C/m^2)
+stamped ``t_k``; ``s`` is ``controller.error_sign``, 1 but for the z loop of contact
+mode, whose measurement is the cantilever's deflection (``-r stage/measurement:=
+cantilever/deflection``, ``s = -1``).  Changing ``controller.type``, gains, weights or the plant
 live is validated first (ranges; for H2/H-infinity the standing assumptions
 of the new generalized plant), refused with the reason if invalid, and
 otherwise designed off the control path in a worker thread; the new controller
@@ -133,6 +135,7 @@ class ControllerNode(Node):
         reason = self._check(self._values(), live=False)
         if reason:
             raise ConfigurationError(reason)
+        self._sign = int(self.get_parameter('controller.error_sign').value)
         self.controller: Optional[object] = None
         self._startup_error: Optional[str] = None
         threading.Thread(target=self._first_design, args=(self._values(),), daemon=True).start()
@@ -182,6 +185,9 @@ class ControllerNode(Node):
                 G = generalized_plant(plant_from(values), weights_from(values), scale)
                 check_assumptions(G, kind)
             gain_span_from(values)
+            if values['controller.error_sign'] not in (1, -1):
+                raise ControllerError(f'controller.error_sign must be 1 or -1, got '
+                                      f'{values["controller.error_sign"]!r}')
             u_min, u_max = values['controller.u_min'], values['controller.u_max']
             if not u_min < u_max:  # type: ignore[operator]
                 raise ControllerError('controller.u_min must be below controller.u_max')
@@ -415,7 +421,7 @@ class ControllerNode(Node):
                 return
         self._done = ns
         y = self._y.pop(ns)
-        error = self._r.pop(ns) - y
+        error = self._sign * (self._r.pop(ns) - y)
         for store in (self._y, self._r):          # forget steps that will never pair
             for old in [k for k in store if k < ns]:
                 del store[old]

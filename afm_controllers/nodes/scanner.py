@@ -13,6 +13,16 @@ after every line publishes the whole field so far (``32FC1``, m; lines not yet
 scanned are NaN) on ``scan/image/trace`` and ``scan/image/retrace``, so
 rqt_image_view or Foxglove show it growing.  Every parameter is read-only.
 
+With ``scan.z_loop`` the scanner is also the cantilever and its optical lever
+(:mod:`afm_controllers.scan.contact`): once both lateral stages' and the tube's
+(``z/stage_sim``) truth at ``t_k`` are in, it publishes ``z/cantilever/deflection``
+``d_k`` at the tip's true position (``point.y`` 1 while out of contact), which the z
+``controller`` (``controller.error_sign: -1``) takes as its measurement by remapping,
+with the setpoint as its ``z/controller/reference``.  It images the z command (the
+tube's static gain read from its stage), the tube's sensor and the deflection error as
+``afm-scan --z-loop`` does, and publishes those images on ``scan/image/height_sensor/*``
+and ``scan/image/deflection/*`` too.
+
 Run: ``scripts/launch_scan.sh`` (the whole graph, recorded), or
 ``ros2 run afm_stage scanner --ros-args --params-file config/scan.yaml``.
 """
@@ -28,8 +38,10 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_controllers.errors import ControllerError, ScanError
-from afm_controllers.scan.schema import (AXES, SCANNER_PARAMETERS, accumulator_from,
-                                         raster_from, sample_from, scan_offset)
+from afm_controllers.scan.contact import contact_step
+from afm_controllers.scan.schema import (AXES, SCANNER_PARAMETERS, Z_AXIS, accumulator_from,
+                                         cantilever_from, raster_from, sample_from,
+                                         scan_offset)
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
@@ -54,7 +66,19 @@ class _Axis:
         self.have = np.zeros(steps, dtype=bool)       # truth and measurement both in
         self.published = -1                           # last reference stamp sent (ns)
         self.last_seen: Optional[int] = None
-        self.gain: Optional[float] = None             # open loop: m per C/m^2
+        self.gain: Optional[float] = None             # open loop (z: always): m per C/m^2
+
+
+class _Tube(_Axis):
+    """The z axis's per-step values: the lateral ones, its command and the lever's."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__(steps)
+        self.command = np.full(steps, np.nan)
+        self.reading = np.full(steps, np.nan)
+        self.free = np.zeros(steps)
+        self.next = 0                                 # next step the lever reads
+        self.in_contact = False
 
 
 class ScannerNode(Node):
@@ -73,7 +97,17 @@ class ScannerNode(Node):
             raise ConfigurationError(str(err)) from err
         self._period_ns = r.period_ns
         self._refs = dict(zip(AXES, r.references(np.arange(r.steps + 1))))
-        self._axes = {axis: _Axis(r.steps) for axis in AXES}
+        self._axes: Dict[str, _Axis] = {axis: _Axis(r.steps) for axis in AXES}
+        self._tube: Optional[_Tube] = None
+        if values['scan.z_loop']:
+            try:
+                self.cantilever = cantilever_from(values)
+            except ScanError as err:
+                raise ConfigurationError(str(err)) from err
+            self._tube = _Tube(r.steps)
+            self._axes[Z_AXIS] = self._tube
+            self._refs[Z_AXIS] = np.full(r.steps + 1, self.cantilever.setpoint)
+            self._lever_rng = np.random.default_rng(self.cantilever.seed)
         self._open_loop = values['scan.drive'] == 'open_loop'
         self._imaged = 0                       # steps fed to the images
         self._ready_to = 0                     # steps both axes have delivered
@@ -82,9 +116,21 @@ class ScannerNode(Node):
         step_pub, qos = step_qos()
         pub_events, sub_events = lean_events()
         self._pub_ref, self._pub_cmd = {}, {}
-        for axis in AXES:
-            if self._open_loop:
-                self._axes[axis].gain = self._stage_gain(axis)
+        if self._tube is not None:
+            self._tube.gain = self._stage_gain(Z_AXIS, 'scan.z_loop is true: the height image '
+                                               'is the z command through the tube\'s static '
+                                               'gain; start the tube\'s stage')
+            self._pub_deflection = self.create_publisher(
+                topics.DEFLECTION.message_class(), f'{Z_AXIS}/{topics.DEFLECTION.name}',
+                step_pub, event_callbacks=pub_events)
+            self.create_subscription(
+                topics.COMMAND.message_class(), f'{Z_AXIS}/{topics.COMMAND.name}',
+                self._on_z_command, qos, event_callbacks=sub_events)
+        for axis in self._axes:
+            if self._open_loop and axis != Z_AXIS:
+                self._axes[axis].gain = self._stage_gain(
+                    axis, 'scan.drive is open_loop: the scanner commands each stage through '
+                          'its static gain; start the stages')
                 self._pub_cmd[axis] = self.create_publisher(
                     topics.COMMAND.message_class(), f'{axis}/{topics.COMMAND.name}', step_pub,
                     event_callbacks=pub_events)
@@ -102,23 +148,25 @@ class ScannerNode(Node):
                                                 topics.SCAN_IMAGE_TRACE.name, image_qos)
         self._pub_retrace = self.create_publisher(topics.SCAN_IMAGE_RETRACE.message_class(),
                                                   topics.SCAN_IMAGE_RETRACE.name, image_qos)
+        self._pub_z_images = {
+            (name, trace): self.create_publisher(spec.message_class(), spec.name, image_qos)
+            for name, pair in (topics.SCAN_Z_IMAGES.items() if self._tube else ())
+            for trace, spec in zip(('trace', 'retrace'), pair)}
         self.get_logger().info(
             f'scanner ready: {sample.describe()}; {r.pixels} px x {r.lines} lines at '
             f'{r.line_rate:g} lines/s, {r.steps} steps ({r.duration:g} s simulated), '
-            f'{"open loop" if self._open_loop else "feedback"}')
+            f'{"open loop" if self._open_loop else "feedback"}'
+            + (f'; z loop: {self.cantilever.describe()}' if self._tube else ''))
 
     def _line_end(self, lines: int) -> int:
         """Return the first step after ``lines`` lines are done."""
         r = self.raster
         return min(r.steps, r.lead_in_steps + int(np.ceil(lines * r.steps_per_line - 1e-9)))
 
-    def _stage_gain(self, axis: str) -> float:
+    def _stage_gain(self, axis: str, why: str) -> float:
         from afm_controllers.nodes.stage_query import stage_actuator
         try:
-            actuator = stage_actuator(
-                self, f'{axis}/stage_sim', STAGE_WAIT,
-                why='scan.drive is open_loop: the scanner commands each stage through its '
-                    'static gain; start the stages', spin=True)
+            actuator = stage_actuator(self, f'{axis}/stage_sim', STAGE_WAIT, why=why, spin=True)
         except ControllerError as err:
             raise ConfigurationError(str(err)) from err
         return float(actuator.static_gain)
@@ -137,6 +185,8 @@ class ScannerNode(Node):
             return                               # not a step of this scan
         resend = ns == state.last_seen
         state.last_seen = ns
+        if resend and self._tube is state and k < state.next:
+            self._publish_deflection(k)         # the tube waits: its controller may not have it
         self._reference(axis, k, force=resend)
         if k + 1 <= self.raster.steps:
             self._reference(axis, k + 1, force=resend)
@@ -166,27 +216,73 @@ class ScannerNode(Node):
         if ns % self._period_ns or not 0 <= k < self.raster.steps:
             return
         self._axes[axis].displacement[k] = values['displacement']
+        if self._tube is not None:
+            self._read_lever()
         self._ready(axis, k)
+
+    # -- the cantilever ---------------------------------------------------------------------
+    def _read_lever(self) -> None:
+        """Read the lever at every next step all three stages' truth has come for, in order."""
+        tube, x, y = self._tube, self._axes['x'], self._axes['y']
+        assert tube is not None
+        lever = self.cantilever
+        while tube.next < self.raster.steps:
+            k = tube.next
+            if np.isnan(x.displacement[k]) or np.isnan(y.displacement[k]) or \
+                    np.isnan(tube.displacement[k]):
+                return
+            h = float(self.images.surface(x.displacement[k:k + 1], y.displacement[k:k + 1])[0])
+            tube.in_contact, bent = contact_step(h - (tube.displacement[k] + lever.approach),
+                                                 tube.in_contact, lever.pull_off)
+            tube.reading[k] = bent + lever.noise_rms * float(self._lever_rng.standard_normal())
+            tube.free[k] = 0.0 if tube.in_contact else 1.0
+            tube.next = k + 1
+            self._publish_deflection(k)
+            self._ready(Z_AXIS, k)
+
+    def _publish_deflection(self, k: int) -> None:
+        assert self._tube is not None
+        msg = convert.measurement(k * self._period_ns, float(self._tube.reading[k]),
+                                  frame_id='cantilever')
+        msg.point.y = float(self._tube.free[k])
+        self._pub_deflection.publish(msg)
+
+    def _on_z_command(self, msg) -> None:
+        try:
+            ns, u = convert.read_vector_x(msg)
+        except MessageError as err:
+            self.get_logger().warn(f'z command rejected: {err}', throttle_duration_sec=1.0)
+            return
+        k = ns // self._period_ns
+        if ns % self._period_ns or not 0 <= k < self.raster.steps:
+            return
+        assert self._tube is not None
+        self._tube.command[k] = u
+        self._ready(Z_AXIS, k)
 
     def _ready(self, axis: str, k: int) -> None:
         state = self._axes[axis]
         if np.isnan(state.measurement[k]) or np.isnan(state.displacement[k]):
             return
+        if state is self._tube and (np.isnan(self._tube.command[k]) or
+                                    np.isnan(self._tube.reading[k])):
+            return
         state.have[k] = True
-        # Image every step both axes have, in order (the z noise is drawn in step order),
+        # Image every step all axes have, in order (the z noise is drawn in step order),
         # a block at a time: binning one step costs as much as binning hundreds.
         end = self._ready_to
-        x, y = self._axes['x'], self._axes['y']
-        while end < self.raster.steps and x.have[end] and y.have[end]:
+        axes = list(self._axes.values())
+        while end < self.raster.steps and all(a.have[end] for a in axes):
             end += 1
         self._ready_to = end
         if end - self._imaged < _BLOCK and end < self._next_line_end and \
                 end < self.raster.steps:
             return
         s = slice(self._imaged, end)
+        x, y = self._axes['x'], self._axes['y']
         self.images.add(np.arange(self._imaged, end), self._refs['x'][s], self._refs['y'][s],
                         x.measurement[s], y.measurement[s], x.displacement[s],
-                        y.displacement[s])
+                        y.displacement[s], z=self._z_values(s))
         self._imaged = end
         line = self.raster.lines if end >= self.raster.steps else int(
             self.raster.phase(np.array([end]))[0][0])
@@ -194,17 +290,31 @@ class ScannerNode(Node):
             self._publish_images(line, end)
             self._next_line_end = self._line_end(line + 1)
 
+    def _z_values(self, s: slice) -> Optional[Dict[str, np.ndarray]]:
+        """Return the z loop's imaged quantities of steps ``s``, as ``ZLoop.images_of``."""
+        tube = self._tube
+        if tube is None:
+            return None
+        assert tube.gain is not None
+        return self.cantilever.imaged(tube.gain, tube.command[s], tube.measurement[s],
+                                      tube.reading[s], tube.free[s])
+
     def _publish_images(self, lines: int, end: int) -> None:
         r = self.raster
         field = self.images.images(lines)
-        full: Dict[str, np.ndarray] = {}
-        for name in ('height_trace', 'height_retrace'):
-            image = np.full((r.lines, r.pixels), np.nan)
-            image[:lines] = getattr(field, name)
-            full[name] = image
         ns = end * self._period_ns
-        self._pub_trace.publish(convert.image(ns, full['height_trace'], frame_id='scan'))
-        self._pub_retrace.publish(convert.image(ns, full['height_retrace'], frame_id='scan'))
+
+        def whole(values: np.ndarray) -> np.ndarray:
+            image = np.full((r.lines, r.pixels), np.nan)
+            image[:lines] = values
+            return image
+
+        self._pub_trace.publish(convert.image(ns, whole(field.height_trace), frame_id='scan'))
+        self._pub_retrace.publish(convert.image(ns, whole(field.height_retrace),
+                                                frame_id='scan'))
+        for (name, trace), pub in self._pub_z_images.items():
+            pub.publish(convert.image(ns, whole(getattr(field, f'{name}_{trace}')),
+                                      frame_id='scan'))
         self._lines_published = lines
         if lines == r.lines or lines % max(1, r.lines // 8) == 0:
             self.get_logger().info(f'scan: {lines}/{r.lines} lines')

@@ -4,13 +4,17 @@
 ``scanner`` section (the scan file's, with the command line's values) and, under ``/x``
 and ``/y``, each axis's ``stage_sim``, ``controller`` and ``inverse_filter`` with the
 overrides applied, ``run.duration`` = the raster's steps, the stages' start conditions,
-and ``clock.publish: false`` on the y stage (one ``/clock``).  File paths are absolute,
-so the file works from anywhere.
+and ``clock.publish: false`` on the y stage (one ``/clock``); with the z loop the same
+under ``/z`` for the tube, its controller taking the cantilever's deflection
+(``controller.error_sign: -1``).  File paths are absolute, so the file works from
+anywhere.
 
 :func:`images_from_bag` forms the scan's images from a recording of that graph: each
 axis's truth and measurement at each step (:func:`afm_msgs_py.bag.runs.read_run`), fed
 to the same :class:`~afm_controllers.scan.imaging.ImageAccumulator` as ``afm-scan``,
-so a lockstep graph gives the offline engine's image sample for sample.
+so a lockstep graph gives the offline engine's image sample for sample; with the z
+loop, also the tube's sensor and command and the lever's readings
+(``/z/cantilever/deflection``).
 """
 
 from __future__ import annotations
@@ -20,8 +24,8 @@ from typing import Any, Dict
 import numpy as np
 
 from afm_controllers.errors import ScanError
-from afm_controllers.scan.engine import ScanRun, check_travel
-from afm_controllers.scan.schema import AXES, ScanSetup
+from afm_controllers.scan.engine import ContactCount, ScanRun, check_travel, check_z_reach
+from afm_controllers.scan.schema import AXES, Z_AXIS, ScanSetup
 from afm_msgs_py.parameters import format_parameter_file
 
 __all__ = ['graph_parameters', 'images_from_bag']
@@ -29,8 +33,10 @@ __all__ = ['graph_parameters', 'images_from_bag']
 
 def graph_parameters(setup: ScanSetup, *, record: bool = True) -> str:
     """Return the text of the graph's parameter file; see the module docstring."""
+    from afm_controllers.scan.z_loop import Z_ERROR_SIGN
     check_travel(setup)
-    if setup.filter_kind == 'none':
+    check_z_reach(setup)
+    if setup.filter_kind == 'none' or setup.z_filter == 'none':
         raise ScanError('--filter none (no hysteresis at all) exists offline only: on the '
                         'graph the stage always has its hysteresis; use model or linear')
     r = setup.raster
@@ -55,6 +61,30 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True) -> str:
         if setup.filter_kind:
             filt['filter.type'] = setup.filter_kind
         sections[f'/{axis}/inverse_filter'] = filt
+    if setup.z is not None:
+        stage = dict(setup.z['stage_sim'])
+        stage['run.duration'] = r.steps * r.period_ns * 1e-9
+        # The tube's measurement and truth go to the scanner (and the recorder); its
+        # controller takes the lever's deflection instead.
+        stage['start.measurement_subscribers'] = 1 + int(record)
+        stage['start.truth_subscribers'] = 1 + int(record)
+        stage['clock.publish'] = False
+        stage['truth.decimation'] = 1
+        sections[f'/{Z_AXIS}/stage_sim'] = stage
+        controller = dict(setup.z['controller'])
+        sign = controller.get('controller.error_sign', Z_ERROR_SIGN)
+        if sign != Z_ERROR_SIGN:
+            raise ScanError(f'/z/controller controller.error_sign must be {Z_ERROR_SIGN}, '
+                            f'got {sign!r}: the z loop\'s error is the deflection minus the '
+                            'setpoint')
+        controller['controller.error_sign'] = Z_ERROR_SIGN
+        if setup.z_controller:
+            controller['controller.type'] = setup.z_controller
+        sections[f'/{Z_AXIS}/controller'] = controller
+        filt = dict(setup.z['inverse_filter'])
+        if setup.z_filter:
+            filt['filter.type'] = setup.z_filter
+        sections[f'/{Z_AXIS}/inverse_filter'] = filt
     header = (f'The virtual scan\'s graph: {r.pixels} x {r.lines} at {r.line_rate:g} lines/s, '
               f'{r.steps} steps; written by afm-scan --graph-params.')
     return '\n'.join(format_parameter_file(node, values, header if node == '/scanner' else '')
@@ -98,9 +128,18 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
         measured = np.where(recorded, series[axis].measurement[index], refs[i])
         true = np.where(recorded, series[axis].displacement[index], refs[i])
         values[axis] = (measured, true)
+    z_values, counts = None, None
+    if setup.z is not None:
+        z_values, counts, n_z = _z_from_bag(path, setup, n)
+        if n_z < n:                 # the tube's recording ends first: image up to it
+            n = n_z
+            k_all, refs = k_all[:n], (refs[0][:n], refs[1][:n])
+            values = {a: (v[0][:n], v[1][:n]) for a, v in values.items()}
+        if n <= lead:
+            raise ScanError(f'{path}: the tube\'s recording ends before the first line')
     acc = setup.accumulator()
     acc.add(k_all, refs[0], refs[1], values['x'][0], values['y'][0], values['x'][1],
-            values['y'][1])
+            values['y'][1], z=z_values)
     lines = r.lines if n >= r.steps else int(r.phase(np.array([n]))[0][0])
     if lines < 1:
         raise ScanError(f'{path}: the recording ends before the scan\'s first line was done')
@@ -115,4 +154,53 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
         clamped[axis] = int(np.count_nonzero((field < float(stage['amplifier.E_min'])) |
                                              (field > float(stage['amplifier.E_max']))))
     reports = {axis: f'recorded on the ROS graph ({path})' for axis in AXES}
-    return ScanRun(acc.images(lines), reports, clamped, n, interrupted=lines < r.lines)
+    if setup.z is not None:
+        reports[Z_AXIS] = reports['x']
+        clamped[Z_AXIS] = 0         # the tube's own: not told apart on /diagnostics
+    return ScanRun(acc.images(lines), reports, clamped, n, interrupted=lines < r.lines,
+                   contact=counts)
+
+
+def _z_from_bag(path: str, setup: ScanSetup, n: int) -> tuple:
+    """Return the z loop's imaged quantities of steps ``0..m-1``, their contact, and ``m``.
+
+    ``m <= n`` is where the tube's record (sensor, command, lever) first misses a step.
+    """
+    from afm_msgs_py import topics
+    from afm_msgs_py.bag.reader import BagReader
+    from afm_msgs_py.bag.runs import read_run
+    from afm_msgs_py.convert import stamp_ns
+    from afm_msgs_py.errors import BagError
+    r = setup.raster
+    assert setup.z is not None
+    step_s = r.period_ns * 1e-9
+    try:
+        tube = read_run(path, namespace=f'/{Z_AXIS}')
+    except BagError as err:
+        raise ScanError(f'{path}: not a recorded z loop ({err})') from err
+    reader = BagReader(path)
+    topic = f'/{Z_AXIS}/{topics.DEFLECTION.name}'
+    reading, free = np.full(n, np.nan), np.zeros(n)
+    for msg in reader.messages([topic]):
+        decoded = reader.decode(msg)
+        k = int(round(stamp_ns(decoded.header) / r.period_ns))
+        if 0 <= k < n:
+            reading[k], free[k] = decoded.point.x, decoded.point.y
+    k_z = np.rint(tube.time / step_s).astype(np.int64)
+    inside = (k_z >= 0) & (k_z < n)
+    command, measured = np.full(n, np.nan), np.full(n, np.nan)
+    command[k_z[inside]] = tube.command[inside]
+    measured[k_z[inside]] = tube.measurement[inside]
+    # As for the lateral axes, a step missing in the lead-in (not imaged) does not count.
+    lead = min(n, r.lead_in_steps)
+    for values in (reading, command, measured):
+        values[:lead] = np.nan_to_num(values[:lead])
+    missing = np.flatnonzero(~(np.isfinite(reading) & np.isfinite(command) &
+                               np.isfinite(measured)))
+    m = int(missing[0]) if missing.size else n
+    from afm_stage_sim.plant.schema import stage_from_parameters
+    gain = stage_from_parameters(setup.z['stage_sim']).actuator.static_gain
+    z_values = setup.cantilever().imaged(gain, command[:m], measured[:m], reading[:m], free[:m])
+    counts = ContactCount()
+    counts.add(free[:m], r.phase(np.arange(m))[0] >= 0)
+    return z_values, counts.as_dict(), m
