@@ -97,6 +97,15 @@ def test_step_height_overshoot_and_parachuting_of_known_artifacts():
     assert np.isnan(z_metrics(image, truth, PX)['parachuting_max_m'])   # no mask, no figure
 
 
+def test_a_row_starting_with_the_loop_still_settling_is_measured():
+    truth = _grating()
+    image = truth.copy()
+    image[:, :20] = np.linspace(90e-9, 0.0, 20)      # coming down from the overscan
+    m = z_metrics(image, truth, PX)
+    assert m['step_height_error_pct'] == pytest.approx(0.0, abs=1e-9)
+    assert m['edge_width_up_m'] < 1.0 * PX
+
+
 def test_a_profile_without_steps_gives_no_step_figures():
     rng = np.random.default_rng(0)
     truth = np.zeros((5, 50))

@@ -1,23 +1,29 @@
 """The z loop's artifacts, measured on the trace image as a user measures them on profiles.
 
-Steps are where the undistorted image ``T`` crosses its mid level (halfway between its
-5th and 95th percentiles) along a row; the trace runs toward ``+x``, so a step up is a
-rising crossing and a step down a falling one.  A pixel is on a plateau when it is at
-least ``guard`` pixels (a fifth of the shortest plateau, at least 2) from every step of
-its row.
+Steps are where a profile crosses its image's mid level (halfway between the 5th and
+95th percentiles) along a row; the trace runs toward ``+x``, so a step up is a rising
+crossing and a step down a falling one.  The image's steps are its own, not the
+sample's: a lateral error moves them, and the z figures measure what the z loop did
+wherever the tip was.  A row's leading or trailing image step of the other direction
+than the sample's first or last (the loop settling from the overscan) is dropped; only
+rows that then step as often as the undistorted image ``T``'s row are measured.  A
+pixel is on a plateau when it is at least ``guard`` pixels (a fifth of the shortest
+plateau of ``T``, at least 2) from every step of its row.
 
-* **step height** (m): the median of the image over the upper plateaus minus that over
-  the lower ones; its **error** against the same of ``T`` (m and %);
+* **step height** (m): the median over the upper plateaus minus that over the lower
+  ones; its **error** against the same of ``T`` (m and %);
 * **edge width** (m): across each step, the distance between the image's crossings of
   10% and 90% of the way from the lower to the upper plateau level (interpolated
   between pixels; a step up's 10% crossing before its 90% one in ``+x``, a step down's
   the other way), the median over the steps up and over the steps down;
 * **overshoot** (%): after each step up, the image's highest value before the next step
-  above the upper level, over the step height (the median);
+  above the upper level (or above the lower level plus the true step, if higher: a loop
+  too slow to settle rises past its plateau's median), over the step height (the
+  median);
 * **parachuting** (m and pixels): after each step down, how far the tip travelled free:
-  over the run of pixels from the step on in which it was out of contact for any of
-  the readings, the sum of each pixel's free fraction times the pixel size; the
-  longest and the mean.  Under one pixel the image does not show it.
+  the sum of the free fractions of the pixels from the step up before it to the step up
+  after it (each pixel's fraction of readings out of contact) times the pixel size;
+  the longest and the mean.  Under one pixel the image does not show it.
 
 A profile without steps (a rough sample) gives NaN for the step figures.
 """
@@ -94,6 +100,42 @@ def _guard(found: List[Tuple[int, int, bool]], cols: int) -> int:
     return max(2, int(shortest // 5))
 
 
+def _by_row(found: List[Tuple[int, int, bool]]) -> Dict[int, List[Tuple[int, bool]]]:
+    rows: Dict[int, List[Tuple[int, bool]]] = {}
+    for row, i, up in found:
+        rows.setdefault(row, []).append((i, up))
+    return rows
+
+
+def _aligned(steps: List[Tuple[int, bool]],
+             truth: List[Tuple[int, bool]]) -> List[Tuple[int, bool]]:
+    """Drop a row's leading and trailing steps of the other direction than the sample's.
+
+    A loop still settling from the overscan starts (or ends) the row with a step of its
+    own, before the sample's first: it belongs to no step of the sample.
+    """
+    out = list(steps)
+    while out and out[0][1] != truth[0][1]:
+        out.pop(0)
+    while out and out[-1][1] != truth[-1][1]:
+        out.pop()
+    return out
+
+
+def _levels(image: np.ndarray, found: List[Tuple[int, int, bool]], rows: List[int],
+            guard: int) -> Tuple[float, float]:
+    """Return the medians of ``image`` over the lower and upper plateaus of ``rows``."""
+    low, high = np.percentile(image, [5.0, 95.0])
+    mid = 0.5 * (low + high)
+    plateau = _plateau_mask(image, found, guard)
+    keep = np.zeros(image.shape, dtype=bool)
+    keep[rows] = True
+    lower, upper = plateau & keep & (image <= mid), plateau & keep & (image > mid)
+    if not lower.any() or not upper.any():
+        return NAN, NAN
+    return float(np.median(image[lower])), float(np.median(image[upper]))
+
+
 def z_metrics(height: np.ndarray, truth: np.ndarray, pixel: float,
               free: Optional[np.ndarray] = None) -> Dict[str, float]:
     """Return the step figures of the trace ``height`` against ``truth`` (see the module).
@@ -107,53 +149,59 @@ def z_metrics(height: np.ndarray, truth: np.ndarray, pixel: float,
                          'step_height_error_pct', 'edge_width_up_m', 'edge_width_down_m',
                          'overshoot_pct', 'parachuting_max_m', 'parachuting_max_px',
                          'parachuting_mean_m'), NAN)
-    found, low, high = step_edges(t)
-    if not found:
+    true_found, _, _ = step_edges(t)
+    if not true_found:
         return out
-    rows, cols = t.shape
-    guard = _guard(found, cols)
-    plateau = _plateau_mask(t, found, guard)
-    mid = 0.5 * (low + high)
-    upper, lower = plateau & (t > mid), plateau & (t <= mid)
-    if not upper.any() or not lower.any():
+    cols = t.shape[1]
+    guard = _guard(true_found, cols)
+    true_rows = _by_row(true_found)
+    found, _, _ = step_edges(h)
+    image_rows = {r: _aligned(steps, true_rows[r]) for r, steps in _by_row(found).items()
+                  if r in true_rows}
+    found = [(r, i, up) for r, steps in image_rows.items() for i, up in steps]
+    # The rows the image steps as often as the sample: a row along a feature's edge
+    # hovers around the mid level and is not measured.
+    rows = sorted(r for r, steps in true_rows.items() if len(image_rows.get(r, ())) ==
+                  len(steps))
+    if not rows:
         return out
-    a, b = float(np.median(h[lower])), float(np.median(h[upper]))
-    true_step = float(np.median(t[upper]) - np.median(t[lower]))
-    step = b - a
+    a, b = _levels(h, [e for e in found if e[0] in rows], rows, guard)
+    t_low, t_high = _levels(t, true_found, rows, guard)
+    if not (math.isfinite(a) and math.isfinite(t_low)):
+        return out
+    true_step, step = t_high - t_low, b - a
     out.update(step_height_m=step, step_height_true_m=true_step,
                step_height_error_m=step - true_step,
                step_height_error_pct=100.0 * (step - true_step) / true_step)
     widths: Dict[bool, List[float]] = {True: [], False: []}
     overshoot, parachutes = [], []
-    by_row: Dict[int, List[int]] = {}
-    for row, i, _ in found:
-        by_row.setdefault(row, []).append(i)
-    for row, i, up in found:
-        edges = sorted(by_row[row])
-        k = edges.index(i)
-        before = edges[k - 1] + 1 if k else 0
-        after = edges[k + 1] + 1 if k + 1 < len(edges) else cols
-        lo10, hi90 = a + 0.1 * (b - a), a + 0.9 * (b - a)
-        line = h[row]
-        if up:
-            x10 = crossing(line, lo10, before, after, True)
-            x90 = crossing(line, hi90, int(x10) if math.isfinite(x10) else before, after, True)
-            if math.isfinite(x10) and math.isfinite(x90):
-                widths[True].append((x90 - x10) * pixel)
-            if step > 0:
-                overshoot.append(100.0 * max(0.0, float(np.max(line[i + 1:after])) - b) / step)
-        else:
+    lo10, hi90 = a + 0.1 * (b - a), a + 0.9 * (b - a)
+    # A loop too slow to settle on a plateau rises past its median without overshooting.
+    top = max(b, a + true_step)
+    for row in rows:
+        steps, line = image_rows[row], h[row]
+        for k, (i, up) in enumerate(steps):
+            before = steps[k - 1][0] + 1 if k else 0
+            after = steps[k + 1][0] + 1 if k + 1 < len(steps) else cols
+            if up:
+                x10 = crossing(line, lo10, before, after, True)
+                x90 = crossing(line, hi90, int(x10) if math.isfinite(x10) else before, after,
+                               True)
+                if math.isfinite(x10) and math.isfinite(x90):
+                    widths[True].append((x90 - x10) * pixel)
+                if step > 0:
+                    peak = float(np.max(line[i + 1:after]))
+                    overshoot.append(100.0 * max(0.0, peak - top) / step)
+                continue
             x90 = crossing(line, hi90, before, after, False)
             x10 = crossing(line, lo10, int(x90) if math.isfinite(x90) else before, after,
                            False)
             if math.isfinite(x10) and math.isfinite(x90):
                 widths[False].append((x10 - x90) * pixel)
             if free is not None:
-                # The true edge lies in pixel i or i + 1: the run may start in either.
-                first = i if free[row, i] > 0 else i + 1
-                lost = np.asarray(free[row, first:after], dtype=float)
-                run = int(np.argmin(lost > 0)) if not (lost > 0).all() else lost.size
-                parachutes.append(float(np.sum(lost[:run])))
+                # Free from the step down (the tip leaves at the true edge, before the
+                # image falls) until the next step up.
+                parachutes.append(float(np.sum(free[row, before:after])))
     for up, key in ((True, 'edge_width_up_m'), (False, 'edge_width_down_m')):
         if widths[up]:
             out[key] = float(np.median(widths[up]))
