@@ -342,6 +342,7 @@ SCAN_SMALL = ['--set', 'scan.lines=4', '--set', 'scan.pixels=32', '--set', 'scan
     ('x.controller.Kc', '/x/controller'),
     ('y.hysteresis.eta', '/y/stage_sim'),
     ('controller.Kc', '/*/controller'),
+    ('z.controller.Ti', '/z/controller'),
 ])
 def test_scan_study_names_find_their_node(name, section):
     from afm_controllers.study.sweep import section_of
@@ -379,3 +380,22 @@ def test_a_scan_study_row_is_afm_scans_metrics(tmp_path, capsys):
     # A closed-loop option that means nothing for a scan is refused.
     assert sweep(['--params', SCAN, '--duration', '1', '--output', str(tmp_path / 'x')]) == 2
     assert 'a scan lasts as long as its raster' in capsys.readouterr().err
+
+
+def test_a_z_loop_study_varies_the_tube_and_is_headed_by_its_figures(tmp_path, capsys):
+    out = tmp_path / 'z'
+    small = [a.replace('scan.pixels=32', 'scan.pixels=64') for a in SCAN_SMALL]
+    assert sweep(['--params', SCAN, '--set', 'scan.z_loop=true', '--set', 'scan.line_rate=5',
+                  '--set', 'z.controller.Ti=1.7e-5,6.8e-5', *small, '--output', str(out),
+                  '--workers', '2']) == 0
+    got = sorted(rows(out), key=lambda r: float(r['z.controller.Ti']))
+    assert len(got) == 2 and not any(r['error'] for r in got)
+    # A quarter of the integral gain: the edges widen, as the scan itself measures them.
+    fast, slow = (float(r['edge_width_up_m']) for r in got)
+    assert slow > 1.5 * fast
+    assert all(float(r['free_intervals']) > 0 for r in got)
+    assert 'parachuting, longest (um)' in (out / 'report.md').read_text()
+    # A cantilever that cannot press is refused before anything is submitted.
+    assert sweep(['--params', SCAN, '--set', 'scan.z_loop=true', '--set',
+                  'cantilever.setpoint=0', *SCAN_SMALL, '--output', str(tmp_path / 'bad')]) == 2
+    assert 'cantilever.setpoint = 0' in capsys.readouterr().err

@@ -17,8 +17,10 @@ checked against its schema before any task is submitted.
 A base file with a ``scanner`` section (config/scan.yaml) makes a study of virtual
 scans (:mod:`afm_controllers.scan`, what ``afm-scan`` runs, one process per run): the
 scanner's parameters by name (``scan.line_rate``, ``sample.pitch``), an axis node's
-parameter for one axis with its prefix (``x.controller.Kc``) or for both without one
-(``controller.Kc``); the rows hold the image metrics (:data:`SCAN_METRICS`).
+parameter for one axis with its prefix (``x.controller.Kc``) or for both lateral axes
+without one (``controller.Kc``); the z loop's with ``z.`` (``z.controller.Ti``, with
+``scan.z_loop: true``); the rows hold the image metrics (:data:`SCAN_METRICS`; the z
+loop's figures are NaN without it).
 
 Draws use common random numbers: draw ``i`` is the same for every grid point,
 so designs are compared on the same stages.  Distributions:
@@ -63,11 +65,15 @@ METRICS = ('rms_error_m', 'max_error_m', 'saturated_s', 'stable_gain_low', 'stab
 #: Columns of a scan study's rows (afm-scan's metrics.json names).
 SCAN_METRICS = ('x_feature_error_max_m', 'x_feature_error_rms_m', 'trace_retrace_offset_m',
                 'x_pitch_error_pct', 'x_nonlinearity_m', 'x_position_error_rms_m',
-                'y_position_error_rms_m', 'height_rms_error_m', 'features_reliable')
+                'y_position_error_rms_m', 'height_rms_error_m', 'features_reliable',
+                'step_height_error_m', 'step_height_error_pct', 'edge_width_up_m',
+                'edge_width_down_m',
+                'overshoot_pct', 'parachuting_max_m', 'free_intervals')
 #: The two figures a report plots and the third it tabulates, per kind of study.
 HEADLINES = {'loop': ('rms_error_m', 'max_error_m', 'saturated_s'),
              'scan': ('x_position_error_rms_m', 'x_feature_error_max_m',
-                      'trace_retrace_offset_m')}
+                      'trace_retrace_offset_m'),
+             'z_scan': ('parachuting_max_m', 'edge_width_down_m', 'step_height_error_m')}
 DISTRIBUTIONS = ('normal', 'lognormal', 'uniform', 'randint')
 
 _SECTION_OF: Dict[str, Tuple[str, ParameterSpec]] = {}
@@ -88,9 +94,9 @@ def study_kind(sections: Dict[str, Dict[str, Any]]) -> str:
 def section_of(name: str, kind: str = 'loop') -> Tuple[str, ParameterSpec]:
     """Return the node section and the schema entry of parameter ``name``.
 
-    In a scan study (``kind='scan'``) the section is ``/scanner``, ``/x/<node>`` or
-    ``/y/<node>`` for a prefixed axis parameter, and ``/*/<node>`` (both axes) for one
-    without a prefix.
+    In a scan study (``kind='scan'``) the section is ``/scanner``, ``/x/<node>``,
+    ``/y/<node>`` or ``/z/<node>`` for a prefixed axis parameter, and ``/*/<node>``
+    (both lateral axes) for one without a prefix.
 
     Examples
     --------
@@ -118,7 +124,7 @@ def _scan_section_of(name: str) -> Tuple[str, ParameterSpec]:
         if spec.name == name and name != 'control_period':
             return '/scanner', spec
     axis, _, rest = name.partition('.')
-    prefixed = axis in ('x', 'y') and bool(rest)
+    prefixed = axis in ('x', 'y', 'z') and bool(rest)
     try:
         section, spec = section_of(rest if prefixed else name)
     except SweepError:
@@ -126,7 +132,8 @@ def _scan_section_of(name: str) -> Tuple[str, ParameterSpec]:
         close = difflib.get_close_matches(name, scanner + list(_SECTION_OF), n=3)
         hint = f'; did you mean {", ".join(close)}?' if close else ''
         raise SweepError(f'unknown scan parameter {name!r}{hint} (the scanner\'s, or an axis '
-                         'node\'s: x.controller.Kc for one axis, controller.Kc for both)'
+                         'node\'s: x.controller.Kc for one axis, controller.Kc for both '
+                         'lateral ones, z.controller.Kc for the z loop)'
                          ) from None
     if section == 'reference':
         raise SweepError(f'{name}: a scan\'s references are its raster\'s (scan.*)')
@@ -285,7 +292,14 @@ class Study:
 
     @property
     def headline(self) -> Tuple[str, str, str]:
-        """Return the two columns a report plots and the third it tabulates."""
+        """Return the two columns a report plots and the third it tabulates.
+
+        A scan study with the z loop closed (``scan.z_loop``, in its base file or set)
+        is headed by the z loop's figures.
+        """
+        if self.kind == 'scan' and \
+                self.sections_for(self.runs()[0]).get('/scanner', {}).get('scan.z_loop'):
+            return HEADLINES['z_scan']
         return HEADLINES[self.kind]
 
     def __post_init__(self) -> None:
@@ -350,7 +364,7 @@ class Study:
             if section.startswith('/*/'):                  # an axis node's, on both axes
                 for axis in ('x', 'y'):
                     out.setdefault(f'/{axis}/{section[3:]}', {})[name] = value
-            elif section.startswith(('/x/', '/y/')):
+            elif section.startswith(('/x/', '/y/', '/z/')):
                 out.setdefault(section, {})[name.partition('.')[2]] = value
             else:
                 out.setdefault(section, {})[name] = value
@@ -362,11 +376,16 @@ class Study:
         first = self.runs()[0]
         try:
             if self.kind == 'scan':
-                from afm_controllers.scan.engine import check_travel
+                from afm_controllers.scan.engine import check_travel, check_z_reach
                 from afm_controllers.scan.schema import ScanSetup
-                check_travel(ScanSetup.from_sections(self.sections_for(first),
-                                                     controller=self.controller,
-                                                     filter_kind=self.filter_kind))
+                setup = ScanSetup.from_sections(self.sections_for(first),
+                                                controller=self.controller,
+                                                filter_kind=self.filter_kind)
+                check_travel(setup)
+                check_z_reach(setup)
+                if setup.z is not None:         # the tube's loop builds, or says why not
+                    from afm_controllers.scan.z_loop import ZLoop
+                    ZLoop(setup.z, setup.cantilever())
                 return
             parts = build_loop(self.sections_for(first), controller=self.controller,
                                filter_kind=self.filter_kind)
@@ -416,7 +435,7 @@ def _scan_row(sections: Dict[str, Dict[str, Any]], controller: Optional[str],
     from afm_controllers.scan.schema import ScanSetup
     setup = ScanSetup.from_sections(sections, controller=controller, filter_kind=filter_kind)
     metrics = scan_metrics(run_scan(setup, workers=1), setup)
-    return {name: float(metrics[name]) for name in SCAN_METRICS}
+    return {name: float(metrics.get(name, float('nan'))) for name in SCAN_METRICS}
 
 
 def _worker_address() -> str:
