@@ -31,7 +31,8 @@ from afm_controllers.schema import CONTROLLER_TYPES
 from afm_controllers.study.sweep import (Run, Study, SweepError, parse_draw, parse_set, run_one,
                                          study_kind)
 from afm_controllers.study.sweep_cluster import (check_address, connect, local_cluster,
-                                                 tls_security, write_credentials)
+                                                 quiet_heartbeats, tls_security,
+                                                 write_credentials)
 from afm_controllers.study.sweep_report import write_report
 from afm_controllers.study.sweep_store import ResultsFolder
 from afm_stage_sim.errors import AfmStageError
@@ -141,7 +142,9 @@ def _client(args: argparse.Namespace, security):
         return client, None, workers
     workers = args.workers or os.cpu_count() or 1
     cluster = local_cluster(workers)
-    return Client(cluster), cluster, workers
+    client = Client(cluster)
+    quiet_heartbeats(client)
+    return client, cluster, workers
 
 
 def _submit(client, study: Study, runs: List[Run], retries: int) -> Dict[Any, Run]:

@@ -38,7 +38,7 @@ from typing import Any, Dict, Optional, Tuple
 from afm_controllers.study.sweep import SweepError
 
 __all__ = ['CREDENTIAL_FILES', 'check_address', 'connect', 'is_loopback', 'local_cluster',
-           'tls_security', 'write_credentials']
+           'quiet_heartbeats', 'tls_security', 'write_credentials']
 
 #: One thread of BLAS per worker process: the workers are the parallelism.
 _WORKER_ENV = {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
@@ -61,20 +61,56 @@ def local_cluster(workers: int, tls: bool = True):
     The workers ignore SIGINT: a terminal's Ctrl-C reaches the whole process group,
     and this process, not each worker, handles it.
     """
+    import shutil
+    import tempfile
+    import weakref
+
     import dask
     from distributed import LocalCluster
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The workers' scratch space is this cluster's own, removed with it (Dask's default
+    # leaves /tmp/dask-scratch-space and its lock files behind).
+    scratch = tempfile.mkdtemp(prefix='afm-sweep-dask-')
     try:
         # No routes: the scheduler always starts an HTTP server, even without a dashboard.
         with dask.config.set({'distributed.scheduler.http.routes': []}):
-            return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                host='127.0.0.1', scheduler_port=0,
-                                dashboard_address='127.0.0.1:0',
-                                scheduler_kwargs={'dashboard': False},
-                                security=True if tls else None,
-                                silence_logs=logging.ERROR, env=_WORKER_ENV)
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   host='127.0.0.1', scheduler_port=0,
+                                   dashboard_address='127.0.0.1:0',
+                                   scheduler_kwargs={'dashboard': False},
+                                   security=True if tls else None, local_directory=scratch,
+                                   silence_logs=logging.ERROR, env=_WORKER_ENV)
+    except BaseException:
+        shutil.rmtree(scratch, ignore_errors=True)
+        raise
     finally:
         signal.signal(signal.SIGINT, previous)
+    weakref.finalize(cluster, shutil.rmtree, scratch, True)
+    return cluster
+
+
+class _HeartbeatLost(logging.Filter):
+    """Drop a local worker's "failed to communicate during heartbeat" traceback."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        """Return False for the heartbeat failure, True for everything else."""
+        message = record.getMessage()
+        return not message.startswith('Failed to communicate with scheduler during heartbeat')
+
+
+def _install_heartbeat_filter(dask_worker: Any = None) -> None:
+    logging.getLogger('distributed.worker').addFilter(_HeartbeatLost())
+
+
+def quiet_heartbeats(client: Any) -> None:
+    """Keep a local cluster's workers from printing a traceback when the sweep ends early.
+
+    On a Ctrl-C the sweep closes its scheduler while a worker may be in a heartbeat;
+    the worker then logs the closed stream with a traceback, on the terminal the user
+    pressed Ctrl-C in.  On the loopback that only means this process is ending, so
+    the workers drop that one message (every other log line stays).
+    """
+    client.run(_install_heartbeat_filter)
 
 
 def is_loopback(address: str) -> bool:
