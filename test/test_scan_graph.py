@@ -56,9 +56,11 @@ def test_the_graphs_image_equals_the_offline_engines_sample_for_sample(tmp_path,
     assert (bag / 'logs' / 'scanner.log').is_file()
 
 
-def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tmp_path):
+@pytest.mark.parametrize('controller', ['pi', 'none'])
+def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tmp_path,
+                                                                              controller):
     bag, out = tmp_path / 'bag', tmp_path / 'out'
-    args = ['--z-loop', '--controller', 'pi', *SMALL]
+    args = ['--z-loop', '--controller', controller, *SMALL]
     run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), *args)
     assert run.finish(timeout=400) == 0, run.output
     assert run.orphans() == [], run.output

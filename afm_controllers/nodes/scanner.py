@@ -190,7 +190,7 @@ class ScannerNode(Node):
         self._reference(axis, k, force=resend)
         if k + 1 <= self.raster.steps:
             self._reference(axis, k + 1, force=resend)
-        if self._open_loop and state.gain is not None:
+        if self._open_loop and state is not self._tube and state.gain is not None:
             self._pub_cmd[axis].publish(convert.vector_x(ns, self._refs[axis][k] / state.gain))
         if k < self.raster.steps:
             state.measurement[k] = value

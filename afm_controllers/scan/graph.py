@@ -130,7 +130,7 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
         values[axis] = (measured, true)
     z_values, counts = None, None
     if setup.z is not None:
-        z_values, counts, n_z = _z_from_bag(path, setup, n)
+        z_values, counts, n_z, z_clamped = _z_from_bag(path, setup, n)
         if n_z < n:                 # the tube's recording ends first: image up to it
             n = n_z
             k_all, refs = k_all[:n], (refs[0][:n], refs[1][:n])
@@ -156,15 +156,16 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
     reports = {axis: f'recorded on the ROS graph ({path})' for axis in AXES}
     if setup.z is not None:
         reports[Z_AXIS] = reports['x']
-        clamped[Z_AXIS] = 0         # the tube's own: not told apart on /diagnostics
+        clamped[Z_AXIS] = z_clamped
     return ScanRun(acc.images(lines), reports, clamped, n, interrupted=lines < r.lines,
                    contact=counts)
 
 
 def _z_from_bag(path: str, setup: ScanSetup, n: int) -> tuple:
-    """Return the z loop's imaged quantities of steps ``0..m-1``, their contact, and ``m``.
+    """Return the z loop's imaged quantities of steps ``0..m-1``, their contact, ``m``, clamps.
 
-    ``m <= n`` is where the tube's record (sensor, command, lever) first misses a step.
+    ``m <= n`` is where the tube's record (sensor, command, lever) first misses a step;
+    the clamps count the tube's fields outside its amplifier's limits.
     """
     from afm_msgs_py import topics
     from afm_msgs_py.bag.reader import BagReader
@@ -188,9 +189,10 @@ def _z_from_bag(path: str, setup: ScanSetup, n: int) -> tuple:
             reading[k], free[k] = decoded.point.x, decoded.point.y
     k_z = np.rint(tube.time / step_s).astype(np.int64)
     inside = (k_z >= 0) & (k_z < n)
-    command, measured = np.full(n, np.nan), np.full(n, np.nan)
+    command, measured, field = np.full(n, np.nan), np.full(n, np.nan), np.zeros(n)
     command[k_z[inside]] = tube.command[inside]
     measured[k_z[inside]] = tube.measurement[inside]
+    field[k_z[inside]] = tube.field[inside]
     # As for the lateral axes, a step missing in the lead-in (not imaged) does not count.
     lead = min(n, r.lead_in_steps)
     for values in (reading, command, measured):
@@ -199,8 +201,11 @@ def _z_from_bag(path: str, setup: ScanSetup, n: int) -> tuple:
                                np.isfinite(measured)))
     m = int(missing[0]) if missing.size else n
     from afm_stage_sim.plant.schema import stage_from_parameters
-    gain = stage_from_parameters(setup.z['stage_sim']).actuator.static_gain
+    stage = stage_from_parameters(setup.z['stage_sim'])
+    gain = stage.actuator.static_gain
+    clamped = int(np.count_nonzero((field[:m] < stage.limits.E_min) |
+                                   (field[:m] > stage.limits.E_max)))
     z_values = setup.cantilever().imaged(gain, command[:m], measured[:m], reading[:m], free[:m])
     counts = ContactCount()
     counts.add(free[:m], r.phase(np.arange(m))[0] >= 0)
-    return z_values, counts.as_dict(), m
+    return z_values, counts.as_dict(), m, clamped
