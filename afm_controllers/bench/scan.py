@@ -3,8 +3,9 @@
 Side by side in one run: the offline engine on one process against two (the axes side
 by side) on the same short scan; the full offline scan (``--lines`` x ``--pixels``,
 default 256 x 256 at 1 line/s, the shipped H-infinity + model inverse) with its image
-metrics; and, unless ``--no-graph``, ``scripts/launch_scan.sh`` end to end (start to
-image file) on a 64 x 64 scan at 10 lines/s.  Prints a Markdown table per part with
+metrics; the same scan with the z loop of contact mode closed, against it; and, unless
+``--no-graph``, ``scripts/launch_scan.sh`` end to end (start to image file) on a 64 x 64
+scan at 10 lines/s.  Prints a Markdown table per part with
 PASS/FAIL against the goals of ``docs/benchmarks.md``.
 """
 
@@ -39,6 +40,35 @@ def _timed_scan(overrides: dict, workers: int, controller: Optional[str] = None,
 
 def _verdict(ok: bool) -> str:
     return 'PASS' if ok else 'FAIL'
+
+
+def _z_loop_tables(args: argparse.Namespace, short: dict, full: dict, lateral: float) -> None:
+    """Print the z loop's tables: its compiled kernel, then the full scan against ``lateral``."""
+    z_short = dict(short, **{'scan.z_loop': True})
+    walls: dict = {}
+    for _ in range(2):
+        for engine in ('python', 'auto'):
+            wall, setup, _ = _timed_scan(z_short, workers=2, engine=engine)
+            walls.setdefault(engine, []).append(wall)
+    print(f'\n## Offline: the z loop stepped in Python against compiled, '
+          f'{short["scan.lines"]} lines\n')
+    print('| loops | wall (s) | speed-up |')
+    print('|---|---|---|')
+    for engine in ('python', 'auto'):
+        print(f'| {"compiled" if engine == "auto" else "Python"}, x y z | '
+              f'{min(walls[engine]):.1f} | {min(walls["python"]) / min(walls[engine]):.2f}x |')
+    wall, setup, m = _timed_scan(dict(full, **{'scan.z_loop': True}), workers=2)
+    dx = setup.raster.pixel_size[0]
+    step, para = m['step_height_error_pct'], m['parachuting_max_m']
+    print(f'\n## Offline: {args.lines} x {args.pixels} at 1 line/s with the z loop closed\n')
+    print('| lateral only (s) | with z (s) | ratio | goal | step height error (%) | goal '
+          '| parachuting (nm) | goal | edges up / down (nm) | lost contact |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
+    print(f'| {lateral:.1f} | {wall:.1f} | {wall / lateral:.2f} | '
+          f'{_verdict(wall <= 2 * lateral)} <= 2 | {step:+.2f} | {_verdict(abs(step) < 2)} '
+          f'within 2 | {para * 1e9:.1f} | {_verdict(para < dx)} < 1 px ({dx * 1e9:.0f}) | '
+          f'{m["edge_width_up_m"] * 1e9:.0f} / {m["edge_width_down_m"] * 1e9:.0f} | '
+          f'{m["free_intervals"]} times, {m["free_steps"]} steps |')
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -82,6 +112,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(f'| {sim:.1f} | {wall:.1f} | {sim / wall:.2f} | {_verdict(wall <= 60)} <= 60 s | '
           f'{feat * 1e9:.1f} | {_verdict(feat < 100e-9)} < 100 | {trr * 1e9:.1f} | '
           f'{_verdict(abs(trr) < 50e-9)} < 50 | {m["height_rms_error_m"] * 1e9:.1f} |')
+    _z_loop_tables(args, short, full, wall)
     if not args.no_graph:
         with tempfile.TemporaryDirectory() as tmp:
             env = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent))
