@@ -60,7 +60,9 @@ def test_the_graphs_image_equals_the_offline_engines_sample_for_sample(tmp_path,
 def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tmp_path,
                                                                               controller):
     bag, out = tmp_path / 'bag', tmp_path / 'out'
-    args = ['--z-loop', '--controller', controller, *SMALL]
+    # Two lines: each step is a round trip through twelve processes.
+    small = [v if v != '4' else '2' for v in SMALL]
+    args = ['--z-loop', '--controller', controller, *small]
     run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), *args)
     assert run.finish(timeout=400) == 0, run.output
     assert run.orphans() == [], run.output
@@ -76,12 +78,18 @@ def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tm
     # The tube's loop ran on the graph: its controller answered every lever reading.
     deflections = [reader.decode(m) for m in reader.messages(['/z/cantilever/deflection'])]
     commands = reader.counts.get('/z/controller/command', 0)
-    assert len(deflections) >= 4000 and commands >= 4000
+    assert len(deflections) >= 2000 and commands >= 2000
     assert any(d.point.y == 1.0 for d in deflections)          # the tip lost contact
     last = [reader.decode(m) for m in reader.messages(['/scan/image/deflection/trace'])][-1]
-    values = np.frombuffer(bytes(last.data), dtype='<f4').reshape(4, 32)
+    values = np.frombuffer(bytes(last.data), dtype='<f4').reshape(2, 32)
     assert np.array_equal(values, graph[4].values.astype(np.float32))
-    assert reader.counts.get('/scan/image/height_sensor/retrace', 0) == 4
+    assert reader.counts.get('/scan/image/height_sensor/retrace', 0) == 2
+    # Imaged without the z loop, its heights would be the sample's: refused, said why.
+    again = subprocess.run([AFM_SCAN, '--bag', str(bag), '--output', str(tmp_path / 'again'),
+                            '--controller', controller, *small], capture_output=True,
+                           text=True, timeout=120, cwd=tmp_path)
+    assert again.returncode == 2 and 'recorded with the z loop closed' in again.stderr, \
+        again.stderr
 
 
 def test_ctrl_c_keeps_the_lines_done_in_the_image_and_the_bag(tmp_path):

@@ -102,6 +102,13 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
             series[axis] = read_run(path, namespace=f'/{axis}')
         except BagError as err:
             raise ScanError(f'{path}: not a recorded scan ({err})') from err
+    if setup.z is None:
+        from afm_msgs_py import topics
+        from afm_msgs_py.bag.reader import BagReader
+        if BagReader(path).counts.get(f'/{Z_AXIS}/{topics.DEFLECTION.name}', 0):
+            # Its heights are the z loop's: imaged without it, they would be the sample's.
+            raise ScanError(f'{path} was recorded with the z loop closed: form its image with '
+                            '--z-loop (scan.z_loop: true)')
     k_of = {axis: np.rint(s.time / (r.period_ns * 1e-9)).astype(np.int64)
             for axis, s in series.items()}
     # Steps 0..n-1 both axes recorded, without a gap from line 0 on.  The lead-in is not
