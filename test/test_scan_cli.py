@@ -212,6 +212,7 @@ def test_a_recording_missing_steps_gives_the_lines_before_the_gap(monkeypatch, d
     recorded = _recorded(setup, drop)
     monkeypatch.setattr('afm_msgs_py.bag.runs.read_run',
                         lambda path, namespace: recorded[namespace])
+    monkeypatch.setattr(graph, 'recorded_with_z_loop', lambda path: False)
     rebuilt = graph.images_from_bag('a bag', setup)
     offline = run_scan(setup, workers=1).images
     assert rebuilt.images.lines_done == lines

@@ -18,8 +18,8 @@ numbers.
 
 With ``scan.z_loop`` the z loop of contact mode (:mod:`afm_controllers.scan.z_loop`)
 runs in this process on each block the lateral axes return -- the heights under the
-tip are known only then -- while they run the next one: on two cores the three loops
-take about what two take one after the other.
+tip are known only then -- while they run the next one, so on two cores the three
+loops take little more than the two (docs/benchmarks.md).
 """
 
 from __future__ import annotations

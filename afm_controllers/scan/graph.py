@@ -28,7 +28,7 @@ from afm_controllers.scan.engine import ContactCount, ScanRun, check_travel, che
 from afm_controllers.scan.schema import AXES, Z_AXIS, ScanSetup
 from afm_msgs_py.parameters import format_parameter_file
 
-__all__ = ['graph_parameters', 'images_from_bag']
+__all__ = ['graph_parameters', 'images_from_bag', 'recorded_with_z_loop']
 
 
 def graph_parameters(setup: ScanSetup, *, record: bool = True) -> str:
@@ -102,13 +102,10 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
             series[axis] = read_run(path, namespace=f'/{axis}')
         except BagError as err:
             raise ScanError(f'{path}: not a recorded scan ({err})') from err
-    if setup.z is None:
-        from afm_msgs_py import topics
-        from afm_msgs_py.bag.reader import BagReader
-        if BagReader(path).counts.get(f'/{Z_AXIS}/{topics.DEFLECTION.name}', 0):
-            # Its heights are the z loop's: imaged without it, they would be the sample's.
-            raise ScanError(f'{path} was recorded with the z loop closed: form its image with '
-                            '--z-loop (scan.z_loop: true)')
+    if setup.z is None and recorded_with_z_loop(path):
+        # Its heights are the z loop's: imaged without it, they would be the sample's.
+        raise ScanError(f'{path} was recorded with the z loop closed: form its image with '
+                        '--z-loop (scan.z_loop: true)')
     k_of = {axis: np.rint(s.time / (r.period_ns * 1e-9)).astype(np.int64)
             for axis, s in series.items()}
     # Steps 0..n-1 both axes recorded, without a gap from line 0 on.  The lead-in is not
@@ -166,6 +163,13 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
         clamped[Z_AXIS] = z_clamped
     return ScanRun(acc.images(lines), reports, clamped, n, interrupted=lines < r.lines,
                    contact=counts)
+
+
+def recorded_with_z_loop(path: str) -> bool:
+    """Return whether a recorded scan holds the lever's readings: the z loop was closed."""
+    from afm_msgs_py import topics
+    from afm_msgs_py.bag.reader import BagReader
+    return bool(BagReader(path).counts.get(f'/{Z_AXIS}/{topics.DEFLECTION.name}', 0))
 
 
 def _z_from_bag(path: str, setup: ScanSetup, n: int) -> tuple:
