@@ -311,7 +311,7 @@ class ControllerNode(Node):
         filter_node = str(values['design.filter_node']) or 'inverse_filter'
         self.get_logger().info(f'judging the new design with the hysteresis of {stage!r} '
                                f'through {filter_node!r} (design.verdict describing_function)')
-        model_stage, inverse = loop_hysteresis(
+        truth, inverse = loop_hysteresis(
             self, stage, filter_node, float(values['plant.stage_wait']),  # type: ignore[arg-type]
             why=('design.verdict is describing_function: start the stage and the inverse '
                  'filter (or set plant.stage_node, design.filter_node), or set '
@@ -321,7 +321,7 @@ class ControllerNode(Node):
         dt = float(values['control_period'])  # type: ignore[arg-type]
         delay, _ = delay_steps_from(values, self._mode_for(values))
         verdict = describe_controller(linear_law(controller, dt), plant_from(values), dt, delay,
-                                      hysteresis_through_filter(model_stage.model, inverse),
+                                      hysteresis_through_filter(truth, inverse),
                                       command_limits(controller))
         if not verdict.robust:
             raise NotRobustError(f'NOT robust to the hysteresis: {verdict.summary()}')

@@ -23,8 +23,8 @@ from afm_controllers.errors import ControllerError
 from afm_controllers.schema import FILTER_PARAMETERS, make_filter
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.paths import resolve_path
-from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, actuator_from, period_ns,
-                                        stage_from_parameters)
+from afm_stage_sim.hysteresis.schema import model_from_parameters
+from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS, actuator_from, period_ns
 
 __all__ = ['ACTUATOR_NAMES', 'stage_actuator', 'stage_parameters', 'loop_hysteresis']
 
@@ -53,16 +53,19 @@ def stage_actuator(node: Node, stage: str, wait: float, *, why: str,
 
 def loop_hysteresis(node: Node, stage: str, filter_node: str, wait: float, *,
                     why: str) -> Tuple[Any, Any]:
-    """Return ``(stage, inverse_filter)`` built from the two nodes' parameters.
+    """Return ``(truth, inverse_filter)`` built from the two nodes' parameters.
 
-    The stage (:class:`afm_stage_sim.plant.stage.Stage`, its truth's hysteresis in
-    ``stage.model``) and the filter (:func:`afm_controllers.schema.make_filter`) as the
-    running nodes have them; each node waited for as :func:`stage_parameters` does.
+    The stage's truth (its :class:`~afm_stage_sim.hysteresis.model.HysteresisModel`,
+    from ``hysteresis.*``) and the filter (:func:`afm_controllers.schema.make_filter`) as
+    the running nodes have them; each node waited for as :func:`stage_parameters` does.
+    Only the truth is built: the verdict needs no actuator.
     """
-    values = stage_parameters(node, stage, [s.name for s in ALL_STAGE_PARAMETERS], wait,
-                              why=why)
+    names = [s.name for s in ALL_STAGE_PARAMETERS
+             if s.name.startswith('hysteresis.') or s.name == 'control_period']
+    values = stage_parameters(node, stage, names, wait, why=why)
     try:
-        model_stage = stage_from_parameters(values, strict=False)
+        truth = model_from_parameters(values, strict=False)
+        period = period_ns(values) * 1e-9
     except AfmStageError as err:
         raise ControllerError(f'the parameters of stage {stage!r}: {err}') from err
     names = [s.name for s in FILTER_PARAMETERS if s.name != 'control_period']
@@ -71,10 +74,10 @@ def loop_hysteresis(node: Node, stage: str, filter_node: str, wait: float, *,
         # Stored portable by the filter node (package:// or absolute).
         params['filter.model_params'] = resolve_path(str(params['filter.model_params']))
     try:
-        inverse = make_filter(dict(params, control_period=model_stage.period))
+        inverse = make_filter(dict(params, control_period=period))
     except (ControllerError, AfmStageError) as err:
         raise ControllerError(f'the filter of node {filter_node!r}: {err}') from err
-    return model_stage, (None if params.get('filter.type') == 'none' else inverse)
+    return truth, (None if params.get('filter.type') == 'none' else inverse)
 
 
 def stage_parameters(node: Node, stage: str, names: List[str], wait: float, *, why: str,
