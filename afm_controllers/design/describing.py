@@ -322,10 +322,8 @@ def describe_controller(law: control.StateSpace, plant, dt: float, delay_steps: 
     :func:`~afm_controllers.design.margins.sampled_loop`, the one the margins use.
     The offline engine and the controller node's live redesign both judge through here.
     """
-    import control
-
-    from afm_controllers.design.margins import sampled_loop
-    rod = control.c2d(control.tf([plant.gamma_r], [plant.m, plant.c, plant.k]), dt, 'zoh')
+    from afm_controllers.design.margins import sampled_loop, zoh_rod
+    rod = zoh_rod(plant, dt)
 
     def rod_response(f: np.ndarray) -> np.ndarray:
         return np.asarray(rod(np.exp(2j * math.pi * np.asarray(f) * dt)))

@@ -46,7 +46,7 @@ from afm_controllers.errors import ControllerError, DesignError
 if TYPE_CHECKING:
     import control
 
-__all__ = ['LoopMargins', 'sampled_loop', 'loop_margins', 'margins_of_loop',
+__all__ = ['LoopMargins', 'zoh_rod', 'sampled_loop', 'loop_margins', 'margins_of_loop',
            'stable_gain_interval', 'hysteresis_gain_span', 'filter_gain_span',
            'check_delay_steps']
 
@@ -101,6 +101,17 @@ class LoopMargins:
                 f'{self.disk_margin:.3g}, unstable controller poles (Hz): {poles}')
 
 
+def zoh_rod(plant, dt: float) -> control.StateSpace:
+    """Return the rod ``m u'' + c u' + k u = gamma_r P`` held over each period ``dt`` (ZOH).
+
+    ``plant`` is a :class:`~afm_controllers.design.robust.PlantParameters`: the sampled
+    plant every margin and the describing function's verdict look at.
+    """
+    import control
+    rod = control.ss(control.tf([plant.gamma_r], [plant.m, plant.c, plant.k]))
+    return control.c2d(rod, dt, method='zoh')
+
+
 def sampled_loop(controller: control.StateSpace, plant, dt: float,
                  delay_steps: int = 0) -> control.StateSpace:
     """Return ``L(z) = z^-d P(z) C(z)``: the controller (discrete, at ``dt``) and the ZOH rod.
@@ -115,8 +126,7 @@ def sampled_loop(controller: control.StateSpace, plant, dt: float,
         raise DesignError('controller must be a discrete-time state-space system')
     if not math.isclose(float(controller.dt), dt, rel_tol=1e-9):
         raise DesignError(f'controller sampled at {controller.dt} s, loop at {dt} s')
-    rod = control.ss(control.tf([plant.gamma_r], [plant.m, plant.c, plant.k]))
-    loop = control.series(controller, control.c2d(rod, dt, method='zoh'))
+    loop = control.series(controller, zoh_rod(plant, dt))
     if d:
         loop = control.series(control.ss(control.tf([1.0], [1.0] + [0.0] * d, dt)), loop)
     return loop
