@@ -33,7 +33,7 @@ __all__ = ['graph_parameters', 'images_from_bag', 'recorded_with_z_loop']
 
 def graph_parameters(setup: ScanSetup, *, record: bool = True) -> str:
     """Return the text of the graph's parameter file; see the module docstring."""
-    from afm_controllers.scan.z_loop import Z_ERROR_SIGN
+    from afm_controllers.scan.z_loop import Z_ERROR_SIGN, check_error_sign
     check_travel(setup)
     check_z_reach(setup)
     if setup.filter_kind == 'none' or setup.z_filter == 'none':
@@ -72,11 +72,7 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True) -> str:
         stage['truth.decimation'] = 1
         sections[f'/{Z_AXIS}/stage_sim'] = stage
         controller = dict(setup.z['controller'])
-        sign = controller.get('controller.error_sign', Z_ERROR_SIGN)
-        if sign != Z_ERROR_SIGN:
-            raise ScanError(f'/z/controller controller.error_sign must be {Z_ERROR_SIGN}, '
-                            f'got {sign!r}: the z loop\'s error is the deflection minus the '
-                            'setpoint')
+        check_error_sign(controller)
         controller['controller.error_sign'] = Z_ERROR_SIGN
         if setup.z_controller:
             controller['controller.type'] = setup.z_controller

@@ -33,11 +33,20 @@ from afm_controllers.scan.contact import Cantilever, contact_step
 from afm_controllers.scan.z_kernel import Z_ROWS, run_z_compiled, z_plan
 from afm_stage_sim.errors import AfmStageError
 
-__all__ = ['ZLoop', 'Z_ERROR_SIGN']
+__all__ = ['ZLoop', 'Z_ERROR_SIGN', 'check_error_sign']
 
 #: ``controller.error_sign`` of the z controller: its error is ``d_k - delta_sp``, the
 #: setpoint minus the reading negated (the deflection falls as the tube rises).
 Z_ERROR_SIGN = -1
+
+
+def check_error_sign(controller: Dict[str, Any]) -> None:
+    """Refuse a ``/z/controller`` section whose ``controller.error_sign`` is not -1."""
+    sign = controller.get('controller.error_sign', Z_ERROR_SIGN)
+    if sign != Z_ERROR_SIGN:
+        raise ScanError(f'/z/controller controller.error_sign must be {Z_ERROR_SIGN}, got '
+                        f'{sign!r}: the z loop\'s error is the deflection minus the '
+                        'setpoint (a step up must retract the tube)')
 
 
 class ZLoop:
@@ -48,11 +57,7 @@ class ZLoop:
                  engine: str = 'auto') -> None:
         """Build the tube's loop from the ``/z`` sections; the keywords override types."""
         check_engine(engine)
-        sign = sections['controller'].get('controller.error_sign', Z_ERROR_SIGN)
-        if sign != Z_ERROR_SIGN:
-            raise ScanError(f'/z/controller controller.error_sign must be {Z_ERROR_SIGN}, got '
-                            f'{sign!r}: the z loop\'s error is the deflection minus the '
-                            'setpoint (a step up must retract the tube)')
+        check_error_sign(sections['controller'])
         try:
             parts = build_loop(dict(sections, reference={}), controller=controller,
                                filter_kind=filter_kind)
