@@ -120,6 +120,14 @@ def _filter_field(f_kind, u, prm, one_e, one_dt, one_out, one_status, one_trials
 
 
 @njit(cache=True, nogil=True, inline='always')
+def _scratch(period):
+    # The one-element buffers the filter's and the truth's kernels step a period through,
+    # and the empty ones for what a loop does not keep.
+    return (np.empty(1), np.full(1, period), np.empty(1), np.zeros(1, dtype=np.int8),
+            np.zeros(1, dtype=np.int64), np.empty(0, dtype=np.int64), np.empty((0, 0)))
+
+
+@njit(cache=True, nogil=True, inline='always')
 def _polarization(f_kind, u, prm, one_e, one_dt, one_out, one_status, one_trials, f_fb, f_ib,
                   f_g, f_r, t_fb, t_ib, t_g, t_r, no_keep, no_rows, ist):
     # The filter's field for u, then Stage.advance: the amplifier's limits and the
@@ -166,13 +174,7 @@ def _block(ref, units, line, rod, prm, st, ist, out, ctl_kind, A, b, c, d, g, x,
     ru, rv, y, p_last, f_last = st[0], st[1], st[2], st[3], st[4]
     step = ist[0]
     period_ns = ist[1]
-    one_e = np.empty(1)
-    one_dt = np.full(1, period)
-    one_out = np.empty(1)
-    one_status = np.zeros(1, dtype=np.int8)
-    one_trials = np.zeros(1, dtype=np.int64)
-    no_keep = np.empty(0, dtype=np.int64)
-    no_rows = np.empty((0, 0))
+    one_e, one_dt, one_out, one_status, one_trials, no_keep, no_rows = _scratch(period)
     done = 0
     for k in range(ref.size):
         t = step * period_ns * 1e-9

@@ -22,8 +22,8 @@ import numpy as np
 from numba import njit
 
 from afm_controllers.loop.loop_kernel import (CompiledPlan, _command, _line_noise,
-                                              _polarization, commit_parts, pack_parts,
-                                              part_kinds, stage_covered)
+                                              _polarization, _scratch, commit_parts,
+                                              pack_parts, part_kinds, stage_covered)
 from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
 from afm_stage_sim.plant.rod import lifted_product
 from afm_stage_sim.plant.stage import Stage
@@ -48,13 +48,7 @@ def _z_block(h, units, lever, line, lifted, ys, tip, prm, cprm, st, ist, out, ct
     period_ns = ist[1]
     n_state = ys.size
     nxt = np.empty(n_state)
-    one_e = np.empty(1)
-    one_dt = np.full(1, period)
-    one_out = np.empty(1)
-    one_status = np.zeros(1, dtype=np.int8)
-    one_trials = np.zeros(1, dtype=np.int64)
-    no_keep = np.empty(0, dtype=np.int64)
-    no_rows = np.empty((0, 0))
+    one_e, one_dt, one_out, one_status, one_trials, no_keep, no_rows = _scratch(period)
     done = 0
     for k in range(h.size):
         t = step * period_ns * 1e-9
