@@ -15,6 +15,8 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, List, Mapping, Optional, Tuple
 
+from afm_msgs_py.text import excerpt
+
 __all__ = ['ParameterSpec', 'check_against', 'check_named', 'plain_value',
            'format_parameter_file']
 
@@ -104,19 +106,20 @@ def check_against(spec: ParameterSpec, value: Any) -> Optional[str]:
     if got != want and 'double' in want and 'integer' in got:
         # As rcl and the nodes: a number without a point or an exponent is an integer.
         return (f'{name} must be {_a(want)} ({spec.description}), got the integer '
-                f'{"value" if got == "integer" else "array"} {value!r}: a number without a '
+                f'{"value" if got == "integer" else "array"} {excerpt(value)}: a number without a '
                 'decimal point or exponent is an integer to rcl; write it as 1.0, not 1')
     if got != want:
-        return f'{name} must be {_a(want)} ({spec.description}), got {value!r}'
+        return f'{name} must be {_a(want)} ({spec.description}), got {excerpt(value)}'
     if spec.choices and value not in spec.choices:
-        return f'{name} must be one of {", ".join(spec.choices)}, got {value!r}'
+        return f'{name} must be one of {", ".join(spec.choices)}, got {excerpt(value)}'
     items: List[Any] = list(value) if isinstance(value, list) else [value]
     if want in ('double', 'integer', 'array of doubles', 'array of integers'):
         for v in items:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                return f'{name} must be finite numbers, got {value!r}'
+                return f'{name} must be finite numbers, got {excerpt(value)}'
             if spec.low is not None and v < spec.low or spec.high is not None and v > spec.high:
-                return f'{name} = {v!r} is outside [{spec.low}, {spec.high}] ({spec.description})'
+                return (f'{name} = {excerpt(v)} is outside [{spec.low}, {spec.high}] '
+                        f'({spec.description})')
     return None
 
 

@@ -5,6 +5,7 @@ reads the file) screen it the same way (``afm_msgs_py/param_screen.py``): the sa
 verdict, exit 2, one line, no traceback, and no file expanded or parsed at length.
 """
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -39,6 +40,25 @@ HOSTILE = [
     ('tab', (HEAD + '\tmode: lockstep\n').encode(),
      'is not valid YAML at line 3, column 1: found character that cannot start any token '
      '(indent with spaces, not tabs'),
+    ('two documents', (HEAD + '    mode: lockstep\n---\n' + HEAD + '    mode: realtime\n'
+                       ).encode(), 'line 4: a second YAML document (---); rcl reads'),
+    ('mixed array', (HEAD + '    sensor.line_harmonics: [1.0, 2, true]\n').encode(),
+     'line 3: the array sensor.line_harmonics mixes types double and integer'),
+    ('nested namespaces mixed', (HEAD + '    sensor:\n      line_harmonics: [1.0, "a"]\n'
+                                 ).encode(),
+     'the array sensor.line_harmonics mixes types double and string'),
+    ('a bare number', b'42\n', "line 1: the file holds 42, not node sections"),
+    ('a section that is a number', b'stage_sim: 5\n',
+     'stage_sim is 5, not a node section'),
+    ('a list of sections', b'- stage_sim\n', 'the file holds a list, not node sections'),
+    ('no ros__parameters', b'stage_sim:\n  other: {}\n',
+     'has no "ros__parameters" section'),
+    ('240k items under 1 MiB', (HEAD + '    x: [' + ','.join(['1'] * 240000) + ']\n').encode(),
+     'the array x has more than 65,536 items'),
+    ('40k names', (HEAD + ''.join(f'    k{i}: 1\n' for i in range(40000))).encode(),
+     'line 4097: more than 4,096 names'),
+    ('a megabyte key', (HEAD + '    ' + 'k' * 1000000 + ': 1\n').encode(),
+     'line 3: ros__parameters is kkkkkkkkkk'),
 ]
 IDS = [h[0] for h in HOSTILE]
 
@@ -55,6 +75,15 @@ def test_the_offline_reader_refuses_it_naming_what_is_wrong(tmp_path, name, cont
     with pytest.raises(ParameterFileError, match='parameter file .*hostile.yaml') as err:
         load_parameter_file(str(path))
     assert message in str(err.value)
+    assert len(str(err.value)) < 600, 'an error line quotes at most ~200 characters of a value'
+
+
+def test_a_long_value_is_quoted_cut_short(tmp_path):
+    path = _write(tmp_path, (HEAD + '    mode: "' + 'x' * 300000 + '"\n').encode())
+    with pytest.raises(ParameterFileError, match='mode must be one of') as err:
+        from afm_stage_sim.plant.schema import stage_from_parameters
+        stage_from_parameters(load_parameter_file(str(path))['/stage_sim'])
+    assert len(str(err.value)) < 600 and '(300,002 characters)' in str(err.value)
 
 
 @pytest.mark.parametrize('name, content, message', HOSTILE, ids=IDS)
@@ -78,3 +107,41 @@ def test_a_node_exits_2_with_the_same_line_before_rcl_reads_it(
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.count('\n') == 1 and message in proc.stderr, proc.stderr
     assert proc.stderr.startswith('stage_sim: error: parameter file ')
+
+
+def _special(tmp_path, kind):
+    """Return a parameter-file path that is not a regular file."""
+    path = tmp_path / f'{kind}.yaml'
+    if kind == 'fifo':
+        os.mkfifo(path)             # a reader that opened it would wait for a writer forever
+    elif kind == 'directory':
+        path.mkdir()
+    else:
+        path.symlink_to(f'/dev/{kind}')
+    return path
+
+
+SPECIAL = [('fifo', 'is a FIFO'), ('zero', 'is a device'), ('urandom', 'is a device'),
+           ('directory', 'is a directory')]
+
+
+@pytest.mark.parametrize('kind, message', SPECIAL)
+def test_a_file_that_is_not_a_regular_file_is_refused_unread(tmp_path, kind, message):
+    path = _special(tmp_path, kind)
+    with pytest.raises(ParameterFileError, match=f'{kind}.yaml {message}; a parameter file is '
+                       'a regular YAML file'):
+        load_parameter_file(str(path))
+    proc = subprocess.run([str(BIN / 'afm-sim'), '--params', str(path), '--bag',
+                           str(tmp_path / 'out')], capture_output=True, text=True, timeout=30,
+                          cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count('\n') == 1 and message in proc.stderr
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('kind, message', SPECIAL[:2])
+def test_a_node_refuses_a_fifo_or_device_before_rcl_opens_it(tmp_path, kind, message):
+    path = _special(tmp_path, kind)
+    proc = subprocess.run([str(BIN / 'scanner'), '--ros-args', '--params-file', str(path)],
+                          capture_output=True, text=True, timeout=30, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count('\n') == 1 and message in proc.stderr, proc.stderr

@@ -113,9 +113,10 @@ def test_bad_hysteresis_parameters_say_what_is_wrong(body, error, match):
 @pytest.mark.parametrize('text, match', [
     ('', 'is empty; expected'),
     ('# nothing here\n', 'is empty; expected'),
-    ('stage_sim: [1, 2', 'is not valid YAML'),
-    ('stage_sim:\n  other: 1\n', 'ros__parameters'),
-    ('stage_sim:\n  ros__parameters:\n    x: [1, 2.0]\n', 'sequence mixes types'),
+    ('stage_sim:\n  ros__parameters: {x: [1, 2\n', 'is not valid YAML'),
+    ('stage_sim: [1, 2', 'stage_sim is a list, not a node section'),
+    ('stage_sim:\n  other: 1\n', 'other is 1, not a node section'),
+    ('stage_sim:\n  ros__parameters:\n    x: [1, 2.0]\n', 'the array x mixes types integer and'),
     ('stage_sim:\n  ros__parameters:\n    x:\n', 'no value at line 3'),
 ])
 def test_malformed_files_are_refused(text, match):

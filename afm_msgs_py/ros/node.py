@@ -20,6 +20,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from afm_msgs_py.parameters import ParameterSpec, plain_value
+from afm_msgs_py.text import names
 
 __all__ = ['ConfigurationError', 'RunFinished', 'STANDARD_PARAMETERS', 'declare_schema',
            'schema_values', 'validating_callback', 'spin_node', 'check_overrides',
@@ -245,7 +246,7 @@ def check_overrides(node: Node) -> None:
     unknown = sorted(set(node._parameter_overrides) - set(node._parameters))
     if unknown:
         raise ConfigurationError(
-            f'{", ".join(unknown)}: not a parameter of {node.get_name()} (a misspelt '
+            f'{names(unknown)}: not a parameter of {node.get_name()} (a misspelt '
             f'name, or a section meant for another node); ros2 param list '
             f'/{node.get_name()} lists what it takes')
 

@@ -4,13 +4,10 @@ The nodes get their parameters from ``rcl_yaml_param_parser``; the offline
 tools must read the same file the same way.  PyYAML's safe loader does not: it
 reads ``1.03e7`` as a string (YAML 1.1 wants ``1.03e+7``), ``010`` as 8 and
 ``yes`` as a bool in a quoted context.  This module composes the YAML node tree
-with PyYAML and types every scalar by rcl's rules (``parse.c: get_value``):
-
-1. quoted scalars are strings;
-2. ``Y y yes Yes YES true True TRUE on On ON`` (and the ``N ... OFF`` forms) are bools;
-3. anything C ``strtol(s, 0)`` reads whole is an int64 (so ``0x1F`` and octal ``010``);
-4. anything ``strtod`` reads whole, or ``.inf``/``.nan`` forms, is a double;
-5. everything else is a string.
+with PyYAML and types every scalar by rcl's rules (``parse.c: get_value``;
+:func:`afm_msgs_py.param_screen.rcl_scalar`, which the screen applies too): quoted
+scalars are strings, then bools, ``strtol`` int64s (``010`` is octal), ``strtod``
+doubles, and everything else a string.
 
 Sequences must be homogeneous (rcl refuses mixed arrays).  The layout is
 ``[namespace:] node: ros__parameters: {...}``; nested mappings become dotted
@@ -24,85 +21,27 @@ earlier ones, as rcl applies them), and so where a relative path it holds points
 
 from __future__ import annotations
 
-import math
 import os
-import re
-import sys
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import yaml
 
 from afm_msgs_py.errors import ParameterTextError
-from afm_msgs_py.param_screen import compose_parameter_text, read_parameter_file
+from afm_msgs_py.param_screen import (compose_parameter_text, rcl_scalar,
+                                      read_parameter_file)
 from afm_stage_sim.errors import ParameterFileError
 from afm_stage_sim.io.paths import PATH_PARAMETERS, resolve_path
 
 __all__ = ['load_parameter_file', 'parse_parameters', 'select_node', 'parameter_files',
            'resolve_parameter_paths']
 
-_TRUE = {'Y', 'y', 'yes', 'Yes', 'YES', 'true', 'True', 'TRUE', 'on', 'On', 'ON'}
-_FALSE = {'N', 'n', 'no', 'No', 'NO', 'false', 'False', 'FALSE', 'off', 'Off', 'OFF'}
-_SPECIAL_FLOATS = {'.nan': math.nan, '.NaN': math.nan, '.NAN': math.nan,
-                   '.inf': math.inf, '.Inf': math.inf, '.INF': math.inf,
-                   '+.inf': math.inf, '+.Inf': math.inf, '+.INF': math.inf,
-                   '-.inf': -math.inf, '-.Inf': -math.inf, '-.INF': -math.inf}
-# strtol(base 0): optional space and sign, then hex, octal or decimal digits.
-_INT_RE = re.compile(r'\s*[+-]?(0[xX][0-9a-fA-F]+|0[0-7]*|[1-9][0-9]*)')
-# strtod: decimal with optional exponent, hex float, inf/infinity, nan(...).
-_FLOAT_RE = re.compile(
-    r'\s*[+-]?((\d+\.?\d*|\.\d+)([eE][+-]?\d+)?'
-    r'|0[xX]([0-9a-fA-F]+\.?[0-9a-fA-F]*|\.[0-9a-fA-F]+)([pP][+-]?\d+)?'
-    r'|[iI][nN][fF]([iI][nN][iI][tT][yY])?|[nN][aA][nN](\([0-9A-Za-z_]*\))?)')
-_INT64 = (-(2 ** 63), 2 ** 63 - 1)
-
 
 def _scalar(node: yaml.ScalarNode, where: str) -> Any:
-    text = node.value
-    if node.style in ("'", '"'):
-        return text
-    if text == '':
+    value = rcl_scalar(node.value, node.style in ("'", '"'))
+    if value is None:
         raise ParameterFileError(f'{where}: no value at line {node.start_mark.line + 1}')
-    if text in _TRUE:
-        return True
-    if text in _FALSE:
-        return False
-    m = _INT_RE.fullmatch(text)
-    if m:
-        body = text.strip()
-        sign = -1 if body.startswith('-') else 1
-        digits = body.lstrip('+-')
-        if digits[:2] in ('0x', '0X'):
-            value = int(digits, 16)
-        elif len(digits) > 1 and digits[0] == '0':
-            value = int(digits, 8)
-        else:
-            value = int(digits)
-        value *= sign
-        if _INT64[0] <= value <= _INT64[1]:
-            return value
-        # strtol overflows (ERANGE); rcl then tries strtod, which succeeds.
-        return float(value)
-    if text in _SPECIAL_FLOATS:
-        return _SPECIAL_FLOATS[text]
-    if _FLOAT_RE.fullmatch(text):
-        body = text.strip()
-        low = body.lower().lstrip('+-')
-        if low.startswith('0x'):
-            fval = float.fromhex(body)
-        elif low.startswith('nan'):
-            fval = math.nan
-        else:
-            fval = float(body.split('(')[0])
-        # strtod reports ERANGE on overflow and on underflow (a nonzero number
-        # that becomes 0 or subnormal); rcl then falls through to a string.
-        mantissa = re.split('[eEpP]', low)[0]
-        underflow = (fval == 0.0 and re.search('[1-9a-f]', mantissa.replace('0x', '')) is not
-                     None) or 0.0 < abs(fval) < sys.float_info.min
-        if (math.isinf(fval) and not low.startswith('inf')) or underflow:
-            return text
-        return fval
-    return text
+    return value
 
 
 def _value(node: yaml.Node, where: str) -> Any:
