@@ -290,7 +290,8 @@ def screen_parameter_text(text: str, source: str = '<string>') -> str:
                 parent.pending = event.value
                 continue
             elif parent.mapping:                        # the value of parent.pending
-                key, parent.pending = parent.pending, None
+                key = str(parent.pending)
+                parent.pending = None
                 name = f'{parent.name}.{key}' if parent.name else key
                 parameters = parent.parameters
                 if not parameters and key == 'ros__parameters':
@@ -313,12 +314,12 @@ def screen_parameter_text(text: str, source: str = '<string>') -> str:
                                  f'{MAX_ARRAY_ITEMS:,} items; the largest array a node of '
                                  'this suite takes is a joint density of N_i * N_j values')
                 value = rcl_scalar(event.value, event.style in ("'", '"'))
-                kind = None if value is None else rcl_type_name(value)
-                if kind is not None and parent.kind not in (None, kind):
+                item = None if value is None else rcl_type_name(value)
+                if item is not None and parent.kind not in (None, item):
                     raise refuse(event, f'the array {label} mixes types {parent.kind} and '
-                                 f'{kind}; a ROS array holds one type (write 1.0, not 1, in a '
+                                 f'{item}; a ROS array holds one type (write 1.0, not 1, in a '
                                  'list of doubles)')
-                parent.kind = parent.kind or kind
+                parent.kind = parent.kind or item
                 continue
             if opens:
                 stack.append(_Frame(isinstance(event, yaml.MappingStartEvent), name,

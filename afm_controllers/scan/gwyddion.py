@@ -14,22 +14,35 @@ Gwyddion (the analysis tool of our users) expects, and :func:`write_gwy` writes:
 
 Reading uses the maintained ``gwyfile`` (``.gwy``) and ``gsffile`` (``.gsf``) packages; a
 ``.npy`` array (m) or a 16-bit grey PNG (``0..65535`` over ``height_range`` m) needs its
-pixel size given.  Every failure is a :class:`~afm_controllers.errors.ScanError` naming the
-file and what was wrong.
+pixel size given.  A sample file's declared size is checked against its bytes and
+``sample.max_pixels`` before any of those readers allocates
+(:mod:`afm_controllers.scan.sample_limits`).  Every failure is a
+:class:`~afm_controllers.errors.ScanError` naming the file and what was wrong.
 """
 
 from __future__ import annotations
 
 import os
+import struct
+import warnings
 from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
 from afm_controllers.errors import ScanError
+from afm_controllers.scan.sample_limits import (MAX_PIXELS, check_pixels, gsf_layout,
+                                                gwy_fields, npy_layout, png_size)
 from afm_controllers.scan.samples import GriddedSample
 
 __all__ = ['Channel', 'write_gwy', 'read_gwy', 'write_gsf', 'read_sample', 'SAMPLE_FILE_TYPES']
+
+#: The largest height (m) a sample file may hold: a tube scanner's z range is micrometres,
+#: so a larger value is a map in other units (nm, pm) or a broken file.
+MAX_HEIGHT = 1e-3
+
+#: The largest side (m) of a sample from a file, as ``sample.width`` allows.
+MAX_EXTENT = 1e-2
 
 #: File types a sample can be read from.
 SAMPLE_FILE_TYPES = ('.gwy', '.gsf', '.npy', '.png')
@@ -89,6 +102,7 @@ def write_gwy(path: str, channels: Sequence[Channel], *, xreal: float, yreal: fl
 
 def _load(path: str):
     import gwyfile
+    gwy_fields(path)          # every declared length checked before gwyfile believes it
     try:
         container = gwyfile.load(path)
     except (OSError, ValueError, KeyError, IndexError, UnicodeDecodeError) as err:
@@ -112,17 +126,6 @@ def read_gwy(path: str) -> List[Channel]:
     return out
 
 
-def _field_of(path: str, channel: str):
-    container, fields = _load(path)
-    titles = {str(container.get(f'{k}/title', '')): k for k in fields}
-    key = f'/{channel}/data' if channel.isdigit() else titles.get(channel)
-    if key not in fields:
-        raise ScanError(f'{path}: no channel {channel!r}; it has '
-                        + ', '.join(f'{k.split("/")[1]} ({container.get(k + "/title", "")!r})'
-                                    for k in fields))
-    return fields[key]
-
-
 def _check_units(path: str, xy: str, z: str) -> None:
     if xy != 'm' or z != 'm':
         raise ScanError(f'{path}: lateral unit {xy!r} and height unit {z!r}; a sample needs '
@@ -140,33 +143,78 @@ def write_gsf(path: str, values: np.ndarray, *, xreal: float, yreal: float,
                        'ZUnits': unit, 'Title': title})
 
 
+def _gwy_sample(path: str, channel: str, max_pixels: int) -> GriddedSample:
+    from gwyfile.objects import GwyObject
+    fields = gwy_fields(path)
+    titles = {f.title: k for k, f in fields.items()}
+    key = f'/{channel}/data' if channel.isdigit() else titles.get(channel)
+    if key not in fields:
+        raise ScanError(f'{path}: no channel {channel!r}; it has '
+                        + ', '.join(f'{k.split("/")[1]} ({f.title!r})'
+                                    for k, f in fields.items()))
+    field = fields[key]
+    check_pixels(path, field.columns, field.rows, max_pixels)
+    with open(path, 'rb') as fh:
+        fh.seek(field.start)
+        raw = fh.read(field.end - field.start)
+    try:
+        data = GwyObject.frombuffer(raw)       # every length in it checked by gwy_fields
+        values = np.array(data.data, dtype=float)
+        xreal, yreal = float(data.xreal), float(data.yreal)
+    except (ValueError, KeyError, TypeError, struct.error, UnicodeDecodeError) as err:
+        raise ScanError(f'{path}: not a readable Gwyddion .gwy file ({err})') from err
+    _check_units(path, data.si_unit_xy.unitstr if data.si_unit_xy is not None else '',
+                 data.si_unit_z.unitstr if data.si_unit_z is not None else '')
+    return GriddedSample.from_grid(values, xreal / values.shape[1], yreal / values.shape[0],
+                                   name=os.path.basename(path))
+
+
 def read_sample(path: str, *, pixel: float = 0.0, height_range: float = 0.0,
-                channel: str = '0') -> GriddedSample:
+                channel: str = '0', max_pixels: int = MAX_PIXELS) -> GriddedSample:
     """Read a sample's height map from a file.
 
     ``.gwy`` (``channel``: its index or title) and ``.gsf`` carry their size; ``.npy``
     (heights in m) needs ``pixel`` (m), a 16-bit PNG ``pixel`` and ``height_range``
-    (the height of level 65535, m).
+    (the height of level 65535, m).  The declared size is checked against the file's
+    bytes and ``max_pixels`` before anything is allocated
+    (:mod:`afm_controllers.scan.sample_limits`); values that are not real, finite
+    heights within :data:`MAX_HEIGHT` (a side within :data:`MAX_EXTENT`) are refused.
     """
     ext = os.path.splitext(path)[1].lower()
     if ext not in SAMPLE_FILE_TYPES:
         raise ScanError(f'{path}: unknown sample file type {ext!r}; accepted: '
                         + ', '.join(SAMPLE_FILE_TYPES))
     if not os.path.isfile(path):
-        raise ScanError(f'sample file {path} does not exist')
+        raise ScanError(f'sample file {path} does not exist' if not os.path.exists(path)
+                        else f'sample file {path} is not a regular file')
     name = os.path.basename(path)
+    try:
+        sample = _read_sample(path, ext, name, pixel, height_range, channel, max_pixels)
+    except MemoryError as err:
+        raise ScanError(f'{path}: not enough memory to read it ({max_pixels:,} pixels '
+                        'allowed); lower sample.max_pixels or free memory') from err
+    except OSError as err:
+        raise ScanError(f'cannot read sample file {path}: {err.strerror or err}') from err
+    peak = float(np.max(np.abs(sample.values)))
+    if peak > MAX_HEIGHT:
+        raise ScanError(f'{path}: heights up to {peak:.4g} m; a sample\'s heights lie within '
+                        f'+-{MAX_HEIGHT:g} m (are they in metres?)')
+    if max(sample.width, sample.length) > MAX_EXTENT:
+        raise ScanError(f'{path}: {sample.width:.4g} x {sample.length:.4g} m; a sample is at '
+                        f'most {MAX_EXTENT:g} m a side (is its size in metres?)')
+    return sample
+
+
+def _read_sample(path: str, ext: str, name: str, pixel: float, height_range: float,
+                 channel: str, max_pixels: int) -> GriddedSample:
     if ext == '.gwy':
-        data = _field_of(path, channel)
-        _check_units(path, data.si_unit_xy.unitstr if data.si_unit_xy is not None else '',
-                     data.si_unit_z.unitstr if data.si_unit_z is not None else '')
-        values = np.array(data.data, dtype=float)
-        return GriddedSample.from_grid(values, data.xreal / values.shape[1],
-                                       data.yreal / values.shape[0], name=name)
+        return _gwy_sample(path, channel, max_pixels)
     if ext == '.gsf':
         import gsffile
+        gsf_layout(path, max_pixels)
         try:
             values, meta = gsffile.read_gsf(path)
-        except (OSError, ValueError, KeyError, UnicodeDecodeError) as err:
+        except (ValueError, KeyError, UnicodeDecodeError) as err:
             raise ScanError(f'{path}: not a readable Gwyddion Simple Field ({err})') from err
         _check_units(path, str(meta.get('XYUnits', '')), str(meta.get('ZUnits', '')))
         values = np.array(values, dtype=float)
@@ -181,21 +229,27 @@ def read_sample(path: str, *, pixel: float = 0.0, height_range: float = 0.0,
         raise ScanError(f'{path}: a {ext} height map has no physical size; give its pixel '
                         'size (sample.pixel, m)')
     if ext == '.npy':
+        shape, dtype, offset = npy_layout(path, max_pixels)
         try:
-            values = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as err:
+            values = np.fromfile(path, dtype=dtype, count=shape[0] * shape[1], offset=offset)
+        except ValueError as err:
             raise ScanError(f'{path}: not a readable .npy array ({err})') from err
-        return GriddedSample.from_grid(values, pixel, pixel, name=name)
+        return GriddedSample.from_grid(values.reshape(shape), pixel, pixel, name=name)
     from PIL import Image, UnidentifiedImageError
     if not (height_range > 0):
         raise ScanError(f'{path}: a PNG holds grey levels; give the height of level 65535 '
                         '(sample.height_range, m)')
+    png_size(path, max_pixels)
     try:
-        with Image.open(path) as image:
-            mode = image.mode
-            values = np.array(image, dtype=float)
-    except (OSError, UnidentifiedImageError) as err:
+        with warnings.catch_warnings():
+            # The size is checked: Pillow's own bomb warning would only repeat it.
+            warnings.simplefilter('ignore', Image.DecompressionBombWarning)
+            with Image.open(path) as image:
+                mode = image.mode
+                if mode not in ('I;16', 'I;16B', 'I'):
+                    raise ScanError(f'{path}: a {mode!r} PNG; a sample PNG must be 16-bit '
+                                    'greyscale')
+                values = np.array(image, dtype=float)
+    except (OSError, UnidentifiedImageError, Image.DecompressionBombError, ValueError) as err:
         raise ScanError(f'{path}: not a readable PNG ({err})') from err
-    if mode not in ('I;16', 'I;16B', 'I'):
-        raise ScanError(f'{path}: a {mode!r} PNG; a sample PNG must be 16-bit greyscale')
     return GriddedSample.from_grid(values * (height_range / 65535.0), pixel, pixel, name=name)

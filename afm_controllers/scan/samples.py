@@ -188,6 +188,9 @@ class GriddedSample(Sample):
     def from_grid(cls, values: np.ndarray, dx: float, dy: float,
                   name: str = 'grid') -> 'GriddedSample':
         """Build from a 2-D array and its pixel sizes (m)."""
+        if np.iscomplexobj(values) or np.asarray(values).dtype.kind not in 'fiu':
+            raise ScanError(f'{name}: the height map holds {np.asarray(values).dtype} values; '
+                            'a sample holds real heights in m')
         values = np.asarray(values, dtype=float)
         if values.ndim != 2 or min(values.shape) < 2:
             raise ScanError(f'{name}: a sample needs a 2-D height map of at least 2 x 2 '

@@ -18,6 +18,7 @@ from typing import Any, Dict, Mapping, Optional, Tuple
 from afm_controllers.errors import ScanError
 from afm_controllers.scan.contact import Cantilever
 from afm_controllers.scan.gwyddion import read_sample
+from afm_controllers.scan.sample_limits import MAX_PIXELS
 from afm_controllers.scan.imaging import PLACEMENTS, ImageAccumulator
 from afm_controllers.scan.raster import Y_MOTIONS, Raster
 from afm_controllers.scan.samples import (SAMPLE_KINDS, LineGrating, PillarGrating, Sample,
@@ -46,6 +47,8 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('sample.pixel', 0.0, 'pixel size of a .npy/.png map, or of the rough surface\'s grid '
        '(0: 50 nm), m', low=0.0, high=1e-3),
     _P('sample.height_range', 0.0, 'height of PNG level 65535, m', low=0.0, high=1e-3),
+    _P('sample.max_pixels', MAX_PIXELS, 'the most pixels a sample file may declare, checked '
+       'before it is read (8 bytes of memory a pixel), pixels', low=4, high=2 ** 31 - 1),
     _P('sample.width', 30e-6, 'sample width (x), m', low=1e-9, high=1e-2),
     _P('sample.length', 30e-6, 'sample length (y), m', low=1e-9, high=1e-2),
     _P('sample.pitch', 3e-6, 'grating pitch, m', low=1e-9, high=1e-3),
@@ -152,7 +155,8 @@ def sample_from(params: Mapping[str, Any]) -> Sample:
         raise ScanError('sample.kind = file needs sample.file (a .gwy, .gsf, .npy or .png)')
     return read_sample(str(p['sample.file']), pixel=float(p['sample.pixel']),
                        height_range=float(p['sample.height_range']),
-                       channel=str(p['sample.channel']))
+                       channel=str(p['sample.channel']),
+                       max_pixels=int(p['sample.max_pixels']))
 
 
 def raster_from(params: Mapping[str, Any]) -> Raster:
