@@ -146,7 +146,13 @@ def test_flipped_bytes_in_the_summary_lose_nothing_but_are_reported(copy):
     assert all_messages(reader) == all_messages(BagReader(REFERENCE))
     assert reader.message_count == BagReader(REFERENCE).message_count
     assert bag_cli.main(['check', str(copy)]) == 1
-    assert len(read_run(copy).time) == len(read_run(REFERENCE).time)
+    # One verdict: what afm-bag check calls damaged, every run reader refuses ...
+    with pytest.raises(DamagedBagError, match='summary CRC mismatch.*--allow-damaged reads'):
+        read_run(copy)
+    # ... and reads whole when asked, saying what it found.
+    run = read_run(copy, allow_damaged=True)
+    assert len(run.time) == len(read_run(REFERENCE).time) and run.skipped_steps == 0
+    assert any('summary CRC mismatch' in line for line in run.damage)
 
 
 def test_a_damaged_chunk_length_is_skipped_by_resynchronising_on_the_next_chunk(copy):
@@ -203,8 +209,8 @@ def test_a_bag_truncated_by_half_is_refused_and_read_with_every_missing_step_cou
     # Its metadata.yaml lists the whole run: the file lost what it once held.
     file = mcap_of(copy)
     file.write_bytes(file.read_bytes()[:file.stat().st_size // 2])
-    with pytest.raises(DamagedBagError, match=r'holds [\d,]+ of the 8,000 /stage/truth '
-                       r'messages its metadata.yaml lists: truncated; --allow-damaged'):
+    with pytest.raises(DamagedBagError, match=r"holds [\d,]+ of the 8,000 /[\w/]+ "
+                       r'messages its metadata.yaml lists: truncated \(and \d more damaged'):
         read_run(copy)
     intact = read_run(REFERENCE)
     run = read_run(copy, allow_damaged=True)

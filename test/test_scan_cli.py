@@ -196,7 +196,8 @@ def _recorded(setup, drop):
         keep = np.setdiff1d(np.arange(r.steps), drop)
         out[f'/{axis}'] = SimpleNamespace(
             time=keep * r.period_ns * 1e-9, measurement=run['measurement'][keep],
-            displacement=run['displacement'][keep], field=run['field'][keep], counters={})
+            displacement=run['displacement'][keep], field=run['field'][keep], counters={},
+            damage=[], complete=True)
     return out
 
 
@@ -211,12 +212,15 @@ def test_a_recording_missing_steps_gives_the_lines_before_the_gap(monkeypatch, d
                       controller='pi')
     recorded = _recorded(setup, drop)
     monkeypatch.setattr('afm_msgs_py.bag.runs.read_run',
-                        lambda path, namespace: recorded[namespace])
+                        lambda path, namespace, allow_damaged: recorded[namespace])
     monkeypatch.setattr(graph, 'recorded_with_z_loop', lambda path: False)
     rebuilt = graph.images_from_bag('a bag', setup)
     offline = run_scan(setup, workers=1).images
     assert rebuilt.images.lines_done == lines
     assert np.array_equal(rebuilt.images.height_trace, offline.height_trace[:lines])
+    assert rebuilt.warnings == ([] if lines == 4 else
+                                [f'the recording holds {lines} of the scan\'s 4 lines: the '
+                                 'image is of those'])
 
 
 @pytest.mark.slow

@@ -9,9 +9,12 @@ the trace, retrace and position-error images, ``metrics.json`` and ``report.md``
 ``cantilever.*``): the heights are then the z loop's, with the z sensor's heights and
 the deflection error as further channels, the step metrics, and the contact lost
 counted and said.
-``--bag B`` forms the same image from a recorded scan instead (``launch_scan.sh``).
-Sizes in m.  Exit 0; 2 on bad input, with one line; 130 on Ctrl-C, after writing the
-lines done.
+``--bag B`` forms the same image from a recorded scan instead (``launch_scan.sh``): a
+bag the one verdict calls damaged (:mod:`afm_msgs_py.bag.verdict`) exits 1 with one line
+unless ``--allow-damaged``; what was read around, a recording cut short or short of
+lines is a ``WARNING`` line (and in ``report.md`` and ``metrics.json``).
+Sizes in m.  Exit 0; 1 on a damaged bag; 2 on bad input, with one line; 130 on Ctrl-C,
+after writing the lines done.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 from afm_controllers.errors import ControllerError, ScanError
+from afm_msgs_py.errors import BagError, DamagedBagError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
@@ -132,6 +136,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--workers', type=int, default=2,
                         help='processes: 2 runs the axes side by side, 1 in this process')
     parser.add_argument('--bag', help='form the image from this recorded scan instead')
+    parser.add_argument('--allow-damaged', action='store_true',
+                        help='with --bag: read around damaged parts of the bag (failed CRCs, '
+                        'a bad metadata.yaml) and say what was skipped, instead of refusing it')
     parser.add_argument('--graph-params', metavar='FILE',
                         help='write the ROS graph\'s parameter file (scripts/launch_scan.sh), '
                         'print the scan\'s simulated duration in s, and exit')
@@ -139,6 +146,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     if not args.output and not args.graph_params:
         parser.error('give --output DIR (or --graph-params FILE)')
+    if args.allow_damaged and not args.bag:
+        parser.error('--allow-damaged reads a recorded scan: give --bag BAG')
     from afm_controllers.scan.engine import check_travel, check_z_reach, run_scan, scan_metrics
     from afm_controllers.scan.output import prepare_folder, write_outputs
     from afm_controllers.scan.schema import load_scan
@@ -158,7 +167,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         started = time.monotonic()
         if args.bag:
             from afm_controllers.scan.graph import images_from_bag
-            run = images_from_bag(args.bag, setup)
+            run = images_from_bag(args.bag, setup, allow_damaged=args.allow_damaged)
         else:
             with progress(setup.raster.lines, 'afm-scan', enabled=progress_enabled(args),
                           unit='line') as bar:
@@ -168,16 +177,21 @@ def main(argv: Optional[List[str]] = None) -> int:
         metrics['wall_s'] = wall
         loops = _loops(setup)
         write_outputs(args.output, run.images, metrics, meta=_meta(setup, args, loops),
-                      reports=run.reports,
+                      reports=run.reports, warnings=run.warnings,
                       title=f'Virtual scan: {setup.sample.kind}, '
                             + ', '.join(f'{a} {v}' for a, v in loops.items()))
     except KeyboardInterrupt:
         print('afm-scan: interrupted before the first line was done; nothing written',
               file=sys.stderr)
         return 130
-    except (ScanError, ControllerError, AfmStageError) as err:
+    except DamagedBagError as err:
+        print(f'afm-scan: error: {err}', file=sys.stderr)
+        return 1
+    except (ScanError, ControllerError, AfmStageError, BagError) as err:
         print(f'afm-scan: error: {err}', file=sys.stderr)
         return 2
+    for line in run.warnings:
+        print(f'afm-scan: WARNING: {line}', file=sys.stderr)
     done = run.images.lines_done
     if run.images.z_loop:
         print(_z_line(metrics), file=sys.stderr if metrics.get('free_intervals') else sys.stdout)
@@ -185,7 +199,8 @@ def main(argv: Optional[List[str]] = None) -> int:
           f'x features {_nm(metrics.get("x_feature_error_max_m"))} max from the truth, '
           f'trace-retrace {_nm(metrics.get("trace_retrace_offset_m"))}, height RMS error '
           f'{_nm(metrics.get("height_rms_error_m"))}; wrote {args.output}')
-    return 130 if run.interrupted else 0
+    # A recording holds what it holds: only a scan this command ran can be interrupted.
+    return 130 if run.interrupted and not args.bag else 0
 
 
 def _write_graph_params(path: str, setup: Any, *, force: bool) -> int:

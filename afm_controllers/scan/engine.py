@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import multiprocessing
 import signal
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
@@ -255,6 +255,9 @@ class ScanRun:
     interrupted: bool
     #: With the z loop: ``free_steps`` and ``free_intervals`` while imaging (lost contact).
     contact: Optional[Dict[str, int]] = None
+    #: What makes the image other than a whole, untouched run (damage read around, a
+    #: recording cut short, a watchdog or a stall): one line each, for the user to see.
+    warnings: List[str] = field(default_factory=list)
 
 
 class ContactCount:

@@ -87,17 +87,29 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True) -> str:
                      for node, values in sections.items())
 
 
-def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
-    """Form the scan's images from a recorded scan (the lines both axes completed)."""
+def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False) -> ScanRun:
+    """Form the scan's images from a recorded scan (the lines both axes completed).
+
+    A bag the one verdict calls damaged (:func:`afm_msgs_py.bag.verdict.judge`) raises
+    :class:`~afm_msgs_py.errors.DamagedBagError`, unless ``allow_damaged``; what was
+    read around, a recording cut short and the lines it lacks are the run's
+    :attr:`~afm_controllers.scan.engine.ScanRun.warnings`.
+    """
     from afm_msgs_py.bag.runs import read_run
-    from afm_msgs_py.errors import BagError
+    from afm_msgs_py.errors import BagError, DamagedBagError
     r = setup.raster
     series = {}
     for axis in AXES:
         try:
-            series[axis] = read_run(path, namespace=f'/{axis}')
+            series[axis] = read_run(path, namespace=f'/{axis}', allow_damaged=allow_damaged)
+        except DamagedBagError:
+            raise
         except BagError as err:
             raise ScanError(f'{path}: not a recorded scan ({err})') from err
+    warnings = [f'read around damage: {line}' for line in series['x'].damage]
+    if not series['x'].complete:
+        warnings.append(f'{path} is cut short (its writer stopped before closing it): the '
+                        'steps up to its last complete chunk are imaged')
     if setup.z is None and recorded_with_z_loop(path):
         # Its heights are the z loop's: imaged without it, they would be the sample's.
         raise ScanError(f'{path} was recorded with the z loop closed: form its image with '
@@ -117,7 +129,8 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
         missing = np.flatnonzero(~have[axis][lead:])
         n = min(n, lead + int(missing[0]) if missing.size else r.steps)
     if n <= lead:
-        raise ScanError(f'{path}: the recording ends before the scan\'s first line began')
+        raise _no_line(path, series, 'the recording ends before the scan\'s first line '
+                       'began')
     k_all = np.arange(n, dtype=np.int64)
     refs = r.references(k_all)
     at = {axis: np.clip(np.searchsorted(k_of[axis], k_all), 0, len(k_of[axis]) - 1)
@@ -130,7 +143,7 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
         values[axis] = (measured, true)
     z_values, counts = None, None
     if setup.z is not None:
-        z_values, counts, n_z, z_clamped = _z_from_bag(path, setup, n)
+        z_values, counts, n_z, z_clamped = _z_from_bag(path, setup, n, allow_damaged)
         if n_z < n:                 # the tube's recording ends first: image up to it
             n = n_z
             k_all, refs = k_all[:n], (refs[0][:n], refs[1][:n])
@@ -142,7 +155,8 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
             values['y'][1], z=z_values)
     lines = r.lines if n >= r.steps else int(r.phase(np.array([n]))[0][0])
     if lines < 1:
-        raise ScanError(f'{path}: the recording ends before the scan\'s first line was done')
+        raise _no_line(path, series, 'the recording ends before the scan\'s first line was '
+                       'done')
     # Fields outside the amplifier's limits, which the stage clamped (both stages share
     # /diagnostics, so the counters are not told apart there).
     from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS
@@ -157,8 +171,21 @@ def images_from_bag(path: str, setup: ScanSetup) -> ScanRun:
     if setup.z is not None:
         reports[Z_AXIS] = reports['x']
         clamped[Z_AXIS] = z_clamped
+    if lines < r.lines:
+        warnings.append(f'the recording holds {lines} of the scan\'s {r.lines} lines: the '
+                        'image is of those')
     return ScanRun(acc.images(lines), reports, clamped, n, interrupted=lines < r.lines,
-                   contact=counts)
+                   contact=counts, warnings=warnings)
+
+
+def _no_line(path: str, series: Dict[str, Any], what: str) -> Exception:
+    """Return the error for a recording with no whole line: damage's, if damage did it."""
+    from afm_msgs_py.errors import DamagedBagError
+    damage = [line for s in series.values() for line in s.damage]
+    if damage:
+        return DamagedBagError(f'{path}: the damage leaves no complete line to image ({what}):'
+                               f' {damage[0]}')
+    return ScanError(f'{path}: {what}')
 
 
 def recorded_with_z_loop(path: str) -> bool:
@@ -168,7 +195,7 @@ def recorded_with_z_loop(path: str) -> bool:
     return bool(BagReader(path).counts.get(f'/{Z_AXIS}/{topics.DEFLECTION.name}', 0))
 
 
-def _z_from_bag(path: str, setup: ScanSetup, n: int) -> tuple:
+def _z_from_bag(path: str, setup: ScanSetup, n: int, allow_damaged: bool) -> tuple:
     """Return the z loop's imaged quantities of steps ``0..m-1``, their contact, ``m``, clamps.
 
     ``m <= n`` is where the tube's record (sensor, command, lever) first misses a step;
@@ -178,12 +205,14 @@ def _z_from_bag(path: str, setup: ScanSetup, n: int) -> tuple:
     from afm_msgs_py.bag.reader import BagReader
     from afm_msgs_py.bag.runs import read_run
     from afm_msgs_py.convert import stamp_ns
-    from afm_msgs_py.errors import BagError
+    from afm_msgs_py.errors import BagError, DamagedBagError
     r = setup.raster
     assert setup.z is not None
     step_s = r.period_ns * 1e-9
     try:
-        tube = read_run(path, namespace=f'/{Z_AXIS}')
+        tube = read_run(path, namespace=f'/{Z_AXIS}', allow_damaged=allow_damaged)
+    except DamagedBagError:
+        raise
     except BagError as err:
         raise ScanError(f'{path}: not a recorded z loop ({err})') from err
     reader = BagReader(path)

@@ -88,8 +88,13 @@ def metric_rows(metrics: Mapping[str, float]) -> List[Tuple[str, str]]:
 
 
 def write_outputs(path: str, images: ScanImages, metrics: Dict[str, Any], *,
-                  meta: Dict[str, str], reports: Mapping[str, str], title: str) -> None:
-    """Write every file of :data:`OUTPUT_FILES` into ``path`` (prepared already)."""
+                  meta: Dict[str, str], reports: Mapping[str, str], title: str,
+                  warnings: Sequence[str] = ()) -> None:
+    """Write every file of :data:`OUTPUT_FILES` into ``path`` (prepared already).
+
+    ``warnings`` (what makes the image other than a whole, untouched run) head
+    ``report.md`` and are ``metrics.json``'s ``warnings`` list.
+    """
     r = images.raster
     xreal, yreal = images.size
     write_gwy(os.path.join(path, 'scan.gwy'), images.channels(), xreal=xreal, yreal=yreal,
@@ -111,14 +116,19 @@ def write_outputs(path: str, images: ScanImages, metrics: Dict[str, Any], *,
     for name, items in panels.items():
         plot_images(os.path.join(path, name), items, (xreal, yreal))
     with open(os.path.join(path, 'metrics.json'), 'x', encoding='utf-8') as fh:
-        json.dump({k: (v if not isinstance(v, float) or math.isfinite(v) else None)
-                   for k, v in metrics.items()}, fh, indent=2, sort_keys=True)
+        record = {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+                  for k, v in metrics.items()}
+        record['warnings'] = list(warnings)
+        json.dump(record, fh, indent=2, sort_keys=True)
         fh.write('\n')
     lines = [f'# {title}', '',
              f'{images.lines_done} of {r.lines} lines x {r.pixels} pixels, '
              f'{r.size_x * 1e6:g} x {r.size_y * 1e6:g} um at {r.line_rate:g} lines/s '
              f'({r.y_motion} y, overscan {r.overscan:g}); channel 0 of `scan.gwy` is the trace '
              'height.', '']
+    if warnings:
+        lines += ['**Warnings** (this image is not that of a whole, untouched run):', '']
+        lines += [f'- WARNING: {w}' for w in warnings] + ['']
     lines += [f'- {k}: {v}' for k, v in meta.items()]
     lines += ['', '| metric | value |', '|---|---|']
     lines += [f'| {k} | {v} |' for k, v in metric_rows(metrics) if not k.startswith('meta.')]

@@ -269,6 +269,9 @@ class BagReader:
                                 f'{self.file.stat().st_size:,} begins a partial record): the '
                                 'recording was cut short; messages up to the last complete '
                                 'chunk are read')
+            elif not walk.has_footer and walk.data_end:
+                self.problem = (f'{self.file.name} ends in its summary (after the Data End '
+                                'record): every message is there, the index is not')
             elif not walk.has_footer:
                 self.problem = f'{self.file.name} has no footer: the recording was cut short'
 

@@ -24,6 +24,7 @@ from afm_msgs_py.bag.qos import profile
 from afm_msgs_py.bag.reader import (BagReader, names_block, positions_layout, positions_named,
                                     stamp_of, x_after_header, x_offset)
 from afm_msgs_py.bag.schemas import typestore
+from afm_msgs_py.bag.verdict import judge, listed_counts
 from afm_msgs_py.bag.verify import Damage
 from afm_msgs_py.bag.writer import BagWriter
 from afm_msgs_py.errors import BagError, DamagedBagError
@@ -189,8 +190,10 @@ def read_run(path: Union[str, Path], namespace: str = '',
 
     ``namespace`` prefixes the contract's relative names; ``topic_names`` maps a
     role of :data:`ROLES` to another topic (e.g. ``{'truth': '/x/stage/truth'}``).
-    Every chunk's CRC is checked on the way: a bag with damaged parts raises
-    :class:`~afm_msgs_py.errors.DamagedBagError` naming the first, unless
+    Every chunk's CRC is checked on the way: a bag that the one verdict
+    (:func:`afm_msgs_py.bag.verdict.judge`) calls damaged -- a failed CRC, a bad
+    ``metadata.yaml``, a truncated file -- raises
+    :class:`~afm_msgs_py.errors.DamagedBagError` naming the first finding, unless
     ``allow_damaged``, which reads around them and lists them, with the steps
     missing from the run, in :attr:`RunSeries.damage` and :attr:`RunSeries.gaps`.
     """
@@ -237,7 +240,7 @@ def read_run(path: Union[str, Path], namespace: str = '',
             columns[msg.topic][ns] = x_after_header(msg.data)
     grid = sorted(truth)
     damage = reader.verify()          # known already: the pass above checked every chunk
-    listed = _listed_count(reader, names[topics.TRUTH])
+    listed = listed_counts(reader).get(names[topics.TRUTH])
     # More truth messages listed than the file holds, its footer gone: truncated, not
     # a killed recorder (whose metadata.yaml is written after the chunks it counts).
     truncated = listed is not None and not reader.complete and listed > truth_read
@@ -250,16 +253,19 @@ def read_run(path: Union[str, Path], namespace: str = '',
     end_ns = _run_end_ns(reader.parameters(), namespace, counters.get('stage_sim', {}))
     if period and written > truth_read:
         end_ns = max(end_ns or 0, (written - (truth_read - len(grid)) - 1) * period)
-    lines = [_on_run_clock(d, truth_logged, end_ns) for d in damage]
-    lost = [line for d, line in zip(damage, lines) if d.loses_messages]
-    if truncated:
+    verdict = judge(reader)
+
+    def on_run_clock(d: Damage) -> str:
+        return _on_run_clock(d, truth_logged, end_ns)
+
+    lines = [line[len('DAMAGED '):] for line in verdict.findings(on_run_clock)]
+    if truncated and not verdict.truncated:
         lines.append(f'the file holds {truth_read:,} of the {listed:,} {names[topics.TRUTH]} '
                      'messages its metadata.yaml lists: truncated')
-        lost.append(lines[-1])
-    if lost and not allow_damaged:
-        more = f' (and {len(lost) - 1} more damaged part(s))' if len(lost) > 1 else ''
-        raise DamagedBagError(f'bag {path} is damaged: {lost[0]}{more}; --allow-damaged '
-                              'reads around it')
+    if lines and not allow_damaged:
+        raise DamagedBagError(verdict.refusal(on_run_clock) if verdict.damaged else
+                              f'bag {path} is damaged: {lines[0]}; --allow-damaged reads '
+                              'around it')
 
     def column(spec) -> np.ndarray:
         values = columns[names[spec]]
@@ -295,20 +301,6 @@ def _on_run_clock(damage: Damage, logged: Mapping[int, int], end_ns: Optional[in
         end_ns if end_ns is not None else int(stamps[-1]) + period)
     return replace(damage, start_ns=start, end_ns=max(start, end)).describe(
         clock='simulated time')
-
-
-def _listed_count(reader: BagReader, topic: str) -> Optional[int]:
-    """Return the messages of ``topic`` that the bag's ``metadata.yaml`` lists, if any."""
-    if reader.metadata is None or reader.metadata_problem:
-        return None
-    entries = reader.metadata.get('topics_with_message_count')
-    for entry in entries if isinstance(entries, list) else []:
-        try:
-            if entry['topic_metadata']['name'] == topic:
-                return int(entry['message_count'])
-        except (KeyError, TypeError, ValueError):
-            return None
-    return None
 
 
 def _run_end_ns(parameters: Mapping[str, str], namespace: str,

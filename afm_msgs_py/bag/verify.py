@@ -17,7 +17,8 @@ each chunk whose CRC holds, and the records between chunks -- and collects a
 decompress or fail their CRC, bytes that frame no record (the walk then
 re-synchronises on the next chunk whose CRC holds), a damaged summary or
 data-section CRC.  A file without footer (its writer was killed) ends early;
-that is :attr:`McapWalk.cut_short`, not damage.  A CRC of 0 means "not computed":
+that is :attr:`McapWalk.cut_short`, not damage; one cut after its Data End record (in
+the summary) holds every message (:attr:`McapWalk.data_end`).  A CRC of 0 means "not computed":
 what it would guard is unverified, listed by :attr:`McapWalk.missing_crcs`.  What a
 damaged chunk held -- its time span and its messages per topic -- comes from the
 message-index records that follow it, or from the chunk indexes of an intact summary.
@@ -153,6 +154,7 @@ class McapWalk:
         self.cut_short = False
         self.cut_at: Optional[int] = None         # where a cut-short file's last record began
         self.has_footer = False
+        self.data_end = False                     # the Data End record was met
         self.channels: Dict[int, str] = {}        # channel id -> topic, as met
         self._summary = _Summary()
         self._summary_crc = True                  # the summary carries a CRC (or is absent)
@@ -189,6 +191,7 @@ class McapWalk:
         """
         self.damage = []
         self.cut_short = False
+        self.data_end = False
         self._data_crc, self._chunks = None, [0, 0]
         with open(self.path, 'rb') as f:
             size = f.seek(0, 2)
@@ -363,7 +366,11 @@ class McapWalk:
                     self.damage.append(Damage('data section', 8, pos - 8, 'data-section CRC '
                                               'mismatch although every chunk holds: damage '
                                               'in metadata or message indexes'))
+                self.data_end = True
                 yield DataEnd(crc)
+                # The data section ends here: what follows, even with the footer gone (a
+                # file cut in its summary), is the summary, which holds no message.
+                return
             else:
                 counting = None
                 record = _plain_record(opcode, body)

@@ -3,8 +3,9 @@
 ``afm-bag info BAG`` prints topics, types, counts, whether the file is
 complete, whose parameters it holds and any damaged part.  ``afm-bag check
 BAG`` verifies every CRC of the file (chunks, data section, summary) and the
-folder's ``metadata.yaml``, and exits 0 if the bag is intact and complete, 1 if
-it is damaged or cut short, naming each damaged part with its time span and the
+folder's ``metadata.yaml`` -- the verdict every reader gives
+(:mod:`afm_msgs_py.bag.verdict`) -- and exits 0 if the bag is intact and complete, 1 if
+it is damaged, truncated or cut short, naming each damaged part with its time span and the
 messages lost, or if a part has no CRC to verify (``--allow-missing-crc``:
 reported, not failed).  ``afm-bag params BAG --output FILE.yaml`` writes the
 run's stored parameters as one params file (pass it to the nodes or the launch
@@ -27,6 +28,7 @@ import yaml
 
 from afm_msgs_py.bag import BagReader, BagWriter
 from afm_msgs_py.bag.metadata import read_metadata, write_metadata
+from afm_msgs_py.bag.verdict import judge
 from afm_msgs_py.cli.pipes import tolerate_closed_stdout
 from afm_msgs_py.errors import BagError
 
@@ -71,29 +73,26 @@ def reindex(path: str) -> int:
 def check(path: str, allow_missing_crc: bool = False) -> int:
     """Print the verdict on a bag; return 0 if intact, complete and verified, else 1.
 
-    A part without CRC (a writer that did not compute it) cannot be verified: it
-    fails the check unless ``allow_missing_crc``, and is reported either way.
+    The verdict every reader gives (:func:`afm_msgs_py.bag.verdict.judge`).  A part
+    without CRC (a writer that did not compute it) cannot be verified: it fails the
+    check unless ``allow_missing_crc``, and is reported either way.
     """
     reader = BagReader(path)
-    damage = reader.verify()
-    missing = reader.missing_crcs()
-    for d in damage:
-        print(f'{path}: DAMAGED {d.describe(reader.origin_ns())}')
-    if not reader.complete:
-        print(f'{path}: {reader.problem} (afm-bag reindex makes it complete)')
-    for part in missing:
+    verdict = judge(reader)
+    for line in verdict.findings():
+        print(f'{path}: {line}')
+    if verdict.cut_short:
+        print(f'{path}: {verdict.cut_short} (afm-bag reindex makes it complete)')
+    for part in verdict.missing_crcs:
         print(f'{path}: NOT VERIFIED {part}')
-    if reader.metadata_problem:
-        print(f'{path}: DAMAGED {reader.metadata_problem} (afm-bag reindex rewrites it from '
-              'the .mcap)')
-    if damage or not reader.complete or reader.metadata_problem:
+    if verdict.damaged or verdict.cut_short:
         return 1
-    if missing and not allow_missing_crc:
+    if verdict.missing_crcs and not allow_missing_crc:
         print(f'{path}: cannot be verified intact ({reader.message_count:,} messages; rewrite '
               'it with every CRC, or pass --allow-missing-crc to accept what was checked)')
         return 1
-    verdict = 'every CRC holds' if not missing else 'every CRC it has holds'
-    print(f'{path}: intact and complete ({reader.message_count:,} messages, {verdict})')
+    verdict_text = 'every CRC holds' if not verdict.missing_crcs else 'every CRC it has holds'
+    print(f'{path}: intact and complete ({reader.message_count:,} messages, {verdict_text})')
     return 0
 
 
