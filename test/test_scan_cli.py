@@ -197,7 +197,7 @@ def _recorded(setup, drop):
         out[f'/{axis}'] = SimpleNamespace(
             time=keep * r.period_ns * 1e-9, measurement=run['measurement'][keep],
             displacement=run['displacement'][keep], field=run['field'][keep], counters={},
-            damage=[], complete=True)
+            command=np.zeros(keep.size), damage=[], complete=True)
     return out
 
 

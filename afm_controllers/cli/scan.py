@@ -148,7 +148,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error('give --output DIR (or --graph-params FILE)')
     if args.allow_damaged and not args.bag:
         parser.error('--allow-damaged reads a recorded scan: give --bag BAG')
-    from afm_controllers.scan.engine import check_travel, check_z_reach, run_scan, scan_metrics
+    from afm_controllers.scan.engine import (check_travel, check_z_reach, run_scan,
+                                             saturation_warnings, scan_metrics)
     from afm_controllers.scan.output import prepare_folder, write_outputs
     from afm_controllers.scan.schema import load_scan
     from afm_stage_sim.io.paths import resolve_path
@@ -173,6 +174,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                           unit='line') as bar:
                 run = run_scan(setup, workers=args.workers, on_lines=bar.update)
         wall = time.monotonic() - started
+        run.warnings.extend(saturation_warnings(run))
         metrics = scan_metrics(run, setup)
         metrics['wall_s'] = wall
         loops = _loops(setup)

@@ -8,7 +8,10 @@ simulated time, the parameters stored) and/or a CSV (``--output``: t, r, y,
 u_true, command, field), then prints the tracking errors after ``--after``
 seconds.
 ``--filter none`` is the thesis's no-disturbance case (no filter, no
-hysteresis).  Exit 2 on bad input, with a message.
+hysteresis).  A reference above the loop's Nyquist frequency or beyond the stage's
+travel is refused; a run that sat at its limits most of the time, or did not follow the
+reference's variation, ends with a ``WARNING`` line on stderr
+(:mod:`afm_controllers.loop.run_checks`).  Exit 2 on bad input, with a message.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import numpy as np
 from afm_controllers.loop.engine import build_loop, load_closed_loop, loop_steps, simulate
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop.metrics import tracking_errors
+from afm_controllers.loop.run_checks import check_reference, run_warnings, stage_travel
 from afm_controllers.plots import plot_run
 from afm_controllers.schema import CONTROLLER_TYPES
 from afm_msgs_py.bag.runs import write_run
@@ -82,6 +86,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         ctl_params, filt_params, report = (parts.controller_params, parts.filter_params,
                                            parts.report)
         steps = loop_steps(args.duration, args.after, parts.stage.period)
+        check_reference(parts.reference, parts.stage.period, steps * parts.stage.period,
+                        stage_travel(parts.stage, ctl_params))
         with progress(steps, 'afm-sim', enabled=progress_enabled(args)) as bar:
             run = simulate(parts, steps, on_progress=bar.update)
         if args.output:
@@ -99,6 +105,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'afm-sim: error: {err}', file=sys.stderr)
         return 2
     rms, worst = tracking_errors(run, args.after)
+    for line in run_warnings(run, parts.controller, args.after):
+        print(f'afm-sim: WARNING: {line}', file=sys.stderr)
     print(report)
     if args.describe and parts.verdict is None:
         print('describing function: nothing to describe (no filter, so no hysteresis, or no '

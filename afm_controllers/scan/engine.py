@@ -34,6 +34,7 @@ import numpy as np
 from afm_controllers.loop.engine import build_loop
 from afm_controllers.errors import ControllerError, ScanError
 from afm_controllers.loop.loop import check_engine, run_closed_loop
+from afm_controllers.loop.metrics import command_limits, saturated
 from afm_controllers.scan.imaging import ScanImages
 from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.schema import AXES, Z_AXIS, ScanSetup
@@ -87,15 +88,25 @@ class FeedForward:
 
 def axis_travel(sections: Dict[str, Dict[str, Any]]) -> tuple:
     """Return an axis's ``(low, high)`` travel (m): its command range times the static gain."""
-    from afm_controllers.schema import CONTROLLER_PARAMETERS
+    from afm_controllers.loop.run_checks import stage_travel
     from afm_stage_sim.plant.schema import stage_from_parameters
-    defaults = {s.name: s.default for s in CONTROLLER_PARAMETERS}
-    p = dict(defaults, **sections['controller'])
     try:
-        gain = stage_from_parameters(sections['stage_sim']).actuator.static_gain
+        stage = stage_from_parameters(sections['stage_sim'])
     except AfmStageError as err:
         raise ScanError(str(err)) from err
-    return gain * float(p['controller.u_min']), gain * float(p['controller.u_max'])
+    return stage_travel(stage, sections['controller'])
+
+
+def saturation_warnings(run: 'ScanRun') -> List[str]:
+    """Return a line for each lateral axis that sat at its limits most of the scan."""
+    from afm_controllers.loop.run_checks import SATURATED
+    out = []
+    for axis, steps in run.saturated_steps.items():
+        if run.steps and steps > SATURATED * run.steps:
+            out.append(f'the {axis} loop sat at its limits (command at controller.u_min/u_max '
+                       f'or the field clamped) {steps / run.steps:.0%} of the scan: the image '
+                       'shows the limits, not the controller')
+    return out
 
 
 def check_travel(setup: ScanSetup) -> None:
@@ -179,8 +190,9 @@ class AxisLoop:
         p = self.parts
         run = run_closed_loop(p.stage, p.controller, p.inverse_filter, p.reference, steps,
                               engine=self.engine)
+        at_limit = saturated(run.clamped, run.command, command_limits(p.controller))
         return {'measurement': run.measurement, 'displacement': run.displacement,
-                'field': run.field, 'clamped': run.clamped}
+                'field': run.field, 'clamped': run.clamped, 'saturated': at_limit}
 
 
 def _worker(conn: Any, axis: str, setup: ScanSetup, reference: np.ndarray,
@@ -258,6 +270,8 @@ class ScanRun:
     #: What makes the image other than a whole, untouched run (damage read around, a
     #: recording cut short, a watchdog or a stall): one line each, for the user to see.
     warnings: List[str] = field(default_factory=list)
+    #: Steps each lateral loop sat at its limits (:func:`afm_controllers.loop.metrics.saturated`).
+    saturated_steps: Dict[str, int] = field(default_factory=dict)
 
 
 class ContactCount:
@@ -325,6 +339,7 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
     else:
         loops = {axis: AxisLoop(axis, setup, refs[axis], engine=engine) for axis in AXES}
     clamped = dict.fromkeys(AXES + ((Z_AXIS,) if z else ()), 0)
+    at_limit = dict.fromkeys(AXES, 0)
     lines_per_block = max(1, int(block_steps // r.steps_per_line))
     start, lines_done, interrupted = 0, 0, False
     ends = _blocks(r, lines_per_block)
@@ -357,6 +372,7 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
                     out['x']['displacement'], out['y']['displacement'], z=z_values)
             for axis in AXES:
                 clamped[axis] += int(np.count_nonzero(out[axis]['clamped']))
+                at_limit[axis] += int(np.count_nonzero(out[axis]['saturated']))
             start = end
             done = r.lines if end >= r.steps else int(r.phase(np.array([end]))[0][0])
             new, lines_done = done - lines_done, done
@@ -371,7 +387,7 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
             for loop in loops.values():
                 loop.close(wait=not interrupted)
     return ScanRun(acc.images(lines_done), reports, clamped, start, interrupted,
-                   counts.as_dict() if z is not None else None)
+                   counts.as_dict() if z is not None else None, saturated_steps=at_limit)
 
 
 def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
@@ -387,6 +403,8 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
         out[f'{axis}_position_error_rms_m'] = float(np.sqrt(np.mean(both ** 2)))
         out[f'{axis}_position_error_max_m'] = float(np.max(np.abs(both)))
         out[f'{axis}_clamped_steps'] = run.clamped_steps[axis]
+        if axis in run.saturated_steps:
+            out[f'{axis}_saturated_steps'] = run.saturated_steps[axis]
     # Edges are matched to their nearest neighbour: beyond half a pitch of error a
     # periodic sample's features are matched to the wrong ones.
     worst = max(out['x_position_error_max_m'], out['y_position_error_max_m'])

@@ -161,12 +161,22 @@ def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False)
     # /diagnostics, so the counters are not told apart there).
     from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS
     defaults = {s.name: s.default for s in ALL_STAGE_PARAMETERS}
-    clamped = {}
+    from afm_controllers.loop.metrics import saturated
+    from afm_controllers.schema import CONTROLLER_PARAMETERS
+    control = {s.name: s.default for s in CONTROLLER_PARAMETERS}
+    clamped, at_limit = {}, {}
     for axis in AXES:
         stage = dict(defaults, **setup.axes[axis]['stage_sim'])
         field = np.where(have[axis][:n], series[axis].field[at[axis]], 0.0)
-        clamped[axis] = int(np.count_nonzero((field < float(stage['amplifier.E_min'])) |
-                                             (field > float(stage['amplifier.E_max']))))
+        outside = (field < float(stage['amplifier.E_min'])) | \
+            (field > float(stage['amplifier.E_max']))
+        clamped[axis] = int(np.count_nonzero(outside))
+        # As the offline engine counts it: the feedback law's output at its limits too.
+        law = dict(control, **setup.axes[axis]['controller'])
+        limits = ((float(law['controller.u_min']), float(law['controller.u_max']))
+                  if setup.drive == 'feedback' else (-np.inf, np.inf))
+        command = np.where(have[axis][:n], series[axis].command[at[axis]], 0.0)
+        at_limit[axis] = int(np.count_nonzero(saturated(outside, command, limits)))
     reports = {axis: f'recorded on the ROS graph ({path})' for axis in AXES}
     if setup.z is not None:
         reports[Z_AXIS] = reports['x']
@@ -175,7 +185,7 @@ def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False)
         warnings.append(f'the recording holds {lines} of the scan\'s {r.lines} lines: the '
                         'image is of those')
     return ScanRun(acc.images(lines), reports, clamped, n, interrupted=lines < r.lines,
-                   contact=counts, warnings=warnings)
+                   contact=counts, warnings=warnings, saturated_steps=at_limit)
 
 
 def _no_line(path: str, series: Dict[str, Any], what: str) -> Exception:
