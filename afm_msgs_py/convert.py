@@ -113,8 +113,14 @@ def clock(ns: int):
 
 
 def diagnostics(ns: int, name: str, hardware_id: str, level: int, message: str,
-                values: Mapping[str, object]):
-    """Return a ``DiagnosticArray`` with one status of ``values`` as key-value pairs."""
+                values: Mapping[str, object], node: str = ''):
+    """Return a ``DiagnosticArray`` with one status of ``values`` as key-value pairs.
+
+    ``node``, the publishing node's fully qualified name (``/x/stage_sim``), is the
+    first key: under namespaces, two nodes of one name are told apart by it.
+    """
+    if node:
+        values = {'node': node, **values}
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     arr = DiagnosticArray()
     arr.header.stamp.sec, arr.header.stamp.nanosec = divmod(int(ns), _NS)

@@ -140,6 +140,24 @@ afm_keep_logs() {
     if [[ -n "$1" && -d "$1" ]]; then mkdir -p "$1/logs" && cp "$AFM_LOGS"/*.log "$1/logs/"; fi
 }
 
+afm_exit_status() {
+    # afm_exit_status [--quiet]: print the script's exit status: 1 if a node failed; else
+    # 3 if a node said its run was touched (TOUCHED: a watchdog stepped a stage, a
+    # controller joined a running one: it completed, but is no longer the run the offline
+    # engine makes); else 0. Each TOUCHED and stalled line is a WARNING on stderr (unless
+    # --quiet: a tool that reads the bag says it).
+    local log line name touched=0
+    for log in "$AFM_LOGS"/*.log; do
+        [[ -f "$log" ]] || continue
+        name="$(basename "$log" .log)"
+        while IFS= read -r line; do
+            [[ "$line" == *TOUCHED:* ]] && touched=1
+            [[ "${1:-}" == --quiet ]] || echo "WARNING: $name: ${line#*]: }" >&2
+        done < <(grep -h -e 'TOUCHED: ' -e ']: stalled: ' "$log" || true)
+    done
+    if (( AFM_FAILED )); then echo 1; elif (( touched )); then echo 3; else echo 0; fi
+}
+
 afm_setup() {
     AFM_LOGS="$(mktemp -d "${TMPDIR:-/tmp}/afm_launch.XXXXXX")"
     # Further Ctrl-C or SIGTERM during the stop are ignored, and no failing command may

@@ -2,7 +2,9 @@
 # Launch the closed loop of Figure 6.1 -- stage_sim, reference, inverse_filter,
 # controller -- as separate processes, record it with the recorder, and stop it all
 # after DURATION simulated seconds (or on Ctrl-C).  Exit status: 0 if every node
-# ended cleanly, 1 if one failed, 2 on bad arguments, 130 when interrupted.
+# ended cleanly, 1 if one failed, 2 on bad arguments, 3 if the run was touched (the
+# stage's watchdog stepped it or a controller joined it: a WARNING says how; it is no
+# longer the offline engine's run), 130 when interrupted.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/_graph.sh"
 
@@ -56,4 +58,4 @@ afm_start stage_sim "$BIN/stage_sim" "${P[@]}" -p "run.duration:=$DURATION" \
 afm_wait_line stage_sim 'stage_sim ready' "$TIMEOUT"
 afm_wait_line controller 'controller ready' "$TIMEOUT"
 afm_run_until_stage_ends
-exit "$AFM_FAILED"
+exit "$(afm_exit_status)"

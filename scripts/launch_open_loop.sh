@@ -2,7 +2,8 @@
 # Launch an open-loop excitation run -- stage_sim driven by field_source (triangle,
 # sine, the loop family or a CSV field) -- record it, and stop after DURATION
 # simulated seconds (or on Ctrl-C).  Exit status: 0 if every node ended cleanly,
-# 1 if one failed, 2 on bad arguments, 130 when interrupted.
+# 1 if one failed, 2 on bad arguments, 3 if the watchdog touched the run (a WARNING says
+# how), 130 when interrupted.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/_graph.sh"
 
@@ -62,4 +63,4 @@ afm_start stage_sim "$BIN/stage_sim" --ros-args --params-file "$PARAMS" \
     -p "start.truth_subscribers:=$RECORD"
 afm_wait_line stage_sim 'stage_sim ready' "$TIMEOUT"
 afm_run_until_stage_ends
-exit "$AFM_FAILED"
+exit "$(afm_exit_status)"

@@ -4,7 +4,9 @@
 # tube's in /z, its controller taking the cantilever's deflection -- record it (MCAP), stop
 # it when the raster is done (or on Ctrl-C), and write afm-scan's output folder from the
 # recording.  Takes afm-scan's options.  Exit status: 0 if every node ended cleanly, 1 if
-# one failed, 2 on bad arguments, 130 when interrupted (the lines done are written).
+# one failed, 2 on bad arguments, 3 if the run was touched (a stage's watchdog stepped it
+# or a controller joined it: the image is formed and says so, but it is no longer the
+# offline engine's), 130 when interrupted (the lines done are written).
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/_graph.sh"
 
@@ -73,7 +75,8 @@ P=(--ros-args --params-file "$GRAPH")
 # The z loop is closed when the graph's file has the tube (--z-loop, or scan.z_loop).
 AXES=(x y)
 if grep -q '^/z/stage_sim:' "$GRAPH"; then AXES=(x y z); fi
-AFM_RECORDER_ARGS="-p topics_regex:=^/(x|y|z|scan)/" afm_start_recorder
+# /diagnostics too: each node's counters say what intervened in the run (afm-scan --bag).
+AFM_RECORDER_ARGS="-p topics_regex:=^/((x|y|z|scan)/|diagnostics\$)" afm_start_recorder
 for axis in "${AXES[@]}"; do
     if [[ "$axis" == z ]]; then
         # The tube's controller holds the lever's deflection, not the tube's position.
@@ -110,4 +113,4 @@ grep -h 'recorder closed' "$AFM_LOGS/recorder.log" | sed 's/.*\]: //' || true
 afm_keep_logs "$BAG"
 trap - INT TERM
 form_image || AFM_FAILED=1
-exit "$AFM_FAILED"
+exit "$(afm_exit_status --quiet)"     # afm-scan said what intervened, from the bag

@@ -104,7 +104,7 @@ class Driver:
             level = status.level
             self.node_level[status.name] = (level if isinstance(level, int) else ord(level),
                                             status.message)
-            if status.name.startswith('stage_sim'):
+            if status.name.split(':')[0].rsplit('/', 1)[-1] == 'stage_sim':
                 self.diagnostics.append(values)
 
     def spin_until(self, predicate, timeout=30.0):

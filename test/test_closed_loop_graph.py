@@ -148,9 +148,9 @@ def test_the_controller_designs_for_the_delay_of_the_mode_the_stage_runs(procs):
     slow = ['-p', 'control_period:=1e-3']
     proc = procs.start('controller', '--ros-args', *slow)
     driver = Driver()
-    status = lambda: driver.node_status.get('controller: counters', {})   # noqa: E731
+    status = lambda: driver.node_status.get('/controller: counters', {})   # noqa: E731
     try:
-        driver.spin_until(lambda: 'controller: counters' in driver.node_status, 30)
+        driver.spin_until(lambda: '/controller: counters' in driver.node_status, 30)
         time.sleep(1.5)         # the stimulus: the stage starts well after the controller
         assert status().get('controller') == ''             # no design without the stage
         stage = procs.start('stage_sim', '--ros-args', '-p', 'mode:=realtime', *slow)
@@ -353,8 +353,8 @@ def test_a_stalled_stage_is_an_error_in_every_peers_diagnostics_until_it_steps_a
     start_graph(procs, config)
     stage = procs.procs[3]
     driver = Driver()
-    levels = {name: f'{name}: counters' for name in ('controller', 'inverse_filter',
-                                                     'reference')}
+    levels = {name: f'/{name}: counters'
+              for name in ('controller', 'inverse_filter', 'reference')}
 
     def all_at(level):
         return all(driver.node_level.get(status, (None,))[0] == level

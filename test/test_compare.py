@@ -145,10 +145,13 @@ def test_a_sweep_row_and_afm_compare_count_the_same_saturated_steps(tmp_path):
     params.write_text('\n'.join(format_parameter_file(f'/{name}', values)
                                 for name, values in sections.items() if values))
     bag = tmp_path / 'run'
+    # afm-sim refuses a reference beyond the travel; the run is written as it writes one.
     assert sim.main(['--params', str(params), '--controller', 'pi', '--duration', '0.6',
-                     '--after', '0.3', '--bag', str(bag)]) == 0
+                     '--after', '0.3', '--bag', str(tmp_path / 'refused')]) == 2
     parts = build_loop(load_closed_loop(str(params)), controller='pi')
     run = simulate(parts, loop_steps(0.6, 0.3, parts.stage.period))
+    sim._write_bag(str(bag), run, load_closed_loop(str(params)), parts.controller_params,
+                   parts.filter_params, 1)
     swept = loop_figures(run, parts.controller, parts.stage.period, 0.3)['saturated_s']
     recorded = read_run(bag)
     compared = run_metrics(recorded.time, recorded.reference, recorded.displacement,

@@ -202,7 +202,7 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
                        '-p', 'design.gain_span:=[0.23, 6.7]', '-p', 'design.delay_steps:=0',
                        '-p', 'design.verdict:=frozen_gain')
     driver = Driver()
-    status = lambda: driver.node_status.get('controller: counters', {})   # noqa: E731
+    status = lambda: driver.node_status.get('/controller: counters', {})   # noqa: E731
     try:
         # The first design runs in a thread: diagnostics before it carry an empty report.
         driver.spin_until(lambda: status().get('controller'), 60)
@@ -219,15 +219,15 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
         # The refused value does not stay as if it ran: the parameter returns to the
         # running design's, and the diagnostics say WARN with the reason.
         assert driver.get_parameters('controller', 'weights.Wd.gain') == [0.03]
-        driver.spin_until(lambda: driver.node_level.get('controller: counters', (0,))[0] == 1,
+        driver.spin_until(lambda: driver.node_level.get('/controller: counters', (0,))[0] == 1,
                           10)
-        level, message = driver.node_level['controller: counters']
+        level, message = driver.node_level['/controller: counters']
         assert 'new design refused, parameters returned to the running design: NOT ' \
             'stable with frozen gains' in message
         # A robust change: designed and switched in, and the warning ends.
         assert driver.set_parameters('controller', weights__Wd__gain=0.04)[0].successful
         driver.spin_until(lambda: status().get('designs') == '1', 60)
-        driver.spin_until(lambda: driver.node_level['controller: counters'] == (0, 'ok'), 10)
+        driver.spin_until(lambda: driver.node_level['/controller: counters'] == (0, 'ok'), 10)
         assert driver.get_parameters('controller', 'weights.Wd.gain') == [0.04]
     finally:
         driver.close()
@@ -247,7 +247,7 @@ def test_a_live_redesign_the_hysteresis_would_drive_into_a_limit_cycle_is_refuse
                 '-p', 'filter.type:=linear')
     proc = procs.start('controller', '--ros-args', '--params-file', SHIPPED)
     driver = Driver()
-    status = lambda: driver.node_status.get('controller: counters', {})   # noqa: E731
+    status = lambda: driver.node_status.get('/controller: counters', {})   # noqa: E731
     try:
         driver.spin_until(lambda: status().get('controller'), 60)
         # The earlier W_n corner: stable with frozen gains over any span here, but the

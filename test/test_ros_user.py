@@ -497,7 +497,7 @@ def test_the_first_start_after_an_install_takes_the_shipped_design_from_the_cach
     stage = procs.start('stage_sim', '--ros-args', '--params-file', config)
     controller = procs.start('controller', '--ros-args', '--params-file', config)
     driver = Driver()
-    status = lambda: driver.node_status.get('controller: counters', {})   # noqa: E731
+    status = lambda: driver.node_status.get('/controller: counters', {})   # noqa: E731
     try:
         driver.spin_until(lambda: status().get('controller'), 60)
         report = status()['controller']

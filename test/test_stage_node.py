@@ -1,6 +1,7 @@
 """The stage_sim node as a real process: lockstep, offline equality, reconfiguration."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -118,7 +119,7 @@ def test_bad_commands_are_counted_and_the_watchdog_ramps_to_the_safe_field(param
     # 2e6 -> 1e5 V/m at 2e9 V/m/s: 2e5 V/m a period (1e-4 s), ten watchdog steps.
     procs.start('stage_sim', '--ros-args', '--params-file', params_file, '-p',
                 'diagnostics.period:=0.1', '-p', 'watchdog.timeout:=0.1', '-p',
-                'watchdog.ramp_rate:=2.0e9')
+                'watchdog.ramp_rate:=2.0e9', '-p', 'watchdog.lockstep:=ramp')
     driver = Driver(answer=lambda k, ns: 2.0e6 if k < 3 else None)
     driver.period_ns = PERIOD_NS
     try:
@@ -138,8 +139,40 @@ def test_bad_commands_are_counted_and_the_watchdog_ramps_to_the_safe_field(param
         last = driver.diagnostics[-1]
         assert int(last['rejected_stale']) >= 1
         assert int(last['rejected_invalid']) >= 1
+        assert last['touched'] == '1' and last['node'] == '/stage_sim'
     finally:
         driver.close()
+    rc, _, err = procs.interrupt(procs.procs[-1])
+    assert rc == 0 and 'TOUCHED: no command for 0.1 s of wall time at step 3' in err, err
+
+
+def test_by_default_a_silence_is_held_counted_and_the_run_goes_on_unchanged(params_file,
+                                                                            procs):
+    # watchdog.lockstep: hold -- simulated time waits with the stage: no step, no ramp.
+    procs.start('stage_sim', '--ros-args', '--params-file', params_file, '-p',
+                'diagnostics.period:=0.1', '-p', 'watchdog.timeout:=0.1')
+    quiet = {'until': None}
+    driver = Driver(answer=lambda k, ns: None if k == 3 and quiet['until'] is None or
+                    k == 3 and time.monotonic() < quiet['until'] else 2.0e6)
+    driver.period_ns = PERIOD_NS
+    try:
+        driver.spin_until(lambda: 3 * PERIOD_NS in driver.measurements, 60)
+        quiet['until'] = time.monotonic() + 1.0         # ten timeouts of silence
+        driver.spin_until(lambda: driver.diagnostics and
+                          int(driver.diagnostics[-1]['stalls']) == 1, 10)
+        assert max(driver.truth) == 3 * PERIOD_NS        # held at step 3, nothing stepped
+        assert driver.node_level['/stage_sim: counters'][0] == 1
+        driver.spin_until(lambda: time.monotonic() > quiet['until'], 5)
+        driver.send(3 * PERIOD_NS, 2.0e6)               # the command comes after all
+        driver.spin_until(lambda: 8 * PERIOD_NS in driver.truth, 30)
+        assert [driver.truth[k * PERIOD_NS]['field'] for k in range(4, 8)] == [2.0e6] * 4
+        driver.spin_until(lambda: float(driver.diagnostics[-1]['stalled_s']) > 0.5, 10)
+        last = driver.diagnostics[-1]
+        assert last['watchdog_steps'] == '0' and last['touched'] == '0'
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(procs.procs[-1])
+    assert rc == 0 and 'stalled: no command for step 3' in err and 'TOUCHED' not in err, err
 
 
 @pytest.mark.parametrize('override, message', [

@@ -32,6 +32,7 @@ from afm_controllers.plots import plot_runs
 from afm_msgs_py.bag.runs import ROLES, RunSeries, read_run
 from afm_msgs_py.cli.pipes import tolerate_closed_stdout
 from afm_msgs_py.errors import BagError, DamagedBagError
+from afm_msgs_py.interventions import interventions
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.parameter_file import parse_parameters
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
@@ -96,7 +97,7 @@ def _text_table(rows: Sequence[Dict[str, str]]) -> str:
 
 
 def _notes(runs: Sequence[RunSeries]) -> List[str]:
-    """Return what was skipped or cut short, one line each."""
+    """Return what was skipped, cut short or intervened in, one line each."""
     out = []
     for run in runs:
         if not run.complete:
@@ -105,6 +106,9 @@ def _notes(runs: Sequence[RunSeries]) -> List[str]:
         out += [f'{run.source}: damaged {line}' for line in run.damage]
         out += [f'{run.source}: {n} steps missing, simulated time t = {a:.4f} .. {b:.4f} s'
                 for a, b, n in run.gaps]
+        out += [f'{run.source}: TOUCHED: {i.text}: not the run the offline engine makes'
+                if i.touches else f'{run.source}: {i.text}'
+                for i in interventions(run.counters)]
     return out
 
 
@@ -186,7 +190,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                       '(reference minus true displacement); R (4.1) = RMS of e over the run.',
                       '', markdown_table(rows), '']
             if notes:
-                report += ['Read around damage or a cut-short recording:', '']
+                report += ['Read around damage, a cut-short recording, or what intervened in '
+                           'a run:', '']
                 report += [f'- {note}' for note in notes] + ['']
             report += [f'![{name}]({name})' for name in _PLOTS]
             report += ['', 'Runs:', ''] + [f'- `{r.source}`: {lab}' for r, lab in

@@ -13,7 +13,9 @@ is ready.  A controller that joins a running stage (a restart: its first step is
 not step 0) continues from the last command its inverse filter stepped (the
 filter's diagnostics carry it), or, when the stage was stepped without commands
 meanwhile, from the command that holds the stage where it is
-(``plant.k y / plant.gamma_r``); never from a zero state.  A synthesis that
+(``plant.k y / plant.gamma_r``); never from a zero state.  A join is counted
+(``joins``) and logged as ``TOUCHED:``: the run goes on, but not as the uninterrupted
+one would.  A synthesis that
 fails, or a design the verdict refuses, leaves the running controller in place
 and is reported in the log and in ``/diagnostics``.  The verdict
 (``design.verdict``) is by default the describing function's
@@ -90,7 +92,7 @@ class ControllerNode(Node):
         declare_schema(self, CONTROLLER_PARAMETERS)
         self.counters: Dict[str, int] = dict(steps=0, measurements=0, references=0, repeats=0,
                                              rejected=0, designs=0, design_failures=0,
-                                             restarts=0)
+                                             restarts=0, joins=0)
         self._pending: Optional[object] = None
         self._lock = threading.Lock()
         self._last_u = 0.0
@@ -436,8 +438,11 @@ class ControllerNode(Node):
             # where it is when the watchdog stepped it meanwhile.
             self._last_u, source = self._joining_command(ns, y)
             _match(self.controller, self._last_u, error)
-            self.get_logger().info(f'joining a running stage at t = {ns * 1e-9:.4f} s: '
-                                   f'starting from {self._last_u:.4g} C/m^2, {source}')
+            self.counters['joins'] += 1
+            # Bumpless, but its state is not the one an uninterrupted run would have.
+            self.get_logger().warn(f'TOUCHED: joining a running stage at t = {ns * 1e-9:.4f} '
+                                   f's: starting from {self._last_u:.4g} C/m^2, {source}; the '
+                                   'run is no longer the one the offline engine makes')
         u = self.controller.step(error)  # type: ignore[attr-defined]
         self._last_u = u
         self.counters['steps'] += 1
@@ -489,8 +494,8 @@ class ControllerNode(Node):
         refused, stalled = self._refused, self._watch.check()
         level = ERROR if stalled else 1 if refused else 0
         self._pub_diag.publish(convert.diagnostics(
-            0, f'{self.get_name()}: counters', 'afm_stage', level, stalled or refused or 'ok',
-            values))
+            0, f'{self.get_fully_qualified_name()}: counters', 'afm_stage', level,
+            stalled or refused or 'ok', values, node=self.get_fully_qualified_name()))
 
 
 #: Wall seconds a joining controller waits for its filter's last command (diagnostics

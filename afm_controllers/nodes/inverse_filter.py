@@ -191,8 +191,9 @@ class InverseFilterNode(Node):
             values['adaptive_skipped'] = self.filter.skipped  # type: ignore[union-attr]
         stalled = self._watch.check()
         self._pub_diag.publish(convert.diagnostics(
-            0, f'{self.get_name()}: counters', 'afm_stage', ERROR if stalled else 0,
-            stalled or 'ok', values))
+            0, f'{self.get_fully_qualified_name()}: counters', 'afm_stage',
+            ERROR if stalled else 0, stalled or 'ok', values,
+            node=self.get_fully_qualified_name()))
 
     def destroy_node(self) -> None:
         """Stop an adaptive filter's worker, then the node."""

@@ -72,8 +72,9 @@ class ReferenceNode(Node):
     def _diagnostics(self) -> None:
         stalled = self._watch.check()
         self._pub_diag.publish(convert.diagnostics(
-            0, f'{self.get_name()}: counters', 'afm_stage', ERROR if stalled else 0,
-            stalled or 'ok', {'published_to': self._published}))
+            0, f'{self.get_fully_qualified_name()}: counters', 'afm_stage',
+            ERROR if stalled else 0, stalled or 'ok', {'published_to': self._published},
+            node=self.get_fully_qualified_name()))
 
     @locked
     def _on_set(self, params: List[Parameter]) -> SetParametersResult:

@@ -272,6 +272,10 @@ class ScanRun:
     warnings: List[str] = field(default_factory=list)
     #: Steps each lateral loop sat at its limits (:func:`afm_controllers.loop.metrics.saturated`).
     saturated_steps: Dict[str, int] = field(default_factory=dict)
+    #: What intervened in a recorded run (:mod:`afm_msgs_py.interventions`), one line each,
+    #: and whether any of it changed the run: then it is not the offline engine's.
+    interventions: List[str] = field(default_factory=list)
+    touched: bool = False
 
 
 class ContactCount:
@@ -405,6 +409,9 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
         out[f'{axis}_clamped_steps'] = run.clamped_steps[axis]
         if axis in run.saturated_steps:
             out[f'{axis}_saturated_steps'] = run.saturated_steps[axis]
+    # A recorded run that something changed is not the offline engine's run.
+    out['touched'] = run.touched
+    out['interventions'] = list(run.interventions)
     # Edges are matched to their nearest neighbour: beyond half a pitch of error a
     # periodic sample's features are matched to the wrong ones.
     worst = max(out['x_position_error_max_m'], out['y_position_error_max_m'])

@@ -107,6 +107,7 @@ def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False)
         except BagError as err:
             raise ScanError(f'{path}: not a recorded scan ({err})') from err
     warnings = [f'read around damage: {line}' for line in series['x'].damage]
+    found = _interventions({axis: getattr(run, 'counters', {}) for axis, run in series.items()})
     if not series['x'].complete:
         warnings.append(f'{path} is cut short (its writer stopped before closing it): the '
                         'steps up to its last complete chunk are imaged')
@@ -143,7 +144,8 @@ def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False)
         values[axis] = (measured, true)
     z_values, counts = None, None
     if setup.z is not None:
-        z_values, counts, n_z, z_clamped = _z_from_bag(path, setup, n, allow_damaged)
+        z_values, counts, n_z, z_clamped, tube_counters = _z_from_bag(path, setup, n,
+                                                                      allow_damaged)
         if n_z < n:                 # the tube's recording ends first: image up to it
             n = n_z
             k_all, refs = k_all[:n], (refs[0][:n], refs[1][:n])
@@ -184,8 +186,23 @@ def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False)
     if lines < r.lines:
         warnings.append(f'the recording holds {lines} of the scan\'s {r.lines} lines: the '
                         'image is of those')
+    if setup.z is not None:
+        found += _interventions({Z_AXIS: tube_counters})
+    for item in sorted(found, key=lambda i: not i.touches):
+        warnings.append(f'TOUCHED: {item.text}: this is not the run the offline engine makes'
+                        if item.touches else item.text)
     return ScanRun(acc.images(lines), reports, clamped, n, interrupted=lines < r.lines,
-                   contact=counts, warnings=warnings, saturated_steps=at_limit)
+                   contact=counts, warnings=warnings, saturated_steps=at_limit,
+                   interventions=[i.text for i in found],
+                   touched=any(i.touches for i in found))
+
+
+def _interventions(by_axis: Dict[str, Dict[str, Any]]) -> list:
+    """Return what intervened in each axis's recorded run (its stage's and controller's)."""
+    from afm_msgs_py.interventions import interventions
+    counters = {f'/{axis}/{node}': values for axis, nodes in by_axis.items()
+                for node, values in nodes.items() if node in ('stage_sim', 'controller')}
+    return interventions(counters)
 
 
 def _no_line(path: str, series: Dict[str, Any], what: str) -> Exception:
@@ -206,7 +223,7 @@ def recorded_with_z_loop(path: str) -> bool:
 
 
 def _z_from_bag(path: str, setup: ScanSetup, n: int, allow_damaged: bool) -> tuple:
-    """Return the z loop's imaged quantities of steps ``0..m-1``, their contact, ``m``, clamps.
+    """Return the z loop's imaged quantities of steps ``0..m-1``, contact, ``m``, clamps, counters.
 
     ``m <= n`` is where the tube's record (sensor, command, lever) first misses a step;
     the clamps count the tube's fields outside its amplifier's limits.
@@ -254,4 +271,4 @@ def _z_from_bag(path: str, setup: ScanSetup, n: int, allow_damaged: bool) -> tup
     z_values = setup.cantilever().imaged(gain, command[:m], measured[:m], reading[:m], free[:m])
     counts = ContactCount()
     counts.add(free[:m], r.phase(np.arange(m))[0] >= 0)
-    return z_values, counts.as_dict(), m, clamped
+    return z_values, counts.as_dict(), m, clamped, tube.counters

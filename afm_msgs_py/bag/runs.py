@@ -221,7 +221,10 @@ def read_run(path: Union[str, Path], namespace: str = '',
     for msg in reader.messages(wanted):          # one pass over the file
         if msg.topic == names[topics.DIAGNOSTICS]:
             for status in reader.decode(msg).status:
-                counters[status.name.split(':')[0]] = {kv.key: kv.value for kv in status.values}
+                values = {kv.key: kv.value for kv in status.values}
+                node = _node_in(values.get('node') or status.name.split(':')[0], namespace)
+                if node is not None:
+                    counters[node] = values
             continue
         ns = stamp_of(msg.data)
         if msg.topic == names[topics.TRUTH]:
@@ -279,6 +282,21 @@ def read_run(path: Union[str, Path], namespace: str = '',
         command=column(topics.COMMAND), field=column(topics.FIELD_COMMAND),
         counters=counters, parameters=reader.parameters(), complete=reader.complete,
         damage=lines, gaps=_gaps(grid, period, end_ns))
+
+
+def _node_in(node: str, namespace: str) -> Optional[str]:
+    """Return ``node``'s name relative to ``namespace``, or ``None`` if it lies in another.
+
+    A status names its node fully (``/x/stage_sim``); a bag of an older writer by its
+    bare name (``stage_sim``), taken as the run's own.  Nodes of the root namespace
+    (``/scanner``) belong to every run of the graph.
+    """
+    if not node.startswith('/'):
+        return node
+    prefix = namespace.rstrip('/') + '/'
+    if node.startswith(prefix):
+        return node[len(prefix):]
+    return node[1:] if node.count('/') == 1 else None
 
 
 def _on_run_clock(damage: Damage, logged: Mapping[int, int], end_ns: Optional[int]) -> str:

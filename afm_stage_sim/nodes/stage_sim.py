@@ -11,11 +11,19 @@ Modes (``mode``):
   advances one period only when the command stamped ``t_k`` arrives.  Commands
   with another stamp are rejected and counted.  While waiting, the measurement
   is re-published every ``lockstep.resend_period`` wall seconds (so a late
-  subscriber gets it).  Once commands have started, a silence longer than
-  ``watchdog.timeout`` wall seconds advances the stage one period toward
-  ``watchdog.safe_field`` (a trip, counted), again after every further timeout:
-  the field ramps at ``watchdog.ramp_rate``
-  (:func:`afm_stage_sim.plant.safe_field.ramp_toward`), it does not jump.
+  subscriber gets it; counted: ``start_resends`` before the first command,
+  ``resends`` after).  Once commands have started, a silence
+  longer than ``watchdog.timeout`` wall seconds is a stall (``stalls``, ``stalled_s``):
+  with ``watchdog.lockstep: hold`` (the default) the stage holds its step -- simulated
+  time does not pass while it waits, so a paused or slow peer leaves the run as the
+  offline engine makes it; with ``ramp`` it advances one period toward
+  ``watchdog.safe_field`` (a trip, counted), again after every further timeout: the
+  field ramps at ``watchdog.ramp_rate``
+  (:func:`afm_stage_sim.plant.safe_field.ramp_toward`), it does not jump, and the run
+  is touched.
+* A run the watchdog stepped is *touched*: no longer the run the offline engine makes.
+  The stage says so in a ``TOUCHED:`` warning (the launch scripts look for it), in its
+  diagnostics (``touched``) and in its last log line.
 * ``realtime``: a thread of its own ticks on an absolute monotonic schedule
   (tick ``k`` due at ``t0 + k control_period / realtime_factor``,
   :class:`afm_msgs_py.realtime.TickSchedule`) and advances with the latest
@@ -69,7 +77,7 @@ __all__ = ['StageSimNode', 'main']
 
 _COUNTERS = ('steps', 'clamped', 'rejected_nonfinite', 'rejected_invalid', 'rejected_stale',
              'rejected_future', 'late_commands', 'watchdog_trips', 'watchdog_steps', 'overruns',
-             'ticks_lost', 'resends')
+             'ticks_lost', 'resends', 'start_resends', 'stalls')
 
 
 def _cross_check(values: Dict[str, object]) -> Optional[str]:
@@ -125,6 +133,8 @@ class StageSimNode(Node):
         self._period_ns = settings.period_ns
         self._watchdog = settings.watchdog          # replaced whole on a live change
         self._tripped = False
+        self._stalled_since: Optional[float] = None   # lockstep: waiting past the timeout
+        self._stalled_s = 0.0
         self._finished = False                  # run.duration reached: no more steps
         self._last_step = settings.last_step
         self._progress_every = max(1, (self._last_step or 0) // 20)
@@ -294,7 +304,8 @@ class StageSimNode(Node):
         steps = self.stage.step_index
         self.get_logger().info(f'run complete: {steps} steps ({self.awaiting_ns * 1e-9:g} s '
                                f'simulated) in {wall:.2f} s wall, '
-                               f'{steps / wall if wall > 0 else 0.0:.0f} steps/s')
+                               f'{steps / wall if wall > 0 else 0.0:.0f} steps/s; '
+                               f'interventions: {self.interventions()}')
         raise RunFinished()
 
     def _on_command(self, msg) -> None:
@@ -318,6 +329,12 @@ class StageSimNode(Node):
             self._got_command = True
             self._tripped = False
             self._last_progress = time.monotonic()
+            if self._stalled_since is not None:
+                waited = self._last_progress - self._stalled_since
+                self._stalled_s += waited
+                self._stalled_since = None
+                self.get_logger().info(f'the command for step {self.stage.step_index} came '
+                                       f'after {waited:.1f} s more: the run goes on unchanged')
             self._advance(field)
         elif stamp < awaiting:
             self.counters['rejected_stale'] += 1
@@ -329,7 +346,9 @@ class StageSimNode(Node):
         waited = time.monotonic() - self._last_progress
         if self._started and not self._finished and \
                 waited >= self.get_parameter('lockstep.resend_period').value:
-            self.counters['resends'] += 1
+            # Before the first command a resend only reaches peers still coming up; once
+            # the loop runs, it nudges a slow one (the run is unchanged either way).
+            self.counters['resends' if self._got_command else 'start_resends'] += 1
             self._publish(None)
 
     @locked
@@ -337,6 +356,16 @@ class StageSimNode(Node):
         timeout = self._watchdog.timeout
         if self._finished or not self._got_command or \
                 time.monotonic() - self._last_progress < timeout:
+            return
+        if self._watchdog.lockstep == 'hold':
+            if self._stalled_since is None:
+                # Simulated time waits with the stage: nothing to protect, nothing changed.
+                self._stalled_since = self._last_progress
+                self.counters['stalls'] += 1
+                self.get_logger().warn(
+                    f'stalled: no command for step {self.stage.step_index} for {timeout} s of '
+                    'wall time; holding it (watchdog.lockstep: hold; simulated time waits, '
+                    'the run stays unchanged)')
             return
         if not self._tripped:
             self._trip(f'no command for {timeout} s of wall time')
@@ -349,9 +378,26 @@ class StageSimNode(Node):
         self._tripped = True
         field, dog = self.stage.field, self._watchdog
         self.get_logger().warn(
-            f'{why}: ramping the field from {field:.4g} to the safe field {dog.safe_field:.4g} '
-            f'V/m at {dog.ramp_rate:.3g} V/m/s (watchdog.ramp_rate; '
-            f'{ramp_seconds(field, dog.safe_field, dog.ramp_rate) * 1e3:.3g} ms simulated)')
+            f'TOUCHED: {why} at step {self.stage.step_index}: ramping the field from '
+            f'{field:.4g} to the safe field {dog.safe_field:.4g} V/m at {dog.ramp_rate:.3g} '
+            f'V/m/s (watchdog.ramp_rate; '
+            f'{ramp_seconds(field, dog.safe_field, dog.ramp_rate) * 1e3:.3g} ms simulated): '
+            'this run is no longer the one the offline engine makes')
+
+    def interventions(self) -> str:
+        """Return one phrase: what intervened in the run so far, or that nothing did."""
+        c = self.counters
+        parts = []
+        if c['watchdog_steps']:
+            parts.append(f'the watchdog stepped {c["watchdog_steps"]} periods in '
+                         f'{c["watchdog_trips"]} trip(s) (touched)')
+        stalled = self._stalled_s + (time.monotonic() - self._stalled_since
+                                     if self._stalled_since is not None else 0.0)
+        if c['stalls']:
+            parts.append(f'{c["stalls"]} stall(s), {stalled:.1f} s held')
+        if c['resends']:
+            parts.append(f'{c["resends"]} resend(s)')
+        return '; '.join(parts) or 'none'
 
     def _safe_step(self) -> float:
         """Return the field of a watchdog step: one period of the ramp to the safe field."""
@@ -441,7 +487,10 @@ class StageSimNode(Node):
             self.counters['overruns'] = schedule.overruns
             self.counters['ticks_lost'] = schedule.lost
         values: Dict[str, object] = dict(self.counters)
+        stalled = self._stalled_s + (time.monotonic() - self._stalled_since
+                                     if self._stalled_since is not None else 0.0)
         values.update(mode=self.settings.mode, sim_time=f'{self.awaiting_ns * 1e-9:.6f}',
+                      stalled_s=f'{stalled:.3f}', touched=int(self.counters['watchdog_steps'] > 0),
                       **self._actuator_facts)
         if schedule is not None:
             values.update(
@@ -450,11 +499,14 @@ class StageSimNode(Node):
                 tick_late_p99_us=f'{schedule.lateness_quantile(0.99) * 1e6:.0f}',
                 tick_late_max_us=f'{schedule.max_lateness * 1e6:.0f}')
         message = 'watchdog tripped: ramping to the safe field' if self._tripped else 'ok'
+        if self._stalled_since is not None:
+            level, message = 1, (f'stalled: holding step {self.stage.step_index} for its '
+                                 'command (simulated time waits)')
         if self._conflict is not None:
             level, message = 2, self._conflict
         self._pub_diag.publish(convert.diagnostics(
-            self.awaiting_ns, f'{self.get_name()}: counters', 'afm_stage', level, message,
-            values))
+            self.awaiting_ns, f'{self.get_fully_qualified_name()}: counters', 'afm_stage', level,
+            message, values, node=self.get_fully_qualified_name()))
 
 
 def main(args=None) -> int:

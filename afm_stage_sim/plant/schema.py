@@ -122,8 +122,13 @@ STAGE_PARAMETERS = (
     ParameterSpec('drift.initial_temperature', 0.0, 'temperature rise at start, K',
                   low=-100.0, high=100.0),
     ParameterSpec('watchdog.timeout', 1.0, 'no command for this long (s: sim time in '
-                  'realtime, wall time in lockstep) drives the field to watchdog.safe_field',
-                  read_only=False, low=1e-4, high=3600.0),
+                  'realtime, wall time in lockstep) drives the field to watchdog.safe_field '
+                  '(lockstep: as watchdog.lockstep says)', read_only=False, low=1e-4,
+                  high=3600.0),
+    ParameterSpec('watchdog.lockstep', 'hold', 'lockstep, a silence past watchdog.timeout: '
+                  'hold (wait, counted as a stall: simulated time does not pass, the run '
+                  'stays the offline engine\'s) | ramp (step toward watchdog.safe_field each '
+                  'timeout: the run is touched)', read_only=False, choices=('hold', 'ramp')),
     ParameterSpec('watchdog.safe_field', 0.0, 'field the watchdog brings the stage to when it '
                   'trips, V/m', read_only=False, low=-1e8, high=1e8),
     ParameterSpec('watchdog.ramp_rate', 1.0e8, 'rate at which a tripped watchdog ramps the '
@@ -273,6 +278,7 @@ class WatchdogSettings:
     timeout: float          # s without a command (wall s in lockstep, simulated in realtime)
     safe_field: float       # V/m the stage ramps to
     ramp_rate: float        # V/m per simulated s
+    lockstep: str = 'hold'  # lockstep: hold (a stall) or ramp past the timeout
 
 
 @dataclass(frozen=True)
@@ -305,7 +311,8 @@ def watchdog_from(params: Mapping[str, Any]) -> WatchdogSettings:
     """Return the watchdog settings of a flat mapping."""
     return WatchdogSettings(float(_get(params, 'watchdog.timeout')),
                             float(_get(params, 'watchdog.safe_field')),
-                            float(_get(params, 'watchdog.ramp_rate')))
+                            float(_get(params, 'watchdog.ramp_rate')),
+                            str(_get(params, 'watchdog.lockstep')))
 
 
 def node_settings_from(params: Mapping[str, Any]) -> StageNodeSettings:
