@@ -8,6 +8,7 @@ verdict, exit 2, one line, no traceback, and no file expanded or parsed at lengt
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -89,12 +90,22 @@ def test_a_long_value_is_quoted_cut_short(tmp_path):
 @pytest.mark.parametrize('name, content, message', HOSTILE, ids=IDS)
 def test_afm_sim_exits_2_with_that_one_line(tmp_path, name, content, message):
     path = _write(tmp_path, content)
-    proc = subprocess.run([str(BIN / 'afm-sim'), '--params', str(path), '--bag',
-                           str(tmp_path / 'out')], capture_output=True, text=True, timeout=60,
-                          cwd=tmp_path)
-    assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.count('\n') == 1 and message in proc.stderr, proc.stderr
+    status, stderr, wall, peak_mb = _measured([str(BIN / 'afm-sim'), '--params', str(path),
+                                               '--bag', str(tmp_path / 'out')], tmp_path)
+    assert status == 2, stderr
+    assert stderr.count('\n') == 1 and message in stderr, stderr
+    assert wall < 5.0 and peak_mb < 500, (wall, peak_mb)
     assert not (tmp_path / 'out').exists()
+
+
+def _measured(cmd, cwd):
+    """Run ``cmd``; return (exit status, stderr, wall s, peak RSS in MB) of that process."""
+    start = time.monotonic()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=cwd)
+    stderr = proc.stderr.read().decode()
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return proc.returncode, stderr, time.monotonic() - start, usage.ru_maxrss / 1024
 
 
 @pytest.mark.ros
