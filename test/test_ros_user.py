@@ -430,7 +430,7 @@ def test_a_key_set_twice_is_a_warning_naming_both_lines(procs, tmp_path):
 
 
 def _stage_level(driver):
-    return next((v for k, v in driver.node_level.items() if k.startswith('stage_sim')), None)
+    return driver.node_level.get('/stage_sim: counters')
 
 
 def test_a_second_stage_of_one_name_or_topic_refuses_to_start_naming_the_first(procs):

@@ -159,8 +159,8 @@ def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False)
     if lines < 1:
         raise _no_line(path, series, 'the recording ends before the scan\'s first line was '
                        'done')
-    # Fields outside the amplifier's limits, which the stage clamped (both stages share
-    # /diagnostics, so the counters are not told apart there).
+    # Fields outside the amplifier's limits, which the stage clamped, counted from the
+    # recorded fields: the same count the offline engine makes, damage or not.
     from afm_stage_sim.plant.schema import ALL_STAGE_PARAMETERS
     defaults = {s.name: s.default for s in ALL_STAGE_PARAMETERS}
     from afm_controllers.loop.metrics import saturated

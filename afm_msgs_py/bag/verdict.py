@@ -1,8 +1,8 @@
 r"""One verdict on a bag, for every reader: intact, cut short, or damaged, and why.
 
 ``afm-bag check``, ``read_run`` (so ``afm-compare``, ``afm-scan --bag`` and every tool that
-reads a run) and ``afm-bag info`` all judge a bag by :func:`judge`, so they say the same of
-it:
+reads a run) and the ``replay`` node all judge a bag by :func:`judge`, so they say the same
+of it:
 
 * **damaged**: a part of the ``.mcap`` fails its CRC or frames no record
   (:class:`~afm_msgs_py.bag.verify.Damage`, messages lost or not: a damaged summary or
@@ -77,12 +77,13 @@ class BagVerdict:
         out += [f'DAMAGED {line}' for line in self.truncated]
         return out
 
-    def refusal(self, describe: Optional[Callable[[Damage], str]] = None) -> str:
-        """Return the one line a reader refuses a damaged bag with."""
+    def refusal(self, describe: Optional[Callable[[Damage], str]] = None,
+                option: str = '--allow-damaged') -> str:
+        """Return the one line a reader refuses a damaged bag with (``option`` lifts it)."""
         lines = self.findings(describe)
         more = f' (and {len(lines) - 1} more damaged part(s))' if len(lines) > 1 else ''
         first = lines[0][len('DAMAGED '):] if lines else 'no damage'
-        return f'bag {self.path} is damaged: {first}{more}; --allow-damaged reads around it'
+        return f'bag {self.path} is damaged: {first}{more}; {option} reads around it'
 
 
 def listed_counts(reader: BagReader) -> Dict[str, int]:

@@ -17,8 +17,9 @@ contract's QoS (reliable, keep-last 10).  Use
 ``--ros-args -r old:=new`` to remap a recorded topic.  The node exits 0 at the
 end of the bag (unless looping) and 2 with one line on a missing or
 unreadable bag or an unknown topic.  Every chunk's CRC is checked before the
-first publish: a damaged bag exits 1 with one line naming the damaged span,
-unless ``allow_damaged``, which plays around it and logs what it skips.
+first publish: a bag the one verdict (:mod:`afm_msgs_py.bag.verdict`) calls damaged
+exits 1 with one line naming the first finding, unless ``allow_damaged``, which plays
+around it and logs what it skips.
 
 Run: ``ros2 run afm_stage replay --ros-args -p bag:=bags/pi_model_crcs``.
 """
@@ -78,17 +79,16 @@ class ReplayNode(Node):
 
     def _check_damage(self, allow: bool) -> None:
         """Verify every CRC before the first publish; refuse damage unless allowed."""
+        from afm_msgs_py.bag.verdict import judge
         try:
-            damage = self.reader.verify()
+            verdict = judge(self.reader)      # the verdict every reader gives
         except BagError as err:
             raise ConfigurationError(str(err)) from err
-        lines = [d.describe(self.reader.origin_ns()) for d in damage]
-        if any(d.loses_messages for d in damage) and not allow:
-            more = f' (and {len(lines) - 1} more)' if len(lines) > 1 else ''
-            raise ConfigurationError(f'bag {self.reader.path} is damaged: {lines[0]}{more}; '
-                                     '-p allow_damaged:=true plays around it', exit_status=1)
-        for line in lines:
-            self.get_logger().warn(f'damaged, skipped: {line}')
+        if verdict.damaged and not allow:
+            raise ConfigurationError(verdict.refusal(option='-p allow_damaged:=true'),
+                                     exit_status=1)
+        for line in verdict.findings():
+            self.get_logger().warn(f'damaged, skipped: {line[len("DAMAGED "):]}')
 
     def __init__(self, **kwargs) -> None:
         super().__init__('replay', **kwargs)

@@ -384,6 +384,13 @@ class StageSimNode(Node):
             f'{ramp_seconds(field, dog.safe_field, dog.ramp_rate) * 1e3:.3g} ms simulated): '
             'this run is no longer the one the offline engine makes')
 
+    @property
+    def stalled_seconds(self) -> float:
+        """Return the wall seconds the stage held steps past the watchdog's timeout."""
+        if self._stalled_since is None:
+            return self._stalled_s
+        return self._stalled_s + time.monotonic() - self._stalled_since
+
     def interventions(self) -> str:
         """Return one phrase: what intervened in the run so far, or that nothing did."""
         c = self.counters
@@ -391,10 +398,8 @@ class StageSimNode(Node):
         if c['watchdog_steps']:
             parts.append(f'the watchdog stepped {c["watchdog_steps"]} periods in '
                          f'{c["watchdog_trips"]} trip(s) (touched)')
-        stalled = self._stalled_s + (time.monotonic() - self._stalled_since
-                                     if self._stalled_since is not None else 0.0)
         if c['stalls']:
-            parts.append(f'{c["stalls"]} stall(s), {stalled:.1f} s held')
+            parts.append(f'{c["stalls"]} stall(s), {self.stalled_seconds:.1f} s held')
         if c['resends']:
             parts.append(f'{c["resends"]} resend(s)')
         return '; '.join(parts) or 'none'
@@ -487,10 +492,9 @@ class StageSimNode(Node):
             self.counters['overruns'] = schedule.overruns
             self.counters['ticks_lost'] = schedule.lost
         values: Dict[str, object] = dict(self.counters)
-        stalled = self._stalled_s + (time.monotonic() - self._stalled_since
-                                     if self._stalled_since is not None else 0.0)
         values.update(mode=self.settings.mode, sim_time=f'{self.awaiting_ns * 1e-9:.6f}',
-                      stalled_s=f'{stalled:.3f}', touched=int(self.counters['watchdog_steps'] > 0),
+                      stalled_s=f'{self.stalled_seconds:.3f}',
+                      touched=int(self.counters['watchdog_steps'] > 0),
                       **self._actuator_facts)
         if schedule is not None:
             values.update(
