@@ -112,7 +112,8 @@ DAMAGED = [
     ('metadata.yaml garbage', lambda b: (b / 'metadata.yaml').write_bytes(b'\x07\x00{[:'),
      'metadata.yaml does not parse as YAML', True),
     ('summary flipped', _flip_summary, 'summary CRC mismatch', True),
-    ('chunk flipped', _flip_chunk, 'chunk CRC mismatch', False),
+    # A flipped byte fails the chunk's CRC or its decompression, as it falls.
+    ('chunk flipped', _flip_chunk, 'chunk at byte', False),
     ('truncated', _truncate, 'its metadata.yaml lists: truncated', False),
 ]
 

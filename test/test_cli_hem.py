@@ -86,7 +86,7 @@ BAD_PARAMS = {
                          + ']\n', 'is negative'),
     'n_not_multiple_of_4': ('stage_sim:\n  ros__parameters:\n    hysteresis:\n      N_i: 42\n',
                             'multiple of 4, got 42'),
-    'malformed_yaml': ('stage_sim: [\n', 'is not valid YAML at line 2'),
+    'malformed_yaml': ('stage_sim:\n  ros__parameters: {eta: [\n', 'is not valid YAML at line 3'),
 }
 
 
