@@ -11,8 +11,9 @@ With ``filter.adaptive`` the model's kernel weights are re-identified online
 ``stage/measurement`` and gives the filter each ``y_{k+1}`` that follows the
 field it published for ``t_k``; each window's fit runs in a worker thread and is
 swapped in bumplessly.  Updates, refusals and skipped windows are logged and
-counted in ``/diagnostics`` (``inverse_filter: counters``).  The swap instants
-depend on the worker's wall time, so an adaptive run is not bit-reproducible.
+counted in ``/diagnostics`` (``/inverse_filter: counters``, the node's full name).  The
+swap instants depend on the worker's wall time, so an adaptive run is not
+bit-reproducible.
 
 Run: ``ros2 run afm_stage inverse_filter --ros-args --params-file config/closed_loop.yaml``.
 """

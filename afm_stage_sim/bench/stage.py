@@ -158,7 +158,7 @@ def measure_graph(commands: List[List[str]], config: str, seconds: float,
 
         def on_diag(msg) -> None:
             for status in msg.status:
-                if status.name.startswith('stage_sim'):
+                if status.name.split(':')[0].rsplit('/', 1)[-1] == 'stage_sim':
                     steps = int({kv.key: kv.value for kv in status.values}['steps'])
                     samples.append((time.monotonic(), steps))
 
@@ -250,7 +250,7 @@ def measure_realtime(commands: List[List[str]], seconds: float, env: Dict[str, s
 
         def on_diag(msg) -> None:
             for status in msg.status:
-                if status.name.startswith('stage_sim'):
+                if status.name.split(':')[0].rsplit('/', 1)[-1] == 'stage_sim':
                     values = {kv.key: kv.value for kv in status.values}
                     # The stage's own wall clock: receive times here jitter by the delivery.
                     samples.append((float(values['wall_elapsed']), float(values['sim_time']),
