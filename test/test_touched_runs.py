@@ -86,9 +86,10 @@ def test_a_stall_past_the_timeout_is_held_counted_and_leaves_the_run_bit_equal(t
     assert metrics['touched'] is False
     stalls = [i for i in metrics['interventions'] if 'stall(s)' in i]
     assert stalls and all('held' in i for i in stalls), metrics['interventions']
-    held = re.search(r'afm-scan: WARNING: /x/stage_sim: \d+ stall\(s\), ([\d.]+) s in all, '
-                     'held', output)
-    assert held and float(held[1]) >= 3.0 - 1.0, output     # the pause, less the timeout
+    # The axes step independently: one may have ended its raster before the pause.
+    held = re.findall(r'afm-scan: WARNING: /[xy]/stage_sim: \d+ stall\(s\), ([\d.]+) s in '
+                      'all, held', output)
+    assert held and max(map(float, held)) >= 3.0 - 1.0, output   # the pause, less the timeout
     assert 'stall(s)' in report and 'TOUCHED' not in output + report
 
 
