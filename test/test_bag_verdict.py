@@ -88,14 +88,22 @@ def _cut_in_summary(bag):
     file.write_bytes(raw[:start + 30])
 
 
-def _flip_chunk(bag):
+def _flip_chunk_at(bag, t):
+    """Flip a byte in the chunk holding simulated time ``t`` (s; log time = stamp)."""
     from mcap.reader import make_reader
     file = _mcap(bag)
     with open(file, 'rb') as fh:
-        index = make_reader(fh).get_summary().chunk_indexes[-1]     # late: lines remain
+        # How the writer cuts chunks varies from run to run: find one by its time.
+        ns = round(t * 1e9)            # a step's stamp: a message at exactly this time
+        index = next(c for c in make_reader(fh).get_summary().chunk_indexes
+                     if c.message_start_time <= ns <= c.message_end_time)
     raw = bytearray(file.read_bytes())
     raw[index.chunk_start_offset + index.chunk_length // 2] ^= 0xFF
     file.write_bytes(bytes(raw))
+
+
+def _flip_chunk(bag):
+    _flip_chunk_at(bag, 0.36)          # in the last line (lead-in 0.2 s, 0.05 s a line)
 
 
 def _truncate(bag):
@@ -203,13 +211,7 @@ def test_allow_damaged_without_a_bag_is_refused(capsys, tmp_path):
 
 
 def test_damage_that_leaves_no_whole_line_exits_1_even_when_allowed(copy, tmp_path, capsys):
-    from mcap.reader import make_reader
-    file = _mcap(copy)
-    with open(file, 'rb') as fh:
-        index = make_reader(fh).get_summary().chunk_indexes[1]
-    raw = bytearray(file.read_bytes())
-    raw[index.chunk_start_offset + index.chunk_length // 2] ^= 0xFF
-    file.write_bytes(bytes(raw))
+    _flip_chunk_at(copy, 0.22)         # in the first line: damage in the lead-in is not imaged
     status = scan_cli.main(['--bag', str(copy), '--output', str(tmp_path / 'img'), '--quiet',
                             '--allow-damaged', *ARGS])
     err = capsys.readouterr().err
