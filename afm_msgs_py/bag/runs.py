@@ -262,13 +262,8 @@ def read_run(path: Union[str, Path], namespace: str = '',
         return _on_run_clock(d, truth_logged, end_ns)
 
     lines = [line[len('DAMAGED '):] for line in verdict.findings(on_run_clock)]
-    if truncated and not verdict.truncated:
-        lines.append(f'the file holds {truth_read:,} of the {listed:,} {names[topics.TRUTH]} '
-                     'messages its metadata.yaml lists: truncated')
-    if lines and not allow_damaged:
-        raise DamagedBagError(verdict.refusal(on_run_clock) if verdict.damaged else
-                              f'bag {path} is damaged: {lines[0]}; --allow-damaged reads '
-                              'around it')
+    if verdict.damaged and not allow_damaged:
+        raise DamagedBagError(verdict.refusal(on_run_clock))
 
     def column(spec) -> np.ndarray:
         values = columns[names[spec]]
