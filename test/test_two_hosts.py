@@ -155,6 +155,10 @@ def test_stage_and_controller_on_two_hosts_equal_the_offline_engine(two_hosts, t
              for exe in ('controller', 'inverse_filter', 'reference')]
     for proc, exe in zip(nodes, ('controller', 'inverse_filter', 'reference')):
         two_hosts.wait_line(proc, f'{exe} ready')
+    # As the launch scripts do: the stage waits only for its own subscribers, so the
+    # recorder must have found the loop's publishers before the run starts.
+    for topic in ('/controller/command', '/stage/field_command', '/controller/reference'):
+        two_hosts.wait_line(recorder, f'publishers on {topic}')
     received = two_hosts.rx_bytes('a')
     stage = two_hosts.start('a', 'stage_sim', 'stage_sim', *P, '-p',
                             f'run.duration:={STEPS * 1e-4}', '-p',
