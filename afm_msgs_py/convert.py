@@ -13,7 +13,8 @@ from typing import Dict, Mapping, Sequence, Tuple
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.topics import TRUTH_FIELDS
 
-__all__ = ['stamp_ns', 'set_stamp', 'field_command', 'read_field_command', 'vector_x',
+__all__ = ['stamp_ns', 'set_stamp', 'run_mark', 'read_run_mark',
+           'field_command', 'read_field_command', 'vector_x',
            'read_vector_x', 'measurement',
            'read_measurement', 'truth', 'read_truth', 'clock', 'diagnostics', 'image',
            'read_image']
@@ -29,6 +30,19 @@ def stamp_ns(header) -> int:
 def set_stamp(header, ns: int) -> None:
     """Set ``header.stamp`` from integer nanoseconds (>= 0)."""
     header.stamp.sec, header.stamp.nanosec = divmod(int(ns), _NS)
+
+
+def run_mark(ns: int, why: str):
+    """Return a ``stage/run_end`` or ``stage/run_until`` message: a run's last step at ``ns``."""
+    from std_msgs.msg import Header
+    msg = Header(frame_id=why)
+    set_stamp(msg, ns)
+    return msg
+
+
+def read_run_mark(msg) -> Tuple[int, str]:
+    """Return ``(stamp_ns of the run's last step, frame_id: why, or who asks)``."""
+    return stamp_ns(msg), str(msg.frame_id)
 
 
 def field_command(ns: int, field: float):

@@ -27,6 +27,14 @@ topic                          type                             content (SI)
 ``controller/command``         ``geometry_msgs/Vector3Stamped``  ``vector.x``: controller
                                                                 output ``u_k`` (C/m^2,
                                                                 polarization units)
+``stage/run_until`` (in)       ``std_msgs/Header``              from a peer that knows the
+                                                                run's length (the scanner):
+                                                                ``stamp`` = ``t_N``, the run
+                                                                ends after step ``N``
+``stage/run_end``              ``std_msgs/Header``              once, when a run is done:
+                                                                ``stamp`` = its last step's
+                                                                ``t_k``, ``frame_id`` = why
+                                                                (``complete``)
 =============================  ===============================  ===========================
 
 Truth fields (``stage/truth``, ``position[i]`` for ``name[i]``):
@@ -36,7 +44,9 @@ applied over the step that ended at ``t_k`` (V/m), ``temperature`` drift rise
 
 QoS: control-path topics are reliable, volatile, keep-last 10 (``CONTROL_QOS``);
 ``/clock`` is reliable keep-last 1, which the best-effort subscription of
-rclpy's time source accepts; diagnostics are reliable keep-last 10.
+rclpy's time source accepts; diagnostics are reliable keep-last 10; ``stage/run_end``
+and ``stage/run_until`` are reliable, transient-local keep-last 1, so a peer that
+matches late still learns them.
 """
 
 from __future__ import annotations
@@ -45,7 +55,8 @@ from dataclasses import dataclass
 from typing import Tuple
 
 __all__ = ['TopicSpec', 'message_class', 'FIELD_COMMAND', 'MEASUREMENT', 'TRUTH', 'CLOCK',
-           'DIAGNOSTICS', 'REFERENCE', 'COMMAND', 'TRUTH_FIELDS', 'ALL_TOPICS',
+           'DIAGNOSTICS', 'REFERENCE', 'COMMAND', 'RUN_END', 'RUN_UNTIL', 'TRUTH_FIELDS',
+           'ALL_TOPICS',
            'SCAN_IMAGE_TRACE', 'SCAN_IMAGE_RETRACE', 'DEFLECTION', 'SCAN_Z_IMAGES',
            'CONTROL_QOS_DEPTH', 'WRITER_HISTORY_DEPTH', 'starts_a_new_run']
 
@@ -115,6 +126,16 @@ REFERENCE = TopicSpec('controller/reference', 'geometry_msgs/msg/PointStamped',
 COMMAND = TopicSpec('controller/command', 'geometry_msgs/msg/Vector3Stamped',
                     'vector.x: controller output u_k in polarization units (C/m^2), stamp t_k')
 ALL_TOPICS = (FIELD_COMMAND, MEASUREMENT, TRUTH, CLOCK, DIAGNOSTICS, REFERENCE, COMMAND)
+#: The stage's word that its run is over: its peers stop watching for the next step (a
+#: normal end is no stall) and a recording says how the run ended.
+RUN_END = TopicSpec('stage/run_end', 'std_msgs/msg/Header',
+                    'stamp: t_k of the run\'s last step; frame_id: why it ended (complete)',
+                    depth=1)
+#: Where a run ends, from the peer that knows (the scanner: its raster's last step), for a
+#: graph started by hand with no ``run.duration``; the earlier of the two ends the run.
+RUN_UNTIL = TopicSpec('stage/run_until', 'std_msgs/msg/Header',
+                      'stamp: t_N; the stage ends its run after step N (frame_id: who asks)',
+                      depth=1)
 #: The virtual scan's images, the whole field each time a line is done (NaN: not yet).
 SCAN_IMAGE_TRACE = TopicSpec('scan/image/trace', 'sensor_msgs/msg/Image',
                              '32FC1 height (m) of the trace, row j = line j; stamp: sim time')

@@ -3,7 +3,11 @@
 # stage's sensor with its own seed; and the z axis of contact mode, used with
 # scan.z_loop: true (afm-scan --z-loop): the tube with its own truth, filter and PI
 # holding the cantilever's deflection.  Read by the nodes (--params-file; the axes run
-# in the /x, /y and /z namespaces) and by `afm-scan` alike.
+# in the /x, /y and /z namespaces) and by `afm-scan` alike.  By hand, each axis's
+#   ros2 run afm_stage {controller,inverse_filter,stage_sim} --ros-args \
+#       --params-file config/scan.yaml -r __ns:=/x
+# and `ros2 run afm_stage scanner --ros-args --params-file config/scan.yaml`: the x stage
+# publishes the one /clock, and the scanner tells each stage where the raster ends.
 scanner:
   ros__parameters:
     sample:
@@ -100,6 +104,8 @@ y:
         line_amplitude: 2.0e-8    # m, 60 Hz noise s
         noise_rms: 1.0e-8         # m, noise n above 150 Hz
         seed: 2
+      clock:
+        publish: false            # one /clock in a scan: the x stage's
       watchdog:
         timeout: 5.0              # s of wall time
       hysteresis:                 # the truth: N = 80 with thermal activation
@@ -155,6 +161,8 @@ z:
         line_amplitude: 2.0e-10   # m, 60 Hz noise s of the tube's height sensor
         noise_rms: 1.0e-10        # m, noise n above 150 Hz
         seed: 3
+      clock:
+        publish: false            # one /clock in a scan: the x stage's
       watchdog:
         timeout: 5.0              # s of wall time
       hysteresis:                 # the same PZT as x and y

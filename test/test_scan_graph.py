@@ -56,6 +56,27 @@ def test_the_graphs_image_equals_the_offline_engines_sample_for_sample(tmp_path,
     assert (bag / 'logs' / 'scanner.log').is_file()
 
 
+def _assert_names_and_a_quiet_end(reader, bag, axes, controlled):
+    """Each node's diagnostics name it fully; every stage said its run ended; no ERROR."""
+    from diagnostic_msgs.msg import DiagnosticArray    # noqa: F401 (decoded by the reader)
+    names = set()
+    for message in reader.messages(['/diagnostics']):
+        for status in reader.decode(message).status:
+            node = {kv.key: kv.value for kv in status.values}.get('node')
+            assert status.name == f'{node}: counters', status.name
+            names.add(node)
+    expected = {f'/{a}/{n}' for a in axes for n in ('stage_sim', 'inverse_filter')}
+    expected |= {f'/{a}/controller' for a in axes if controlled or a == 'z'}
+    assert expected <= names, sorted(names)
+    for axis in axes:
+        ends = [reader.decode(m) for m in reader.messages([f'/{axis}/stage/run_end'])]
+        assert [e.frame_id for e in ends] == ['complete'], axis
+    # A normal end is no stall: no node logs an ERROR, nor rclpy a warning, at the end.
+    for log in (bag / 'logs').glob('*.log'):
+        text = log.read_text()
+        assert '[ERROR]' not in text and 'RuntimeWarning' not in text, (log.name, text[-2000:])
+
+
 @pytest.mark.parametrize('controller', ['pi', 'none'])
 def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tmp_path,
                                                                               controller):
@@ -66,6 +87,8 @@ def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tm
     run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), *args)
     assert run.finish(timeout=400) == 0, run.output
     assert run.orphans() == [], run.output
+    # The exported domain is the graph's (conftest's, private to this test run).
+    assert f'scan on ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]} ' in run.output
     graph = read_gwy(str(out / 'scan.gwy'))
     offline_channels = offline(tmp_path, *args)
     assert [c.title for c in graph] == [c.title for c in offline_channels]
@@ -84,12 +107,48 @@ def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tm
     values = np.frombuffer(bytes(last.data), dtype='<f4').reshape(2, 32)
     assert np.array_equal(values, graph[4].values.astype(np.float32))
     assert reader.counts.get('/scan/image/height_sensor/retrace', 0) == 2
+    _assert_names_and_a_quiet_end(reader, bag, axes='xyz', controlled=controller != 'none')
     # Imaged without the z loop, its heights would be the sample's: refused, said why.
     again = subprocess.run([AFM_SCAN, '--bag', str(bag), '--output', str(tmp_path / 'again'),
                             '--controller', controller, *small], capture_output=True,
                            text=True, timeout=120, cwd=tmp_path)
     assert again.returncode == 2 and 'recorded with the z loop closed' in again.stderr, \
         again.stderr
+
+
+def test_the_scan_graph_started_by_hand_from_scan_yaml_has_one_clock_and_ends(procs):
+    import rclpy
+    params = ['--ros-args', '--params-file', str(REPO / 'config' / 'scan.yaml')]
+    small = ['-p', 'scan.lines:=2', '-p', 'scan.pixels:=16', '-p', 'scan.line_rate:=20.0',
+             '-p', 'scan.lead_in:=0.1']
+    # As the file's header says: each axis's nodes in its namespace, and the scanner.
+    peers = [procs.start(exe, *params, '-r', f'__ns:=/{axis}')
+             for axis in 'xy' for exe in ('controller', 'inverse_filter')]
+    scanner = procs.start('scanner', *params, *small)
+    stages = [procs.start('stage_sim', *params, '-r', f'__ns:=/{axis}') for axis in 'xy']
+    rclpy.init()
+    try:
+        probe = rclpy.create_node('scan_probe')
+        deadline = time.monotonic() + 120
+        while probe.count_publishers('/y/stage/measurement') < 1 or \
+                probe.count_publishers('/clock') < 1:
+            assert time.monotonic() < deadline, 'the stages were not discovered'
+            rclpy.spin_once(probe, timeout_sec=0.1)
+        clocks = probe.count_publishers('/clock')
+        probe.destroy_node()
+    finally:
+        rclpy.shutdown()
+    assert clocks == 1                                   # the x stage's alone
+    # The scanner told each stage where its raster ends: they end there, status 0.
+    for stage in stages:
+        out, err = stage.communicate(timeout=300)
+        assert stage.returncode == 0, err[-3000:]
+        assert 'the scanner ends the run after step' in err and 'run complete' in err, err
+    for proc in [scanner, *peers]:
+        code, _, err = procs.interrupt(proc)
+        assert code == 0, err[-3000:]
+        # A normal end is no stall: no ERROR when the stages ended.
+        assert '[ERROR]' not in err, err[-3000:]
 
 
 def test_ctrl_c_keeps_the_lines_done_in_the_image_and_the_bag(tmp_path):

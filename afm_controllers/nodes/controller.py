@@ -382,6 +382,7 @@ class ControllerNode(Node):
         self._last_u = 0.0
         self._done = -1
         self._filter_last, self._joining_since = None, None
+        self._watch.restart()
         for store in (self._y, self._r):      # the old run's pairs; a new r_0 stays
             for old in [k for k in store if k > 0]:
                 del store[old]

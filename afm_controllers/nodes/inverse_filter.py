@@ -130,6 +130,7 @@ class InverseFilterNode(Node):
                                     f'built again ({err}): it goes on from its state')
         self._done, self._observed = -1, -1
         self._last_field, self._last_command = 0.0, 0.0
+        self._watch.restart()
         self.get_logger().warn('the stage began a new run at t = 0 (it restarted): the '
                                'filter starts over from its initial state')
 
@@ -209,9 +210,9 @@ class InverseFilterNode(Node):
             self.rejected += 1
             self.get_logger().warn(f'command rejected: {err}', throttle_duration_sec=1.0)
             return
-        self._watch.heard()
         if topics.starts_a_new_run(ns, self._done):
             self._start_over()
+        self._watch.heard()
         if ns <= self._done:
             # The model inverse has state: a duplicate must not advance it again.
             self._pub.publish(convert.field_command(ns, self._last_field))

@@ -103,6 +103,8 @@ class ReferenceNode(Node):
         if self._last_seen is not None and topics.starts_a_new_run(ns, self._last_seen):
             # The stage restarted: start as a fresh reference node would.
             self._period_ns, self._last_seen, self._published = None, None, -1
+            self._watch.restart()
+            self._watch.heard()
             self.get_logger().warn('the stage began a new run at t = 0 (it restarted): '
                                    'the reference starts over')
         # The step is learnt from consecutive stamps (no second copy of the

@@ -44,8 +44,8 @@ from afm_controllers.scan.schema import (AXES, SCANNER_PARAMETERS, Z_AXIS, accum
                                          scan_offset)
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
-from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, schema_values,
-                                  spin_node, step_qos)
+from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, run_end_qos,
+                                  schema_values, spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.nodes.path_parameters import adopt_portable_paths
 
@@ -143,6 +143,13 @@ class ScannerNode(Node):
             self.create_subscription(
                 topics.TRUTH.message_class(), f'{axis}/{topics.TRUTH.name}',
                 functools.partial(self._on_truth, axis), qos, event_callbacks=sub_events)
+        # Each stage learns where the raster ends, so a graph started by hand (no
+        # run.duration) ends with it instead of stalling after the last line.
+        self._pub_run_until = {axis: self.create_publisher(
+            topics.RUN_UNTIL.message_class(), f'{axis}/{topics.RUN_UNTIL.name}', run_end_qos())
+            for axis in self._axes}
+        for pub in self._pub_run_until.values():
+            pub.publish(convert.run_mark(r.steps * r.period_ns, 'the scanner'))
         image_qos = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
         self._pub_trace = self.create_publisher(topics.SCAN_IMAGE_TRACE.message_class(),
                                                 topics.SCAN_IMAGE_TRACE.name, image_qos)

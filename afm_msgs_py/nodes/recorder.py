@@ -42,7 +42,7 @@ __all__ = ['RecorderNode', 'RECORDER_PARAMETERS', 'DEFAULT_TOPICS', 'main']
 #: Recorded by default: the topic contract (but /clock: its stamps are the measurement's,
 #: and replay makes /clock from the bag) plus parameter events.
 DEFAULT_TOPICS = tuple(t.name for t in topics.ALL_TOPICS if t is not topics.CLOCK) + (
-    '/parameter_events',)
+    topics.RUN_END.name, '/parameter_events')
 _KNOWN_TYPES = {t.name: t.type for t in topics.ALL_TOPICS}
 _KNOWN_TYPES['/parameter_events'] = 'rcl_interfaces/msg/ParameterEvent'
 

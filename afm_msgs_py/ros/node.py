@@ -25,7 +25,7 @@ from afm_msgs_py.text import names
 __all__ = ['ConfigurationError', 'RunFinished', 'STANDARD_PARAMETERS', 'declare_schema',
            'schema_values', 'validating_callback', 'spin_node', 'check_overrides',
            'shared_overrides', 'close_executor', 'ignore_stop_signals', 'check_parameter_files',
-           'step_qos']
+           'step_qos', 'run_end_qos']
 
 #: Parameters rclpy declares on every node.
 STANDARD_PARAMETERS = ('use_sim_time', 'start_type_description_service')
@@ -410,6 +410,17 @@ def step_qos():
     from afm_msgs_py import topics
     return (QoSProfile(depth=topics.WRITER_HISTORY_DEPTH, reliability=ReliabilityPolicy.RELIABLE),
             QoSProfile(depth=topics.CONTROL_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE))
+
+
+def run_end_qos():
+    """Return the QoS of ``stage/run_end``: reliable, transient-local, keep-last 1.
+
+    Transient-local, so a peer whose subscription matches after the stage said it (a
+    slow discovery at the end of a short run) still hears it.
+    """
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def lean_events():

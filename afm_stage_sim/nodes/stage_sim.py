@@ -63,7 +63,8 @@ from afm_msgs_py.errors import MessageError
 from afm_msgs_py.realtime import RealtimeTicker, TickSchedule, tune_for_realtime
 from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schema, lean_events,
-                                  schema_values, spin_node, step_qos, validating_callback)
+                                  run_end_qos, schema_values, spin_node, step_qos,
+                                  validating_callback)
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.hysteresis.warm import warm_hysteresis_kernels
 from afm_stage_sim.plant.schema import (ALL_STAGE_PARAMETERS, StageNodeSettings,
@@ -180,6 +181,10 @@ class StageSimNode(Node):
             event_callbacks=pub_events) if self.settings.publish_clock else None
         self._pub_diag = self.create_publisher(topics.DIAGNOSTICS.message_class(),
                                                topics.DIAGNOSTICS.name, qos)
+        self._pub_run_end = self.create_publisher(topics.RUN_END.message_class(),
+                                                  topics.RUN_END.name, run_end_qos())
+        self.create_subscription(topics.RUN_UNTIL.message_class(), topics.RUN_UNTIL.name,
+                                 self._on_run_until, run_end_qos())
         self.create_subscription(topics.FIELD_COMMAND.message_class(),
                                  topics.FIELD_COMMAND.name, self._on_command, qos,
                                  event_callbacks=sub_events, callback_group=self.step_group)
@@ -282,6 +287,25 @@ class StageSimNode(Node):
             elif self.stage.step_index % self._progress_every == 0:
                 self._log_progress()
 
+    @locked
+    def _on_run_until(self, msg) -> None:
+        # A peer that knows the run's length (the scanner) ends it: the earlier end wins.
+        ns, who = convert.read_run_mark(msg)
+        steps = int(round(ns / self._period_ns))
+        if steps <= 0 or self._finished:
+            return
+        if self._last_step is not None and steps >= self._last_step:
+            return
+        self._last_step = steps
+        self._progress_every = max(1, steps // 20)
+        self.get_logger().info(f'{who or "a peer"} ends the run after step {steps} '
+                               f'(t = {ns * 1e-9:g} s simulated)')
+        if self.stage.step_index >= steps:
+            if self._ticker is not None:
+                self._finished = True
+            else:
+                self._finish()
+
     def _log_progress(self) -> None:
         # One line per twentieth of the run, for the launch scripts to show.
         assert self._last_step is not None and self._first_step_wall is not None
@@ -297,7 +321,10 @@ class StageSimNode(Node):
         # (a recorder must not lose the end of the run), then leave spin.
         self._finished = True
         self._publish_diagnostics()
-        for pub in (self._pub_meas, self._pub_truth, self._pub_clock, self._pub_diag):
+        # The peers' stall watches stop here: a normal end is not a stage gone silent.
+        self._pub_run_end.publish(convert.run_mark(self.awaiting_ns, 'complete'))
+        for pub in (self._pub_meas, self._pub_truth, self._pub_clock, self._pub_diag,
+                    self._pub_run_end):
             if pub is not None:
                 pub.wait_for_all_acked(Duration(seconds=2.0))
         wall = time.monotonic() - (self._first_step_wall or time.monotonic())
