@@ -16,12 +16,27 @@ afm_find_bin() {
     return 1
 }
 
+afm_check_domain() {
+    # The domain the caller chose, if any, is one DDS can use.
+    if [[ -n "${AFM_DOMAIN_ID:-}" ]] && ! [[ "$AFM_DOMAIN_ID" =~ ^[0-9]+$ && "$AFM_DOMAIN_ID" -le 232 ]]; then
+        echo "error: --domain-id must be 0..232, got '$AFM_DOMAIN_ID'" >&2; return 2
+    fi
+    if [[ -z "${AFM_DOMAIN_ID:-}" && -n "${ROS_DOMAIN_ID:-}" ]] &&
+            ! [[ "$ROS_DOMAIN_ID" =~ ^[0-9]+$ && "$ROS_DOMAIN_ID" -le 232 ]]; then
+        echo "error: the exported ROS_DOMAIN_ID must be 0..232, got '$ROS_DOMAIN_ID'" >&2; return 2
+    fi
+    return 0
+}
+
 afm_private_dds() {
-    # A private DDS domain on this host unless the caller chose one (--domain-id / env).
+    # The caller's DDS domain (--domain-id, AFM_DOMAIN_ID, or an exported ROS_DOMAIN_ID),
+    # else a private one in 1..101: the ids ROS documents as safe on Linux, and not the
+    # default 0 every other ROS graph on the host shares.
     # LOCALHOST, the default, keeps every socket on the loopback through a Fast DDS profile:
     # the rmw's own LOCALHOST mode limits discovery, yet binds 0.0.0.0 and the LAN address.
     # AFM_DDS_SCOPE says which the nodes got.
-    export ROS_DOMAIN_ID="${AFM_DOMAIN_ID:-$(( 100 + $$ % 100 ))}"
+    afm_check_domain || exit 2
+    export ROS_DOMAIN_ID="${AFM_DOMAIN_ID:-${ROS_DOMAIN_ID:-$(( 1 + $$ % 101 ))}}"
     local range="${AFM_DISCOVERY_RANGE:-LOCALHOST}"
     AFM_DDS_SCOPE="$range"
     if [[ "$range" == LOCALHOST ]]; then
@@ -178,7 +193,8 @@ AFM_COMMON_USAGE="  --bag DIR          bag folder to record into (must not exist
   --no-record        run without the recorder (benchmarks)
   --duration T       simulated seconds to run (default 4.0)
   --params FILE      params file of the nodes
-  --domain-id N      ROS_DOMAIN_ID (default: a private one; env AFM_DOMAIN_ID)
+  --domain-id N      ROS_DOMAIN_ID (default: env AFM_DOMAIN_ID, an exported
+                     ROS_DOMAIN_ID, else a private one in 1..101)
   --discovery D      localhost (default: this machine only) or subnet (the nodes of another
                      machine on the same subnet; docs/recording.md); env AFM_DISCOVERY_RANGE
   --timeout S        wall seconds each node may take to come up (default 180)"
@@ -234,10 +250,7 @@ afm_check_common() {
     case "${AFM_DISCOVERY_RANGE:-LOCALHOST}" in LOCALHOST|SUBNET|OFF|SYSTEM_DEFAULT) ;;
         *) echo "error: AFM_DISCOVERY_RANGE must be LOCALHOST, SUBNET, OFF or SYSTEM_DEFAULT, got '$AFM_DISCOVERY_RANGE'" >&2; return 2 ;;
     esac
-    if [[ -n "${AFM_DOMAIN_ID:-}" ]] && ! [[ "$AFM_DOMAIN_ID" =~ ^[0-9]+$ && "$AFM_DOMAIN_ID" -le 232 ]]; then
-        echo "error: --domain-id must be 0..232, got '$AFM_DOMAIN_ID'" >&2; return 2
-    fi
-    return 0
+    afm_check_domain
 }
 
 afm_start_recorder() {

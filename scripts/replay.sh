@@ -22,7 +22,8 @@ usage: $(basename "$0") --bag BAG [--rate R] [--loop] [--clock] [--start-offset 
   --into-stage PARAMS  feed the recorded /stage/field_command into a stage_sim with
                        these parameters (lockstep, paced by its measurement) ...
   --record OUT         ... and record that run into OUT (must not exist)
-  --domain-id N        ROS_DOMAIN_ID (default: a private one; env AFM_DOMAIN_ID)
+  --domain-id N        ROS_DOMAIN_ID (default: env AFM_DOMAIN_ID, an exported
+                       ROS_DOMAIN_ID, else a private one in 1..101)
   --discovery D        localhost (default) or subnet: where the nodes find each other
   --timeout S          wall seconds each node may take to come up (default 180)
 USAGE

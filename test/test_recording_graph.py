@@ -22,8 +22,8 @@ pytestmark = pytest.mark.ros
 
 REPO = Path(__file__).resolve().parent.parent
 SCRIPTS = REPO / 'scripts'
-ENV = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent),
-           AFM_DOMAIN_ID=os.environ['ROS_DOMAIN_ID'])
+# The run's ROS_DOMAIN_ID (conftest) is exported: the scripts use it, as a user's would.
+ENV = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent))
 
 
 def _stats():

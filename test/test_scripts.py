@@ -46,6 +46,36 @@ def test_bad_arguments_exit_2_with_the_reason(tmp_path, script, args, match):
     assert match in err
 
 
+@pytest.mark.parametrize('script, args', [('launch_closed_loop.sh', ['--no-record']),
+                                          ('replay.sh', ['--bag', 'EXISTING'])])
+def test_an_exported_domain_id_outside_what_dds_takes_exits_2(tmp_path, script, args):
+    args = [str(tmp_path) if a == 'EXISTING' else a for a in args]
+    proc = subprocess.run(['bash', str(SCRIPTS / script), *args],
+                          env=dict(ENV, ROS_DOMAIN_ID='250'), capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert "the exported ROS_DOMAIN_ID must be 0..232, got '250'" in proc.stderr
+
+
+def _domain_chosen(env):
+    """Return the ROS_DOMAIN_ID the launch scripts' helper exports under ``env``."""
+    proc = subprocess.run(['bash', '-c', f'source {SCRIPTS / "_graph.sh"}; afm_private_dds; '
+                           'echo "$ROS_DOMAIN_ID"'], env=env, capture_output=True, text=True,
+                          timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    return int(proc.stdout)
+
+
+def test_the_scripts_use_the_callers_domain_else_a_private_one_ros_calls_safe():
+    bare = {k: v for k, v in ENV.items() if k not in ('ROS_DOMAIN_ID', 'AFM_DOMAIN_ID')}
+    assert _domain_chosen(dict(bare, ROS_DOMAIN_ID='42')) == 42            # exported
+    assert _domain_chosen(dict(bare, ROS_DOMAIN_ID='42', AFM_DOMAIN_ID='7')) == 7
+    # Unset: a private id (from the script's PID) within 1..101, the range ROS documents
+    # as safe on Linux, and never the default 0 that every other graph shares.
+    chosen = {_domain_chosen(bare) for _ in range(12)}
+    assert all(1 <= d <= 101 for d in chosen) and len(chosen) > 1
+
+
 @pytest.mark.parametrize('script', ['launch_closed_loop.sh', 'launch_open_loop.sh',
                                     'replay.sh'])
 def test_help_names_the_options(script):
