@@ -34,7 +34,7 @@ __all__ = ['CONTROLLER_TYPES', 'CONTROLLER_PARAMETERS', 'FILTER_PARAMETERS',
            'make_controller', 'make_filter', 'make_reference', 'check_control_value',
            'default_filter_model', 'gain_span_from', 'delay_steps_from', 'STAGE_MODES',
            'robustness_report', 'not_robust_reason', 'report_with_verdict', 'WATCH_PARAMETER',
-           'NOT_DESIGN', 'VERDICTS']
+           'NOT_DESIGN', 'VERDICTS', 'design_inputs', 'JUDGED']
 
 CONTROLLER_TYPES = LAWS + ('h2', 'hinf')
 #: The stage's modes, and the transport delay ``design.delay_steps: -1`` makes of each.
@@ -57,6 +57,44 @@ VERDICTS = ('describing_function', 'frozen_gain')
 #: Controller parameters that are not part of its design (no redesign, no new cache key).
 NOT_DESIGN = (WATCH_PARAMETER.name, 'design.verdict', 'design.filter_node',
               'controller.error_sign')
+
+#: Controller parameters a design is judged by, not made from: a change is checked against
+#: the running design at once, with no redesign.
+JUDGED = ('design.gain_span',)
+#: What every law's design and margins are made from.
+_LAW_INPUTS = ('controller.type', 'control_period', 'controller.u_min', 'controller.u_max',
+               'design.delay_steps', 'plant.source', 'plant.m', 'plant.c', 'plant.k',
+               'plant.gamma_r')
+#: What each law adds: (5.1)-(5.7) for the PI family, the weights of Chapter 6 for H2/H-inf.
+_OWN_INPUTS = {
+    'pi': ('controller.Kc', 'controller.Ti', 'controller.e0', 'controller.u0'),
+    'p': ('controller.Kc', 'controller.e0', 'controller.u0'),
+    'onoff': ('controller.u0',),
+    'h2': ('design.length_scale',),
+    'hinf': ('design.length_scale', 'design.gamma_backoff'),
+}
+
+
+def design_inputs(kind: str) -> Tuple[str, ...]:
+    """Return the parameters the design of a ``kind`` controller is made from.
+
+    A live change to any other parameter (``controller.Kc`` of an H-infinity
+    controller, a weight of a PI) leaves the running controller as it is.
+
+    Examples
+    --------
+    >>> 'controller.Kc' in design_inputs('hinf'), 'weights.Wu' in design_inputs('hinf')
+    (False, True)
+    >>> 'weights.Wu' in design_inputs('pi')
+    False
+    """
+    if kind not in _OWN_INPUTS:
+        raise ControllerError(f'unknown controller.type {kind!r}; choose one of '
+                              f'{", ".join(CONTROLLER_TYPES)}')
+    weights = tuple(spec.name for spec in CONTROLLER_PARAMETERS
+                    if spec.name.startswith('weights.')) if kind in ('h2', 'hinf') else ()
+    return _LAW_INPUTS + _OWN_INPUTS[kind] + weights
+
 
 CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     WATCH_PARAMETER,
@@ -113,8 +151,9 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        read_only=False, low=1.0, high=100.0),
     _P('design.gain_span', [1.0, 1.0], 'plant gains [low, high] (dimensionless) the sampled '
        'loop must stay stable for: the hysteresis seen through the inverse filter '
-       '(docs/closed_loop.md); a live redesign that does not cover it is refused',
-       read_only=False, low=1e-6, high=1e6),
+       '(docs/closed_loop.md); under either design.verdict a live redesign that does not '
+       'cover it is refused, and a new span the running design does not cover is refused '
+       'at once', read_only=False, low=1e-6, high=1e6),
     _P('design.delay_steps', -1, 'periods of transport delay the design and its margins '
        'assume, an integer: 0 (the lockstep graph: each command is applied at the step it '
        'was computed for), 1 (realtime: a round trip through the nodes takes about one '
@@ -122,12 +161,12 @@ CONTROLLER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        'the offline engine: its file\'s stage section)', read_only=False, low=-1, high=100),
     _P('design.timeout', 60.0, 'time limit of one synthesis, s', read_only=False, low=0.01,
        high=3600.0),
-    _P('design.verdict', VERDICTS[0], 'what a live redesign must pass to be switched in: '
-       'describing_function (the stage\'s hysteresis through the filter node\'s filter, its '
-       'lag included, must close no limit cycle; the node reads both nodes\' parameters, '
-       'plant.stage_node and design.filter_node, and waits plant.stage_wait s for them) or '
-       'frozen_gain (the sampled loop stable for constant plant gains over design.gain_span)',
-       read_only=False, choices=VERDICTS),
+    _P('design.verdict', VERDICTS[0], 'what a live redesign must pass to be switched in, '
+       'besides design.gain_span (the sampled loop stable for constant plant gains over it): '
+       'describing_function (also: the stage\'s hysteresis through the filter node\'s '
+       'filter, its lag included, must close no limit cycle; the node reads both nodes\' '
+       'parameters, plant.stage_node and design.filter_node, and waits plant.stage_wait s '
+       'for them) or frozen_gain (the span alone)', read_only=False, choices=VERDICTS),
     _P('design.filter_node', 'inverse_filter', 'design.verdict describing_function: the '
        'inverse-filter node whose filter.* parameters the verdict uses (relative names '
        'resolve in the controller\'s namespace)', read_only=False),

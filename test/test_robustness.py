@@ -239,6 +239,66 @@ def test_a_live_redesign_not_robust_to_the_hysteresis_is_refused_naming_the_inte
 
 
 @pytest.mark.ros
+def test_a_live_change_is_refused_at_once_when_it_can_be_and_redesigns_only_what_is_used(
+        procs, tmp_path):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    from rosgraph import Driver
+    from test_ros_user import _dump_as_ros2_param_dump
+    proc = procs.start('controller', '--ros-args', '--params-file', SHIPPED,
+                       '-p', 'design.delay_steps:=0', '-p', 'design.verdict:=frozen_gain')
+    driver = Driver()
+    name = '/controller: counters'
+
+    def fresh_status():
+        # The second diagnostics after now: published after whatever was just done.
+        for _ in range(2):
+            driver.node_status.pop(name, None)
+            driver.spin_until(lambda: name in driver.node_status, 10)
+        return driver.node_status[name]
+
+    def ros2_param_set(**values):
+        # What `ros2 param set` sends, and what it prints of the answer.
+        future = driver.answered(lambda: client.set_parameters(
+            [Parameter(k.replace('__', '.'), value=v) for k, v in values.items()]),
+            what='set_parameters')
+        return future.result().results[0]
+    try:
+        driver.spin_until(lambda: driver.node_status.get(name, {}).get('controller'), 60)
+        client = AsyncParameterClient(driver.node, 'controller')
+        assert client.wait_for_services(timeout_sec=30)
+        # A span the running H-infinity design does not cover: known now, refused now.
+        wide = ros2_param_set(design__gain_span=[0.1, 10.0])
+        assert not wide.successful
+        assert 'NOT stable with frozen gains' in wide.reason and \
+            'the running design does not cover design.gain_span [0.1, 10.0]' in wide.reason
+        assert list(driver.get_parameters('controller', 'design.gain_span')[0]) == [0.822, 1.0]
+        # One it covers: accepted, nothing to redesign.
+        assert ros2_param_set(design__gain_span=[0.85, 1.0]).successful
+        # A PI gain means nothing to H-infinity: stored, said so, no redesign.
+        kc = ros2_param_set(controller__Kc=500.0)
+        assert kc.successful and 'hinf design does not use controller.Kc: no redesign' in \
+            kc.reason
+        assert fresh_status()['design_requests'] == '0'
+        # A weight it uses: accepted, designing, judged before it is switched in.
+        wu = ros2_param_set(weights__Wu=1.2)
+        assert wu.successful and wu.reason.startswith('accepted: designing; judged')
+        driver.spin_until(lambda: driver.node_status[name].get('designs') == '1', 90)
+        # ros2 param load of its own dump changes nothing, and designs nothing.
+        dump = tmp_path / 'dump.yaml'
+        dump.write_text(_dump_as_ros2_param_dump(driver, 'controller'))
+        driver.answered(lambda: client.load_parameter_file(str(dump)), wait=20,
+                        what='load_parameter_file')
+        after = fresh_status()
+        assert (after['design_requests'], after['designs']) == ('1', '1')
+    finally:
+        driver.close()
+    rc, _, err = procs.interrupt(proc)
+    assert rc == 0, err
+    assert err.count('new controller ready, switching bumplessly') == 1, err
+
+
+@pytest.mark.ros
 def test_a_live_redesign_the_hysteresis_would_drive_into_a_limit_cycle_is_refused(procs):
     """The node judges with the describing function of the running stage and filter."""
     from rosgraph import Driver

@@ -62,8 +62,9 @@ from afm_controllers.design.describing import describe_controller, hysteresis_th
 from afm_controllers.loop.engine import linear_law
 from afm_controllers.loop.metrics import command_limits
 from afm_controllers.nodes.stage_query import loop_hysteresis, stage_actuator, stage_parameters
-from afm_controllers.schema import (CONTROLLER_PARAMETERS, NOT_DESIGN, check_control_value,
-                                    delay_steps_from, gain_span_from, make_controller,
+from afm_controllers.schema import (CONTROLLER_PARAMETERS, JUDGED, NOT_DESIGN,
+                                    check_control_value, delay_steps_from, design_inputs,
+                                    gain_span_from, make_controller,
                                     not_robust_reason, plant_from, report_with_verdict,
                                     stage_plant, weights_from)
 from afm_controllers.warm import warm_controller
@@ -91,8 +92,8 @@ class ControllerNode(Node):
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, CONTROLLER_PARAMETERS)
         self.counters: Dict[str, int] = dict(steps=0, measurements=0, references=0, repeats=0,
-                                             rejected=0, designs=0, design_failures=0,
-                                             restarts=0, joins=0)
+                                             rejected=0, design_requests=0, designs=0,
+                                             design_failures=0, restarts=0, joins=0)
         self._pending: Optional[object] = None
         self._lock = threading.Lock()
         self._last_u = 0.0
@@ -105,9 +106,12 @@ class ControllerNode(Node):
         self._adopting = False                  # setting plant.* from the stage
         #: The parameter values the running controller was designed from.
         self._running: Dict[str, object] = {}
+        #: ... and those of the newest design asked for (the running one's when none is).
+        self._requested: Dict[str, object] = {}
         #: Why the last redesign was refused, until a later change is accepted.
         self._refused: Optional[str] = None
         self._changes = 0                       # live changes so far (newest wins)
+        self._accepted_note = ''                # what the reply to an accepted set says
         self._design_lock = threading.Lock()
         self._closing = False                   # destroy_node has begun
         # Endpoints before the (seconds-long) first design, so discovery runs meanwhile.
@@ -169,8 +173,60 @@ class ControllerNode(Node):
             changes[p.name] = p.value
         if all(name in NOT_DESIGN for name in changes):
             return SetParametersResult(successful=True)     # nothing to design
-        reason = self._check(self._values(changes), live=True)
-        return SetParametersResult(successful=not reason, reason=reason)
+        values = self._values(changes)
+        reason = self._check(values, live=True)
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        if self._redesign_for(values):
+            return self._accepted(
+                f'accepted: designing; judged ({values["design.verdict"]}, design.gain_span) '
+                'before it is switched in, the parameters return to the running design\'s if '
+                'refused')
+        # No redesign: what the running design is judged by is judged now.
+        reason = self._judged_now(values, [n for n in changes if n in JUDGED])
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        unused = [n for n in changes if n not in JUDGED and n not in NOT_DESIGN
+                  and changes[n] != self._requested.get(n)]
+        if unused:
+            return self._accepted(f'stored; the {values["controller.type"]} design does not '
+                                  f'use {", ".join(unused)}: no redesign')
+        return SetParametersResult(successful=True)
+
+    def _accepted(self, note: str) -> SetParametersResult:
+        self._accepted_note = note
+        return SetParametersResult(successful=True, reason=note)
+
+    def set_parameters_atomically(self, parameter_list: List[Parameter]) -> SetParametersResult:
+        """Set as rclpy does; an accepted change's reply says what follows.
+
+        rclpy answers every accepted set with an empty reason; ``ros2 param set`` prints
+        a reason after "Set parameter successful", so a redesign that is yet to be judged
+        says so there.
+        """
+        self._accepted_note = ''
+        result = super().set_parameters_atomically(parameter_list)
+        if result.successful and self._accepted_note:
+            result.reason = self._accepted_note
+        return result
+
+    def _redesign_for(self, values: Dict[str, object]) -> bool:
+        """Return whether ``values`` change what the newest design is made from."""
+        if not self._requested:
+            return True                         # the first design is still running
+        return any(values[name] != self._requested.get(name)
+                   for name in design_inputs(str(values['controller.type'])))
+
+    def _judged_now(self, values: Dict[str, object], names: List[str]) -> str:
+        """Return why the running design fails the new ``design.gain_span`` ('' if not)."""
+        margins = getattr(self.controller, 'margins', None)
+        if not names or margins is None:
+            return ''                           # on/off, or not designed yet
+        span = gain_span_from(values)
+        if margins.covers(span):
+            return ''
+        return (f'{not_robust_reason(margins, span)}: the running design does not cover '
+                f'design.gain_span {list(span)}; change the design first')
 
     def _check(self, values: Dict[str, object], *, live: bool) -> str:
         """Return why ``values`` cannot be designed ('' if they can).
@@ -201,8 +257,17 @@ class ControllerNode(Node):
         self._watch.timeout = float(self.get_parameter('watch.timeout').value)
         if self._adopting or not any(p.name in _DESIGN for p in params):
             return
-        self._changes += 1
         values = self._values()
+        if not self._redesign_for(values):
+            # Stored with the running design: a refused redesign later returns to these.
+            for name in (p.name for p in params if p.name in _NAMES):
+                if self._running:
+                    self._running[name] = values[name]
+                self._requested[name] = values[name]
+            return
+        self._changes += 1
+        self.counters['design_requests'] += 1
+        self._requested = {name: values[name] for name in _NAMES}
         threading.Thread(target=self._design, args=(values, self._changes),
                          daemon=True).start()
 
@@ -263,6 +328,7 @@ class ControllerNode(Node):
             return
         self.last_design = report
         self._running = {name: self._values()[name] for name in _NAMES}
+        self._requested = dict(self._running)
         warm.join()
         self.controller = controller
         # The state-space step is compiled (or loaded from the cache) before the run.
@@ -305,9 +371,11 @@ class ControllerNode(Node):
         span = gain_span_from(values)
         if margins is None:
             return report                   # on/off: no linear law to judge
+        # Every verdict honours the span first (cheap); the describing function then
+        # looks at the hysteresis's lag too.
+        if not margins.covers(span):
+            raise NotRobustError(not_robust_reason(margins, span))
         if values['design.verdict'] == 'frozen_gain':
-            if not margins.covers(span):
-                raise NotRobustError(not_robust_reason(margins, span))
             return report
         stage = str(values['plant.stage_node']) or 'stage_sim'
         filter_node = str(values['design.filter_node']) or 'inverse_filter'
@@ -347,6 +415,8 @@ class ControllerNode(Node):
                 self.set_parameters(back)
             finally:
                 self._adopting = False
+        if change == self._changes:
+            self._requested = dict(self._running)
         returned = f'; returned {", ".join(p.name for p in back)} to the running values' \
             if back else ''
         self.get_logger().error(f'new design refused, keeping the running controller: '
