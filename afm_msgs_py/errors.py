@@ -1,7 +1,7 @@
 """Exceptions raised by :mod:`afm_msgs_py`."""
 
 __all__ = ['MessageError', 'BagError', 'BagExistsError', 'DamagedBagError',
-           'ParameterTextError']
+           'ParameterTextError', 'ClaimedError']
 
 
 class MessageError(ValueError):
@@ -22,3 +22,13 @@ class DamagedBagError(BagError):
 
 class ParameterTextError(ValueError):
     """A parameter file is refused before it is read as YAML: too large, not text, aliases."""
+
+
+class ClaimedError(RuntimeError):
+    """A name another process on this host holds (:mod:`afm_msgs_py.host_claim`)."""
+
+    def __init__(self, name: str, holder: str) -> None:
+        """``name`` is the claimed name; ``holder`` the PID written by its holder."""
+        super().__init__(f'{name} is held by PID {holder or "unknown"}')
+        self.name = name
+        self.holder = holder

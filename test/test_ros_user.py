@@ -438,12 +438,15 @@ def test_a_second_stage_of_one_name_or_topic_refuses_to_start_naming_the_first(p
     first = procs.start('stage_sim', '--ros-args', '-p', 'control_period:=0.001')
     driver = Driver(answer=lambda k, ns: 0.0)    # the first stage runs a loop
     driver.period_ns = 1_000_000
+    # Both cores saturated, and no wait for discovery at all: the refusal on this host
+    # cannot depend on how soon the first stage is discovered.
+    busy = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+            for _ in range(3)]
     try:
         driver.spin_until(lambda: len(driver.measurements) > 10, 60)
-        # Discovery here takes 0.1-3 s (a missed initial announcement waits for the next).
-        wait = ['-p', 'start.unique_wait:=5.0']
-        # (Either finding may come first for a stage of the same name.)
-        for args, says in ((['--ros-args'] + wait, 'ROS_DOMAIN_ID='),
+        wait = ['-p', 'start.unique_wait:=0.0']
+        for args, says in ((['--ros-args'] + wait,
+                            'another node named /stage_sim runs in ROS_DOMAIN_ID='),
                            (['--ros-args', '-r', '__node:=stage_b'] + wait,
                             'another publisher on /stage/measurement in ROS_DOMAIN_ID=')):
             second = procs.start('stage_sim', *args)
@@ -456,11 +459,24 @@ def test_a_second_stage_of_one_name_or_topic_refuses_to_start_naming_the_first(p
             err = second.stderr.read()
             assert second.returncode == 2, err
             assert says in err.splitlines()[-1] and 'stage_sim: error: another ' in err, err
+            assert f'the stage of PID {first.pid} on this host' in err, err
         steps = len(driver.measurements)
         driver.spin_until(lambda: len(driver.measurements) > steps + 10, 30)
         assert first.poll() is None, 'the running stage must be left alone'
     finally:
+        for proc in busy:
+            proc.kill()
+            proc.wait()
         driver.close()
+    # Once the first has stopped, its name is free again.
+    assert procs.interrupt(first)[0] == 0
+    again = procs.start('stage_sim', '--ros-args', '-p', 'start.unique_wait:=0.0')
+    driver = Driver()
+    try:
+        driver.spin_until(lambda: driver.node_status.get('/stage_sim: counters'), 60)
+    finally:
+        driver.close()
+    assert procs.interrupt(again)[0] == 0
 
 
 def test_a_stage_that_meets_a_second_publisher_later_reports_error_until_it_goes(procs):

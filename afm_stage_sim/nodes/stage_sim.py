@@ -49,6 +49,7 @@ Run: ``ros2 run afm_stage stage_sim --ros-args --params-file config/stage.yaml``
 
 from __future__ import annotations
 
+import atexit
 import sys
 import time
 from typing import Dict, List, Optional, Tuple
@@ -59,7 +60,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from afm_msgs_py import convert, topics
-from afm_msgs_py.errors import MessageError
+from afm_msgs_py.errors import ClaimedError, MessageError
+from afm_msgs_py.host_claim import HostClaim, claim
 from afm_msgs_py.realtime import RealtimeTicker, TickSchedule, tune_for_realtime
 from afm_msgs_py.ros.hotpath import StepGroup, locked
 from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, declare_schema, lean_events,
@@ -107,6 +109,7 @@ class StageSimNode(Node):
         super().__init__('stage_sim', **kwargs)
         # Discovery of another stage runs from here, during the model's build and warm-up.
         looked_from = time.monotonic()
+        self._claim = self._claim_names()
         self.step_group = StepGroup()   # per-step subscriptions: a HotPath's when run alone
         declare_schema(self, ALL_STAGE_PARAMETERS)
         values = schema_values(self, ALL_STAGE_PARAMETERS)
@@ -188,6 +191,23 @@ class StageSimNode(Node):
         self.create_subscription(topics.FIELD_COMMAND.message_class(),
                                  topics.FIELD_COMMAND.name, self._on_command, qos,
                                  event_callbacks=sub_events, callback_group=self.step_group)
+
+    def _claim_names(self) -> HostClaim:
+        # On this host a second stage is refused at once, however slow discovery is.
+        domain = self.context.get_domain_id()
+        names = (self.get_fully_qualified_name(),
+                 self.resolve_topic_name(topics.MEASUREMENT.name))
+        try:
+            held = claim(domain, names)
+        except ClaimedError as err:
+            other = (f'another node named {err.name} runs' if err.name == names[0] else
+                     f'another publisher on {err.name}')
+            raise ConfigurationError(
+                f'{other} in ROS_DOMAIN_ID={domain}: the stage of PID {err.holder} on this '
+                'host; stop it, or run this stage under another name or namespace '
+                '(--ros-args -r __ns:=/other) or ROS_DOMAIN_ID') from err
+        atexit.register(held.release)
+        return held
 
     def _refuse_a_second_stage(self, wait_until: float) -> None:
         # Two stages of one name or on one measurement topic would each take half the
@@ -482,6 +502,7 @@ class StageSimNode(Node):
         if self._ticker is not None:
             self._ticker.stop()
         super().destroy_node()
+        self._claim.release()
 
     def _other_stage(self) -> Optional[str]:
         """Describe another node of this full name, or another measurement publisher."""
