@@ -43,6 +43,7 @@ bench: venv
 	$(BIN)/afm-sweep-bench
 	$(BIN)/afm-scan-bench
 	$(BIN)/afm-startup-bench
+	$(BIN)/afm-describe-bench
 
 # Regenerate the committed reference bags (refuses to overwrite: remove them first).
 bags: venv

@@ -114,6 +114,7 @@ setup(
             'afm-closed-loop = afm_controllers.nodes.composed:main',
             'afm-loop-bench = afm_controllers.bench.loop:main',
             'afm-startup-bench = afm_controllers.bench.startup:main',
+            'afm-describe-bench = afm_controllers.bench.describing:main',
             'afm-sweep-bench = afm_controllers.bench.sweep:main',
             'afm-fidelity = afm_controllers.cli.fidelity:main',
             'recorder = afm_msgs_py.nodes.recorder:main',

@@ -117,7 +117,34 @@ def warm_designs(folder: str) -> List[str]:
                 except (ControllerError, AfmStageError) as err:
                     what = f'not designed ({err})'
                 lines.append(f'{path.name} {name} ({mode}): {what}')
+            lines.append(_warm_table(path.name, name, values, stage,
+                                     sections.get(f'{name.rsplit("/", 1)[0]}/inverse_filter')))
     return lines
+
+
+def _warm_table(file: str, name: str, values: dict, stage: dict, filt: Optional[dict]) -> str:
+    """Put the describing table of a file's stage and filter in its cache (one line)."""
+    from afm_controllers.design.describing_cache import cached_table
+    from afm_controllers.errors import ControllerError
+    from afm_controllers.schema import gains_from, make_filter
+    from afm_stage_sim.errors import AfmStageError
+    from afm_stage_sim.hysteresis.schema import model_from_parameters
+    from afm_stage_sim.plant.schema import period_ns
+    if filt is None or not stage:
+        return f'{file} {name}: no describing table (no stage or filter beside it)'
+    start = time.perf_counter()
+    try:
+        dt = period_ns(stage) * 1e-9
+        inverse = make_filter(dict(filt, control_period=dt))
+        if filt.get('filter.type', 'model') == 'none':
+            return f'{file} {name}: no describing table (filter.type none)'
+        # The command range every law shares (a PI's gains carry it).
+        gains = gains_from(dict(values, **{'controller.type': 'pi'}))
+        limits = (gains.u_min, gains.u_max)
+        cached_table(model_from_parameters(stage, strict=False), inverse, limits, dt)
+    except (ControllerError, AfmStageError) as err:
+        return f'{file} {name}: no describing table ({err})'
+    return f'{file} {name}: describing table ready in {time.perf_counter() - start:.1f} s'
 
 
 def main(argv: Optional[List[str]] = None) -> int:

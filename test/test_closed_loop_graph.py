@@ -146,7 +146,8 @@ def test_the_controller_designs_for_the_delay_of_the_mode_the_stage_runs(procs):
     # Started before its stage, the controller waits for it (a peer that comes late),
     # then designs for its mode: realtime, one period of loop delay.
     slow = ['-p', 'control_period:=1e-3']
-    proc = procs.start('controller', '--ros-args', *slow)
+    # No filter here: the span alone is the verdict (the describing function needs one).
+    proc = procs.start('controller', '--ros-args', *slow, '-p', 'design.verdict:=frozen_gain')
     driver = Driver()
     status = lambda: driver.node_status.get('/controller: counters', {})   # noqa: E731
     try:

@@ -305,6 +305,14 @@ def test_a_live_redesign_the_hysteresis_would_drive_into_a_limit_cycle_is_refuse
     procs.start('stage_sim', '--ros-args', '--params-file', SHIPPED)
     procs.start('inverse_filter', '--ros-args', '--params-file', SHIPPED,
                 '-p', 'filter.type:=linear')
+    # The first design is judged as a redesign is: one the hysteresis would drive into a
+    # limit cycle never drives the stage (exit 2, saying why and what to do).
+    refused = procs.start('controller', '--ros-args', '--params-file', SHIPPED,
+                          '-p', 'weights.Wn.corner:=150.0')
+    _, err = refused.communicate(timeout=120)
+    assert refused.returncode == 2, err
+    assert 'the design of these parameters is refused: NOT robust to the hysteresis' in err
+    assert 'design.verdict: frozen_gain' in err
     proc = procs.start('controller', '--ros-args', '--params-file', SHIPPED)
     driver = Driver()
     status = lambda: driver.node_status.get('/controller: counters', {})   # noqa: E731
@@ -324,6 +332,8 @@ def test_a_live_redesign_the_hysteresis_would_drive_into_a_limit_cycle_is_refuse
         driver.close()
     rc, _, err = procs.interrupt(proc)
     assert rc == 0, err
+    assert "judging the first design with the hysteresis of 'stage_sim' through " \
+        "'inverse_filter'" in err
     assert "judging the new design with the hysteresis of 'stage_sim' through " \
         "'inverse_filter'" in err
     assert 'new design refused, keeping the running controller: NOT robust to the ' \

@@ -197,7 +197,7 @@ def test_ros2_param_load_of_a_nodes_own_dump_sets_every_parameter(procs, tmp_pat
     from rosgraph import Driver
     args = () if exe == 'field_source' else ('--params-file', str(CONFIG / 'closed_loop.yaml'))
     if exe == 'controller':     # alone: not waiting (plant.stage_wait) for a stage's mode
-        args += ('-p', 'design.delay_steps:=0')
+        args += ('-p', 'design.delay_steps:=0', '-p', 'design.verdict:=frozen_gain')
     proc = procs.start(exe, '--ros-args', *args)
     driver = Driver()
     try:
@@ -511,7 +511,8 @@ def test_the_first_start_after_an_install_takes_the_shipped_design_from_the_cach
     assert 'closed_loop.yaml /controller (lockstep): designed in' in out, out
     config = str(CONFIG / 'closed_loop.yaml')
     stage = procs.start('stage_sim', '--ros-args', '--params-file', config)
-    controller = procs.start('controller', '--ros-args', '--params-file', config)
+    controller = procs.start('controller', '--ros-args', '--params-file', config,
+                             '-p', 'design.verdict:=frozen_gain')     # no filter here
     driver = Driver()
     status = lambda: driver.node_status.get('/controller: counters', {})   # noqa: E731
     try:

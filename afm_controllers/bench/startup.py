@@ -18,8 +18,10 @@ For every node of the closed loop (``stage_sim``, ``field_source``, ``reference`
   the packages that dominate them;
 * the host's CPU steal over the run.
 
-The controller runs with ``design.delay_steps:=0`` so that its figure is its own,
-not the stage's.  Processes are stopped by PID.
+The controller runs with ``design.delay_steps:=0`` and ``design.verdict:=frozen_gain``
+so that its figure is its own, not the stage's and filter's (with the describing
+function it judges its first design against them: ``afm-describe-bench``).
+Processes are stopped by PID.
 """
 
 from __future__ import annotations
@@ -49,7 +51,8 @@ NODES: Tuple[Tuple[str, str, Tuple[str, ...]], ...] = (
     ('field_source', 'afm_stage_sim.nodes.field_source', ()),
     ('reference', 'afm_controllers.nodes.reference', ()),
     ('inverse_filter', 'afm_controllers.nodes.inverse_filter', ()),
-    ('controller', 'afm_controllers.nodes.controller', ('-p', 'design.delay_steps:=0')),
+    ('controller', 'afm_controllers.nodes.controller', ('-p', 'design.delay_steps:=0',
+                                                        '-p', 'design.verdict:=frozen_gain')),
 )
 
 #: Packages whose import share the profile reports (first-party ones include what they

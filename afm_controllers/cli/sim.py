@@ -23,7 +23,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from afm_controllers.loop.engine import build_loop, load_closed_loop, loop_steps, simulate
+from afm_controllers.loop.engine import build_loop, judged, load_closed_loop, loop_steps, simulate
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop.metrics import tracking_errors
 from afm_controllers.loop.run_checks import check_reference, run_warnings, stage_travel
@@ -58,10 +58,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--bag', help='bag folder to write the run to (must not exist)')
     parser.add_argument('--decimation', type=int, default=1,
                         help='write every n-th step to the bag (small reference bags)')
-    parser.add_argument('--describe', action='store_true',
-                        help='also give the describing-function verdict: whether the '
-                             'hysteresis through the filter closes a limit cycle (seconds '
-                             'to a minute more)')
+    parser.add_argument('--describe', action=argparse.BooleanOptionalAction, default=True,
+                        help='give the describing-function verdict: whether the hysteresis '
+                             'through the filter closes a limit cycle (default; its table of '
+                             'the stage and filter is computed once, seconds, then cached)')
     parser.add_argument('--plot', help='PNG of the run: reference, true and measured '
                         'displacement, error, field')
     add_progress_options(parser)
@@ -81,13 +81,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     try:
         sec = load_closed_loop(args.params)
-        parts = build_loop(sec, controller=args.controller, filter_kind=args.filter,
-                           describe=args.describe)
-        ctl_params, filt_params, report = (parts.controller_params, parts.filter_params,
-                                           parts.report)
+        parts = build_loop(sec, controller=args.controller, filter_kind=args.filter)
         steps = loop_steps(args.duration, args.after, parts.stage.period)
         check_reference(parts.reference, parts.stage.period, steps * parts.stage.period,
-                        stage_travel(parts.stage, ctl_params))
+                        stage_travel(parts.stage, parts.controller_params))
+        if args.describe:           # after the refusals: a run refused costs nothing more
+            parts = judged(parts)
+        ctl_params, filt_params, report = (parts.controller_params, parts.filter_params,
+                                           parts.report)
         with progress(steps, 'afm-sim', enabled=progress_enabled(args)) as bar:
             run = simulate(parts, steps, on_progress=bar.update)
         if args.output:

@@ -49,8 +49,9 @@ from afm_controllers.errors import DesignError
 if TYPE_CHECKING:
     import control
 
-__all__ = ['DF_MARGIN', 'LimitCycle', 'DescribingVerdict', 'describing_function',
-           'hysteresis_through_filter', 'describe_loop', 'describe_controller']
+__all__ = ['DF_MARGIN', 'LimitCycle', 'DescribingVerdict', 'DescribingTable',
+           'describing_function', 'describing_table', 'hysteresis_through_filter',
+           'describe_loop', 'describe_controller']
 
 #: Least ``|1 + N L|`` over the grid a loop must keep to be called free of limit cycles:
 #: the describing function's first-harmonic approximation and the grid's spacing
@@ -228,12 +229,88 @@ def _phase_crossings(G: np.ndarray) -> Tuple[int, int]:
     return int(np.sum(np.sign(im[i + 1][left] - im[i][left]))), nearest
 
 
-def describe_loop(L: control.StateSpace, nonlinearity: Nonlinearity, *,
+@dataclass(frozen=True)
+class DescribingTable:
+    """``N(a, b, f)`` of one nonlinearity on a grid: all a verdict on any loop with it needs.
+
+    ``values[i, j, k]`` is :func:`describing_function` at ``biases[i]``,
+    ``amplitudes[j]``, ``frequencies[k]`` (C/m^2, C/m^2, Hz); ``command_range`` and ``dt``
+    (s, the loop's period) are what the grid was made for.  The table depends on the
+    hysteresis and the filter, not on the controller: every design judged against the
+    same stage and filter shares it (:mod:`afm_controllers.design.describing_cache`).
+    """
+
+    biases: np.ndarray
+    amplitudes: np.ndarray
+    frequencies: np.ndarray
+    values: np.ndarray
+    command_range: Tuple[float, float]
+    dt: float
+
+
+def _grid(command_range: Tuple[float, float], dt: float, biases: int,
+          amplitudes: Sequence[float], frequencies: Sequence[float]):
+    low, high = (float(v) for v in command_range)
+    if not (math.isfinite(low) and math.isfinite(high) and low < high):
+        raise DesignError(f'command_range must be (low, high) with low < high, got '
+                          f'{command_range!r}')
+    nyquist = 0.5 / dt
+    half = 0.5 * (high - low)
+    amps = np.sort(np.asarray(amplitudes if len(amplitudes) else
+                              np.geomspace(0.01, 1.0, 16) * half, dtype=float))
+    freqs = np.asarray(frequencies if len(frequencies) else
+                       np.geomspace(2.0, 0.9 * nyquist, 10), dtype=float)
+    centre = 0.5 * (low + high)
+    bias_grid = np.linspace(centre - 0.75 * half, centre + 0.75 * half, biases) \
+        if biases > 1 else np.array([centre])
+    return bias_grid, amps, freqs
+
+
+def describing_table(nonlinearity: Nonlinearity, *, command_range: Tuple[float, float],
+                     dt: float, biases: int = 7, amplitudes: Sequence[float] = (),
+                     frequencies: Sequence[float] = (),
+                     workers: Optional[int] = None) -> DescribingTable:
+    """Return the :class:`DescribingTable` of ``nonlinearity`` for a loop of period ``dt``.
+
+    The grid is :func:`describe_loop`'s: ``biases`` points across ``command_range``,
+    amplitudes from 1% to 100% of half its width, 10 frequencies from 2 Hz to 0.45 /
+    ``dt`` (log spaced) unless given.  The grid's points are independent runs from a
+    fresh state, computed on ``workers`` threads (default: one per core; the hysteresis
+    kernels release the GIL); each value is the one a single thread computes.
+
+    Examples
+    --------
+    >>> t = describing_table(lambda u, dt: 2 * u, command_range=(-1.0, 1.0), dt=1e-3,
+    ...                      biases=3)
+    >>> t.values.shape, bool(np.allclose(t.values, 2.0))
+    ((3, 16, 10), True)
+    """
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+    from itertools import product
+    bias_grid, amps, freqs = _grid(command_range, dt, biases, amplitudes, frequencies)
+    points = list(product(bias_grid, amps, freqs))
+
+    def one(point: Tuple[float, float, float]) -> complex:
+        return describing_function(nonlinearity, *point)
+    count = workers or os.cpu_count() or 1
+    if count > 1:
+        with ThreadPoolExecutor(max_workers=count) as pool:
+            flat = list(pool.map(one, points))
+    else:
+        flat = [one(p) for p in points]
+    values = np.array(flat, dtype=complex).reshape(len(bias_grid), len(amps), len(freqs))
+    low, high = (float(v) for v in command_range)
+    return DescribingTable(bias_grid, amps, freqs, values, (low, high), float(dt))
+
+
+def describe_loop(L: control.StateSpace, nonlinearity: Optional[Nonlinearity] = None, *,
                   command_range: Tuple[float, float],
                   plant_response: Callable[[np.ndarray], np.ndarray],
                   biases: int = 7, amplitudes: Sequence[float] = (),
                   frequencies: Sequence[float] = (), margin: float = DF_MARGIN,
-                  points: int = 4000) -> DescribingVerdict:
+                  points: int = 4000,
+                  table: Optional[DescribingTable] = None) -> DescribingVerdict:
     """Return the :class:`DescribingVerdict` of the sampled loop ``L`` with ``nonlinearity``.
 
     ``L`` is the discrete loop transfer (:func:`~afm_controllers.design.margins.sampled_loop`);
@@ -244,7 +321,9 @@ def describe_loop(L: control.StateSpace, nonlinearity: Nonlinearity, *,
     rod's response (m per C/m^2) at ``f`` Hz, for the displacement of a cycle.
     ``frequencies`` (Hz) are where ``N`` is computed (default 10 from 2 Hz to 0.45 /
     ``dt``, log spaced), interpolated in ``log f`` between them on ``points``
-    frequencies of ``L``.
+    frequencies of ``L``.  ``table``: ``N`` on that grid computed before
+    (:func:`describing_table`, for the same ``command_range`` and period), in place of
+    ``nonlinearity``: the verdict then costs only the loop's frequency response.
 
     Examples
     --------
@@ -258,20 +337,18 @@ def describe_loop(L: control.StateSpace, nonlinearity: Nonlinearity, *,
     >>> v.robust, round(v.closest, 6)
     (True, 1.5)
     """
-    low, high = (float(v) for v in command_range)
-    if not (math.isfinite(low) and math.isfinite(high) and low < high):
-        raise DesignError(f'command_range must be (low, high) with low < high, got '
-                          f'{command_range!r}')
     dt = float(L.dt)
+    if table is None:
+        if nonlinearity is None:
+            raise DesignError('describe_loop needs the nonlinearity or its describing table')
+        table = describing_table(nonlinearity, command_range=command_range, dt=dt,
+                                 biases=biases, amplitudes=amplitudes, frequencies=frequencies)
+    elif table.dt != dt or table.command_range != tuple(float(v) for v in command_range):
+        raise DesignError(f'the describing table was made for period {table.dt:g} s and '
+                          f'commands {table.command_range}, not {dt:g} s and '
+                          f'{tuple(command_range)}')
     nyquist = 0.5 / dt
-    half = 0.5 * (high - low)
-    amps = np.sort(np.asarray(amplitudes if len(amplitudes) else
-                              np.geomspace(0.01, 1.0, 16) * half, dtype=float))
-    freqs = np.asarray(frequencies if len(frequencies) else
-                       np.geomspace(2.0, 0.9 * nyquist, 10), dtype=float)
-    centre = 0.5 * (low + high)
-    bias_grid = np.linspace(centre - 0.75 * half, centre + 0.75 * half, biases) \
-        if biases > 1 else np.array([centre])
+    amps, freqs = table.amplitudes, table.frequencies
     f = np.geomspace(1e-3, nyquist * (1 - 1e-9), points)
     H = np.asarray(L(np.exp(2j * math.pi * f * dt))).ravel()
     rod = np.abs(np.asarray(plant_response(f), dtype=complex))
@@ -280,11 +357,11 @@ def describe_loop(L: control.StateSpace, nonlinearity: Nonlinearity, *,
     cycles: List[Tuple[float, LimitCycle]] = []
     grows = False
     best: Tuple[float, Optional[LimitCycle]] = (math.inf, None)
-    for b in bias_grid:
+    for ib, b in enumerate(table.biases):
         counts: List[int] = []
         closest: List[Tuple[float, LimitCycle]] = []
-        for a in amps:
-            N_at = np.array([describing_function(nonlinearity, b, a, fk) for fk in freqs])
+        for ia, a in enumerate(amps):
+            N_at = table.values[ib, ia]
             N = np.interp(where, np.log(freqs), N_at.real) + \
                 1j * np.interp(where, np.log(freqs), N_at.imag)
             balance = 1.0 + N * H
@@ -312,15 +389,18 @@ def describe_loop(L: control.StateSpace, nonlinearity: Nonlinearity, *,
 
 
 def describe_controller(law: control.StateSpace, plant, dt: float, delay_steps: int,
-                        nonlinearity: Nonlinearity,
-                        command_range: Tuple[float, float]) -> DescribingVerdict:
+                        nonlinearity: Optional[Nonlinearity],
+                        command_range: Tuple[float, float], *,
+                        table: Optional[DescribingTable] = None) -> DescribingVerdict:
     """Return the :class:`DescribingVerdict` of a discrete controller on the ZOH rod.
 
     ``law`` is the controller's linear law (discrete, at ``dt``), ``plant`` the
     :class:`~afm_controllers.design.weights.PlantParameters` it was designed for,
     ``delay_steps`` the loop's transport delay: the loop of
     :func:`~afm_controllers.design.margins.sampled_loop`, the one the margins use.
-    The offline engine and the controller node's live redesign both judge through here.
+    ``table``: the nonlinearity's :class:`DescribingTable`, computed before (shared by
+    every design on one stage and filter: :mod:`afm_controllers.design.describing_cache`).
+    The offline engine and the controller node both judge through here.
     """
     from afm_controllers.design.margins import sampled_loop, zoh_rod
     rod = zoh_rod(plant, dt)
@@ -329,4 +409,5 @@ def describe_controller(law: control.StateSpace, plant, dt: float, delay_steps: 
         return np.asarray(rod(np.exp(2j * math.pi * np.asarray(f) * dt)))
 
     return describe_loop(sampled_loop(law, plant, dt, delay_steps), nonlinearity,
-                         command_range=command_range, plant_response=rod_response)
+                         command_range=command_range, plant_response=rod_response,
+                         table=table)

@@ -14,8 +14,7 @@ from typing import Any, Callable, Dict, NamedTuple, Optional
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop.loop import ClosedLoopRun, run_closed_loop
 from afm_controllers.loop.metrics import command_limits
-from afm_controllers.design.describing import (DescribingVerdict, describe_controller,
-                                               hysteresis_through_filter)
+from afm_controllers.design.describing import DescribingVerdict, describe_controller
 from afm_controllers.design.margins import filter_gain_span
 from afm_controllers.schema import (STAGE_MODES, gain_span_from, make_controller, make_filter,
                                     make_reference, plant_from, report_with_verdict,
@@ -24,8 +23,8 @@ from afm_stage_sim.io.parameter_file import load_parameter_file
 from afm_stage_sim.plant.schema import stage_from_parameters
 from afm_stage_sim.plant.stage import Stage
 
-__all__ = ['LoopParts', 'load_closed_loop', 'build_loop', 'describe_hysteresis', 'linear_law',
-           'loop_steps', 'simulate']
+__all__ = ['LoopParts', 'load_closed_loop', 'build_loop', 'judged', 'describe_hysteresis',
+           'linear_law', 'loop_steps', 'simulate']
 
 Sections = Dict[str, Dict[str, Any]]
 
@@ -82,21 +81,29 @@ def build_loop(sections: Sections, *, controller: Optional[str] = None,
     law, report = make_controller(ctl_params, actuator=stage.actuator, stage_mode=mode)
     parts = LoopParts(stage, law, inverse, make_reference(sections['reference']), report,
                       ctl_params, filt_params, STAGE_MODES[mode])
-    if not describe:
-        return parts
+    return judged(parts) if describe else parts
+
+
+def judged(parts: LoopParts) -> LoopParts:
+    """Return ``parts`` with the describing-function verdict, in ``verdict`` and the report."""
     verdict = describe_hysteresis(parts)
     return parts._replace(verdict=verdict, report=report_with_verdict(
-        report, getattr(law, 'margins', None), gain_span_from(ctl_params), verdict))
+        parts.report, getattr(parts.controller, 'margins', None),
+        gain_span_from(parts.controller_params), verdict))
 
 
-def describe_hysteresis(parts: LoopParts) -> Optional[DescribingVerdict]:
+def describe_hysteresis(parts: LoopParts, *,
+                        workers: Optional[int] = None) -> Optional[DescribingVerdict]:
     """Return the describing-function verdict of the loop with its hysteresis.
 
     The truth's hysteresis seen through the loop's filter
     (:func:`~afm_controllers.design.describing.hysteresis_through_filter`) against the
     sampled loop the margins use, with the delay the loop runs with, over the
     controller's command range.  ``None`` where there is nothing to describe: no
-    filter (no hysteresis) or a law with no linear part (on/off).
+    filter (no hysteresis) or a law with no linear part (on/off).  The table of the
+    stage through the filter is shared with every other design on them
+    (:func:`~afm_controllers.design.describing_cache.cached_table`; ``workers``: the
+    threads that compute it when it is not cached).
     """
     ctl = parts.controller
     if parts.inverse_filter is None:
@@ -104,10 +111,13 @@ def describe_hysteresis(parts: LoopParts) -> Optional[DescribingVerdict]:
     law = linear_law(ctl, parts.stage.period)
     if law is None:
         return None
+    from afm_controllers.design.describing_cache import cached_table
     plant = plant_from(stage_plant(parts.controller_params, parts.stage.actuator))
-    return describe_controller(law, plant, parts.stage.period, parts.delay_steps,
-                               hysteresis_through_filter(parts.stage.model, parts.inverse_filter),
-                               command_limits(ctl))
+    limits = command_limits(ctl)
+    table = cached_table(parts.stage.model, parts.inverse_filter, limits, parts.stage.period,
+                         workers=workers)
+    return describe_controller(law, plant, parts.stage.period, parts.delay_steps, None,
+                               limits, table=table)
 
 
 def linear_law(controller: Any, dt: float) -> Any:

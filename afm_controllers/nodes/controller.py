@@ -58,7 +58,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from afm_controllers.errors import ControllerError, NotRobustError
-from afm_controllers.design.describing import describe_controller, hysteresis_through_filter
+from afm_controllers.design.describing import describe_controller
+from afm_controllers.design.describing_cache import cached_table
 from afm_controllers.loop.engine import linear_law
 from afm_controllers.loop.metrics import command_limits
 from afm_controllers.nodes.stage_query import loop_hysteresis, stage_actuator, stage_parameters
@@ -319,6 +320,13 @@ class ControllerNode(Node):
                 values = self._values()
             controller, report = make_controller(values, actuator=self._actuator,
                                                  stage_mode=self._mode_for(values), cache=True)
+            # The first design is judged as a redesign is, before it drives the stage.
+            report = self._judge(controller, report, values, first=True)
+        except NotRobustError as err:
+            self._startup_error = (f'the design of these parameters is refused: {err}; change '
+                                   'the design, or set design.verdict: frozen_gain (the span '
+                                   'alone)')
+            return
         except (ControllerError, AfmStageError) as err:
             self._startup_error = str(err)
             return
@@ -365,7 +373,8 @@ class ControllerNode(Node):
             self._refused = None
             self.get_logger().info(f'new controller ready, switching bumplessly: {report}')
 
-    def _judge(self, controller: Any, report: str, values: Dict[str, object]) -> str:
+    def _judge(self, controller: Any, report: str, values: Dict[str, object], *,
+               first: bool = False) -> str:
         """Return the report with its verdict; raise NotRobustError for a design to refuse."""
         margins = controller.margins
         span = gain_span_from(values)
@@ -379,20 +388,25 @@ class ControllerNode(Node):
             return report
         stage = str(values['plant.stage_node']) or 'stage_sim'
         filter_node = str(values['design.filter_node']) or 'inverse_filter'
-        self.get_logger().info(f'judging the new design with the hysteresis of {stage!r} '
-                               f'through {filter_node!r} (design.verdict describing_function)')
+        self.get_logger().info(f'judging the {"first" if first else "new"} design with the '
+                               f'hysteresis of {stage!r} through {filter_node!r} '
+                               '(design.verdict describing_function)')
         truth, inverse = loop_hysteresis(
             self, stage, filter_node, float(values['plant.stage_wait']),  # type: ignore[arg-type]
             why=('design.verdict is describing_function: start the stage and the inverse '
                  'filter (or set plant.stage_node, design.filter_node), or set '
-                 'design.verdict: frozen_gain'))
+                 'design.verdict: frozen_gain'),
+            on_wait=lambda: self.get_logger().info(
+                f'waiting for stage {stage!r} and filter {filter_node!r} to judge the design',
+                throttle_duration_sec=5.0))
         if inverse is None:
             return report                   # no filter: the command is the polarization
         dt = float(values['control_period'])  # type: ignore[arg-type]
         delay, _ = delay_steps_from(values, self._mode_for(values))
+        limits = command_limits(controller)
         verdict = describe_controller(linear_law(controller, dt), plant_from(values), dt, delay,
-                                      hysteresis_through_filter(truth, inverse),
-                                      command_limits(controller))
+                                      None, limits,
+                                      table=cached_table(truth, inverse, limits, dt))
         if not verdict.robust:
             raise NotRobustError(f'NOT robust to the hysteresis: {verdict.summary()}')
         return report_with_verdict(report, margins, span, verdict)

@@ -52,7 +52,7 @@ def stage_actuator(node: Node, stage: str, wait: float, *, why: str,
 
 
 def loop_hysteresis(node: Node, stage: str, filter_node: str, wait: float, *,
-                    why: str) -> Tuple[Any, Any]:
+                    why: str, on_wait: Callable[[], None] = lambda: None) -> Tuple[Any, Any]:
     """Return ``(truth, inverse_filter)`` built from the two nodes' parameters.
 
     The stage's truth (its :class:`~afm_stage_sim.hysteresis.model.HysteresisModel`,
@@ -62,14 +62,15 @@ def loop_hysteresis(node: Node, stage: str, filter_node: str, wait: float, *,
     """
     names = [s.name for s in ALL_STAGE_PARAMETERS
              if s.name.startswith('hysteresis.') or s.name == 'control_period']
-    values = stage_parameters(node, stage, names, wait, why=why)
+    values = stage_parameters(node, stage, names, wait, why=why, on_wait=on_wait)
     try:
         truth = model_from_parameters(values, strict=False)
         period = period_ns(values) * 1e-9
     except AfmStageError as err:
         raise ControllerError(f'the parameters of stage {stage!r}: {err}') from err
     names = [s.name for s in FILTER_PARAMETERS if s.name != 'control_period']
-    params = stage_parameters(node, filter_node, names, wait, why=why, kind='inverse_filter')
+    params = stage_parameters(node, filter_node, names, wait, why=why, kind='inverse_filter',
+                              on_wait=on_wait)
     if params.get('filter.model_params'):
         # Stored portable by the filter node (package:// or absolute).
         params['filter.model_params'] = resolve_path(str(params['filter.model_params']))
