@@ -112,6 +112,7 @@ setup(
             'reference = afm_controllers.nodes.reference:main',
             'scanner = afm_controllers.nodes.scanner:main',
             'afm-closed-loop = afm_controllers.nodes.composed:main',
+            'afm-scan-graph = afm_controllers.nodes.scan_composed:main',
             'afm-loop-bench = afm_controllers.bench.loop:main',
             'afm-startup-bench = afm_controllers.bench.startup:main',
             'afm-describe-bench = afm_controllers.bench.describing:main',

@@ -3,7 +3,8 @@
 # and /y, each axis's stage_sim, controller and inverse_filter; with --z-loop also the
 # tube's in /z, its controller taking the cantilever's deflection -- record it (MCAP), stop
 # it when the raster is done (or on Ctrl-C), and write afm-scan's output folder from the
-# recording.  Takes afm-scan's options.  Exit status: 0 if every node ended cleanly, 1 if
+# recording.  --composed: the same nodes in one process (afm-scan-graph), recorded from
+# inside it.  Takes afm-scan's options.  Exit status: 0 if every node ended cleanly, 1 if
 # one failed, 2 on bad arguments, 3 if the run was touched (a stage's watchdog stepped it
 # or a controller joined it: the image is formed and says so, but it is no longer the
 # offline engine's), 130 when interrupted (the lines done are written).
@@ -16,16 +17,17 @@ usage: $(basename "$0") --bag DIR --output DIR [--params FILE] [--sample NAME|FI
                         [--set NAME=VALUE]... [--size X [Y]] [--offset X Y] [--lines N]
                         [--pixels M] [--line-rate HZ] [--controller pi|p|onoff|h2|hinf|none]
                         [--filter model|linear] [--z-loop [--z-controller pi|p|h2|hinf]
-                        [--z-filter model|linear]] [--force]
+                        [--z-filter model|linear]] [--composed] [--force]
                         [--domain-id N] [--discovery localhost|subnet] [--timeout S]
   afm-scan's options (sizes in m); --output DIR receives scan.gwy, the PNGs, metrics.json
-  and report.md, formed from the recording in --bag DIR
+  and report.md, formed from the recording in --bag DIR; --composed runs the nodes in one
+  process (afm-scan-graph), recorded from inside it
 $AFM_COMMON_USAGE
   (default params: config/scan.yaml; --duration is the raster's own and is not taken)
 USAGE
 }
 
-PARAMS="$AFM_REPO/config/scan.yaml" OUTPUT="" CONTROLLER="" FORCE=0
+PARAMS="$AFM_REPO/config/scan.yaml" OUTPUT="" CONTROLLER="" FORCE=0 COMPOSED=0
 declare -a SCAN_ARGS=()
 own_option() {
     AFM_SHIFT=2
@@ -40,6 +42,7 @@ own_option() {
             SCAN_ARGS+=("$1" "${2:?--size needs X [Y]}")
             if [[ $# -ge 3 && "$3" != --* ]]; then SCAN_ARGS+=("$3"); AFM_SHIFT=3; fi ;;
         --force) FORCE=1; AFM_SHIFT=1 ;;
+        --composed) COMPOSED=1; AFM_SHIFT=1 ;;
         --duration) echo "error: --duration: a scan lasts as long as its raster" >&2; exit 2 ;;
         --no-record) echo "error: a scan is formed from its recording: give --bag DIR" >&2; exit 2 ;;
         *) AFM_SHIFT=0 ;;
@@ -62,8 +65,10 @@ trap 'trap "" INT TERM; set +e; echo "interrupted: stopping the graph" >&2; afm_
       afm_keep_logs "$BAG"; [[ -d "$BAG" ]] && form_image; afm_cleanup; exit 130' INT TERM
 # One parameter file for the whole graph, checked as afm-scan checks a scan.
 GRAPH="$AFM_LOGS/graph.yaml"
-DURATION="$("$BIN/afm-scan" --params "$PARAMS" "${SCAN_ARGS[@]}" --graph-params "$GRAPH")" ||
-    exit 2
+COMPOSE=()
+(( COMPOSED )) && COMPOSE=(--composed)
+DURATION="$("$BIN/afm-scan" --params "$PARAMS" "${SCAN_ARGS[@]}" --graph-params "$GRAPH" \
+    "${COMPOSE[@]}")" || exit 2
 # The output folder is refused now, not after the scan, if it holds a scan already.
 if (( ! FORCE )) && [[ -e "$OUTPUT/scan.gwy" ]]; then
     echo "error: $OUTPUT already holds scan.gwy; refusing to overwrite (use --force)" >&2; exit 2
@@ -72,6 +77,18 @@ echo "scan on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($AFM_DDS_SCOPE): $DURATION s of" \
      "simulated time, logs in $AFM_LOGS"
 
 P=(--ros-args --params-file "$GRAPH")
+if (( COMPOSED )); then
+    # One process: its nodes record themselves; it ends when every stage has.
+    afm_start scan_graph "$BIN/afm-scan-graph" --record "$BAG" "${P[@]}"
+    echo "scanning ..."
+    afm_watch_until_ended scan_graph 'scan: ' scan_graph
+    afm_stop_all
+    grep -h 'recorded .* messages' "$AFM_LOGS/scan_graph.log" | sed 's/^afm-scan-graph: //' || true
+    afm_keep_logs "$BAG"
+    trap - INT TERM
+    form_image || AFM_FAILED=1
+    exit "$(afm_exit_status --quiet)"
+fi
 # The z loop is closed when the graph's file has the tube (--z-loop, or scan.z_loop).
 AXES=(x y)
 if grep -q '^/z/stage_sim:' "$GRAPH"; then AXES=(x y z); fi

@@ -116,6 +116,27 @@ def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tm
         again.stderr
 
 
+def test_the_composed_scan_graph_equals_the_offline_engine_z_loop_and_all(tmp_path):
+    bag, out = tmp_path / 'bag', tmp_path / 'out'
+    small = [v if v != '4' else '2' for v in SMALL]
+    args = ['--z-loop', '--controller', 'pi', *small]
+    run = Script('launch_scan.sh', '--composed', '--bag', str(bag), '--output', str(out),
+                 *args)
+    assert run.finish(timeout=400) == 0, run.output
+    assert run.orphans() == [], run.output
+    graph = read_gwy(str(out / 'scan.gwy'))
+    offline_channels = offline(tmp_path, *args)
+    assert [c.title for c in graph] == [c.title for c in offline_channels]
+    for ours, theirs in zip(graph, offline_channels):
+        assert np.array_equal(ours.values, theirs.values), ours.title
+    # One process ran every node, and recorded them from inside.
+    logs = sorted(p.name for p in (bag / 'logs').glob('*.log'))
+    assert logs == ['scan_graph.log'], logs
+    reader = BagReader(bag)
+    assert reader.counts.get('/z/cantilever/deflection', 0) >= 2000
+    _assert_names_and_a_quiet_end(reader, bag, axes='xyz', controlled=True)
+
+
 def test_the_scan_graph_started_by_hand_from_scan_yaml_has_one_clock_and_ends(procs):
     import rclpy
     params = ['--ros-args', '--params-file', str(REPO / 'config' / 'scan.yaml')]

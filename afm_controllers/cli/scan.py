@@ -142,6 +142,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--graph-params', metavar='FILE',
                         help='write the ROS graph\'s parameter file (scripts/launch_scan.sh), '
                         'print the scan\'s simulated duration in s, and exit')
+    parser.add_argument('--composed', action='store_true',
+                        help='with --graph-params: for afm-scan-graph, the nodes in one '
+                        'process (no stage waits for a DDS subscriber)')
     add_progress_options(parser)
     args = parser.parse_args(argv)
     if not args.output and not args.graph_params:
@@ -163,7 +166,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         check_travel(setup)
         check_z_reach(setup)
         if args.graph_params:
-            return _write_graph_params(args.graph_params, setup, force=args.force)
+            return _write_graph_params(args.graph_params, setup, force=args.force,
+                                       composed=args.composed)
+        if args.composed:
+            raise ScanError('--composed writes the graph file for afm-scan-graph: give '
+                            '--graph-params FILE')
         prepare_folder(args.output, force=args.force)
         started = time.monotonic()
         if args.bag:
@@ -205,9 +212,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     return 130 if run.interrupted and not args.bag else 0
 
 
-def _write_graph_params(path: str, setup: Any, *, force: bool) -> int:
+def _write_graph_params(path: str, setup: Any, *, force: bool, composed: bool) -> int:
     from afm_controllers.scan.graph import graph_parameters
-    text = graph_parameters(setup)
+    text = graph_parameters(setup, composed=composed)
     try:
         with open(path, 'w' if force else 'x', encoding='utf-8') as fh:
             fh.write(text)

@@ -46,7 +46,8 @@ from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, close_executo
                                   ignore_stop_signals, shared_overrides)
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
-__all__ = ['LocalBus', 'publish_when_heard', 'main']
+__all__ = ['LocalBus', 'publish_when_heard', 'attach_spool', 'run_composed', 'take_option',
+           'main']
 
 #: Topics between the composed nodes (fully qualified, default namespace).
 LOCAL_TOPICS = ('/stage/measurement', '/controller/reference', '/controller/command',
@@ -139,8 +140,13 @@ RECORDED_TOPICS = {t.name if t.name.startswith('/') else '/' + t.name: t.type
                    for t in topics.ALL_TOPICS if t is not topics.CLOCK}
 
 
-def attach_spool(nodes: List[Node], path: str) -> BagSpool:
-    """Record the composed nodes' published topics into ``path`` through a spool."""
+def attach_spool(nodes: List[Node], path: str,
+                 recorded: Optional[Dict[str, str]] = None) -> BagSpool:
+    """Record the composed nodes' published topics into ``path`` through a spool.
+
+    ``recorded`` maps each topic to record to its type (default :data:`RECORDED_TOPICS`).
+    """
+    recorded = RECORDED_TOPICS if recorded is None else recorded
     parameters = {}
     for node in nodes:
         # Parameter objects (typed as values in rclpy's stubs).
@@ -148,19 +154,18 @@ def attach_spool(nodes: List[Node], path: str) -> BagSpool:
                   for name, p in node.get_parameters_by_prefix('').items()}
         parameters[node.get_fully_qualified_name()] = format_parameter_file(
             node.get_name(), {k: v for k, v in values.items() if v is not None})
-    spool = BagSpool(path, RECORDED_TOPICS, parameters)
+    spool = BagSpool(path, recorded, parameters)
     for node in nodes:
         for pub in list(node.publishers):
-            if pub.topic_name in RECORDED_TOPICS:
-                _record_publisher(pub, spool)
+            if pub.topic_name in recorded:
+                _record_publisher(pub, spool, recorded[pub.topic_name])
     nodes[0].create_timer(0.5, spool.flush)
     return spool
 
 
-def _record_publisher(pub, spool: BagSpool) -> None:
+def _record_publisher(pub, spool: BagSpool, type_name: str) -> None:
     publish = pub.publish
     name = pub.topic_name
-    type_name = RECORDED_TOPICS[name]
 
     def recorded(msg) -> None:
         publish(msg)
@@ -168,7 +173,8 @@ def _record_publisher(pub, spool: BagSpool) -> None:
     pub.publish = recorded
 
 
-def _take_option(argv: List[str], flag: str) -> Optional[str]:
+def take_option(argv: List[str], flag: str) -> Optional[str]:
+    """Remove ``flag VALUE`` from ``argv``; return ``VALUE`` (``None`` without the flag)."""
     if flag not in argv:
         return None
     i = argv.index(flag)
@@ -179,42 +185,46 @@ def _take_option(argv: List[str], flag: str) -> Optional[str]:
     return value
 
 
-def main(args=None) -> int:
-    """Run the composed loop until SIGINT; exit 2 on unusable parameters."""
-    argv = list(sys.argv[1:] if args is None else args)
-    local = '--no-local-bus' not in argv
-    argv = [a for a in argv if a not in ('--local-bus', '--no-local-bus')]
-    try:
-        record = _take_option(argv, '--record')
-    except ConfigurationError as err:
-        print(f'afm-closed-loop: error: {err}', file=sys.stderr)
-        return 2
+def run_composed(prog: str, argv: List[str], build: Callable[[], List[Node]],
+                 wire: Callable[[List[Node]], None], *, record: Optional[str],
+                 recorded: Optional[Callable[[List[Node]], Dict[str, str]]] = None,
+                 finished: Optional[Callable[[List[Node]], bool]] = None) -> int:
+    """Build nodes in one process, wire them, spin; record and finalize; return the status.
+
+    ``build()`` makes the nodes (after ``rclpy.init`` with ``argv``), ``wire(nodes)``
+    puts the local bus on them; ``record``: the bag folder of a spool recording
+    ``recorded(nodes)`` (default :data:`RECORDED_TOPICS`); ``finished(nodes)`` says,
+    after a node ends its run (:class:`RunFinished`), whether the whole process is
+    done (default: at the first).  Exit 2 with one line on unusable parameters; the
+    bag is finalized however the process ends.
+    """
     if record and os.path.exists(record):
-        print(f'afm-closed-loop: error: bag {record} exists already; choose a new folder',
+        print(f'{prog}: error: bag {record} exists already; choose a new folder',
               file=sys.stderr)
         return 2
-    rclpy.init(args=['afm-closed-loop'] + argv)
+    rclpy.init(args=[prog] + argv)
     nodes: List[Node] = []
     spool: Optional[BagSpool] = None
     executor: Optional[SingleThreadedExecutor] = None
     try:
-        # Downstream nodes first, so the stage's first measurement finds them.
-        with shared_overrides():          # one command line for the four nodes
-            for factory in (InverseFilterNode, ControllerNode, ReferenceNode, StageSimNode):
-                nodes.append(factory())
-        if local:
-            publish_when_heard(nodes)
-            LocalBus(nodes[0]).attach(nodes)
+        nodes = build()
+        wire(nodes)
         if record:
-            spool = attach_spool(nodes, record)
+            spool = attach_spool(nodes, record, recorded(nodes) if recorded else None)
         executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
-        executor.spin()
+        while True:
+            try:
+                executor.spin()
+                break
+            except RunFinished:
+                if finished is None or finished(nodes):
+                    break
     except ConfigurationError as err:
-        print(f'afm-closed-loop: error: {err}', file=sys.stderr)
+        print(f'{prog}: error: {err}', file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException, RunFinished):
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:
         if rclpy.ok():          # else: SIGINT shut the context down under a callback
@@ -223,14 +233,37 @@ def main(args=None) -> int:
         ignore_stop_signals()           # a second Ctrl-C must not cut the bag short
         if spool is not None:
             spool.close()
-            print(f'afm-closed-loop: recorded {spool.captured} messages to {record}',
-                  file=sys.stderr)
+            print(f'{prog}: recorded {spool.captured} messages to {record}', file=sys.stderr)
         close_executor(executor)
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
         ignore_stop_signals()
     return 0
+
+
+def main(args=None) -> int:
+    """Run the composed loop until SIGINT; exit 2 on unusable parameters."""
+    argv = list(sys.argv[1:] if args is None else args)
+    local = '--no-local-bus' not in argv
+    argv = [a for a in argv if a not in ('--local-bus', '--no-local-bus')]
+    try:
+        record = take_option(argv, '--record')
+    except ConfigurationError as err:
+        print(f'afm-closed-loop: error: {err}', file=sys.stderr)
+        return 2
+
+    def build() -> List[Node]:
+        # Downstream nodes first, so the stage's first measurement finds them.
+        with shared_overrides():          # one command line for the four nodes
+            factories = (InverseFilterNode, ControllerNode, ReferenceNode, StageSimNode)
+            return [factory() for factory in factories]
+
+    def wire(nodes: List[Node]) -> None:
+        if local:
+            publish_when_heard(nodes)
+            LocalBus(nodes[0]).attach(nodes)
+    return run_composed('afm-closed-loop', argv, build, wire, record=record)
 
 
 if __name__ == '__main__':

@@ -84,7 +84,13 @@ class _Tube(_Axis):
 class ScannerNode(Node):
     """Sends both axes' raster references and images the scan; see the module docstring."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, *, stage_gains: Optional[Dict[str, float]] = None, **kwargs) -> None:
+        """Declare the parameters, build the raster, sample and image, and the endpoints.
+
+        ``stage_gains``: each stage's static gain (m per C/m^2) where the caller has the
+        stages at hand (composed in one process), instead of asking their parameters.
+        """
+        self._given_gains = dict(stage_gains or {})
         super().__init__('scanner', **kwargs)
         declare_schema(self, SCANNER_PARAMETERS)
         values = adopt_portable_paths(self, schema_values(self, SCANNER_PARAMETERS))
@@ -172,6 +178,8 @@ class ScannerNode(Node):
 
     def _stage_gain(self, axis: str, why: str) -> float:
         from afm_controllers.nodes.stage_query import stage_actuator
+        if axis in self._given_gains:
+            return self._given_gains[axis]
         try:
             actuator = stage_actuator(self, f'{axis}/stage_sim', STAGE_WAIT, why=why, spin=True)
         except ControllerError as err:

@@ -31,8 +31,12 @@ from afm_msgs_py.parameters import format_parameter_file
 __all__ = ['graph_parameters', 'images_from_bag', 'recorded_with_z_loop']
 
 
-def graph_parameters(setup: ScanSetup, *, record: bool = True) -> str:
-    """Return the text of the graph's parameter file; see the module docstring."""
+def graph_parameters(setup: ScanSetup, *, record: bool = True, composed: bool = False) -> str:
+    """Return the text of the graph's parameter file; see the module docstring.
+
+    ``composed``: for ``afm-scan-graph``, the nodes in one process, recorded from inside
+    it: a stage's first measurement waits for no DDS subscriber.
+    """
     from afm_controllers.scan.z_loop import Z_ERROR_SIGN, check_error_sign
     check_travel(setup)
     check_z_reach(setup)
@@ -47,8 +51,9 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True) -> str:
         stage = dict(nodes['stage_sim'])
         stage['run.duration'] = r.steps * r.period_ns * 1e-9
         # The first measurement waits for its subscribers: scanner, controller, recorder.
-        stage['start.measurement_subscribers'] = 1 + int(feedback) + int(record)
-        stage['start.truth_subscribers'] = 1 + int(record)
+        stage['start.measurement_subscribers'] = 0 if composed else \
+            1 + int(feedback) + int(record)
+        stage['start.truth_subscribers'] = 0 if composed else 1 + int(record)
         stage['clock.publish'] = axis == 'x'
         stage['truth.decimation'] = 1
         sections[f'/{axis}/stage_sim'] = stage
@@ -66,8 +71,8 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True) -> str:
         stage['run.duration'] = r.steps * r.period_ns * 1e-9
         # The tube's measurement and truth go to the scanner (and the recorder); its
         # controller takes the lever's deflection instead.
-        stage['start.measurement_subscribers'] = 1 + int(record)
-        stage['start.truth_subscribers'] = 1 + int(record)
+        stage['start.measurement_subscribers'] = 0 if composed else 1 + int(record)
+        stage['start.truth_subscribers'] = 0 if composed else 1 + int(record)
         stage['clock.publish'] = False
         stage['truth.decimation'] = 1
         sections[f'/{Z_AXIS}/stage_sim'] = stage

@@ -266,6 +266,11 @@ class StageSimNode(Node):
 
     # -- stepping -------------------------------------------------------------------------
     @property
+    def run_finished(self) -> bool:
+        """Return whether the run reached its end (``run.duration`` or ``stage/run_until``)."""
+        return self._finished
+
+    @property
     def awaiting_ns(self) -> int:
         """Return the stamp (ns) of the step whose command the stage waits for."""
         return self.stage.step_index * self._period_ns
