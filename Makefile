@@ -25,13 +25,15 @@ lock:
 demo: venv
 	AFM_BIN=$(BIN) bash scripts/demo.sh
 
-# Tests that start no ROS process share the two cores; the ROS ones (timed by the wall clock,
-# several processes each) then run alone. Both parts always run; either failing fails.
+# Tests that start no ROS process share the two cores; then the ROS ones, two at a time (each
+# on its own ROS_DOMAIN_ID: what relies on discovery must hold on a saturated host); then the
+# few timed against the wall clock (1 kHz ticks), alone. Every part runs; any failing fails.
 test: venv
 	@$(BIN)/python -m pytest -q -m 'not ros' -n 2; parallel=$$?; \
-	$(BIN)/python -m pytest -q -m ros; ros=$$?; \
-	echo "make test: tests without ROS exit $$parallel, ROS tests exit $$ros"; \
-	test $$parallel -eq 0 && test $$ros -eq 0
+	$(BIN)/python -m pytest -q -m 'ros and not alone' -n 2; ros=$$?; \
+	$(BIN)/python -m pytest -q -m 'ros and alone'; alone=$$?; \
+	echo "make test: tests without ROS exit $$parallel, ROS tests exit $$ros, alone $$alone"; \
+	test $$parallel -eq 0 && test $$ros -eq 0 && test $$alone -eq 0
 
 bench: venv
 	$(BIN)/afm-hem bench

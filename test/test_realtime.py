@@ -108,6 +108,7 @@ def test_a_ticker_step_that_raises_ends_the_thread_and_keeps_the_error():
 
 
 @pytest.mark.ros
+@pytest.mark.alone
 @pytest.mark.slow
 def test_the_stage_keeps_1khz_realtime_with_a_responder_for_20_seconds(tmp_path):
     from afm_stage_sim.bench.stage import measure_realtime

@@ -148,13 +148,14 @@ def test_stage_and_controller_on_two_hosts_equal_the_offline_engine(two_hosts, t
     P = ['--ros-args', '--params-file', str(config)]
     recorder = two_hosts.start('b', 'recorder', 'recorder', '--ros-args', '-p', f'output:={bag}')
     two_hosts.wait_line(recorder, 'recorder ready')
-    # Ready before the stage starts: the controller is told the lockstep delay (it would
-    # otherwise wait for the stage to learn its mode).
+    # The controller is told the lockstep delay; its first design is judged with the
+    # stage's hysteresis, so it waits for the stage (on the other host) for that.
     lockstep = {'controller': ['-p', 'design.delay_steps:=0']}
     nodes = [two_hosts.start('b', exe, exe, *P, *lockstep.get(exe, []))
              for exe in ('controller', 'inverse_filter', 'reference')]
-    for proc, exe in zip(nodes, ('controller', 'inverse_filter', 'reference')):
-        two_hosts.wait_line(proc, f'{exe} ready')
+    for proc, said in zip(nodes, ('waiting for stage', 'inverse_filter ready',
+                                  'reference ready')):
+        two_hosts.wait_line(proc, said)
     # As the launch scripts do: the stage waits only for its own subscribers, so the
     # recorder must have found the loop's publishers before the run starts.
     for topic in ('/controller/command', '/stage/field_command', '/controller/reference'):

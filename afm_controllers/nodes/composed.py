@@ -43,7 +43,7 @@ from afm_msgs_py import topics
 from afm_msgs_py.bag.spool import BagSpool, fields_of
 from afm_msgs_py.parameters import format_parameter_file
 from afm_msgs_py.ros.node import (ConfigurationError, RunFinished, close_executor,
-                                  ignore_stop_signals, shared_overrides)
+                                  ignore_stop_signals, quiet_lost_replies, shared_overrides)
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
 __all__ = ['LocalBus', 'publish_when_heard', 'attach_spool', 'run_composed', 'take_option',
@@ -202,6 +202,7 @@ def run_composed(prog: str, argv: List[str], build: Callable[[], List[Node]],
         print(f'{prog}: error: bag {record} exists already; choose a new folder',
               file=sys.stderr)
         return 2
+    quiet_lost_replies()
     rclpy.init(args=[prog] + argv)
     nodes: List[Node] = []
     spool: Optional[BagSpool] = None

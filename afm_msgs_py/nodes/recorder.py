@@ -35,7 +35,7 @@ from afm_msgs_py.bag.writer import COMPRESSIONS
 from afm_msgs_py.errors import BagError
 from afm_msgs_py.parameters import ParameterSpec, format_parameter_file
 from afm_msgs_py.ros.node import (ConfigurationError, close_executor, declare_schema, lean_events,
-                                  schema_values)
+                                  quiet_lost_replies, schema_values)
 
 __all__ = ['RecorderNode', 'RECORDER_PARAMETERS', 'DEFAULT_TOPICS', 'main']
 
@@ -280,6 +280,7 @@ def main(args=None) -> int:
     stopping: List[bool] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.append(True))
+    quiet_lost_replies()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = RecorderNode()

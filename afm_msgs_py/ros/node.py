@@ -25,7 +25,7 @@ from afm_msgs_py.text import names
 __all__ = ['ConfigurationError', 'RunFinished', 'STANDARD_PARAMETERS', 'declare_schema',
            'schema_values', 'validating_callback', 'spin_node', 'check_overrides',
            'shared_overrides', 'close_executor', 'ignore_stop_signals', 'check_parameter_files',
-           'step_qos', 'run_end_qos']
+           'step_qos', 'run_end_qos', 'quiet_lost_replies']
 
 #: Parameters rclpy declares on every node.
 STANDARD_PARAMETERS = ('use_sim_time', 'start_type_description_service')
@@ -267,6 +267,22 @@ def close_executor(executor) -> None:
         pass        # an external shutdown has destroyed the guard conditions already
 
 
+def quiet_lost_replies() -> None:
+    """Do not print rclpy's warning for a service reply its client cannot receive.
+
+    When a request arrives before the service has matched the client's reply reader
+    (the discovery race of a client just made: the recorder's snapshot of each node's
+    parameters, a controller's query of its stage), Fast DDS gives the reply up and
+    rclpy warns ``RuntimeWarning: failed to send response``, at any time up to a normal
+    end.  Every client of these nodes asks again (the recorder after 3 s, the queries
+    until ``plant.stage_wait``), so a lost reply costs a retry, never a result: it is
+    no warning to the user.
+    """
+    import warnings
+    warnings.filterwarnings('ignore', message='failed to send response',
+                            category=RuntimeWarning)
+
+
 def spin_node(factory, name: str, args=None) -> int:
     """Run ``factory()`` on a SingleThreadedExecutor until SIGINT (the nodes' ``main``).
 
@@ -296,6 +312,7 @@ def spin_node(factory, name: str, args=None) -> int:
     # for the stop, so the node's last messages are delivered before it goes (rclpy's
     # own handler would shut the context down under them).
     stop = _StopRequest()
+    quiet_lost_replies()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop.install()
     node = None
