@@ -7,8 +7,10 @@ its step is exact (no float round trip).  Readers raise
 
 from __future__ import annotations
 
+import functools
+import importlib
 import math
-from typing import Dict, Mapping, Sequence, Tuple
+from typing import Any, Dict, Mapping, Sequence, Tuple
 
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.topics import TRUTH_FIELDS
@@ -18,6 +20,14 @@ __all__ = ['stamp_ns', 'set_stamp', 'run_mark', 'read_run_mark',
            'read_vector_x', 'measurement',
            'read_measurement', 'truth', 'read_truth', 'clock', 'diagnostics', 'image',
            'read_image']
+
+
+@functools.lru_cache(maxsize=None)
+def _message(package: str, name: str) -> Any:
+    # Imported once, not on every message: a per-call ``from ... import`` cost a
+    # composed scan 5% of its time (docs/benchmarks.md, choices in the code).
+    return getattr(importlib.import_module(f'{package}.msg'), name)
+
 
 _NS = 1_000_000_000
 
@@ -34,8 +44,7 @@ def set_stamp(header, ns: int) -> None:
 
 def run_mark(ns: int, why: str):
     """Return a ``stage/run_end`` or ``stage/run_until`` message: a run's last step at ``ns``."""
-    from std_msgs.msg import Header
-    msg = Header(frame_id=why)
+    msg = _message('std_msgs', 'Header')(frame_id=why)
     set_stamp(msg, ns)
     return msg
 
@@ -47,8 +56,7 @@ def read_run_mark(msg) -> Tuple[int, str]:
 
 def field_command(ns: int, field: float):
     """Return a ``Vector3Stamped`` field command (V/m) for step time ``ns``."""
-    from geometry_msgs.msg import Vector3Stamped
-    msg = Vector3Stamped()
+    msg = _message('geometry_msgs', 'Vector3Stamped')()
     set_stamp(msg.header, ns)
     msg.vector.x = float(field)
     return msg
@@ -82,8 +90,7 @@ def read_vector_x(msg, what: str = 'command') -> Tuple[int, float]:
 
 def measurement(ns: int, displacement: float, frame_id: str = 'stage'):
     """Return a ``PointStamped`` measured displacement (m)."""
-    from geometry_msgs.msg import PointStamped
-    msg = PointStamped()
+    msg = _message('geometry_msgs', 'PointStamped')()
     set_stamp(msg.header, ns)
     msg.header.frame_id = frame_id
     msg.point.x = float(displacement)
@@ -100,11 +107,10 @@ def read_measurement(msg, what: str = 'measurement') -> Tuple[int, float]:
 
 def truth(ns: int, values: Sequence[float]):
     """Return a ``JointState`` with ``TRUTH_FIELDS`` and their values."""
-    from sensor_msgs.msg import JointState
     if len(values) != len(TRUTH_FIELDS):
         raise MessageError(f'truth needs {len(TRUTH_FIELDS)} values ({", ".join(TRUTH_FIELDS)}),'
                            f' got {len(values)}')
-    msg = JointState()
+    msg = _message('sensor_msgs', 'JointState')()
     set_stamp(msg.header, ns)
     msg.name = list(TRUTH_FIELDS)
     msg.position = [float(v) for v in values]
@@ -120,8 +126,7 @@ def read_truth(msg) -> Tuple[int, Dict[str, float]]:
 
 def clock(ns: int):
     """Return a ``rosgraph_msgs/Clock`` at ``ns``."""
-    from rosgraph_msgs.msg import Clock
-    msg = Clock()
+    msg = _message('rosgraph_msgs', 'Clock')()
     msg.clock.sec, msg.clock.nanosec = divmod(int(ns), _NS)
     return msg
 

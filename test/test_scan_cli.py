@@ -211,8 +211,9 @@ def test_a_recording_missing_steps_gives_the_lines_before_the_gap(monkeypatch, d
                                        'scan.size_y': 10e-6, 'scan.lead_in': 0.2},
                       controller='pi')
     recorded = _recorded(setup, drop)
-    monkeypatch.setattr('afm_msgs_py.bag.runs.read_run',
-                        lambda path, namespace, allow_damaged: recorded[namespace])
+    monkeypatch.setattr('afm_msgs_py.bag.runs.read_runs',
+                        lambda path, namespaces, allow_damaged: {n: recorded[n]
+                                                                 for n in namespaces})
     monkeypatch.setattr(graph, 'recorded_with_z_loop', lambda path: False)
     rebuilt = graph.images_from_bag('a bag', setup)
     offline = run_scan(setup, workers=1).images

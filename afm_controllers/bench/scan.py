@@ -4,8 +4,9 @@ Side by side in one run: the offline engine on one process against two (the axes
 by side) on the same short scan; the full offline scan (``--lines`` x ``--pixels``,
 default 256 x 256 at 1 line/s, the shipped H-infinity + model inverse) with its image
 metrics; the same scan with the z loop of contact mode closed, against it; and, unless
-``--no-graph``, ``scripts/launch_scan.sh`` end to end (start to image file) on a 64 x 64
-scan at 10 lines/s.  Prints a Markdown table per part with
+``--no-graph`` (``--graph-only``: this alone), a 64 x 64 scan at 10 lines/s end to end
+(start to image file) offline, composed in one process (``launch_scan.sh --composed``) and
+as nine processes (``launch_scan.sh``), the images compared.  Prints a Markdown table per part with
 PASS/FAIL against the goals of ``docs/benchmarks.md``.
 """
 
@@ -20,7 +21,7 @@ import time
 from pathlib import Path
 from typing import List, Optional
 
-__all__ = ['main']
+__all__ = ['main', 'graph_table']
 
 _REPO = Path(__file__).resolve().parents[2]
 
@@ -77,7 +78,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--lines', type=int, default=256, help='lines of the full scan')
     parser.add_argument('--pixels', type=int, default=256, help='pixels of the full scan')
     parser.add_argument('--no-graph', action='store_true', help='skip the ROS graph part')
+    parser.add_argument('--graph-only', action='store_true',
+                        help='only the ROS graph part: offline, composed and nine processes')
     args = parser.parse_args(argv)
+    if args.graph_only:
+        graph_table()
+        return 0
     short = {'scan.lines': 16, 'scan.pixels': args.pixels, 'scan.line_rate': 1.0}
     # Interleaved, twice each: this host's speed moves by 2x from one block to the next.
     walls: dict = {}
@@ -114,22 +120,60 @@ def main(argv: Optional[List[str]] = None) -> int:
           f'{_verdict(abs(trr) < 50e-9)} < 50 | {m["height_rms_error_m"] * 1e9:.1f} |')
     _z_loop_tables(args, short, full, wall)
     if not args.no_graph:
-        with tempfile.TemporaryDirectory() as tmp:
-            env = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent))
-            start = time.perf_counter()
-            proc = subprocess.run(
-                ['bash', str(_REPO / 'scripts' / 'launch_scan.sh'), '--bag', f'{tmp}/bag',
-                 '--output', f'{tmp}/out', '--lines', '64', '--pixels', '64', '--line-rate',
-                 '10'], env=env, capture_output=True, text=True)
-            graph = time.perf_counter() - start
-        print('\n## ROS graph: launch_scan.sh, 64 x 64 at 10 lines/s, start to image file\n')
-        print('| wall (s) | exit | goal |')
-        print('|---|---|---|')
-        print(f'| {graph:.0f} | {proc.returncode} | '
-              f'{_verdict(proc.returncode == 0 and graph <= 300)} <= 300 s |')
-        if proc.returncode:
-            print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
+        graph_table()
     return 0
+
+
+def graph_table() -> bool:
+    """Print the 64 x 64 scan at 10 lines/s end to end: offline, composed, nine processes.
+
+    Each from start to image file, one after the other in this run: ``afm-scan``,
+    ``launch_scan.sh --composed`` and ``launch_scan.sh``; the images are compared.
+    Returns whether every goal passed.
+    """
+    from afm_controllers.scan.gwyddion import read_gwy
+    import numpy as np
+    scan = ['--lines', '64', '--pixels', '64', '--line-rate', '10']
+    bindir = Path(sys.executable).parent
+    launch = ['bash', str(_REPO / 'scripts' / 'launch_scan.sh')]
+    env = dict(os.environ, AFM_BIN=str(bindir))
+    walls, codes, images = {}, {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, cmd in (
+                ('offline (afm-scan)', [str(bindir / 'afm-scan'), '--output', f'{tmp}/o1', *scan]),
+                ('composed (launch_scan.sh --composed)',
+                 [*launch, '--composed', '--bag', f'{tmp}/b2', '--output', f'{tmp}/o2', *scan]),
+                ('nine processes (launch_scan.sh)',
+                 [*launch, '--bag', f'{tmp}/b3', '--output', f'{tmp}/o3', *scan])):
+            start = time.perf_counter()
+            proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tmp)
+            walls[name] = time.perf_counter() - start
+            codes[name] = proc.returncode
+            if proc.returncode:
+                print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
+            out = cmd[cmd.index('--output') + 1]
+            images[name] = [c.values for c in read_gwy(f'{out}/scan.gwy')] \
+                if proc.returncode == 0 else None
+    offline = walls['offline (afm-scan)']
+    reference = images['offline (afm-scan)']
+    goals = {'offline (afm-scan)': (None, ''),
+             'composed (launch_scan.sh --composed)': (3.0 * offline, '<= 3x offline'),
+             'nine processes (launch_scan.sh)': (60.0, '<= 60 s')}
+    print('\n## ROS graph: 64 x 64 at 10 lines/s, start to image file\n')
+    print('| run | wall (s) | x offline | exit | image = offline | goal |')
+    print('|---|---|---|---|---|---|')
+    passed = True
+    for name, wall in walls.items():
+        mine = images[name]
+        same = mine is not None and reference is not None and all(
+            np.array_equal(a, b) for a, b in zip(mine, reference))
+        limit, words = goals[name]
+        ok = codes[name] == 0 and same and (limit is None or wall <= limit)
+        passed = passed and ok
+        verdict = f'{_verdict(ok)} {words}' if limit is not None else ''
+        print(f'| {name} | {wall:.1f} | {wall / offline:.1f} | {codes[name]} | '
+              f'{"yes" if same else "NO"} | {verdict} |')
+    return passed
 
 
 if __name__ == '__main__':

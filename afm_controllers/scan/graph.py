@@ -54,6 +54,9 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True, composed: bool = 
         stage['start.measurement_subscribers'] = 0 if composed else \
             1 + int(feedback) + int(record)
         stage['start.truth_subscribers'] = 0 if composed else 1 + int(record)
+        if composed:
+            # One process: its claim refuses a second stage on this host at once.
+            stage['start.unique_wait'] = 0.0
         stage['clock.publish'] = axis == 'x'
         stage['truth.decimation'] = 1
         sections[f'/{axis}/stage_sim'] = stage
@@ -73,6 +76,8 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True, composed: bool = 
         # controller takes the lever's deflection instead.
         stage['start.measurement_subscribers'] = 0 if composed else 1 + int(record)
         stage['start.truth_subscribers'] = 0 if composed else 1 + int(record)
+        if composed:
+            stage['start.unique_wait'] = 0.0
         stage['clock.publish'] = False
         stage['truth.decimation'] = 1
         sections[f'/{Z_AXIS}/stage_sim'] = stage
@@ -100,17 +105,17 @@ def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False)
     read around, a recording cut short and the lines it lacks are the run's
     :attr:`~afm_controllers.scan.engine.ScanRun.warnings`.
     """
-    from afm_msgs_py.bag.runs import read_run
+    from afm_msgs_py.bag.runs import read_runs
     from afm_msgs_py.errors import BagError, DamagedBagError
     r = setup.raster
-    series = {}
-    for axis in AXES:
-        try:
-            series[axis] = read_run(path, namespace=f'/{axis}', allow_damaged=allow_damaged)
-        except DamagedBagError:
-            raise
-        except BagError as err:
-            raise ScanError(f'{path}: not a recorded scan ({err})') from err
+    try:
+        # Both axes in one pass over the file (it is most of the time this takes).
+        read = read_runs(path, [f'/{axis}' for axis in AXES], allow_damaged=allow_damaged)
+    except DamagedBagError:
+        raise
+    except BagError as err:
+        raise ScanError(f'{path}: not a recorded scan ({err})') from err
+    series = {axis: read[f'/{axis}'] for axis in AXES}
     warnings = [f'read around damage: {line}' for line in series['x'].damage]
     found = _interventions({axis: getattr(run, 'counters', {}) for axis, run in series.items()})
     if not series['x'].complete:

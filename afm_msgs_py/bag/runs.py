@@ -29,7 +29,7 @@ from afm_msgs_py.bag.verify import Damage
 from afm_msgs_py.bag.writer import BagWriter
 from afm_msgs_py.errors import BagError, DamagedBagError
 
-__all__ = ['RunSeries', 'write_run', 'read_run', 'RUN_ARRAYS', 'ROLES']
+__all__ = ['RunSeries', 'write_run', 'read_run', 'read_runs', 'RUN_ARRAYS', 'ROLES']
 
 _NS = 1_000_000_000
 #: Steps encoded at once by :func:`write_run` (bounds its memory: ~0.5 kB a step).
@@ -198,85 +198,128 @@ def read_run(path: Union[str, Path], namespace: str = '',
     missing from the run, in :attr:`RunSeries.damage` and :attr:`RunSeries.gaps`.
     """
     reader = BagReader(path)
-    names = {spec: _abs(namespace, spec.name) for spec in topics.ALL_TOPICS}
-    for role, name in (topic_names or {}).items():
-        if role not in ROLES:
-            raise BagError(f'unknown topic role {role!r}; roles are {", ".join(ROLES)}')
-        names[ROLES[role]] = name if name.startswith('/') else '/' + name
-    needed = (topics.TRUTH, topics.REFERENCE, topics.FIELD_COMMAND)
-    absent = [names[s] for s in needed if reader.counts.get(names[s], 0) == 0]
-    if absent:
-        raise BagError(f'bag {path} has no messages on {", ".join(absent)}; a closed-loop '
-                       'run needs the truth, the reference and the field command (it has: '
-                       f'{", ".join(t for t in sorted(reader.topics) if reader.counts[t])})')
-    picks = [names[s] for s in (topics.REFERENCE, topics.MEASUREMENT, topics.COMMAND,
-                                topics.FIELD_COMMAND)]
-    columns: Dict[str, Dict[int, float]] = {name: {} for name in picks}
-    truth: Dict[int, tuple] = {}
-    truth_read = 0                                 # re-sent ones included
-    truth_logged: Dict[int, int] = {}              # log time -> stamp, for damage spans
-    counters: Dict[str, Dict[str, str]] = {}
-    wanted = [t for t in list(picks) + [names[topics.TRUTH], names[topics.DIAGNOSTICS]]
-              if reader.counts.get(t, 0)]
-    for msg in reader.messages(wanted):          # one pass over the file
+    run = _RunReading(reader, path, namespace, topic_names)
+    for msg in reader.messages(run.wanted):          # one pass over the file
+        run.take(msg)
+    return run.series(allow_damaged)
+
+
+def read_runs(path: Union[str, Path], namespaces: List[str], *,
+              allow_damaged: bool = False) -> Dict[str, RunSeries]:
+    """Return :func:`read_run` of each namespace of one bag, in one pass over the file.
+
+    What a graph of several stages recorded in one bag (the scan's ``/x``, ``/y``,
+    ``/z``): the same series as one :func:`read_run` each, read once.
+    """
+    reader = BagReader(path)
+    runs = {ns: _RunReading(reader, path, ns, None) for ns in namespaces}
+    owners: Dict[str, List[_RunReading]] = {}
+    for run in runs.values():
+        for topic in run.wanted:
+            owners.setdefault(topic, []).append(run)
+    for msg in reader.messages(list(owners)):
+        for run in owners[msg.topic]:
+            run.take(msg)
+    return {ns: run.series(allow_damaged) for ns, run in runs.items()}
+
+
+class _RunReading:
+    """What one pass over a bag gathers of one namespace's run."""
+
+    def __init__(self, reader: BagReader, path: Union[str, Path], namespace: str,
+                 topic_names: Optional[Mapping[str, str]]) -> None:
+        self.reader, self.path, self.namespace = reader, path, namespace
+        names = {spec: _abs(namespace, spec.name) for spec in topics.ALL_TOPICS}
+        for role, name in (topic_names or {}).items():
+            if role not in ROLES:
+                raise BagError(f'unknown topic role {role!r}; roles are {", ".join(ROLES)}')
+            names[ROLES[role]] = name if name.startswith('/') else '/' + name
+        needed = (topics.TRUTH, topics.REFERENCE, topics.FIELD_COMMAND)
+        absent = [names[s] for s in needed if reader.counts.get(names[s], 0) == 0]
+        if absent:
+            raise BagError(f'bag {path} has no messages on {", ".join(absent)}; a closed-loop '
+                           'run needs the truth, the reference and the field command (it has: '
+                           f'{", ".join(t for t in sorted(reader.topics) if reader.counts[t])})')
+        self.names = names
+        picks = [names[s] for s in (topics.REFERENCE, topics.MEASUREMENT, topics.COMMAND,
+                                    topics.FIELD_COMMAND)]
+        self.columns: Dict[str, Dict[int, float]] = {name: {} for name in picks}
+        self.truth: Dict[int, tuple] = {}
+        self.truth_read = 0                            # re-sent ones included
+        self.truth_logged: Dict[int, int] = {}         # log time -> stamp, for damage spans
+        self.counters: Dict[str, Dict[str, str]] = {}
+        self.wanted = [t for t in picks + [names[topics.TRUTH], names[topics.DIAGNOSTICS]]
+                       if reader.counts.get(t, 0)]
+
+    def take(self, msg) -> None:
+        """Gather one message of a topic in :attr:`wanted`."""
+        names, reader = self.names, self.reader
         if msg.topic == names[topics.DIAGNOSTICS]:
             for status in reader.decode(msg).status:
                 values = {kv.key: kv.value for kv in status.values}
-                node = _node_in(values.get('node') or status.name.split(':')[0], namespace)
+                node = _node_in(values.get('node') or status.name.split(':')[0],
+                                self.namespace)
                 if node is not None:
-                    counters[node] = values
-            continue
+                    self.counters[node] = values
+            return
         ns = stamp_of(msg.data)
         if msg.topic == names[topics.TRUTH]:
-            truth_read += 1
-            truth_logged.setdefault(msg.log_time, ns)
-            if ns not in truth:                   # re-sent samples count once
+            self.truth_read += 1
+            self.truth_logged.setdefault(msg.log_time, ns)
+            if ns not in self.truth:                   # re-sent samples count once
                 fast = positions_named(msg.data, _TRUTH_NAMES, len(topics.TRUTH_FIELDS))
                 if fast is not None:
-                    truth[ns] = (fast[_DISPLACEMENT], fast[_POLARIZATION])
-                    continue
+                    self.truth[ns] = (fast[_DISPLACEMENT], fast[_POLARIZATION])
+                    return
                 decoded = reader.decode(msg)
                 values = dict(zip(decoded.name, decoded.position))
-                truth[ns] = (values.get('displacement', np.nan),
-                             values.get('polarization', np.nan))
-        elif ns not in columns[msg.topic]:
-            columns[msg.topic][ns] = x_after_header(msg.data)
-    grid = sorted(truth)
-    damage = reader.verify()          # known already: the pass above checked every chunk
-    listed = listed_counts(reader).get(names[topics.TRUTH])
-    # More truth messages listed than the file holds, its footer gone: truncated, not
-    # a killed recorder (whose metadata.yaml is written after the chunks it counts).
-    truncated = listed is not None and not reader.complete and listed > truth_read
-    # The run's extent: its stage's run.duration, or as many steps as truth messages
-    # were written (read, lost in damaged parts, or listed by a truncated file's metadata).
-    written = truth_read + sum((d.lost or {}).get(names[topics.TRUTH], 0) for d in damage)
-    if truncated and listed is not None:
-        written = max(written, listed)
-    period = _period(grid)
-    end_ns = _run_end_ns(reader.parameters(), namespace, counters.get('stage_sim', {}))
-    if period and written > truth_read:
-        end_ns = max(end_ns or 0, (written - (truth_read - len(grid)) - 1) * period)
-    verdict = judge(reader)
+                self.truth[ns] = (values.get('displacement', np.nan),
+                                  values.get('polarization', np.nan))
+        elif ns not in self.columns[msg.topic]:
+            self.columns[msg.topic][ns] = x_after_header(msg.data)
 
-    def on_run_clock(d: Damage) -> str:
-        return _on_run_clock(d, truth_logged, end_ns)
+    def series(self, allow_damaged: bool) -> RunSeries:
+        """Return the run gathered, judged by the one verdict on its bag."""
+        reader, names, truth = self.reader, self.names, self.truth
+        grid = sorted(truth)
+        damage = reader.verify()      # known already: the pass checked every chunk
+        listed = listed_counts(reader).get(names[topics.TRUTH])
+        # More truth messages listed than the file holds, its footer gone: truncated, not
+        # a killed recorder (whose metadata.yaml is written after the chunks it counts).
+        truncated = listed is not None and not reader.complete and listed > self.truth_read
+        # The run's extent: its stage's run.duration, or as many steps as truth messages
+        # were written (read, lost in damaged parts, or listed by a truncated file's
+        # metadata).
+        written = self.truth_read + sum((d.lost or {}).get(names[topics.TRUTH], 0)
+                                        for d in damage)
+        if truncated and listed is not None:
+            written = max(written, listed)
+        period = _period(grid)
+        end_ns = _run_end_ns(reader.parameters(), self.namespace,
+                             self.counters.get('stage_sim', {}))
+        if period and written > self.truth_read:
+            end_ns = max(end_ns or 0, (written - (self.truth_read - len(grid)) - 1) * period)
+        verdict = judge(reader)
 
-    lines = [line[len('DAMAGED '):] for line in verdict.findings(on_run_clock)]
-    if verdict.damaged and not allow_damaged:
-        raise DamagedBagError(verdict.refusal(on_run_clock))
+        def on_run_clock(d: Damage) -> str:
+            return _on_run_clock(d, self.truth_logged, end_ns)
 
-    def column(spec) -> np.ndarray:
-        values = columns[names[spec]]
-        return np.array([values.get(ns, np.nan) for ns in grid], dtype=float)
+        lines = [line[len('DAMAGED '):] for line in verdict.findings(on_run_clock)]
+        if verdict.damaged and not allow_damaged:
+            raise DamagedBagError(verdict.refusal(on_run_clock))
 
-    return RunSeries(
-        source=str(path), time=np.array(grid, dtype=np.int64) * 1e-9,
-        reference=column(topics.REFERENCE), measurement=column(topics.MEASUREMENT),
-        displacement=np.array([truth[ns][0] for ns in grid], dtype=float),
-        polarization=np.array([truth[ns][1] for ns in grid], dtype=float),
-        command=column(topics.COMMAND), field=column(topics.FIELD_COMMAND),
-        counters=counters, parameters=reader.parameters(), complete=reader.complete,
-        damage=lines, gaps=_gaps(grid, period, end_ns))
+        def column(spec) -> np.ndarray:
+            values = self.columns[names[spec]]
+            return np.array([values.get(ns, np.nan) for ns in grid], dtype=float)
+
+        return RunSeries(
+            source=str(self.path), time=np.array(grid, dtype=np.int64) * 1e-9,
+            reference=column(topics.REFERENCE), measurement=column(topics.MEASUREMENT),
+            displacement=np.array([truth[ns][0] for ns in grid], dtype=float),
+            polarization=np.array([truth[ns][1] for ns in grid], dtype=float),
+            command=column(topics.COMMAND), field=column(topics.FIELD_COMMAND),
+            counters=self.counters, parameters=reader.parameters(), complete=reader.complete,
+            damage=lines, gaps=_gaps(grid, period, end_ns))
 
 
 def _node_in(node: str, namespace: str) -> Optional[str]:
