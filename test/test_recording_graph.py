@@ -283,9 +283,15 @@ def test_the_launched_graph_keeps_every_socket_on_the_loopback(tmp_path):
                  '--duration', '100')
     run.wait_for('running')
     assert '(loopback only)' in run.output
-    nodes = [psutil.Process(pid) for pid in session_members(run.proc.pid)
-             if pid != run.proc.pid]
-    sockets = [(p.name(), c.laddr) for p in nodes for c in p.net_connections(kind='inet')]
+    sockets = []
+    for pid in session_members(run.proc.pid):
+        # The script's own helpers (sleep, grep) come and go: only what lives is asked.
+        try:
+            node = psutil.Process(pid)
+            if pid != run.proc.pid:
+                sockets += [(node.name(), c.laddr) for c in node.net_connections(kind='inet')]
+        except psutil.NoSuchProcess:
+            continue
     run.proc.send_signal(signal.SIGINT)
     assert run.finish(timeout=90) == 130, run.output
     # Each of the four nodes opens its DDS sockets: discovery, user data, the SHM port lock.

@@ -32,7 +32,8 @@ def offline(tmp_path, *args):
     return read_gwy(str(out / 'scan.gwy'))
 
 
-@pytest.mark.parametrize('controller', ['pi', 'none'])
+# Open loop on the graph (the scanner commanding x and y): the z loop's test below.
+@pytest.mark.parametrize('controller', ['pi'])
 def test_the_graphs_image_equals_the_offline_engines_sample_for_sample(tmp_path, controller):
     bag, out = tmp_path / 'bag', tmp_path / 'out'
     run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), '--controller',
@@ -77,7 +78,8 @@ def _assert_names_and_a_quiet_end(reader, bag, axes, controlled):
         assert '[ERROR]' not in text and 'RuntimeWarning' not in text, (log.name, text[-2000:])
 
 
-@pytest.mark.parametrize('controller', ['pi', 'none'])
+# x and y in feedback with the z loop: the composed graph's test below.
+@pytest.mark.parametrize('controller', ['none'])
 def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tmp_path,
                                                                               controller):
     bag, out = tmp_path / 'bag', tmp_path / 'out'
