@@ -17,16 +17,19 @@ meanwhile, from the command that holds the stage where it is
 (``joins``) and logged as ``TOUCHED:``: the run goes on, but not as the uninterrupted
 one would.  A synthesis that
 fails, or a design the verdict refuses, leaves the running controller in place
-and is reported in the log and in ``/diagnostics``.  The verdict
-(``design.verdict``) is by default the describing function's
-(:mod:`afm_controllers.design.describing`): the node reads the hysteresis of
-``plant.stage_node`` and the filter of ``design.filter_node`` from their
-parameter services, and refuses a design whose loop that hysteresis would drive
-into a limit cycle ("NOT robust to the hysteresis", with the cycle's frequency
-and amplitude) -- the offline engine's verdict; ``frozen_gain`` refuses one whose
-sampled loop is not stable over ``design.gain_span`` for constant plant gains,
-naming both intervals.  At start-up the design's
-margins and robustness are logged.
+and is reported in the log and in ``/diagnostics``.  Every verdict refuses a design
+whose sampled loop is not stable over ``design.gain_span`` for constant plant gains,
+naming both intervals; by default (``design.verdict: describing_function``) it also
+reads the hysteresis of ``plant.stage_node`` and the filter of ``design.filter_node``
+from their parameter services and refuses a design whose loop that hysteresis would
+drive into a limit cycle ("NOT robust to the hysteresis", with the cycle's frequency
+and amplitude) -- the offline engine's verdict, its table shared by every design on
+that stage and filter (:mod:`afm_controllers.design.describing_cache`).  The first
+design is judged so too, before the node drives the stage: refused, the node exits 2.
+Only a change to what the active law is made from
+(:func:`afm_controllers.schema.design_inputs`) starts a redesign; a new
+``design.gain_span`` alone is judged against the running design in the set itself,
+and the reply to an accepted set says what follows.
 
 With ``plant.source: stage`` the controller designs for the stage it runs
 with: before the first design it reads the actuator parameters (``actuator``,

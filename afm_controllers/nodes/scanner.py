@@ -23,7 +23,11 @@ tube's static gain read from its stage), the tube's sensor and the deflection er
 ``afm-scan --z-loop`` does, and publishes those images on ``scan/image/height_sensor/*``
 and ``scan/image/deflection/*`` too.
 
-Run: ``scripts/launch_scan.sh`` (the whole graph, recorded), or
+At start it publishes ``stage/run_until`` on each axis (transient local) with the raster's
+last step, so stages started by hand with no ``run.duration`` end with the raster.
+
+Run: ``scripts/launch_scan.sh`` (the whole graph, recorded; ``--composed``: in one process,
+:mod:`afm_controllers.nodes.scan_composed`), or
 ``ros2 run afm_stage scanner --ros-args --params-file config/scan.yaml``.
 """
 

@@ -40,9 +40,17 @@ The first measurement goes out once ``stage/measurement`` and ``stage/truth``
 have ``start.measurement_subscribers`` and ``start.truth_subscribers`` matched
 subscriptions (default 0: at once), so a recorder started with the graph
 sees step 0.  With ``run.duration`` > 0 the node publishes its final diagnostics after the
-step that reaches that simulated time, waits until its subscribers have
-acknowledged every sample, and exits with status 0 (the launch scripts' end); it logs a
-``progress:`` line (steps done / total, steps/s, ETA) every twentieth of the run.
+step that reaches that simulated time, publishes ``stage/run_end`` (its peers stop watching
+for input: a normal end is no stall), waits until its subscribers have acknowledged every
+sample, and exits with status 0 (the launch scripts' end); it logs a ``progress:`` line
+(steps done / total, steps/s, ETA) every twentieth of the run.  ``stage/run_until`` from a
+peer that knows the run's length (the scanner) ends it after that step, the earlier end of
+the two winning.
+
+A second stage of the same full name, or publishing the same measurement topic, in the
+same domain refuses to start (exit 2): on this host at once, by a claim on each name
+(:mod:`afm_msgs_py.host_claim`), and on another host by discovery within
+``start.unique_wait`` (found later: diagnostics ``ERROR``).
 
 Run: ``ros2 run afm_stage stage_sim --ros-args --params-file config/stage.yaml``.
 """
