@@ -36,7 +36,7 @@ from typing import Any, Callable, Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
-__all__ = ['cache_folder', 'design_key', 'cached_controller']
+__all__ = ['cache_folder', 'design_key', 'cached_controller', 'write_entry']
 
 #: Modules whose source is part of every key: they compute a design or its margins.
 _SOURCES = ('design/robust.py', 'design/weights.py', 'design/_synth.py', 'design/margins.py',
@@ -99,11 +99,18 @@ def _store(path: Path, controller: Any, report: str) -> None:
         fields['state_space'] = dict(dt=controller.dt, u_min=controller.u_min,
                                      u_max=controller.u_max)
         arrays = dict(A=controller.A, B=controller.B, C=controller.C, D=controller.D)
+    write_entry(path, fields=np.array(json.dumps(fields)), **arrays)
+
+
+def write_entry(path: Path, **arrays: np.ndarray) -> None:
+    """Write a cache entry (``.npz`` of ``arrays``) whole, then rename it into place.
+
+    A reader beside never sees half an entry; the folder is made if need be.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    # Written whole, then renamed: a reader never sees half an entry.
     with tempfile.NamedTemporaryFile(dir=path.parent, suffix='.tmp', delete=False) as fh:
         try:
-            np.savez(fh, fields=np.array(json.dumps(fields)), **arrays)  # type: ignore[arg-type]
+            np.savez(fh, **arrays)  # type: ignore[arg-type]
         except BaseException:
             os.unlink(fh.name)
             raise

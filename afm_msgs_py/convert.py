@@ -8,12 +8,11 @@ its step is exact (no float round trip).  Readers raise
 from __future__ import annotations
 
 import functools
-import importlib
 import math
 from typing import Any, Dict, Mapping, Sequence, Tuple
 
 from afm_msgs_py.errors import MessageError
-from afm_msgs_py.topics import TRUTH_FIELDS
+from afm_msgs_py.topics import TRUTH_FIELDS, message_class
 
 __all__ = ['stamp_ns', 'set_stamp', 'run_mark', 'read_run_mark',
            'field_command', 'read_field_command', 'vector_x',
@@ -26,7 +25,7 @@ __all__ = ['stamp_ns', 'set_stamp', 'run_mark', 'read_run_mark',
 def _message(package: str, name: str) -> Any:
     # Imported once, not on every message: a per-call ``from ... import`` cost a
     # composed scan 5% of its time (docs/benchmarks.md, choices in the code).
-    return getattr(importlib.import_module(f'{package}.msg'), name)
+    return message_class(f'{package}/msg/{name}')
 
 
 _NS = 1_000_000_000

@@ -77,56 +77,55 @@ echo "scan on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($AFM_DDS_SCOPE): $DURATION s of" \
      "simulated time, logs in $AFM_LOGS"
 
 P=(--ros-args --params-file "$GRAPH")
-if (( COMPOSED )); then
+start_composed() {
     # One process: its nodes record themselves; it ends when every stage has.
     afm_start scan_graph "$BIN/afm-scan-graph" --record "$BAG" "${P[@]}"
-    echo "scanning ..."
-    afm_watch_until_ended scan_graph 'scan: ' scan_graph
-    afm_stop_all
-    grep -h 'recorded .* messages' "$AFM_LOGS/scan_graph.log" | sed 's/^afm-scan-graph: //' || true
-    afm_keep_logs "$BAG"
-    trap - INT TERM
-    form_image || AFM_FAILED=1
-    exit "$(afm_exit_status --quiet)"
-fi
-# The z loop is closed when the graph's file has the tube (--z-loop, or scan.z_loop).
-AXES=(x y)
-if grep -q '^/z/stage_sim:' "$GRAPH"; then AXES=(x y z); fi
-# /diagnostics too: each node's counters say what intervened in the run (afm-scan --bag).
-AFM_RECORDER_ARGS="-p topics_regex:=^/((x|y|z|scan)/|diagnostics\$)" afm_start_recorder
-for axis in "${AXES[@]}"; do
-    if [[ "$axis" == z ]]; then
-        # The tube's controller holds the lever's deflection, not the tube's position.
-        afm_start controller_z "$BIN/controller" "${P[@]}" -r __ns:=/z \
-            -r stage/measurement:=cantilever/deflection
-        afm_start inverse_filter_z "$BIN/inverse_filter" "${P[@]}" -r __ns:=/z
-        continue
-    fi
-    if [[ "$CONTROLLER" != none ]]; then
-        afm_start "controller_$axis" "$BIN/controller" "${P[@]}" -r "__ns:=/$axis"
-    fi
-    afm_start "inverse_filter_$axis" "$BIN/inverse_filter" "${P[@]}" -r "__ns:=/$axis"
-done
-for axis in "${AXES[@]}"; do
-    afm_wait_line "inverse_filter_$axis" 'inverse_filter ready' "$TIMEOUT"
-    if [[ "$CONTROLLER" != none || "$axis" == z ]]; then
-        afm_wait_line "controller_$axis" 'controller ready|waiting for stage' "$TIMEOUT"
-    fi
-done
-# Each stage's first measurement waits for its subscribers (controller, scanner, recorder).
-for axis in "${AXES[@]}"; do
-    afm_start "stage_$axis" "$BIN/stage_sim" "${P[@]}" -r "__ns:=/$axis"
-done
-# Open loop and the z loop: the scanner asks stages for their actuators: it starts after.
-afm_start scanner "$BIN/scanner" "${P[@]}"
-for axis in "${AXES[@]}"; do afm_wait_line "stage_$axis" 'stage_sim ready' "$TIMEOUT"; done
-afm_wait_line scanner 'scanner ready' "$TIMEOUT"
+    WATCHED=scan_graph ENDING=(scan_graph)
+}
+start_nodes() {
+    # The z loop is closed when the graph's file has the tube (--z-loop, or scan.z_loop).
+    local axis
+    local -a axes=(x y)
+    if grep -q '^/z/stage_sim:' "$GRAPH"; then axes=(x y z); fi
+    # /diagnostics too: each node's counters say what intervened in the run (afm-scan --bag).
+    AFM_RECORDER_ARGS="-p topics_regex:=^/((x|y|z|scan)/|diagnostics\$)" afm_start_recorder
+    for axis in "${axes[@]}"; do
+        if [[ "$axis" == z ]]; then
+            # The tube's controller holds the lever's deflection, not the tube's position.
+            afm_start controller_z "$BIN/controller" "${P[@]}" -r __ns:=/z \
+                -r stage/measurement:=cantilever/deflection
+            afm_start inverse_filter_z "$BIN/inverse_filter" "${P[@]}" -r __ns:=/z
+            continue
+        fi
+        if [[ "$CONTROLLER" != none ]]; then
+            afm_start "controller_$axis" "$BIN/controller" "${P[@]}" -r "__ns:=/$axis"
+        fi
+        afm_start "inverse_filter_$axis" "$BIN/inverse_filter" "${P[@]}" -r "__ns:=/$axis"
+    done
+    for axis in "${axes[@]}"; do
+        afm_wait_line "inverse_filter_$axis" 'inverse_filter ready' "$TIMEOUT"
+        if [[ "$CONTROLLER" != none || "$axis" == z ]]; then
+            afm_wait_line "controller_$axis" 'controller ready|waiting for stage' "$TIMEOUT"
+        fi
+    done
+    # Each stage's first measurement waits for its subscribers (controller, scanner, recorder).
+    for axis in "${axes[@]}"; do
+        afm_start "stage_$axis" "$BIN/stage_sim" "${P[@]}" -r "__ns:=/$axis"
+    done
+    # Open loop and the z loop: the scanner asks stages for their actuators: it starts after.
+    afm_start scanner "$BIN/scanner" "${P[@]}"
+    for axis in "${axes[@]}"; do afm_wait_line "stage_$axis" 'stage_sim ready' "$TIMEOUT"; done
+    afm_wait_line scanner 'scanner ready' "$TIMEOUT"
+    WATCHED=scanner ENDING=("${axes[@]/#/stage_}")
+}
+if (( COMPOSED )); then start_composed; else start_nodes; fi
 
 # Run until every stage ends its raster, watching every other node.
 echo "scanning ..."
-afm_watch_until_ended scanner 'scan: ' "${AXES[@]/#/stage_}"
+afm_watch_until_ended "$WATCHED" 'scan: ' "${ENDING[@]}"
 afm_stop_all
-grep -h 'recorder closed' "$AFM_LOGS/recorder.log" | sed 's/.*\]: //' || true
+grep -h -e 'recorder closed' -e 'recorded .* messages' "$AFM_LOGS"/*.log |
+    sed -e 's/.*\]: //' -e 's/^afm-scan-graph: //' || true
 afm_keep_logs "$BAG"
 trap - INT TERM
 form_image || AFM_FAILED=1

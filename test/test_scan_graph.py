@@ -33,6 +33,17 @@ def offline(tmp_path, *args):
 
 
 # Open loop on the graph (the scanner commanding x and y): the z loop's test below.
+def _assert_same_channels(graph, offline_channels, masks=False):
+    """Assert the graph's channels are the offline engine's: titles, values (and masks)."""
+    assert [c.title for c in graph] == [c.title for c in offline_channels]
+    for ours, theirs in zip(graph, offline_channels):
+        assert np.array_equal(ours.values, theirs.values), ours.title
+        if masks:
+            assert (ours.mask is None) == (theirs.mask is None), ours.title
+            if ours.mask is not None:
+                assert np.array_equal(ours.mask, theirs.mask), ours.title
+
+
 @pytest.mark.parametrize('controller', ['pi'])
 def test_the_graphs_image_equals_the_offline_engines_sample_for_sample(tmp_path, controller):
     bag, out = tmp_path / 'bag', tmp_path / 'out'
@@ -41,9 +52,7 @@ def test_the_graphs_image_equals_the_offline_engines_sample_for_sample(tmp_path,
     assert run.finish(timeout=400) == 0, run.output
     assert run.orphans() == [], run.output
     graph = read_gwy(str(out / 'scan.gwy'))
-    for ours, theirs in zip(graph, offline(tmp_path, '--controller', controller, *SMALL)):
-        assert ours.title == theirs.title
-        assert np.array_equal(ours.values, theirs.values), ours.title
+    _assert_same_channels(graph, offline(tmp_path, '--controller', controller, *SMALL))
     # The scanner's own last image, as rqt_image_view or Foxglove show it, is the same.
     with open(next(bag.glob('*.mcap')), 'rb') as fh:
         images = [m for _, _, m in make_reader(fh).iter_messages(
@@ -92,13 +101,7 @@ def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tm
     # The exported domain is the graph's (conftest's, private to this test run).
     assert f'scan on ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]} ' in run.output
     graph = read_gwy(str(out / 'scan.gwy'))
-    offline_channels = offline(tmp_path, *args)
-    assert [c.title for c in graph] == [c.title for c in offline_channels]
-    for ours, theirs in zip(graph, offline_channels):
-        assert np.array_equal(ours.values, theirs.values), ours.title
-        assert (ours.mask is None) == (theirs.mask is None), ours.title
-        if ours.mask is not None:
-            assert np.array_equal(ours.mask, theirs.mask), ours.title
+    _assert_same_channels(graph, offline(tmp_path, *args), masks=True)
     reader = BagReader(bag)
     # The tube's loop ran on the graph: its controller answered every lever reading.
     deflections = [reader.decode(m) for m in reader.messages(['/z/cantilever/deflection'])]
@@ -127,10 +130,7 @@ def test_the_composed_scan_graph_equals_the_offline_engine_z_loop_and_all(tmp_pa
     assert run.finish(timeout=400) == 0, run.output
     assert run.orphans() == [], run.output
     graph = read_gwy(str(out / 'scan.gwy'))
-    offline_channels = offline(tmp_path, *args)
-    assert [c.title for c in graph] == [c.title for c in offline_channels]
-    for ours, theirs in zip(graph, offline_channels):
-        assert np.array_equal(ours.values, theirs.values), ours.title
+    _assert_same_channels(graph, offline(tmp_path, *args))
     # One process ran every node, and recorded them from inside.
     logs = sorted(p.name for p in (bag / 'logs').glob('*.log'))
     assert logs == ['scan_graph.log'], logs

@@ -26,7 +26,6 @@ import contextlib
 import fcntl
 import hashlib
 import os
-import tempfile
 import threading
 import zipfile
 from pathlib import Path
@@ -95,14 +94,11 @@ def _load(path: Path) -> Optional[DescribingTable]:
 
 
 def _store(path: Path, table: DescribingTable) -> None:
+    from afm_controllers.design_cache import write_entry
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, scratch = tempfile.mkstemp(dir=path.parent, suffix='.npz')
-        with os.fdopen(fd, 'wb') as fh:
-            np.savez(fh, biases=table.biases, amplitudes=table.amplitudes,
-                     frequencies=table.frequencies, values=table.values,
-                     range=np.array(table.command_range), dt=np.array(table.dt))
-        os.replace(scratch, path)          # whole or not at all, for a reader beside
+        write_entry(path, biases=table.biases, amplitudes=table.amplitudes,
+                    frequencies=table.frequencies, values=table.values,
+                    range=np.array(table.command_range), dt=np.array(table.dt))
     except OSError:
         pass                               # an unwritable cache costs speed only
 

@@ -264,10 +264,10 @@ class ControllerNode(Node):
         values = self._values()
         if not self._redesign_for(values):
             # Stored with the running design: a refused redesign later returns to these.
-            for name in (p.name for p in params if p.name in _NAMES):
-                if self._running:
-                    self._running[name] = values[name]
-                self._requested[name] = values[name]
+            stored = {p.name: values[p.name] for p in params if p.name in _NAMES}
+            if self._running:
+                self._running.update(stored)
+            self._requested.update(stored)
             return
         self._changes += 1
         self.counters['design_requests'] += 1

@@ -106,7 +106,6 @@ class ScannerNode(Node):
         except (ScanError, AfmStageError) as err:
             raise ConfigurationError(str(err)) from err
         self._period_ns = r.period_ns
-        self._steps = r.steps                   # a property: not recomputed every message
         self._refs = dict(zip(AXES, r.references(np.arange(r.steps + 1))))
         self._axes: Dict[str, _Axis] = {axis: _Axis(r.steps) for axis in AXES}
         self._tube: Optional[_Tube] = None
@@ -201,18 +200,18 @@ class ScannerNode(Node):
             return
         state = self._axes[axis]
         k = ns // self._period_ns
-        if ns % self._period_ns or not 0 <= k <= self._steps:
+        if ns % self._period_ns or not 0 <= k <= self.raster.steps:
             return                               # not a step of this scan
         resend = ns == state.last_seen
         state.last_seen = ns
         if resend and self._tube is state and k < state.next:
             self._publish_deflection(k)         # the tube waits: its controller may not have it
         self._reference(axis, k, force=resend)
-        if k + 1 <= self._steps:
+        if k + 1 <= self.raster.steps:
             self._reference(axis, k + 1, force=resend)
         if self._open_loop and state is not self._tube and state.gain is not None:
             self._pub_cmd[axis].publish(convert.vector_x(ns, self._refs[axis][k] / state.gain))
-        if k < self._steps:
+        if k < self.raster.steps:
             state.measurement[k] = value
             self._ready(axis, k)
 
@@ -233,7 +232,7 @@ class ScannerNode(Node):
             self.get_logger().warn(f'{axis} truth rejected: {err}', throttle_duration_sec=1.0)
             return
         k = ns // self._period_ns
-        if ns % self._period_ns or not 0 <= k < self._steps:
+        if ns % self._period_ns or not 0 <= k < self.raster.steps:
             return
         self._axes[axis].displacement[k] = values['displacement']
         if self._tube is not None:
@@ -246,7 +245,7 @@ class ScannerNode(Node):
         tube, x, y = self._tube, self._axes['x'], self._axes['y']
         assert tube is not None
         lever = self.cantilever
-        while tube.next < self._steps:
+        while tube.next < self.raster.steps:
             k = tube.next
             if np.isnan(x.displacement[k]) or np.isnan(y.displacement[k]) or \
                     np.isnan(tube.displacement[k]):
@@ -274,7 +273,7 @@ class ScannerNode(Node):
             self.get_logger().warn(f'z command rejected: {err}', throttle_duration_sec=1.0)
             return
         k = ns // self._period_ns
-        if ns % self._period_ns or not 0 <= k < self._steps:
+        if ns % self._period_ns or not 0 <= k < self.raster.steps:
             return
         assert self._tube is not None
         self._tube.command[k] = u
@@ -292,11 +291,11 @@ class ScannerNode(Node):
         # a block at a time: binning one step costs as much as binning hundreds.
         end = self._ready_to
         axes = list(self._axes.values())
-        while end < self._steps and all(a.have[end] for a in axes):
+        while end < self.raster.steps and all(a.have[end] for a in axes):
             end += 1
         self._ready_to = end
         if end - self._imaged < _BLOCK and end < self._next_line_end and \
-                end < self._steps:
+                end < self.raster.steps:
             return
         s = slice(self._imaged, end)
         x, y = self._axes['x'], self._axes['y']
@@ -304,7 +303,7 @@ class ScannerNode(Node):
                         x.measurement[s], y.measurement[s], x.displacement[s],
                         y.displacement[s], z=self._z_values(s))
         self._imaged = end
-        line = self.raster.lines if end >= self._steps else int(
+        line = self.raster.lines if end >= self.raster.steps else int(
             self.raster.phase(np.array([end]))[0][0])
         if line > self._lines_published:
             self._publish_images(line, end)

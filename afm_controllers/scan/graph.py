@@ -51,12 +51,7 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True, composed: bool = 
         stage = dict(nodes['stage_sim'])
         stage['run.duration'] = r.steps * r.period_ns * 1e-9
         # The first measurement waits for its subscribers: scanner, controller, recorder.
-        stage['start.measurement_subscribers'] = 0 if composed else \
-            1 + int(feedback) + int(record)
-        stage['start.truth_subscribers'] = 0 if composed else 1 + int(record)
-        if composed:
-            # One process: its claim refuses a second stage on this host at once.
-            stage['start.unique_wait'] = 0.0
+        _start_conditions(stage, composed, 1 + int(feedback) + int(record), 1 + int(record))
         stage['clock.publish'] = axis == 'x'
         stage['truth.decimation'] = 1
         sections[f'/{axis}/stage_sim'] = stage
@@ -74,10 +69,7 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True, composed: bool = 
         stage['run.duration'] = r.steps * r.period_ns * 1e-9
         # The tube's measurement and truth go to the scanner (and the recorder); its
         # controller takes the lever's deflection instead.
-        stage['start.measurement_subscribers'] = 0 if composed else 1 + int(record)
-        stage['start.truth_subscribers'] = 0 if composed else 1 + int(record)
-        if composed:
-            stage['start.unique_wait'] = 0.0
+        _start_conditions(stage, composed, 1 + int(record), 1 + int(record))
         stage['clock.publish'] = False
         stage['truth.decimation'] = 1
         sections[f'/{Z_AXIS}/stage_sim'] = stage
@@ -95,6 +87,19 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True, composed: bool = 
               f'{r.steps} steps; written by afm-scan --graph-params.')
     return '\n'.join(format_parameter_file(node, values, header if node == '/scanner' else '')
                      for node, values in sections.items())
+
+
+def _start_conditions(stage: Dict[str, Any], composed: bool, measurement: int,
+                      truth: int) -> None:
+    """Set a stage's start conditions: its DDS subscribers, or none when composed."""
+    if composed:
+        # One process: nothing waits on DDS, and its claim refuses a second stage on this
+        # host at once (no discovery wait).
+        stage.update({'start.measurement_subscribers': 0, 'start.truth_subscribers': 0,
+                      'start.unique_wait': 0.0})
+    else:
+        stage.update({'start.measurement_subscribers': measurement,
+                      'start.truth_subscribers': truth})
 
 
 def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False) -> ScanRun:

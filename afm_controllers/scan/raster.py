@@ -25,6 +25,7 @@ centre on the sample).  The references are computed for integer step indices ``k
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Tuple
@@ -115,7 +116,7 @@ class Raster:
         """Return the steps before line 0 starts."""
         return int(math.ceil(self.lead_in / self.period - 1e-9))
 
-    @property
+    @functools.cached_property      # computed once: the scanner asks it on every message
     def steps(self) -> int:
         """Return the steps of the whole scan, lead-in included."""
         return self.lead_in_steps + int(math.ceil(self.lines * self.steps_per_line - 1e-9))

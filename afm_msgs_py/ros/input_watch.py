@@ -17,6 +17,9 @@ from __future__ import annotations
 import time
 from typing import Optional
 
+from afm_msgs_py import convert, topics
+from afm_msgs_py.ros.node import run_end_qos
+
 __all__ = ['InputWatch', 'ERROR']
 
 #: DiagnosticStatus level of a stalled input.
@@ -27,8 +30,6 @@ class InputWatch:
     """Watch one input of a node: heard on every message, checked once a second or so."""
 
     def __init__(self, node, what: str, timeout: float) -> None:
-        from afm_msgs_py import topics
-        from afm_msgs_py.ros.node import run_end_qos
         self._node = node
         self.what = what
         self.timeout = timeout
@@ -40,7 +41,6 @@ class InputWatch:
                                  self._on_run_end, run_end_qos())
 
     def _on_run_end(self, msg) -> None:
-        from afm_msgs_py import convert
         self.run_ended = convert.read_run_mark(msg)
         self._node.get_logger().info(
             f'the stage ended its run at t = {self.run_ended[0] * 1e-9:.4f} s '

@@ -313,12 +313,15 @@ class StageSimNode(Node):
         self._publish(sample)
         if self._last_step is not None:
             if self.stage.step_index >= self._last_step:
-                if self._ticker is not None:
-                    self._finished = True        # the executor ends the run (_check_ticker)
-                else:
-                    self._finish()
+                self._end_run()
             elif self.stage.step_index % self._progress_every == 0:
                 self._log_progress()
+
+    def _end_run(self) -> None:
+        if self._ticker is not None:
+            self._finished = True                # the executor ends the run (_check_ticker)
+        else:
+            self._finish()
 
     @locked
     def _on_run_until(self, msg) -> None:
@@ -334,10 +337,7 @@ class StageSimNode(Node):
         self.get_logger().info(f'{who or "a peer"} ends the run after step {steps} '
                                f'(t = {ns * 1e-9:g} s simulated)')
         if self.stage.step_index >= steps:
-            if self._ticker is not None:
-                self._finished = True
-            else:
-                self._finish()
+            self._end_run()
 
     def _log_progress(self) -> None:
         # One line per twentieth of the run, for the launch scripts to show.
