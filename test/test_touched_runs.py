@@ -22,6 +22,7 @@ import pytest
 
 from afm_controllers.scan.gwyddion import read_gwy
 from afm_msgs_py.bag.reader import BagReader
+from afm_msgs_py.bag.runs import read_run
 from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.io.parameter_file import load_parameter_file
 from test_recording_graph import Script, stop_leftover_scripts  # noqa: F401 (autouse)
@@ -99,14 +100,19 @@ def test_a_watchdog_that_stepped_the_run_marks_it_touched_everywhere(tmp_path):
     assert status == 3, output
     assert metrics['touched'] is True
     assert any('the watchdog stepped' in i for i in metrics['interventions'])
-    assert 'afm-scan: WARNING: TOUCHED: /x/stage_sim: the watchdog stepped' in output, output
+    # The axes step independently: either may be the one whose watchdog stepped (an axis
+    # that ended its raster before the pause is never touched).
+    touched = re.findall(r'afm-scan: WARNING: TOUCHED: (/[xy])/stage_sim: the watchdog '
+                         r'stepped', output)
+    assert touched, output
     assert 'TOUCHED' in report and 'not the run the offline engine makes' in report
     assert not _equal(image, offline(tmp_path, '--params', str(params), '--controller', 'pi',
                                      *SMALL))
-    # The bag holds the record too: the stages' last counters.
-    from afm_msgs_py.bag.runs import read_run
-    assert int(read_run(tmp_path / 'bag', namespace='/x').counters['stage_sim']
-               ['watchdog_steps']) >= 1
+    # The bag holds the record too: the touched stages' last counters say so, the others not.
+    for axis in ('/x', '/y'):
+        steps = int(read_run(tmp_path / 'bag', namespace=axis).counters['stage_sim']
+                    ['watchdog_steps'])
+        assert (steps >= 1) == (axis in touched), (axis, steps, output)
 
 
 def test_a_stall_shorter_than_the_watchdog_leaves_the_run_bit_equal(tmp_path):
