@@ -7,6 +7,7 @@ its step is exact (no float round trip).  Readers raise
 
 from __future__ import annotations
 
+import array
 import functools
 import math
 from typing import Any, Dict, Mapping, Sequence, Tuple
@@ -29,6 +30,61 @@ def _message(package: str, name: str) -> Any:
 
 
 _NS = 1_000_000_000
+#: Stamps the fast builders take: what ``builtin_interfaces/Time`` holds (int32 s).
+_MAX_NS = (2 ** 31) * _NS
+
+
+@functools.lru_cache(maxsize=None)
+def _direct(package: str, name: str) -> Any:
+    """Return the class of ``package/name`` if its fields can be set directly, else ``None``.
+
+    Why: a generated message's constructor and setters check every field in Python,
+    and built nested (``Header``, ``Time``, ``Point``) that costs 4-6 us a message, about
+    a fifth of a composed scan's step (docs/benchmarks.md, choices in the code).  The
+    per-step builders below fill the slots rosidl generates (``_<field>`` and
+    ``_check_fields``) with values already of the checked types.  Used only when the
+    class has exactly those slots; otherwise (another rosidl) the public constructor.
+    """
+    cls = _message(package, name)
+    fields = {'_' + f for f in cls.get_fields_and_field_types()}
+    slots = set(getattr(cls, '__slots__', ()))
+    return cls if slots == fields | {'_check_fields'} else None
+
+
+def _time(ns: int) -> Any:
+    cls = _direct('builtin_interfaces', 'Time')
+    t = cls.__new__(cls)
+    t._check_fields = False
+    t._sec, t._nanosec = divmod(ns, _NS)
+    return t
+
+
+def _header(ns: int, frame_id: str) -> Any:
+    cls = _direct('std_msgs', 'Header')
+    h = cls.__new__(cls)
+    h._check_fields = False
+    h._stamp = _time(ns)
+    h._frame_id = frame_id
+    return h
+
+
+def _fast(ns: int, *classes: Tuple[str, str]) -> bool:
+    """Return whether the direct builders serve a message of ``classes`` stamped ``ns``."""
+    return 0 <= ns < _MAX_NS and _served(classes)
+
+
+@functools.lru_cache(maxsize=None)
+def _served(classes: Tuple[Tuple[str, str], ...]) -> bool:
+    return all(_direct(p, n) is not None for p, n in
+               (('builtin_interfaces', 'Time'), ('std_msgs', 'Header'), *classes))
+
+
+def _xyz(package: str, name: str, x: float) -> Any:
+    cls = _direct(package, name)
+    v = cls.__new__(cls)
+    v._check_fields = False
+    v._x, v._y, v._z = x, 0.0, 0.0
+    return v
 
 
 def stamp_ns(header) -> int:
@@ -55,6 +111,14 @@ def read_run_mark(msg) -> Tuple[int, str]:
 
 def field_command(ns: int, field: float):
     """Return a ``Vector3Stamped`` field command (V/m) for step time ``ns``."""
+    ns = int(ns)
+    if _fast(ns, ('geometry_msgs', 'Vector3Stamped'), ('geometry_msgs', 'Vector3')):
+        cls = _direct('geometry_msgs', 'Vector3Stamped')
+        msg = cls.__new__(cls)
+        msg._check_fields = False
+        msg._header = _header(ns, '')
+        msg._vector = _xyz('geometry_msgs', 'Vector3', float(field))
+        return msg
     msg = _message('geometry_msgs', 'Vector3Stamped')()
     set_stamp(msg.header, ns)
     msg.vector.x = float(field)
@@ -89,6 +153,14 @@ def read_vector_x(msg, what: str = 'command') -> Tuple[int, float]:
 
 def measurement(ns: int, displacement: float, frame_id: str = 'stage'):
     """Return a ``PointStamped`` measured displacement (m)."""
+    ns = int(ns)
+    if _fast(ns, ('geometry_msgs', 'PointStamped'), ('geometry_msgs', 'Point')):
+        cls = _direct('geometry_msgs', 'PointStamped')
+        msg = cls.__new__(cls)
+        msg._check_fields = False
+        msg._header = _header(ns, str(frame_id))
+        msg._point = _xyz('geometry_msgs', 'Point', float(displacement))
+        return msg
     msg = _message('geometry_msgs', 'PointStamped')()
     set_stamp(msg.header, ns)
     msg.header.frame_id = frame_id
@@ -109,6 +181,18 @@ def truth(ns: int, values: Sequence[float]):
     if len(values) != len(TRUTH_FIELDS):
         raise MessageError(f'truth needs {len(TRUTH_FIELDS)} values ({", ".join(TRUTH_FIELDS)}),'
                            f' got {len(values)}')
+    ns = int(ns)
+    if _fast(ns, ('sensor_msgs', 'JointState')):
+        cls = _direct('sensor_msgs', 'JointState')
+        msg = cls.__new__(cls)
+        msg._check_fields = False
+        msg._header = _header(ns, '')
+        msg._name = list(TRUTH_FIELDS)
+        # array('d'): what the generated setters store for float64[] fields.
+        msg._position = array.array('d', [float(v) for v in values])
+        msg._velocity = array.array('d')
+        msg._effort = array.array('d')
+        return msg
     msg = _message('sensor_msgs', 'JointState')()
     set_stamp(msg.header, ns)
     msg.name = list(TRUTH_FIELDS)
@@ -125,6 +209,13 @@ def read_truth(msg) -> Tuple[int, Dict[str, float]]:
 
 def clock(ns: int):
     """Return a ``rosgraph_msgs/Clock`` at ``ns``."""
+    ns = int(ns)
+    if _fast(ns, ('rosgraph_msgs', 'Clock')):
+        cls = _direct('rosgraph_msgs', 'Clock')
+        msg = cls.__new__(cls)
+        msg._check_fields = False
+        msg._clock = _time(ns)
+        return msg
     msg = _message('rosgraph_msgs', 'Clock')()
     msg.clock.sec, msg.clock.nanosec = divmod(int(ns), _NS)
     return msg
