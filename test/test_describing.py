@@ -239,3 +239,54 @@ def test_the_adaptive_filter_is_judged_by_the_model_it_inverts():
     for bias, amplitude, frequency in ((0.0, 0.1, 30.0), (0.1, 0.02, 300.0)):
         assert describing_function(adaptive, bias, amplitude, frequency) == \
             describing_function(fixed, bias, amplitude, frequency)
+
+
+@pytest.mark.parametrize('controller', ['pi', 'p', 'h2', 'hinf'])
+@pytest.mark.parametrize('delay', [0, 1, 2])
+def test_the_loop_from_matrices_is_python_controls_sampled_loop(controller, delay):
+    """The verdict's ``L(z)`` and rod, without python-control, are the ones it builds."""
+    from afm_controllers.design.margins import LoopResponse, sampled_loop, zoh_rod
+    from afm_controllers.design.weights import PlantParameters
+    from afm_controllers.loop.engine import law_matrices, linear_law
+    law = 'pi' if controller == 'p' else controller
+    parts = _loop(law, 'model', **({'controller.law': 'p'} if controller == 'p' else {}))
+    dt, plant = parts.stage.period, PlantParameters()
+    ours = LoopResponse(law_matrices(parts.controller), plant, dt, delay)
+    theirs = sampled_loop(linear_law(parts.controller, dt), plant, dt, delay)
+    z = np.exp(2j * math.pi * np.geomspace(1e-3, 0.5 / dt * (1 - 1e-9), 2001) * dt)
+    H = np.asarray(theirs(z)).ravel()
+    # One rational function evaluated two ways in floating point: relative where |L| > 1,
+    # absolute below (where 1 + N L, the verdict's balance, is about 1). Both lose digits
+    # near a pole or zero on the circle: the integrator's z = 1 (1 mHz is 6e-7 from it)
+    # and the ZOH zero near z = -1.
+    assert np.all(np.abs(ours(z) - H) <= 1e-6 * np.maximum(np.abs(H), 1.0))
+    rod = np.asarray(zoh_rod(plant, dt)(z)).ravel()
+    scale = np.maximum(np.abs(rod), 1e-6 * np.max(np.abs(rod)))
+    assert np.all(np.abs(ours.rod_response(z) - rod) <= 1e-8 * scale)
+
+
+@pytest.mark.parametrize('controller, filter_kind', [('hinf', 'model'), ('pi', 'linear'),
+                                                     ('h2', 'linear')])
+def test_the_verdict_from_matrices_is_the_verdict_of_python_controls_loop(
+        controller, filter_kind):
+    from afm_controllers.design.describing_cache import cached_table
+    from afm_controllers.design.margins import sampled_loop, zoh_rod
+    from afm_controllers.loop.engine import linear_law
+    from afm_controllers.loop.metrics import command_limits
+    from afm_controllers.schema import plant_from, stage_plant
+    parts = _loop(controller, filter_kind)
+    dt = parts.stage.period
+    ours = describe_hysteresis(parts)
+    plant = plant_from(stage_plant(parts.controller_params, parts.stage.actuator))
+    limits = command_limits(parts.controller)
+    rod = zoh_rod(plant, dt)
+    theirs = describe_loop(
+        sampled_loop(linear_law(parts.controller, dt), plant, dt, parts.delay_steps), None,
+        command_range=limits, table=cached_table(parts.stage.model, parts.inverse_filter,
+                                                 limits, dt),
+        plant_response=lambda f: np.asarray(rod(np.exp(2j * math.pi * np.asarray(f) * dt))))
+    assert ours.robust == theirs.robust
+    assert [c.frequency for c in ours.cycles] == pytest.approx(
+        [c.frequency for c in theirs.cycles], rel=1e-6)
+    assert ours.closest == pytest.approx(theirs.closest, rel=1e-6)
+    assert ours.closest_at.frequency == pytest.approx(theirs.closest_at.frequency, rel=1e-6)

@@ -40,7 +40,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, List, Optional, Sequence, Tuple
+from typing import TYPE_CHECKING, Callable, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -388,26 +388,36 @@ def describe_loop(L: control.StateSpace, nonlinearity: Optional[Nonlinearity] = 
     return DescribingVerdict(tuple(c for _, c in cycles), best[0], best[1], margin, grows)
 
 
-def describe_controller(law: control.StateSpace, plant, dt: float, delay_steps: int,
+def describe_controller(law: Union[control.StateSpace, Tuple[np.ndarray, ...]], plant,
+                        dt: float, delay_steps: int,
                         nonlinearity: Optional[Nonlinearity],
                         command_range: Tuple[float, float], *,
                         table: Optional[DescribingTable] = None) -> DescribingVerdict:
     """Return the :class:`DescribingVerdict` of a discrete controller on the ZOH rod.
 
-    ``law`` is the controller's linear law (discrete, at ``dt``), ``plant`` the
+    ``law`` is the controller's linear law (discrete, at ``dt``): a
+    ``control.StateSpace`` or its ``(A, B, C, D)``; ``plant`` the
     :class:`~afm_controllers.design.weights.PlantParameters` it was designed for,
     ``delay_steps`` the loop's transport delay: the loop of
-    :func:`~afm_controllers.design.margins.sampled_loop`, the one the margins use.
+    :func:`~afm_controllers.design.margins.sampled_loop`, the one the margins use,
+    evaluated from the matrices (:class:`~afm_controllers.design.margins.LoopResponse`),
+    so that judging a design needs no python-control.
     ``table``: the nonlinearity's :class:`DescribingTable`, computed before (shared by
     every design on one stage and filter: :mod:`afm_controllers.design.describing_cache`).
     The offline engine and the controller node both judge through here.
     """
-    from afm_controllers.design.margins import sampled_loop, zoh_rod
-    rod = zoh_rod(plant, dt)
+    from afm_controllers.design.margins import LoopResponse
+    if isinstance(law, tuple):
+        matrices = law
+    else:
+        if not (law.isdtime(strict=True) and math.isclose(float(law.dt), dt, rel_tol=1e-9)):
+            raise DesignError(f'controller must be discrete at the loop period {dt} s, got '
+                              f'dt = {law.dt}')
+        matrices = (law.A, law.B, law.C, law.D)
+    loop = LoopResponse(matrices, plant, dt, delay_steps)
 
     def rod_response(f: np.ndarray) -> np.ndarray:
-        return np.asarray(rod(np.exp(2j * math.pi * np.asarray(f) * dt)))
+        return loop.rod_response(np.exp(2j * math.pi * np.asarray(f) * dt))
 
-    return describe_loop(sampled_loop(law, plant, dt, delay_steps), nonlinearity,
-                         command_range=command_range, plant_response=rod_response,
-                         table=table)
+    return describe_loop(loop, nonlinearity, command_range=command_range,
+                         plant_response=rod_response, table=table)

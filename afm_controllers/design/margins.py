@@ -46,7 +46,8 @@ from afm_controllers.errors import ControllerError, DesignError
 if TYPE_CHECKING:
     import control
 
-__all__ = ['LoopMargins', 'zoh_rod', 'sampled_loop', 'loop_margins', 'margins_of_loop',
+__all__ = ['LoopMargins', 'zoh_rod', 'zoh_rod_matrices', 'LoopResponse', 'sampled_loop',
+           'loop_margins', 'margins_of_loop',
            'stable_gain_interval', 'hysteresis_gain_span', 'filter_gain_span',
            'check_delay_steps']
 
@@ -110,6 +111,69 @@ def zoh_rod(plant, dt: float) -> control.StateSpace:
     import control
     rod = control.ss(control.tf([plant.gamma_r], [plant.m, plant.c, plant.k]))
     return control.c2d(rod, dt, method='zoh')
+
+
+def zoh_rod_matrices(plant, dt: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(A_d, B_d, C)`` of the rod (3.63)-(3.68) held over each period ``dt`` (ZOH).
+
+    The state is ``(u, u')``; ``A_d = e^{A dt}`` and ``B_d = int_0^dt e^{A s} ds B``
+    from one matrix exponential of ``[[A, B], [0, 0]] dt`` (Van Loan): the same
+    transfer function as :func:`zoh_rod` without python-control (``D = 0``).
+    """
+    from scipy.linalg import expm
+    a = np.array([[0.0, 1.0], [-plant.k / plant.m, -plant.c / plant.m]])
+    b = np.array([[0.0], [plant.gamma_r / plant.m]])
+    block = np.zeros((3, 3))
+    block[:2, :2], block[:2, 2:] = a * dt, b * dt
+    e = expm(block)
+    return e[:2, :2], e[:2, 2:], np.array([[1.0, 0.0]])
+
+
+def _siso_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
+                   z: np.ndarray) -> np.ndarray:
+    """Return ``C (zI - A)^-1 B + D`` of a SISO system at each point of ``z``."""
+    z = np.asarray(z, dtype=complex)
+    flat = z.ravel()
+    n = A.shape[0]
+    if n == 0:
+        return np.full(z.shape, complex(D[0, 0]))
+    M = flat[:, None, None] * np.eye(n) - A[None, :, :]
+    x = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (flat.size, n, 1)))
+    return ((C @ x)[:, 0, 0] + D[0, 0]).reshape(z.shape)
+
+
+class LoopResponse:
+    """``L(z) = z^-d P(z) C(z)`` evaluated from matrices: :func:`sampled_loop`'s response.
+
+    ``law`` is the controller's ``(A, B, C, D)`` (discrete, at ``dt``); what the
+    describing-function verdict needs of the loop (its ``dt`` and ``L(z)``), without
+    building it in python-control, whose import costs a start-up about a second
+    (docs/benchmarks.md, choices in the code).  Tested equal to :func:`sampled_loop`.
+    """
+
+    def __init__(self, law: Tuple[np.ndarray, ...], plant, dt: float,
+                 delay_steps: int = 0) -> None:
+        A, B, C, D = (np.asarray(m, dtype=float) for m in law)
+        n = A.shape[0] if A.ndim == 2 else -1
+        if A.shape != (n, n) or B.shape != (n, 1) or C.shape != (1, n) or D.shape != (1, 1):
+            raise DesignError(f'a loop response needs a SISO law (A n x n, B n x 1, C 1 x n, '
+                              f'D 1 x 1), got shapes {A.shape}, {B.shape}, {C.shape}, '
+                              f'{D.shape}')
+        self.law = (A, B, C, D)
+        self.rod = zoh_rod_matrices(plant, dt)
+        self.dt = float(dt)
+        self.delay_steps = check_delay_steps(delay_steps)
+
+    def rod_response(self, z: np.ndarray) -> np.ndarray:
+        """Return the ZOH rod's ``P(z)`` (m per C/m^2)."""
+        A, B, C = self.rod
+        return _siso_response(A, B, C, np.zeros((1, 1)), z)
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        """Return ``L(z)``."""
+        z = np.asarray(z, dtype=complex)
+        A, B, C, D = self.law
+        return z ** -self.delay_steps * self.rod_response(z) * _siso_response(A, B, C, D, z)
 
 
 def sampled_loop(controller: control.StateSpace, plant, dt: float,

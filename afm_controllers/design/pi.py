@@ -23,12 +23,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Optional
+from typing import TYPE_CHECKING, Optional, Tuple
 
 from afm_controllers.errors import ControllerError
 
 if TYPE_CHECKING:
     import control
+    import numpy as np
 
     from afm_controllers.design.margins import LoopMargins
 
@@ -123,13 +124,23 @@ class PIController:
         ``D = K_c (1 + dt/T_i)``; P: the gain ``K_c``.
         """
         import control
+        law = self.law_matrices()
+        if law is None:
+            return None
+        if law[0].size == 0:
+            return control.ss([], [], [], law[3], self.dt)
+        return control.ss(*law, self.dt)
+
+    def law_matrices(self) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Return :meth:`linear_law`'s ``(A, B, C, D)`` (``None``: on/off), no python-control."""
+        import numpy as np
         g = self.gains
         if g.law == 'onoff':
             return None
         if g.law == 'p':
-            return control.ss([], [], [], [[g.Kc]], self.dt)
+            return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[g.Kc]])
         a = g.Kc * self.dt / g.Ti
-        return control.ss([[1.0]], [[a]], [[1.0]], [[g.Kc + a]], self.dt)
+        return np.array([[1.0]]), np.array([[a]]), np.array([[1.0]]), np.array([[g.Kc + a]])
 
     def reset(self) -> None:
         """Clear the integral to ``u0``."""

@@ -9,7 +9,7 @@ row is ``afm-sim`` with those parameters, exactly.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Dict, NamedTuple, Optional
+from typing import Any, Callable, Dict, NamedTuple, Optional, Tuple
 
 from afm_controllers.errors import ControllerError
 from afm_controllers.loop.loop import ClosedLoopRun, run_closed_loop
@@ -24,7 +24,7 @@ from afm_stage_sim.plant.schema import stage_from_parameters
 from afm_stage_sim.plant.stage import Stage
 
 __all__ = ['LoopParts', 'load_closed_loop', 'build_loop', 'judged', 'describe_hysteresis',
-           'linear_law', 'loop_steps', 'simulate']
+           'law_matrices', 'linear_law', 'loop_steps', 'simulate']
 
 Sections = Dict[str, Dict[str, Any]]
 
@@ -108,7 +108,7 @@ def describe_hysteresis(parts: LoopParts, *,
     ctl = parts.controller
     if parts.inverse_filter is None:
         return None
-    law = linear_law(ctl, parts.stage.period)
+    law = law_matrices(ctl)
     if law is None:
         return None
     from afm_controllers.design.describing_cache import cached_table
@@ -118,6 +118,19 @@ def describe_hysteresis(parts: LoopParts, *,
                          workers=workers)
     return describe_controller(law, plant, parts.stage.period, parts.delay_steps, None,
                                limits, table=table)
+
+
+def law_matrices(controller: Any) -> Optional[Tuple[Any, ...]]:
+    """Return a controller's discrete linear law as ``(A, B, C, D)``, ``None`` for on/off.
+
+    :func:`linear_law`'s matrices, without python-control (what a verdict needs).
+    """
+    if hasattr(controller, 'law_matrices'):
+        return controller.law_matrices()
+    if hasattr(controller, 'linear_law'):
+        law = controller.linear_law()
+        return None if law is None else (law.A, law.B, law.C, law.D)
+    return controller.A, controller.B, controller.C, controller.D
 
 
 def linear_law(controller: Any, dt: float) -> Any:

@@ -63,7 +63,7 @@ from rclpy.parameter import Parameter
 from afm_controllers.errors import ControllerError, NotRobustError
 from afm_controllers.design.describing import describe_controller
 from afm_controllers.design.describing_cache import cached_table
-from afm_controllers.loop.engine import linear_law
+from afm_controllers.loop.engine import law_matrices
 from afm_controllers.loop.metrics import command_limits
 from afm_controllers.nodes.stage_query import loop_hysteresis, stage_actuator, stage_parameters
 from afm_controllers.schema import (CONTROLLER_PARAMETERS, JUDGED, NOT_DESIGN,
@@ -407,7 +407,7 @@ class ControllerNode(Node):
         dt = float(values['control_period'])  # type: ignore[arg-type]
         delay, _ = delay_steps_from(values, self._mode_for(values))
         limits = command_limits(controller)
-        verdict = describe_controller(linear_law(controller, dt), plant_from(values), dt, delay,
+        verdict = describe_controller(law_matrices(controller), plant_from(values), dt, delay,
                                       None, limits,
                                       table=cached_table(truth, inverse, limits, dt))
         if not verdict.robust:
