@@ -25,6 +25,7 @@ config/closed_loop.yaml``.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -113,9 +114,11 @@ def publish_when_heard(nodes: List[Node], names=PER_STEP_TOPICS) -> None:
 
     Why: in one process the loop's messages reach the nodes by the local bus, so
     a DDS publish with nobody matched is pure cost, several times the matched-count
-    check, six a step (docs/benchmarks.md, choices in the code).  The topics are volatile, so a
-    subscriber that has not matched yet would get nothing from that publish
-    anyway; one that matches gets every later message, as before.  Applied
+    check, six a step (docs/benchmarks.md, choices in the code).  The matched count is
+    asked again every :data:`MATCH_REFRESH` s, not at every publish.  The topics are
+    volatile, so a subscriber that has not matched yet would get nothing from that publish
+    anyway; one that matches gets every message from at most :data:`MATCH_REFRESH` s
+    after its match on (one matched before the run starts, every message).  Applied
     before the bus and the spool wrap the publishers, so local delivery and
     ``--record`` see every message.
     """
@@ -125,12 +128,23 @@ def publish_when_heard(nodes: List[Node], names=PER_STEP_TOPICS) -> None:
                 _gate(pub)
 
 
+#: How often (s) a gated publisher asks rmw again how many subscriptions it has.
+MATCH_REFRESH = 0.02
+
+
 def _gate(pub) -> None:
     dds_publish = pub.publish
     matched = pub.get_subscription_count
+    # [count, when to ask again]: asking on every publish was a tenth of a composed scan's
+    # step (docs/benchmarks.md, choices in the code); a subscriber matched mid-run misses
+    # at most MATCH_REFRESH of messages, as a later discovery would have.
+    known = [0, -math.inf]
 
     def publish(msg) -> None:
-        if matched():
+        now = time.monotonic()
+        if now >= known[1]:
+            known[0], known[1] = matched(), now + MATCH_REFRESH
+        if known[0]:
             dds_publish(msg)
     pub.publish = publish
 

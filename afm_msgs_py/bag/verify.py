@@ -497,17 +497,48 @@ def _open_chunk(body: memoryview) -> Union[str, Tuple[int, int, bytes]]:
     return start, end, records
 
 
+def _message_class() -> Any:
+    """Return mcap's ``Message`` with a positional constructor (built once)."""
+    global _MESSAGE_CLASS
+    if _MESSAGE_CLASS is None:
+        from mcap.records import Message
+
+        class _Message(Message):
+            # An mcap Message (isinstance holds) built without the dataclass's keyword
+            # __init__: a third of the time per message of reading a scan's bag.
+            __slots__ = ()
+
+            def __init__(self, channel_id: int, sequence: int, log_time: int,
+                         publish_time: int, data: bytes) -> None:
+                self.channel_id, self.sequence = channel_id, sequence
+                self.log_time, self.publish_time, self.data = log_time, publish_time, data
+
+        _MESSAGE_CLASS = _Message
+    return _MESSAGE_CLASS
+
+
+_MESSAGE_CLASS: Any = None
+
+
 def _inner_records(records: bytes) -> Iterator[Any]:
-    from mcap.records import Message
+    message = _message_class()
+    unpack_head, unpack_message = _HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    first = _MESSAGE_HEAD.size
     view = memoryview(records)
     pos, end = 0, len(records)
     while pos + 9 <= end:
-        opcode, length = _HEAD.unpack_from(view, pos)
+        opcode, length = unpack_head(view, pos)
+        if opcode == _MESSAGE and length >= first:
+            start = pos + 9
+            yield message(*unpack_message(view, start),
+                          bytes(view[start + first:start + length]))
+            pos = start + length
+            continue
         body = view[pos + 9:pos + 9 + length]
         if opcode == _MESSAGE:
             channel, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(body)
-            yield Message(channel_id=channel, sequence=sequence, log_time=log_time,
-                          publish_time=publish_time, data=bytes(body[_MESSAGE_HEAD.size:]))
+            yield message(channel, sequence, log_time, publish_time,
+                          bytes(body[_MESSAGE_HEAD.size:]))
         else:
             record = _plain_record(opcode, body)
             if record is not None:
