@@ -54,6 +54,11 @@ afm_private_dds() {
 }
 
 declare -a AFM_PIDS=() AFM_NAMES=()
+# AFM_EXIT[NAME]: how each stopped node exited; AFM_OWN_ERRORS: nodes that say their own
+# errors (a failed exit is theirs to report, not a log tail); AFM_STOP_TENTHS: how long a
+# stop waits before SIGKILL, in 0.1 s.
+declare -A AFM_EXIT=()
+declare -a AFM_OWN_ERRORS=()
 AFM_LOGS=""
 AFM_FAILED=0
 
@@ -110,7 +115,7 @@ afm_stop_together() {
         kill -INT "$pid" 2>/dev/null || true
         pids+=("$pid"); names+=("$name")
     done
-    for (( i = 0; i < 150; i++ )); do
+    for (( i = 0; i < ${AFM_STOP_TENTHS:-150}; i++ )); do
         alive=0
         for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive=1; done
         (( alive )) || break
@@ -123,7 +128,10 @@ afm_stop_together() {
             kill -KILL "$pid" 2>/dev/null || true
         fi
         status=0; wait "$pid" 2>/dev/null || status=$?
-        if (( status != 0 && status != 130 )); then
+        AFM_EXIT["$name"]=$status
+        if [[ " ${AFM_OWN_ERRORS[*]} " == *" $name "* ]]; then
+            :
+        elif (( status != 0 && status != 130 )); then
             echo "error: $name exited with status $status; its log ends:" >&2
             tail -n 10 "$AFM_LOGS/$name.log" >&2
             AFM_FAILED=1

@@ -3,11 +3,12 @@
 # and /y, each axis's stage_sim, controller and inverse_filter; with --z-loop also the
 # tube's in /z, its controller taking the cantilever's deflection -- record it (MCAP), stop
 # it when the raster is done (or on Ctrl-C), and write afm-scan's output folder from the
-# recording.  --composed: the same nodes in one process (afm-scan-graph), recorded from
-# inside it.  Takes afm-scan's options.  Exit status: 0 if every node ended cleanly, 1 if
-# one failed, 2 on bad arguments, 3 if the run was touched (a stage's watchdog stepped it
-# or a controller joined it: the image is formed and says so, but it is no longer the
-# offline engine's), 130 when interrupted (the lines done are written).
+# recording.  --composed: the same nodes in one process (afm-scan --record, the nodes of
+# afm-scan-graph), recorded from inside it and imaged in it.  Takes afm-scan's options.
+# Exit status: 0 if every node ended cleanly, 1 if one failed, 2 on bad arguments, 3 if
+# the run was touched (a stage's watchdog stepped it or a controller joined it: the image
+# is formed and says so, but it is no longer the offline engine's), 130 when interrupted
+# (the lines done are written).
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/_graph.sh"
 
@@ -21,7 +22,7 @@ usage: $(basename "$0") --bag DIR --output DIR [--params FILE] [--sample NAME|FI
                         [--domain-id N] [--discovery localhost|subnet] [--timeout S]
   afm-scan's options (sizes in m); --output DIR receives scan.gwy, the PNGs, metrics.json
   and report.md, formed from the recording in --bag DIR; --composed runs the nodes in one
-  process (afm-scan-graph), recorded from inside it
+  process (afm-scan --record: afm-scan-graph's nodes), recorded and imaged inside it
 $AFM_COMMON_USAGE
   (default params: config/scan.yaml; --duration is the raster's own and is not taken)
 USAGE
@@ -65,23 +66,51 @@ trap 'trap "" INT TERM; set +e; echo "interrupted: stopping the graph" >&2; afm_
       afm_keep_logs "$BAG"; [[ -d "$BAG" ]] && form_image; afm_cleanup; exit 130' INT TERM
 # One parameter file for the whole graph, checked as afm-scan checks a scan.
 GRAPH="$AFM_LOGS/graph.yaml"
-COMPOSE=()
-(( COMPOSED )) && COMPOSE=(--composed)
-DURATION="$("$BIN/afm-scan" --params "$PARAMS" "${SCAN_ARGS[@]}" --graph-params "$GRAPH" \
-    "${COMPOSE[@]}")" || exit 2
 # The output folder is refused now, not after the scan, if it holds a scan already.
 if (( ! FORCE )) && [[ -e "$OUTPUT/scan.gwy" ]]; then
     echo "error: $OUTPUT already holds scan.gwy; refusing to overwrite (use --force)" >&2; exit 2
 fi
+
+composed_report() {
+    # What afm-scan said in its log: its errors and warnings on stderr, the rest on stdout.
+    local log="$AFM_LOGS/scan_graph.log"
+    grep -h '^afm-scan: ' "$log" | grep -v -e '^afm-scan: error: ' -e '^afm-scan: WARNING: ' |
+        sed 's/^afm-scan: recorded /recorded /' || true
+    grep -h -e '^afm-scan: error: ' -e '^afm-scan: WARNING: ' "$log" >&2 || true
+}
+run_composed() {
+    # One process, afm-scan --record: it writes the graph's file, runs the nodes composed
+    # (afm-scan-graph's), records them from inside and forms the output from the bag; no
+    # second afm-scan to start (docs/benchmarks.md). It says its own errors, and on Ctrl-C
+    # it still forms the lines done: a stop waits for it.
+    AFM_OWN_ERRORS=(scan_graph) AFM_STOP_TENTHS=6000
+    echo "scan on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($AFM_DDS_SCOPE), its nodes composed in one" \
+         "process, logs in $AFM_LOGS"
+    afm_start scan_graph "$BIN/afm-scan" --params "$PARAMS" "${SCAN_ARGS[@]}" \
+        --graph-params "$GRAPH" --record "$BAG" --output "$OUTPUT" --quiet
+    trap 'trap "" INT TERM; set +e; echo "interrupted: stopping the graph" >&2; afm_stop_all;
+          composed_report; afm_keep_logs "$BAG"; afm_cleanup; exit 130' INT TERM
+    echo "scanning ..."
+    afm_watch_until_ended scan_graph 'scan: ' scan_graph
+    local status="${AFM_EXIT[scan_graph]:-1}"
+    composed_report
+    afm_keep_logs "$BAG"
+    trap - INT TERM
+    case "$status" in
+        0) exit "$(afm_exit_status --quiet)" ;;  # afm-scan said what intervened, from the bag
+        2|130) exit "$status" ;;
+        *) echo "error: afm-scan exited with status $status; its log ends:" >&2
+           tail -n 10 "$AFM_LOGS/scan_graph.log" >&2; exit 1 ;;
+    esac
+}
+(( COMPOSED )) && run_composed
+
+DURATION="$("$BIN/afm-scan" --params "$PARAMS" "${SCAN_ARGS[@]}" --graph-params "$GRAPH")" ||
+    exit 2
 echo "scan on ROS_DOMAIN_ID=$ROS_DOMAIN_ID ($AFM_DDS_SCOPE): $DURATION s of" \
      "simulated time, logs in $AFM_LOGS"
 
 P=(--ros-args --params-file "$GRAPH")
-start_composed() {
-    # One process: its nodes record themselves; it ends when every stage has.
-    afm_start scan_graph "$BIN/afm-scan-graph" --record "$BAG" "${P[@]}"
-    WATCHED=scan_graph ENDING=(scan_graph)
-}
 start_nodes() {
     # The z loop is closed when the graph's file has the tube (--z-loop, or scan.z_loop).
     local axis
@@ -118,7 +147,7 @@ start_nodes() {
     afm_wait_line scanner 'scanner ready' "$TIMEOUT"
     WATCHED=scanner ENDING=("${axes[@]/#/stage_}")
 }
-if (( COMPOSED )); then start_composed; else start_nodes; fi
+start_nodes
 
 # Run until every stage ends its raster, watching every other node.
 echo "scanning ..."

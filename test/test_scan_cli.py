@@ -245,3 +245,24 @@ def test_h_infinity_without_an_inverse_images_the_grating_instead_of_oscillating
     assert shipped['features_reliable'], shipped
     assert shipped['x_feature_error_max_m'] < 100e-9, shipped
     assert shipped['x_position_error_rms_m'] < 0.1e-6, shipped
+
+
+@pytest.mark.parametrize('args, match', [
+    (['--record', 'b', '--bag', 'old', '--output', 'o'], 'give one'),
+    (['--record', 'b'], 'give --output DIR'),
+    (['--record', 'b', '--graph-params', 'g'], 'give one'),
+    (['--record', 'taken', '--output', 'o'], 'bag taken exists already'),
+    (['--composed', '--output', 'o'], r'or run it here: --record BAG'),
+    (['--record', 'b', '--output', 'o', '--filter', 'none'], 'exists offline only'),
+    (['--record', 'b', '--output', 'o', '--graph-params', 'taken/f'], 'refusing to overwrite'),
+])
+def test_a_scan_on_the_graph_is_refused_before_anything_is_made(tmp_path, args, match):
+    """``afm-scan --record``: misuse exits 2 with one line, and no bag or output appears."""
+    (tmp_path / 'taken').mkdir()
+    (tmp_path / 'taken' / 'f').write_text('kept\n')
+    proc = afm_scan('--params', SCAN, *args, *SMALL, cwd=tmp_path)
+    assert proc.returncode == 2 and re.search(match, proc.stderr), proc.stderr
+    assert len([line for line in proc.stderr.splitlines() if 'error' in line]) == 1, \
+        proc.stderr
+    assert not (tmp_path / 'b').exists() and not (tmp_path / 'o').exists()
+    assert (tmp_path / 'taken' / 'f').read_text() == 'kept\n'

@@ -1,6 +1,7 @@
 """The virtual scan on the ROS graph: launch_scan.sh as a user runs it, against afm-scan."""
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -213,6 +214,28 @@ def test_ctrl_c_keeps_the_lines_done_in_the_image_and_the_bag(tmp_path):
     assert 3 <= trace.shape[0] < 400 and np.all(np.isfinite(trace))
 
 
+def test_ctrl_c_on_the_composed_scan_keeps_the_lines_done_in_the_image_and_the_bag(tmp_path):
+    bag, out = tmp_path / 'bag', tmp_path / 'out'
+    run = Script('launch_scan.sh', '--composed', '--bag', str(bag), '--output', str(out),
+                 '--controller', 'pi', '--lines', '200', '--pixels', '16', '--line-rate', '50',
+                 '--size', '10e-6', '--set', 'scan.lead_in=0.1')
+    run.wait_for('scanning')
+    log = Path(re.search(r'logs in (\S+)', run.output).group(1)) / 'scan_graph.log'
+    deadline = time.monotonic() + 120
+    while not re.search(r'scan: \d+/200 lines', log.read_text(errors='replace')):
+        assert time.monotonic() < deadline, f'the scan did not run:\n{run.output}'
+        time.sleep(0.2)      # polling the process's log: the script offers no other signal
+    run.proc.send_signal(2)
+    assert run.finish(timeout=300) == 130, run.output
+    assert 'Traceback' not in run.output and run.orphans() == [], run.output
+    assert BagReader(bag).complete
+    # The one process formed the lines done from its bag, and said how many.
+    done = int(re.search(r'afm-scan: (\d+) of 200 lines', run.output).group(1))
+    trace = read_gwy(str(out / 'scan.gwy'))[0].values
+    assert 1 <= done == trace.shape[0] < 200 and np.all(np.isfinite(trace)), run.output
+    assert f'the recording holds {done} of the scan\'s 200 lines' in run.output
+
+
 @pytest.mark.parametrize('args, match', [
     (['--lines', '0'], 'scan.lines = 0 is outside'),
     (['--filter', 'none'], 'exists offline only'),
@@ -221,10 +244,14 @@ def test_ctrl_c_keeps_the_lines_done_in_the_image_and_the_bag(tmp_path):
     (['--z-loop', '--set', 'cantilever.setpoint=0'], 'cantilever.setpoint = 0.0 is outside'),
     (['--z-loop', '--z-filter', 'none'], 'exists offline only'),
 ])
-def test_bad_scan_arguments_exit_2_before_anything_starts(tmp_path, args, match):
+@pytest.mark.parametrize('composed', [[], ['--composed']], ids=['nodes', 'composed'])
+def test_bad_scan_arguments_exit_2_before_anything_starts(tmp_path, args, match, composed):
     env = dict(os.environ, AFM_BIN=str(Path(sys.executable).parent))
-    proc = subprocess.run(['bash', str(REPO / 'scripts' / 'launch_scan.sh'), '--bag',
-                           str(tmp_path / 'b'), '--output', str(tmp_path / 'o'), *args],
-                          env=env, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(['bash', str(REPO / 'scripts' / 'launch_scan.sh'), *composed,
+                           '--bag', str(tmp_path / 'b'), '--output', str(tmp_path / 'o'),
+                           *args], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and match in proc.stderr, proc.stderr
-    assert not (tmp_path / 'b').exists()
+    # One line says it, and nothing was made.
+    assert len([line for line in proc.stderr.splitlines() if 'error' in line]) == 1, \
+        proc.stderr
+    assert not (tmp_path / 'b').exists() and not (tmp_path / 'o').exists()

@@ -9,6 +9,9 @@ the trace, retrace and position-error images, ``metrics.json`` and ``report.md``
 ``cantilever.*``): the heights are then the z loop's, with the z sensor's heights and
 the deflection error as further channels, the step metrics, and the contact lost
 counted and said.
+``--record B`` runs the scan on the ROS graph instead, its nodes composed in this process
+(``afm-scan-graph``'s, what ``launch_scan.sh --composed`` runs), records it into ``B`` and
+forms the output from that recording.
 ``--bag B`` forms the same image from a recorded scan instead (``launch_scan.sh``): a
 bag the one verdict calls damaged (:mod:`afm_msgs_py.bag.verdict`) exits 1 with one line
 unless ``--allow-damaged``; what was read around, a recording cut short or short of
@@ -23,7 +26,7 @@ import argparse
 import os
 import sys
 import time
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -139,6 +142,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--allow-damaged', action='store_true',
                         help='with --bag: read around damaged parts of the bag (failed CRCs, '
                         'a bad metadata.yaml) and say what was skipped, instead of refusing it')
+    parser.add_argument('--record', metavar='BAG',
+                        help='run the scan on the ROS graph, its nodes composed in this '
+                        'process (afm-scan-graph\'s), record it into BAG and form the output '
+                        'from the recording (what launch_scan.sh --composed runs)')
     parser.add_argument('--graph-params', metavar='FILE',
                         help='write the ROS graph\'s parameter file (scripts/launch_scan.sh), '
                         'print the scan\'s simulated duration in s, and exit')
@@ -151,6 +158,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error('give --output DIR (or --graph-params FILE)')
     if args.allow_damaged and not args.bag:
         parser.error('--allow-damaged reads a recorded scan: give --bag BAG')
+    if args.record and (args.bag or not args.output):
+        parser.error('--record BAG runs and records a scan and forms --output DIR from it; '
+                     '--bag BAG forms the output of a recording made before: give one')
     from afm_controllers.scan.engine import (check_travel, check_z_reach, run_scan,
                                              saturation_warnings, scan_metrics)
     from afm_controllers.scan.output import prepare_folder, write_outputs
@@ -165,15 +175,28 @@ def main(argv: Optional[List[str]] = None) -> int:
                           z_controller=args.z_controller, z_filter=args.z_filter)
         check_travel(setup)
         check_z_reach(setup)
-        if args.graph_params:
+        if args.graph_params and not args.record:
             return _write_graph_params(args.graph_params, setup, force=args.force,
                                        composed=args.composed)
-        if args.composed:
+        if args.composed and not args.record:
             raise ScanError('--composed writes the graph file for afm-scan-graph: give '
-                            '--graph-params FILE')
+                            '--graph-params FILE (or run it here: --record BAG)')
+        if args.record:
+            from afm_controllers.scan.graph import graph_parameters
+            graph_text = graph_parameters(setup, composed=True)   # refused before any output
+            if os.path.exists(args.record):
+                raise ScanError(f'bag {args.record} exists already; choose a new folder '
+                                '(bags are never overwritten)')
+            if args.graph_params and os.path.exists(args.graph_params) and not args.force:
+                raise ScanError(f'{args.graph_params} exists; refusing to overwrite it (use '
+                                '--force)')
         prepare_folder(args.output, force=args.force)
         started = time.monotonic()
-        if args.bag:
+        if args.record:
+            status, run = _scan_on_graph(args, setup, graph_text)
+            if run is None:
+                return status
+        elif args.bag:
             from afm_controllers.scan.graph import images_from_bag
             run = images_from_bag(args.bag, setup, allow_damaged=args.allow_damaged)
         else:
@@ -209,12 +232,49 @@ def main(argv: Optional[List[str]] = None) -> int:
           f'trace-retrace {_nm(metrics.get("trace_retrace_offset_m"))}, height RMS error '
           f'{_nm(metrics.get("height_rms_error_m"))}; wrote {args.output}')
     # A recording holds what it holds: only a scan this command ran can be interrupted.
+    if args.record:
+        return 130 if done < setup.raster.lines else 0
     return 130 if run.interrupted and not args.bag else 0
+
+
+def _scan_on_graph(args: argparse.Namespace, setup: Any, graph_text: str) -> Tuple[int, Any]:
+    """Run the scan's nodes composed here, recording into ``--record``; read the image back.
+
+    ``graph_text``: the graph's parameter file, written to ``--graph-params`` (kept) or a
+    temporary file.  Return ``(status, run)``: the graph's exit status and the scan formed
+    from the bag (``None`` when the graph did not start).  Why in this process: starting
+    a second ``afm-scan`` before and after the graph was a tenth of ``launch_scan.sh
+    --composed`` (docs/benchmarks.md).  The image comes from the recording, as with ``--bag``.
+    """
+    import tempfile
+
+    from afm_controllers.nodes.scan_composed import run_scan_graph
+    from afm_controllers.scan.graph import images_from_bag
+    from afm_stage_sim.io.parameter_file import load_parameter_file
+    with tempfile.TemporaryDirectory(prefix='afm_scan_graph.') as tmp:
+        graph = args.graph_params or os.path.join(tmp, 'graph.yaml')
+        _write_graph_file(graph, graph_text, force=args.force)
+        r = setup.raster
+        print(f'afm-scan: {r.steps * r.period_ns * 1e-9:g} s of simulated time on the ROS '
+              f'graph, composed in this process; recording into {args.record}',
+              file=sys.stderr)
+        status = run_scan_graph(load_parameter_file(graph), ['--ros-args', '--params-file',
+                                                             graph], args.record,
+                                prog='afm-scan')
+    if status or not os.path.isdir(args.record):
+        return status or 1, None
+    return 0, images_from_bag(args.record, setup)
 
 
 def _write_graph_params(path: str, setup: Any, *, force: bool, composed: bool) -> int:
     from afm_controllers.scan.graph import graph_parameters
-    text = graph_parameters(setup, composed=composed)
+    _write_graph_file(path, graph_parameters(setup, composed=composed), force=force)
+    r = setup.raster
+    print(f'{r.steps * r.period_ns * 1e-9!r}')
+    return 0
+
+
+def _write_graph_file(path: str, text: str, *, force: bool) -> None:
     try:
         with open(path, 'w' if force else 'x', encoding='utf-8') as fh:
             fh.write(text)
@@ -222,9 +282,6 @@ def _write_graph_params(path: str, setup: Any, *, force: bool, composed: bool) -
         raise ScanError(f'{path} exists; refusing to overwrite it (use --force)') from None
     except OSError as err:
         raise ScanError(f'cannot write {path}: {err.strerror}') from err
-    r = setup.raster
-    print(f'{r.steps * r.period_ns * 1e-9!r}')
-    return 0
 
 
 def _z_line(metrics: Dict[str, Any]) -> str:

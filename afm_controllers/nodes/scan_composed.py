@@ -19,7 +19,7 @@ Run: ``afm-scan-graph [--record BAG] --ros-args --params-file GRAPH``.
 from __future__ import annotations
 
 import sys
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 from rclpy.node import Node
 
@@ -34,7 +34,7 @@ from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.parameter_file import load_parameter_file
 from afm_stage_sim.nodes.stage_sim import StageSimNode
 
-__all__ = ['main', 'local_topics']
+__all__ = ['main', 'run_scan_graph', 'local_topics']
 
 #: Per-step topics of each axis, relative to its namespace.
 _AXIS_TOPICS = (topics.MEASUREMENT, topics.TRUTH, topics.REFERENCE, topics.COMMAND,
@@ -92,6 +92,17 @@ def main(args=None) -> int:
     except (ConfigurationError, AfmStageError) as err:
         print(f'afm-scan-graph: error: {err}', file=sys.stderr)
         return 2
+    return run_scan_graph(sections, argv, record)
+
+
+def run_scan_graph(sections: Dict[str, Dict[str, object]], argv: List[str],
+                   record: Optional[str], prog: str = 'afm-scan-graph') -> int:
+    """Run the nodes of a graph file's ``sections`` in this process; return the status.
+
+    ``argv`` holds the ROS arguments (``--ros-args --params-file GRAPH``); ``record``
+    the bag folder to record into, or ``None``.  Also how ``afm-scan --record`` runs a
+    scan on the graph without a second process.
+    """
 
     def stages(nodes: List[Node]) -> List[StageSimNode]:
         return [n for n in nodes if isinstance(n, StageSimNode)]
@@ -105,7 +116,7 @@ def main(args=None) -> int:
         return {pub.topic_name: _type_name(pub) for node in nodes for pub in node.publishers
                 if pub.topic_name not in _NOT_RECORDED}
     # Each stage ends its run on its own; the scan is over when all have.
-    return run_composed('afm-scan-graph', argv, lambda: _build(sections), wire, record=record,
+    return run_composed(prog, argv, lambda: _build(sections), wire, record=record,
                         recorded=recorded,
                         finished=lambda nodes: all(s.run_finished for s in stages(nodes)))
 
