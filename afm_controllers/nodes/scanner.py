@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import functools
 import sys
+from math import isnan
 from typing import Dict, List, Optional
 
 import numpy as np
@@ -247,8 +248,8 @@ class ScannerNode(Node):
         lever = self.cantilever
         while tube.next < self.raster.steps:
             k = tube.next
-            if np.isnan(x.displacement[k]) or np.isnan(y.displacement[k]) or \
-                    np.isnan(tube.displacement[k]):
+            if isnan(x.displacement[k]) or isnan(y.displacement[k]) or \
+                    isnan(tube.displacement[k]):
                 return
             h = float(self.images.surface(x.displacement[k:k + 1], y.displacement[k:k + 1])[0])
             tube.in_contact, bent = contact_step(h - (tube.displacement[k] + lever.approach),
@@ -281,18 +282,26 @@ class ScannerNode(Node):
 
     def _ready(self, axis: str, k: int) -> None:
         state = self._axes[axis]
-        if np.isnan(state.measurement[k]) or np.isnan(state.displacement[k]):
+        # math.isnan on one element: numpy's ufunc on a scalar costs ten times more, four
+        # times a step (docs/benchmarks.md, choices in the code).
+        if isnan(state.measurement[k]) or isnan(state.displacement[k]):
             return
-        if state is self._tube and (np.isnan(self._tube.command[k]) or
-                                    np.isnan(self._tube.reading[k])):
+        if state is self._tube and (isnan(self._tube.command[k]) or
+                                    isnan(self._tube.reading[k])):
             return
         state.have[k] = True
         # Image every step all axes have, in order (the z noise is drawn in step order),
         # a block at a time: binning one step costs as much as binning hundreds.
-        end = self._ready_to
-        axes = list(self._axes.values())
-        while end < self.raster.steps and all(a.have[end] for a in axes):
-            end += 1
+        end, steps = self._ready_to, self.raster.steps
+        haves = [a.have for a in self._axes.values()]
+        while end < steps:
+            for have in haves:
+                if not have[end]:
+                    break
+            else:
+                end += 1
+                continue
+            break
         self._ready_to = end
         if end - self._imaged < _BLOCK and end < self._next_line_end and \
                 end < self.raster.steps:
