@@ -126,6 +126,7 @@ def test_bad_commands_are_counted_and_the_watchdog_ramps_to_the_safe_field(param
         driver.spin_until(lambda: 3 * PERIOD_NS in driver.measurements, 60)
         driver.send(3 * PERIOD_NS, float('nan'))           # non-finite: rejected
         driver.send(1 * PERIOD_NS, 1.0e6)                  # stale stamp: rejected
+        driver.send(2 * PERIOD_NS, 2.0e6)                  # the step just taken: a duplicate
         driver.send(3 * PERIOD_NS, 1.0e6, y=1.0)           # reserved axis used: rejected
         # Then silence: after 0.1 s the stage steps toward the safe field, a ramp.
         driver.spin_until(lambda: 14 * PERIOD_NS in driver.truth, 30)
@@ -137,7 +138,7 @@ def test_bad_commands_are_counted_and_the_watchdog_ramps_to_the_safe_field(param
                           int(driver.diagnostics[-1]['watchdog_trips']) >= 1 and
                           int(driver.diagnostics[-1]['rejected_nonfinite']) >= 1, 10)
         last = driver.diagnostics[-1]
-        assert int(last['rejected_stale']) >= 1
+        assert int(last['rejected_stale']) >= 1 and int(last['duplicate_commands']) >= 1
         assert int(last['rejected_invalid']) >= 1
         assert last['touched'] == '1' and last['node'] == '/stage_sim'
     finally:

@@ -9,7 +9,9 @@ Modes (``mode``):
 
 * ``lockstep``: the measurement ``y_k`` is published stamped ``t_k``; the stage
   advances one period only when the command stamped ``t_k`` arrives.  Commands
-  with another stamp are rejected and counted.  While waiting, the measurement
+  with another stamp are rejected and counted (``rejected_stale``, ``rejected_future``);
+  the command of the step just taken, sent again (a peer's reply to a re-sent
+  measurement), is a ``duplicate_commands``, harmless.  While waiting, the measurement
   is re-published every ``lockstep.resend_period`` wall seconds (so a late
   subscriber gets it; counted: ``start_resends`` before the first command,
   ``resends`` after).  Once commands have started, a silence
@@ -87,8 +89,8 @@ from afm_stage_sim.plant.stage import StageSample
 __all__ = ['StageSimNode', 'main']
 
 _COUNTERS = ('steps', 'clamped', 'rejected_nonfinite', 'rejected_invalid', 'rejected_stale',
-             'rejected_future', 'late_commands', 'watchdog_trips', 'watchdog_steps', 'overruns',
-             'ticks_lost', 'resends', 'start_resends', 'stalls')
+             'rejected_future', 'duplicate_commands', 'late_commands', 'watchdog_trips',
+             'watchdog_steps', 'overruns', 'ticks_lost', 'resends', 'start_resends', 'stalls')
 
 
 def _cross_check(values: Dict[str, object]) -> Optional[str]:
@@ -379,7 +381,7 @@ class StageSimNode(Node):
         if self._ticker is not None:
             held = self._command[0]
             if held is not None and stamp <= held:
-                self.counters['rejected_stale'] += 1
+                self.counters['duplicate_commands' if stamp == held else 'rejected_stale'] += 1
                 return
             # Late or not is decided once, at the tick (see _tick).
             self._command = (stamp, field)
@@ -396,6 +398,9 @@ class StageSimNode(Node):
                 self.get_logger().info(f'the command for step {self.stage.step_index} came '
                                        f'after {waited:.1f} s more: the run goes on unchanged')
             self._advance(field)
+        elif stamp == awaiting - self._period_ns:
+            # The step just taken, commanded again: a peer's reply to a re-sent measurement.
+            self.counters['duplicate_commands'] += 1
         elif stamp < awaiting:
             self.counters['rejected_stale'] += 1
         else:
