@@ -1,7 +1,8 @@
 """A run a watchdog touched never passes as clean; one that merely stalled stays the same run.
 
-``launch_scan.sh`` runs a small scan on the graph; mid-scan the test pauses the scanner
-with SIGSTOP (the stages then hear no command) and resumes it with SIGCONT:
+``launch_scan.sh`` runs a small scan on the graph; mid-scan (at the stages' first progress
+line) the test pauses the scanner with SIGSTOP (the stages then hear no command) and
+resumes it with SIGCONT:
 
 * ``watchdog.lockstep: hold`` (the default), paused past ``watchdog.timeout``: the
   stages hold their step, the image equals the offline engine's bit for bit, and the
@@ -16,12 +17,12 @@ import os
 import re
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from afm_controllers.scan.gwyddion import read_gwy
-from afm_msgs_py.bag.reader import BagReader
 from afm_msgs_py.bag.runs import read_run
 from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.io.parameter_file import load_parameter_file
@@ -59,11 +60,13 @@ def _scan_paused(tmp_path, params, pause):
                  str(params), '--controller', 'pi', *SMALL)
     run.wait_for('scanning')
     scanner = _scanner(run)
+    # The stages' first progress line (5% of their steps): the scan runs.
+    logs = Path(re.search(r'logs in (\S+)', run.output).group(1))
     deadline = time.monotonic() + 120
-    while not (bag / 'metadata.yaml').exists() or BagReader(bag).counts.get(
-            '/scan/image/trace', 0) < 1:
+    while not any('progress: ' in (logs / f'stage_{axis}.log').read_text(errors='replace')
+                  for axis in 'xy'):
         assert time.monotonic() < deadline, f'the scan did not start:\n{run.output}'
-        time.sleep(0.2)      # polling the bag on disk: the script offers no other signal
+        time.sleep(0.2)      # polling the stages' logs: the script offers no other signal
     os.kill(scanner, signal.SIGSTOP)
     time.sleep(pause)        # the pause under test: a wall-clock interval, not a sync
     os.kill(scanner, signal.SIGCONT)
