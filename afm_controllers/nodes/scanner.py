@@ -49,6 +49,7 @@ from afm_controllers.scan.schema import (AXES, SCANNER_PARAMETERS, Z_AXIS, accum
                                          scan_offset)
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
+from afm_msgs_py.ros.hotpath import StepGroup
 from afm_msgs_py.ros.node import (ConfigurationError, declare_schema, lean_events, run_end_qos,
                                   schema_values, spin_node, step_qos)
 from afm_stage_sim.errors import AfmStageError
@@ -126,6 +127,9 @@ class ScannerNode(Node):
         self._next_line_end = self._line_end(1)
         step_pub, qos = step_qos()
         pub_events, sub_events = lean_events()
+        # Every subscription is per step, and only they touch the scan's state: run alone,
+        # a HotPath thread serves them off the executor (afm_msgs_py/ros/hotpath.py).
+        self.step_group = StepGroup()
         self._pub_ref, self._pub_cmd = {}, {}
         if self._tube is not None:
             self._tube.gain = self._stage_gain(Z_AXIS, 'scan.z_loop is true: the height image '
@@ -136,7 +140,8 @@ class ScannerNode(Node):
                 step_pub, event_callbacks=pub_events)
             self.create_subscription(
                 topics.COMMAND.message_class(), f'{Z_AXIS}/{topics.COMMAND.name}',
-                self._on_z_command, qos, event_callbacks=sub_events)
+                self._on_z_command, qos, event_callbacks=sub_events,
+                callback_group=self.step_group)
         for axis in self._axes:
             if self._open_loop and axis != Z_AXIS:
                 self._axes[axis].gain = self._stage_gain(
@@ -150,10 +155,12 @@ class ScannerNode(Node):
                 event_callbacks=pub_events)
             self.create_subscription(
                 topics.MEASUREMENT.message_class(), f'{axis}/{topics.MEASUREMENT.name}',
-                functools.partial(self._on_measurement, axis), qos, event_callbacks=sub_events)
+                functools.partial(self._on_measurement, axis), qos, event_callbacks=sub_events,
+                callback_group=self.step_group)
             self.create_subscription(
                 topics.TRUTH.message_class(), f'{axis}/{topics.TRUTH.name}',
-                functools.partial(self._on_truth, axis), qos, event_callbacks=sub_events)
+                functools.partial(self._on_truth, axis), qos, event_callbacks=sub_events,
+                callback_group=self.step_group)
         # Each stage learns where the raster ends, so a graph started by hand (no
         # run.duration) ends with it instead of stalling after the last line.
         self._pub_run_until = {axis: self.create_publisher(
