@@ -8,13 +8,13 @@ verdict, exit 2, one line, no traceback, and no file expanded or parsed at lengt
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from afm_stage_sim.errors import ParameterFileError
 from afm_stage_sim.io.parameter_file import load_parameter_file
+from childpeak import run_measured
 
 BIN = Path(sys.executable).parent
 HEAD = 'stage_sim:\n  ros__parameters:\n'
@@ -100,12 +100,7 @@ def test_afm_sim_exits_2_with_that_one_line(tmp_path, name, content, message):
 
 def _measured(cmd, cwd):
     """Run ``cmd``; return (exit status, stderr, wall s, peak RSS in MB) of that process."""
-    start = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=cwd)
-    stderr = proc.stderr.read().decode()
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, stderr, time.monotonic() - start, usage.ru_maxrss / 1024
+    return run_measured(cmd, cwd)
 
 
 @pytest.mark.ros

@@ -7,11 +7,9 @@ nothing.  ``afm-scan`` must exit 2 with one line naming the file and what was wr
 would break; the good files beside them must still read.
 """
 
-import os
 import struct
 import subprocess
 import sys
-import time
 import zlib
 from pathlib import Path
 
@@ -20,6 +18,7 @@ import pytest
 
 from afm_controllers.errors import ScanError
 from afm_controllers.scan.gwyddion import read_sample, write_gsf, write_gwy, Channel
+from childpeak import run_measured
 
 BIN = Path(sys.executable).parent
 PIXEL = ['--set', 'sample.pixel=1e-7', '--set', 'sample.height_range=1e-7']
@@ -151,14 +150,7 @@ def _scan(path, tmp_path, *extra):
     """Run ``afm-scan`` on ``path``; return (exit status, stderr, wall s, peak RSS in MB)."""
     cmd = [str(BIN / 'afm-scan'), '--sample', str(path), *PIXEL, '--set',
            'sample.max_pixels=4096', *extra, '--output', str(tmp_path / 'out')]
-    start = time.monotonic()
-    proc = subprocess.Popen(['bash', '-c', f'ulimit -v {ADDRESS_SPACE_KB}; exec "$@"', 'scan',
-                             *cmd], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            cwd=tmp_path)
-    stderr = proc.stderr.read().decode()
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, stderr, time.monotonic() - start, usage.ru_maxrss / 1024
+    return run_measured(cmd, tmp_path, address_space_kb=ADDRESS_SPACE_KB)
 
 
 @pytest.mark.parametrize('name, make, message', HOSTILE, ids=IDS)
@@ -216,3 +208,15 @@ def test_the_scanner_node_exits_2_with_the_same_line(tmp_path, name):
                           env=ros_env())
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.count('\n') == 1 and message in proc.stderr, proc.stderr
+
+
+def test_the_peak_measured_is_the_commands_own_not_the_test_process(tmp_path):
+    """A large test process does not inflate its child's peak, and a large child shows."""
+    ballast = bytearray(600 * 1024 * 1024)       # resident: every page written
+    ballast[::4096] = b'x' * len(ballast[::4096])
+    _, _, _, small = run_measured([sys.executable, '-c', 'pass'], tmp_path)
+    _, _, _, large = run_measured([sys.executable, '-c',
+                                   'b = bytearray(300 * 2 ** 20); b[::4096] = '
+                                   'b"x" * len(b[::4096])'], tmp_path)
+    del ballast
+    assert small < 100 and 300 < large < 400, (small, large)
