@@ -501,11 +501,12 @@ def _message_class() -> Any:
     """Return mcap's ``Message`` with a positional constructor (built once)."""
     global _MESSAGE_CLASS
     if _MESSAGE_CLASS is None:
-        from mcap.records import Message
+        from mcap.records import Message as McapMessage
 
-        class _Message(Message):
-            # An mcap Message (isinstance holds) built without the dataclass's keyword
-            # __init__: a third of the time per message of reading a scan's bag.
+        class Message(McapMessage):
+            # An mcap Message (isinstance and the type's name hold) built without the
+            # dataclass's keyword __init__: a third of the time per message of reading a
+            # scan's bag.
             __slots__ = ()
 
             def __init__(self, channel_id: int, sequence: int, log_time: int,
@@ -513,7 +514,7 @@ def _message_class() -> Any:
                 self.channel_id, self.sequence = channel_id, sequence
                 self.log_time, self.publish_time, self.data = log_time, publish_time, data
 
-        _MESSAGE_CLASS = _Message
+        _MESSAGE_CLASS = Message
     return _MESSAGE_CLASS
 
 
