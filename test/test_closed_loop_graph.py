@@ -255,6 +255,12 @@ def test_the_adaptive_inverse_filter_learns_inside_the_four_process_loop(tmp_pat
     try:
         assert driver.get_parameters('inverse_filter', 'filter.adaptive') == [True]
         driver.spin_until(lambda: 3000 * PERIOD_NS in driver.measurements, 120)
+        # The fits run in a worker thread and a window that comes while one runs is
+        # skipped, so which windows are fitted, and when an update lands, follows the
+        # host's speed, not the step count: wait for the first accepted update.
+        status = '/inverse_filter: counters'
+        driver.spin_until(lambda: int(driver.node_status.get(status, {}).get(
+            'adaptive_updates', 0)) >= 1, 120)
         stamps = sorted(driver.measurements)[-500:]
         y = np.array([driver.measurements[s] for s in stamps])
         assert np.all(np.isfinite(y)) and np.max(np.abs(y)) < 45e-6   # still tracking
