@@ -106,8 +106,8 @@ def _loops(setup: Any) -> Dict[str, str]:
     return out
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    """Run; exit 0, 2 on bad input, 130 on Ctrl-C (the lines done are written)."""
+def _parser() -> argparse.ArgumentParser:
+    """Return afm-scan's argument parser."""
     from afm_controllers.schema import CONTROLLER_TYPES
     parser = argparse.ArgumentParser(prog='afm-scan', description=__doc__.split('\n')[0])
     parser.add_argument('--params', default=DEFAULT_PARAMS,
@@ -153,6 +153,12 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='with --graph-params: for afm-scan-graph, the nodes in one '
                         'process (no stage waits for a DDS subscriber)')
     add_progress_options(parser)
+    return parser
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run; exit 0, 2 on bad input, 130 on Ctrl-C (the lines done are written)."""
+    parser = _parser()
     args = parser.parse_args(argv)
     if not args.output and not args.graph_params:
         parser.error('give --output DIR (or --graph-params FILE)')
@@ -181,15 +187,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.composed and not args.record:
             raise ScanError('--composed writes the graph file for afm-scan-graph: give '
                             '--graph-params FILE (or run it here: --record BAG)')
-        if args.record:
-            from afm_controllers.scan.graph import graph_parameters
-            graph_text = graph_parameters(setup, composed=True)   # refused before any output
-            if os.path.exists(args.record):
-                raise ScanError(f'bag {args.record} exists already; choose a new folder '
-                                '(bags are never overwritten)')
-            if args.graph_params and os.path.exists(args.graph_params) and not args.force:
-                raise ScanError(f'{args.graph_params} exists; refusing to overwrite it (use '
-                                '--force)')
+        graph_text = _graph_text(args, setup) if args.record else ''
         prepare_folder(args.output, force=args.force)
         started = time.monotonic()
         if args.record:
@@ -235,6 +233,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.record:
         return 130 if done < setup.raster.lines else 0
     return 130 if run.interrupted and not args.bag else 0
+
+
+def _graph_text(args: argparse.Namespace, setup: Any) -> str:
+    """Return the graph file of ``--record``; refuse what it would overwrite, before any output."""
+    from afm_controllers.scan.graph import graph_parameters
+    text = graph_parameters(setup, composed=True)
+    if os.path.exists(args.record):
+        raise ScanError(f'bag {args.record} exists already; choose a new folder (bags are '
+                        'never overwritten)')
+    if args.graph_params and os.path.exists(args.graph_params) and not args.force:
+        raise ScanError(f'{args.graph_params} exists; refusing to overwrite it (use --force)')
+    return text
 
 
 def _scan_on_graph(args: argparse.Namespace, setup: Any, graph_text: str) -> Tuple[int, Any]:
