@@ -51,18 +51,22 @@ def _direct(package: str, name: str) -> Any:
     return cls if slots == fields | {'_check_fields'} else None
 
 
+def _bare(package: str, name: str) -> Any:
+    """Return an empty message of ``package/name`` whose slots the caller fills."""
+    cls = _direct(package, name)
+    msg = cls.__new__(cls)
+    msg._check_fields = False
+    return msg
+
+
 def _time(ns: int) -> Any:
-    cls = _direct('builtin_interfaces', 'Time')
-    t = cls.__new__(cls)
-    t._check_fields = False
+    t = _bare('builtin_interfaces', 'Time')
     t._sec, t._nanosec = divmod(ns, _NS)
     return t
 
 
 def _header(ns: int, frame_id: str) -> Any:
-    cls = _direct('std_msgs', 'Header')
-    h = cls.__new__(cls)
-    h._check_fields = False
+    h = _bare('std_msgs', 'Header')
     h._stamp = _time(ns)
     h._frame_id = frame_id
     return h
@@ -80,9 +84,7 @@ def _served(classes: Tuple[Tuple[str, str], ...]) -> bool:
 
 
 def _xyz(package: str, name: str, x: float) -> Any:
-    cls = _direct(package, name)
-    v = cls.__new__(cls)
-    v._check_fields = False
+    v = _bare(package, name)
     v._x, v._y, v._z = x, 0.0, 0.0
     return v
 
@@ -113,9 +115,7 @@ def field_command(ns: int, field: float):
     """Return a ``Vector3Stamped`` field command (V/m) for step time ``ns``."""
     ns = int(ns)
     if _fast(ns, ('geometry_msgs', 'Vector3Stamped'), ('geometry_msgs', 'Vector3')):
-        cls = _direct('geometry_msgs', 'Vector3Stamped')
-        msg = cls.__new__(cls)
-        msg._check_fields = False
+        msg = _bare('geometry_msgs', 'Vector3Stamped')
         msg._header = _header(ns, '')
         msg._vector = _xyz('geometry_msgs', 'Vector3', float(field))
         return msg
@@ -155,9 +155,7 @@ def measurement(ns: int, displacement: float, frame_id: str = 'stage'):
     """Return a ``PointStamped`` measured displacement (m)."""
     ns = int(ns)
     if _fast(ns, ('geometry_msgs', 'PointStamped'), ('geometry_msgs', 'Point')):
-        cls = _direct('geometry_msgs', 'PointStamped')
-        msg = cls.__new__(cls)
-        msg._check_fields = False
+        msg = _bare('geometry_msgs', 'PointStamped')
         msg._header = _header(ns, str(frame_id))
         msg._point = _xyz('geometry_msgs', 'Point', float(displacement))
         return msg
@@ -183,9 +181,7 @@ def truth(ns: int, values: Sequence[float]):
                            f' got {len(values)}')
     ns = int(ns)
     if _fast(ns, ('sensor_msgs', 'JointState')):
-        cls = _direct('sensor_msgs', 'JointState')
-        msg = cls.__new__(cls)
-        msg._check_fields = False
+        msg = _bare('sensor_msgs', 'JointState')
         msg._header = _header(ns, '')
         msg._name = list(TRUTH_FIELDS)
         # array('d'): what the generated setters store for float64[] fields.
@@ -211,9 +207,7 @@ def clock(ns: int):
     """Return a ``rosgraph_msgs/Clock`` at ``ns``."""
     ns = int(ns)
     if _fast(ns, ('rosgraph_msgs', 'Clock')):
-        cls = _direct('rosgraph_msgs', 'Clock')
-        msg = cls.__new__(cls)
-        msg._check_fields = False
+        msg = _bare('rosgraph_msgs', 'Clock')
         msg._clock = _time(ns)
         return msg
     msg = _message('rosgraph_msgs', 'Clock')()
