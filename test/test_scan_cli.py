@@ -89,6 +89,50 @@ def test_gwyddion_opens_the_scan_with_its_sizes_units_and_titles(tmp_path):
     assert thumb.returncode == 0 and thumb.stdout[:8] == b'\x89PNG\r\n\x1a\n'
 
 
+def _resaved(exe, path, tmp_path):
+    """Return the container Gwyddion writes back after reading ``path``."""
+    import gwyfile
+    out = tmp_path / f'resaved_{Path(path).parent.name}.gwy'
+    subprocess.run([exe, f'--convert-to-gwy={out}', str(path)], check=True, timeout=60,
+                   capture_output=True)
+    return gwyfile.load(str(out))
+
+
+def test_gwyddion_shows_the_scan_where_it_lies_at_its_aspect_on_its_palettes(tmp_path):
+    exe = gwyddion()
+    out = tmp_path / 'wide'
+    # 10 x 10 um in 6 lines of 48 pixels: pixels 8x taller than wide.
+    proc = afm_scan('--params', SCAN, '--controller', 'pi', '--output', str(out), *SMALL,
+                    '--offset', '12e-6', '9e-6', cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    container = _resaved(exe, out / 'scan.gwy', tmp_path)
+    titles = {k.split('/')[1]: container[k] for k in container if k.endswith('/data/title')}
+    for n, title in titles.items():
+        field = container[f'/{n}/data']
+        # The scan's top-left corner on the sample: its centre less half its size.
+        assert (field.xoff, field.yoff) == pytest.approx((7e-6, 4e-6)), title
+        # Drawn at its physical aspect ratio, not one screen pixel per data pixel.
+        assert container[f'/{n}/data/realsquare'] is True, title
+        signed = 'error' in title
+        assert container[f'/{n}/base/palette'] == ('Blue-Yellow' if signed else
+                                                   'Gwyddion.net'), title
+        if signed:
+            # Zero error at the palette's grey middle: a fixed range symmetric about 0.
+            assert container[f'/{n}/base/range-type'] == 1, title
+            peak = np.max(np.abs(field.data))
+            assert (container[f'/{n}/base/min'], container[f'/{n}/base/max']) == \
+                pytest.approx((-peak, peak)), title
+    # Square pixels are square already: no aspect flag.
+    square = tmp_path / 'square'
+    assert afm_scan('--params', SCAN, '--controller', 'pi', '--output', str(square),
+                    '--lines', '8', '--pixels', '8', '--line-rate', '20', '--size', '10e-6',
+                    '--set', 'scan.lead_in=0.2', cwd=tmp_path).returncode == 0
+    container = _resaved(exe, square / 'scan.gwy', tmp_path)
+    assert '/0/data/realsquare' not in container
+    assert (container['/0/data'].xoff, container['/0/data'].yoff) == pytest.approx(
+        (10e-6, 10e-6))
+
+
 def test_a_sample_file_from_gwyddion_is_scanned(tmp_path):
     exe = gwyddion()
     from afm_controllers.scan.gwyddion import write_gsf

@@ -220,6 +220,18 @@ def test_gwyddion_reads_the_lost_contact_mask(tmp_path):
     container = gwyfile.load(str(resaved))
     ours = read_gwy(str(out / 'scan.gwy'))[0]
     assert np.array_equal(container['/0/mask'].data, ours.mask)
+    # Drawn in a light blue that the height palette's browns and oranges do not hold.
+    from afm_controllers.scan.gwyddion import MASK_COLOUR
+    colour = tuple(container[f'/0/mask/{c}'] for c in ('red', 'green', 'blue', 'alpha'))
+    assert colour == MASK_COLOUR
+    # Far from every colour of the height palette, where Gwyddion's default red is not.
+    stops = np.loadtxt('/usr/share/gwyddion/gradients/Gwyddion.net', skiprows=1)
+    t = np.linspace(0.0, 1.0, 257)
+    palette = np.stack([np.interp(t, stops[:, 0], stops[:, i]) for i in (1, 2, 3)], axis=1)
+
+    def nearest(rgb):
+        return float(np.min(np.linalg.norm(palette - np.asarray(rgb), axis=1)))
+    assert nearest(colour[:3]) > 0.5 and nearest((1.0, 0.0, 0.0)) < 0.4
     assert container['/4/data/title'] == 'Deflection error (trace)'
 
 

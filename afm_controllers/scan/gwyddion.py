@@ -7,8 +7,14 @@ Gwyddion (the analysis tool of our users) expects, and :func:`write_gwy` writes:
   corner, all in metres with ``si_unit_xy = "m"``; ``si_unit_z`` the values' base SI
   unit (``m`` for heights and position errors), never a prefixed one;
 * row 0 at the top, ``y`` growing downward; the scan's first line is row 0;
-* a channel's mask (Gwyddion's red overlay, 1 where set) at ``/N/mask``, a field of
-  the channel's shape and size with no z unit;
+* a channel's mask (1 where set) at ``/N/mask``, a field of the channel's shape and
+  size with no z unit, drawn in :data:`MASK_COLOUR` (``/N/mask/red`` ... ``alpha``);
+* how each channel is shown: its false-colour map at ``/N/base/palette`` (heights
+  ``Gwyddion.net``; signed errors ``Blue-Yellow``, grey at the middle, on a fixed range
+  symmetric about zero, ``/N/base/range-type`` 1 with ``/N/base/min``/``max``, so that
+  zero error is grey and the sign is the colour); ``/N/data/realsquare`` when the pixels
+  are not square, so that Gwyddion draws the field at its physical aspect ratio rather
+  than one screen pixel per data pixel;
 * the acquisition parameters as strings in the ``/N/meta`` container (Gwyddion's
   "Metadata" browser), and channel 0 visible on opening.
 
@@ -22,6 +28,7 @@ pixel size given.  A sample file's declared size is checked against its bytes an
 
 from __future__ import annotations
 
+import math
 import os
 import struct
 import warnings
@@ -35,7 +42,8 @@ from afm_controllers.scan.sample_limits import (MAX_PIXELS, check_pixels, gsf_la
                                                 gwy_fields, npy_layout, png_size)
 from afm_controllers.scan.samples import GriddedSample
 
-__all__ = ['Channel', 'write_gwy', 'read_gwy', 'write_gsf', 'read_sample', 'SAMPLE_FILE_TYPES']
+__all__ = ['Channel', 'MASK_COLOUR', 'HEIGHT_PALETTE', 'SIGNED_PALETTE', 'write_gwy',
+           'read_gwy', 'write_gsf', 'read_sample', 'SAMPLE_FILE_TYPES']
 
 #: The largest height (m) a sample file may hold: a tube scanner's z range is micrometres,
 #: so a larger value is a map in other units (nm, pm) or a broken file.
@@ -43,6 +51,17 @@ MAX_HEIGHT = 1e-3
 
 #: The largest side (m) of a sample from a file, as ``sample.width`` allows.
 MAX_EXTENT = 1e-2
+
+#: The mask's colour (red, green, blue, alpha): Gwyddion's default red is lost on the
+#: browns and oranges of the height palette; a light blue is not in it.
+MASK_COLOUR = (0.0, 0.6, 1.0, 0.65)
+
+#: The false-colour map of heights, and of signed errors (grey at its middle).
+HEIGHT_PALETTE = 'Gwyddion.net'
+SIGNED_PALETTE = 'Blue-Yellow'
+
+#: ``/N/base/range-type`` for a fixed colour range (``GWY_LAYER_BASIS_RANGE_FIXED``).
+_RANGE_FIXED = 1
 
 #: File types a sample can be read from.
 SAMPLE_FILE_TYPES = ('.gwy', '.gsf', '.npy', '.png')
@@ -53,19 +72,39 @@ class Channel:
     """One image channel: title, values ``(rows, columns)``, their SI unit and a mask.
 
     ``mask`` (optional, the values' shape): 1 where a pixel is marked (the z loop marks
-    where the tip lost contact), 0 elsewhere.
+    where the tip lost contact), 0 elsewhere.  ``signed``: the values are an error about
+    zero, shown on :data:`SIGNED_PALETTE` over a range symmetric about zero (heights on
+    :data:`HEIGHT_PALETTE`, over their full range).
     """
 
     title: str
     values: np.ndarray
     unit: str = 'm'
     mask: Optional[np.ndarray] = None
+    signed: bool = False
+
+
+def _display(container, n: int, channel: Channel, values: np.ndarray) -> None:
+    """Set how Gwyddion shows channel ``n``: palette, and a signed channel's range."""
+    container[f'/{n}/base/palette'] = SIGNED_PALETTE if channel.signed else HEIGHT_PALETTE
+    if not channel.signed:
+        return
+    finite = values[np.isfinite(values)]
+    peak = float(np.max(np.abs(finite))) if finite.size else 0.0
+    if peak > 0.0:
+        container[f'/{n}/base/range-type'] = _RANGE_FIXED
+        container[f'/{n}/base/min'] = -peak
+        container[f'/{n}/base/max'] = peak
 
 
 def write_gwy(path: str, channels: Sequence[Channel], *, xreal: float, yreal: float,
               xoff: float = 0.0, yoff: float = 0.0,
               meta: Optional[Dict[str, str]] = None) -> None:
-    """Write ``channels`` (all one shape) as a Gwyddion ``.gwy`` file; refuse to overwrite."""
+    """Write ``channels`` (all one shape) as a Gwyddion ``.gwy`` file; refuse to overwrite.
+
+    ``xreal``/``yreal`` (m) are the fields' size, ``xoff``/``yoff`` (m) the position of
+    their top-left corner (on the sample, for a scan).
+    """
     from gwyfile.objects import GwyContainer, GwyDataField
     if os.path.exists(path):
         raise ScanError(f'{path} exists; refusing to overwrite it')
@@ -73,6 +112,8 @@ def write_gwy(path: str, channels: Sequence[Channel], *, xreal: float, yreal: fl
         raise ScanError('a .gwy file needs at least one channel')
     shape = channels[0].values.shape
     container = GwyContainer()
+    square = len(shape) == 2 and min(shape) > 0 and math.isclose(
+        xreal / shape[1], yreal / shape[0], rel_tol=1e-9)
     for n, channel in enumerate(channels):
         values = np.ascontiguousarray(channel.values, dtype=np.float64)
         if values.shape != shape or values.ndim != 2:
@@ -81,6 +122,9 @@ def write_gwy(path: str, channels: Sequence[Channel], *, xreal: float, yreal: fl
                                                xoff=float(xoff), yoff=float(yoff),
                                                si_unit_xy='m', si_unit_z=channel.unit)
         container[f'/{n}/data/title'] = channel.title
+        if not square:
+            container[f'/{n}/data/realsquare'] = True
+        _display(container, n, channel, values)
         if channel.mask is not None:
             mask = np.ascontiguousarray(channel.mask, dtype=np.float64)
             if mask.shape != shape:
@@ -90,7 +134,8 @@ def write_gwy(path: str, channels: Sequence[Channel], *, xreal: float, yreal: fl
                                                    yreal=float(yreal), xoff=float(xoff),
                                                    yoff=float(yoff), si_unit_xy='m',
                                                    si_unit_z='')
-        container[f'/{n}/base/palette'] = 'Gwyddion.net'
+            for part, level in zip(('red', 'green', 'blue', 'alpha'), MASK_COLOUR):
+                container[f'/{n}/mask/{part}'] = level
         if meta:
             container[f'/{n}/meta'] = GwyContainer({k: str(v) for k, v in meta.items()})
     container['/0/data/visible'] = True

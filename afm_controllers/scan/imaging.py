@@ -87,6 +87,7 @@ class ScanImages:
     deflection_retrace: Optional[np.ndarray] = None
     free_trace: Optional[np.ndarray] = None
     free_retrace: Optional[np.ndarray] = None
+    offset: Tuple[float, float] = (0.0, 0.0)
 
     @property
     def z_loop(self) -> bool:
@@ -98,6 +99,16 @@ class ScanImages:
         """Return the imaged area ``(x, y)`` (m): the lines done, at full width."""
         dx, dy = self.raster.pixel_size
         return self.raster.size_x, self.lines_done * dy
+
+    @property
+    def origin(self) -> Tuple[float, float]:
+        """Return where the image's top-left corner lies on the sample ``(x, y)`` (m).
+
+        Row 0 (the first line) is at the top, as Gwyddion draws it: the corner is the
+        scan's centre on the sample (``offset``) less half the scan's size.
+        """
+        return (self.offset[0] - 0.5 * self.raster.size_x,
+                self.offset[1] - 0.5 * self.raster.size_y)
 
     def lost_contact(self, trace: bool = True) -> Optional[np.ndarray]:
         """Return the mask of pixels the tip was free for half their readings or more."""
@@ -122,13 +133,15 @@ class ScanImages:
                                mask=self.lost_contact(False)),
                        Channel('Height, z sensor (trace)', self.height_sensor_trace),
                        Channel('Height, z sensor (retrace)', self.height_sensor_retrace),
-                       Channel('Deflection error (trace)', self.deflection_trace),
-                       Channel('Deflection error (retrace)', self.deflection_retrace)]
+                       Channel('Deflection error (trace)', self.deflection_trace,
+                               signed=True),
+                       Channel('Deflection error (retrace)', self.deflection_retrace,
+                               signed=True)]
         return heights + [
-                Channel('X error (trace)', self.x_error_trace),
-                Channel('X error (retrace)', self.x_error_retrace),
-                Channel('Y error (trace)', self.y_error_trace),
-                Channel('Y error (retrace)', self.y_error_retrace),
+                Channel('X error (trace)', self.x_error_trace, signed=True),
+                Channel('X error (retrace)', self.x_error_retrace, signed=True),
+                Channel('Y error (trace)', self.y_error_trace, signed=True),
+                Channel('Y error (retrace)', self.y_error_retrace, signed=True),
                 Channel('Height (sample, undistorted)', self.truth)]
 
 
@@ -253,4 +266,5 @@ class ImageAccumulator:
         fine = self.sample.render(self.offset[0] + xs, self.offset[1] + yc[:lines_done])
         truth = fine.reshape(lines_done, r.pixels, _SUBSAMPLES).mean(axis=2)
         return ScanImages(raster=r, truth=truth, empty_pixels=empty,
-                          off_sample_steps=self.off_sample_steps, lines_done=lines_done, **out)
+                          off_sample_steps=self.off_sample_steps, lines_done=lines_done,
+                          offset=self.offset, **out)

@@ -97,8 +97,9 @@ def write_outputs(path: str, images: ScanImages, metrics: Dict[str, Any], *,
     """
     r = images.raster
     xreal, yreal = images.size
+    xoff, yoff = images.origin
     write_gwy(os.path.join(path, 'scan.gwy'), images.channels(), xreal=xreal, yreal=yreal,
-              meta=meta)
+              xoff=xoff, yoff=yoff, meta=meta)
     panels = {'trace.png': [('Height (trace)', images.height_trace),
                             ('Height (sample, undistorted)', images.truth)],
               'retrace.png': [('Height (retrace)', images.height_retrace),
