@@ -22,6 +22,8 @@ AFM_SCAN = str(Path(sys.executable).with_name('afm-scan'))
 #: 4 lines of 32 pixels over 10 um at 20 lines/s: 4,000 steps per axis.
 SMALL = ['--lines', '4', '--pixels', '32', '--line-rate', '20', '--size', '10e-6',
          '--set', 'scan.lead_in=0.2']
+#: A sphere of 50 nm on a 20 degree cone.
+TIP = ['--set', 'tip.radius=50e-9', '--set', 'tip.half_angle=0.35']
 
 
 def offline(tmp_path, *args):
@@ -95,7 +97,8 @@ def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tm
     bag, out = tmp_path / 'bag', tmp_path / 'out'
     # Two lines: each step is a round trip through twelve processes.
     small = [v if v != '4' else '2' for v in SMALL]
-    args = ['--z-loop', '--controller', controller, *small]
+    # A tip's shape too: the scanner feeds the tube, point by point, what its apex touches.
+    args = ['--z-loop', '--controller', controller, *small, *TIP]
     run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), *args)
     assert run.finish(timeout=400) == 0, run.output
     assert run.orphans() == [], run.output
@@ -125,7 +128,7 @@ def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tm
 def test_the_composed_scan_graph_equals_the_offline_engine_z_loop_and_all(tmp_path):
     bag, out = tmp_path / 'bag', tmp_path / 'out'
     small = [v if v != '4' else '2' for v in SMALL]
-    args = ['--z-loop', '--controller', 'pi', *small]
+    args = ['--z-loop', '--controller', 'pi', *small, *TIP]
     run = Script('launch_scan.sh', '--composed', '--bag', str(bag), '--output', str(out),
                  *args)
     assert run.finish(timeout=400) == 0, run.output

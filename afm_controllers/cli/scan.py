@@ -78,10 +78,12 @@ def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
 
 
 def _meta(setup: Any, args: argparse.Namespace, loops: Dict[str, str]) -> Dict[str, str]:
+    from afm_controllers.scan.tip import tip_from
     r = setup.raster
     ox, oy = setup.offset
     lever = {'Cantilever': setup.cantilever().describe()} if setup.z_loop else {}
     return {**lever, 'Sample': setup.sample.describe(),
+            'Tip': tip_from(setup.scanner).describe(),
             'Scan': f'{r.size_x * 1e6:g} x {r.size_y * 1e6:g} um at ({ox * 1e6:g}, '
                     f'{oy * 1e6:g}) um on the sample',
             'Raster': f'{r.pixels} px x {r.lines} lines, {r.line_rate:g} lines/s, '

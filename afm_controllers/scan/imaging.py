@@ -17,7 +17,11 @@ Each pixel is the mean of the readings placed in it, trace (``phi < 1/2``, x mov
 forward) and retrace apart; a pixel that no reading fell in takes the linear
 interpolation of its row's neighbours (then of its column's).  The undistorted image,
 which every metric is measured against, is formed the same way from 16 readings spread
-evenly across each pixel at its row's centre.  The position-error
+evenly across each pixel at its row's centre.  With a tip shape (``tip.*``) the tip reads,
+and the z loop follows, the surface its apex touches (:mod:`afm_controllers.scan.tip`):
+the undistorted image is then that surface as a perfect scanner with this tip images it
+(the metrics measure the scan, not the tip), and ``Height (sample, no tip)`` is the
+sample itself, formed the same way.  The position-error
 images hold the mean of ``believed - true`` position over the same readings.  Readings
 in the overscan and the lead-in are not imaged.
 
@@ -42,6 +46,7 @@ from afm_controllers.errors import ScanError
 from afm_controllers.scan.gwyddion import Channel
 from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.samples import Sample
+from afm_controllers.scan.tip import Tip, tip_surface
 
 __all__ = ['PLACEMENTS', 'Z_QUANTITIES', 'ImageAccumulator', 'ScanImages', 'fill_empty']
 
@@ -88,6 +93,7 @@ class ScanImages:
     free_trace: Optional[np.ndarray] = None
     free_retrace: Optional[np.ndarray] = None
     offset: Tuple[float, float] = (0.0, 0.0)
+    sample_no_tip: Optional[np.ndarray] = None
 
     @property
     def z_loop(self) -> bool:
@@ -142,7 +148,9 @@ class ScanImages:
                 Channel('X error (retrace)', self.x_error_retrace, signed=True),
                 Channel('Y error (trace)', self.y_error_trace, signed=True),
                 Channel('Y error (retrace)', self.y_error_retrace, signed=True),
-                Channel('Height (sample, undistorted)', self.truth)]
+                Channel('Height (sample, undistorted)', self.truth)] + (
+                [] if self.sample_no_tip is None else
+                [Channel('Height (sample, no tip)', self.sample_no_tip)])
 
 
 class ImageAccumulator:
@@ -155,14 +163,22 @@ class ImageAccumulator:
 
     def __init__(self, raster: Raster, sample: Sample, *, offset: Tuple[float, float],
                  placement: str = 'reference', coupling: Tuple[float, float] = (0.0, 0.0),
-                 noise_rms: float = 0.0, seed: int = 1, z_loop: bool = False) -> None:
-        """Set up empty images; ``coupling = (c_yx, c_xy)``, ``offset`` on the sample (m)."""
+                 noise_rms: float = 0.0, seed: int = 1, z_loop: bool = False,
+                 tip: Optional[Tip] = None) -> None:
+        """Set up empty images; ``coupling = (c_yx, c_xy)``, ``offset`` on the sample (m).
+
+        ``tip``: the tip's shape (:mod:`afm_controllers.scan.tip`); the readings, the z
+        loop and the undistorted image follow the surface its apex touches.
+        """
         if placement not in PLACEMENTS:
             raise ScanError(f'image.placement must be one of {", ".join(PLACEMENTS)}, '
                             f'got {placement!r}')
         if not (np.isfinite(noise_rms) and noise_rms >= 0):
             raise ScanError(f'height.noise_rms must be >= 0 m, got {noise_rms!r}')
         self.raster, self.sample = raster, sample
+        self.tip_shape = tip if tip is not None else Tip()
+        # What the apex follows: the sample dilated by the tip (the sample for a point).
+        self.touched = tip_surface(sample, self.tip_shape)
         self.offset = (float(offset[0]), float(offset[1]))
         self.placement = placement
         self.coupling = (float(coupling[0]), float(coupling[1]))
@@ -186,9 +202,9 @@ class ImageAccumulator:
         return self.offset[0] + x_tip, self.offset[1] + y_tip
 
     def surface(self, x_true: np.ndarray, y_true: np.ndarray) -> np.ndarray:
-        """Return the sample's height (m) under the tip: what the z loop follows."""
-        return self.sample.heights(*self.tip(np.asarray(x_true, float),
-                                             np.asarray(y_true, float)))
+        """Return the height (m) the tip's apex rests at: what the z loop follows."""
+        return self.touched.heights(*self.tip(np.asarray(x_true, float),
+                                              np.asarray(y_true, float)))
 
     def add(self, k: np.ndarray, x_ref: np.ndarray, y_ref: np.ndarray, x_meas: np.ndarray,
             y_meas: np.ndarray, x_true: np.ndarray, y_true: np.ndarray,
@@ -206,7 +222,7 @@ class ImageAccumulator:
             raise ScanError(f'steps must be imaged in order: expected step {self.steps}, '
                             f'got {int(k[0])}')
         self.steps += k.size
-        r, s = self.raster, self.sample
+        r, s = self.raster, self.touched
         sx, sy = self.tip(np.asarray(x_true, float), np.asarray(y_true, float))
         line, phi = r.phase(k)
         # Off the sample while imaging (the lead-in starts from rest, wherever that is).
@@ -263,8 +279,13 @@ class ImageAccumulator:
         # readings spread evenly across it in x, at its row's y.
         sub = (np.arange(_SUBSAMPLES) + 0.5) / _SUBSAMPLES - 0.5
         xs = (xc[:, None] + sub[None, :] * r.pixel_size[0]).ravel()
-        fine = self.sample.render(self.offset[0] + xs, self.offset[1] + yc[:lines_done])
-        truth = fine.reshape(lines_done, r.pixels, _SUBSAMPLES).mean(axis=2)
+
+        def perfect(sample: Sample) -> np.ndarray:
+            fine = sample.render(self.offset[0] + xs, self.offset[1] + yc[:lines_done])
+            return fine.reshape(lines_done, r.pixels, _SUBSAMPLES).mean(axis=2)
+        truth = perfect(self.touched)
+        if self.touched is not self.sample:
+            out['sample_no_tip'] = perfect(self.sample)
         return ScanImages(raster=r, truth=truth, empty_pixels=empty,
                           off_sample_steps=self.off_sample_steps, lines_done=lines_done,
                           offset=self.offset, **out)

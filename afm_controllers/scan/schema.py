@@ -23,6 +23,7 @@ from afm_controllers.scan.imaging import PLACEMENTS, ImageAccumulator
 from afm_controllers.scan.raster import Y_MOTIONS, Raster
 from afm_controllers.scan.samples import (SAMPLE_KINDS, LineGrating, PillarGrating, Sample,
                                           Step, rough_surface)
+from afm_controllers.scan.tip import APEXES, tip_from
 from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.io.parameter_file import load_parameter_file
 
@@ -97,6 +98,12 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        low=-1.0, high=1.0),
     _P('coupling.x_to_y', 0.0, 'fraction of the x stage\'s displacement the tip moves in y',
        low=-1.0, high=1.0),
+    _P('tip.radius', 0.0, 'tip apex radius R (0 with tip.half_angle 0: a point tip), m',
+       low=0.0, high=1e-5),
+    _P('tip.half_angle', 0.0, 'tip cone half-angle from its axis (0: no cone; with a '
+       'sphere apex, a sphere on a cylinder), rad', low=0.0, high=1.5),
+    _P('tip.apex', 'sphere', 'tip apex: sphere | parabola (a parabola needs a cone)',
+       choices=APEXES),
     _P('height.noise_rms', 0.1e-9, 'z sensor white noise, RMS, m', low=0.0, high=1e-3),
     _P('height.seed', 7, 'z sensor noise seed', low=0, high=2 ** 31 - 1),
     _P('image.placement', 'reference', 'where a pixel is placed: reference (the commanded '
@@ -185,7 +192,7 @@ def accumulator_from(params: Mapping[str, Any], raster: Raster,
                                       float(params['coupling.x_to_y'])),
                             noise_rms=float(params['height.noise_rms']),
                             seed=int(params['height.seed']),
-                            z_loop=bool(params['scan.z_loop']))
+                            z_loop=bool(params['scan.z_loop']), tip=tip_from(params))
 
 
 def cantilever_from(params: Mapping[str, Any]) -> Cantilever:
