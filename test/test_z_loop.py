@@ -110,7 +110,8 @@ def test_a_profile_without_steps_gives_no_step_figures():
     rng = np.random.default_rng(0)
     truth = np.zeros((5, 50))
     m = z_metrics(truth + 1e-10 * rng.standard_normal(truth.shape), truth, PX)
-    assert all(np.isnan(v) for v in m.values())
+    assert all(np.isnan(v) for k, v in m.items() if k != 'step_reason')
+    assert m['step_reason'] == 'the sample has no plateaus: no steps to measure'
 
 
 # -- the loop ------------------------------------------------------------------------------

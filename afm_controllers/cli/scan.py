@@ -228,8 +228,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if run.images.z_loop:
         print(_z_line(metrics), file=sys.stderr if metrics.get('free_intervals') else sys.stdout)
     print(f'afm-scan: {done} of {setup.raster.lines} lines in {wall:.1f} s; '
-          f'x features {_nm(metrics.get("x_feature_error_max_m"))} max from the truth, '
-          f'trace-retrace {_nm(metrics.get("trace_retrace_offset_m"))}, height RMS error '
+          f'{_features_text(metrics)}, height RMS error '
           f'{_nm(metrics.get("height_rms_error_m"))}; wrote {args.output}')
     # A recording holds what it holds: only a scan this command ran can be interrupted.
     if args.record:
@@ -298,8 +297,11 @@ def _write_graph_file(path: str, text: str, *, force: bool) -> None:
 
 def _z_line(metrics: Dict[str, Any]) -> str:
     """Return the z loop's summary: step height, edges and the contact lost, said plainly."""
-    line = (f'afm-scan: z loop: step height {_nm(metrics.get("step_height_m"))} '
-            f'({_pct(metrics.get("step_height_error_pct"))} from the sample), edges '
+    reason = metrics.get('step_reason')
+    step = (f'step height not measured ({reason})' if reason else
+            f'step height {_nm(metrics.get("step_height_m"))} '
+            f'({_pct(metrics.get("step_height_error_pct"))} from the sample)')
+    line = (f'afm-scan: z loop: {step}, edges '
             f'{_nm(metrics.get("edge_width_up_m"))} up / '
             f'{_nm(metrics.get("edge_width_down_m"))} down (10-90%)')
     intervals = int(metrics.get('free_intervals') or 0)
@@ -312,6 +314,21 @@ def _z_line(metrics: Dict[str, Any]) -> str:
 
 def _pct(value: Any) -> str:
     return f'{value:+.2f} %' if isinstance(value, float) and np.isfinite(value) else '-'
+
+
+def _features_text(metrics: Dict[str, Any]) -> str:
+    """Return the summary's feature and trace-retrace figures, or why they are not measured."""
+    if metrics.get('x_features_reliable'):
+        row = metrics.get('x_feature_error_max_row')
+        features = (f'x features {_nm(metrics.get("x_feature_error_p95_m"))} from the truth '
+                    f'(95th percentile; max {_nm(metrics.get("x_feature_error_max_m"))}, row '
+                    f'{int(row) if isinstance(row, float) and np.isfinite(row) else "-"})')
+    else:
+        features = f'x features not measured ({metrics.get("x_features_reason") or "-"})'
+    reason = metrics.get('trace_retrace_reason')
+    offset = (f'trace-retrace not measured ({reason})' if reason else
+              f'trace-retrace {_nm(metrics.get("trace_retrace_offset_m"))}')
+    return f'{features}, {offset}'
 
 
 def _nm(value: Any) -> str:

@@ -27,7 +27,8 @@ CASES: Tuple[Tuple[str, str, str], ...] = (
     ('PI, linear filter', 'pi', 'linear'),
     ('H-infinity, model inverse', 'hinf', 'model'),
 )
-_COLUMNS = (('x_feature_error_max_m', 'x features, max error'),
+_COLUMNS = (('x_feature_error_p95_m', 'x features, error (95th percentile)'),
+            ('x_feature_error_max_m', 'x features, max error'),
             ('trace_retrace_offset_m', 'trace-retrace'),
             ('x_pitch_error_pct', 'x pitch error'),
             ('x_nonlinearity_m', 'x non-linearity'),
@@ -101,7 +102,7 @@ def _figure(path: str, results: Dict[Tuple[int, float], Tuple[Any, Dict[str, Any
         ax.imshow(im.height_trace * 1e9, extent=(0, width * 1e6, length * 1e6, 0),
                   cmap='afmhot', interpolation='nearest', vmin=-10, vmax=110)
         ax.set_title(f'{CASES[i][0]}, {rate:g} lines/s\n'
-                     f'features {_fmt("m", m["x_feature_error_max_m"])}, trace-retrace '
+                     f'features {_fmt("m", m["x_feature_error_p95_m"])}, trace-retrace '
                      f'{_fmt("m", m["trace_retrace_offset_m"])}', fontsize=9)
         ax.set_xlabel('x (um)')
         ax.set_ylabel('y (um)')

@@ -399,8 +399,11 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
     from afm_controllers.scan.image_metrics import image_metrics
     im = run.images
     pitch = getattr(setup.sample, 'pitch', None)
+    errors = {'x_trace': im.x_error_trace, 'x_retrace': im.x_error_retrace,
+              'y_trace': im.y_error_trace, 'y_retrace': im.y_error_retrace}
     out: Dict[str, Any] = image_metrics(im.height_trace, im.height_retrace, im.truth,
-                                        setup.raster.pixel_size, sample_pitch=pitch)
+                                        setup.raster.pixel_size, sample_pitch=pitch,
+                                        errors=errors, seen=setup.accumulator().seen(im))
     for axis in ('x', 'y'):
         both = np.concatenate([getattr(im, f'{axis}_error_trace').ravel(),
                                getattr(im, f'{axis}_error_retrace').ravel()])
@@ -412,10 +415,14 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
     # A recorded run that something changed is not the offline engine's run.
     out['touched'] = run.touched
     out['interventions'] = list(run.interventions)
-    # Edges are matched to their nearest neighbour: beyond half a pitch of error a
-    # periodic sample's features are matched to the wrong ones.
-    worst = max(out['x_position_error_max_m'], out['y_position_error_max_m'])
-    out['features_reliable'] = bool(pitch is None or worst < 0.4 * pitch)
+    # Registered on the truth, each direction says whether its figures could be measured;
+    # a direction without features (y of a line grating) does not count against them.
+    measured = [a for a in ('x', 'y') if out[f'{a}_features_in_view'] > 0]
+    reasons = [f'{a}: {out[f"{a}_features_reason"]}' for a in ('x', 'y')
+               if out[f'{a}_features_reason'] and (a in measured or not measured)]
+    out['features_reliable'] = bool(measured) and all(out[f'{a}_features_reliable']
+                                                      for a in measured)
+    out['features_reason'] = '' if out['features_reliable'] else '; '.join(reasons)
     if im.z_loop:
         from afm_controllers.scan.z_metrics import z_metrics
         dx = setup.raster.pixel_size[0]

@@ -289,3 +289,28 @@ class ImageAccumulator:
         return ScanImages(raster=r, truth=truth, empty_pixels=empty,
                           off_sample_steps=self.off_sample_steps, lines_done=lines_done,
                           offset=self.offset, **out)
+
+    def seen(self, images: ScanImages) -> Tuple[np.ndarray, np.ndarray]:
+        """Return the undistorted image at the tip's true ``y``, and at its true ``x``.
+
+        Each pixel as :meth:`images` forms the undistorted one, but with the tip's mean
+        position error of the trace taken off across the line: ``(x_j, y_i - e_y)``
+        for the rows, ``(x_j - e_x, y_i)`` for the columns.  A row that differs from the
+        undistorted image's was read on other features than it shows (the slow axis by a
+        pillar's side); the metrics do not register it (:mod:`.image_metrics`).
+        """
+        r = self.raster
+        lines = images.lines_done
+        xc, yc = r.pixel_centres()
+        sub = ((np.arange(_SUBSAMPLES) + 0.5) / _SUBSAMPLES - 0.5) * r.pixel_size[0]
+        shape = (lines, r.pixels, _SUBSAMPLES)
+        x = np.broadcast_to(xc[None, :, None] + sub[None, None, :], shape)
+        y = np.broadcast_to(yc[:lines, None, None], shape)
+
+        def render(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+            px = self.offset[0] + x - dx[..., None]
+            py = self.offset[1] + y - dy[..., None]
+            return self.touched.heights(px, py).mean(axis=2)
+        zero = np.zeros((lines, r.pixels))
+        return (render(zero, np.nan_to_num(images.y_error_trace)),
+                render(np.nan_to_num(images.x_error_trace), zero))

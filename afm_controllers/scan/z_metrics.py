@@ -25,15 +25,20 @@ plateau of ``T``, at least 2) from every step of its row.
   after it (each pixel's fraction of readings out of contact) times the pixel size;
   the longest and the mean.  Under one pixel the image does not show it.
 
-A profile without steps (a rough sample) gives NaN for the step figures.
+A sample without plateaus (:func:`~afm_controllers.scan.image_metrics.has_plateaus`: a
+rough surface, whose mid-level crossings are not steps) gives NaN for the step figures,
+and so does an image none of whose lines steps as often as the sample's; ``step_reason``
+says which ('' when measured).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
+
+from afm_controllers.scan.image_metrics import has_plateaus
 
 __all__ = ['step_edges', 'crossing', 'z_metrics']
 
@@ -137,7 +142,7 @@ def _levels(image: np.ndarray, found: List[Tuple[int, int, bool]], rows: List[in
 
 
 def z_metrics(height: np.ndarray, truth: np.ndarray, pixel: float,
-              free: Optional[np.ndarray] = None) -> Dict[str, float]:
+              free: Optional[np.ndarray] = None) -> Dict[str, Any]:
     """Return the step figures of the trace ``height`` against ``truth`` (see the module).
 
     ``pixel`` is the x pixel size (m); ``free`` the fraction of each pixel's readings
@@ -145,12 +150,18 @@ def z_metrics(height: np.ndarray, truth: np.ndarray, pixel: float,
     """
     h = np.asarray(height, dtype=float)
     t = np.asarray(truth, dtype=float)
-    out = dict.fromkeys(('step_height_m', 'step_height_true_m', 'step_height_error_m',
-                         'step_height_error_pct', 'edge_width_up_m', 'edge_width_down_m',
-                         'overshoot_pct', 'parachuting_max_m', 'parachuting_max_px',
-                         'parachuting_mean_m'), NAN)
+    out: Dict[str, Any] = dict.fromkeys((
+        'step_height_m', 'step_height_true_m', 'step_height_error_m', 'step_height_error_pct',
+        'edge_width_up_m', 'edge_width_down_m', 'overshoot_pct', 'parachuting_max_m',
+        'parachuting_max_px', 'parachuting_mean_m'), NAN)
+    out['step_reason'] = ''
+    if not has_plateaus(t):
+        # Mid-level crossings of a rough surface are not steps: no height to give.
+        out['step_reason'] = 'the sample has no plateaus: no steps to measure'
+        return out
     true_found, _, _ = step_edges(t)
     if not true_found:
+        out['step_reason'] = 'the sample has no steps in the image'
         return out
     cols = t.shape[1]
     guard = _guard(true_found, cols)
@@ -164,10 +175,12 @@ def z_metrics(height: np.ndarray, truth: np.ndarray, pixel: float,
     rows = sorted(r for r, steps in true_rows.items() if len(image_rows.get(r, ())) ==
                   len(steps))
     if not rows:
+        out['step_reason'] = 'no line of the image steps as often as the sample\'s'
         return out
     a, b = _levels(h, [e for e in found if e[0] in rows], rows, guard)
     t_low, t_high = _levels(t, true_found, rows, guard)
     if not (math.isfinite(a) and math.isfinite(t_low)):
+        out['step_reason'] = 'the measured lines hold no plateau on one side of the steps'
         return out
     true_step, step = t_high - t_low, b - a
     out.update(step_height_m=step, step_height_true_m=true_step,

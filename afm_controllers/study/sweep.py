@@ -63,7 +63,8 @@ class SweepError(ControllerError):
 METRICS = ('rms_error_m', 'max_error_m', 'saturated_s', 'stable_gain_low', 'stable_gain_high',
            'phase_margin_deg', 'disk_margin', 'performance')
 #: Columns of a scan study's rows (afm-scan's metrics.json names).
-SCAN_METRICS = ('x_feature_error_max_m', 'x_feature_error_rms_m', 'trace_retrace_offset_m',
+SCAN_METRICS = ('x_feature_error_p95_m', 'x_feature_error_max_m', 'x_feature_error_rms_m',
+                'trace_retrace_offset_m',
                 'x_pitch_error_pct', 'x_nonlinearity_m', 'x_position_error_rms_m',
                 'y_position_error_rms_m', 'height_rms_error_m', 'features_reliable',
                 'step_height_error_m', 'step_height_error_pct', 'edge_width_up_m',
@@ -71,7 +72,7 @@ SCAN_METRICS = ('x_feature_error_max_m', 'x_feature_error_rms_m', 'trace_retrace
                 'overshoot_pct', 'parachuting_max_m', 'free_intervals')
 #: The two figures a report plots and the third it tabulates, per kind of study.
 HEADLINES = {'loop': ('rms_error_m', 'max_error_m', 'saturated_s'),
-             'scan': ('x_position_error_rms_m', 'x_feature_error_max_m',
+             'scan': ('x_position_error_rms_m', 'x_feature_error_p95_m',
                       'trace_retrace_offset_m'),
              'z_scan': ('parachuting_max_m', 'edge_width_down_m', 'step_height_error_m')}
 DISTRIBUTIONS = ('normal', 'lognormal', 'uniform', 'randint')

@@ -22,6 +22,7 @@ __all__ = ['write_report']
 _LABELS = {'rms_error_m': 'RMS error (um)', 'max_error_m': 'max error (um)',
            'saturated_s': 'saturated (s)', 'x_position_error_rms_m': 'x position error RMS (um)',
            'x_feature_error_max_m': 'x features, max error (um)',
+           'x_feature_error_p95_m': 'x features, 95th percentile error (um)',
            'trace_retrace_offset_m': 'trace-retrace offset (um)',
            'parachuting_max_m': 'parachuting, longest (um)',
            'edge_width_down_m': 'edge width down, 10-90% (um)',
