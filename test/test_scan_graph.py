@@ -22,8 +22,10 @@ AFM_SCAN = str(Path(sys.executable).with_name('afm-scan'))
 #: 4 lines of 32 pixels over 10 um at 20 lines/s: 4,000 steps per axis.
 SMALL = ['--lines', '4', '--pixels', '32', '--line-rate', '20', '--size', '10e-6',
          '--set', 'scan.lead_in=0.2']
-#: A sphere of 50 nm on a 20 degree cone.
-TIP = ['--set', 'tip.radius=50e-9', '--set', 'tip.half_angle=0.35']
+#: A sphere of 50 nm on a 20 degree cone, drifting steadily and at random, a tilted sample.
+TIP = ['--set', 'tip.radius=50e-9', '--set', 'tip.half_angle=0.35', '--set', 'drift.x=50e-9',
+       '--set', 'drift.z=20e-9', '--set', 'drift.walk=5e-9', '--set', 'drift.walk_z=2e-9',
+       '--set', 'tilt.x=2e-3', '--set', 'tilt.y=-1e-3']
 
 
 def offline(tmp_path, *args):
@@ -97,7 +99,8 @@ def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tm
     bag, out = tmp_path / 'bag', tmp_path / 'out'
     # Two lines: each step is a round trip through twelve processes.
     small = [v if v != '4' else '2' for v in SMALL]
-    # A tip's shape too: the scanner feeds the tube, point by point, what its apex touches.
+    # A tip's shape, drift and tilt too: the scanner feeds the tube, point by point, the
+    # height its apex touches at that step.
     args = ['--z-loop', '--controller', controller, *small, *TIP]
     run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), *args)
     assert run.finish(timeout=400) == 0, run.output

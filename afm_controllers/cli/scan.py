@@ -78,12 +78,16 @@ def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
 
 
 def _meta(setup: Any, args: argparse.Namespace, loops: Dict[str, str]) -> Dict[str, str]:
+    from afm_controllers.scan.drift import drift_from, tilt_from
     from afm_controllers.scan.tip import tip_from
     r = setup.raster
+    tilt = tilt_from(setup.scanner)
     ox, oy = setup.offset
     lever = {'Cantilever': setup.cantilever().describe()} if setup.z_loop else {}
     return {**lever, 'Sample': setup.sample.describe(),
             'Tip': tip_from(setup.scanner).describe(),
+            'Drift': drift_from(setup.scanner, r.duration).describe(),
+            'Tilt': f'{tilt[0]:g} along x, {tilt[1]:g} along y (m/m)',
             'Scan': f'{r.size_x * 1e6:g} x {r.size_y * 1e6:g} um at ({ox * 1e6:g}, '
                     f'{oy * 1e6:g}) um on the sample',
             'Raster': f'{r.pixels} px x {r.lines} lines, {r.line_rate:g} lines/s, '

@@ -258,7 +258,8 @@ class ScannerNode(Node):
             if isnan(x.displacement[k]) or isnan(y.displacement[k]) or \
                     isnan(tube.displacement[k]):
                 return
-            h = float(self.images.surface(x.displacement[k:k + 1], y.displacement[k:k + 1])[0])
+            h = float(self.images.surface(x.displacement[k:k + 1], y.displacement[k:k + 1],
+                                          np.array([k]))[0])
             tube.in_contact, bent = contact_step(h - (tube.displacement[k] + lever.approach),
                                                  tube.in_contact, lever.pull_off)
             tube.reading[k] = bent + lever.noise_rms * float(self._lever_rng.standard_normal())

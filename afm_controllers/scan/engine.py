@@ -367,7 +367,8 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
             k = k_all[start:end]
             z_values = None
             if z is not None:
-                z_run = z.run(acc.surface(out['x']['displacement'], out['y']['displacement']))
+                z_run = z.run(acc.surface(out['x']['displacement'], out['y']['displacement'],
+                                          k_all[start:end]))
                 z_values = z.images_of(z_run)
                 clamped[Z_AXIS] += int(np.count_nonzero(z_run['clamped']))
                 counts.add(z_run['free'], r.phase(k)[0] >= 0)
@@ -401,9 +402,10 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
     pitch = getattr(setup.sample, 'pitch', None)
     errors = {'x_trace': im.x_error_trace, 'x_retrace': im.x_error_retrace,
               'y_trace': im.y_error_trace, 'y_retrace': im.y_error_retrace}
+    seen = setup.accumulator().seen(im)
     out: Dict[str, Any] = image_metrics(im.height_trace, im.height_retrace, im.truth,
                                         setup.raster.pixel_size, sample_pitch=pitch,
-                                        errors=errors, seen=setup.accumulator().seen(im))
+                                        errors=errors, seen=seen)
     for axis in ('x', 'y'):
         both = np.concatenate([getattr(im, f'{axis}_error_trace').ravel(),
                                getattr(im, f'{axis}_error_retrace').ravel()])
@@ -424,12 +426,19 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
                                                       for a in measured)
     out['features_reason'] = '' if out['features_reliable'] else '; '.join(reasons)
     if im.z_loop:
+        from afm_controllers.scan.image_metrics import align_rows, truth_plane
         from afm_controllers.scan.z_metrics import z_metrics
         dx = setup.raster.pixel_size[0]
-        out.update(z_metrics(im.height_trace, im.truth, dx, im.free_trace))
+        # Levelled as the lateral figures are: the tilt off, each line aligned.
+        plane = truth_plane(im.truth)
+        truth = im.truth - plane
+
+        def level(image: np.ndarray) -> np.ndarray:
+            return align_rows(image - plane, seen[2] - plane)
+        out.update(z_metrics(level(im.height_trace), truth, dx, im.free_trace))
         # The z sensor's image: what a closed-loop instrument shows of the same steps.
         assert im.height_sensor_trace is not None
-        sensor = z_metrics(im.height_sensor_trace, im.truth, dx)
+        sensor = z_metrics(level(im.height_sensor_trace), truth, dx)
         out['z_sensor_step_height_m'] = sensor['step_height_m']
         out['z_sensor_step_height_error_pct'] = sensor['step_height_error_pct']
         out['z_clamped_steps'] = run.clamped_steps.get(Z_AXIS, 0)

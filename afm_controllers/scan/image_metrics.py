@@ -39,7 +39,13 @@ without plateaus, such as a rough surface).
   retrace's edge minus the trace's (signed); on a sample without plateaus, the peak of
   the rows' mean cross-correlation searched within 4 pixels of the offset the error
   images predict (NaN, with a reason, when it sits at that window's edge);
-* **height RMS error** (m): the RMS of the trace image minus the undistorted image.
+* **height RMS error** (m): the RMS of the trace image minus the undistorted image
+  (``_rows_aligned_m``: after the alignment below, what a height drift leaves).
+
+Every figure is measured levelled (``levelled`` says how): the sample's tilt (the
+undistorted image's plane, :func:`truth_plane`) off every image, then, with ``seen``,
+each line of the trace and retrace moved by its median difference to the heights the tip
+really passed over (a height drift during the frame; Gwyddion's "align rows").
 
 Without the error images (``errors=None``) the tip is taken to be where it was believed
 to be: edges pair with their nearest feature, right only for errors under 0.3 spacing.
@@ -54,7 +60,7 @@ from typing import Any, Dict, List, Mapping, Optional, Tuple
 import numpy as np
 
 __all__ = ['edges', 'mid_level', 'fft_pitch', 'has_plateaus', 'register', 'Registration',
-           'image_metrics']
+           'truth_plane', 'align_rows', 'image_metrics']
 
 NAN = float('nan')
 
@@ -102,6 +108,41 @@ MIN_REGISTERED = 0.8
 MIN_FEATURES = 3
 #: A sample has plateaus when this fraction of its undistorted pixels lie at its levels.
 PLATEAU_FRACTION = 0.6
+
+
+def truth_plane(truth: np.ndarray) -> np.ndarray:
+    """Return the plane ``a + b i + c j`` (m) the undistorted image is tilted by.
+
+    Fitted with the plateaus' step as a term of its own (``+ h [upper]``, the upper
+    pixels re-chosen from the residual twice): a least-squares plane through a grating
+    would tilt toward wherever more of its pillars happen to lie in the field; this one
+    is the sample's tilt alone, and zero for an untilted grating.
+    """
+    rows, cols = truth.shape
+    j, i = np.mgrid[0:rows, 0:cols]
+    good = np.isfinite(truth)
+    base = [np.ones(good.sum()), i[good].astype(float), j[good].astype(float)]
+    values = truth[good]
+    coef, *_ = np.linalg.lstsq(np.column_stack(base), values, rcond=None)
+    for _ in range(3):
+        residual = values - np.column_stack(base) @ coef[:3]
+        low, high = np.percentile(residual, [5.0, 95.0])
+        upper = (residual > 0.5 * (low + high)).astype(float)
+        columns = base + ([upper] if 0 < upper.sum() < upper.size else [])
+        coef, *_ = np.linalg.lstsq(np.column_stack(columns), values, rcond=None)
+    a, b, c = coef[:3]
+    return a + b * i + c * j
+
+
+def align_rows(image: np.ndarray, expected: np.ndarray) -> np.ndarray:
+    """Return ``image`` with each row moved by its median difference to ``expected``'s.
+
+    Gwyddion's "align rows", against the heights the tip really passed over
+    (``expected``: the undistorted image at the tip's true positions): a height drift
+    during the frame moves a whole line, and what is left is the z loop's own error.
+    """
+    with np.errstate(invalid='ignore'):
+        return image - np.nanmedian(image - expected, axis=1, keepdims=True)
 
 
 def has_plateaus(truth: np.ndarray) -> bool:
@@ -390,16 +431,16 @@ def image_metrics(trace: np.ndarray, retrace: np.ndarray, truth: np.ndarray,
                   sample_pitch: Optional[float] = None,
                   y_features: bool = True,
                   errors: Optional[Mapping[str, np.ndarray]] = None,
-                  seen: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> Dict[str, Any]:
+                  seen: Optional[Tuple[np.ndarray, ...]] = None) -> Dict[str, Any]:
     """Return the metrics of the module docstring (SI units; ``_pct`` in percent).
 
     ``pixel = (dx, dy)``; ``sample_pitch`` the grating's pitch when known (else the
     undistorted image's FFT pitch); ``y_features=False`` skips the y direction;
     ``errors`` the position-error images ``x_trace``, ``x_retrace``, ``y_trace``,
     ``y_retrace`` (believed minus true, m) the edges are registered with; ``seen`` the
-    undistorted image at the tip's true ``y`` and at its true ``x``
-    (:meth:`~afm_controllers.scan.imaging.ImageAccumulator.seen`), which picks the lines
-    to measure.  Besides the
+    undistorted image at the tip's true ``y``, at its true ``x`` and at both
+    (:meth:`~afm_controllers.scan.imaging.ImageAccumulator.seen`), which pick the lines
+    to measure and align each line's height.  Besides the
     figures: ``x_features_reliable`` and ``x_features_reason`` ('' when measured), the
     same for ``y``, and ``trace_retrace_reason``.
 
@@ -413,10 +454,21 @@ def image_metrics(trace: np.ndarray, retrace: np.ndarray, truth: np.ndarray,
     (1, 0.0)
     """
     e = dict(errors or {})
+    raw_trace, raw_retrace = trace, retrace
+    # Levelled as a user levels before measuring: the sample's tilt (the undistorted
+    # image's plane) off every image, then each line aligned to the undistorted one.
+    plane = truth_plane(truth)
+    truth = truth - plane
+    trace, retrace = trace - plane, retrace - plane
+    levelled = 'the undistorted image\'s tilt'
+    if seen is not None:
+        expected = seen[2] - plane
+        trace, retrace = align_rows(trace, expected), align_rows(retrace, expected)
+        levelled += ', each line aligned to the heights the tip passed over'
     plateaus = has_plateaus(truth)
-    out: Dict[str, Any] = {}
+    out: Dict[str, Any] = {'levelled': levelled}
     truth_pitch_x = sample_pitch or fft_pitch(truth, pixel[0])
-    rows, columns = seen if seen is not None else (None, None)
+    rows, columns = (seen[0] - plane, seen[1] - plane) if seen is not None else (None, None)
     x = _direction(trace, truth, pixel[0], truth_pitch_x, e.get('x_trace'), e.get('y_trace'),
                    pixel[1], plateaus, rows)
     x['feature_error_max_row'] = x.pop('feature_error_max_line')
@@ -433,6 +485,8 @@ def image_metrics(trace: np.ndarray, retrace: np.ndarray, truth: np.ndarray,
     out['trace_retrace_offset_m'], out['trace_retrace_reason'] = trace_retrace_offset(
         trace, retrace, truth, pixel[0], errors=(e.get('x_trace'), e.get('x_retrace')),
         across=e.get('y_trace'), across_pixel=pixel[1], seen=rows)
-    out['height_rms_error_m'] = float(np.sqrt(np.nanmean((trace - truth) ** 2)))
-    out['height_rms_error_retrace_m'] = float(np.sqrt(np.nanmean((retrace - truth) ** 2)))
+    out['height_rms_error_m'] = float(np.sqrt(np.nanmean((raw_trace - plane - truth) ** 2)))
+    out['height_rms_error_rows_aligned_m'] = float(np.sqrt(np.nanmean((trace - truth) ** 2)))
+    out['height_rms_error_retrace_m'] = float(np.sqrt(np.nanmean(
+        (raw_retrace - plane - truth) ** 2)))
     return out

@@ -43,6 +43,7 @@ from typing import Dict, List, Mapping, Optional, Tuple
 import numpy as np
 
 from afm_controllers.errors import ScanError
+from afm_controllers.scan.drift import Drift
 from afm_controllers.scan.gwyddion import Channel
 from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.samples import Sample
@@ -164,11 +165,14 @@ class ImageAccumulator:
     def __init__(self, raster: Raster, sample: Sample, *, offset: Tuple[float, float],
                  placement: str = 'reference', coupling: Tuple[float, float] = (0.0, 0.0),
                  noise_rms: float = 0.0, seed: int = 1, z_loop: bool = False,
-                 tip: Optional[Tip] = None) -> None:
+                 tip: Optional[Tip] = None, drift: Optional[Drift] = None,
+                 tilt: Tuple[float, float] = (0.0, 0.0)) -> None:
         """Set up empty images; ``coupling = (c_yx, c_xy)``, ``offset`` on the sample (m).
 
         ``tip``: the tip's shape (:mod:`afm_controllers.scan.tip`); the readings, the z
-        loop and the undistorted image follow the surface its apex touches.
+        loop and the undistorted image follow the surface its apex touches.  ``drift``
+        moves the tip over the sample and the surface under it with time, ``tilt``
+        (m/m) slants the sample (:mod:`afm_controllers.scan.drift`).
         """
         if placement not in PLACEMENTS:
             raise ScanError(f'image.placement must be one of {", ".join(PLACEMENTS)}, '
@@ -179,6 +183,11 @@ class ImageAccumulator:
         self.tip_shape = tip if tip is not None else Tip()
         # What the apex follows: the sample dilated by the tip (the sample for a point).
         self.touched = tip_surface(sample, self.tip_shape)
+        self.drift = drift if drift is not None and not drift.none else None
+        self.tilt = (float(tilt[0]), float(tilt[1]))
+        for name, slope in zip(('tilt.x', 'tilt.y'), self.tilt):
+            if not (np.isfinite(slope) and abs(slope) <= 1.0):
+                raise ScanError(f'{name} must be a slope within +-1 (m/m), got {slope!r}')
         self.offset = (float(offset[0]), float(offset[1]))
         self.placement = placement
         self.coupling = (float(coupling[0]), float(coupling[1]))
@@ -193,18 +202,48 @@ class ImageAccumulator:
         self.off_sample_steps = 0
         self.steps = 0
 
-    def tip(self, x_true: np.ndarray, y_true: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """Return the tip's sample coordinates (m) from the stages' true displacements."""
+    def tip(self, x_true: np.ndarray, y_true: np.ndarray,
+            k: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
+        """Return the tip's sample coordinates (m) from the stages' true displacements.
+
+        ``k``: the steps (their drift); needed when the tip drifts.
+        """
         c_yx, c_xy = self.coupling
         r = self.raster
         x_tip = x_true + c_yx * y_true - r.centre_x
         y_tip = y_true + c_xy * x_true - r.centre_y
-        return self.offset[0] + x_tip, self.offset[1] + y_tip
+        sx, sy = self.offset[0] + x_tip, self.offset[1] + y_tip
+        if self.drift is not None:
+            dx, dy, _ = self.drift.at(self._time(k))
+            sx, sy = sx + dx, sy + dy
+        return sx, sy
 
-    def surface(self, x_true: np.ndarray, y_true: np.ndarray) -> np.ndarray:
-        """Return the height (m) the tip's apex rests at: what the z loop follows."""
-        return self.touched.heights(*self.tip(np.asarray(x_true, float),
-                                              np.asarray(y_true, float)))
+    def _time(self, k: Optional[np.ndarray]) -> np.ndarray:
+        if k is None:
+            raise ScanError('a drifting tip needs the steps it is at')
+        return np.asarray(k, dtype=np.int64) * self.raster.period
+
+    def _plane(self, sx: np.ndarray, sy: np.ndarray) -> np.ndarray:
+        """Return the tilt's height (m) at sample coordinates, about the sample's centre."""
+        return (self.tilt[0] * (sx - 0.5 * self.sample.width)
+                + self.tilt[1] * (sy - 0.5 * self.sample.length))
+
+    def _height(self, sample: Sample, sx: np.ndarray, sy: np.ndarray) -> np.ndarray:
+        """Return ``sample``'s height (m) at sample coordinates, tilted (no drift)."""
+        h = sample.heights(sx, sy)
+        return h + self._plane(sx, sy) if self.tilt != (0.0, 0.0) else h
+
+    def surface(self, x_true: np.ndarray, y_true: np.ndarray,
+                k: Optional[np.ndarray] = None) -> np.ndarray:
+        """Return the height (m) the tip's apex rests at: what the z loop follows.
+
+        ``k``: the steps (the drift's time); needed when the tip drifts.
+        """
+        sx, sy = self.tip(np.asarray(x_true, float), np.asarray(y_true, float), k)
+        h = self._height(self.touched, sx, sy)
+        if self.drift is not None:
+            h = h + self.drift.at(self._time(k))[2]
+        return h
 
     def add(self, k: np.ndarray, x_ref: np.ndarray, y_ref: np.ndarray, x_meas: np.ndarray,
             y_meas: np.ndarray, x_true: np.ndarray, y_true: np.ndarray,
@@ -223,7 +262,7 @@ class ImageAccumulator:
                             f'got {int(k[0])}')
         self.steps += k.size
         r, s = self.raster, self.touched
-        sx, sy = self.tip(np.asarray(x_true, float), np.asarray(y_true, float))
+        sx, sy = self.tip(np.asarray(x_true, float), np.asarray(y_true, float), k)
         line, phi = r.phase(k)
         # Off the sample while imaging (the lead-in starts from rest, wherever that is).
         self.off_sample_steps += int(np.count_nonzero(
@@ -232,7 +271,9 @@ class ImageAccumulator:
             z_values = {q: np.asarray(z[q], dtype=float) for q in Z_QUANTITIES}
             heights = z_values['height']
         else:
-            heights = s.heights(sx, sy)
+            heights = self._height(s, sx, sy)
+            if self.drift is not None:
+                heights = heights + self.drift.at(self._time(k))[2]
             if self.noise_rms > 0:
                 heights = heights + self.noise_rms * self._rng.standard_normal(k.size)
         tip_x = sx - self.offset[0]
@@ -281,7 +322,8 @@ class ImageAccumulator:
         xs = (xc[:, None] + sub[None, :] * r.pixel_size[0]).ravel()
 
         def perfect(sample: Sample) -> np.ndarray:
-            fine = sample.render(self.offset[0] + xs, self.offset[1] + yc[:lines_done])
+            gx, gy = np.meshgrid(self.offset[0] + xs, self.offset[1] + yc[:lines_done])
+            fine = self._height(sample, gx, gy)
             return fine.reshape(lines_done, r.pixels, _SUBSAMPLES).mean(axis=2)
         truth = perfect(self.touched)
         if self.touched is not self.sample:
@@ -290,14 +332,16 @@ class ImageAccumulator:
                           off_sample_steps=self.off_sample_steps, lines_done=lines_done,
                           offset=self.offset, **out)
 
-    def seen(self, images: ScanImages) -> Tuple[np.ndarray, np.ndarray]:
-        """Return the undistorted image at the tip's true ``y``, and at its true ``x``.
+    def seen(self, images: ScanImages) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the undistorted image at the tip's true ``y``, true ``x``, and both.
 
         Each pixel as :meth:`images` forms the undistorted one, but with the tip's mean
-        position error of the trace taken off across the line: ``(x_j, y_i - e_y)``
-        for the rows, ``(x_j - e_x, y_i)`` for the columns.  A row that differs from the
-        undistorted image's was read on other features than it shows (the slow axis by a
-        pillar's side); the metrics do not register it (:mod:`.image_metrics`).
+        position error of the trace taken off: ``(x_j, y_i - e_y)`` for the rows,
+        ``(x_j - e_x, y_i)`` for the columns, ``(x_j - e_x, y_i - e_y)`` for the heights
+        the trace would show with a perfect z.  A row that differs from the undistorted
+        image's was read on other features than it shows (the slow axis by a pillar's
+        side); the metrics do not register it, and align each line's height to the last
+        (:mod:`.image_metrics`).
         """
         r = self.raster
         lines = images.lines_done
@@ -310,7 +354,7 @@ class ImageAccumulator:
         def render(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
             px = self.offset[0] + x - dx[..., None]
             py = self.offset[1] + y - dy[..., None]
-            return self.touched.heights(px, py).mean(axis=2)
+            return self._height(self.touched, px, py).mean(axis=2)
         zero = np.zeros((lines, r.pixels))
-        return (render(zero, np.nan_to_num(images.y_error_trace)),
-                render(np.nan_to_num(images.x_error_trace), zero))
+        ex, ey = np.nan_to_num(images.x_error_trace), np.nan_to_num(images.y_error_trace)
+        return render(zero, ey), render(ex, zero), render(ex, ey)

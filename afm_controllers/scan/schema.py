@@ -23,6 +23,7 @@ from afm_controllers.scan.imaging import PLACEMENTS, ImageAccumulator
 from afm_controllers.scan.raster import Y_MOTIONS, Raster
 from afm_controllers.scan.samples import (SAMPLE_KINDS, LineGrating, PillarGrating, Sample,
                                           Step, rough_surface)
+from afm_controllers.scan.drift import drift_from, tilt_from
 from afm_controllers.scan.tip import APEXES, tip_from
 from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.io.parameter_file import load_parameter_file
@@ -104,6 +105,20 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        'sphere apex, a sphere on a cylinder), rad', low=0.0, high=1.5),
     _P('tip.apex', 'sphere', 'tip apex: sphere | parabola (a parabola needs a cone)',
        choices=APEXES),
+    _P('drift.x', 0.0, 'steady drift of the tip over the sample along x, m/s', low=-1e-3,
+       high=1e-3),
+    _P('drift.y', 0.0, 'steady drift of the tip over the sample along y, m/s', low=-1e-3,
+       high=1e-3),
+    _P('drift.z', 0.0, 'steady drift of the surface\'s height under the tip, m/s', low=-1e-3,
+       high=1e-3),
+    _P('drift.walk', 0.0, 'lateral random-walk drift, RMS growth sigma (E[w^2] = sigma^2 t), '
+       'm/sqrt(s)', low=0.0, high=1e-3),
+    _P('drift.walk_z', 0.0, 'vertical random-walk drift, sigma, m/sqrt(s)', low=0.0, high=1e-3),
+    _P('drift.seed', 5, 'random-walk drift seed', low=0, high=2 ** 31 - 1),
+    _P('tilt.x', 0.0, 'sample tilt: height slope along x about its centre, m/m', low=-1.0,
+       high=1.0),
+    _P('tilt.y', 0.0, 'sample tilt: height slope along y about its centre, m/m', low=-1.0,
+       high=1.0),
     _P('height.noise_rms', 0.1e-9, 'z sensor white noise, RMS, m', low=0.0, high=1e-3),
     _P('height.seed', 7, 'z sensor noise seed', low=0, high=2 ** 31 - 1),
     _P('image.placement', 'reference', 'where a pixel is placed: reference (the commanded '
@@ -192,7 +207,8 @@ def accumulator_from(params: Mapping[str, Any], raster: Raster,
                                       float(params['coupling.x_to_y'])),
                             noise_rms=float(params['height.noise_rms']),
                             seed=int(params['height.seed']),
-                            z_loop=bool(params['scan.z_loop']), tip=tip_from(params))
+                            z_loop=bool(params['scan.z_loop']), tip=tip_from(params),
+                            drift=drift_from(params, raster.duration), tilt=tilt_from(params))
 
 
 def cantilever_from(params: Mapping[str, Any]) -> Cantilever:
