@@ -204,7 +204,7 @@ def _retrace_truth(im, dx):
 @pytest.mark.parametrize('controller, filt, rate, pixels', [
     ('hinf', 'model', 1.0, 128), ('hinf', 'model', 10.0, 128), ('hinf', 'model', 20.0, 128),
     ('pi', 'model', 10.0, 128), ('pi', 'linear', 10.0, 128), ('pi', 'linear', 50.0, 64),
-    ('hinf', 'model', 50.0, 64)])
+    ('hinf', 'model', 50.0, 64), ('none', 'linear', 1.0, 128)])
 def test_the_scans_figures_agree_with_the_truth_or_say_they_cannot(controller, filt,
                                                                    rate, pixels):
     from pathlib import Path
@@ -217,6 +217,9 @@ def test_the_scans_figures_agree_with_the_truth_or_say_they_cannot(controller, f
     im = run.images
     dx = setup.raster.pixel_size[0]
     truth = _true_feature_errors(im, dx)
+    # The verdict covers every direction the sample has edges along.
+    assert m['features_reliable'] == (m['x_features_reliable'] and (
+        m['y_features_reliable'] or not m['y_features_present']))
     if not m['x_features_reliable']:
         assert m['x_features_reason'] and math.isnan(m['x_feature_error_rms_m'])
         return

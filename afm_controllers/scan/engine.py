@@ -419,7 +419,7 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
     out['interventions'] = list(run.interventions)
     # Registered on the truth, each direction says whether its figures could be measured;
     # a direction without features (y of a line grating) does not count against them.
-    measured = [a for a in ('x', 'y') if out[f'{a}_features_in_view'] > 0]
+    measured = [a for a in ('x', 'y') if out[f'{a}_features_present']]
     reasons = [f'{a}: {out[f"{a}_features_reason"]}' for a in ('x', 'y')
                if out[f'{a}_features_reason'] and (a in measured or not measured)]
     out['features_reliable'] = bool(measured) and all(out[f'{a}_features_reliable']

@@ -346,6 +346,10 @@ def _direction(image: np.ndarray, truth: np.ndarray, pixel: float,
                            'edges_left_over': 0.0, 'rows_skipped': 0.0, 'features_in_view': 0.0,
                            'pitch_reason': 'the features are not measured'}
     out.update({k: NAN for k in _FIGURES})
+    # Whether the sample has edges along this direction at all (y of a line grating has
+    # none): a direction that has them and cannot measure them makes the figures unreliable.
+    steps = np.diff(truth > mid_level(truth), axis=1)
+    out['features_present'] = bool(plateaus and np.any(steps))
     if not plateaus:
         out.update(features_reliable=False,
                    features_reason='the sample has no plateaus: no edges to measure')
