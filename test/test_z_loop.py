@@ -97,6 +97,23 @@ def test_step_height_overshoot_and_parachuting_of_known_artifacts():
     assert np.isnan(z_metrics(image, truth, PX)['parachuting_max_m'])   # no mask, no figure
 
 
+def test_the_step_height_at_the_tip_takes_the_plateaus_the_tip_was_on():
+    truth = _grating()
+    # 5% tall and 120 px late (past the 40 px guard): the tip was on the truth's plateaus,
+    # shifted, and the figure finds the 5%.
+    image = np.roll(1.05 * truth, 120, axis=1)
+    m = z_metrics(image, truth, PX, expected=np.roll(truth, 120, axis=1))
+    assert m['step_height_at_tip_error_pct'] == pytest.approx(5.0, abs=1e-9)
+    # Against the truth's own plateaus, most of each kept plateau is the other level.
+    wrong = z_metrics(image, truth, PX, expected=truth)['step_height_at_tip_error_pct']
+    assert abs(wrong - 5.0) > 1.0
+    # A loop that never settles: the two definitions part, and both are given.
+    slow = _lagged(truth, 60.0)
+    m = z_metrics(slow, truth, PX, expected=truth)
+    assert m['step_height_at_tip_m'] < m['step_height_true_m']
+    assert np.isnan(z_metrics(slow, truth, PX)['step_height_at_tip_m'])   # no truth, none
+
+
 def test_a_row_starting_with_the_loop_still_settling_is_measured():
     truth = _grating()
     image = truth.copy()
@@ -150,6 +167,8 @@ def test_the_grating_at_one_line_per_second_within_2_percent_and_no_parachute():
     setup = load_scan(SCAN, overrides=EIGHT)
     m = scan_metrics(run_scan(setup, workers=2), setup)
     assert abs(m['step_height_error_pct']) < 2.0
+    # Settled on every plateau, the two definitions of the step height agree.
+    assert m['step_height_at_tip_m'] == pytest.approx(m['step_height_m'], abs=4e-9)
     assert abs(m['z_sensor_step_height_error_pct']) < 0.5
     # The tip leaves each step down, but finds the surface within a pixel: no parachute.
     assert m['free_intervals'] > 0 and m['parachuting_max_px'] < 1.0

@@ -304,7 +304,9 @@ def _z_line(metrics: Dict[str, Any]) -> str:
     reason = metrics.get('step_reason')
     step = (f'step height not measured ({reason})' if reason else
             f'step height {_nm(metrics.get("step_height_m"))} '
-            f'({_pct(metrics.get("step_height_error_pct"))} from the sample)')
+            f'({_pct(metrics.get("step_height_error_pct"))} from the sample; '
+            f'{_pct(metrics.get("step_height_at_tip_error_pct"))} on the plateaus the tip '
+            'was on)')
     line = (f'afm-scan: z loop: {step}, edges '
             f'{_nm(metrics.get("edge_width_up_m"))} up / '
             f'{_nm(metrics.get("edge_width_down_m"))} down (10-90%)')

@@ -435,7 +435,8 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
 
         def level(image: np.ndarray) -> np.ndarray:
             return align_rows(image - plane, seen[2] - plane)
-        out.update(z_metrics(level(im.height_trace), truth, dx, im.free_trace))
+        out.update(z_metrics(level(im.height_trace), truth, dx, im.free_trace,
+                             expected=seen[2] - plane))
         # The z sensor's image: what a closed-loop instrument shows of the same steps.
         assert im.height_sensor_trace is not None
         sensor = z_metrics(level(im.height_sensor_trace), truth, dx)

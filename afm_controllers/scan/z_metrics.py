@@ -12,6 +12,13 @@ plateau of ``T``, at least 2) from every step of its row.
 
 * **step height** (m): the median over the upper plateaus minus that over the lower
   ones; its **error** against the same of ``T`` (m and %);
+* **step height at the tip** (m, and its error in %): the same medians, but over the
+  pixels the tip really was on an upper or lower plateau of the sample (``expected``: the
+  undistorted image at the tip's true positions, ``guard`` pixels from its own crossings
+  of an edge along the line), with no need for the image's lines to step as the
+  sample's.  Where the loop settles on every plateau the two agree (within 4 nm at 1
+  and 5 lines/s on the default grating); where it never does, a lagging image has no
+  single step height, and the two say how far apart the definitions are;
 * **edge width** (m): across each step, the distance between the image's crossings of
   10% and 90% of the way from the lower to the upper plateau level (interpolated
   between pixels; a step up's 10% crossing before its 90% one in ``+x``, a step down's
@@ -141,17 +148,35 @@ def _levels(image: np.ndarray, found: List[Tuple[int, int, bool]], rows: List[in
     return float(np.median(image[lower])), float(np.median(image[upper]))
 
 
+def _at_tip(h: np.ndarray, expected: np.ndarray, guard: int) -> float:
+    """Return the image's step (m) over the plateaus the tip really was on; NaN if none."""
+    from scipy.ndimage import binary_erosion
+    low, high = np.percentile(expected, [5.0, 95.0])
+    upper = expected > 0.5 * (low + high)
+    # Away from the tip's own crossings of an edge by the guard, along its line.
+    along = np.ones((1, 2 * guard + 1), dtype=bool)
+    on_top = binary_erosion(upper, structure=along, border_value=1)
+    below = binary_erosion(~upper, structure=along, border_value=1)
+    if not on_top.any() or not below.any():
+        return NAN
+    return float(np.median(h[on_top]) - np.median(h[below]))
+
+
 def z_metrics(height: np.ndarray, truth: np.ndarray, pixel: float,
-              free: Optional[np.ndarray] = None) -> Dict[str, Any]:
+              free: Optional[np.ndarray] = None,
+              expected: Optional[np.ndarray] = None) -> Dict[str, Any]:
     """Return the step figures of the trace ``height`` against ``truth`` (see the module).
 
     ``pixel`` is the x pixel size (m); ``free`` the fraction of each pixel's readings
-    the tip was out of contact (the parachuting figures are NaN without it).
+    the tip was out of contact (the parachuting figures are NaN without it);
+    ``expected`` the undistorted image at the tip's true positions (the step height at
+    the tip is NaN without it).
     """
     h = np.asarray(height, dtype=float)
     t = np.asarray(truth, dtype=float)
     out: Dict[str, Any] = dict.fromkeys((
         'step_height_m', 'step_height_true_m', 'step_height_error_m', 'step_height_error_pct',
+        'step_height_at_tip_m', 'step_height_at_tip_error_pct',
         'edge_width_up_m', 'edge_width_down_m', 'overshoot_pct', 'parachuting_max_m',
         'parachuting_max_px', 'parachuting_mean_m'), NAN)
     out['step_reason'] = ''
@@ -166,6 +191,12 @@ def z_metrics(height: np.ndarray, truth: np.ndarray, pixel: float,
     cols = t.shape[1]
     guard = _guard(true_found, cols)
     true_rows = _by_row(true_found)
+    if expected is not None:
+        t_low, t_high = _levels(t, true_found, sorted(true_rows), guard)
+        at_tip = _at_tip(h, np.asarray(expected, dtype=float), guard)
+        if math.isfinite(at_tip) and math.isfinite(t_low) and t_high > t_low:
+            out.update(step_height_at_tip_m=at_tip, step_height_at_tip_error_pct=100.0 * (
+                at_tip - (t_high - t_low)) / (t_high - t_low))
     found, _, _ = step_edges(h)
     image_rows = {r: _aligned(steps, true_rows[r]) for r, steps in _by_row(found).items()
                   if r in true_rows}

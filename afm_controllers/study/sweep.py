@@ -67,7 +67,8 @@ SCAN_METRICS = ('x_feature_error_p95_m', 'x_feature_error_max_m', 'x_feature_err
                 'trace_retrace_offset_m',
                 'x_pitch_error_pct', 'x_nonlinearity_m', 'x_position_error_rms_m',
                 'y_position_error_rms_m', 'height_rms_error_m', 'features_reliable',
-                'step_height_error_m', 'step_height_error_pct', 'edge_width_up_m',
+                'step_height_error_m', 'step_height_error_pct',
+                'step_height_at_tip_error_pct', 'edge_width_up_m',
                 'edge_width_down_m',
                 'overshoot_pct', 'parachuting_max_m', 'free_intervals')
 #: The two figures a report plots and the third it tabulates, per kind of study.
