@@ -178,3 +178,103 @@ def test_afm_scan_images_a_20_nm_tip_widening_the_pillars_by_the_closed_form(tmp
     assert abs(np.median(trace) - np.median(perfect)) <= 2 * metrics['x_position_error_max_m']
     report = (out / 'report.md').read_text()
     assert 'Tip: sphere apex of radius 20 nm on a cone of half-angle 20 deg' in report
+
+
+def _tip_file(path, values, pixel):
+    from afm_controllers.scan.gwyddion import write_gsf
+    write_gsf(str(path), values, xreal=values.shape[1] * pixel, yreal=values.shape[0] * pixel,
+              title='tip')
+    return str(path)
+
+
+def _on_grid(surface, sample):
+    """Return ``surface`` at ``sample``'s pixel centres."""
+    rows, cols = sample.values.shape
+    dx, dy = sample.pixel
+    return surface.render((np.arange(cols) + 0.5) * dx, (np.arange(rows) + 0.5) * dy)
+
+
+def _gridded_step(dx=5e-9, cols=400, rows=9, at=200):
+    values = np.zeros((rows, cols))
+    values[:, at:] = 100e-9
+    return GriddedSample.from_grid(values, dx, dx, name='step.gsf')
+
+
+def test_a_tip_from_a_file_dilates_as_the_shape_it_was_made_from(tmp_path):
+    from afm_controllers.scan.tip import tip_from
+    shape = Tip(radius=30e-9, half_angle=25 * DEG)
+    dx = 5e-9
+    # The tip as Gwyddion's tip images hold it: apex up, at the field's highest point.
+    o = (np.arange(61) - 30) * dx
+    image = 150e-9 - np.minimum(shape.height(np.hypot(o[None, :], o[:, None])), 150e-9)
+    tip = tip_from({'tip.file': _tip_file(tmp_path / 'tip.gsf', image, dx)})
+    assert 'tip.gsf' in tip.describe() and not tip.is_point
+    step = _gridded_step()
+    ours = _on_grid(tip_surface(step, tip), step)
+    exact = _on_grid(tip_surface(step, shape), step)
+    # The file holds the shape at its pixels: the two agree to a pixel's slope.
+    assert np.max(np.abs(ours - exact)) < 1 / math.tan(25 * DEG) * dx / 2 + 1e-12
+
+
+def test_a_file_tips_sides_act_on_their_own_sides_of_the_sample(tmp_path):
+    from afm_controllers.scan.tip import tip_from
+    dx = 5e-9
+    # A blade: material low only at +x of the apex (1 nm up over 20 nm), none at -x.
+    image = np.full((3, 41), 0.0)
+    image[:, 20] = 200e-9
+    image[:, 21:] = 200e-9 - 1e-9 * (np.arange(20) + 1) / 20
+    tip = tip_from({'tip.file': _tip_file(tmp_path / 'blade.gsf', image, dx)})
+    step = _gridded_step()
+    profile = _on_grid(tip_surface(step, tip), step)[4]
+    # With the apex left of a step up, the tip's +x side rests on it: raised before it.
+    assert profile[200 - 19] > 98e-9 and profile[200 - 25] < 1e-15
+    down = GriddedSample.from_grid(100e-9 - step.values, dx, dx, name='down.gsf')
+    # A step down, to the apex's right, is met by nothing on that side: as sharp as it is.
+    assert np.allclose(_on_grid(tip_surface(down, tip), down)[4][200:], 0.0, atol=1e-15)
+
+
+@pytest.mark.parametrize('params, match', [
+    ({'tip.file': 'tip.npy'}, r'tip.file tip.npy: a tip is read from a file that carries its '
+                              r'size: .gwy, .gsf'),
+    ({'tip.file': 'missing.gsf'}, 'missing.gsf does not exist'),
+])
+def test_a_tip_file_that_cannot_be_read_is_refused(tmp_path, params, match):
+    from afm_controllers.scan.tip import tip_from
+    with pytest.raises(ScanError, match=match):
+        tip_from({k: str(tmp_path / v) if k == 'tip.file' and v == 'missing.gsf' else v
+                  for k, v in params.items()})
+
+
+def test_a_file_tip_with_a_shape_too_or_on_an_analytic_sample_is_refused(tmp_path):
+    from afm_controllers.scan.tip import tip_from
+    path = _tip_file(tmp_path / 'tip.gsf', np.ones((5, 5)) * 1e-9, 5e-9)
+    with pytest.raises(ScanError, match='as tip.file or as tip.radius and tip.half_angle, not'):
+        tip_from({'tip.file': path, 'tip.radius': 10e-9})
+    pillars = PillarGrating(width=10e-6, length=10e-6)
+    with pytest.raises(ScanError, match='a tip from a file dilates a sample on a grid'):
+        tip_surface(pillars, tip_from({'tip.file': path}))
+
+
+def test_afm_scan_takes_a_tip_from_a_gwyddion_file_over_a_sample_file(tmp_path):
+    from afm_controllers.scan.gwyddion import write_gsf
+    dx = 25e-9
+    heights = np.zeros((400, 600))
+    heights[:, 300:] = 100e-9
+    write_gsf(str(tmp_path / 'step.gsf'), heights, xreal=600 * dx, yreal=400 * dx)
+    o = (np.arange(9) - 4) * dx
+    cone = Tip(half_angle=30 * DEG)
+    image = 200e-9 - np.minimum(cone.height(np.hypot(o[None, :], o[:, None])), 200e-9)
+    _tip_file(tmp_path / 'cone.gsf', image, dx)
+    out = tmp_path / 'scan'
+    proc = subprocess.run(
+        [AFM_SCAN, '--params', str(ROOT / 'config' / 'scan.yaml'), '--controller', 'pi',
+         '--sample', 'step.gsf', '--size', '8e-6', '--lines', '4', '--pixels', '200',
+         '--line-rate', '2', '--set', 'scan.lead_in=0.2', '--set', 'tip.file=cone.gsf',
+         '--output', str(out), '--quiet'], capture_output=True, text=True, timeout=300,
+        cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert 'Tip: from cone.gsf: 9 x 9 px' in (out / 'report.md').read_text()
+    channels = {c.title: c.values for c in read_gwy(str(out / 'scan.gwy'))}
+    perfect, bare = channels['Height (sample, undistorted)'], channels['Height (sample, no tip)']
+    # The cone widens the step's foot: the undistorted image rises before the bare one.
+    assert np.sum(perfect > 1e-9) > np.sum(bare > 1e-9)

@@ -69,6 +69,10 @@ def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
         if not sep or not name.strip():
             raise ScanError(f'--set {text!r}: expected NAME=VALUE (e.g. scan.overscan=0.2)')
         out[name.strip()] = scalar_value(value)
+    for name in ('sample.file', 'tip.file'):
+        # The nodes of a graph may start elsewhere: a file named here is this folder's.
+        if isinstance(out.get(name), str) and out[name]:
+            out[name] = os.path.abspath(out[name])
     for name, value in out.items():
         out[name] = value = coerce_scanner_value(name, value)
         reason = check_scanner_value(name, value)

@@ -44,10 +44,14 @@ from afm_controllers.errors import ScanError
 from afm_controllers.scan.samples import (GriddedSample, LineGrating, PillarGrating, Sample,
                                           Step)
 
-__all__ = ['APEXES', 'Tip', 'TipSurface', 'tip_from', 'tip_surface', 'MAX_FOOTPRINT']
+__all__ = ['APEXES', 'TIP_FILE_TYPES', 'Tip', 'TipSurface', 'tip_from', 'tip_surface',
+           'MAX_FOOTPRINT']
 
 #: Apex shapes (``tip.apex``).
 APEXES = ('sphere', 'parabola')
+
+#: Files a tip is read from (Gwyddion's: their size is in them).
+TIP_FILE_TYPES = ('.gwy', '.gsf')
 
 #: The most grid points the dilation of a gridded sample may look at for one point.
 MAX_FOOTPRINT = 40_000
@@ -69,9 +73,15 @@ class Tip:
     radius: float = 0.0
     half_angle: float = 0.0
     apex: str = 'sphere'
+    tip_field: Any = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         """Refuse a shape that is not a tip."""
+        if self.tip_field is not None:
+            if self.radius or self.half_angle:
+                raise ScanError('give the tip as tip.file or as tip.radius and '
+                                'tip.half_angle, not both')
+            return
         if not (math.isfinite(self.radius) and self.radius >= 0):
             raise ScanError(f'tip.radius must be >= 0 (m), got {self.radius!r}')
         if not (math.isfinite(self.half_angle) and 0 <= self.half_angle < 0.5 * math.pi):
@@ -86,7 +96,31 @@ class Tip:
     @property
     def is_point(self) -> bool:
         """Return whether the tip is a point (no radius, no cone): it images the sample."""
-        return self.radius == 0 and self.half_angle == 0
+        return self.radius == 0 and self.half_angle == 0 and self.tip_field is None
+
+    def offsets(self, dx: float, dy: float, depth: float) -> np.ndarray:
+        """Return ``T`` (m) on a grid of ``dx`` x ``dy`` offsets out to ``depth``'s reach.
+
+        Rows are ``y`` offsets, columns ``x`` offsets, the apex at the centre; ``inf``
+        where the tip has no material that low (or a file's tip has no data).
+        """
+        if self.tip_field is None:
+            reach = self.reach(depth) if depth > 0 else 0.0
+            a, b = int(math.floor(reach / dx)), int(math.floor(reach / dy))
+            ox, oy = np.arange(-a, a + 1) * dx, np.arange(-b, b + 1) * dy
+            return self.height(np.hypot(ox[None, :], oy[:, None]))
+        tip = self.tip_field
+        j, i = np.unravel_index(int(np.argmax(tip.values)), tip.values.shape)
+        tx, ty = tip.pixel
+        ax, ay = (i + 0.5) * tx, (j + 0.5) * ty
+        # Out to the field's own edges, on the sample's grid.
+        a = int(math.floor(max(ax, tip.width - ax) / dx))
+        b = int(math.floor(max(ay, tip.length - ay) / dy))
+        ox, oy = np.arange(-a, a + 1) * dx, np.arange(-b, b + 1) * dy
+        px, py = np.meshgrid(ax + ox, ay + oy)
+        inside = (px >= 0) & (px <= tip.width) & (py >= 0) & (py <= tip.length)
+        t = float(tip.values[j, i]) - tip.heights(px, py)
+        return np.where(inside, np.maximum(t, 0.0), np.inf)
 
     def _tangent(self):
         """Return the apex's end ``(r_t, T_t)`` where the cone takes over."""
@@ -134,6 +168,8 @@ class Tip:
 
     def describe(self) -> str:
         """Return one line: the tip's shape and size."""
+        if self.tip_field is not None:
+            return f'from {self.tip_field.describe()}, apex at its highest point'
         if self.is_point:
             return 'point (no tip shape)'
         parts = []
@@ -146,6 +182,15 @@ class Tip:
 
 def tip_from(params: Mapping[str, Any]) -> Tip:
     """Build the tip of the ``tip.*`` parameters (defaults: a point)."""
+    path = str(params.get('tip.file', '') or '')
+    if path:
+        from afm_controllers.scan.gwyddion import read_sample
+        if not path.lower().endswith(TIP_FILE_TYPES):
+            raise ScanError(f'tip.file {path}: a tip is read from a file that carries its '
+                            f'size: {", ".join(TIP_FILE_TYPES)}')
+        return Tip(radius=float(params.get('tip.radius', 0.0)),
+                   half_angle=float(params.get('tip.half_angle', 0.0)),
+                   tip_field=read_sample(path))
     return Tip(radius=float(params.get('tip.radius', 0.0)),
                half_angle=float(params.get('tip.half_angle', 0.0)),
                apex=str(params.get('tip.apex', 'sphere')))
@@ -173,6 +218,10 @@ class TipSurface(Sample):
             object.__setattr__(self, '_grid', _dilate_grid(self.sample, self.tip))
         elif not isinstance(self.sample, (PillarGrating, LineGrating, Step, GriddedSample)):
             raise ScanError(f'no tip dilation for a {type(self.sample).__name__} sample')
+        elif self.tip.tip_field is not None and not self.tip.is_point:
+            raise ScanError(f'a tip from a file dilates a sample on a grid (a file, the rough '
+                            f'surface), not the {self.sample.kind} sample: give it as '
+                            'tip.radius and tip.half_angle')
 
     @property
     def kind(self) -> str:
@@ -206,21 +255,27 @@ def _dilate_grid(sample: GriddedSample, tip: Tip) -> GriddedSample:
     v = sample.values
     dx, dy = sample.pixel
     depth = float(v.max() - v.min())
-    reach = tip.reach(depth) if depth > 0 else 0.0
-    a, b = int(math.floor(reach / dx)), int(math.floor(reach / dy))
-    if (2 * a + 1) * (2 * b + 1) > MAX_FOOTPRINT:
-        raise ScanError(f'the tip reaches {reach * 1e9:.4g} nm from its axis over this '
-                        f'sample\'s {depth * 1e9:.4g} nm of height: {2 * a + 1} x {2 * b + 1} '
-                        f'of its {dx * 1e9:.4g} x {dy * 1e9:.4g} nm pixels, more than '
-                        f'{MAX_FOOTPRINT} points: use a smaller tip.radius or a coarser grid')
-    if a == 0 and b == 0:
+    if depth <= 0:
         return sample
-    ox = np.arange(-a, a + 1) * dx
-    oy = np.arange(-b, b + 1) * dy
-    t = tip.height(np.hypot(ox[None, :], oy[:, None]))
+    t = tip.offsets(dx, dy, depth)
     footprint = np.isfinite(t) & (t <= depth)
-    structure = np.where(footprint, -t, 0.0)
-    out = grey_dilation(v, footprint=footprint, structure=structure, mode='nearest')
+    rows, cols = np.nonzero(footprint)
+    # Only the offsets the tip can touch with, the apex kept at the centre.
+    cy, cx = t.shape[0] // 2, t.shape[1] // 2
+    b, a = int(np.max(np.abs(rows - cy))), int(np.max(np.abs(cols - cx)))
+    t = t[cy - b:cy + b + 1, cx - a:cx + a + 1]
+    footprint = footprint[cy - b:cy + b + 1, cx - a:cx + a + 1]
+    if footprint.size > MAX_FOOTPRINT:
+        raise ScanError(f'the tip reaches over {footprint.shape[1]} x {footprint.shape[0]} of '
+                        f'this sample\'s {dx * 1e9:.4g} x {dy * 1e9:.4g} nm pixels within its '
+                        f'{depth * 1e9:.4g} nm of height, more than {MAX_FOOTPRINT} points: '
+                        'use a smaller tip or a coarser grid')
+    if footprint.size == 1:
+        return sample
+    # grey_dilation takes max_o v[x - o] + s[o]; the tip rests at max_u v[x + u] - T(u).
+    structure = np.where(footprint, -t, 0.0)[::-1, ::-1]
+    out = grey_dilation(v, footprint=footprint[::-1, ::-1], structure=structure,
+                        mode='nearest')
     return GriddedSample.from_grid(out, dx, dy, name=sample.name)
 
 
