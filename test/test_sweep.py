@@ -1,6 +1,7 @@
 """afm-sweep: grids and draws on Dask, equal to the offline engine, interruptible, resumable."""
 
 import csv
+import gc
 import json
 import os
 import signal
@@ -208,6 +209,10 @@ def test_the_local_cluster_listens_on_the_loopback_and_admits_only_its_own_crede
         for security in (None, Security.temporary()):
             with pytest.raises((OSError, TimeoutError, TypeError)):
                 Client(cluster.scheduler_address, timeout=3, security=security)
+            # A client that failed to start is garbage in a reference cycle, and its
+            # __del__ stops the shared loop runner: collected inside the next client's
+            # start it deadlocks there (seen in CI), so collect it here.
+            gc.collect()
 
 
 def test_tls_credentials_are_written_owner_only_and_never_over_a_file(tmp_path, capsys):
