@@ -1,8 +1,10 @@
 """``afm-scan-demo``: what each controller and filter leaves in the image (``make scan-demo``).
 
 Scans the default grating of ``config/scan.yaml`` offline with no feedback and the
-linear filter (an uncompensated scanner), with PI and the linear filter, and with
-H-infinity and the model inverse, at each ``--rates`` line rate, and writes
+linear filter (an uncompensated scanner), with PI and the linear filter, with
+H-infinity and the model inverse, and with the same under what a real frame adds (a
+20 nm tip on a 20 degree cone, 5 nm/s of x drift with a random walk, a tilted
+sample), at each ``--rates`` line rate, and writes
 ``DIR/scan_demo.png`` (the trace images side by side with their metrics) and
 ``DIR/scan_demo.md`` (the table).  Exit 0; 2 on bad input, with one line.
 """
@@ -21,11 +23,16 @@ from afm_stage_sim.io.progress import add_progress_options, progress, progress_e
 
 __all__ = ['main', 'CASES']
 
-#: (label, controller, filter) of each row of the figure.
-CASES: Tuple[Tuple[str, str, str], ...] = (
-    ('no feedback, linear filter', 'none', 'linear'),
-    ('PI, linear filter', 'pi', 'linear'),
-    ('H-infinity, model inverse', 'hinf', 'model'),
+#: What a real frame adds: a tip, drift, a tilted sample.
+REAL_FRAME: Dict[str, Any] = {'tip.radius': 20e-9, 'tip.half_angle': 0.349,
+                              'drift.x': 5e-9, 'drift.walk': 1e-9, 'tilt.x': 2e-3}
+
+#: (label, controller, filter, scanner overrides) of each row of the figure.
+CASES: Tuple[Tuple[str, str, str, Dict[str, Any]], ...] = (
+    ('no feedback, linear filter', 'none', 'linear', {}),
+    ('PI, linear filter', 'pi', 'linear', {}),
+    ('H-infinity, model inverse', 'hinf', 'model', {}),
+    ('H-infinity, model inverse; tip, drift, tilt', 'hinf', 'model', REAL_FRAME),
 )
 _COLUMNS = (('x_feature_error_p95_m', 'x features, error (95th percentile)'),
             ('x_feature_error_max_m', 'x features, max error'),
@@ -70,10 +77,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         with progress(len(jobs), 'afm-scan-demo', enabled=progress_enabled(args),
                       unit='scan') as bar:
             for i, rate in jobs:
-                _, controller, filt = CASES[i]
+                _, controller, filt, extra = CASES[i]
                 setup = load_scan(resolve_path(args.params),
                                   overrides={'scan.line_rate': rate, 'scan.lines': args.lines,
-                                             'scan.pixels': args.pixels},
+                                             'scan.pixels': args.pixels, **extra},
                                   controller=controller, filter_kind=filt)
                 run = run_scan(setup, workers=2)
                 results[(i, rate)] = (run, scan_metrics(run, setup))
@@ -122,6 +129,10 @@ def _table(path: str, results: Dict[Tuple[int, float], Tuple[Any, Dict[str, Any]
         cells = ' | '.join(_fmt(k, m.get(k)) for k, _ in _COLUMNS)
         lines.append(f'| {CASES[i][0]} | {rate:g} | {cells} | '
                      f'{"yes" if m["features_reliable"] else "no"} |')
+    lines += ['', 'Tip, drift, tilt: a 20 nm sphere on a 20 degree cone, 5 nm/s of x drift with '
+              'a 1 nm/sqrt(s) random walk, the sample tilted 2 nm/um along x '
+              '(`afm_controllers/cli/scan_demo.py` `REAL_FRAME`); its figures are measured '
+              'against the tip\'s own undistorted image, levelled.']
     with open(path, 'w', encoding='utf-8') as fh:
         fh.write('\n'.join(lines) + '\n')
 
