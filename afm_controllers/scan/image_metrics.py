@@ -13,14 +13,16 @@ interpolated between pixel centres), so it images the undistorted image's edge o
 same direction nearest to ``t``, not the one nearest to ``b``: errors of several pitches
 pair each edge with its own feature.  An edge whose ``t`` lies farther than 0.3 of the
 local spacing of those edges from every one, or that shares its feature with another
-edge of the same line (a tip ringing back over it), is not registered.  Only lines the
-undistorted image shows alike over the perpendicular error (a row within ``|e_y| + 1``
-rows of a pillar's side parallel to it reads whichever side the tip was on) are
-measured (``rows_skipped`` counts the others), and only features the line's true
-positions reach.  The figures of a direction are measured only when at least 3 features
-registered and at least 80% of the features in view did, with at most 20% of its image
-edges left over; otherwise they are NaN and ``reason`` says why (so does a sample
-without plateaus, such as a rough surface).
+edge of the same line (a tip ringing back over it), is not registered.  Only lines
+whose features the sample shows alike where the tip really was across them are measured
+(``seen``: the undistorted image at the tip's true perpendicular position; without it,
+the lines the undistorted image shows alike within ``|e_y| + 1`` rows): a row by a
+pillar's side that the slow axis moved onto the pillar is skipped (``rows_skipped``),
+and only features the line's true positions reach count.  The figures of a direction
+are measured only when at least 3 features registered and at least 80% of the features
+in view did, with at most 20% of its image edges left over; otherwise they are NaN and
+``features_reason`` says why (so it does for a sample without plateaus, such as a rough
+surface).
 
 * **feature position error** (m): each registered edge minus its feature's position,
   RMS, 95th percentile of the magnitude (``_p95_m``: the figure a few edges along a
@@ -114,7 +116,7 @@ def truth_plane(truth: np.ndarray) -> np.ndarray:
     """Return the plane ``a + b i + c j`` (m) the undistorted image is tilted by.
 
     Fitted with the plateaus' step as a term of its own (``+ h [upper]``, the upper
-    pixels re-chosen from the residual twice): a least-squares plane through a grating
+    pixels re-chosen from the residual three times): a least-squares plane through a grating
     would tilt toward wherever more of its pillars happen to lie in the field; this one
     is the sample's tilt alone, and zero for an untilted grating.
     """

@@ -340,8 +340,8 @@ class ImageAccumulator:
         ``(x_j - e_x, y_i)`` for the columns, ``(x_j - e_x, y_i - e_y)`` for the heights
         the trace would show with a perfect z.  A row that differs from the undistorted
         image's was read on other features than it shows (the slow axis by a pillar's
-        side); the metrics do not register it, and align each line's height to the last
-        (:mod:`.image_metrics`).
+        side): the metrics do not register it.  The third is what each line's height is
+        aligned to (:mod:`.image_metrics`).
         """
         r = self.raster
         lines = images.lines_done
