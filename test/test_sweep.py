@@ -117,6 +117,20 @@ def test_bad_input_exits_2_with_one_line_and_starts_nothing(tmp_path, capsys, ar
     assert not out.exists()
 
 
+def test_a_local_cluster_leaves_no_temporary_files(tmp_path):
+    # Dask's default scratch (dask-scratch-space and its locks) outlived every study.
+    tmp = tmp_path / 'tmp'
+    tmp.mkdir()
+    proc = subprocess.run([str(BIN / 'afm-sweep'), '--params', CONFIG, '--output',
+                           str(tmp_path / 'grid'), *SHORT, '--controller', 'pi', '--set',
+                           'controller.Kc=200,300', '--workers', '2', '--quiet'],
+                          env=dict(os.environ, TMPDIR=str(tmp)), capture_output=True,
+                          text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert len(rows(tmp_path / 'grid')) == 2
+    assert sorted(p.name for p in tmp.iterdir()) == []
+
+
 def test_local_cluster_rows_equal_the_offline_engine_and_failures_are_rows(tmp_path, capsys):
     out = tmp_path / 'grid'
     # E_min = 3.5e6 is above E_max = 3e6: that run cannot be built and is a row with its error.
@@ -163,14 +177,16 @@ def test_local_cluster_rows_equal_the_offline_engine_and_failures_are_rows(tmp_p
     assert len(rows(out)) == 4
 
 
-def start(argv, log, sigint=signal.SIG_DFL):
+def start(argv, log, sigint=signal.SIG_DFL, scratch=None):
     """Start a process in its own session with SIGINT at its default, as from a terminal.
 
-    ``sigint=signal.SIG_IGN``: as a shell's ``&`` starts it.
+    ``sigint=signal.SIG_IGN``: as a shell's ``&`` starts it.  ``scratch``: a folder for
+    Dask's temporary files (its default, /tmp/dask-scratch-space, outlives the test).
     """
+    env = dict(os.environ, DASK_TEMPORARY_DIRECTORY=str(scratch)) if scratch else None
     return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, sigint),
-                            cwd=str(ROOT))
+                            cwd=str(ROOT), env=env)
 
 
 def stop(*procs):
@@ -249,7 +265,7 @@ def dask_cluster(tmp_path):
     log = open(tmp_path / 'dask.log', 'w')
     procs = [start([str(BIN / 'dask'), 'scheduler', '--scheduler-file', str(info), '--host',
                     '127.0.0.1', '--port', '0', '--protocol', 'tls', *tls, '--no-dashboard',
-                    '--dashboard-address', '127.0.0.1:0'], log)]
+                    '--dashboard-address', '127.0.0.1:0'], log, scratch=tmp_path)]
     try:
         deadline = time.monotonic() + 60
         while not info.exists():
@@ -258,7 +274,7 @@ def dask_cluster(tmp_path):
         for name in ('w1', 'w2'):
             procs.append(start([str(BIN / 'dask'), 'worker', '--scheduler-file', str(info),
                                 '--nthreads', '1', '--no-dashboard', '--name', name,
-                                '--host', '127.0.0.1', *tls], log))
+                                '--host', '127.0.0.1', *tls], log, scratch=tmp_path))
         from distributed import Client
 
         from afm_controllers.study.sweep_cluster import tls_security

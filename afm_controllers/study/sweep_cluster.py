@@ -73,7 +73,9 @@ def local_cluster(workers: int, tls: bool = True):
     scratch = tempfile.mkdtemp(prefix='afm-sweep-dask-')
     try:
         # No routes: the scheduler always starts an HTTP server, even without a dashboard.
-        with dask.config.set({'distributed.scheduler.http.routes': []}):
+        # The scheduler and nannies take their own scratch from temporary-directory.
+        with dask.config.set({'distributed.scheduler.http.routes': [],
+                              'temporary-directory': scratch}):
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    host='127.0.0.1', scheduler_port=0,
                                    dashboard_address='127.0.0.1:0',
