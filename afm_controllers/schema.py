@@ -203,8 +203,19 @@ FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        high=1e8),
     _P('filter.P_max', 0.375, 'linear filter: polarization at E_max, C/m^2', read_only=False,
        low=1e-9, high=10.0),
+    _P('filter.sensitivity', 0.0, 'linear filter calibrated: the stage\'s displacement per '
+       'field s, m per V/m; E = E_centre + (rod_gain u - centre) / s (0: E = u E_max / P_max)',
+       read_only=False, low=0.0, high=1.0),
+    _P('filter.centre', 0.0, 'calibrated linear filter: the displacement at E_centre, m',
+       read_only=False, low=-1.0, high=1.0),
+    _P('filter.E_centre', 0.0, 'calibrated linear filter: the field at the centre, V/m',
+       read_only=False, low=-1e8, high=1e8),
     _P('control_period', _PERIOD.default, 'loop period, s (the stage\'s control_period): the '
        'time step of a model with thermal activation', low=_PERIOD.low, high=_PERIOD.high),
+    _P('filter.poling_field', 0.0, 'model filter: the model follows the poling its stage had '
+       '(the stage\'s poling.field) before t = 0, V/m (0: none)', low=-1e8, high=1e8),
+    _P('filter.poling_rest', 10.0, 'model filter: the stage\'s poling.rest, s', low=0.0,
+       high=60.0),
     _P('filter.adaptive', False, 'model filter: re-identify the kernel weights online from the '
        'fields applied and the stage/measurement they produced '
        '(afm_controllers.loop.adaptive_loop)',
@@ -214,7 +225,7 @@ FILTER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('filter.adaptive_blend', 0.1, 'adaptive: ramp time of the bumpless weight swap, s',
        read_only=False, low=1e-6, high=1e3),
     _P('filter.rod_gain', RodParameters().static_gain,
-       'adaptive: the rod\'s static gain gamma_r / k, m per C/m^2 '
+       'adaptive and calibrated linear: the rod\'s static gain gamma_r / k, m per C/m^2 '
        '(P = y / gain; the default is the default rod\'s)', read_only=False, low=1e-12,
        high=1.0),
 )
@@ -466,10 +477,26 @@ def make_filter(p: Mapping[str, Any]) -> Union[InverseFilter, 'OnlineInverse']:
                              period=float(_get(p, 'control_period')),
                              window=float(_get(p, 'filter.adaptive_window')),
                              blend=float(_get(p, 'filter.adaptive_blend')))
-    return InverseFilter(kind, model, E_min=float(_get(p, 'filter.E_min')),
-                         E_max=float(_get(p, 'filter.E_max')),
-                         P_max=float(_get(p, 'filter.P_max')),
-                         period=float(_get(p, 'control_period')))
+    E_max = float(_get(p, 'filter.E_max'))
+    P_max, E_offset = float(_get(p, 'filter.P_max')), 0.0
+    s = float(_get(p, 'filter.sensitivity'))
+    if s > 0.0 and kind == 'linear':
+        # E = E_c + (g u - y_c) / s, as the affine scaling E = E_offset + u E_max / P_max.
+        gain = float(_get(p, 'filter.rod_gain'))
+        P_max = E_max * s / gain
+        E_offset = float(_get(p, 'filter.E_centre')) - float(_get(p, 'filter.centre')) / s
+    out = InverseFilter(kind, model, E_min=float(_get(p, 'filter.E_min')), E_max=E_max,
+                        P_max=P_max, E_offset=E_offset, period=float(_get(p, 'control_period')))
+    poling = float(_get(p, 'filter.poling_field'))
+    if poling != 0.0 and model is not None:
+        from afm_stage_sim.errors import ModelError
+        from afm_stage_sim.plant.stage import poling_history
+        try:
+            out.follow(poling_history(poling, float(_get(p, 'filter.poling_rest')),
+                                      out.period))
+        except ModelError as err:
+            raise ControllerError(str(err)) from err
+    return out
 
 
 def make_reference(p: Mapping[str, Any]) -> Reference:

@@ -1,7 +1,7 @@
 """``afm-identify-stage``: identify an inverse-filter model from open-loop runs of a stage.
 
 ``afm-identify-stage --params config/closed_loop.yaml --output FILE.yaml`` drives
-the ``stage_sim`` section's truth stage open loop with Chapter 7's
+the ``stage_sim`` section's (``--stage``: another's) truth stage open loop with Chapter 7's
 identification runs (triangles ``0 -> E_max -> 0`` at 0.279, 2.79 and 27.9 Hz,
 :data:`afm_controllers.loop.open_loop.IDENTIFICATION_RUNS`), records each as a bag
 (``--bags DIR``; without it in a temporary folder, removed afterwards), reads
@@ -12,7 +12,8 @@ densities, ``eta beta`` and ``tau`` by variable projection; ``--rate-independent
 fits general densities to the slowest run instead).  The result is a parameter
 file ``filter.model_params`` reads -- the model-inverse filter of the closed
 loop identified from data, as the thesis does, rather than the truth's own
-model.  Refuses an existing output without ``--force``.  Exit 0, 1 if the fit
+model.  A poled stage is identified from its virgin state (said), where the model
+starts.  Refuses an existing output without ``--force``.  Exit 0, 1 if the fit
 did not converge (nothing written unless ``--write-unconverged``, which writes
 it marked so), 2 on bad input.
 """
@@ -40,6 +41,9 @@ def main(argv: Optional[List[str]] = None) -> int:
                                      description=__doc__.split('\n')[0])
     parser.add_argument('--params', required=True, help='parameter file with a stage_sim '
                         'section (the stage to identify)')
+    parser.add_argument('--stage', default='stage_sim', help='the stage\'s node section in '
+                        '--params (default stage_sim; /x/open_loop/stage_sim: the scan\'s '
+                        'open-loop scanner)')
     parser.add_argument('--output', required=True, help='parameter file to write')
     parser.add_argument('--bags', help='folder for the recorded runs (kept); default: a '
                         'temporary one')
@@ -73,7 +77,13 @@ def main(argv: Optional[List[str]] = None) -> int:
                                   '(use --force)')
         if args.bags and os.path.exists(args.bags):
             raise FileExistsError(f'bag folder {args.bags} exists; choose a new one')
-        params = select_node(load_parameter_file(args.params), 'stage_sim')
+        params = select_node(load_parameter_file(args.params), args.stage)
+        if float(params.get('poling.field', 0.0)) != 0.0:
+            # The fitted model starts virgin: so must the runs it is fitted to.
+            params = dict(params, **{'poling.field': 0.0})
+            print('afm-identify-stage: note: the stage is identified from its virgin state '
+                  '(its poling.field is not applied), as the identified model starts; a '
+                  'model filter follows the poling with filter.poling_field')
         stage = stage_from_parameters(params)
         gain = stage.actuator.static_gain
         E_max = stage.limits.E_max
@@ -106,7 +116,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     finally:
         bar.close()
-    report = (f'identified by afm-identify-stage --params {os.path.basename(args.params)}:\n'
+    options = ''.join(f' --{name} {value}' for name, value, default in (
+        ('stage', args.stage, 'stage_sim'), ('N', args.N, 24), ('Ee-max', args.Ee_max, 8.0e5))
+        if value != default)
+    report = (f'identified by afm-identify-stage --params {os.path.basename(args.params)}'
+              f'{options}:\n'
               f'{what};\nresidual (4.1) R = {fit.residual:.4g} C/m^2 '
               f'({fit.residual * gain * 1e6:.3f} um), '
               f'{"converged" if fit.converged else "NOT CONVERGED"} ({fit.message})')

@@ -9,8 +9,9 @@ turns it into the field ``E`` (V/m) for the stage:
   (2.8)-(2.14) is inverted with it, one step of the loop period per command
   (:meth:`afm_stage_sim.hysteresis.thermal.ThermalHysteresis.inverse_step`): the filter then
   follows the stage's relaxation and rate dependence too;
-* ``linear``: linear scaling ``E = u * E_max / P_max`` -- the hysteresis and
-  constitutive nonlinearity pass through as ``d`` (Figure 5.3(a));
+* ``linear``: linear scaling ``E = E_offset + u * E_max / P_max`` -- the hysteresis and
+  constitutive nonlinearity pass through as ``d`` (Figure 5.3(a)).  ``E_offset`` is 0 but
+  for a calibrated open-loop scanner (``filter.sensitivity``), whose drive is affine;
 * ``none``: ``E = u`` as given (for plants driven in field units).
 
 Output fields are clamped to ``[E_min, E_max]`` and clamps are counted.
@@ -59,6 +60,8 @@ class InverseFilter:
     P_max : float
         ``linear``: the polarization reached at ``E_max`` (C/m^2), i.e. the
         nominal travel divided by the rod's static gain.
+    E_offset : float
+        ``linear``: the field at ``u = 0`` (V/m).
     period : float
         The loop period (s): the time step of a thermal model.
 
@@ -71,7 +74,7 @@ class InverseFilter:
 
     def __init__(self, kind: str, model: Optional[HysteresisModel] = None, *,
                  E_min: float = -3.0e6, E_max: float = 3.0e6, P_max: float = 0.375,
-                 period: float = 1.0e-4) -> None:
+                 E_offset: float = 0.0, period: float = 1.0e-4) -> None:
         if kind not in FILTER_KINDS:
             raise ControllerError(f'unknown filter.type {kind!r}; choose one of '
                                   f'{", ".join(FILTER_KINDS)}')
@@ -79,11 +82,14 @@ class InverseFilter:
             raise ControllerError(f'filter field limits need E_min < E_max, got {E_min}, {E_max}')
         if not (math.isfinite(P_max) and P_max > 0):
             raise ControllerError(f'filter.P_max must be > 0 C/m^2, got {P_max!r}')
+        if not math.isfinite(E_offset):
+            raise ControllerError(f'filter field offset must be finite, got {E_offset!r}')
         if not (math.isfinite(period) and period > 0):
             raise ControllerError(f'filter period must be > 0 s, got {period!r}')
         self.kind = kind
         self.E_min, self.E_max = float(E_min), float(E_max)
         self.P_max = float(P_max)
+        self.E_offset = float(E_offset)
         self.period = float(period)
         self.clamp_count = 0
         self._hem: Optional[RelayHysteresis] = None
@@ -211,7 +217,7 @@ class InverseFilter:
             return field
         if self._hem is not None:
             return self._model_step(u)
-        field = u * self.E_max / self.P_max if self.kind == 'linear' else u
+        field = self.E_offset + u * self.E_max / self.P_max if self.kind == 'linear' else u
         if field > self.E_max:
             self.clamp_count += 1
             return self.E_max

@@ -56,7 +56,8 @@ ROWS = ('time', 'reference', 'measurement', 'displacement', 'command', 'field', 
 
 # st: [u, v, y, P, field]; ist: [step, period_ns, stage clamped, controller saturated,
 # feed-forward position, filter clamped]; prm: [period, white_scale, E_min, E_max,
-# u_min, u_max, filter E_min, E_max, P_max, inverse e_lo, e_hi, p_tol, e_tol].
+# u_min, u_max, filter E_min, E_max, P_max, inverse e_lo, e_hi, p_tol, e_tol,
+# filter E_offset].
 
 
 @njit(cache=True, nogil=True, inline='always')
@@ -109,7 +110,7 @@ def _filter_field(f_kind, u, prm, one_e, one_dt, one_out, one_status, one_trials
         if one_status[0] == _CLAMPED_LOW or one_status[0] == _CLAMPED_HIGH:
             ist[5] += 1
         return one_out[0]
-    field = u * prm[7] / prm[8]
+    field = prm[13] + u * prm[7] / prm[8]
     if field > prm[7]:
         ist[5] += 1
         return prm[7]
@@ -279,6 +280,7 @@ class PackedParts(NamedTuple):
     filter_arrays: tuple
     inverse: tuple          # (e_lo, e_hi, p_tol, e_tol) of the model's inverse
     filter_limits: tuple    # (E_min, E_max, P_max)
+    filter_offset: float    # a linear filter's E_offset
 
 
 def pack_parts(plan: CompiledPlan, controller: Any, inverse_filter: Any,
@@ -311,7 +313,16 @@ def pack_parts(plan: CompiledPlan, controller: Any, inverse_filter: Any,
         inverse = (0.0, 0.0, 0.0, 0.0)
     f_lim = (inverse_filter.E_min, inverse_filter.E_max, inverse_filter.P_max) \
         if inverse_filter is not None else (0.0, 0.0, 1.0)
-    return PackedParts(ss, u_lim, ff, ff_pos, pi, f_arrays, inverse, f_lim)
+    offset = float(getattr(inverse_filter, 'E_offset', 0.0))
+    return PackedParts(ss, u_lim, ff, ff_pos, pi, f_arrays, inverse, f_lim, offset)
+
+
+def kernel_constants(stage: Stage, packed: PackedParts) -> np.ndarray:
+    """Return a block's ``prm``: the stage's, the controller's and the filter's constants."""
+    limits = stage.limits
+    return np.array((stage.period, stage.sensor.white_scale, limits.E_min, limits.E_max) +
+                    packed.u_limits + packed.filter_limits + packed.inverse +
+                    (packed.filter_offset,))
 
 
 def commit_parts(plan: CompiledPlan, controller: Any, inverse_filter: Any, packed: PackedParts,
@@ -340,14 +351,12 @@ def run_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_filt
     assert isinstance(hysteresis, ThermalHysteresis)        # compiled_plan checked it
     truth = hysteresis.kernel_view()
     rod = np.array(stage.actuator.scalar_coefficients)
-    limits = stage.limits
     packed = pack_parts(plan, controller, inverse_filter, truth)
     if plan.controller_kind == _CTL_FEED_FORWARD:
         # The kernel does not check bounds: past the commands, the Python loop raises.
         n = min(n, packed.feed_forward.size - packed.feed_forward_at)
     units = sensor.upcoming_units(n)
-    prm = np.array((stage.period, sensor.white_scale, limits.E_min, limits.E_max) +
-                   packed.u_limits + packed.filter_limits + packed.inverse)
+    prm = kernel_constants(stage, packed)
     act = stage.actuator
     st = np.array([act.displacement, act.velocity, stage.measurement, stage.polarization,
                    stage.field])

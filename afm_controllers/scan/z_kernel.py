@@ -23,7 +23,8 @@ from numba import njit
 
 from afm_controllers.loop.loop_kernel import (CompiledPlan, _command, _line_noise,
                                               _polarization, _scratch, commit_parts,
-                                              pack_parts, part_kinds, stage_covered)
+                                              kernel_constants, pack_parts, part_kinds,
+                                              stage_covered)
 from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
 from afm_stage_sim.plant.rod import lifted_product
 from afm_stage_sim.plant.stage import Stage
@@ -113,10 +114,8 @@ def run_z_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_fi
     truth = hysteresis.kernel_view()
     packed = pack_parts(plan, controller, inverse_filter, truth)
     act = stage.actuator
-    limits = stage.limits
     units = sensor.upcoming_units(n)
-    prm = np.array((stage.period, sensor.white_scale, limits.E_min, limits.E_max) +
-                   packed.u_limits + packed.filter_limits + packed.inverse)
+    prm = kernel_constants(stage, packed)
     ys = act.state
     st = np.array([stage.measurement, stage.polarization, stage.field, float(in_contact)])
     ist = np.array([stage.step_index, int(round(stage.period * 1e9)), 0, 0,

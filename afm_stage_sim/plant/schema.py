@@ -111,6 +111,11 @@ STAGE_PARAMETERS = (
                   read_only=False, low=-1e8, high=1e8),
     ParameterSpec('amplifier.E_max', 3.0e6, 'highest field the amplifier delivers, V/m',
                   read_only=False, low=-1e8, high=1e8),
+    ParameterSpec('poling.field', 0.0, 'the stack was poled before the run: a triangle 0 -> '
+                  'this field -> 0 over 1 s, then poling.rest at zero field, before t = 0, '
+                  'V/m (0: the virgin state)', low=-1e8, high=1e8),
+    ParameterSpec('poling.rest', 10.0, 'time at zero field after poling, before t = 0, s',
+                  low=0.0, high=60.0),
     ParameterSpec('drift.enabled', False, 'slow thermal drift of the stage on/off',
                   read_only=False),
     ParameterSpec('drift.heating', 1.0e-6, 'h: temperature rise per power density, K m^3/W',
@@ -266,9 +271,13 @@ def stage_from_parameters(params: Mapping[str, Any], *, strict: bool = True) -> 
         if reason:
             raise ParameterFileError(reason)
     period = period_ns(params) * 1e-9
-    return Stage(model_from_parameters(params, strict=strict), period,
-                 sensor=sensor_from(params), limits=limits_from(params),
-                 drift=drift_from(params), actuator=actuator_from(params, period))
+    stage = Stage(model_from_parameters(params, strict=strict), period,
+                  sensor=sensor_from(params), limits=limits_from(params),
+                  drift=drift_from(params), actuator=actuator_from(params, period))
+    poling = float(_get(params, 'poling.field'))
+    if poling != 0.0:
+        stage.pole(poling, float(_get(params, 'poling.rest')))
+    return stage
 
 
 @dataclass(frozen=True)

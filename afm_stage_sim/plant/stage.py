@@ -39,8 +39,26 @@ from afm_stage_sim.hysteresis.thermal import ThermalHysteresis
 from afm_stage_sim.plant.rod import LinearActuator, Rod, RodParameters
 from afm_stage_sim.plant.sensor import Sensor, SensorParameters
 
-__all__ = ['AmplifierLimits', 'DriftParameters', 'StageSample', 'Stage', 'OpenLoopRun',
-           'run_open_loop']
+__all__ = ['poling_history', 'AmplifierLimits', 'DriftParameters', 'StageSample', 'Stage',
+           'OpenLoopRun', 'run_open_loop']
+
+
+#: Periods of a poling history the actuator follows (its end: the rod settles in them).
+POLING_SETTLE = 2000
+
+
+def poling_history(field: float, rest: float, period: float) -> np.ndarray:
+    """Return the fields of a poling: ``0 -> field -> 0`` in 1 s, then ``rest`` s at 0 (V/m).
+
+    Sampled every ``period`` s: what :meth:`Stage.pole` drives a stack through, and what
+    an inverse filter's model follows to start in the stack's state.
+    """
+    if not (math.isfinite(field) and math.isfinite(rest) and rest >= 0.0):
+        raise ModelError(f'poling needs a finite field and rest >= 0 s, got {field!r} V/m, '
+                         f'{rest!r} s')
+    half = max(int(round(0.5 / period)), 1)
+    return np.concatenate([np.linspace(0.0, field, half), np.linspace(field, 0.0, half),
+                           np.zeros(int(round(rest / period)))])
 
 
 @dataclass(frozen=True)
@@ -194,6 +212,26 @@ class Stage:
     def measurement(self) -> float:
         """Return the current measurement ``y_k`` (m)."""
         return self._measurement
+
+    def pole(self, field: float, rest: float = 10.0) -> None:
+        """Pole the stack before ``t = 0``: ``0 -> field -> 0`` in 1 s, then ``rest`` s at 0.
+
+        A stack leaves its maker poled: at rest it sits at its remanent polarization, not
+        the virgin state the model starts in.  The hysteresis (with its thermal
+        relaxation) and the actuator follow this history; the time, the sensor's stream,
+        the drift and the counters do not: the run starts at ``t = 0`` from there.
+        """
+        E = poling_history(field, rest, self.period)
+        if self._thermal:
+            P = self.hysteresis.run(E, self.period)  # type: ignore[call-arg]
+        else:
+            P = self.hysteresis.run(E)  # type: ignore[call-arg]
+        step = self.actuator.step
+        # The rod settles within milliseconds: it follows only the history's end.
+        for p in P[-POLING_SETTLE:].tolist():
+            step(p)
+        self._P = float(P[-1]) if P.size else self._P
+        self._measurement = self.sensor.measure(self.actuator.displacement, 0)
 
     def set_limits(self, limits: AmplifierLimits) -> None:
         """Change the amplifier limits (live)."""
