@@ -4,8 +4,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv lock demo test bench fidelity filter-model bags table41 chapter7 adaptive \
-	adaptive-loop scan-demo lint clean clean-numba
+.PHONY: venv lock demo test bench fidelity filter-model scan-calibrate bags table41 chapter7 \
+	adaptive adaptive-loop scan-demo lint clean clean-numba
 
 venv: $(STAMP)
 
@@ -59,6 +59,15 @@ fidelity: venv
 filter-model: venv
 	$(BIN)/afm-identify-stage --params config/closed_loop.yaml \
 		--output config/filter_thermal_n24.yaml --force
+	$(BIN)/afm-identify-stage --params config/scan.yaml --stage /x/open_loop/stage_sim \
+		--Ee-max 1.2e6 --output config/filter_stack_n24.yaml --force
+
+# The open-loop scanner's calibration for the default scan: copy the printed s and centre
+# into config/scan.yaml's open_loop sections (test_open_loop_scanner checks they agree).
+scan-calibrate: venv
+	rm -f build/scan_calibrated.yaml
+	mkdir -p build
+	$(BIN)/afm-scan --calibrate build/scan_calibrated.yaml
 
 # Table 4.1 on the shipped seven-loop data (about 4 minutes), Chapter 7 (about 5 minutes) and
 # the fixed against the adaptive inverse on a drifting stage (about 15 s).

@@ -95,6 +95,59 @@ x:
         # not the truth's own density family, grid or parameters.  The thesis's
         # rate-independent PZT5H fit: config/filter_lognormal_n48.yaml.
         model_params: filter_thermal_n24.yaml   # relative to this file
+  open_loop:                    # the open-loop scanner (scan.drive: open_loop, afm-scan
+                                # --controller none): a PZT stack driven unipolar, no sensor
+                                # in the loop, as Chapter 7's stack is
+    stage_sim:
+      ros__parameters:
+        mode: lockstep
+        control_period: 1.0e-4    # s
+        sensor:                   # read by the calibration and recorded, never fed back
+          line_amplitude: 2.0e-8  # m
+          noise_rms: 1.0e-8       # m
+          seed: 1                 # Chapter 7's stack's: its identification runs' noise
+        amplifier:
+          E_min: 0.0              # V/m: a stack is driven unipolar
+          E_max: 3.0e6            # V/m
+        poling:                   # poled by its maker: it rests at its remanent strain
+          field: 3.0e6            # V/m
+          rest: 10.0              # s at zero field before the run
+        watchdog:
+          timeout: 5.0            # s of wall time
+        hysteresis:               # config/chapter7.yaml's stack, its heating drift off
+          density: lognormal_normal
+          eta: 1.03e7
+          P_R: 1.0
+          Ec_bar: 5.0e5           # V/m
+          c: 0.239
+          b: 1.5e11               # V^2/m^2
+          C: 3.2e-12
+          N_i: 80
+          N_j: 80
+          Ec_max: 4.0e6           # V/m
+          Ee_max: 1.1e6           # V/m
+          thermal:
+            enabled: true
+            beta: 0.005           # C/m^2
+            tau: 1.0e-3           # s
+    inverse_filter:
+      ros__parameters:
+        filter:
+          type: linear            # linear: the calibrated line | model: Chapter 7's inverse
+          E_min: 0.0              # V/m
+          E_max: 3.0e6            # V/m
+          # The calibrated linear drive E = E_centre + (r - centre) / sensitivity, written
+          # by `afm-scan --calibrate` for the default scan (20 um at 1 line/s; `make
+          # scan-calibrate`); E_centre is the bias, chosen.
+          E_centre: 1.1e6         # V/m
+          sensitivity: 1.2212494e-11  # m per V/m
+          centre: 116.94795e-6     # m
+          rod_gain: 1.081e-4      # m per C/m^2: the rod's static gain
+          # Identified from open-loop runs of the stack above (`make filter-model`); the
+          # model follows the stack's poling, so that both start in the same state.
+          model_params: filter_stack_n24.yaml   # relative to this file
+          poling_field: 3.0e6     # V/m
+          poling_rest: 10.0       # s
 y:
   stage_sim:
     ros__parameters:
@@ -151,6 +204,59 @@ y:
         # not the truth's own density family, grid or parameters.  The thesis's
         # rate-independent PZT5H fit: config/filter_lognormal_n48.yaml.
         model_params: filter_thermal_n24.yaml   # relative to this file
+  open_loop:                    # the open-loop scanner (scan.drive: open_loop, afm-scan
+                                # --controller none): a PZT stack driven unipolar, no sensor
+                                # in the loop, as Chapter 7's stack is
+    stage_sim:
+      ros__parameters:
+        mode: lockstep
+        control_period: 1.0e-4    # s
+        sensor:                   # read by the calibration and recorded, never fed back
+          line_amplitude: 2.0e-8  # m
+          noise_rms: 1.0e-8       # m
+          seed: 22
+        amplifier:
+          E_min: 0.0              # V/m: a stack is driven unipolar
+          E_max: 3.0e6            # V/m
+        poling:                   # poled by its maker: it rests at its remanent strain
+          field: 3.0e6            # V/m
+          rest: 10.0              # s at zero field before the run
+        watchdog:
+          timeout: 5.0            # s of wall time
+        hysteresis:               # config/chapter7.yaml's stack, its heating drift off
+          density: lognormal_normal
+          eta: 1.03e7
+          P_R: 1.0
+          Ec_bar: 5.0e5           # V/m
+          c: 0.239
+          b: 1.5e11               # V^2/m^2
+          C: 3.2e-12
+          N_i: 80
+          N_j: 80
+          Ec_max: 4.0e6           # V/m
+          Ee_max: 1.1e6           # V/m
+          thermal:
+            enabled: true
+            beta: 0.005           # C/m^2
+            tau: 1.0e-3           # s
+    inverse_filter:
+      ros__parameters:
+        filter:
+          type: linear            # linear: the calibrated line | model: Chapter 7's inverse
+          E_min: 0.0              # V/m
+          E_max: 3.0e6            # V/m
+          # The calibrated linear drive E = E_centre + (r - centre) / sensitivity, written
+          # by `afm-scan --calibrate` for the default scan (20 um at 1 line/s; `make
+          # scan-calibrate`); E_centre is the bias, chosen.
+          E_centre: 1.1e6         # V/m
+          sensitivity: 1.1278907e-11  # m per V/m
+          centre: 117.37179e-6     # m
+          rod_gain: 1.081e-4      # m per C/m^2: the rod's static gain
+          # Identified from open-loop runs of the stack above (`make filter-model`); the
+          # model follows the stack's poling, so that both start in the same state.
+          model_params: filter_stack_n24.yaml   # relative to this file
+          poling_field: 3.0e6     # V/m
+          poling_rest: 10.0       # s
 z:
   stage_sim:
     ros__parameters:

@@ -159,6 +159,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--graph-params', metavar='FILE',
                         help='write the ROS graph\'s parameter file (scripts/launch_scan.sh), '
                         'print the scan\'s simulated duration in s, and exit')
+    parser.add_argument('--calibrate', metavar='FILE',
+                        help='calibrate each axis\'s open-loop scanner over this scan (its '
+                        'size, line rate and overscan) with its position sensor, write the '
+                        'scan file with the calibration to FILE, print it, and exit')
     parser.add_argument('--composed', action='store_true',
                         help='with --graph-params: for afm-scan-graph, the nodes in one '
                         'process (no stage waits for a DDS subscriber)')
@@ -170,8 +174,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     """Run; exit 0, 2 on bad input, 130 on Ctrl-C (the lines done are written)."""
     parser = _parser()
     args = parser.parse_args(argv)
-    if not args.output and not args.graph_params:
-        parser.error('give --output DIR (or --graph-params FILE)')
+    if not args.output and not args.graph_params and not args.calibrate:
+        parser.error('give --output DIR (or --graph-params FILE, or --calibrate FILE)')
     if args.allow_damaged and not args.bag:
         parser.error('--allow-damaged reads a recorded scan: give --bag BAG')
     if args.record and (args.bag or not args.output):
@@ -186,6 +190,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.workers < 1:
             raise ScanError(f'--workers must be >= 1, got {args.workers}')
         overrides = parse_overrides(args)
+        if args.calibrate:
+            return _calibrate(args, overrides)
         setup = load_scan(resolve_path(args.params), overrides=overrides,
                           controller=args.controller, filter_kind=args.filter,
                           z_controller=args.z_controller, z_filter=args.z_filter)
@@ -290,6 +296,29 @@ def _write_graph_params(path: str, setup: Any, *, force: bool, composed: bool) -
     _write_graph_file(path, graph_parameters(setup, composed=composed), force=force)
     r = setup.raster
     print(f'{r.steps * r.period_ns * 1e-9!r}')
+    return 0
+
+
+def _calibrate(args: argparse.Namespace, overrides: Dict[str, Any]) -> int:
+    """Write ``--calibrate FILE``: the scan file with both open-loop drives calibrated."""
+    from afm_controllers.scan.calibration import calibrated_sections
+    from afm_msgs_py.parameters import format_parameter_file
+    from afm_stage_sim.io.parameter_file import load_parameter_file
+    from afm_stage_sim.io.paths import resolve_path
+    if os.path.exists(args.calibrate) and not args.force:
+        raise ScanError(f'{args.calibrate} exists; refusing to overwrite it (use --force)')
+    sections, calibrations = calibrated_sections(
+        load_parameter_file(resolve_path(args.params)), overrides)
+    lines = [c.summary() for c in calibrations]
+    title = (f'The scan of {args.params} with its open-loop scanner calibrated by afm-scan '
+             '--calibrate (filter.sensitivity, filter.centre):')
+    header = '\n'.join([title] + lines)
+    _write_graph_file(args.calibrate, '\n'.join(
+        format_parameter_file(node, values, header if node == '/scanner' else '')
+        for node, values in sections.items()), force=args.force)
+    for line in lines:
+        print(f'afm-scan: calibrated {line}')
+    print(f'afm-scan: wrote {args.calibrate}')
     return 0
 
 

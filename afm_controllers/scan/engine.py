@@ -86,10 +86,21 @@ class FeedForward:
         return u
 
 
-def axis_travel(sections: Dict[str, Dict[str, Any]]) -> tuple:
-    """Return an axis's ``(low, high)`` travel (m): its command range times the static gain."""
+def axis_travel(sections: Dict[str, Dict[str, Any]], *, open_loop: bool = False) -> tuple:
+    """Return an axis's ``(low, high)`` travel (m): its command range times the static gain.
+
+    ``open_loop`` with a calibrated linear drive (``filter.sensitivity``): the range its
+    straight line reaches over the filter's fields, ``y_c + s (E - E_c)``.
+    """
     from afm_controllers.loop.run_checks import stage_travel
+    from afm_controllers.schema import FILTER_PARAMETERS
     from afm_stage_sim.plant.schema import stage_from_parameters
+    filt = dict({p.name: p.default for p in FILTER_PARAMETERS}, **sections['inverse_filter'])
+    s = float(filt['filter.sensitivity'])
+    if open_loop and s > 0.0:
+        y_c, E_c = float(filt['filter.centre']), float(filt['filter.E_centre'])
+        return (y_c + s * (float(filt['filter.E_min']) - E_c),
+                y_c + s * (float(filt['filter.E_max']) - E_c))
     try:
         stage = stage_from_parameters(sections['stage_sim'])
     except AfmStageError as err:
@@ -112,14 +123,15 @@ def saturation_warnings(run: 'ScanRun') -> List[str]:
 def check_travel(setup: ScanSetup) -> None:
     """Refuse a raster that needs a stage beyond its travel."""
     for axis in AXES:
-        low, high = axis_travel(setup.axes[axis])
+        low, high = axis_travel(setup.axes[axis], open_loop=setup.drive == 'open_loop')
         want = setup.raster.stage_ranges()[AXES.index(axis)]
         if want[0] < low or want[1] > high:
             raise ScanError(
                 f'the scan needs the {axis} stage from {want[0] * 1e6:.2f} to '
                 f'{want[1] * 1e6:.2f} um; its travel is {low * 1e6:.2f} to {high * 1e6:.2f} um '
-                '(controller.u_min/u_max times the actuator\'s static gain): a smaller scan '
-                f'or scan.centre_{axis} nearer the travel\'s middle')
+                '(controller.u_min/u_max times the actuator\'s static gain; open loop, the '
+                'calibrated line over the filter\'s fields): a smaller scan or '
+                f'scan.centre_{axis} nearer the travel\'s middle')
 
 
 def height_range(setup: ScanSetup) -> tuple:

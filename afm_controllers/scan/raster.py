@@ -12,7 +12,10 @@ to the raster's first point.  Line ``j`` occupies ``[lead_in + j T, lead_in + (j
 * slow axis ``y``: ``staircase`` holds row ``j``'s centre ``y_j`` for the whole line;
   ``ramp`` moves continuously, ``y_j + dy (phi - 1/2)``;
 * lead-in: a raised-cosine move from 0 to the first point over 70% of ``lead_in``, then
-  held (the stages start at rest, displacement 0).
+  held (the stages start at rest, displacement 0); with ``lead_in_sweep`` the slow axis
+  goes to the last row first and comes back to the first (half the move each), so that
+  an open-loop scanner's hysteresis meets row 0 from a reversal at the frame's far end,
+  as after a frame scanned before.
 
 Positions are stage displacements ``centre + (scan coordinate)``: ``centre_x``/``centre_y``
 (m) is where each stage is at the scan's centre.  The scan coordinate of row ``j``, column
@@ -67,6 +70,7 @@ class Raster:
     lead_in: float = 0.5
     centre_x: float = 20e-6
     centre_y: float = 20e-6
+    lead_in_sweep: bool = False
 
     def __post_init__(self) -> None:
         """Refuse a raster that cannot be scanned, naming the parameter."""
@@ -186,10 +190,20 @@ class Raster:
             t = self.times(k[lead])
             move = 0.7 * self.lead_in
             s = np.clip(t / move, 0.0, 1.0) if move > 0 else np.ones_like(t)
-            blend = 0.5 - 0.5 * np.cos(np.pi * s)
-            # From rest (displacement 0) to the first point.
-            x[lead] = -self.centre_x + blend * (x0 + self.centre_x)
-            y[lead] = -self.centre_y + blend * (y0 + self.centre_y)
+            if self.lead_in_sweep:
+                # Rest -> the last row -> the first: the slow axis meets row 0 coming back
+                # from the frame's far end, as after a frame scanned before.
+                there = np.clip(2.0 * s, 0.0, 1.0)
+                back = np.clip(2.0 * s - 1.0, 0.0, 1.0)
+                far = 0.5 * self.size_y - (y0 + 0.5 * self.size_y)
+                x[lead] = -self.centre_x + _raised(there) * (x0 + self.centre_x)
+                y[lead] = -self.centre_y + _raised(there) * (far + self.centre_y) + \
+                    _raised(back) * (y0 - far)
+            else:
+                # From rest (displacement 0) to the first point.
+                blend = _raised(s)
+                x[lead] = -self.centre_x + blend * (x0 + self.centre_x)
+                y[lead] = -self.centre_y + blend * (y0 + self.centre_y)
         return self.centre_x + x, self.centre_y + y
 
     def columns(self, x_scan: np.ndarray) -> np.ndarray:
@@ -209,3 +223,8 @@ class Raster:
         dx, dy = self.pixel_size
         return (-0.5 * self.size_x + (np.arange(self.pixels) + 0.5) * dx,
                 -0.5 * self.size_y + (np.arange(self.lines) + 0.5) * dy)
+
+
+def _raised(s: np.ndarray) -> np.ndarray:
+    """Return the raised-cosine blend of ``s`` in [0, 1]: 0 -> 1 with zero slope at both."""
+    return 0.5 - 0.5 * np.cos(np.pi * s)

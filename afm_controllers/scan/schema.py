@@ -28,7 +28,8 @@ from afm_controllers.scan.tip import APEXES, tip_from
 from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.io.parameter_file import load_parameter_file
 
-__all__ = ['AXES', 'Z_AXIS', 'AXIS_NODES', 'DRIVES', 'SCANNER_PARAMETERS', 'ScanSetup',
+__all__ = ['AXES', 'Z_AXIS', 'AXIS_NODES', 'DRIVES', 'OPEN_LOOP_SCANNERS', 'OPEN_LOOP_NODES',
+           'SCANNER_PARAMETERS', 'ScanSetup', 'open_loop_sections', 'values_of',
            'load_scan', 'sample_from', 'raster_from', 'scan_offset', 'accumulator_from',
            'cantilever_from', 'check_scanner_value', 'coerce_scanner_value']
 
@@ -39,6 +40,10 @@ Z_AXIS = 'z'
 AXIS_NODES = ('stage_sim', 'controller', 'inverse_filter')
 #: ``feedback``: each axis's controller; ``open_loop``: the reference through the filter.
 DRIVES = ('feedback', 'open_loop')
+#: What an open-loop drive drives: the axes' ``open_loop`` scanner, or their feedback stages.
+OPEN_LOOP_SCANNERS = ('calibrated', 'stage')
+#: The node sections of an axis's open-loop scanner (``/x/open_loop/stage_sim``, ...).
+OPEN_LOOP_NODES = ('stage_sim', 'inverse_filter')
 _P = ParameterSpec
 
 SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
@@ -77,12 +82,19 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('scan.y_motion', 'staircase', 'slow axis: staircase | ramp', choices=Y_MOTIONS),
     _P('scan.lead_in', 0.5, 'time to move from rest to the first point, s', low=0.0,
        high=60.0),
+    _P('scan.lead_in_sweep', False, 'the lead-in takes the slow axis to the last row and back '
+       'to the first, as after a frame scanned before (true by default for the calibrated '
+       'open-loop scanner, whose hysteresis then meets row 0 as it meets the others)'),
     _P('scan.centre_x', 20e-6, 'x stage displacement at the scan\'s centre, m', low=-1e-3,
        high=1e-3),
     _P('scan.centre_y', 20e-6, 'y stage displacement at the scan\'s centre, m', low=-1e-3,
        high=1e-3),
     _P('scan.drive', 'feedback', 'feedback (each axis\'s controller) | open_loop (the '
        'reference through the inverse filter alone)', choices=DRIVES),
+    _P('scan.open_loop_scanner', 'calibrated', 'what scan.drive open_loop drives: calibrated '
+       '(each axis\'s open_loop sections: an open-loop scanner and its calibrated linear drive, '
+       'afm-scan --calibrate) | stage (the feedback stages, u = r / g through their filters)',
+       choices=OPEN_LOOP_SCANNERS),
     _P('scan.z_loop', False, 'close the z loop of contact mode (the /z sections and '
        'cantilever.*): heights from the z loop, not read directly'),
     _P('cantilever.spring_constant', 0.2, 'spring constant k_c, N/m', low=1e-6, high=1e4),
@@ -148,6 +160,11 @@ def coerce_scanner_value(name: str, value: Any) -> Any:
     return value
 
 
+def values_of(params: Mapping[str, Any]) -> Dict[str, Any]:
+    """Return every scanner parameter: ``params`` checked, the rest their defaults."""
+    return _values(params)
+
+
 def _values(params: Mapping[str, Any]) -> Dict[str, Any]:
     out = {spec.name: spec.default for spec in SCANNER_PARAMETERS}
     for name, value in params.items():
@@ -192,7 +209,8 @@ def raster_from(params: Mapping[str, Any]) -> Raster:
                   line_rate=float(p['scan.line_rate']), period=float(p['control_period']),
                   overscan=float(p['scan.overscan']), y_motion=str(p['scan.y_motion']),
                   lead_in=float(p['scan.lead_in']), centre_x=float(p['scan.centre_x']),
-                  centre_y=float(p['scan.centre_y']))
+                  centre_y=float(p['scan.centre_y']),
+                  lead_in_sweep=bool(p['scan.lead_in_sweep']))
 
 
 def scan_offset(params: Mapping[str, Any], sample: Sample) -> Tuple[float, float]:
@@ -300,6 +318,12 @@ class ScanSetup:
             if not axes[axis]['stage_sim']:
                 raise ScanError(f'the scan file has no /{axis}/stage_sim section: a scan needs '
                                 'both lateral axes (see config/scan.yaml)')
+        if scanner.get('scan.drive') == 'open_loop' and \
+                scanner.get('scan.open_loop_scanner', 'calibrated') == 'calibrated':
+            for axis in AXES:
+                axes[axis].update(open_loop_sections(sections, axis))
+                scanner[f'scan.centre_{axis}'] = _calibrated_centre(axes[axis], axis)
+            scanner.setdefault('scan.lead_in_sweep', True)
         if 'control_period' not in scanner:
             scanner['control_period'] = float(axes['x']['stage_sim'].get('control_period',
                                                                          1e-4))
@@ -318,6 +342,29 @@ class ScanSetup:
                     filter_kind, z, z_controller, z_filter)
         setup.check()
         return setup
+
+
+def open_loop_sections(sections: Mapping[str, Mapping[str, Any]],
+                       axis: str) -> Dict[str, Dict[str, Any]]:
+    """Return an axis's open-loop scanner: its ``/AXIS/open_loop/`` stage and filter sections."""
+    out = {node: dict(sections.get(f'/{axis}/open_loop/{node}', {})) for node in OPEN_LOOP_NODES}
+    missing = [f'/{axis}/open_loop/{node}' for node, values in out.items() if not values]
+    if missing:
+        raise ScanError(f'scan.drive open_loop with scan.open_loop_scanner calibrated needs '
+                        f'the open-loop scanner\'s sections, {" and ".join(missing)} (see '
+                        'config/scan.yaml); scan.open_loop_scanner=stage drives the feedback '
+                        'stages instead')
+    return out
+
+
+def _calibrated_centre(nodes: Mapping[str, Mapping[str, Any]], axis: str) -> float:
+    """Return the open-loop scanner's displacement at the scan's centre (its calibration's)."""
+    filt = nodes['inverse_filter']
+    if not float(filt.get('filter.sensitivity', 0.0)) > 0.0:
+        raise ScanError(f'/{axis}/open_loop/inverse_filter is not calibrated '
+                        '(filter.sensitivity 0): run afm-scan --calibrate FILE to write a '
+                        'calibrated scan file')
+    return float(filt.get('filter.centre', 0.0))
 
 
 def load_scan(path: str, **kwargs: Any) -> ScanSetup:
