@@ -103,6 +103,14 @@ def test_a_scan_file_without_an_open_loop_scanner_says_what_to_do():
     assert setup.raster.centre_x == 20e-6 and not setup.raster.lead_in_sweep
 
 
+def test_the_calibrated_scanners_centre_is_its_calibrations_not_a_command_lines():
+    with pytest.raises(ScanError, match='is its calibration'):
+        load_scan(SCAN, controller='none', overrides={'scan.centre_x': 30e-6})
+    setup = load_scan(SCAN, controller='none')
+    shipped = _sections()['/x/open_loop/inverse_filter']['filter.centre']
+    assert setup.raster.centre_x == shipped and setup.raster.lead_in_sweep
+
+
 def test_the_poling_a_filter_follows_is_checked():
     with pytest.raises(ControllerError, match='poling needs a finite field'):
         make_filter({'filter.type': 'model', 'filter.poling_field': 3e6,

@@ -85,10 +85,10 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('scan.lead_in_sweep', False, 'the lead-in takes the slow axis to the last row and back '
        'to the first, as after a frame scanned before (true by default for the calibrated '
        'open-loop scanner, whose hysteresis then meets row 0 as it meets the others)'),
-    _P('scan.centre_x', 20e-6, 'x stage displacement at the scan\'s centre, m', low=-1e-3,
-       high=1e-3),
-    _P('scan.centre_y', 20e-6, 'y stage displacement at the scan\'s centre, m', low=-1e-3,
-       high=1e-3),
+    _P('scan.centre_x', 20e-6, 'x stage displacement at the scan\'s centre (the calibrated '
+       'open-loop scanner: its filter.centre), m', low=-1e-3, high=1e-3),
+    _P('scan.centre_y', 20e-6, 'y stage displacement at the scan\'s centre (the calibrated '
+       'open-loop scanner: its filter.centre), m', low=-1e-3, high=1e-3),
     _P('scan.drive', 'feedback', 'feedback (each axis\'s controller) | open_loop (the '
        'reference through the inverse filter alone)', choices=DRIVES),
     _P('scan.open_loop_scanner', 'calibrated', 'what scan.drive open_loop drives: calibrated '
@@ -321,6 +321,11 @@ class ScanSetup:
         if scanner.get('scan.drive') == 'open_loop' and \
                 scanner.get('scan.open_loop_scanner', 'calibrated') == 'calibrated':
             for axis in AXES:
+                if f'scan.centre_{axis}' in (overrides or {}):
+                    raise ScanError(f'scan.centre_{axis} of the calibrated open-loop scanner is '
+                                    f'its calibration\'s (/{axis}/open_loop/inverse_filter '
+                                    'filter.centre, afm-scan --calibrate); '
+                                    'scan.open_loop_scanner=stage takes scan.centre_*')
                 axes[axis].update(open_loop_sections(sections, axis))
                 scanner[f'scan.centre_{axis}'] = _calibrated_centre(axes[axis], axis)
             scanner.setdefault('scan.lead_in_sweep', True)
