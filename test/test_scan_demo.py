@@ -13,11 +13,12 @@ def test_the_demo_writes_a_row_per_scheme_and_refuses_to_overwrite(tmp_path):
             '--rates', '20', '--lines', '4', '--pixels', '32']
     proc = subprocess.run(args, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert '4 scans' in proc.stdout
+    assert '5 scans' in proc.stdout
     table = (tmp_path / 'scan_demo.md').read_text()
     rows = [line for line in table.splitlines() if line.startswith('| ') and ' 20 |' in line]
     assert [r.split(' | ')[0][2:] for r in rows] == [
-        'no feedback, linear filter', 'PI, linear filter', 'H-infinity, model inverse',
+        'open loop, calibrated linear drive', 'open loop, model inverse', 'PI, linear filter',
+        'H-infinity, model inverse',
         'H-infinity, model inverse; tip, drift, tilt']
     # Every row says whether its features were measured.
     assert all(r.rstrip().endswith(('| yes |', '| no |')) for r in rows)

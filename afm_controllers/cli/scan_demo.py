@@ -1,7 +1,8 @@
 """``afm-scan-demo``: what each controller and filter leaves in the image (``make scan-demo``).
 
-Scans the default grating of ``config/scan.yaml`` offline with no feedback and the
-linear filter (an uncompensated scanner), with PI and the linear filter, with
+Scans the default grating of ``config/scan.yaml`` offline with the open-loop scanner
+(no feedback) through its calibrated linear drive (an uncompensated scanner) and through
+the model inverse (Chapter 7's compensation), with PI and the linear filter, with
 H-infinity and the model inverse, and with the same under what a real frame adds (a
 20 nm tip on a 20 degree cone, 5 nm/s of x drift with a random walk, a tilted
 sample), at each ``--rates`` line rate, and writes
@@ -29,7 +30,8 @@ REAL_FRAME: Dict[str, Any] = {'tip.radius': 20e-9, 'tip.half_angle': 0.349,
 
 #: (label, controller, filter, scanner overrides) of each row of the figure.
 CASES: Tuple[Tuple[str, str, str, Dict[str, Any]], ...] = (
-    ('no feedback, linear filter', 'none', 'linear', {}),
+    ('open loop, calibrated linear drive', 'none', 'linear', {}),
+    ('open loop, model inverse', 'none', 'model', {}),
     ('PI, linear filter', 'pi', 'linear', {}),
     ('H-infinity, model inverse', 'hinf', 'model', {}),
     ('H-infinity, model inverse; tip, drift, tilt', 'hinf', 'model', REAL_FRAME),

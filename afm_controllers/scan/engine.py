@@ -35,7 +35,7 @@ from afm_controllers.loop.engine import build_loop
 from afm_controllers.errors import ControllerError, ScanError
 from afm_controllers.loop.loop import check_engine, run_closed_loop
 from afm_controllers.loop.metrics import command_limits, saturated
-from afm_controllers.scan.imaging import ScanImages
+from afm_controllers.scan.imaging import ImageAccumulator, ScanImages
 from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.schema import AXES, Z_AXIS, ScanSetup
 from afm_stage_sim.errors import AfmStageError
@@ -288,6 +288,9 @@ class ScanRun:
     #: and whether any of it changed the run: then it is not the offline engine's.
     interventions: List[str] = field(default_factory=list)
     touched: bool = False
+    #: What formed the images: the metrics render the sample through it again (its tip
+    #: dilation, computed once).
+    accumulator: Optional[ImageAccumulator] = None
 
 
 class ContactCount:
@@ -404,7 +407,8 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
             for loop in loops.values():
                 loop.close(wait=not interrupted)
     return ScanRun(acc.images(lines_done), reports, clamped, start, interrupted,
-                   counts.as_dict() if z is not None else None, saturated_steps=at_limit)
+                   counts.as_dict() if z is not None else None, saturated_steps=at_limit,
+                   accumulator=acc)
 
 
 def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
@@ -414,7 +418,7 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
     pitch = getattr(setup.sample, 'pitch', None)
     errors = {'x_trace': im.x_error_trace, 'x_retrace': im.x_error_retrace,
               'y_trace': im.y_error_trace, 'y_retrace': im.y_error_retrace}
-    seen = setup.accumulator().seen(im)
+    seen = (run.accumulator or setup.accumulator()).seen(im)
     out: Dict[str, Any] = image_metrics(im.height_trace, im.height_retrace, im.truth,
                                         setup.raster.pixel_size, sample_pitch=pitch,
                                         errors=errors, seen=seen)

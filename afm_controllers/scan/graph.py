@@ -209,7 +209,7 @@ def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False)
     return ScanRun(acc.images(lines), reports, clamped, n, interrupted=lines < r.lines,
                    contact=counts, warnings=warnings, saturated_steps=at_limit,
                    interventions=[i.text for i in found],
-                   touched=any(i.touches for i in found))
+                   touched=any(i.touches for i in found), accumulator=acc)
 
 
 def _interventions(by_axis: Dict[str, Dict[str, Any]]) -> list:

@@ -240,6 +240,11 @@ class ImageAccumulator:
         ``k``: the steps (the drift's time); needed when the tip drifts.
         """
         sx, sy = self.tip(np.asarray(x_true, float), np.asarray(y_true, float), k)
+        return self._apex_height(sx, sy, k)
+
+    def _apex_height(self, sx: np.ndarray, sy: np.ndarray,
+                     k: Optional[np.ndarray]) -> np.ndarray:
+        """Return the touched surface's height (m) at the tip's sample coordinates, drifted."""
         h = self._height(self.touched, sx, sy)
         if self.drift is not None:
             h = h + self.drift.at(self._time(k))[2]
@@ -271,9 +276,7 @@ class ImageAccumulator:
             z_values = {q: np.asarray(z[q], dtype=float) for q in Z_QUANTITIES}
             heights = z_values['height']
         else:
-            heights = self._height(s, sx, sy)
-            if self.drift is not None:
-                heights = heights + self.drift.at(self._time(k))[2]
+            heights = self._apex_height(sx, sy, k)
             if self.noise_rms > 0:
                 heights = heights + self.noise_rms * self._rng.standard_normal(k.size)
         tip_x = sx - self.offset[0]
