@@ -60,7 +60,8 @@ filter-model: venv
 	$(BIN)/afm-identify-stage --params config/closed_loop.yaml \
 		--output config/filter_thermal_n24.yaml --force
 	$(BIN)/afm-identify-stage --params config/scan.yaml --stage /x/open_loop/stage_sim \
-		--Ee-max 1.2e6 --output config/filter_stack_n24.yaml --force
+		--N 40 --Ee-max 1.2e6 --minor-loop 1e5 2.1e6 --output config/filter_stack_n40.yaml \
+		--force
 
 # The open-loop scanner's calibration for the default scan: copy the printed s and centre
 # into config/scan.yaml's open_loop sections (test_open_loop_scanner checks they agree).

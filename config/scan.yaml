@@ -143,9 +143,10 @@ x:
           sensitivity: 1.2212494e-11  # m per V/m
           centre: 116.94795e-6     # m
           rod_gain: 1.081e-4      # m per C/m^2: the rod's static gain
-          # Identified from open-loop runs of the stack above (`make filter-model`); the
-          # model follows the stack's poling, so that both start in the same state.
-          model_params: filter_stack_n24.yaml   # relative to this file
+          # Identified from open-loop runs of the stack above, its major loops and minor
+          # loops over the scan's fields (`make filter-model`), N = 40; the model follows
+          # the stack's poling, so that both start in the same state.
+          model_params: filter_stack_n40.yaml   # relative to this file
           poling_field: 3.0e6     # V/m
           poling_rest: 10.0       # s
 y:
@@ -252,9 +253,10 @@ y:
           sensitivity: 1.1278907e-11  # m per V/m
           centre: 117.37179e-6     # m
           rod_gain: 1.081e-4      # m per C/m^2: the rod's static gain
-          # Identified from open-loop runs of the stack above (`make filter-model`); the
-          # model follows the stack's poling, so that both start in the same state.
-          model_params: filter_stack_n24.yaml   # relative to this file
+          # Identified from open-loop runs of the stack above, its major loops and minor
+          # loops over the scan's fields (`make filter-model`), N = 40; the model follows
+          # the stack's poling, so that both start in the same state.
+          model_params: filter_stack_n40.yaml   # relative to this file
           poling_field: 3.0e6     # V/m
           poling_rest: 10.0       # s
 z:

@@ -138,8 +138,10 @@ def test_the_open_loop_image_is_distorted_as_a_scanners_is_and_the_model_correct
     images = out['linear'][1]
     truth = np.nanpercentile(np.abs(images.x_error_trace), 95)
     assert linear['x_feature_error_p95_m'] == pytest.approx(truth, rel=0.25)
-    # Chapter 7's compensation: the model inverse shrinks the shift 5x and the
-    # non-linearity, not to feedback's level.
+    # Chapter 7's compensation with a model identified over the scan's minor loops: the
+    # shift and the non-linearity at least 5x smaller, the figures still the truth's.
     assert abs(model['trace_retrace_offset_m']) < abs(linear['trace_retrace_offset_m']) / 5
-    assert model['x_nonlinearity_m'] < linear['x_nonlinearity_m'] / 2
-    assert model['x_feature_error_p95_m'] < linear['x_feature_error_p95_m'] / 4
+    assert model['x_nonlinearity_m'] < linear['x_nonlinearity_m'] / 5
+    assert model['x_feature_error_p95_m'] < linear['x_feature_error_p95_m'] / 5
+    truth = np.nanpercentile(np.abs(out['model'][1].x_error_trace), 95)
+    assert model['x_feature_error_p95_m'] == pytest.approx(truth, rel=0.25, abs=10e-9)

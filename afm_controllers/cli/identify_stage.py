@@ -8,7 +8,9 @@ identification runs (triangles ``0 -> E_max -> 0`` at 0.279, 2.79 and 27.9 Hz,
 the bags back and fits one model with thermal activation to the field and
 measured displacement of all three
 (:func:`afm_controllers.loop.open_loop.identify_thermal_from_runs`: general
-densities, ``eta beta`` and ``tau`` by variable projection; ``--rate-independent``
+densities, ``eta beta`` and ``tau`` by variable projection; ``--minor-loop LOW HIGH``
+adds a run of minor loops over the range a scanner is driven in, which the major loops
+do not teach the model; ``--rate-independent``
 fits general densities to the slowest run instead).  The result is a parameter
 file ``filter.model_params`` reads -- the model-inverse filter of the closed
 loop identified from data, as the thesis does, rather than the truth's own
@@ -32,7 +34,10 @@ from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.output import refuse_unconverged
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
 
-__all__ = ['main']
+__all__ = ['main', 'MINOR_PERIODS']
+
+#: Periods of the ``--minor-loop`` run.
+MINOR_PERIODS = 3
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -51,6 +56,10 @@ def main(argv: Optional[List[str]] = None) -> int:
                         'the identified densities (a multiple of 4)')
     parser.add_argument('--Ee-max', type=float, default=8.0e5,
                         help='effective-field range of the identified model, V/m')
+    parser.add_argument('--minor-loop', type=float, nargs=2, metavar=('LOW', 'HIGH'),
+                        help='also fit triangles LOW -> HIGH -> LOW (V/m) at 1 Hz, '
+                        f'{MINOR_PERIODS} periods, after the major loops: the range a scanner '
+                        'is driven over (with thermal activation)')
     parser.add_argument('--rate-independent', action='store_true',
                         help='general densities without thermal activation, from the '
                         '0.279 Hz run')
@@ -61,6 +70,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                         'still); without it nothing is written then')
     add_progress_options(parser)
     args = parser.parse_args(argv)
+    import numpy as np
     from afm_controllers.cli._runbags import bag_recorder
     from afm_controllers.loop.open_loop import (IDENTIFICATION_RUNS, drive, identify_from_runs,
                                                 identify_thermal_from_runs, triangle)
@@ -98,7 +108,22 @@ def main(argv: Optional[List[str]] = None) -> int:
                 back = record(f'identification_{frequency:g}Hz', arrays)
                 runs.append((back['time'], back['field'], back['measurement']))
                 bar.update(1)
+            if args.minor_loop:
+                low, high = args.minor_loop
+                if not 0.0 <= low < high <= E_max:
+                    raise ControllerError(f'--minor-loop needs 0 <= LOW < HIGH <= the stage\'s '
+                                          f'E_max {E_max:g} V/m, got {low:g} {high:g}')
+                bar.set_postfix_str('recording the minor loop')
+                # From the major loops' end at zero field up to LOW in 0.5 s, then the loop.
+                lead = np.linspace(0.0, low, int(round(0.5 / stage.period)))
+                fields = np.concatenate([lead, low + triangle(1.0, high - low, MINOR_PERIODS,
+                                                              stage.period)])
+                back = record('identification_minor_loop', drive(stage, fields))
+                runs.append((back['time'], back['field'], back['measurement']))
         bar.set_postfix_str('identifying')
+        if args.rate_independent and args.minor_loop:
+            raise ControllerError('--minor-loop fits a model with thermal activation to every '
+                                  'run; --rate-independent fits the slowest run alone: give one')
         if args.rate_independent:
             fit = identify_from_runs(runs, gain, which=0, N=args.N, Ee_max=args.Ee_max)
             what = f'general densities, N = {args.N}, from the {IDENTIFICATION_RUNS[0][0]} Hz run'
@@ -106,8 +131,11 @@ def main(argv: Optional[List[str]] = None) -> int:
             fit = identify_thermal_from_runs(runs, gain, N=args.N, Ee_max=args.Ee_max)
             th = fit.model.thermal
             assert th is not None
-            what = (f'general densities with thermal activation, N = {args.N}, from all three '
-                    f'runs:\neta = {fit.model.eta:.4g} V m/C, beta = {th.beta:.4g} C/m^2, '
+            runs_used = 'all three runs' + (
+                f' and {MINOR_PERIODS} minor loops {args.minor_loop[0]:g} -> '
+                f'{args.minor_loop[1]:g} V/m at 1 Hz' if args.minor_loop else '')
+            what = (f'general densities with thermal activation, N = {args.N}, from '
+                    f'{runs_used}:\neta = {fit.model.eta:.4g} V m/C, beta = {th.beta:.4g} C/m^2, '
                     f'tau = {th.tau:.4g} s (rate-independent start: R = '
                     f'{fit.parameters["start_residual"]:.4g} C/m^2)')
         bar.update(1)
@@ -117,7 +145,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     finally:
         bar.close()
     options = ''.join(f' --{name} {value}' for name, value, default in (
-        ('stage', args.stage, 'stage_sim'), ('N', args.N, 24), ('Ee-max', args.Ee_max, 8.0e5))
+        ('stage', args.stage, 'stage_sim'), ('N', args.N, 24), ('Ee-max', args.Ee_max, 8.0e5),
+        ('minor-loop', ' '.join(f'{v:g}' for v in args.minor_loop or ()), ''))
         if value != default)
     report = (f'identified by afm-identify-stage --params {os.path.basename(args.params)}'
               f'{options}:\n'
