@@ -245,14 +245,37 @@ def test_a_tip_file_that_cannot_be_read_is_refused(tmp_path, params, match):
                   for k, v in params.items()})
 
 
-def test_a_file_tip_with_a_shape_too_or_on_an_analytic_sample_is_refused(tmp_path):
-    from afm_controllers.scan.tip import tip_from
+def test_a_file_tip_with_a_shape_too_or_a_grid_too_fine_is_refused(tmp_path):
+    from afm_controllers.scan.tip import MAX_GRID, tip_from
     path = _tip_file(tmp_path / 'tip.gsf', np.ones((5, 5)) * 1e-9, 5e-9)
     with pytest.raises(ScanError, match='as tip.file or as tip.radius and tip.half_angle, not'):
         tip_from({'tip.file': path, 'tip.radius': 10e-9})
-    pillars = PillarGrating(width=10e-6, length=10e-6)
-    with pytest.raises(ScanError, match='a tip from a file dilates a sample on a grid'):
+    pillars = PillarGrating(width=30e-6, length=30e-6)
+    with pytest.raises(ScanError, match=f'6000 x 6000 of them, more than {MAX_GRID}: a tip '
+                                        'file with coarser pixels'):
         tip_surface(pillars, tip_from({'tip.file': path}))
+
+
+@pytest.mark.parametrize('kind', ['lines', 'pillars'])
+def test_a_file_tip_over_a_built_in_grating_widens_it_as_the_closed_form(tmp_path, kind):
+    from afm_controllers.scan.tip import tip_from
+    shape = Tip(radius=20e-9, half_angle=20 * DEG)
+    dx = 10e-9
+    o = (np.arange(41) - 20) * dx
+    image = 200e-9 - np.minimum(shape.height(np.hypot(o[None, :], o[:, None])), 200e-9)
+    tip = tip_from({'tip.file': _tip_file(tmp_path / 'tip.gsf', image, dx)})
+    cls = LineGrating if kind == 'lines' else PillarGrating
+    grating = cls(pitch=1e-6, duty=0.5, step_height=100e-9, width=4e-6, length=4e-6)
+    ours, exact = tip_surface(grating, tip), tip_surface(grating, shape)
+    # Across a feature through its middle (y = 0.25 um): the widening at half height.
+    xs = np.linspace(0.75e-6, 1.75e-6, 4001)
+    ys = np.full_like(xs, 0.25e-6)
+    step = xs[1] - xs[0]
+    ours_width = np.count_nonzero(ours.heights(xs, ys) >= 50e-9) * step
+    exact_width = np.count_nonzero(exact.heights(xs, ys) >= 50e-9) * step
+    # The grating rendered at the tip's 10 nm pixels: within two of them.
+    assert abs(ours_width - exact_width) <= 2 * dx
+    assert exact_width == pytest.approx(0.5e-6 + 2 * shape.reach(50e-9), abs=2 * step)
 
 
 def test_afm_scan_takes_a_tip_from_a_gwyddion_file_over_a_sample_file(tmp_path):

@@ -116,8 +116,8 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('tip.half_angle', 0.0, 'tip cone half-angle from its axis (0: no cone; with a '
        'sphere apex, a sphere on a cylinder), rad', low=0.0, high=1.5),
     _P('tip.file', '', 'a tip measured as a height field, apex up at its highest point, in '
-       'the sample\'s x/y frame (.gwy, .gsf: Gwyddion\'s tip images); dilates samples on a '
-       'grid'),
+       'the sample\'s x/y frame (.gwy, .gsf: Gwyddion\'s tip images); a built-in sample is '
+       'rendered at its pixels'),
     _P('tip.apex', 'sphere', 'tip apex: sphere | parabola (a parabola needs a cone)',
        choices=APEXES),
     _P('drift.x', 0.0, 'steady drift of the tip over the sample along x, m/s', low=-1e-3,

@@ -25,7 +25,9 @@ pillars ``d = sqrt(d_x^2 + d_y^2)``, each the distance to the grating's raised i
 along its axis.  A sample on a grid (a file, the rough surface) is dilated on its own
 grid by ``scipy.ndimage.grey_dilation`` with the structuring element ``-T`` at the grid's
 offsets, out to the radius at which ``T`` exceeds the sample's height range; a tip finer
-than the sample's pixel acts only through it.
+than the sample's pixel acts only through it.  A tip from a file over a built-in sample
+dilates the sample rendered at the tip's pixels (its edges then a pixel wide, as a file's
+are), at most :data:`MAX_GRID` of them.
 
 The widening of an edge ``h`` tall, seen at a depth ``delta`` below its top, is the reach
 ``T^{-1}(delta)`` (:meth:`Tip.reach`): a pillar measured at half height is
@@ -55,6 +57,8 @@ TIP_FILE_TYPES = ('.gwy', '.gsf')
 
 #: The most grid points the dilation of a gridded sample may look at for one point.
 MAX_FOOTPRINT = 40_000
+#: The most pixels a built-in sample is rendered at for a tip from a file (8 bytes each).
+MAX_GRID = 4096 * 4096
 
 
 @dataclass(frozen=True)
@@ -219,9 +223,8 @@ class TipSurface(Sample):
         elif not isinstance(self.sample, (PillarGrating, LineGrating, Step, GriddedSample)):
             raise ScanError(f'no tip dilation for a {type(self.sample).__name__} sample')
         elif self.tip.tip_field is not None and not self.tip.is_point:
-            raise ScanError(f'a tip from a file dilates a sample on a grid (a file, the rough '
-                            f'surface), not the {self.sample.kind} sample: give it as '
-                            'tip.radius and tip.half_angle')
+            object.__setattr__(self, '_grid', _dilate_grid(_rendered(self.sample, self.tip),
+                                                           self.tip))
 
     @property
     def kind(self) -> str:
@@ -248,6 +251,20 @@ class TipSurface(Sample):
             d = np.maximum(s.edge - x, 0.0) + 0.0 * y
             h = s.step_height
         return np.maximum(h - tip.height(d), 0.0)
+
+
+def _rendered(sample: Sample, tip: Tip) -> GriddedSample:
+    """Return a built-in ``sample`` at the pixel centres of ``tip``'s file."""
+    tx, ty = tip.tip_field.pixel
+    cols, rows = int(math.ceil(sample.width / tx)), int(math.ceil(sample.length / ty))
+    if cols * rows > MAX_GRID:
+        raise ScanError(f'a tip from a file dilates the {sample.kind} sample on the tip\'s '
+                        f'{tx * 1e9:.4g} x {ty * 1e9:.4g} nm pixels: {cols} x {rows} of them, '
+                        f'more than {MAX_GRID}: a tip file with coarser pixels, or a smaller '
+                        'sample (sample.width, sample.length)')
+    dx, dy = sample.width / cols, sample.length / rows
+    values = sample.render((np.arange(cols) + 0.5) * dx, (np.arange(rows) + 0.5) * dy)
+    return GriddedSample.from_grid(values, dx, dy, name=sample.kind)
 
 
 def _dilate_grid(sample: GriddedSample, tip: Tip) -> GriddedSample:
