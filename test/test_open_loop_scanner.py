@@ -62,7 +62,7 @@ def test_the_calibration_is_what_the_sensor_reads_over_the_scan_range():
     sections = _sections()
     setup = load_scan(SCAN, controller='none')
     cal = calibrate_axis('x', open_loop_sections(sections, 'x'), setup.raster)
-    # The shipped file carries today's calibration (`make scan-calibrate`).
+    # The shipped file carries this calibration (`make scan-calibrate`).
     shipped = sections['/x/open_loop/inverse_filter']
     assert cal.sensitivity == pytest.approx(shipped['filter.sensitivity'], rel=1e-3)
     assert cal.centre == pytest.approx(shipped['filter.centre'], abs=20e-9)
