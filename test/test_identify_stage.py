@@ -47,6 +47,9 @@ def test_identifies_a_thermal_filter_model_from_bags_an_independent_reader_sees(
     (lambda tmp: None, ['--params', 'missing.yaml'], 'missing.yaml'),
     (lambda tmp: (tmp / 'filter.yaml').write_text('x'), [], 'refusing to overwrite'),
     (lambda tmp: (tmp / 'bags').mkdir(), ['--bags', 'BAGS'], 'bag folder'),
+    (lambda tmp: None, ['--minor-loop', '1e5', '2e6', '--rate-independent'],
+     '--rate-independent fits the slowest run alone: give one'),
+    (lambda tmp: None, ['--minor-loop', '2e6', '1e5'], '--minor-loop needs 0 <= LOW < HIGH'),
 ])
 def test_refuses_bad_input_with_one_line_and_writes_nothing(tmp_path, capsys, make, extra,
                                                             match):
