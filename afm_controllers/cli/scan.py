@@ -278,7 +278,7 @@ def _scan_on_graph(args: argparse.Namespace, setup: Any, graph_text: str) -> Tup
     from afm_stage_sim.io.parameter_file import load_parameter_file
     with tempfile.TemporaryDirectory(prefix='afm_scan_graph.') as tmp:
         graph = args.graph_params or os.path.join(tmp, 'graph.yaml')
-        _write_graph_file(graph, graph_text, force=args.force)
+        _write_new_file(graph, graph_text, force=args.force)
         r = setup.raster
         print(f'afm-scan: {r.steps * r.period_ns * 1e-9:g} s of simulated time on the ROS '
               f'graph, composed in this process; recording into {args.record}',
@@ -293,7 +293,7 @@ def _scan_on_graph(args: argparse.Namespace, setup: Any, graph_text: str) -> Tup
 
 def _write_graph_params(path: str, setup: Any, *, force: bool, composed: bool) -> int:
     from afm_controllers.scan.graph import graph_parameters
-    _write_graph_file(path, graph_parameters(setup, composed=composed), force=force)
+    _write_new_file(path, graph_parameters(setup, composed=composed), force=force)
     r = setup.raster
     print(f'{r.steps * r.period_ns * 1e-9!r}')
     return 0
@@ -313,7 +313,7 @@ def _calibrate(args: argparse.Namespace, overrides: Dict[str, Any]) -> int:
     title = (f'The scan of {args.params} with its open-loop scanner calibrated by afm-scan '
              '--calibrate (filter.sensitivity, filter.centre):')
     header = '\n'.join([title] + lines)
-    _write_graph_file(args.calibrate, '\n'.join(
+    _write_new_file(args.calibrate, '\n'.join(
         format_parameter_file(node, values, header if node == '/scanner' else '')
         for node, values in sections.items()), force=args.force)
     for line in lines:
@@ -322,7 +322,7 @@ def _calibrate(args: argparse.Namespace, overrides: Dict[str, Any]) -> int:
     return 0
 
 
-def _write_graph_file(path: str, text: str, *, force: bool) -> None:
+def _write_new_file(path: str, text: str, *, force: bool) -> None:
     try:
         with open(path, 'w' if force else 'x', encoding='utf-8') as fh:
             fh.write(text)

@@ -194,8 +194,7 @@ def hysteresis_through_filter(truth, inverse_filter) -> Nonlinearity:
 
     def respond(u: np.ndarray, dt: float) -> np.ndarray:
         if kind == 'linear':
-            field = np.clip(u * prototype.E_max / prototype.P_max, prototype.E_min,
-                            prototype.E_max)
+            field = prototype.linear_fields(u)
         elif getattr(prototype, 'rate_dependent', False):
             # The thermal inverse in one compiled call: the filter's own steps, batched.
             limits = (prototype.E_min, prototype.E_max)

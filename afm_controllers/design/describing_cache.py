@@ -75,7 +75,7 @@ def table_key(truth: Any, inverse_filter: Any, command_range: Tuple[float, float
         digest.update(b'no filter')
     else:
         digest.update(repr((prototype.kind, prototype.E_min, prototype.E_max,
-                            prototype.P_max)).encode())
+                            prototype.P_max, getattr(prototype, 'E_offset', 0.0))).encode())
         if prototype.kind == 'model':
             _model_digest(digest, prototype.model)
     digest.update(repr((tuple(float(v) for v in command_range), float(dt))).encode())

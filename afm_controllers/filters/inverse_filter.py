@@ -206,6 +206,14 @@ class InverseFilter:
             self._hem.run(fields)
             self._hold = None
 
+    def linear_fields(self, u: np.ndarray) -> np.ndarray:
+        """Return the ``linear`` law's fields (V/m) for commands ``u`` (C/m^2), clamped.
+
+        What :meth:`step` gives each command, at once, without counting the clamps.
+        """
+        return np.clip(self.E_offset + np.asarray(u, dtype=float) * self.E_max / self.P_max,
+                       self.E_min, self.E_max)
+
     def step(self, u: float) -> float:
         """Return the field (V/m) for the command ``u`` (C/m^2)."""
         if not math.isfinite(u):

@@ -26,6 +26,7 @@ hysteresis loop of a poled stack is widest (docs/scan.md, "Open loop").
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Any, Dict, Mapping
@@ -34,7 +35,7 @@ import numpy as np
 
 from afm_controllers.errors import ControllerError, ScanError
 from afm_controllers.filters.inverse_filter import InverseFilter
-from afm_controllers.scan.raster import Raster
+from afm_controllers.scan.raster import Raster, raised_cosine
 from afm_stage_sim.errors import AfmStageError
 
 __all__ = ['FIT_LINES', 'TOLERANCE', 'MAX_ROUNDS', 'Calibration', 'calibrate_axis',
@@ -98,7 +99,7 @@ def _triangle(raster: Raster, centre: float, half_travel: float, rest: float) ->
     line = np.concatenate([up, -up])
     lead = int(round(raster.lead_in / raster.period))
     start = centre - half_travel
-    blend = 0.5 - 0.5 * np.cos(np.pi * np.arange(1, lead + 1) / max(lead, 1))
+    blend = raised_cosine(np.arange(1, lead + 1) / max(lead, 1))
     return np.concatenate([rest + blend * (start - rest),
                            centre + half_travel * np.tile(line, DRIVE_LINES)])
 
@@ -138,8 +139,9 @@ def calibrate_axis(axis: str, nodes: Mapping[str, Mapping[str, Any]], raster: Ra
         filt.update({'filter.sensitivity': s, 'filter.centre': y_c})
         law = _line(filt)
         r = _triangle(raster, y_c, half_travel, rest)
-        fields = np.array([law.step(v / gain) for v in r])
-        run = run_open_loop(stage_from_parameters(nodes['stage_sim']), fields)
+        fields = law.linear_fields(r / gain)
+        # From the stage at rest each round: a copy of the poled one built above.
+        run = run_open_loop(copy.deepcopy(stage), fields)
         tail = slice(fields.size - FIT_LINES * n_line, fields.size)
         E, y, want = fields[tail], np.asarray(run.measurement)[tail], r[tail]
         keep = np.abs(want - y_c) <= half_imaged
@@ -199,14 +201,14 @@ def calibrated_sections(sections: Mapping[str, Mapping[str, Any]],
     for that scan, and they go into the scanner's section.  Returns ``(sections,
     calibrations)``.
     """
-    from afm_controllers.scan.schema import AXES, open_loop_sections, raster_from, values_of
+    from afm_controllers.scan.schema import AXES, open_loop_sections, raster_from
     out = {node: dict(values) for node, values in sections.items()}
     scanner = dict(out.get('/scanner', {}), **dict(overrides))
     out['/scanner'] = scanner
     if 'control_period' not in scanner:
         x_stage = out.get('/x/stage_sim', {})
         scanner['control_period'] = float(x_stage.get('control_period', 1e-4))
-    raster = raster_from(values_of(scanner))
+    raster = raster_from(scanner)
     done = []
     for axis in AXES:
         cal = calibrate_axis(axis, open_loop_sections(out, axis), raster)

@@ -37,7 +37,7 @@ import numpy as np
 
 from afm_controllers.errors import ScanError
 
-__all__ = ['Raster', 'Y_MOTIONS']
+__all__ = ['Raster', 'Y_MOTIONS', 'raised_cosine']
 
 Y_MOTIONS = ('staircase', 'ramp')
 #: At most this many control steps in one scan (two float arrays of it per axis).
@@ -196,12 +196,12 @@ class Raster:
                 there = np.clip(2.0 * s, 0.0, 1.0)
                 back = np.clip(2.0 * s - 1.0, 0.0, 1.0)
                 far = 0.5 * self.size_y - (y0 + 0.5 * self.size_y)
-                x[lead] = -self.centre_x + _raised(there) * (x0 + self.centre_x)
-                y[lead] = -self.centre_y + _raised(there) * (far + self.centre_y) + \
-                    _raised(back) * (y0 - far)
+                x[lead] = -self.centre_x + raised_cosine(there) * (x0 + self.centre_x)
+                y[lead] = -self.centre_y + raised_cosine(there) * (far + self.centre_y) + \
+                    raised_cosine(back) * (y0 - far)
             else:
                 # From rest (displacement 0) to the first point.
-                blend = _raised(s)
+                blend = raised_cosine(s)
                 x[lead] = -self.centre_x + blend * (x0 + self.centre_x)
                 y[lead] = -self.centre_y + blend * (y0 + self.centre_y)
         return self.centre_x + x, self.centre_y + y
@@ -225,6 +225,6 @@ class Raster:
                 -0.5 * self.size_y + (np.arange(self.lines) + 0.5) * dy)
 
 
-def _raised(s: np.ndarray) -> np.ndarray:
+def raised_cosine(s: np.ndarray) -> np.ndarray:
     """Return the raised-cosine blend of ``s`` in [0, 1]: 0 -> 1 with zero slope at both."""
     return 0.5 - 0.5 * np.cos(np.pi * s)

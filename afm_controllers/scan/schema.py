@@ -29,7 +29,7 @@ from afm_msgs_py.parameters import ParameterSpec, check_named
 from afm_stage_sim.io.parameter_file import load_parameter_file
 
 __all__ = ['AXES', 'Z_AXIS', 'AXIS_NODES', 'DRIVES', 'OPEN_LOOP_SCANNERS', 'OPEN_LOOP_NODES',
-           'SCANNER_PARAMETERS', 'ScanSetup', 'open_loop_sections', 'values_of',
+           'SCANNER_PARAMETERS', 'ScanSetup', 'open_loop_sections',
            'load_scan', 'sample_from', 'raster_from', 'scan_offset', 'accumulator_from',
            'cantilever_from', 'check_scanner_value', 'coerce_scanner_value']
 
@@ -158,11 +158,6 @@ def coerce_scanner_value(name: str, value: Any) -> Any:
     if spec is not None and isinstance(spec.default, str) and not isinstance(value, str):
         return str(value)
     return value
-
-
-def values_of(params: Mapping[str, Any]) -> Dict[str, Any]:
-    """Return every scanner parameter: ``params`` checked, the rest their defaults."""
-    return _values(params)
 
 
 def _values(params: Mapping[str, Any]) -> Dict[str, Any]:
