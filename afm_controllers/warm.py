@@ -60,12 +60,14 @@ def warm_loop() -> float:
                     Reference(), 5)
     # The z loop's kernel (afm-scan --z-loop), on the same stage's truth.
     import numpy as np
+    from afm_controllers.scan.contact import Cantilever
     from afm_controllers.scan.z_kernel import Z_ROWS, run_z_compiled, z_plan
     ctl, filt = PIController(PIGains(), 1e-4), InverseFilter('linear')
     plan = z_plan(stage, ctl, filt)
     if plan is not None:
         run_z_compiled(plan, stage, ctl, filt, np.zeros(5), np.zeros(5),
-                       np.array([5e-8, 0.0, 0.0, 0.0]), False, np.empty((len(Z_ROWS), 5)))
+                       Cantilever().kernel_constants(1e-4), np.zeros(3),
+                       np.empty((len(Z_ROWS), 5)))
     return time.perf_counter() - start
 
 

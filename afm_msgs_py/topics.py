@@ -57,7 +57,8 @@ from typing import Tuple
 __all__ = ['TopicSpec', 'message_class', 'FIELD_COMMAND', 'MEASUREMENT', 'TRUTH', 'CLOCK',
            'DIAGNOSTICS', 'REFERENCE', 'COMMAND', 'RUN_END', 'RUN_UNTIL', 'TRUTH_FIELDS',
            'ALL_TOPICS',
-           'SCAN_IMAGE_TRACE', 'SCAN_IMAGE_RETRACE', 'DEFLECTION', 'SCAN_Z_IMAGES',
+           'SCAN_IMAGE_TRACE', 'SCAN_IMAGE_RETRACE', 'DEFLECTION', 'AMPLITUDE', 'LEVER_READING',
+           'SCAN_Z_IMAGES', 'SCAN_TAPPING_IMAGES',
            'CONTROL_QOS_DEPTH', 'WRITER_HISTORY_DEPTH', 'starts_a_new_run']
 
 #: Depth of the keep-last history a reader keeps on the control path.
@@ -146,6 +147,13 @@ SCAN_IMAGE_RETRACE = TopicSpec('scan/image/retrace', 'sensor_msgs/msg/Image',
 DEFLECTION = TopicSpec('cantilever/deflection', 'geometry_msgs/msg/PointStamped',
                        'point.x: the lever\'s reading d_k (m) at stamp t_k; point.y: 1 while '
                        'the tip is out of contact, else 0')
+#: The tapping lever's amplitude as the detector reads it: what the z controller of
+#: tapping mode holds (remapped onto its ``stage/measurement``).
+AMPLITUDE = TopicSpec('cantilever/amplitude', 'geometry_msgs/msg/PointStamped',
+                      'point.x: the detector\'s amplitude a_k (m) at stamp t_k; point.y: 1 '
+                      'while the tip does not tap (free); point.z: 1 while it is pinned')
+#: The lever's reading the z controller holds, by ``scan.mode``.
+LEVER_READING = {'contact': DEFLECTION, 'tapping': AMPLITUDE}
 #: The z loop's further images, by channel (``scan.z_loop``): ``(trace, retrace)``.
 SCAN_Z_IMAGES = {
     'height_sensor': (TopicSpec('scan/image/height_sensor/trace', 'sensor_msgs/msg/Image',
@@ -156,4 +164,16 @@ SCAN_Z_IMAGES = {
                              '32FC1 deflection error d - delta_sp (m), trace'),
                    TopicSpec('scan/image/deflection/retrace', 'sensor_msgs/msg/Image',
                              '32FC1 deflection error d - delta_sp (m), retrace')),
+}
+#: The same in tapping mode (``scan.mode: tapping``).
+SCAN_TAPPING_IMAGES = {
+    'height_sensor': SCAN_Z_IMAGES['height_sensor'],
+    'amplitude': (TopicSpec('scan/image/amplitude/trace', 'sensor_msgs/msg/Image',
+                            '32FC1 amplitude error a - A_sp (m), trace'),
+                  TopicSpec('scan/image/amplitude/retrace', 'sensor_msgs/msg/Image',
+                            '32FC1 amplitude error a - A_sp (m), retrace')),
+    'phase': (TopicSpec('scan/image/phase/trace', 'sensor_msgs/msg/Image',
+                        '32FC1 phase lag (rad), trace'),
+              TopicSpec('scan/image/phase/retrace', 'sensor_msgs/msg/Image',
+                        '32FC1 phase lag (rad), retrace')),
 }

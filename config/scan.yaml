@@ -1,13 +1,17 @@
 # The virtual AFM scan: the scanner and both lateral axes, each the closed loop of
 # config/closed_loop.yaml (thermal truth, H-infinity, identified model filter), each
-# stage's sensor with its own seed; and the z axis of contact mode, used with
-# scan.z_loop: true (afm-scan --z-loop): the tube with its own truth, filter and PI
-# holding the cantilever's deflection.  Read by the nodes (--params-file; the axes run
-# in the /x, /y and /z namespaces) and by `afm-scan` alike.  By hand, each axis's
+# stage's sensor with its own seed; and the z axis, used with scan.z_loop: true
+# (afm-scan --z-loop, or --mode tapping): the tube with its own truth, filter and PI
+# holding the cantilever's deflection (or, tapping, its oscillation amplitude).  Read by
+# the nodes (--params-file; the axes run in the /x, /y and /z namespaces) and by
+# `afm-scan` alike.  By hand, each axis's
 #   ros2 run afm_stage {controller,inverse_filter,stage_sim} --ros-args \
 #       --params-file config/scan.yaml -r __ns:=/x
 # and `ros2 run afm_stage scanner --ros-args --params-file config/scan.yaml`: the x stage
-# publishes the one /clock, and the scanner tells each stage where the raster ends.
+# publishes the one /clock, and the scanner tells each stage where the raster ends.  The
+# z controller by hand also takes the lever's reading and its mode's error sign:
+#   -r stage/measurement:=cantilever/deflection -p controller.error_sign:=-1 (contact),
+#   -r stage/measurement:=cantilever/amplitude -p controller.error_sign:=1 (tapping).
 scanner:
   ros__parameters:
     sample:
@@ -41,6 +45,21 @@ scanner:
       adhesion: 0.0             # N: pull-off force
       noise_rms: 0.05e-9        # m: the optical lever's noise
       seed: 11
+    # Tapping mode (scan.mode: tapping, afm-scan --mode tapping): the z loop holds the
+    # lever's amplitude; cantilever.approach is its rest position (docs/scan.md).
+    tapping:
+      frequency: 300.0e+3       # Hz: f_0, driven at resonance
+      quality: 400.0            # Q: tau = 2 Q / omega_0 = 0.42 ms
+      spring_constant: 40.0     # N/m
+      # A_sp = 80 nm, near the grating's 100 nm step: a step up presses the tip in only
+      # 20 nm and the error (80 nm) lifts it within 2 steps (A_0 = 20 nm: 3 % of the
+      # pixels pinned at 1 line/s; docs/scan.md, Tapping mode).
+      free_amplitude: 100.0e-9  # m: A_0
+      setpoint: 0.8             # A_sp / A_0
+      detector_bandwidth: 5.0e+3  # Hz: the lock-in's
+      noise_rms: 0.05e-9        # m
+      seed: 11
+      dissipation: 0.0          # J per tap (the phase image's E_dis)
 x:
   stage_sim:
     ros__parameters:
@@ -293,7 +312,8 @@ z:
     ros__parameters:
       controller:
         type: pi                  # pi | h2 | hinf
-        error_sign: -1            # e = deflection - setpoint: a step up retracts the tube
+        # controller.error_sign is the mode's (contact -1: e = deflection - setpoint;
+        # tapping 1: e = A_sp - amplitude): a step up retracts the tube either way.
         # The tube's first resonance (4.1 kHz, 7.7 x its static gain) bounds the loop:
         # gain margin 3.8 dB, integral gain K_c/T_i g = 1280 /s (docs/scan.md).
         Kc: 200.0                 # C/m^2 per m

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Launch the virtual AFM scan on the ROS graph -- the scanner and, in the namespaces /x
 # and /y, each axis's stage_sim, controller and inverse_filter; with --z-loop also the
-# tube's in /z, its controller taking the cantilever's deflection -- record it (MCAP), stop
+# tube's in /z, its controller taking the cantilever's deflection (--mode tapping: the
+# tapping lever's amplitude) -- record it (MCAP), stop
 # it when the raster is done (or on Ctrl-C), and write afm-scan's output folder from the
 # recording.  --composed: the same nodes in one process (afm-scan --record, the nodes of
 # afm-scan-graph), recorded from inside it and imaged in it.  Takes afm-scan's options.
@@ -17,8 +18,9 @@ usage() {
 usage: $(basename "$0") --bag DIR --output DIR [--params FILE] [--sample NAME|FILE]
                         [--set NAME=VALUE]... [--size X [Y]] [--offset X Y] [--lines N]
                         [--pixels M] [--line-rate HZ] [--controller pi|p|onoff|h2|hinf|none]
-                        [--filter model|linear] [--z-loop [--z-controller pi|p|h2|hinf]
-                        [--z-filter model|linear]] [--composed] [--force]
+                        [--filter model|linear] [--z-loop | --mode contact|tapping]
+                        [--z-controller pi|p|h2|hinf] [--z-filter model|linear]
+                        [--composed] [--force]
                         [--domain-id N] [--discovery localhost|subnet] [--timeout S]
   afm-scan's options (sizes in m); --output DIR receives scan.gwy, the PNGs, metrics.json
   and report.md, formed from the recording in --bag DIR; --composed runs the nodes in one
@@ -36,7 +38,7 @@ own_option() {
         --output) OUTPUT="${2:?--output needs a folder}" ;;
         --controller) CONTROLLER="${2:?--controller needs a type}"; SCAN_ARGS+=("$1" "$2") ;;
         --z-loop) SCAN_ARGS+=("$1"); AFM_SHIFT=1 ;;
-        --sample|--set|--lines|--pixels|--line-rate|--filter|--z-controller|--z-filter)
+        --sample|--mode|--set|--lines|--pixels|--line-rate|--filter|--z-controller|--z-filter)
             SCAN_ARGS+=("$1" "${2:?$1 needs a value}") ;;
         --offset) SCAN_ARGS+=("$1" "${2:?--offset needs X Y}" "${3:?--offset needs X Y}"); AFM_SHIFT=3 ;;
         --size)
@@ -116,13 +118,17 @@ start_nodes() {
     local axis
     local -a axes=(x y)
     if grep -q '^/z/stage_sim:' "$GRAPH"; then axes=(x y z); fi
+    # What the tube's controller holds: the lever's deflection, or its amplitude in tapping
+    # mode (the scanner section's scan.mode; no other parameter takes the value tapping).
+    local lever=cantilever/deflection
+    if grep -Eq "^ +mode: '?tapping'?\s*$" "$GRAPH"; then lever=cantilever/amplitude; fi
     # /diagnostics too: each node's counters say what intervened in the run (afm-scan --bag).
     AFM_RECORDER_ARGS="-p topics_regex:=^/((x|y|z|scan)/|diagnostics\$)" afm_start_recorder
     for axis in "${axes[@]}"; do
         if [[ "$axis" == z ]]; then
-            # The tube's controller holds the lever's deflection, not the tube's position.
+            # The tube's controller holds the lever's reading, not the tube's position.
             afm_start controller_z "$BIN/controller" "${P[@]}" -r __ns:=/z \
-                -r stage/measurement:=cantilever/deflection
+                -r "stage/measurement:=$lever"
             afm_start inverse_filter_z "$BIN/inverse_filter" "${P[@]}" -r __ns:=/z
             continue
         fi

@@ -92,16 +92,17 @@ def _assert_names_and_a_quiet_end(reader, bag, axes, controlled):
         assert '[ERROR]' not in text and 'RuntimeWarning' not in text, (log.name, text[-2000:])
 
 
-# x and y in feedback with the z loop: the composed graph's test below.
+# x and y in feedback with the z loop of contact mode: the composed graph's test below.
 @pytest.mark.parametrize('controller', ['none'])
-def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tmp_path,
-                                                                              controller):
+def test_tapping_mode_on_the_graph_equals_the_offline_engines_sample_for_sample(
+        tmp_path, controller):
     bag, out = tmp_path / 'bag', tmp_path / 'out'
     # Two lines: each step is a round trip through twelve processes.
     small = [v if v != '4' else '2' for v in SMALL]
     # A tip's shape, drift and tilt too: the scanner feeds the tube, point by point, the
-    # height its apex touches at that step.
-    args = ['--z-loop', '--controller', controller, *small, *TIP]
+    # height its apex touches at that step.  A 20 nm lever: pinned and free both occur.
+    args = ['--mode', 'tapping', '--controller', controller, *small, *TIP,
+            '--set', 'tapping.free_amplitude=20e-9']
     run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), *args)
     assert run.finish(timeout=400) == 0, run.output
     assert run.orphans() == [], run.output
@@ -109,23 +110,27 @@ def test_the_z_loop_on_the_graph_equals_the_offline_engines_sample_for_sample(tm
     assert f'scan on ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]} ' in run.output
     graph = read_gwy(str(out / 'scan.gwy'))
     _assert_same_channels(graph, offline(tmp_path, *args), masks=True)
+    assert graph[6].title == 'Phase (trace)'
     reader = BagReader(bag)
-    # The tube's loop ran on the graph: its controller answered every lever reading.
-    deflections = [reader.decode(m) for m in reader.messages(['/z/cantilever/deflection'])]
+    # The tube's loop ran on the graph: its controller answered every amplitude reading.
+    readings = [reader.decode(m) for m in reader.messages(['/z/cantilever/amplitude'])]
     commands = reader.counts.get('/z/controller/command', 0)
-    assert len(deflections) >= 2000 and commands >= 2000
-    assert any(d.point.y == 1.0 for d in deflections)          # the tip lost contact
-    last = [reader.decode(m) for m in reader.messages(['/scan/image/deflection/trace'])][-1]
+    assert len(readings) >= 2000 and commands >= 2000
+    assert any(r.point.y == 1.0 for r in readings)           # the lever rang free
+    assert any(r.point.z == 1.0 for r in readings)           # the tip was pressed in
+    last = [reader.decode(m) for m in reader.messages(['/scan/image/amplitude/trace'])][-1]
     values = np.frombuffer(bytes(last.data), dtype='<f4').reshape(2, 32)
     assert np.array_equal(values, graph[4].values.astype(np.float32))
-    assert reader.counts.get('/scan/image/height_sensor/retrace', 0) == 2
+    assert reader.counts.get('/scan/image/phase/retrace', 0) == 2
     _assert_names_and_a_quiet_end(reader, bag, axes='xyz', controlled=controller != 'none')
-    # Imaged without the z loop, its heights would be the sample's: refused, said why.
-    again = subprocess.run([AFM_SCAN, '--bag', str(bag), '--output', str(tmp_path / 'again'),
-                            '--controller', controller, *small], capture_output=True,
-                           text=True, timeout=120, cwd=tmp_path)
-    assert again.returncode == 2 and 'recorded with the z loop closed' in again.stderr, \
-        again.stderr
+    # Imaged in the other mode or without the z loop, its heights would be wrong: refused.
+    for other, said in ((['--z-loop'], 'recorded in tapping mode'),
+                        ([], 'recorded with the z loop closed (tapping mode)')):
+        again = subprocess.run([AFM_SCAN, '--bag', str(bag), '--output',
+                                str(tmp_path / 'again'), '--controller', controller, *small,
+                                *other], capture_output=True, text=True, timeout=120,
+                               cwd=tmp_path)
+        assert again.returncode == 2 and said in again.stderr, again.stderr
 
 
 def test_the_composed_scan_graph_equals_the_offline_engine_z_loop_and_all(tmp_path):

@@ -274,11 +274,14 @@ def test_a_z_controller_without_the_z_loop_or_with_the_wrong_sign_is_refused(tmp
     proc = afm_scan('--params', SCAN, '--z-controller', 'hinf', '--output',
                     str(tmp_path / 'o'), cwd=tmp_path)
     assert proc.returncode == 2 and 'the z loop is open' in proc.stderr, proc.stderr
-    wrong = tmp_path / 'wrong.yaml'
     filter_file = str(ROOT / 'config' / 'filter_thermal_n24.yaml')
-    wrong.write_text(Path(SCAN).read_text().replace('error_sign: -1', 'error_sign: 1')
-                     .replace('filter_thermal_n24.yaml', filter_file))
-    proc = afm_scan('--params', str(wrong), *Z_SMALL, '--output', str(tmp_path / 'o'),
-                    cwd=tmp_path)
-    assert proc.returncode == 2 and 'controller.error_sign must be -1' in proc.stderr, \
-        proc.stderr
+    for sign, mode, want in ((1, 'contact', 'must be -1 in contact mode'),
+                             (-1, 'tapping', 'must be 1 in tapping mode')):
+        wrong = tmp_path / f'wrong_{mode}.yaml'
+        wrong.write_text(Path(SCAN).read_text().replace(
+            "# controller.error_sign is the mode's", f'error_sign: {sign}\n        #')
+            .replace('filter_thermal_n24.yaml', filter_file))
+        proc = afm_scan('--params', str(wrong), *Z_SMALL, '--mode', mode, '--output',
+                        str(tmp_path / 'o'), cwd=tmp_path)
+        assert proc.returncode == 2 and f'controller.error_sign {want}' in proc.stderr, \
+            proc.stderr

@@ -8,7 +8,9 @@ the trace, retrace and position-error images, ``metrics.json`` and ``report.md``
 ``--z-loop`` closes the z loop of contact mode (the ``/z`` sections and
 ``cantilever.*``): the heights are then the z loop's, with the z sensor's heights and
 the deflection error as further channels, the step metrics, and the contact lost
-counted and said.
+counted and said.  ``--mode tapping`` closes it in tapping mode (``tapping.*``): the z loop
+holds the lever's oscillation amplitude, and the channels are the height, the z sensor,
+the amplitude error and the phase, the lost contact and the pinned tip said.
 ``--record B`` runs the scan on the ROS graph instead, its nodes composed in this process
 (``afm-scan-graph``'s, what ``launch_scan.sh --composed`` runs), records it into ``B`` and
 forms the output from that recording.
@@ -60,6 +62,9 @@ def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
         out['scan.offset_x'], out['scan.offset_y'] = args.offset
     if getattr(args, 'z_loop', False):
         out['scan.z_loop'] = True
+    if getattr(args, 'mode', None):
+        out['scan.mode'] = args.mode
+        out['scan.z_loop'] = True
     for flag, name in (('lines', 'scan.lines'), ('pixels', 'scan.pixels'),
                        ('line_rate', 'scan.line_rate')):
         if getattr(args, flag) is not None:
@@ -87,7 +92,8 @@ def _meta(setup: Any, args: argparse.Namespace, loops: Dict[str, str]) -> Dict[s
     r = setup.raster
     tilt = tilt_from(setup.scanner)
     ox, oy = setup.offset
-    lever = {'Cantilever': setup.cantilever().describe()} if setup.z_loop else {}
+    lever = {'Cantilever' if setup.mode == 'contact' else 'Tapping':
+             setup.cantilever().describe()} if setup.z_loop else {}
     return {**lever, 'Sample': setup.sample.describe(),
             'Tip': tip_from(setup.scanner).describe(),
             'Drift': drift_from(setup.scanner, r.duration).describe(),
@@ -140,6 +146,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--z-loop', action='store_true',
                         help='close the z loop of contact mode (scan.z_loop: the /z sections '
                         'and cantilever.*)')
+    parser.add_argument('--mode', choices=('contact', 'tapping'),
+                        help='close the z loop in this mode (scan.mode; tapping: the lever\'s '
+                        'amplitude held, tapping.*)')
     parser.add_argument('--z-controller', choices=('pi', 'p', 'h2', 'hinf'),
                         help='the z axis\'s controller.type (with --z-loop)')
     parser.add_argument('--z-filter', choices=('model', 'linear', 'none'),
@@ -240,7 +249,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'afm-scan: WARNING: {line}', file=sys.stderr)
     done = run.images.lines_done
     if run.images.z_loop:
-        print(_z_line(metrics), file=sys.stderr if metrics.get('free_intervals') else sys.stdout)
+        print(_z_line(metrics), file=sys.stderr if metrics.get('free_intervals')
+              or metrics.get('pinned_steps') else sys.stdout)
     print(f'afm-scan: {done} of {setup.raster.lines} lines in {wall:.1f} s; '
           f'{_features_text(metrics)}, height RMS error '
           f'{_nm(metrics.get("height_rms_error_m"))}; wrote {args.output}')
@@ -344,11 +354,20 @@ def _z_line(metrics: Dict[str, Any]) -> str:
             f'{_nm(metrics.get("edge_width_up_m"))} up / '
             f'{_nm(metrics.get("edge_width_down_m"))} down (10-90%)')
     intervals = int(metrics.get('free_intervals') or 0)
+    pinned = metrics.get('pinned_steps')
+    held = ('the tip tapped throughout' if metrics.get('z_mode') == 'tapping'
+            else 'the tip stayed in contact')
+    if pinned:
+        share = float(metrics.get('pinned_pixel_fraction') or 0.0)
+        line += (f'; WARNING: the tip was pinned (pressed in, amplitude 0) {pinned} steps, '
+                 + (f'{100.0 * share:.2f} % of the pixels masked' if share else
+                    'no pixel for half its readings'))
     if not intervals:
-        return line + '; the tip stayed in contact'
+        return line + ('' if pinned else f'; {held}')
     return (line + f'; WARNING: the tip lost contact {intervals} times ('
-            f'{metrics.get("free_steps")} steps), parachuting up to '
-            f'{_nm(metrics.get("parachuting_max_m"))} after steps down')
+            f'{metrics.get("free_steps")} steps, '
+            f'{100.0 * float(metrics.get("free_pixel_fraction") or 0.0):.2f} % of the pixels), '
+            f'parachuting up to {_nm(metrics.get("parachuting_max_m"))} after steps down')
 
 
 def _pct(value: Any) -> str:

@@ -43,11 +43,14 @@ _AXIS_TOPICS = (topics.MEASUREMENT, topics.TRUTH, topics.REFERENCE, topics.COMMA
 _NOT_RECORDED = ('/clock', '/rosout', '/parameter_events')
 
 
-def local_topics(axes: List[str]) -> List[str]:
-    """Return the fully qualified per-step topics the local bus carries for ``axes``."""
+def local_topics(axes: List[str], mode: str = 'contact') -> List[str]:
+    """Return the fully qualified per-step topics the local bus carries for ``axes``.
+
+    ``mode``: the z loop's (``scan.mode``), whose lever reading the tube's controller holds.
+    """
     names = [f'/{axis}/{spec.name}' for axis in axes for spec in _AXIS_TOPICS]
     if 'z' in axes:
-        names.append(f'/z/{topics.DEFLECTION.name}')
+        names.append(f'/z/{topics.LEVER_READING[mode].name}')
     return names
 
 
@@ -63,19 +66,29 @@ def _graph_file(argv: List[str]) -> str:
     return argv[argv.index('--params-file') + 1]
 
 
+def _mode(sections: Dict[str, Dict[str, object]]) -> str:
+    """Return the graph's ``scan.mode`` (contact when not given), or refuse an unknown one."""
+    mode = str(sections.get('/scanner', {}).get('scan.mode', 'contact'))
+    if mode not in topics.LEVER_READING:
+        raise ConfigurationError(f'scan.mode must be one of {", ".join(topics.LEVER_READING)}, '
+                                 f'got {mode!r}')
+    return mode
+
+
 def _build(sections: Dict[str, Dict[str, object]]) -> List[Node]:
     """Return the nodes the graph file names, downstream first, the scanner last."""
     axes = [axis for axis in ('x', 'y', 'z') if f'/{axis}/stage_sim' in sections]
     if '/scanner' not in sections or not {'x', 'y'} <= set(axes):
         raise ConfigurationError('the graph file needs /scanner, /x/stage_sim and '
                                  '/y/stage_sim sections (afm-scan --graph-params --composed)')
+    lever = topics.LEVER_READING[_mode(sections)]
     nodes: List[Node] = []
     for axis in axes:
         nodes.append(InverseFilterNode(namespace=axis))
         if f'/{axis}/controller' in sections:
-            # The tube's controller holds the lever's deflection, not the tube's position
+            # The tube's controller holds the lever's reading, not the tube's position
             # (the remapping launch_scan.sh gives its process).
-            remap = f'{topics.MEASUREMENT.name}:={topics.DEFLECTION.name}'
+            remap = f'{topics.MEASUREMENT.name}:={lever.name}'
             nodes.append(ControllerNode(namespace=axis, cli_args=(
                 ['--ros-args', '-r', remap] if axis == 'z' else None)))
     stages = [StageSimNode(namespace=axis) for axis in axes]
@@ -108,7 +121,8 @@ def run_scan_graph(sections: Dict[str, Dict[str, object]], argv: List[str],
         return [n for n in nodes if isinstance(n, StageSimNode)]
 
     def wire(nodes: List[Node]) -> None:
-        names = local_topics([n.get_namespace().strip('/') for n in stages(nodes)])
+        names = local_topics([n.get_namespace().strip('/') for n in stages(nodes)],
+                             _mode(sections))
         publish_when_heard(nodes, names=names + ['/clock'])
         LocalBus(nodes[0], topics=names).attach(nodes)
 

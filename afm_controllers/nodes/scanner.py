@@ -21,7 +21,11 @@ With ``scan.z_loop`` the scanner is also the cantilever and its optical lever
 with the setpoint as its ``z/controller/reference``.  It images the z command (the
 tube's static gain read from its stage), the tube's sensor and the deflection error as
 ``afm-scan --z-loop`` does, and publishes those images on ``scan/image/height_sensor/*``
-and ``scan/image/deflection/*`` too.
+and ``scan/image/deflection/*`` too.  With ``scan.mode: tapping`` it is the tapping lever
+and its amplitude detector (:mod:`afm_controllers.scan.tapping`): it publishes
+``z/cantilever/amplitude`` ``a_k`` (``point.y`` 1 while the tip does not tap, ``point.z``
+1 while it is pinned) for a controller with ``controller.error_sign: 1``, and the
+amplitude-error and phase images on ``scan/image/amplitude/*`` and ``scan/image/phase/*``.
 
 At start it publishes ``stage/run_until`` on each axis (transient local) with the raster's
 last step, so stages started by hand with no ``run.duration`` end with the raster.
@@ -45,8 +49,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from afm_controllers.errors import ControllerError, ScanError
 from afm_controllers.scan.contact import contact_step
 from afm_controllers.scan.schema import (AXES, SCANNER_PARAMETERS, Z_AXIS, accumulator_from,
-                                         cantilever_from, raster_from, sample_from,
-                                         scan_offset)
+                                         probe_from, raster_from, sample_from, scan_offset)
+from afm_controllers.scan.tapping import tapping_step
 from afm_msgs_py import convert, topics
 from afm_msgs_py.errors import MessageError
 from afm_msgs_py.ros.hotpath import StepGroup
@@ -83,8 +87,11 @@ class _Tube(_Axis):
         self.command = np.full(steps, np.nan)
         self.reading = np.full(steps, np.nan)
         self.free = np.zeros(steps)
+        self.pinned = np.zeros(steps)
         self.next = 0                                 # next step the lever reads
         self.in_contact = False
+        self.amplitude = 0.0                          # tapping: the envelope's A
+        self.detected = 0.0                           # tapping: the detector's a
 
 
 class ScannerNode(Node):
@@ -113,10 +120,14 @@ class ScannerNode(Node):
         self._tube: Optional[_Tube] = None
         if values['scan.z_loop']:
             try:
-                self.cantilever = cantilever_from(values)
+                self.cantilever = probe_from(values)
             except ScanError as err:
                 raise ConfigurationError(str(err)) from err
             self._tube = _Tube(r.steps)
+            self._tube.amplitude, self._tube.detected = self.cantilever.start()
+            # The same constants as the offline z loop's: the same numbers, bit for bit.
+            self._lever_constants = self.cantilever.kernel_constants(r.period).tolist()
+            self._lever_topic = topics.LEVER_READING[self.cantilever.mode]
             self._axes[Z_AXIS] = self._tube
             self._refs[Z_AXIS] = np.full(r.steps + 1, self.cantilever.setpoint)
             self._lever_rng = np.random.default_rng(self.cantilever.seed)
@@ -136,7 +147,7 @@ class ScannerNode(Node):
                                                'is the z command through the tube\'s static '
                                                'gain; start the tube\'s stage')
             self._pub_deflection = self.create_publisher(
-                topics.DEFLECTION.message_class(), f'{Z_AXIS}/{topics.DEFLECTION.name}',
+                self._lever_topic.message_class(), f'{Z_AXIS}/{self._lever_topic.name}',
                 step_pub, event_callbacks=pub_events)
             self.create_subscription(
                 topics.COMMAND.message_class(), f'{Z_AXIS}/{topics.COMMAND.name}',
@@ -173,9 +184,12 @@ class ScannerNode(Node):
                                                 topics.SCAN_IMAGE_TRACE.name, image_qos)
         self._pub_retrace = self.create_publisher(topics.SCAN_IMAGE_RETRACE.message_class(),
                                                   topics.SCAN_IMAGE_RETRACE.name, image_qos)
+        z_images = {} if self._tube is None else (
+            topics.SCAN_TAPPING_IMAGES if self.cantilever.mode == 'tapping'
+            else topics.SCAN_Z_IMAGES)
         self._pub_z_images = {
             (name, trace): self.create_publisher(spec.message_class(), spec.name, image_qos)
-            for name, pair in (topics.SCAN_Z_IMAGES.items() if self._tube else ())
+            for name, pair in z_images.items()
             for trace, spec in zip(('trace', 'retrace'), pair)}
         self.get_logger().info(
             f'scanner ready: {sample.describe()}; {r.pixels} px x {r.lines} lines at '
@@ -252,7 +266,6 @@ class ScannerNode(Node):
         """Read the lever at every next step all three stages' truth has come for, in order."""
         tube, x, y = self._tube, self._axes['x'], self._axes['y']
         assert tube is not None
-        lever = self.cantilever
         while tube.next < self.raster.steps:
             k = tube.next
             if isnan(x.displacement[k]) or isnan(y.displacement[k]) or \
@@ -260,10 +273,20 @@ class ScannerNode(Node):
                 return
             h = float(self.images.surface(x.displacement[k:k + 1], y.displacement[k:k + 1],
                                           np.array([k]))[0])
-            tube.in_contact, bent = contact_step(h - (tube.displacement[k] + lever.approach),
-                                                 tube.in_contact, lever.pull_off)
-            tube.reading[k] = bent + lever.noise_rms * float(self._lever_rng.standard_normal())
-            tube.free[k] = 0.0 if tube.in_contact else 1.0
+            noise = float(self._lever_rng.standard_normal())
+            _, approach, pull_off, rms, _, tapping, A0, growth, gain = self._lever_constants
+            if tapping:
+                tube.amplitude, tube.detected, free, pinned = tapping_step(
+                    tube.displacement[k] + approach - h, tube.amplitude, tube.detected, A0,
+                    growth, gain)
+                tube.reading[k] = tube.detected + rms * noise
+                tube.free[k] = 1.0 if free else 0.0
+                tube.pinned[k] = 1.0 if pinned else 0.0
+            else:
+                tube.in_contact, bent = contact_step(h - (tube.displacement[k] + approach),
+                                                     tube.in_contact, pull_off)
+                tube.reading[k] = bent + rms * noise
+                tube.free[k] = 0.0 if tube.in_contact else 1.0
             tube.next = k + 1
             self._publish_deflection(k)
             self._ready(Z_AXIS, k)
@@ -273,6 +296,7 @@ class ScannerNode(Node):
         msg = convert.measurement(k * self._period_ns, float(self._tube.reading[k]),
                                   frame_id='cantilever')
         msg.point.y = float(self._tube.free[k])
+        msg.point.z = float(self._tube.pinned[k])
         self._pub_deflection.publish(msg)
 
     def _on_z_command(self, msg) -> None:
@@ -332,8 +356,9 @@ class ScannerNode(Node):
         if tube is None:
             return None
         assert tube.gain is not None
-        return self.cantilever.imaged(tube.gain, tube.command[s], tube.measurement[s],
-                                      tube.reading[s], tube.free[s])
+        return self.cantilever.imaged(tube.gain, {
+            'command': tube.command[s], 'measurement': tube.measurement[s],
+            'deflection': tube.reading[s], 'free': tube.free[s], 'pinned': tube.pinned[s]})
 
     def _publish_images(self, lines: int, end: int) -> None:
         r = self.raster

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Dict, Tuple
+from typing import Dict, Mapping, Tuple
 
 import numpy as np
 
@@ -105,8 +105,32 @@ class Cantilever:
         """Return ``k_c delta_sp``: the force the tip presses with at the setpoint (N)."""
         return self.spring_constant * self.setpoint
 
-    def imaged(self, gain: float, command: np.ndarray, measurement: np.ndarray,
-               reading: np.ndarray, free: np.ndarray) -> Dict[str, np.ndarray]:
+    #: The scan mode this lever images.
+    mode = 'contact'
+    #: ``controller.error_sign`` of the z controller: ``e = -(delta_sp - d) = d - delta_sp``.
+    error_sign = -1
+    #: The z loop's per-step quantities imaged (:mod:`afm_controllers.scan.imaging`).
+    quantities = ('height', 'height_sensor', 'deflection', 'free')
+
+    @property
+    def height_offset(self) -> float:
+        """Return ``z_a + delta_sp`` (m): the height image is ``z + z_a + delta_sp``."""
+        return self.approach + self.setpoint
+
+    def kernel_constants(self, period: float) -> np.ndarray:
+        """Return the z kernel's lever constants (``period`` s: tapping's need it).
+
+        ``[delta_sp, z_a, pull_off, noise, error_sign, 0 (contact), 0, 0, 0]``.
+        """
+        del period                          # contact has no dynamics of its own
+        return np.array([self.setpoint, self.approach, self.pull_off, self.noise_rms,
+                         float(self.error_sign), 0.0, 0.0, 0.0, 0.0])
+
+    def start(self) -> Tuple[float, float]:
+        """Return the (unused in contact) envelope and detector state: both 0."""
+        return 0.0, 0.0
+
+    def imaged(self, gain: float, run: Mapping[str, np.ndarray]) -> Dict[str, np.ndarray]:
         """Return what the images take of the z loop's steps (both engines call this).
 
         ``height`` is the command (C/m^2) through the tube's static ``gain`` (m per
@@ -115,11 +139,11 @@ class Cantilever:
         ``deflection`` the reading minus the setpoint (the error image); ``free`` 1
         where the tip was out of contact.
         """
-        offset = self.approach + self.setpoint
-        return {'height': gain * np.asarray(command) + offset,
-                'height_sensor': np.asarray(measurement) + offset,
-                'deflection': np.asarray(reading) - self.setpoint,
-                'free': np.asarray(free)}
+        offset = self.height_offset
+        return {'height': gain * np.asarray(run['command']) + offset,
+                'height_sensor': np.asarray(run['measurement']) + offset,
+                'deflection': np.asarray(run['deflection']) - self.setpoint,
+                'free': np.asarray(run['free'])}
 
     def describe(self) -> str:
         """Return a one-line summary for reports."""

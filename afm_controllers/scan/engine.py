@@ -144,23 +144,26 @@ def height_range(setup: ScanSetup) -> tuple:
 def check_z_reach(setup: ScanSetup) -> None:
     """Refuse a z loop whose tube cannot hold the setpoint over the sample's heights.
 
-    In contact at the setpoint the tube is at ``z = h - z_a - delta_sp``
-    (:mod:`afm_controllers.scan.contact`) for every height ``h`` scanned.
+    At the setpoint the tube is at ``z = h - o`` for every height ``h`` scanned, ``o`` the
+    lever's ``height_offset``: ``z_a + delta_sp`` in contact
+    (:mod:`afm_controllers.scan.contact`), ``z_a - A_sp`` tapping
+    (:mod:`afm_controllers.scan.tapping`).
     """
     if setup.z is None:
         return
     lever = setup.cantilever()
     low, high = axis_travel(setup.z)
     h_low, h_high = height_range(setup)
-    need = (h_low - lever.approach - lever.setpoint, h_high - lever.approach - lever.setpoint)
+    held = 'cantilever.setpoint' if lever.mode == 'contact' else 'tapping.setpoint'
+    rest = lever.height_offset - lever.approach
+    need = (h_low - lever.height_offset, h_high - lever.height_offset)
     if need[0] < low or need[1] > high:
         raise ScanError(
             f'the tube cannot hold the setpoint over this sample: it needs z from '
             f'{need[0] * 1e6:.3f} to {need[1] * 1e6:.3f} um (heights minus '
-            'cantilever.approach and cantilever.setpoint); its travel is '
+            f'cantilever.approach and {held}); its travel is '
             f'{low * 1e6:.3f} to {high * 1e6:.3f} um: set cantilever.approach within '
-            f'[{(h_high - lever.setpoint - high) * 1e6:.3f}, '
-            f'{(h_low - lever.setpoint - low) * 1e6:.3f}] um')
+            f'[{(h_high - rest - high) * 1e6:.3f}, {(h_low - rest - low) * 1e6:.3f}] um')
 
 
 def _parts(axis: str, setup: ScanSetup) -> Any:
@@ -294,26 +297,40 @@ class ScanRun:
 
 
 class ContactCount:
-    """Count the imaging steps the tip was free and the times it lost contact."""
+    """Count the imaging steps the tip was free (or pinned) and the times it lost contact."""
 
     def __init__(self) -> None:
         """Start with no step seen (the tip counts as in contact before the first)."""
         self.free_steps = 0
         self.free_intervals = 0
+        self.pinned_steps = 0
+        self.imaging_steps = 0
         self._was_free = False
 
-    def add(self, free: np.ndarray, imaging: np.ndarray) -> None:
-        """Count a block's steps: ``free`` 1 where out of contact, ``imaging`` in a line."""
-        lost = (np.asarray(free) > 0.5) & np.asarray(imaging, dtype=bool)
+    def add(self, free: np.ndarray, imaging: np.ndarray,
+            pinned: Optional[np.ndarray] = None) -> None:
+        """Count a block's steps: ``free`` 1 where out of contact, ``imaging`` in a line.
+
+        ``pinned``: 1 where the tapping tip was pressed into the sample.
+        """
+        imaging = np.asarray(imaging, dtype=bool)
+        lost = (np.asarray(free) > 0.5) & imaging
+        self.imaging_steps += int(np.count_nonzero(imaging))
+        if pinned is not None:
+            self.pinned_steps += int(np.count_nonzero((np.asarray(pinned) > 0.5) & imaging))
         if lost.size:
             starts = lost & ~np.concatenate([[self._was_free], lost[:-1]])
             self.free_intervals += int(np.count_nonzero(starts))
             self.free_steps += int(np.count_nonzero(lost))
             self._was_free = bool(lost[-1])
 
-    def as_dict(self) -> Dict[str, int]:
-        """Return the counts, as ``metrics.json`` names them."""
-        return {'free_steps': self.free_steps, 'free_intervals': self.free_intervals}
+    def as_dict(self, tapping: bool = False) -> Dict[str, Any]:
+        """Return the counts, as ``metrics.json`` names them (tapping: the pinned ones too)."""
+        out: Dict[str, Any] = {'free_steps': self.free_steps,
+                               'free_intervals': self.free_intervals}
+        if tapping:
+            out['pinned_steps'] = self.pinned_steps
+        return out
 
 
 def _blocks(raster: Raster, lines_per_block: int) -> List[int]:
@@ -386,7 +403,8 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
                                           k_all[start:end]))
                 z_values = z.images_of(z_run)
                 clamped[Z_AXIS] += int(np.count_nonzero(z_run['clamped']))
-                counts.add(z_run['free'], r.phase(k)[0] >= 0)
+                counts.add(z_run['free'], r.phase(k)[0] >= 0,
+                           z_run['pinned'] if z.cantilever.mode == 'tapping' else None)
             acc.add(k, refs['x'][start:end], refs['y'][start:end],
                     out['x']['measurement'], out['y']['measurement'],
                     out['x']['displacement'], out['y']['displacement'], z=z_values)
@@ -407,7 +425,8 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
             for loop in loops.values():
                 loop.close(wait=not interrupted)
     return ScanRun(acc.images(lines_done), reports, clamped, start, interrupted,
-                   counts.as_dict() if z is not None else None, saturated_steps=at_limit,
+                   counts.as_dict(setup.mode == 'tapping') if z is not None else None,
+                   saturated_steps=at_limit,
                    accumulator=acc)
 
 
@@ -460,6 +479,13 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
         out['z_sensor_step_height_error_pct'] = sensor['step_height_error_pct']
         out['z_clamped_steps'] = run.clamped_steps.get(Z_AXIS, 0)
         out.update(run.contact or {})
+        # What the height channels' mask marks, as a fraction of the trace's pixels.
+        assert im.free_trace is not None
+        out['free_pixel_fraction'] = float(np.mean(im.free_trace >= 0.5))
+        if im.tapping:
+            assert im.pinned_trace is not None
+            out['pinned_pixel_fraction'] = float(np.mean(im.pinned_trace >= 0.5))
+        out['z_mode'] = setup.mode
     out.update(lines_done=im.lines_done, lines=setup.raster.lines,
                empty_pixels=im.empty_pixels, off_sample_steps=im.off_sample_steps,
                steps=run.steps, interrupted=run.interrupted)

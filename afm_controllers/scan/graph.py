@@ -6,7 +6,8 @@ and ``/y``, each axis's ``stage_sim``, ``controller`` and ``inverse_filter`` wit
 overrides applied, ``run.duration`` = the raster's steps, the stages' start conditions,
 and ``clock.publish: false`` on the y stage (one ``/clock``); with the z loop the same
 under ``/z`` for the tube, its controller taking the cantilever's deflection
-(``controller.error_sign: -1``).  File paths are absolute, so the file works from
+(``controller.error_sign: -1``), or in tapping mode the lever's amplitude
+(``controller.error_sign: 1``).  File paths are absolute, so the file works from
 anywhere.
 
 :func:`images_from_bag` forms the scan's images from a recording of that graph: each
@@ -14,7 +15,7 @@ axis's truth and measurement at each step (:func:`afm_msgs_py.bag.runs.read_run`
 to the same :class:`~afm_controllers.scan.imaging.ImageAccumulator` as ``afm-scan``,
 so a lockstep graph gives the offline engine's image sample for sample; with the z
 loop, also the tube's sensor and command and the lever's readings
-(``/z/cantilever/deflection``).
+(``/z/cantilever/deflection``, tapping ``/z/cantilever/amplitude``).
 """
 
 from __future__ import annotations
@@ -74,8 +75,8 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True, composed: bool = 
         stage['truth.decimation'] = 1
         sections[f'/{Z_AXIS}/stage_sim'] = stage
         controller = dict(setup.z['controller'])
-        check_error_sign(controller)
-        controller['controller.error_sign'] = Z_ERROR_SIGN
+        check_error_sign(controller, setup.mode)
+        controller['controller.error_sign'] = Z_ERROR_SIGN[setup.mode]
         if setup.z_controller:
             controller['controller.type'] = setup.z_controller
         sections[f'/{Z_AXIS}/controller'] = controller
@@ -126,10 +127,14 @@ def images_from_bag(path: str, setup: ScanSetup, *, allow_damaged: bool = False)
     if not series['x'].complete:
         warnings.append(f'{path} is cut short (its writer stopped before closing it): the '
                         'steps up to its last complete chunk are imaged')
-    if setup.z is None and recorded_with_z_loop(path):
+    mode = recorded_with_z_loop(path)
+    if setup.z is None and mode:
         # Its heights are the z loop's: imaged without it, they would be the sample's.
-        raise ScanError(f'{path} was recorded with the z loop closed: form its image with '
-                        '--z-loop (scan.z_loop: true)')
+        raise ScanError(f'{path} was recorded with the z loop closed ({mode} mode): form '
+                        f'its image with --mode {mode} (scan.z_loop: true)')
+    if setup.z is not None and mode and mode != setup.mode:
+        raise ScanError(f'{path} was recorded in {mode} mode: form its image with --mode '
+                        f'{mode}, not {setup.mode}')
     k_of = {axis: np.rint(s.time / (r.period_ns * 1e-9)).astype(np.int64)
             for axis, s in series.items()}
     # Steps 0..n-1 both axes recorded, without a gap from line 0 on.  The lead-in is not
@@ -230,11 +235,15 @@ def _no_line(path: str, series: Dict[str, Any], what: str) -> Exception:
     return ScanError(f'{path}: {what}')
 
 
-def recorded_with_z_loop(path: str) -> bool:
-    """Return whether a recorded scan holds the lever's readings: the z loop was closed."""
+def recorded_with_z_loop(path: str) -> str:
+    """Return the z loop's mode a recorded scan holds the lever's readings of, or ''."""
     from afm_msgs_py import topics
     from afm_msgs_py.bag.reader import BagReader
-    return bool(BagReader(path).counts.get(f'/{Z_AXIS}/{topics.DEFLECTION.name}', 0))
+    counts = BagReader(path).counts
+    for mode, spec in topics.LEVER_READING.items():
+        if counts.get(f'/{Z_AXIS}/{spec.name}', 0):
+            return mode
+    return ''
 
 
 def _z_from_bag(path: str, setup: ScanSetup, n: int, allow_damaged: bool) -> tuple:
@@ -258,13 +267,14 @@ def _z_from_bag(path: str, setup: ScanSetup, n: int, allow_damaged: bool) -> tup
     except BagError as err:
         raise ScanError(f'{path}: not a recorded z loop ({err})') from err
     reader = BagReader(path)
-    topic = f'/{Z_AXIS}/{topics.DEFLECTION.name}'
-    reading, free = np.full(n, np.nan), np.zeros(n)
+    topic = f'/{Z_AXIS}/{topics.LEVER_READING[setup.mode].name}'
+    reading, free, pinned = np.full(n, np.nan), np.zeros(n), np.zeros(n)
     for msg in reader.messages([topic]):
         decoded = reader.decode(msg)
         k = int(round(stamp_ns(decoded.header) / r.period_ns))
         if 0 <= k < n:
-            reading[k], free[k] = decoded.point.x, decoded.point.y
+            p = decoded.point
+            reading[k], free[k], pinned[k] = p.x, p.y, p.z
     k_z = np.rint(tube.time / step_s).astype(np.int64)
     inside = (k_z >= 0) & (k_z < n)
     command, measured, field = np.full(n, np.nan), np.full(n, np.nan), np.zeros(n)
@@ -283,7 +293,10 @@ def _z_from_bag(path: str, setup: ScanSetup, n: int, allow_damaged: bool) -> tup
     gain = stage.actuator.static_gain
     clamped = int(np.count_nonzero((field[:m] < stage.limits.E_min) |
                                    (field[:m] > stage.limits.E_max)))
-    z_values = setup.cantilever().imaged(gain, command[:m], measured[:m], reading[:m], free[:m])
+    tapping = setup.mode == 'tapping'
+    z_values = setup.cantilever().imaged(gain, {
+        'command': command[:m], 'measurement': measured[:m], 'deflection': reading[:m],
+        'free': free[:m], 'pinned': pinned[:m]})
     counts = ContactCount()
-    counts.add(free[:m], r.phase(np.arange(m))[0] >= 0)
-    return z_values, counts.as_dict(), m, clamped, tube.counters
+    counts.add(free[:m], r.phase(np.arange(m))[0] >= 0, pinned[:m] if tapping else None)
+    return z_values, counts.as_dict(tapping), m, clamped, tube.counters

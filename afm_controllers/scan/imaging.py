@@ -32,7 +32,10 @@ directly: the z loop's outputs are imaged instead, each step's
 sensor plus the same (a closed-loop instrument's), ``deflection`` the lever's reading
 minus the setpoint (the error image) and ``free`` 1 where the tip was out of contact
 (each pixel the fraction of its readings: the height channels' mask marks pixels
-free for half of them or more).
+free for half of them or more).  In tapping mode (:data:`TAPPING_QUANTITIES`) the offset
+is ``z_a - A_sp``, the error image is the ``amplitude`` minus ``A_sp``, ``phase`` the
+phase lag (rad), ``free`` where the tip did not tap and ``pinned`` where it was pressed
+into the sample; the mask marks pixels free or pinned for half their readings or more.
 """
 
 from __future__ import annotations
@@ -49,13 +52,17 @@ from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.samples import Sample
 from afm_controllers.scan.tip import Tip, tip_surface
 
-__all__ = ['PLACEMENTS', 'Z_QUANTITIES', 'ImageAccumulator', 'ScanImages', 'fill_empty']
+__all__ = ['PLACEMENTS', 'Z_QUANTITIES', 'TAPPING_QUANTITIES', 'ImageAccumulator',
+           'ScanImages', 'fill_empty']
 
 PLACEMENTS = ('reference', 'sensor')
 #: The per-pixel quantities accumulated, each for the trace and the retrace.
 _QUANTITIES = ('height', 'x_error', 'y_error')
 #: The z loop's per-step quantities imaged besides (``height`` replaces the reading).
 Z_QUANTITIES = ('height', 'height_sensor', 'deflection', 'free')
+#: The same in tapping mode.
+TAPPING_QUANTITIES = ('height', 'height_sensor', 'amplitude', 'phase', 'free', 'pinned')
+_Z_MODES = {'contact': Z_QUANTITIES, 'tapping': TAPPING_QUANTITIES}
 #: Readings per pixel of the undistorted image.
 _SUBSAMPLES = 16
 
@@ -93,13 +100,24 @@ class ScanImages:
     deflection_retrace: Optional[np.ndarray] = None
     free_trace: Optional[np.ndarray] = None
     free_retrace: Optional[np.ndarray] = None
+    amplitude_trace: Optional[np.ndarray] = None
+    amplitude_retrace: Optional[np.ndarray] = None
+    phase_trace: Optional[np.ndarray] = None
+    phase_retrace: Optional[np.ndarray] = None
+    pinned_trace: Optional[np.ndarray] = None
+    pinned_retrace: Optional[np.ndarray] = None
     offset: Tuple[float, float] = (0.0, 0.0)
     sample_no_tip: Optional[np.ndarray] = None
 
     @property
     def z_loop(self) -> bool:
-        """Return whether the heights are the z loop's (contact mode), not read directly."""
-        return self.deflection_trace is not None
+        """Return whether the heights are the z loop's, not read directly."""
+        return self.height_sensor_trace is not None
+
+    @property
+    def tapping(self) -> bool:
+        """Return whether the z loop held the tapping lever's amplitude."""
+        return self.amplitude_trace is not None
 
     @property
     def size(self) -> Tuple[float, float]:
@@ -118,9 +136,14 @@ class ScanImages:
                 self.offset[1] - 0.5 * self.raster.size_y)
 
     def lost_contact(self, trace: bool = True) -> Optional[np.ndarray]:
-        """Return the mask of pixels the tip was free for half their readings or more."""
+        """Return the mask of pixels the tip was free (or pinned) for half their readings."""
         free = self.free_trace if trace else self.free_retrace
-        return None if free is None else (free >= 0.5).astype(float)
+        if free is None:
+            return None
+        pinned = self.pinned_trace if trace else self.pinned_retrace
+        if pinned is not None:
+            free = free + pinned            # the two exclude each other at every step
+        return (free >= 0.5).astype(float)
 
     def channels(self) -> List[Channel]:
         """Return the channels in file order; channel 0 is the trace height.
@@ -132,18 +155,28 @@ class ScanImages:
             heights = [Channel('Height (trace)', self.height_trace),
                        Channel('Height (retrace)', self.height_retrace)]
         else:
-            assert self.height_sensor_trace is not None and self.deflection_retrace is not None
-            assert self.height_sensor_retrace is not None and self.deflection_trace is not None
+            assert self.height_sensor_trace is not None and self.height_sensor_retrace is not None
             heights = [Channel('Height (trace)', self.height_trace,
                                mask=self.lost_contact(True)),
                        Channel('Height (retrace)', self.height_retrace,
                                mask=self.lost_contact(False)),
                        Channel('Height, z sensor (trace)', self.height_sensor_trace),
-                       Channel('Height, z sensor (retrace)', self.height_sensor_retrace),
-                       Channel('Deflection error (trace)', self.deflection_trace,
-                               signed=True),
-                       Channel('Deflection error (retrace)', self.deflection_retrace,
-                               signed=True)]
+                       Channel('Height, z sensor (retrace)', self.height_sensor_retrace)]
+            if self.tapping:
+                assert self.amplitude_trace is not None and self.amplitude_retrace is not None
+                assert self.phase_trace is not None and self.phase_retrace is not None
+                heights += [Channel('Amplitude error (trace)', self.amplitude_trace,
+                                    signed=True),
+                            Channel('Amplitude error (retrace)', self.amplitude_retrace,
+                                    signed=True),
+                            Channel('Phase (trace)', self.phase_trace, unit='rad'),
+                            Channel('Phase (retrace)', self.phase_retrace, unit='rad')]
+            else:
+                assert self.deflection_trace is not None and self.deflection_retrace is not None
+                heights += [Channel('Deflection error (trace)', self.deflection_trace,
+                                    signed=True),
+                            Channel('Deflection error (retrace)', self.deflection_retrace,
+                                    signed=True)]
         return heights + [
                 Channel('X error (trace)', self.x_error_trace, signed=True),
                 Channel('X error (retrace)', self.x_error_retrace, signed=True),
@@ -159,13 +192,14 @@ class ImageAccumulator:
 
     Feed the steps in order (:meth:`add`, any chunking: the z noise is drawn in
     step order from ``height.seed``), then take :meth:`images`.  With ``z_loop`` every
-    :meth:`add` brings the z loop's :data:`Z_QUANTITIES` and no noise is drawn.
+    :meth:`add` brings the z loop's quantities of ``mode`` (:data:`Z_QUANTITIES`,
+    :data:`TAPPING_QUANTITIES`) and no noise is drawn.
     """
 
     def __init__(self, raster: Raster, sample: Sample, *, offset: Tuple[float, float],
                  placement: str = 'reference', coupling: Tuple[float, float] = (0.0, 0.0),
                  noise_rms: float = 0.0, seed: int = 1, z_loop: bool = False,
-                 tip: Optional[Tip] = None, drift: Optional[Drift] = None,
+                 mode: str = 'contact', tip: Optional[Tip] = None, drift: Optional[Drift] = None,
                  tilt: Tuple[float, float] = (0.0, 0.0)) -> None:
         """Set up empty images; ``coupling = (c_yx, c_xy)``, ``offset`` on the sample (m).
 
@@ -193,8 +227,11 @@ class ImageAccumulator:
         self.coupling = (float(coupling[0]), float(coupling[1]))
         self.noise_rms = float(noise_rms)
         self._rng = np.random.default_rng(seed)
+        if mode not in _Z_MODES:
+            raise ScanError(f'scan.mode must be one of {", ".join(_Z_MODES)}, got {mode!r}')
         self.z_loop = bool(z_loop)
-        self._quantities = _QUANTITIES + (Z_QUANTITIES[1:] if z_loop else ())
+        self._z_quantities = _Z_MODES[mode] if z_loop else ()
+        self._quantities = _QUANTITIES + self._z_quantities[1:]
         cells = raster.lines * raster.pixels
         self._sums: Dict[Tuple[str, bool], np.ndarray] = {
             (q, trace): np.zeros(cells) for q in self._quantities for trace in (True, False)}
@@ -255,7 +292,7 @@ class ImageAccumulator:
             z: Optional[Mapping[str, np.ndarray]] = None) -> np.ndarray:
         """Image the steps ``k`` (consecutive, in order); return their heights (m).
 
-        ``z``: the z loop's :data:`Z_QUANTITIES` of the same steps (with ``z_loop``).
+        ``z``: the z loop's quantities of the same steps (with ``z_loop``).
         """
         k = np.asarray(k, dtype=np.int64)
         if (z is not None) != self.z_loop:
@@ -273,7 +310,7 @@ class ImageAccumulator:
         self.off_sample_steps += int(np.count_nonzero(
             (line >= 0) & ((sx < 0) | (sx > s.width) | (sy < 0) | (sy > s.length))))
         if z is not None:
-            z_values = {q: np.asarray(z[q], dtype=float) for q in Z_QUANTITIES}
+            z_values = {q: np.asarray(z[q], dtype=float) for q in self._z_quantities}
             heights = z_values['height']
         else:
             heights = self._apex_height(sx, sy, k)
@@ -293,7 +330,7 @@ class ImageAccumulator:
         cells = r.lines * r.pixels
         values = {'height': heights, 'x_error': bx - tip_x, 'y_error': by - tip_y}
         if z is not None:
-            values.update((q, z_values[q]) for q in Z_QUANTITIES[1:])
+            values.update((q, z_values[q]) for q in self._z_quantities[1:])
         for trace in (True, False):
             sel = valid & ((phi < 0.5) if trace else (phi >= 0.5))
             idx = cell[sel]

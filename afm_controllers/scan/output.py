@@ -50,21 +50,25 @@ def _pyplot():
 
 def plot_images(path: str, panels: Sequence[Tuple[str, np.ndarray]],
                 size: Tuple[float, float], *, unit: str = 'nm') -> None:
-    """Write the panels side by side, in Gwyddion's orientation (row 0 at the top)."""
+    """Write the panels side by side, in Gwyddion's orientation (row 0 at the top).
+
+    A title ending ``, fraction`` or ``, rad`` is drawn as it is, the others in ``unit``.
+    """
     plt = _pyplot()
     scale = {'nm': 1e9, 'um': 1e6}[unit]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8), dpi=90,
                              squeeze=False)
     extent = (0.0, size[0] * 1e6, size[1] * 1e6, 0.0)
     for ax, (title, values) in zip(axes[0], panels):
-        im = ax.imshow(values * (1.0 if 'fraction' in title else scale), extent=extent,
+        own = title.rsplit(', ', 1)[-1] if title.endswith((', fraction', ', rad')) else None
+        im = ax.imshow(values * (1.0 if own else scale), extent=extent,
                        cmap='afmhot' if 'eight' in title else 'coolwarm',
                        interpolation='nearest', aspect='equal')
         ax.set_title(title, fontsize=9)
         ax.set_xlabel('x (um)')
         ax.set_ylabel('y (um)')
         fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04,
-                     label='' if 'fraction' in title else unit)
+                     label={'fraction': '', 'rad': 'rad'}.get(own or '', unit))
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -108,7 +112,14 @@ def write_outputs(path: str, images: ScanImages, metrics: Dict[str, Any], *,
                               ('X error (retrace)', images.x_error_retrace)],
               'y_error.png': [('Y error (trace)', images.y_error_trace),
                               ('Y error (retrace)', images.y_error_retrace)]}
-    if images.z_loop:
+    if images.tapping:
+        assert images.amplitude_trace is not None and images.phase_trace is not None
+        assert images.free_trace is not None and images.pinned_trace is not None
+        panels['z_loop.png'] = [('Amplitude error (trace)', images.amplitude_trace),
+                                ('Phase (trace), rad', images.phase_trace),
+                                ('Free or pinned (trace), fraction',
+                                 images.free_trace + images.pinned_trace)]
+    elif images.z_loop:
         assert images.height_sensor_trace is not None and images.deflection_trace is not None
         assert images.free_trace is not None
         panels['z_loop.png'] = [('Height, z sensor (trace)', images.height_sensor_trace),

@@ -5,7 +5,8 @@ closed loop under its namespace: ``/x/stage_sim``, ``/x/controller``,
 ``/x/inverse_filter`` and the same under ``/y`` (config/scan.yaml: the shipped closed
 loop on both axes, each sensor with its own seed).  With ``scan.z_loop`` the z axis of
 contact mode joins them under ``/z`` (the tube: ``actuator: shell``, its filter and its
-controller, which holds the cantilever's deflection, ``cantilever.*``).  The nodes read
+controller, which holds the cantilever's deflection, ``cantilever.*``); with ``scan.mode:
+tapping`` the same z axis holds the tapping lever's amplitude (``tapping.*``).  The nodes read
 their sections with ``--params-file``; ``afm-scan`` reads the same file.
 """
 
@@ -13,10 +14,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Dict, Mapping, Optional, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple, Union
 
 from afm_controllers.errors import ScanError
 from afm_controllers.scan.contact import Cantilever
+from afm_controllers.scan.tapping import Lever, TappingCantilever
 from afm_controllers.scan.gwyddion import read_sample
 from afm_controllers.scan.sample_limits import MAX_PIXELS
 from afm_controllers.scan.imaging import PLACEMENTS, ImageAccumulator
@@ -31,7 +33,8 @@ from afm_stage_sim.io.parameter_file import load_parameter_file
 __all__ = ['AXES', 'Z_AXIS', 'AXIS_NODES', 'DRIVES', 'OPEN_LOOP_SCANNERS', 'OPEN_LOOP_NODES',
            'SCANNER_PARAMETERS', 'ScanSetup', 'open_loop_sections',
            'load_scan', 'sample_from', 'raster_from', 'scan_offset', 'accumulator_from',
-           'cantilever_from', 'check_scanner_value', 'coerce_scanner_value']
+           'cantilever_from', 'probe_from', 'MODES', 'check_scanner_value',
+           'coerce_scanner_value']
 
 #: The lateral axes, which the raster drives.
 AXES = ('x', 'y')
@@ -44,6 +47,8 @@ DRIVES = ('feedback', 'open_loop')
 OPEN_LOOP_SCANNERS = ('calibrated', 'stage')
 #: The node sections of an axis's open-loop scanner (``/x/open_loop/stage_sim``, ...).
 OPEN_LOOP_NODES = ('stage_sim', 'inverse_filter')
+#: What the z loop holds: the deflection of contact mode or the amplitude of tapping mode.
+MODES = ('contact', 'tapping')
 _P = ParameterSpec
 
 SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
@@ -95,18 +100,38 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        '(each axis\'s open_loop sections: an open-loop scanner and its calibrated linear drive, '
        'afm-scan --calibrate) | stage (the feedback stages, u = r / g through their filters)',
        choices=OPEN_LOOP_SCANNERS),
-    _P('scan.z_loop', False, 'close the z loop of contact mode (the /z sections and '
-       'cantilever.*): heights from the z loop, not read directly'),
+    _P('scan.z_loop', False, 'close the z loop (the /z sections; cantilever.* or tapping.*): '
+       'heights from the z loop, not read directly'),
+    _P('scan.mode', 'contact', 'what the z loop holds: contact (the deflection, cantilever.*) '
+       '| tapping (the oscillation amplitude, tapping.*; needs scan.z_loop)', choices=MODES),
     _P('cantilever.spring_constant', 0.2, 'spring constant k_c, N/m', low=1e-6, high=1e4),
     _P('cantilever.setpoint', 50e-9, 'deflection the z loop holds, delta_sp, m', low=1e-12,
        high=1e-4),
-    _P('cantilever.approach', 0.0, 'height of the cantilever base above the sample\'s zero '
-       'level with the tube at rest, z_a, m', low=-1e-3, high=1e-3),
+    _P('cantilever.approach', 0.0, 'height of the cantilever base (tapping: the lever\'s rest '
+       'position) above the sample\'s zero level with the tube at rest, z_a, m (both modes)',
+       low=-1e-3, high=1e-3),
     _P('cantilever.adhesion', 0.0, 'adhesion (pull-off) force, N (0: none)', low=0.0,
        high=1e-3),
     _P('cantilever.noise_rms', 0.05e-9, 'optical lever white noise, RMS, m', low=0.0,
        high=1e-6),
     _P('cantilever.seed', 11, 'optical lever noise seed', low=0, high=2 ** 31 - 1),
+    _P('tapping.frequency', 300e3, 'the lever\'s resonance, driven at, f_0, Hz', low=1e2,
+       high=1e8),
+    _P('tapping.quality', 400.0, 'the lever\'s quality factor Q (tau = 2 Q / omega_0)', low=1.0,
+       high=1e6),
+    _P('tapping.spring_constant', 40.0, 'the tapping lever\'s spring constant k_c, N/m',
+       low=1e-3, high=1e4),
+    _P('tapping.free_amplitude', 100e-9, 'the free oscillation amplitude A_0, m', low=1e-10,
+       high=1e-6),
+    _P('tapping.setpoint', 0.8, 'the amplitude held, as the ratio A_sp / A_0', low=0.01,
+       high=0.99),
+    _P('tapping.detector_bandwidth', 5e3, 'the amplitude detector\'s (lock-in\'s) bandwidth '
+       'f_d, Hz', low=1.0, high=1e8),
+    _P('tapping.noise_rms', 0.05e-9, 'the amplitude detector\'s white noise, RMS, m', low=0.0,
+       high=1e-6),
+    _P('tapping.seed', 11, 'the amplitude detector\'s noise seed', low=0, high=2 ** 31 - 1),
+    _P('tapping.dissipation', 0.0, 'energy the tip dissipates per tap, E_dis, for the phase '
+       'image, J', low=0.0, high=1e-15),
     _P('coupling.y_to_x', 0.0, 'fraction of the y stage\'s displacement the tip moves in x',
        low=-1.0, high=1.0),
     _P('coupling.x_to_y', 0.0, 'fraction of the x stage\'s displacement the tip moves in y',
@@ -223,7 +248,8 @@ def accumulator_from(params: Mapping[str, Any], raster: Raster,
                                       float(params['coupling.x_to_y'])),
                             noise_rms=float(params['height.noise_rms']),
                             seed=int(params['height.seed']),
-                            z_loop=bool(params['scan.z_loop']), tip=tip_from(params),
+                            z_loop=bool(params['scan.z_loop']),
+                            mode=str(params.get('scan.mode', 'contact')), tip=tip_from(params),
                             drift=drift_from(params, raster.duration), tilt=tilt_from(params))
 
 
@@ -236,6 +262,26 @@ def cantilever_from(params: Mapping[str, Any]) -> Cantilever:
                       adhesion=float(p['cantilever.adhesion']),
                       noise_rms=float(p['cantilever.noise_rms']),
                       seed=int(p['cantilever.seed']))
+
+
+def tapping_from(params: Mapping[str, Any]) -> TappingCantilever:
+    """Build the tapping lever of the ``tapping.*`` parameters (and ``cantilever.approach``)."""
+    p = _values(params)
+    lever = Lever(frequency=float(p['tapping.frequency']), quality=float(p['tapping.quality']),
+                  spring_constant=float(p['tapping.spring_constant']),
+                  free_amplitude=float(p['tapping.free_amplitude']))
+    return TappingCantilever(lever, setpoint_ratio=float(p['tapping.setpoint']),
+                             approach=float(p['cantilever.approach']),
+                             detector_bandwidth=float(p['tapping.detector_bandwidth']),
+                             noise_rms=float(p['tapping.noise_rms']),
+                             seed=int(p['tapping.seed']),
+                             dissipation=float(p['tapping.dissipation']))
+
+
+def probe_from(params: Mapping[str, Any]) -> Union[Cantilever, TappingCantilever]:
+    """Build the lever ``scan.mode`` names: contact's cantilever or the tapping lever."""
+    p = _values(params)
+    return tapping_from(p) if p['scan.mode'] == 'tapping' else cantilever_from(p)
 
 
 @dataclass(frozen=True)
@@ -258,9 +304,14 @@ class ScanSetup:
         """Return whether the z loop of contact mode is closed."""
         return self.z is not None
 
-    def cantilever(self) -> Cantilever:
-        """Return the cantilever of ``cantilever.*``."""
-        return cantilever_from(self.scanner)
+    def cantilever(self) -> Union[Cantilever, TappingCantilever]:
+        """Return the lever of ``scan.mode``: ``cantilever.*`` or ``tapping.*``."""
+        return probe_from(self.scanner)
+
+    @property
+    def mode(self) -> str:
+        """Return ``contact`` or ``tapping``: what the z loop holds."""
+        return str(self.scanner['scan.mode'])
 
     @property
     def offset(self) -> Tuple[float, float]:
@@ -334,7 +385,10 @@ class ScanSetup:
             if not z['stage_sim']:
                 raise ScanError('scan.z_loop needs a /z/stage_sim section: the tube, '
                                 'actuator: shell (see config/scan.yaml)')
-            cantilever_from(values)
+            probe_from(values)
+        elif values['scan.mode'] == 'tapping':
+            raise ScanError('scan.mode tapping needs the z loop: set scan.z_loop (afm-scan '
+                            '--mode tapping sets it)')
         elif z_controller or z_filter:
             raise ScanError('a z controller or filter was given but the z loop is open: set '
                             'scan.z_loop (afm-scan --z-loop)')

@@ -30,6 +30,21 @@ the z loop sees the amplitude's slow dynamics, the envelope (:class:`Envelope`):
   Appl. Phys. Lett. 72, 1998, eq. 3): ``sin(phi) = A / A_0 + Q E_dis / (pi k_c A A_0)`` (6);
   a conservative contact gives ``sin(phi) = A / A_0``.
 
+In the scan (:class:`TappingCantilever`, :func:`tapping_step`) the lever's rest position
+is the tube's free end, ``z_k + z_a`` (``cantilever.approach``) above the sample's zero
+level, so the gap under the tip at its true position is ``D_k = z_k + z_a - h_k``.  Each
+z-loop period the envelope steps (4)-(5), the detector (7) reads it, and the z
+controller answers ``e_k = A_sp - a_k`` (``controller.error_sign`` 1: a step up lowers
+the amplitude and must retract the tube, ``z`` rising with ``e``), ``A_sp = r_sp A_0``
+(``tapping.setpoint``, the ratio).  Where the loop keeps up ``D_k = A_sp`` and the height
+image ``z_k + z_a - A_sp`` is the sample.  Two states are flagged: **free** when the
+grown amplitude falls short of the gap (the tip no longer taps: lost contact after a step
+down, the lever ringing up with ``tau`` while the tube descends only as fast as the
+error ``A_sp - A_0`` drives it: the parachuting of tapping mode), and **pinned** when the
+gap is closed (``D_k <= 0``: the tip pressed into the sample, the amplitude 0, the error
+stuck at ``A_sp`` whatever the step's height).  The phase image is (6) at the detector's
+reading, with ``E_dis`` (``tapping.dissipation``) while the tip taps.
+
 :func:`integrate` solves (1) with (3) (``scipy.integrate.solve_ivp``) and
 :func:`lock_in` demodulates its deflection as the instrument's lock-in does: the two are
 the reference the envelope is tested against (``test/test_tapping.py``).
@@ -39,13 +54,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Tuple
+from typing import Any, Callable, Dict, Mapping, Tuple
 
 import numpy as np
 
 from afm_controllers.errors import ScanError
 
-__all__ = ['Lever', 'Envelope', 'Detector', 'tip_force', 'integrate', 'lock_in']
+__all__ = ['Lever', 'Envelope', 'Detector', 'TappingCantilever', 'tapping_step', 'tip_force',
+           'integrate', 'lock_in']
 
 
 @dataclass(frozen=True)
@@ -117,8 +133,11 @@ class Lever:
         """Return ``A_ss = min(A_0, D)`` (m) over gaps ``D`` (m), clipped at 0 (4)."""
         return np.clip(np.asarray(gap, dtype=float), 0.0, self.free_amplitude)
 
-    def phase(self, amplitude: np.ndarray, dissipation: float = 0.0) -> np.ndarray:
-        """Return the phase lag ``phi`` (rad) of (6) at ``amplitude`` (m), ``E_dis`` in J."""
+    def phase(self, amplitude: np.ndarray, dissipation: Any = 0.0) -> np.ndarray:
+        """Return the phase lag ``phi`` (rad) of (6) at ``amplitude`` (m), ``E_dis`` in J.
+
+        ``dissipation``: one ``E_dis`` or one per amplitude.
+        """
         A = np.maximum(np.asarray(amplitude, dtype=float), 1e-30)
         s = A / self.free_amplitude + self.quality * dissipation / (
             math.pi * self.spring_constant * A * self.free_amplitude)
@@ -192,6 +211,150 @@ class Detector:
         if self.noise_rms > 0:
             out += self.noise_rms * self._rng.standard_normal(A.size)
         return out
+
+
+def tapping_step(gap: float, amplitude: float, detected: float, free_amplitude: float,
+                 growth: float, gain: float) -> Tuple[float, float, bool, bool]:
+    """Return one period's ``(A, a, free, pinned)`` from the gap ``D`` (m) and the last ``A, a``.
+
+    The envelope (4)-(5) grows the amplitude by ``growth`` of the way to ``A_0`` and caps
+    it at the gap; the detector (7) moves ``gain`` of the way to it.  The compiled z
+    loop (:mod:`afm_controllers.scan.z_kernel`) does the same operations in this order.
+
+    Examples
+    --------
+    >>> A, a, free, pinned = tapping_step(-5e-9, 20e-9, 20e-9, 20e-9, 0.1, 0.5)
+    >>> A, round(a * 1e9, 3), free, pinned            # pressed into the sample
+    (0.0, 10.0, False, True)
+    """
+    grown = amplitude + growth * (free_amplitude - amplitude)
+    cap = gap if gap > 0.0 else 0.0
+    A = cap if cap < grown else grown
+    detected = detected + gain * (A - detected)
+    return A, detected, cap > grown, gap <= 0.0
+
+
+def _positive(name: str, value: float, unit: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ScanError(f'tapping.{name} must be a number ({unit}), got {value!r}') from err
+    if not (math.isfinite(v) and v > 0):
+        raise ScanError(f'tapping.{name} must be a positive finite number ({unit}), got '
+                        f'{value!r}')
+    return v
+
+
+@dataclass(frozen=True)
+class TappingCantilever:
+    """The lever of tapping mode as the z loop sees it; see the module docstring.
+
+    Parameters
+    ----------
+    lever : Lever
+        ``f_0``, ``Q``, ``k_c`` and ``A_0`` (``tapping.frequency``, ...).
+    setpoint_ratio : float
+        ``r_sp = A_sp / A_0``, the amplitude held, in (0, 1).
+    approach : float
+        ``z_a``, the lever's rest position above the sample's zero level with the tube at
+        rest, m (``cantilever.approach``, shared with contact mode).
+    detector_bandwidth : float
+        ``f_d``, the amplitude detector's bandwidth, Hz (7).
+    noise_rms : float
+        The detector's white noise, RMS, m.
+    seed : int
+        The detector noise's seed.
+    dissipation : float
+        ``E_dis``, the energy the tip dissipates per tap, J (>= 0), for the phase (6).
+
+    Examples
+    --------
+    >>> probe = TappingCantilever(Lever(), setpoint_ratio=0.8)
+    >>> round(probe.setpoint * 1e9, 3), probe.error_sign, round(probe.height_offset * 1e9, 3)
+    (16.0, 1, -16.0)
+    """
+
+    lever: Lever = Lever()
+    setpoint_ratio: float = 0.8
+    approach: float = 0.0
+    detector_bandwidth: float = 5e3
+    noise_rms: float = 0.05e-9
+    seed: int = 11
+    dissipation: float = 0.0
+
+    #: The scan mode this lever images.
+    mode = 'tapping'
+    #: ``controller.error_sign`` of the z controller: ``e = A_sp - a``.
+    error_sign = 1
+    #: The z loop's per-step quantities imaged (:mod:`afm_controllers.scan.imaging`).
+    quantities = ('height', 'height_sensor', 'amplitude', 'phase', 'free', 'pinned')
+
+    def __post_init__(self) -> None:
+        """Refuse a setpoint, detector or noise the loop cannot run with, naming it."""
+        r = self.setpoint_ratio
+        if not (isinstance(r, (int, float)) and math.isfinite(r) and 0.0 < r < 1.0):
+            raise ScanError(f'tapping.setpoint must be a ratio A_sp / A_0 in (0, 1), got {r!r}')
+        _positive('detector_bandwidth', self.detector_bandwidth, 'Hz')
+        for name in ('noise_rms', 'dissipation'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ScanError(f'tapping.{name} must be >= 0 '
+                                f'({"m" if name == "noise_rms" else "J"}), got {value!r}')
+        if not math.isfinite(self.approach):
+            raise ScanError(f'cantilever.approach must be finite (m), got {self.approach!r}')
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ScanError(f'tapping.seed must be a whole number >= 0, got {self.seed!r}')
+
+    @property
+    def setpoint(self) -> float:
+        """Return ``A_sp = r_sp A_0`` (m), the amplitude the z loop holds."""
+        return self.setpoint_ratio * self.lever.free_amplitude
+
+    @property
+    def height_offset(self) -> float:
+        """Return ``z_a - A_sp`` (m): the height image is ``z + z_a - A_sp``."""
+        return self.approach - self.setpoint
+
+    def kernel_constants(self, period: float) -> np.ndarray:
+        """Return the z kernel's lever constants for a loop of ``period`` s.
+
+        ``[A_sp, z_a, 0, noise, error_sign, 1 (tapping), A_0, growth (5), detector gain (7)]``.
+        """
+        lever = self.lever
+        growth = -math.expm1(-period / lever.time_constant)
+        gain = -math.expm1(-2.0 * math.pi * self.detector_bandwidth * period)
+        return np.array([self.setpoint, self.approach, 0.0, self.noise_rms,
+                         float(self.error_sign), 1.0, lever.free_amplitude, growth, gain])
+
+    def start(self) -> Tuple[float, float]:
+        """Return the envelope's and the detector's state before the first step: free."""
+        return self.lever.free_amplitude, self.lever.free_amplitude
+
+    def imaged(self, gain: float, run: Mapping[str, np.ndarray]) -> Dict[str, np.ndarray]:
+        """Return what the images take of the z loop's steps (both engines call this).
+
+        ``height`` the command (C/m^2) through the tube's static ``gain`` plus ``z_a -
+        A_sp``, ``height_sensor`` the tube's sensor plus the same, ``amplitude`` the
+        detector's reading minus ``A_sp`` (the error image), ``phase`` (6) at that reading
+        (rad), ``free`` and ``pinned`` 1 where the tip did not tap or was pressed in.
+        """
+        offset = self.height_offset
+        reading = np.asarray(run['deflection'])
+        free = np.asarray(run['free'])
+        return {'height': gain * np.asarray(run['command']) + offset,
+                'height_sensor': np.asarray(run['measurement']) + offset,
+                'amplitude': reading - self.setpoint,
+                'phase': self.lever.phase(reading, self.dissipation * (free < 0.5)),
+                'free': free, 'pinned': np.asarray(run['pinned'])}
+
+    def describe(self) -> str:
+        """Return a one-line summary for reports."""
+        lever = self.lever
+        return (f'tapping lever {lever.frequency / 1e3:g} kHz, Q {lever.quality:g}, '
+                f'{lever.spring_constant:g} N/m, A_0 {lever.free_amplitude * 1e9:g} nm at '
+                f'setpoint {self.setpoint_ratio:g} ({self.setpoint * 1e9:.3g} nm), '
+                f'tau {lever.time_constant * 1e3:.3g} ms; detector {self.detector_bandwidth:g} '
+                f'Hz, noise {self.noise_rms * 1e9:g} nm RMS')
 
 
 def tip_force(lever: Lever, distance: np.ndarray) -> np.ndarray:

@@ -9,8 +9,11 @@ kernel: the actuator is any linear one (the tube's shell of Sections 2.5.2 and 3
 lifted step ``y <- [A_d B_d] [y; P]`` of
 :func:`afm_stage_sim.plant.rod.lifted_product`, which the Python loop calls too: the
 two give the same numbers bit for bit), and the controller's
-error is the cantilever's (:mod:`afm_controllers.scan.contact`): ``e_k = d_k - delta_sp``
-from the lever's reading of ``h_k - (z_k + z_a)`` while in contact.
+error is the lever's: in contact (:mod:`afm_controllers.scan.contact`) ``e_k = d_k -
+delta_sp`` from the reading of ``h_k - (z_k + z_a)`` while in contact; in tapping mode
+(:mod:`afm_controllers.scan.tapping`) ``e_k = A_sp - a_k`` from the envelope (4)-(5) over
+the gap ``z_k + z_a - h_k`` and the detector (7), as :func:`~afm_controllers.scan.tapping.
+tapping_step` steps them.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ __all__ = ['Z_ROWS', 'z_plan', 'run_z_compiled']
 
 #: Rows of a z block's output.
 Z_ROWS = ('time', 'deflection', 'free', 'measurement', 'displacement', 'command', 'field',
-          'clamped')
+          'clamped', 'pinned')
 
 
 @njit(cache=True, nogil=True)
@@ -44,7 +47,9 @@ def _z_block(h, units, lever, line, lifted, ys, tip, prm, cprm, st, ist, out, ct
     period = prm[0]
     white = prm[1]
     setpoint, approach, pull_off, lever_rms = cprm[0], cprm[1], cprm[2], cprm[3]
+    sign, tapping, A0, growth, gain = cprm[4], cprm[5] > 0.5, cprm[6], cprm[7], cprm[8]
     y, p_last, f_last, contact = st[0], st[1], st[2], st[3] > 0.5
+    amp, det = st[4], st[5]
     step = ist[0]
     period_ns = ist[1]
     n_state = ys.size
@@ -54,11 +59,23 @@ def _z_block(h, units, lever, line, lifted, ys, tip, prm, cprm, st, ist, out, ct
     for k in range(h.size):
         t = step * period_ns * 1e-9
         z = ys[tip]
-        bend = h[k] - (z + approach)
-        contact = bend > pull_off if contact else bend > 0.0
-        reading = (bend if contact else 0.0) + lever_rms * lever[k]
-        u = _command(ctl_kind, reading - setpoint, k, A, b, c, d, g, x, xn, prm[4], prm[5],
-                     ff, pi, ist)
+        pinned = False
+        if tapping:
+            # tapping_step's operations, in its order.
+            gap = z + approach - h[k]
+            grown = amp + growth * (A0 - amp)
+            cap = gap if gap > 0.0 else 0.0
+            amp = cap if cap < grown else grown
+            det = det + gain * (amp - det)
+            contact = not cap > grown
+            pinned = gap <= 0.0
+            reading = det + lever_rms * lever[k]
+        else:
+            bend = h[k] - (z + approach)
+            contact = bend > pull_off if contact else bend > 0.0
+            reading = (bend if contact else 0.0) + lever_rms * lever[k]
+        u = _command(ctl_kind, sign * (setpoint - reading), k, A, b, c, d, g, x, xn, prm[4],
+                     prm[5], ff, pi, ist)
         if not math.isfinite(u):
             break
         ok, field, e, P, clamped = _polarization(
@@ -75,6 +92,7 @@ def _z_block(h, units, lever, line, lifted, ys, tip, prm, cprm, st, ist, out, ct
         out[5, k] = u
         out[6, k] = field
         out[7, k] = clamped
+        out[8, k] = 1.0 if pinned else 0.0
         p_last = P
         lifted_product(lifted, ys, P, nxt)
         ys[:] = nxt
@@ -85,6 +103,8 @@ def _z_block(h, units, lever, line, lifted, ys, tip, prm, cprm, st, ist, out, ct
     st[1] = p_last
     st[2] = f_last
     st[3] = 1.0 if contact else 0.0
+    st[4] = amp
+    st[5] = det
     ist[0] = step
     if ctl_kind == 1:
         ist[4] += done
@@ -100,12 +120,12 @@ def z_plan(stage: Stage, controller: Any, inverse_filter: Any) -> Optional[Compi
 
 def run_z_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_filter: Any,
                    heights: np.ndarray, lever: np.ndarray, cantilever: np.ndarray,
-                   in_contact: bool, out: np.ndarray) -> tuple:
+                   state: np.ndarray, out: np.ndarray) -> int:
     """Run ``heights.size`` periods into ``out`` (rows :data:`Z_ROWS`).
 
-    ``lever`` holds the lever's unit noise draws, ``cantilever`` ``[delta_sp, z_a,
-    pull_off, noise_rms]``.  Return ``(periods done, in contact after them)``; fewer
-    than asked means the next period needs the Python loop.
+    ``lever`` holds the lever's unit noise draws, ``cantilever`` the lever's
+    ``kernel_constants``, ``state`` ``[in contact, A, a]`` (updated).  Return the periods
+    done; fewer than asked means the next period needs the Python loop.
     """
     n = heights.size
     sensor = stage.sensor
@@ -117,7 +137,8 @@ def run_z_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_fi
     units = sensor.upcoming_units(n)
     prm = kernel_constants(stage, packed)
     ys = act.state
-    st = np.array([stage.measurement, stage.polarization, stage.field, float(in_contact)])
+    st = np.array([stage.measurement, stage.polarization, stage.field, state[0], state[1],
+                   state[2]])
     ist = np.array([stage.step_index, int(round(stage.period * 1e9)), 0, 0,
                     packed.feed_forward_at, 0], dtype=np.int64)
     A, b, c, d, g, x, xn = packed.controller
@@ -132,4 +153,5 @@ def run_z_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_fi
     stage.commit_steps(done, polarization=st[1], field=st[2], measurement=st[0],
                        clamped=int(ist[2]))
     commit_parts(plan, controller, inverse_filter, packed, ist)
-    return int(done), bool(st[3] > 0.5)
+    state[:] = st[3:6]
+    return int(done)
