@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .PHONY: venv lock demo test bench fidelity filter-model scan-calibrate bags table41 chapter7 \
-	adaptive adaptive-loop scan-demo lint clean clean-numba
+	adaptive adaptive-loop scan-demo z-demo lint clean clean-numba
 
 venv: $(STAMP)
 
@@ -90,6 +90,11 @@ adaptive-loop: venv
 # (docs/scan, about 4 minutes).
 scan-demo: venv
 	$(BIN)/afm-scan-demo --output docs/scan --force
+
+# Contact and tapping mode at 1, 2 and 5 lines/s, and tapping's speed limit for
+# Q = 100, 400, 1000 and 4000 (docs/scan, about 8 minutes).
+z-demo: venv
+	$(BIN)/afm-z-demo --output docs/scan --q 100 400 1000 4000 --force
 
 lint: venv
 	$(BIN)/python -m pytest -q test/test_flake8.py test/test_pep257.py

@@ -3,7 +3,8 @@
 Side by side in one run: the offline engine on one process against two (the axes side
 by side) on the same short scan; the full offline scan (``--lines`` x ``--pixels``,
 default 256 x 256 at 1 line/s, the shipped H-infinity + model inverse) with its image
-metrics; the same scan with the z loop of contact mode closed, against it; and, unless
+metrics; the same scan with the z loop of contact mode closed, against it; the same in
+tapping mode, against contact mode's; and, unless
 ``--no-graph`` (``--graph-only``: this alone), a 64 x 64 scan at 10 lines/s end to end
 (start to image file) offline, composed in one process (``launch_scan.sh --composed``) and
 as nine processes (``launch_scan.sh``), the images compared.  Prints a Markdown table per part with
@@ -70,6 +71,23 @@ def _z_loop_tables(args: argparse.Namespace, short: dict, full: dict, lateral: f
           f'within 2 | {para * 1e9:.1f} | {_verdict(para < dx)} < 1 px ({dx * 1e9:.0f}) | '
           f'{m["edge_width_up_m"] * 1e9:.0f} / {m["edge_width_down_m"] * 1e9:.0f} | '
           f'{m["free_intervals"]} times, {m["free_steps"]} steps |')
+    _tapping_table(args, full, wall)
+
+
+def _tapping_table(args: argparse.Namespace, full: dict, contact: float) -> None:
+    """Print tapping mode's full scan against contact mode's (``contact`` s, same run)."""
+    wall, _, m = _timed_scan(dict(full, **{'scan.z_loop': True, 'scan.mode': 'tapping'}),
+                             workers=2)
+    step, pinned = m['step_height_error_pct'], m['pinned_pixel_fraction']
+    print(f'\n## Offline: {args.lines} x {args.pixels} at 1 line/s in tapping mode\n')
+    print('| contact (s) | tapping (s) | ratio | goal | step height error (%) | goal '
+          '| pixels pinned | goal | pixels free | edges up / down (nm) |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
+    print(f'| {contact:.1f} | {wall:.1f} | {wall / contact:.2f} | '
+          f'{_verdict(wall <= 2 * contact)} <= 2 | {step:+.2f} | {_verdict(abs(step) < 3)} '
+          f'within 3 | {100 * pinned:.2f} % | {_verdict(pinned == 0)} none | '
+          f'{100 * m["free_pixel_fraction"]:.2f} % | '
+          f'{m["edge_width_up_m"] * 1e9:.0f} / {m["edge_width_down_m"] * 1e9:.0f} |')
 
 
 def main(argv: Optional[List[str]] = None) -> int:
