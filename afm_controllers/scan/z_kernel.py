@@ -59,6 +59,8 @@ def _z_block(h, units, lever, line, lifted, ys, tip, prm, cprm, st, ist, out, ct
     for k in range(h.size):
         t = step * period_ns * 1e-9
         z = ys[tip]
+        # The lever's state before this period: kept if the period is left to Python.
+        amp0, det0, contact0 = amp, det, contact
         pinned = False
         if tapping:
             # tapping_step's operations, in its order.
@@ -77,11 +79,13 @@ def _z_block(h, units, lever, line, lifted, ys, tip, prm, cprm, st, ist, out, ct
         u = _command(ctl_kind, sign * (setpoint - reading), k, A, b, c, d, g, x, xn, prm[4],
                      prm[5], ff, pi, ist)
         if not math.isfinite(u):
+            amp, det, contact = amp0, det0, contact0
             break
         ok, field, e, P, clamped = _polarization(
             f_kind, u, prm, one_e, one_dt, one_out, one_status, one_trials, f_fb, f_ib, f_g,
             f_r, t_fb, t_ib, t_g, t_r, no_keep, no_rows, ist)
         if not ok:
+            amp, det, contact = amp0, det0, contact0
             break
         f_last = e
         out[0, k] = t
