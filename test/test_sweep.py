@@ -312,11 +312,13 @@ def test_a_running_scheduler_with_two_workers_returns_the_serial_rows(tmp_path, 
         assert (out / 'plots' / plot).stat().st_size > 1000
 
 
-@pytest.mark.parametrize('started, stop_signal', [
-    (signal.SIG_DFL, signal.SIGINT), (signal.SIG_IGN, signal.SIGINT),
-    (signal.SIG_DFL, signal.SIGTERM)], ids=['Ctrl-C', 'SIGINT after &', 'SIGTERM'])
+# Every way of stopping keeps the rows; resuming is the same command whatever stopped it,
+# so one case runs it (a second cluster and six more runs each).
+@pytest.mark.parametrize('started, stop_signal, resume', [
+    (signal.SIG_DFL, signal.SIGINT, True), (signal.SIG_IGN, signal.SIGINT, False),
+    (signal.SIG_DFL, signal.SIGTERM, False)], ids=['Ctrl-C', 'SIGINT after &', 'SIGTERM'])
 def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path, started,
-                                                                     stop_signal):
+                                                                     stop_signal, resume):
     out = tmp_path / 'interrupted'
     argv = [str(BIN / 'afm-sweep'), '--params', CONFIG, '--output', str(out), '--duration',
             '0.4', '--after', '0.1', '--controller', 'pi', '--set',
@@ -343,6 +345,8 @@ def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path, s
     assert 2 <= len(kept) < 8
     assert (out / 'results.parquet').exists() and (out / 'report.md').exists()
     assert all(r['error'] == '' for r in kept)
+    if not resume:
+        return
     done = subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=str(ROOT))
     assert done.returncode == 0, done.stderr
     assert f'resuming {out}: {len(kept)} of 8 runs done' in done.stderr
@@ -364,6 +368,7 @@ SCAN_SMALL = ['--set', 'scan.lines=4', '--set', 'scan.pixels=32', '--set', 'scan
     ('y.hysteresis.eta', '/y/stage_sim'),
     ('controller.Kc', '/*/controller'),
     ('z.controller.Ti', '/z/controller'),
+    ('tapping.quality', '/scanner'),
 ])
 def test_scan_study_names_find_their_node(name, section):
     from afm_controllers.study.sweep import section_of

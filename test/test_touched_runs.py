@@ -27,9 +27,14 @@ from afm_msgs_py.bag.runs import read_run
 from afm_msgs_py.parameters import format_parameter_file
 from afm_stage_sim.io.parameter_file import load_parameter_file
 from test_recording_graph import Script, stop_leftover_scripts  # noqa: F401 (autouse)
-from test_scan_graph import REPO, SMALL, offline
+from test_scan_graph import REPO, offline
 
 pytestmark = pytest.mark.ros
+
+#: Two lines of 32 pixels at 20 lines/s, 0.1 s of lead-in: 2,000 steps per axis, long
+#: enough for the pause to fall mid-scan (at the stages' first progress line, 5%).
+SHORT = ['--lines', '2', '--pixels', '32', '--line-rate', '20', '--size', '10e-6',
+         '--set', 'scan.lead_in=0.1']
 
 
 def _params(tmp_path, lockstep, timeout):
@@ -57,7 +62,7 @@ def _scan_paused(tmp_path, params, pause):
     """Run the scan, SIGSTOP the scanner for ``pause`` s after its first line; return it."""
     bag, out = tmp_path / 'bag', tmp_path / 'out'
     run = Script('launch_scan.sh', '--bag', str(bag), '--output', str(out), '--params',
-                 str(params), '--controller', 'pi', *SMALL)
+                 str(params), '--controller', 'pi', *SHORT)
     run.wait_for('scanning')
     scanner = _scanner(run)
     # The stages' first progress line (5% of their steps): the scan runs.
@@ -86,7 +91,7 @@ def test_a_stall_past_the_timeout_is_held_counted_and_leaves_the_run_bit_equal(t
     status, output, metrics, report, image = _scan_paused(tmp_path, params, 3.0)
     assert status == 0, output
     assert _equal(image, offline(tmp_path, '--params', str(params), '--controller', 'pi',
-                                 *SMALL))
+                                 *SHORT))
     assert metrics['touched'] is False
     stalls = [i for i in metrics['interventions'] if 'stall(s)' in i]
     assert stalls and all('held' in i for i in stalls), metrics['interventions']
@@ -110,7 +115,7 @@ def test_a_watchdog_that_stepped_the_run_marks_it_touched_everywhere(tmp_path):
     assert touched, output
     assert 'TOUCHED' in report and 'not the run the offline engine makes' in report
     assert not _equal(image, offline(tmp_path, '--params', str(params), '--controller', 'pi',
-                                     *SMALL))
+                                     *SHORT))
     # The bag holds the record too: the touched stages' last counters say so, the others not.
     for axis in ('/x', '/y'):
         steps = int(read_run(tmp_path / 'bag', namespace=axis).counters['stage_sim']
@@ -125,4 +130,4 @@ def test_a_stall_shorter_than_the_watchdog_leaves_the_run_bit_equal(tmp_path):
     assert metrics['touched'] is False and not any('stall' in i or 'watchdog' in i
                                                    for i in metrics['interventions'])
     assert _equal(image, offline(tmp_path, '--params', str(params), '--controller', 'pi',
-                                 *SMALL))
+                                 *SHORT))
