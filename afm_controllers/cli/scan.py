@@ -11,6 +11,9 @@ the deflection error as further channels, the step metrics, and the contact lost
 counted and said.  ``--mode tapping`` closes it in tapping mode (``tapping.*``): the z loop
 holds the lever's oscillation amplitude, and the channels are the height, the z sensor,
 the amplitude error and the phase, the lost contact and the pinned tip said.
+``--feedforward ilc`` learns the fast axis's feedforward line by line
+(:mod:`afm_controllers.scan.feedforward`; its verdict in the x report, the true x error
+after the learning's first lines printed).
 ``--record B`` runs the scan on the ROS graph instead, its nodes composed in this process
 (``afm-scan-graph``'s, what ``launch_scan.sh --composed`` runs), records it into ``B`` and
 forms the output from that recording.
@@ -65,6 +68,8 @@ def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
     if getattr(args, 'mode', None):
         out['scan.mode'] = args.mode
         out['scan.z_loop'] = True
+    if getattr(args, 'feedforward', None):
+        out['feedforward.type'] = args.feedforward
     for flag, name in (('lines', 'scan.lines'), ('pixels', 'scan.pixels'),
                        ('line_rate', 'scan.line_rate')):
         if getattr(args, flag) is not None:
@@ -146,6 +151,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--z-loop', action='store_true',
                         help='close the z loop of contact mode (scan.z_loop: the /z sections '
                         'and cantilever.*)')
+    parser.add_argument('--feedforward', choices=('none', 'ilc'),
+                        help='feedforward of the fast axis (feedforward.type; ilc: learned '
+                        'line to line, offline)')
     parser.add_argument('--mode', choices=('contact', 'tapping'),
                         help='close the z loop in this mode (scan.mode; tapping: the lever\'s '
                         'amplitude held, tapping.*)')
@@ -251,6 +259,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     if run.images.z_loop:
         print(_z_line(metrics), file=sys.stderr if metrics.get('free_intervals')
               or metrics.get('pinned_steps') else sys.stdout)
+    if 'x_position_error_rms_learned_m' in metrics:
+        reason = metrics.get('learned_reason')
+        learned = (f'true x error after line {setup.scanner["feedforward.settle_lines"]}: '
+                   f'RMS {_nm(metrics["x_position_error_rms_learned_m"])}, max '
+                   f'{_nm(metrics["x_position_error_max_learned_m"])}')
+        print('afm-scan: feedforward: ' + (f'not measured ({reason})' if reason else learned))
     print(f'afm-scan: {done} of {setup.raster.lines} lines in {wall:.1f} s; '
           f'{_features_text(metrics)}, height RMS error '
           f'{_nm(metrics.get("height_rms_error_m"))}; wrote {args.output}')

@@ -24,6 +24,7 @@ loops take little more than the two (docs/benchmarks.md).
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import signal
 from dataclasses import dataclass, field
@@ -48,8 +49,8 @@ class ArrayReference:
     """A reference that returns ``values[k]`` at ``t_k = k * period``."""
 
     def __init__(self, values: np.ndarray, period: float) -> None:
-        """Hold one value per step."""
-        self.values = np.asarray(values, dtype=float)
+        """Hold one value per step (a copy: a learned feedforward changes them)."""
+        self.values = np.array(values, dtype=float)
         self._rate = 1.0 / period
         self._list = self.values.tolist()     # a list item is read faster than an array's
 
@@ -60,6 +61,12 @@ class ArrayReference:
     def block(self, t: np.ndarray) -> np.ndarray:
         """Return the values at the times ``t`` (s): :meth:`__call__` of each, at once."""
         return self.values[np.rint(t * self._rate).astype(np.int64)]
+
+    def set(self, start: int, values: np.ndarray) -> None:
+        """Replace the values of steps ``start...`` (a feedforward learned for them)."""
+        v = np.asarray(values, dtype=float)
+        self.values[start:start + v.size] = v
+        self._list[start:start + v.size] = v.tolist()
 
 
 class FeedForward:
@@ -199,15 +206,39 @@ class AxisLoop:
             self.report = (f'open loop: the reference through the filter alone, u = r / '
                            f'{gain:.6g} m per C/m^2 (the actuator\'s static gain)')
         self.parts = parts._replace(reference=ref, controller=controller)
+        self.learner = None
+        if axis == 'x' and not open_loop:
+            from afm_controllers.scan.feedforward import line_learner
+            self.learner = line_learner(setup.scanner, setup.raster, setup.axes[axis],
+                                        parts.stage, parts.controller, ref, setup.controller)
+            if self.learner is not None:
+                self.report += '\n' + self.learner.describe()
+        self._k = 0
 
     def run(self, steps: int) -> Dict[str, np.ndarray]:
-        """Run ``steps`` more periods; return their measurement, displacement and field."""
+        """Run ``steps`` more periods; return their measurement, displacement and field.
+
+        With a learner the run pauses at each line's end to learn the next line's
+        feedforward (:mod:`afm_controllers.scan.feedforward`).
+        """
         p = self.parts
-        run = run_closed_loop(p.stage, p.controller, p.inverse_filter, p.reference, steps,
-                              engine=self.engine)
-        at_limit = saturated(run.clamped, run.command, command_limits(p.controller))
-        return {'measurement': run.measurement, 'displacement': run.displacement,
-                'field': run.field, 'clamped': run.clamped, 'saturated': at_limit}
+        ends = [] if self.learner is None else self.learner.boundaries(self._k, self._k + steps)
+        pieces = []
+        for end in ends + [self._k + steps]:
+            n = end - self._k
+            if n <= 0:
+                continue
+            run = run_closed_loop(p.stage, p.controller, p.inverse_filter, p.reference, n,
+                                  engine=self.engine)
+            if self.learner is not None:
+                self.learner.take(self._k, run.measurement)
+            self._k = end
+            pieces.append(run)
+        names = ('measurement', 'displacement', 'field', 'clamped', 'command')
+        out = {name: np.concatenate([getattr(r, name) for r in pieces]) if pieces
+               else np.empty(0) for name in names}
+        at_limit = saturated(out['clamped'], out.pop('command'), command_limits(p.controller))
+        return dict(out, saturated=at_limit)
 
 
 def _worker(conn: Any, axis: str, setup: ScanSetup, reference: np.ndarray,
@@ -430,6 +461,20 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
                    accumulator=acc)
 
 
+def _learned_errors(im: ScanImages, settle: int) -> Dict[str, Any]:
+    """Return the true x position error (m) of the lines after the learning's first ``settle``."""
+    if im.lines_done <= settle:
+        return {'x_position_error_rms_learned_m': math.nan,
+                'x_position_error_max_learned_m': math.nan,
+                'learned_reason': f'{im.lines_done} lines scanned: none after the first '
+                                  f'{settle} (feedforward.settle_lines)'}
+    both = np.concatenate([im.x_error_trace[settle:].ravel(),
+                           im.x_error_retrace[settle:].ravel()])
+    return {'x_position_error_rms_learned_m': float(np.sqrt(np.mean(both ** 2))),
+            'x_position_error_max_learned_m': float(np.max(np.abs(both))),
+            'learned_reason': ''}
+
+
 def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
     """Return the image metrics and the run's counters, as ``metrics.json`` holds them."""
     from afm_controllers.scan.image_metrics import image_metrics
@@ -449,6 +494,8 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
         out[f'{axis}_clamped_steps'] = run.clamped_steps[axis]
         if axis in run.saturated_steps:
             out[f'{axis}_saturated_steps'] = run.saturated_steps[axis]
+    if setup.scanner.get('feedforward.type', 'none') != 'none':
+        out.update(_learned_errors(im, int(setup.scanner['feedforward.settle_lines'])))
     # A recorded run that something changed is not the offline engine's run.
     out['touched'] = run.touched
     out['interventions'] = list(run.interventions)

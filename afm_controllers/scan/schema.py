@@ -132,6 +132,16 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('tapping.seed', 11, 'the amplitude detector\'s noise seed', low=0, high=2 ** 31 - 1),
     _P('tapping.dissipation', 0.0, 'energy the tip dissipates per tap, E_dis, for the phase '
        'image, J', low=0.0, high=1e-15),
+    _P('feedforward.type', 'none', 'feedforward of the fast axis: none | ilc (learned line '
+       'to line into the x loop\'s reference; offline)', choices=('none', 'ilc')),
+    _P('feedforward.learning', 'model', 'the learning filter: model (alpha over the designed '
+       'loop\'s complementary sensitivity) | gain (alpha alone)', choices=('model', 'gain')),
+    _P('feedforward.alpha', 0.5, 'the learning gain alpha (1: the model inverse in one line; '
+       '0.5 leaves the hysteretic truth a margin)', low=1e-3, high=2.0),
+    _P('feedforward.cutoff', 1000.0, 'the robustness filter Q\'s cut-off, Hz', low=1.0,
+       high=1e6),
+    _P('feedforward.settle_lines', 8, 'lines the learning metrics leave out (its transient)',
+       low=0, high=8192),
     _P('coupling.y_to_x', 0.0, 'fraction of the y stage\'s displacement the tip moves in x',
        low=-1.0, high=1.0),
     _P('coupling.x_to_y', 0.0, 'fraction of the x stage\'s displacement the tip moves in y',
@@ -392,6 +402,9 @@ class ScanSetup:
         elif z_controller or z_filter:
             raise ScanError('a z controller or filter was given but the z loop is open: set '
                             'scan.z_loop (afm-scan --z-loop)')
+        if values['feedforward.type'] != 'none' and values['scan.drive'] != 'feedback':
+            raise ScanError('feedforward.type ilc learns into the x loop\'s reference: it needs '
+                            'scan.drive feedback (a controller), not the open-loop drive')
         setup = cls(values, raster_from(values), sample_from(values), axes, controller,
                     filter_kind, z, z_controller, z_filter)
         setup.check()

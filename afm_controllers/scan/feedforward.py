@@ -1,0 +1,156 @@
+"""Feedforward that learns the raster: iterative learning control of the fast axis, line by line.
+
+The x reference of a raster repeats every line, ``N`` = ``steps_per_line`` control periods
+(a trace and a retrace).  With ``feedforward.type: ilc`` the x loop follows ``r + v_j``
+during line ``j``: ``v_j`` is learned from the lines before it by
+:mod:`afm_controllers.loop.ilc`'s (2), ``v_{j+1} = Q (v_j + L_l e_j)``, from line ``j``'s
+error ``e_j = r - y_j`` as the loop sees it (the x sensor's readings, its noise included;
+``Q`` keeps the noise from accumulating).  This is closed-loop injection: the feedforward
+enters the reference, so the controller's robustness stays what it was designed for.
+What the instrument believes (the image's placement, the ``X error`` channels) stays the
+raster's ``r``.
+
+The learning filter is the loop's linear part as designed: the x controller's law and its
+design plant (``plant.*``, or the stage's with ``plant.source: stage``), sampled as
+:func:`afm_controllers.design.margins.sampled_loop` samples it; (4) of
+:mod:`~afm_controllers.loop.ilc` on that model is the verdict, and a law it calls divergent
+is refused before the scan starts.  Learning starts at line 0: the first lines carry its
+transient (the metrics ``x_position_error_*_learned_m`` leave out the first
+``feedforward.settle_lines``).  The slow axis and z are not learned (yet).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Dict, List, Mapping, Optional
+
+import numpy as np
+
+from afm_controllers.errors import ScanError
+from afm_controllers.loop.ilc import (IlcError, IlcVerdict, Learner, complementary_sensitivity,
+                                      harmonics, learning_filter, robustness_filter, verdict)
+from afm_controllers.scan.raster import Raster
+
+__all__ = ['FEEDFORWARD_TYPES', 'LineLearner', 'line_learner']
+
+#: ``feedforward.type``: none, or iterative learning control of the fast axis.
+FEEDFORWARD_TYPES = ('none', 'ilc')
+
+
+def _period_steps(raster: Raster) -> int:
+    """Return the whole number of control periods a line lasts, or refuse the raster."""
+    n = raster.steps_per_line
+    if abs(n - round(n)) > 1e-9 * max(1.0, n):
+        raise ScanError(f'feedforward.type ilc learns a line as a period of whole control steps: '
+                        f'scan.line_rate {raster.line_rate:g} lines/s gives {n:.6g} steps a line '
+                        f'at control_period {raster.period:g} s; choose a rate that divides '
+                        f'{1.0 / raster.period:g} steps/s evenly')
+    return int(round(n))
+
+
+def _model_loop(sections: Mapping[str, Mapping[str, Any]], stage: Any, controller: Any,
+                controller_type: Optional[str]) -> Any:
+    """Return the x loop's sampled linear part ``L(z)`` as designed (its law, design plant)."""
+    from afm_controllers.design.margins import sampled_loop
+    from afm_controllers.loop.engine import linear_law
+    from afm_controllers.schema import plant_from, stage_plant
+    p = dict(sections.get('controller', {}))
+    if controller_type:
+        p['controller.type'] = controller_type
+    law = linear_law(controller, stage.period)
+    if law is None:
+        raise ScanError('feedforward.type ilc learns through the loop\'s linear law: an on/off '
+                        'controller has none')
+    plant = plant_from(stage_plant(p, stage.actuator))
+    return sampled_loop(law, plant, stage.period)     # lockstep offline: no transport delay
+
+
+class LineLearner:
+    """The fast axis's learning, fed the loop's measurements as blocks of steps run."""
+
+    def __init__(self, raster: Raster, reference: Any, learner: Learner,
+                 said: IlcVerdict) -> None:
+        """Learn over ``raster``'s lines into ``reference`` (an ``ArrayReference``)."""
+        self.raster = raster
+        self.reference = reference
+        self.learner = learner
+        self.verdict = said
+        self.period_steps = learner.period_steps
+        self._base = np.array(reference.values, copy=True)       # the raster's own r
+        self._line = np.full(self.period_steps, np.nan)          # the current line's y
+
+    def line_of(self, k: int) -> int:
+        """Return the line step ``k`` belongs to (-1 in the lead-in)."""
+        lead = self.raster.lead_in_steps
+        return -1 if k < lead else (k - lead) // self.period_steps
+
+    def boundaries(self, start: int, stop: int) -> List[int]:
+        """Return where a run of steps ``[start, stop)`` must pause to learn: line ends."""
+        lead, n = self.raster.lead_in_steps, self.period_steps
+        ends = []
+        for line in range(max(0, self.line_of(start)), self.raster.lines):
+            end = lead + (line + 1) * n
+            if end > stop:
+                break
+            if end > start:
+                ends.append(end)
+        return ends
+
+    def take(self, start: int, measurement: np.ndarray) -> None:
+        """Take the measurements (m) of steps ``start...``; learn at each line's end."""
+        lead, n = self.raster.lead_in_steps, self.period_steps
+        y = np.asarray(measurement, dtype=float)
+        for i, value in enumerate(y):
+            k = start + i
+            line = self.line_of(k)
+            if not 0 <= line < self.raster.lines:
+                continue
+            self._line[(k - lead) % n] = value
+            if (k - lead) % n == n - 1:
+                self._learn(line)
+
+    def _learn(self, line: int) -> None:
+        lead, n = self.raster.lead_in_steps, self.period_steps
+        s = slice(lead + line * n, lead + (line + 1) * n)
+        self.learner.learn(self._base[s] - self._line)
+        self._line[:] = np.nan
+        if line + 1 < self.raster.lines:
+            nxt = slice(lead + (line + 1) * n, lead + (line + 2) * n)
+            self.reference.set(nxt.start, self._base[nxt] + self.learner.feedforward)
+
+    def describe(self) -> str:
+        """Return the learning's one-line report."""
+        return (f'feedforward: iterative learning over {self.period_steps}-step lines, '
+                f'{self.verdict.describe()}')
+
+
+def line_learner(values: Mapping[str, Any], raster: Raster, sections: Dict[str, Any],
+                 stage: Any, controller: Any, reference: Any,
+                 controller_type: Optional[str] = None) -> Optional[LineLearner]:
+    """Return the fast axis's learner of the ``feedforward.*`` values, or None (``none``).
+
+    Refuses (:class:`ScanError`) a raster without whole-step lines, a loop without a
+    linear law, bad learning parameters and a law the model's verdict calls divergent.
+    """
+    if values.get('feedforward.type', 'none') == 'none':
+        return None
+    n = _period_steps(raster)
+    try:
+        w = harmonics(n, stage.period)
+        T = complementary_sensitivity(_model_loop(sections, stage, controller,
+                                                  controller_type), w, stage.period)
+        Q = robustness_filter(w, float(values['feedforward.cutoff']))
+        alpha = float(values['feedforward.alpha'])
+        L = learning_filter(str(values['feedforward.learning']), alpha, T, Q)
+        said = verdict(T, L, Q, w, alpha=alpha if values['feedforward.learning'] == 'model'
+                       else None)
+    except IlcError as err:
+        raise ScanError(str(err)) from err
+    if not said.convergent:
+        raise ScanError(f'feedforward refused: the {values["feedforward.learning"]} learning law '
+                        f'with alpha {alpha:g} and cut-off {float(values["feedforward.cutoff"]):g}'
+                        f' Hz is not convergent on the x loop\'s model ({said.describe()}); '
+                        'lower feedforward.alpha or feedforward.cutoff')
+    if not math.isfinite(said.radius):
+        raise ScanError('feedforward refused: the verdict could not be computed')
+    return LineLearner(raster, reference, Learner(L, Q, n), said)
