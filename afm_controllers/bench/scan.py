@@ -4,7 +4,8 @@ Side by side in one run: the offline engine on one process against two (the axes
 by side) on the same short scan; the full offline scan (``--lines`` x ``--pixels``,
 default 256 x 256 at 1 line/s, the shipped H-infinity + model inverse) with its image
 metrics; the same scan with the z loop of contact mode closed, against it; the same in
-tapping mode, against contact mode's; and, unless
+tapping mode, against contact mode's; the fast axis's learned feedforward against none at 10
+and 20 lines/s; and, unless
 ``--no-graph`` (``--graph-only``: this alone), a 64 x 64 scan at 10 lines/s end to end
 (start to image file) offline, composed in one process (``launch_scan.sh --composed``) and
 as nine processes (``launch_scan.sh``), the images compared.  Prints a Markdown table per part with
@@ -72,6 +73,39 @@ def _z_loop_tables(args: argparse.Namespace, short: dict, full: dict, lateral: f
           f'{m["edge_width_up_m"] * 1e9:.0f} / {m["edge_width_down_m"] * 1e9:.0f} | '
           f'{m["free_intervals"]} times, {m["free_steps"]} steps |')
     _tapping_table(args, full, wall)
+    _feedforward_table(args, full)
+
+
+def _feedforward_table(args: argparse.Namespace, full: dict) -> None:
+    """Print the fast axis's learning against none on the full scan at 10 and 20 lines/s."""
+    import numpy as np
+    print(f'\n## Offline: {args.lines} x {args.pixels}, feedforward (ILC) against none\n')
+    print('| lines/s | feedforward | wall (s) | ratio | goal | x error after 8 lines, RMS / max '
+          '(nm) | goal | trace-retrace (nm) | goal |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    for rate, goal in ((10.0, 50e-9), (20.0, 100e-9)):
+        walls = {}
+        # A trace needs a control step a pixel: at 20 lines/s (250 steps a trace, 10% of
+        # overscan each end) 128 pixels.
+        pixels = args.pixels if rate <= 10.0 else min(args.pixels, 128)
+        for kind in ('none', 'ilc'):
+            wall, _, m = _timed_scan(dict(full, **{'scan.line_rate': rate, 'scan.pixels': pixels,
+                                                   'feedforward.type': kind}), workers=2)
+            walls[kind] = wall
+            if kind == 'none':
+                rms, peak = m['x_position_error_rms_m'], m['x_position_error_max_m']
+                print(f'| {rate:g} ({pixels} px) | none | {wall:.1f} | 1.00 | | {rms * 1e9:.1f} / '
+                      f'{peak * 1e9:.1f} (all lines) | | {m["trace_retrace_offset_m"] * 1e9:.1f} '
+                      '| |')
+                continue
+            rms, peak = m['x_position_error_rms_learned_m'], m['x_position_error_max_learned_m']
+            ratio = wall / walls['none']
+            offset = m['trace_retrace_offset_m']
+            print(f'| {rate:g} ({pixels} px) | ilc | {wall:.1f} | {ratio:.2f} | '
+                  f'{_verdict(ratio <= 1.3)} <= 1.3 | {rms * 1e9:.1f} / {peak * 1e9:.1f} | '
+                  f'{_verdict(bool(peak <= goal))} max <= {goal * 1e9:.0f} | '
+                  f'{offset * 1e9:.1f} | '
+                  f'{_verdict(bool(np.abs(offset) <= 25e-9))} within 25 |')
 
 
 def _tapping_table(args: argparse.Namespace, full: dict, contact: float) -> None:
