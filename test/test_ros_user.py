@@ -413,6 +413,15 @@ def test_a_misspelt_parameter_stops_a_node_before_it_says_ready(procs, exe, miss
 
 
 @pytest.mark.ros
+def test_a_scanner_asked_to_learn_refuses_rather_than_ignore_it(procs):
+    proc = procs.start('scanner', '--ros-args', '-p', 'feedforward.type:=ilc')
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, err
+    assert 'feedforward.type ilc runs in the offline engine' in err, err
+    assert ' ready' not in out + err and 'Traceback' not in err, err
+
+
+@pytest.mark.ros
 def test_a_key_set_twice_is_a_warning_naming_both_lines(procs, tmp_path):
     from rosgraph import Driver
     path = tmp_path / 'twice.yaml'

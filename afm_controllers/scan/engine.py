@@ -335,7 +335,6 @@ class ContactCount:
         self.free_steps = 0
         self.free_intervals = 0
         self.pinned_steps = 0
-        self.imaging_steps = 0
         self._was_free = False
 
     def add(self, free: np.ndarray, imaging: np.ndarray,
@@ -346,7 +345,6 @@ class ContactCount:
         """
         imaging = np.asarray(imaging, dtype=bool)
         lost = (np.asarray(free) > 0.5) & imaging
-        self.imaging_steps += int(np.count_nonzero(imaging))
         if pinned is not None:
             self.pinned_steps += int(np.count_nonzero((np.asarray(pinned) > 0.5) & imaging))
         if lost.size:
