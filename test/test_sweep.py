@@ -369,6 +369,7 @@ SCAN_SMALL = ['--set', 'scan.lines=4', '--set', 'scan.pixels=32', '--set', 'scan
     ('controller.Kc', '/*/controller'),
     ('z.controller.Ti', '/z/controller'),
     ('tapping.quality', '/scanner'),
+    ('feedforward.alpha', '/scanner'),
 ])
 def test_scan_study_names_find_their_node(name, section):
     from afm_controllers.study.sweep import section_of

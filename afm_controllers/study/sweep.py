@@ -21,7 +21,8 @@ parameter for one axis with its prefix (``x.controller.Kc``) or for both lateral
 without one (``controller.Kc``); the z loop's with ``z.`` (``z.controller.Ti``, with
 ``scan.z_loop: true``; tapping mode's ``tapping.*`` with ``scan.mode: tapping``); the rows
 hold the image metrics (:data:`SCAN_METRICS`; the z loop's figures are NaN without it,
-the pinned fraction without tapping mode).
+the pinned fraction without tapping mode, the learned x errors without ``feedforward.type
+ilc``).
 
 Draws use common random numbers: draw ``i`` is the same for every grid point,
 so designs are compared on the same stages.  Distributions:
@@ -72,7 +73,8 @@ SCAN_METRICS = ('x_feature_error_p95_m', 'x_feature_error_max_m', 'x_feature_err
                 'step_height_at_tip_error_pct', 'edge_width_up_m',
                 'edge_width_down_m',
                 'overshoot_pct', 'parachuting_max_m', 'free_intervals',
-                'free_pixel_fraction', 'pinned_pixel_fraction')
+                'free_pixel_fraction', 'pinned_pixel_fraction',
+                'x_position_error_rms_learned_m', 'x_position_error_max_learned_m')
 #: The two figures a report plots and the third it tabulates, per kind of study.
 HEADLINES = {'loop': ('rms_error_m', 'max_error_m', 'saturated_s'),
              'scan': ('x_position_error_rms_m', 'x_feature_error_p95_m',
