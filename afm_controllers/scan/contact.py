@@ -109,8 +109,6 @@ class Cantilever:
     mode = 'contact'
     #: ``controller.error_sign`` of the z controller: ``e = -(delta_sp - d) = d - delta_sp``.
     error_sign = -1
-    #: The z loop's per-step quantities imaged (:mod:`afm_controllers.scan.imaging`).
-    quantities = ('height', 'height_sensor', 'deflection', 'free')
 
     @property
     def height_offset(self) -> float:

@@ -210,7 +210,7 @@ class AxisLoop:
         if axis == 'x' and not open_loop:
             from afm_controllers.scan.feedforward import line_learner
             self.learner = line_learner(setup.scanner, setup.raster, setup.axes[axis],
-                                        parts.stage, parts.controller, ref, setup.controller)
+                                        parts.stage, parts.controller, ref)
             if self.learner is not None:
                 self.report += '\n' + self.learner.describe()
         self._k = 0

@@ -21,7 +21,6 @@ transient (the metrics ``x_position_error_*_learned_m`` leave out the first
 
 from __future__ import annotations
 
-import math
 from typing import Any, Dict, List, Mapping, Optional
 
 import numpy as np
@@ -48,15 +47,12 @@ def _period_steps(raster: Raster) -> int:
     return int(round(n))
 
 
-def _model_loop(sections: Mapping[str, Mapping[str, Any]], stage: Any, controller: Any,
-                controller_type: Optional[str]) -> Any:
+def _model_loop(sections: Mapping[str, Mapping[str, Any]], stage: Any, controller: Any) -> Any:
     """Return the x loop's sampled linear part ``L(z)`` as designed (its law, design plant)."""
     from afm_controllers.design.margins import sampled_loop
     from afm_controllers.loop.engine import linear_law
     from afm_controllers.schema import plant_from, stage_plant
-    p = dict(sections.get('controller', {}))
-    if controller_type:
-        p['controller.type'] = controller_type
+    p = sections.get('controller', {})
     law = linear_law(controller, stage.period)
     if law is None:
         raise ScanError('feedforward.type ilc learns through the loop\'s linear law: an on/off '
@@ -100,13 +96,15 @@ class LineLearner:
         """Take the measurements (m) of steps ``start...``; learn at each line's end."""
         lead, n = self.raster.lead_in_steps, self.period_steps
         y = np.asarray(measurement, dtype=float)
-        for i, value in enumerate(y):
-            k = start + i
-            line = self.line_of(k)
-            if not 0 <= line < self.raster.lines:
-                continue
-            self._line[(k - lead) % n] = value
-            if (k - lead) % n == n - 1:
+        stop = start + y.size
+        # Line by line, a slice each: the block may hold the lead-in and several lines.
+        for line in range(max(0, self.line_of(start)), self.raster.lines):
+            first, end = lead + line * n, lead + (line + 1) * n
+            if first >= stop:
+                break
+            lo, hi = max(first, start), min(end, stop)
+            self._line[lo - first:hi - first] = y[lo - start:hi - start]
+            if hi == end:
                 self._learn(line)
 
     def _learn(self, line: int) -> None:
@@ -125,8 +123,7 @@ class LineLearner:
 
 
 def line_learner(values: Mapping[str, Any], raster: Raster, sections: Dict[str, Any],
-                 stage: Any, controller: Any, reference: Any,
-                 controller_type: Optional[str] = None) -> Optional[LineLearner]:
+                 stage: Any, controller: Any, reference: Any) -> Optional[LineLearner]:
     """Return the fast axis's learner of the ``feedforward.*`` values, or None (``none``).
 
     Refuses (:class:`ScanError`) a raster without whole-step lines, a loop without a
@@ -137,8 +134,8 @@ def line_learner(values: Mapping[str, Any], raster: Raster, sections: Dict[str, 
     n = _period_steps(raster)
     try:
         w = harmonics(n, stage.period)
-        T = complementary_sensitivity(_model_loop(sections, stage, controller,
-                                                  controller_type), w, stage.period)
+        T = complementary_sensitivity(_model_loop(sections, stage, controller), w,
+                                      stage.period)
         Q = robustness_filter(w, float(values['feedforward.cutoff']))
         alpha = float(values['feedforward.alpha'])
         L = learning_filter(str(values['feedforward.learning']), alpha, T, Q)
@@ -151,6 +148,4 @@ def line_learner(values: Mapping[str, Any], raster: Raster, sections: Dict[str, 
                         f'with alpha {alpha:g} and cut-off {float(values["feedforward.cutoff"]):g}'
                         f' Hz is not convergent on the x loop\'s model ({said.describe()}); '
                         'lower feedforward.alpha or feedforward.cutoff')
-    if not math.isfinite(said.radius):
-        raise ScanError('feedforward refused: the verdict could not be computed')
     return LineLearner(raster, reference, Learner(L, Q, n), said)

@@ -286,8 +286,6 @@ class TappingCantilever:
     mode = 'tapping'
     #: ``controller.error_sign`` of the z controller: ``e = A_sp - a``.
     error_sign = 1
-    #: The z loop's per-step quantities imaged (:mod:`afm_controllers.scan.imaging`).
-    quantities = ('height', 'height_sensor', 'amplitude', 'phase', 'free', 'pinned')
 
     def __post_init__(self) -> None:
         """Refuse a setpoint, detector or noise the loop cannot run with, naming it."""
