@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .PHONY: venv lock demo test bench fidelity filter-model scan-calibrate bags table41 chapter7 \
-	adaptive adaptive-loop scan-demo z-demo lint clean clean-numba
+	adaptive adaptive-loop scan-demo z-demo frontier lint clean clean-numba
 
 venv: $(STAMP)
 
@@ -95,6 +95,9 @@ scan-demo: venv
 # Q = 100, 400, 1000 and 4000 (docs/scan, about 8 minutes).
 z-demo: venv
 	$(BIN)/afm-z-demo --output docs/scan --q 100 400 1000 4000 --force
+
+frontier: venv
+	$(BIN)/afm-scan-frontier --output docs/scan --force
 
 lint: venv
 	$(BIN)/python -m pytest -q test/test_flake8.py test/test_pep257.py

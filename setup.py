@@ -106,6 +106,7 @@ setup(
             'afm-scan = afm_controllers.cli.scan:main',
             'afm-scan-demo = afm_controllers.cli.scan_demo:main',
             'afm-z-demo = afm_controllers.cli.z_demo:main',
+            'afm-scan-frontier = afm_controllers.cli.frontier:main',
             'afm-scan-bench = afm_controllers.bench.scan:main',
             'afm-sweep = afm_controllers.cli.sweep:main',
             'controller = afm_controllers.nodes.controller:main',

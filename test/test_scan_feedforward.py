@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from afm_controllers.errors import ScanError
-from afm_controllers.scan.engine import run_scan, scan_metrics
+from afm_controllers.scan.engine import run_scan, scan_metrics, settled_metrics
 from afm_controllers.scan.graph import graph_parameters
 from afm_controllers.scan.schema import load_scan
 from test_tapping_scan import SCAN
@@ -35,6 +35,8 @@ def test_learning_the_line_cuts_the_true_x_error_and_the_trace_retrace_offset():
     assert m['x_position_error_rms_learned_m'] == pytest.approx(rms)
     assert m['x_position_error_max_learned_m'] == pytest.approx(peak)
     assert abs(m['trace_retrace_offset_m']) < 25e-9
+    assert abs(m['trace_retrace_offset_learned_m']) < 25e-9
+    assert m['learning_withdrawn_line'] == -1 and not run.warnings
     assert m['x_feature_error_p95_m'] < scan_metrics(plain, plain_setup)[
         'x_feature_error_p95_m'] / 3
     # The first line is scanned before anything is learned: as without feedforward.
@@ -71,3 +73,45 @@ def test_the_graph_refuses_a_learning_scan_it_cannot_run():
     setup = load_scan(SCAN, overrides=dict(FAST, **{'feedforward.type': 'ilc'}))
     with pytest.raises(ScanError, match='runs in the offline engine'):
         graph_parameters(setup)
+
+
+def _line_rms(images):
+    both = np.concatenate([images.x_error_trace, images.x_error_retrace], axis=1)
+    return np.sqrt(np.mean(both ** 2, axis=1))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('rate, alpha', [(20.0, 1.9), (10.0, 1.5)])
+def test_a_law_the_model_takes_but_the_stage_does_not_is_withdrawn_and_the_scan_recovers(
+        rate, alpha):
+    # The design model's verdict calls both convergent; through the hysteresis the stage's
+    # loop gain at 0.5-0.8 kHz is 2-3 times the model's, and the error grows line by line.
+    lines = {'scan.lines': 24, 'scan.pixels': 64, 'scan.line_rate': rate}
+    setup = load_scan(SCAN, overrides=dict(lines, **{'feedforward.type': 'ilc',
+                                                     'feedforward.alpha': alpha}))
+    run = run_scan(setup, workers=2)
+    plain = run_scan(load_scan(SCAN, overrides=lines), workers=2)
+    assert 'learning convergent' in run.reports['x']
+    withdrawn = run.learning_withdrawn_line
+    assert 0 < withdrawn < 20
+    assert scan_metrics(run, setup)['learning_withdrawn_line'] == withdrawn
+    assert run.warnings == [w for w in run.warnings if 'feedforward withdrawn from line '
+                            f'{withdrawn + 1}' in w] and len(run.warnings) == 1
+    rms, rms0 = _line_rms(run.images), _line_rms(plain.images)
+    # It really diverged: on the truth too, the error had grown well above its smallest ...
+    assert rms[withdrawn] > 1.8 * np.min(rms[:withdrawn])
+    # ... and without the feedforward the loop is back to it within a few lines.
+    assert rms[-4:] == pytest.approx(rms0[-4:], rel=0.1)
+
+
+def test_the_settled_figures_of_no_lines_left_out_are_the_whole_images():
+    setup = load_scan(SCAN, overrides=dict(FAST, **{'scan.lines': 6, 'scan.pixels': 64}))
+    run = run_scan(setup, workers=2)
+    whole, settled = scan_metrics(run, setup), settled_metrics(run, setup, 0)
+    for key in ('x_position_error_rms_m', 'x_position_error_max_m', 'trace_retrace_offset_m',
+                'x_feature_error_p95_m'):
+        assert settled[key] == pytest.approx(whole[key], nan_ok=True), key
+    later = settled_metrics(run, setup, 2)
+    assert later['x_position_error_max_m'] == pytest.approx(float(np.max(np.abs(
+        np.concatenate([run.images.x_error_trace[2:], run.images.x_error_retrace[2:]])))))
+    assert np.isnan(settled_metrics(run, setup, 6)['x_position_error_rms_m'])

@@ -263,7 +263,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         reason = metrics.get('learned_reason')
         learned = (f'true x error after line {setup.scanner["feedforward.settle_lines"]}: '
                    f'RMS {_nm(metrics["x_position_error_rms_learned_m"])}, max '
-                   f'{_nm(metrics["x_position_error_max_learned_m"])}')
+                   f'{_nm(metrics["x_position_error_max_learned_m"])}, trace-retrace '
+                   f'{_nm(metrics["trace_retrace_offset_learned_m"])}')
         print('afm-scan: feedforward: ' + (f'not measured ({reason})' if reason else learned))
     print(f'afm-scan: {done} of {setup.raster.lines} lines in {wall:.1f} s; '
           f'{_features_text(metrics)}, height RMS error '

@@ -24,6 +24,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from afm_controllers.cli._figures import figure
 from afm_controllers.errors import ControllerError, ScanError
 from afm_stage_sim.errors import AfmStageError
 from afm_stage_sim.io.progress import add_progress_options, progress, progress_enabled
@@ -71,16 +72,6 @@ def rate_at_limit(rates: Sequence[float], errors: Sequence[float],
             return float(math.exp(math.log(r0) + share * (math.log(rate) - math.log(r0))))
         previous = (float(rate), size)
     return None
-
-
-def _fmt(key: str, value: Any) -> str:
-    if not isinstance(value, (int, float)) or not math.isfinite(value):
-        return '-'
-    if key.endswith('_pct'):
-        return f'{value:+.2f} %'
-    if key.endswith('_fraction'):
-        return f'{100.0 * value:.2f} %'
-    return f'{value * 1e9:.0f} nm'
 
 
 def _scan(params: str, overrides: Dict[str, Any]) -> Tuple[Any, Dict[str, Any]]:
@@ -202,8 +193,8 @@ def _figure(path: str, results: Dict[Tuple[int, float], Tuple[Any, Dict[str, Any
             shown = ax.imshow(values * 1e9, extent=extent, cmap=cmap, interpolation='nearest',
                               vmin=span[0], vmax=span[1])
             ax.set_title(f'{MODES[i][0]}, {rate:g} lines/s: {what}\nstep '
-                         f'{_fmt("_pct", m["step_height_error_pct"])}, free '
-                         f'{_fmt("_fraction", m["free_pixel_fraction"])}', fontsize=9)
+                         f'{figure("_pct", m["step_height_error_pct"])}, free '
+                         f'{figure("_fraction", m["free_pixel_fraction"])}', fontsize=9)
             ax.set_xlabel('x (um)')
             ax.set_ylabel('y (um)')
             fig.colorbar(shown, ax=ax, fraction=0.046, pad=0.04, label='nm')
@@ -220,7 +211,7 @@ def _table(path: str, results: Dict[Tuple[int, float], Tuple[Any, Dict[str, Any]
              '| mode | lines/s | ' + ' | '.join(t for _, t in _COLUMNS) + ' |',
              '|---|---|' + '---|' * len(_COLUMNS)]
     for (i, rate), (_, m) in sorted(results.items()):
-        cells = ' | '.join(_fmt(k, m.get(k)) for k, _ in _COLUMNS)
+        cells = ' | '.join(figure(k, m.get(k)) for k, _ in _COLUMNS)
         lines.append(f'| {MODES[i][0]} | {rate:g} | {cells} |')
     if study:
         lines += ['', f'Tapping mode\'s speed limit: the line rate at which the step height\'s '
@@ -238,7 +229,7 @@ def _table(path: str, results: Dict[Tuple[int, float], Tuple[Any, Dict[str, Any]
                 at = f'at or below {first:g} lines/s'     # already at the first rate
             else:
                 at = f'{reached:.2f} lines/s'
-            each = ', '.join(_fmt('_pct', e) for e in errors)
+            each = ', '.join(figure('_pct', e) for e in errors)
             lines.append(f'| {q:g} | {tau * 1e3:.3g} ms | {at} | {each} |')
     with open(path, 'w', encoding='utf-8') as fh:
         fh.write('\n'.join(lines) + '\n')

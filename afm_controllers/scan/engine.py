@@ -28,7 +28,7 @@ import math
 import multiprocessing
 import signal
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -42,7 +42,7 @@ from afm_controllers.scan.schema import AXES, Z_AXIS, ScanSetup
 from afm_stage_sim.errors import AfmStageError
 
 __all__ = ['ArrayReference', 'FeedForward', 'AxisLoop', 'ScanRun', 'run_scan', 'scan_metrics',
-           'axis_travel', 'check_travel', 'check_z_reach', 'height_range']
+           'axis_travel', 'check_travel', 'check_z_reach', 'height_range', 'settled_metrics']
 
 
 class ArrayReference:
@@ -215,7 +215,7 @@ class AxisLoop:
                 self.report += '\n' + self.learner.describe()
         self._k = 0
 
-    def run(self, steps: int) -> Dict[str, np.ndarray]:
+    def run(self, steps: int) -> Dict[str, Any]:
         """Run ``steps`` more periods; return their measurement, displacement and field.
 
         With a learner the run pauses at each line's end to learn the next line's
@@ -238,7 +238,11 @@ class AxisLoop:
         out = {name: np.concatenate([getattr(r, name) for r in pieces]) if pieces
                else np.empty(0) for name in names}
         at_limit = saturated(out['clamped'], out.pop('command'), command_limits(p.controller))
-        return dict(out, saturated=at_limit)
+        result: Dict[str, Any] = dict(out, saturated=at_limit)
+        if self.learner is not None:
+            result.update(withdrawn_line=self.learner.withdrawn_line,
+                          withdrawal=self.learner.withdrawal())
+        return result
 
 
 def _worker(conn: Any, axis: str, setup: ScanSetup, reference: np.ndarray,
@@ -325,6 +329,8 @@ class ScanRun:
     #: What formed the images: the metrics render the sample through it again (its tip
     #: dilation, computed once).
     accumulator: Optional[ImageAccumulator] = None
+    #: The line after which the fast axis's learning was withdrawn (-1: never, or no learning).
+    learning_withdrawn_line: int = -1
 
 
 class ContactCount:
@@ -407,6 +413,7 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
     at_limit = dict.fromkeys(AXES, 0)
     lines_per_block = max(1, int(block_steps // r.steps_per_line))
     start, lines_done, interrupted = 0, 0, False
+    withdrawn, warnings = -1, []
     ends = _blocks(r, lines_per_block)
     try:
         reports = {axis: (loop.ready() if workers >= 2 else loop.report)
@@ -440,6 +447,9 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
             for axis in AXES:
                 clamped[axis] += int(np.count_nonzero(out[axis]['clamped']))
                 at_limit[axis] += int(np.count_nonzero(out[axis]['saturated']))
+            if withdrawn < 0 <= out['x'].get('withdrawn_line', -1):
+                withdrawn = int(out['x']['withdrawn_line'])
+                warnings.append(str(out['x']['withdrawal']))
             start = end
             done = r.lines if end >= r.steps else int(r.phase(np.array([end]))[0][0])
             new, lines_done = done - lines_done, done
@@ -455,22 +465,57 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
                 loop.close(wait=not interrupted)
     return ScanRun(acc.images(lines_done), reports, clamped, start, interrupted,
                    counts.as_dict(setup.mode == 'tapping') if z is not None else None,
-                   saturated_steps=at_limit,
-                   accumulator=acc)
+                   warnings=warnings, saturated_steps=at_limit,
+                   accumulator=acc, learning_withdrawn_line=withdrawn)
 
 
-def _learned_errors(im: ScanImages, settle: int) -> Dict[str, Any]:
-    """Return the true x position error (m) of the lines after the learning's first ``settle``."""
+def settled_metrics(run: ScanRun, setup: ScanSetup, settle: int, *,
+                    seen: Optional[Tuple[np.ndarray, ...]] = None) -> Dict[str, Any]:
+    """Return the lateral figures (m) of the lines after the first ``settle``.
+
+    What a learning leaves once it has learned, measured on the truth as
+    :func:`scan_metrics` measures the whole image: ``x_position_error_rms_m`` and
+    ``x_position_error_max_m`` (the ``X error`` channels), ``trace_retrace_offset_m`` and
+    ``x_feature_error_p95_m``, with ``reason`` ('' when the lines were there, else why
+    the figures are NaN), ``x_features_reason`` and ``trace_retrace_reason`` (why those
+    two are NaN, '' when measured).  ``seen``: the accumulator's undistorted images, when known.
+    """
+    from afm_controllers.scan.image_metrics import image_metrics
+    im = run.images
+    keys = ('x_position_error_rms_m', 'x_position_error_max_m', 'trace_retrace_offset_m',
+            'x_feature_error_p95_m')
     if im.lines_done <= settle:
-        return {'x_position_error_rms_learned_m': math.nan,
-                'x_position_error_max_learned_m': math.nan,
-                'learned_reason': f'{im.lines_done} lines scanned: none after the first '
-                                  f'{settle} (feedforward.settle_lines)'}
-    both = np.concatenate([im.x_error_trace[settle:].ravel(),
-                           im.x_error_retrace[settle:].ravel()])
-    return {'x_position_error_rms_learned_m': float(np.sqrt(np.mean(both ** 2))),
-            'x_position_error_max_learned_m': float(np.max(np.abs(both))),
-            'learned_reason': ''}
+        why = (f'{im.lines_done} lines scanned: none after the first {settle} '
+               '(feedforward.settle_lines)')
+        return dict(dict.fromkeys(keys, math.nan), reason=why, x_features_reason=why,
+                    trace_retrace_reason=why)
+    s = slice(settle, im.lines_done)
+    if seen is None:
+        seen = (run.accumulator or setup.accumulator()).seen(im)
+    errors = {f'{a}_{way}': getattr(im, f'{a}_error_{way}')[s]
+              for a in ('x', 'y') for way in ('trace', 'retrace')}
+    lateral = image_metrics(im.height_trace[s], im.height_retrace[s], im.truth[s],
+                            setup.raster.pixel_size,
+                            sample_pitch=getattr(setup.sample, 'pitch', None),
+                            errors=errors, seen=tuple(v[s] for v in seen))
+    both = np.concatenate([errors['x_trace'].ravel(), errors['x_retrace'].ravel()])
+    return {'x_position_error_rms_m': float(np.sqrt(np.mean(both ** 2))),
+            'x_position_error_max_m': float(np.max(np.abs(both))),
+            'trace_retrace_offset_m': lateral['trace_retrace_offset_m'],
+            'x_feature_error_p95_m': lateral['x_feature_error_p95_m'],
+            'x_features_reason': lateral['x_features_reason'],
+            'trace_retrace_reason': lateral['trace_retrace_reason'], 'reason': ''}
+
+
+def _learned_errors(run: ScanRun, setup: ScanSetup,
+                    seen: Tuple[np.ndarray, ...]) -> Dict[str, Any]:
+    """Return :func:`settled_metrics` after the learning's transient, as ``*_learned_m``."""
+    settled = settled_metrics(run, setup, int(setup.scanner['feedforward.settle_lines']),
+                              seen=seen)
+    out: Dict[str, Any] = {k[:-2] + '_learned_m': v for k, v in settled.items()
+                           if k.endswith('_m')}
+    out['learned_reason'] = settled['reason']
+    return out
 
 
 def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
@@ -493,7 +538,8 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
         if axis in run.saturated_steps:
             out[f'{axis}_saturated_steps'] = run.saturated_steps[axis]
     if setup.scanner.get('feedforward.type', 'none') != 'none':
-        out.update(_learned_errors(im, int(setup.scanner['feedforward.settle_lines'])))
+        out.update(_learned_errors(run, setup, seen))
+        out['learning_withdrawn_line'] = run.learning_withdrawn_line
     # A recorded run that something changed is not the offline engine's run.
     out['touched'] = run.touched
     out['interventions'] = list(run.interventions)

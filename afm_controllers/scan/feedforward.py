@@ -17,6 +17,15 @@ design plant (``plant.*``, or the stage's with ``plant.source: stage``), sampled
 is refused before the scan starts.  Learning starts at line 0: the first lines carry its
 transient (the metrics ``x_position_error_*_learned_m`` leave out the first
 ``feedforward.settle_lines``).  The slow axis and z are not learned (yet).
+
+The verdict is the design model's; the stage is hysteretic, and through the model inverse
+its harmonics depart from the model by more than its linear part says (measured on the
+default stage: the loop's gain at 0.5-0.8 kHz is 2-3 times the model's).  So the learner
+also watches what the law does on the truth, through the loop's own sensor: when a line's
+error RMS exceeds ``feedforward.divergence_ratio`` times the smallest so far (line 0's,
+before anything was learned, included) on :data:`DIVERGENT_LINES` lines in a row, the
+learning is **withdrawn**: the feedforward goes back to zero from the next line on, nothing
+more is learned, and the run says at which line (``learning_withdrawn_line``).
 """
 
 from __future__ import annotations
@@ -30,10 +39,14 @@ from afm_controllers.loop.ilc import (IlcError, IlcVerdict, Learner, complementa
                                       harmonics, learning_filter, robustness_filter, verdict)
 from afm_controllers.scan.raster import Raster
 
-__all__ = ['FEEDFORWARD_TYPES', 'LineLearner', 'line_learner']
+__all__ = ['FEEDFORWARD_TYPES', 'DIVERGENT_LINES', 'LineLearner', 'line_learner']
 
 #: ``feedforward.type``: none, or iterative learning control of the fast axis.
 FEEDFORWARD_TYPES = ('none', 'ilc')
+
+#: Lines in a row whose error exceeds the divergence ratio before the learning is withdrawn
+#: (one line may carry a transient the learning has not yet answered).
+DIVERGENT_LINES = 2
 
 
 def _period_steps(raster: Raster) -> int:
@@ -65,9 +78,14 @@ class LineLearner:
     """The fast axis's learning, fed the loop's measurements as blocks of steps run."""
 
     def __init__(self, raster: Raster, reference: Any, learner: Learner,
-                 said: IlcVerdict) -> None:
+                 said: IlcVerdict, divergence_ratio: float = 2.0) -> None:
         """Learn over ``raster``'s lines into ``reference`` (an ``ArrayReference``)."""
         self.raster = raster
+        self.divergence_ratio = float(divergence_ratio)
+        #: The line after which the learning was withdrawn (-1: it never was).
+        self.withdrawn_line = -1
+        self._smallest = np.inf
+        self._above = 0
         self.reference = reference
         self.learner = learner
         self.verdict = said
@@ -110,16 +128,39 @@ class LineLearner:
     def _learn(self, line: int) -> None:
         lead, n = self.raster.lead_in_steps, self.period_steps
         s = slice(lead + line * n, lead + (line + 1) * n)
-        self.learner.learn(self._base[s] - self._line)
+        error = self._base[s] - self._line
         self._line[:] = np.nan
+        if self.withdrawn_line >= 0:
+            return
+        rms = float(np.sqrt(np.mean(error ** 2)))
+        self._above = self._above + 1 if rms > self.divergence_ratio * self._smallest else 0
+        self._smallest = min(self._smallest, rms)
+        if self._above >= DIVERGENT_LINES:
+            self.withdrawn_line = line
+            if line + 1 < self.raster.lines:      # the next line follows the raster alone
+                nxt = slice(lead + (line + 1) * n, lead + (line + 2) * n)
+                self.reference.set(nxt.start, self._base[nxt])
+            return
+        self.learner.learn(error)
         if line + 1 < self.raster.lines:
             nxt = slice(lead + (line + 1) * n, lead + (line + 2) * n)
             self.reference.set(nxt.start, self._base[nxt] + self.learner.feedforward)
 
     def describe(self) -> str:
         """Return the learning's one-line report."""
-        return (f'feedforward: iterative learning over {self.period_steps}-step lines, '
-                f'{self.verdict.describe()}')
+        return (f'feedforward: iterative learning over {self.period_steps}-step lines, on the '
+                f'design model {self.verdict.describe()}; withdrawn if a line\'s error exceeds '
+                f'{self.divergence_ratio:g} x the smallest on {DIVERGENT_LINES} lines in a row')
+
+    def withdrawal(self) -> str:
+        """Return what the withdrawal says (a warning line), or '' when it never happened."""
+        if self.withdrawn_line < 0:
+            return ''
+        return (f'the x learning diverged on the stage: line {self.withdrawn_line}\'s error '
+                f'exceeded {self.divergence_ratio:g} x the smallest on {DIVERGENT_LINES} lines '
+                f'in a row; feedforward withdrawn from line {self.withdrawn_line + 1} '
+                '(the stage departs from the design model by more than the law tolerates: '
+                'lower feedforward.alpha or feedforward.cutoff)')
 
 
 def line_learner(values: Mapping[str, Any], raster: Raster, sections: Dict[str, Any],
@@ -148,4 +189,5 @@ def line_learner(values: Mapping[str, Any], raster: Raster, sections: Dict[str, 
                         f'with alpha {alpha:g} and cut-off {float(values["feedforward.cutoff"]):g}'
                         f' Hz is not convergent on the x loop\'s model ({said.describe()}); '
                         'lower feedforward.alpha or feedforward.cutoff')
-    return LineLearner(raster, reference, Learner(L, Q, n), said)
+    return LineLearner(raster, reference, Learner(L, Q, n), said,
+                       float(values.get('feedforward.divergence_ratio', 2.0)))

@@ -142,6 +142,9 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        high=1e6),
     _P('feedforward.settle_lines', 8, 'lines the learning metrics leave out (its transient)',
        low=0, high=8192),
+    _P('feedforward.divergence_ratio', 2.0, 'the learning is withdrawn when a line\'s sensor '
+       'error RMS exceeds this times the smallest so far, on 2 lines in a row',
+       low=1.0, high=1e6),
     _P('coupling.y_to_x', 0.0, 'fraction of the y stage\'s displacement the tip moves in x',
        low=-1.0, high=1.0),
     _P('coupling.x_to_y', 0.0, 'fraction of the x stage\'s displacement the tip moves in y',

@@ -74,7 +74,8 @@ SCAN_METRICS = ('x_feature_error_p95_m', 'x_feature_error_max_m', 'x_feature_err
                 'edge_width_down_m',
                 'overshoot_pct', 'parachuting_max_m', 'free_intervals',
                 'free_pixel_fraction', 'pinned_pixel_fraction',
-                'x_position_error_rms_learned_m', 'x_position_error_max_learned_m')
+                'x_position_error_rms_learned_m', 'x_position_error_max_learned_m',
+                'trace_retrace_offset_learned_m')
 #: The two figures a report plots and the third it tabulates, per kind of study.
 HEADLINES = {'loop': ('rms_error_m', 'max_error_m', 'saturated_s'),
              'scan': ('x_position_error_rms_m', 'x_feature_error_p95_m',
