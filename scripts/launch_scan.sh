@@ -38,7 +38,7 @@ own_option() {
         --output) OUTPUT="${2:?--output needs a folder}" ;;
         --controller) CONTROLLER="${2:?--controller needs a type}"; SCAN_ARGS+=("$1" "$2") ;;
         --z-loop) SCAN_ARGS+=("$1"); AFM_SHIFT=1 ;;
-        --sample|--mode|--feedforward|--set|--lines|--pixels|--line-rate|--filter|--z-controller|--z-filter)
+        --sample|--mode|--feedforward|--z-feedforward|--set|--lines|--pixels|--line-rate|--filter|--z-controller|--z-filter)
             SCAN_ARGS+=("$1" "${2:?$1 needs a value}") ;;
         --offset) SCAN_ARGS+=("$1" "${2:?--offset needs X Y}" "${3:?--offset needs X Y}"); AFM_SHIFT=3 ;;
         --size)

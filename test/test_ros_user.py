@@ -413,11 +413,12 @@ def test_a_misspelt_parameter_stops_a_node_before_it_says_ready(procs, exe, miss
 
 
 @pytest.mark.ros
-def test_a_scanner_asked_to_learn_refuses_rather_than_ignore_it(procs):
-    proc = procs.start('scanner', '--ros-args', '-p', 'feedforward.type:=ilc')
+@pytest.mark.parametrize('asked', ['feedforward.type:=ilc', 'feedforward.z:=line'])
+def test_a_scanner_asked_to_learn_refuses_rather_than_ignore_it(procs, asked):
+    proc = procs.start('scanner', '--ros-args', '-p', asked)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 2, err
-    assert 'feedforward.type ilc runs in the offline engine' in err, err
+    assert 'feedforward.z line run in the offline engine (afm-scan) only' in err, err
     assert ' ready' not in out + err and 'Traceback' not in err, err
 
 

@@ -254,7 +254,8 @@ def test_ctrl_c_on_the_composed_scan_keeps_the_lines_done_in_the_image_and_the_b
     (['--size', '40e-6'], 'outside the sample'),
     (['--z-loop', '--set', 'cantilever.setpoint=0'], 'cantilever.setpoint = 0.0 is outside'),
     (['--z-loop', '--z-filter', 'none'], 'exists offline only'),
-    (['--feedforward', 'ilc'], 'runs in the offline engine (afm-scan) only'),
+    (['--feedforward', 'ilc'], 'run in the offline engine (afm-scan) only'),
+    (['--z-feedforward', 'line'], 'run in the offline engine (afm-scan) only'),
 ])
 @pytest.mark.parametrize('composed', [[], ['--composed']], ids=['nodes', 'composed'])
 def test_bad_scan_arguments_exit_2_before_anything_starts(tmp_path, args, match, composed):

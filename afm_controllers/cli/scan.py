@@ -13,7 +13,8 @@ holds the lever's oscillation amplitude, and the channels are the height, the z 
 the amplitude error and the phase, the lost contact and the pinned tip said.
 ``--feedforward ilc`` learns the fast axis's feedforward line by line
 (:mod:`afm_controllers.scan.feedforward`; its verdict in the x report, the true x error
-after the learning's first lines printed).
+after the learning's first lines printed); ``--z-feedforward line`` feeds the z loop the
+line before's command (:mod:`afm_controllers.scan.z_feedforward`; implies ``--z-loop``).
 ``--record B`` runs the scan on the ROS graph instead, its nodes composed in this process
 (``afm-scan-graph``'s, what ``launch_scan.sh --composed`` runs), records it into ``B`` and
 forms the output from that recording.
@@ -70,6 +71,10 @@ def parse_overrides(args: argparse.Namespace) -> Dict[str, Any]:
         out['scan.z_loop'] = True
     if getattr(args, 'feedforward', None):
         out['feedforward.type'] = args.feedforward
+    if getattr(args, 'z_feedforward', None):
+        out['feedforward.z'] = args.z_feedforward
+        if args.z_feedforward != 'none':
+            out['scan.z_loop'] = True
     for flag, name in (('lines', 'scan.lines'), ('pixels', 'scan.pixels'),
                        ('line_rate', 'scan.line_rate')):
         if getattr(args, flag) is not None:
@@ -154,6 +159,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--feedforward', choices=('none', 'ilc'),
                         help='feedforward of the fast axis (feedforward.type; ilc: learned '
                         'line to line, offline)')
+    parser.add_argument('--z-feedforward', choices=('none', 'line'),
+                        help='feedforward of the z loop (feedforward.z; line: the line '
+                        'before\'s command, offline; closes the z loop)')
     parser.add_argument('--mode', choices=('contact', 'tapping'),
                         help='close the z loop in this mode (scan.mode; tapping: the lever\'s '
                         'amplitude held, tapping.*)')

@@ -43,6 +43,7 @@ Its limit is ``e_inf = (1 - T)(1 - Q)/(1 - Q (1 - L_l T)) r`` (from (1) and (3))
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -229,5 +230,10 @@ class Learner:
 def complementary_sensitivity(loop: Callable[[np.ndarray], np.ndarray], omega: np.ndarray,
                               dt: float) -> np.ndarray:
     """Return ``T = L / (1 + L)`` at ``z = exp(j omega dt)`` from ``loop(z)`` (``L(z)``)."""
-    L = np.asarray(loop(np.exp(1j * np.asarray(omega) * dt)), dtype=complex)
-    return L / (1.0 + L)
+    with np.errstate(divide='ignore', invalid='ignore'), warnings.catch_warnings():
+        # python-control warns of the same pole at z = 1 (the integrator), handled below.
+        warnings.filterwarnings('ignore', 'singular matrix in frequency response')
+        L = np.asarray(loop(np.exp(1j * np.asarray(omega) * dt)), dtype=complex)
+        T = L / (1.0 + L)
+    # An integrator's pole at z = 1 makes L infinite at 0 Hz, where the loop follows: T = 1.
+    return np.where(np.isfinite(L), T, 1.0 + 0j)

@@ -107,10 +107,11 @@ class ScannerNode(Node):
         super().__init__('scanner', **kwargs)
         declare_schema(self, SCANNER_PARAMETERS)
         values = adopt_portable_paths(self, schema_values(self, SCANNER_PARAMETERS))
-        if values['feedforward.type'] != 'none':
-            # Not silently ignored: the graph's x loop does not learn yet.
-            raise ConfigurationError('feedforward.type ilc runs in the offline engine '
-                                     '(afm-scan) only: the scanner does not learn yet')
+        if values['feedforward.type'] != 'none' or values['feedforward.z'] != 'none':
+            # Not silently ignored: the graph's loops do not learn yet.
+            raise ConfigurationError('feedforward.type ilc and feedforward.z line run in the '
+                                     'offline engine (afm-scan) only: the scanner does not '
+                                     'learn yet')
         try:
             self.raster = r = raster_from(values)
             sample = sample_from(values)

@@ -331,6 +331,8 @@ class ScanRun:
     accumulator: Optional[ImageAccumulator] = None
     #: The line after which the fast axis's learning was withdrawn (-1: never, or no learning).
     learning_withdrawn_line: int = -1
+    #: The same for the z loop's line-to-line feedforward.
+    z_learning_withdrawn_line: int = -1
 
 
 class ContactCount:
@@ -403,6 +405,8 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
     acc = setup.accumulator()
     z = ZLoop(setup.z, setup.cantilever(), controller=setup.z_controller,
               filter_kind=setup.z_filter, engine=engine) if setup.z is not None else None
+    if z is not None:
+        z.learn_lines(setup.scanner, r)
     counts = ContactCount()
     loops: Dict[str, Any]
     if workers >= 2:
@@ -463,10 +467,14 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
         if workers >= 2:
             for loop in loops.values():
                 loop.close(wait=not interrupted)
+    if z is not None and z.learner is not None and z.learner.withdrawal():
+        warnings.append(z.learner.withdrawal())
     return ScanRun(acc.images(lines_done), reports, clamped, start, interrupted,
                    counts.as_dict(setup.mode == 'tapping') if z is not None else None,
                    warnings=warnings, saturated_steps=at_limit,
-                   accumulator=acc, learning_withdrawn_line=withdrawn)
+                   accumulator=acc, learning_withdrawn_line=withdrawn,
+                   z_learning_withdrawn_line=-1 if z is None or z.learner is None
+                   else z.learner.withdrawn_line)
 
 
 def settled_metrics(run: ScanRun, setup: ScanSetup, settle: int, *,
@@ -478,7 +486,9 @@ def settled_metrics(run: ScanRun, setup: ScanSetup, settle: int, *,
     ``x_position_error_max_m`` (the ``X error`` channels), ``trace_retrace_offset_m`` and
     ``x_feature_error_p95_m``, with ``reason`` ('' when the lines were there, else why
     the figures are NaN), ``x_features_reason`` and ``trace_retrace_reason`` (why those
-    two are NaN, '' when measured).  ``seen``: the accumulator's undistorted images, when known.
+    two are NaN, '' when measured); with the z loop, the z figures of those lines too
+    (``step_height_error_pct``, ``parachuting_max_m``, ``step_reason``, ...).  ``seen``:
+    the accumulator's undistorted images, when known.
     """
     from afm_controllers.scan.image_metrics import image_metrics
     im = run.images
@@ -499,12 +509,29 @@ def settled_metrics(run: ScanRun, setup: ScanSetup, settle: int, *,
                             sample_pitch=getattr(setup.sample, 'pitch', None),
                             errors=errors, seen=tuple(v[s] for v in seen))
     both = np.concatenate([errors['x_trace'].ravel(), errors['x_retrace'].ravel()])
-    return {'x_position_error_rms_m': float(np.sqrt(np.mean(both ** 2))),
-            'x_position_error_max_m': float(np.max(np.abs(both))),
-            'trace_retrace_offset_m': lateral['trace_retrace_offset_m'],
-            'x_feature_error_p95_m': lateral['x_feature_error_p95_m'],
-            'x_features_reason': lateral['x_features_reason'],
-            'trace_retrace_reason': lateral['trace_retrace_reason'], 'reason': ''}
+    out = {'x_position_error_rms_m': float(np.sqrt(np.mean(both ** 2))),
+           'x_position_error_max_m': float(np.max(np.abs(both))),
+           'trace_retrace_offset_m': lateral['trace_retrace_offset_m'],
+           'x_feature_error_p95_m': lateral['x_feature_error_p95_m'],
+           'x_features_reason': lateral['x_features_reason'],
+           'trace_retrace_reason': lateral['trace_retrace_reason'], 'reason': ''}
+    if im.z_loop:
+        out.update(_z_figures(im, setup, seen, s))
+    return out
+
+
+def _z_figures(im: ScanImages, setup: ScanSetup, seen: Tuple[np.ndarray, ...],
+               rows: slice = slice(None)) -> Dict[str, Any]:
+    """Return the z figures (:func:`~afm_controllers.scan.z_metrics.z_metrics`) of ``rows``."""
+    from afm_controllers.scan.image_metrics import align_rows, truth_plane
+    from afm_controllers.scan.z_metrics import z_metrics
+    # Levelled as the lateral figures are: the tilt off, each line aligned.
+    plane = truth_plane(im.truth)[rows]
+    expected = seen[2][rows] - plane
+    assert im.free_trace is not None
+    return z_metrics(align_rows(im.height_trace[rows] - plane, expected),
+                     im.truth[rows] - plane, setup.raster.pixel_size[0], im.free_trace[rows],
+                     expected=expected)
 
 
 def _learned_errors(run: ScanRun, setup: ScanSetup,
@@ -561,8 +588,7 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
 
         def level(image: np.ndarray) -> np.ndarray:
             return align_rows(image - plane, seen[2] - plane)
-        out.update(z_metrics(level(im.height_trace), truth, dx, im.free_trace,
-                             expected=seen[2] - plane))
+        out.update(_z_figures(im, setup, seen))
         # The z sensor's image: what a closed-loop instrument shows of the same steps.
         assert im.height_sensor_trace is not None
         sensor = z_metrics(level(im.height_sensor_trace), truth, dx)
@@ -577,6 +603,8 @@ def scan_metrics(run: ScanRun, setup: ScanSetup) -> Dict[str, Any]:
             assert im.pinned_trace is not None
             out['pinned_pixel_fraction'] = float(np.mean(im.pinned_trace >= 0.5))
         out['z_mode'] = setup.mode
+        if setup.scanner.get('feedforward.z', 'none') != 'none':
+            out['z_learning_withdrawn_line'] = run.z_learning_withdrawn_line
     out.update(lines_done=im.lines_done, lines=setup.raster.lines,
                empty_pixels=im.empty_pixels, off_sample_steps=im.off_sample_steps,
                steps=run.steps, interrupted=run.interrupted)

@@ -39,7 +39,8 @@ from afm_controllers.loop.ilc import (IlcError, IlcVerdict, Learner, complementa
                                       harmonics, learning_filter, robustness_filter, verdict)
 from afm_controllers.scan.raster import Raster
 
-__all__ = ['FEEDFORWARD_TYPES', 'DIVERGENT_LINES', 'LineLearner', 'line_learner']
+__all__ = ['FEEDFORWARD_TYPES', 'DIVERGENT_LINES', 'LineWise', 'LineLearner', 'line_learner',
+           'period_steps']
 
 #: ``feedforward.type``: none, or iterative learning control of the fast axis.
 FEEDFORWARD_TYPES = ('none', 'ilc')
@@ -49,11 +50,11 @@ FEEDFORWARD_TYPES = ('none', 'ilc')
 DIVERGENT_LINES = 2
 
 
-def _period_steps(raster: Raster) -> int:
+def period_steps(raster: Raster, what: str = 'feedforward.type ilc') -> int:
     """Return the whole number of control periods a line lasts, or refuse the raster."""
     n = raster.steps_per_line
     if abs(n - round(n)) > 1e-9 * max(1.0, n):
-        raise ScanError(f'feedforward.type ilc learns a line as a period of whole control steps: '
+        raise ScanError(f'{what} learns a line as a period of whole control steps: '
                         f'scan.line_rate {raster.line_rate:g} lines/s gives {n:.6g} steps a line '
                         f'at control_period {raster.period:g} s; choose a rate that divides '
                         f'{1.0 / raster.period:g} steps/s evenly')
@@ -74,77 +75,102 @@ def _model_loop(sections: Mapping[str, Mapping[str, Any]], stage: Any, controlle
     return sampled_loop(law, plant, stage.period)     # lockstep offline: no transport delay
 
 
-class LineLearner:
-    """The fast axis's learning, fed the loop's measurements as blocks of steps run."""
+class LineWise:
+    """A raster's steps taken a line at a time: where to pause, and each line's values.
 
-    def __init__(self, raster: Raster, reference: Any, learner: Learner,
-                 said: IlcVerdict, divergence_ratio: float = 2.0) -> None:
-        """Learn over ``raster``'s lines into ``reference`` (an ``ArrayReference``)."""
+    The base of the learners: a subclass's ``_learn(line)`` runs at each line's end with
+    the line's values in ``self._line``; :meth:`_diverging` is the withdrawal's watch.
+    """
+
+    def __init__(self, raster: Raster, period_steps: int, divergence_ratio: float) -> None:
+        """Split ``raster``'s lines of ``period_steps`` steps; watch with the ratio."""
         self.raster = raster
+        self.period_steps = int(period_steps)
         self.divergence_ratio = float(divergence_ratio)
         #: The line after which the learning was withdrawn (-1: it never was).
         self.withdrawn_line = -1
         self._smallest = np.inf
         self._above = 0
-        self.reference = reference
-        self.learner = learner
-        self.verdict = said
-        self.period_steps = learner.period_steps
-        self._base = np.array(reference.values, copy=True)       # the raster's own r
-        self._line = np.full(self.period_steps, np.nan)          # the current line's y
+        self._line = np.full(self.period_steps, np.nan)          # the current line's values
 
     def line_of(self, k: int) -> int:
         """Return the line step ``k`` belongs to (-1 in the lead-in)."""
         lead = self.raster.lead_in_steps
         return -1 if k < lead else (k - lead) // self.period_steps
 
+    def line_steps(self, line: int) -> slice:
+        """Return the steps of ``line``."""
+        lead, n = self.raster.lead_in_steps, self.period_steps
+        return slice(lead + line * n, lead + (line + 1) * n)
+
     def boundaries(self, start: int, stop: int) -> List[int]:
         """Return where a run of steps ``[start, stop)`` must pause to learn: line ends."""
-        lead, n = self.raster.lead_in_steps, self.period_steps
         ends = []
         for line in range(max(0, self.line_of(start)), self.raster.lines):
-            end = lead + (line + 1) * n
+            end = self.line_steps(line).stop
             if end > stop:
                 break
             if end > start:
                 ends.append(end)
         return ends
 
-    def take(self, start: int, measurement: np.ndarray) -> None:
-        """Take the measurements (m) of steps ``start...``; learn at each line's end."""
-        lead, n = self.raster.lead_in_steps, self.period_steps
-        y = np.asarray(measurement, dtype=float)
+    def take(self, start: int, values: np.ndarray) -> None:
+        """Take the values of steps ``start...``; learn at each line's end."""
+        y = np.asarray(values, dtype=float)
         stop = start + y.size
         # Line by line, a slice each: the block may hold the lead-in and several lines.
         for line in range(max(0, self.line_of(start)), self.raster.lines):
-            first, end = lead + line * n, lead + (line + 1) * n
+            first, end = self.line_steps(line).start, self.line_steps(line).stop
             if first >= stop:
                 break
             lo, hi = max(first, start), min(end, stop)
             self._line[lo - first:hi - first] = y[lo - start:hi - start]
             if hi == end:
                 self._learn(line)
+                self._line[:] = np.nan
 
     def _learn(self, line: int) -> None:
-        lead, n = self.raster.lead_in_steps, self.period_steps
-        s = slice(lead + line * n, lead + (line + 1) * n)
-        error = self._base[s] - self._line
-        self._line[:] = np.nan
+        raise NotImplementedError
+
+    def _diverging(self, line: int, size: np.ndarray, scale: Optional[float] = None) -> bool:
+        """Watch a line's ``size``; True: withdraw after it (or it was withdrawn before).
+
+        Diverging: ``size``'s RMS above the ratio times ``scale`` (when given), else times
+        the smallest RMS so far, on :data:`DIVERGENT_LINES` lines in a row.
+        """
         if self.withdrawn_line >= 0:
-            return
-        rms = float(np.sqrt(np.mean(error ** 2)))
-        self._above = self._above + 1 if rms > self.divergence_ratio * self._smallest else 0
+            return True
+        rms = float(np.sqrt(np.mean(size ** 2)))
+        bound = self._smallest if scale is None else scale
+        self._above = self._above + 1 if rms > self.divergence_ratio * bound else 0
         self._smallest = min(self._smallest, rms)
         if self._above >= DIVERGENT_LINES:
             self.withdrawn_line = line
-            if line + 1 < self.raster.lines:      # the next line follows the raster alone
-                nxt = slice(lead + (line + 1) * n, lead + (line + 2) * n)
-                self.reference.set(nxt.start, self._base[nxt])
-            return
-        self.learner.learn(error)
-        if line + 1 < self.raster.lines:
-            nxt = slice(lead + (line + 1) * n, lead + (line + 2) * n)
-            self.reference.set(nxt.start, self._base[nxt] + self.learner.feedforward)
+            return True
+        return False
+
+
+class LineLearner(LineWise):
+    """The fast axis's learning, fed the loop's measurements as blocks of steps run."""
+
+    def __init__(self, raster: Raster, reference: Any, learner: Learner,
+                 said: IlcVerdict, divergence_ratio: float = 2.0) -> None:
+        """Learn over ``raster``'s lines into ``reference`` (an ``ArrayReference``)."""
+        super().__init__(raster, learner.period_steps, divergence_ratio)
+        self.reference = reference
+        self.learner = learner
+        self.verdict = said
+        self._base = np.array(reference.values, copy=True)       # the raster's own r
+
+    def _learn(self, line: int) -> None:
+        error = self._base[self.line_steps(line)] - self._line
+        withdrawn = self._diverging(line, error)
+        if not withdrawn:
+            self.learner.learn(error)
+        if line + 1 < self.raster.lines:      # withdrawn: the raster alone from the next line
+            nxt = self.line_steps(line + 1)
+            self.reference.set(nxt.start, self._base[nxt] + (
+                0.0 if withdrawn else self.learner.feedforward))
 
     def describe(self) -> str:
         """Return the learning's one-line report."""
@@ -172,7 +198,7 @@ def line_learner(values: Mapping[str, Any], raster: Raster, sections: Dict[str, 
     """
     if values.get('feedforward.type', 'none') == 'none':
         return None
-    n = _period_steps(raster)
+    n = period_steps(raster)
     try:
         w = harmonics(n, stage.period)
         T = complementary_sensitivity(_model_loop(sections, stage, controller), w,

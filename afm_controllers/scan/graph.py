@@ -41,9 +41,10 @@ def graph_parameters(setup: ScanSetup, *, record: bool = True, composed: bool = 
     from afm_controllers.scan.z_loop import Z_ERROR_SIGN, check_error_sign
     check_travel(setup)
     check_z_reach(setup)
-    if setup.scanner.get('feedforward.type', 'none') != 'none':
-        raise ScanError('feedforward.type ilc runs in the offline engine (afm-scan) only: on '
-                        'the graph the scanner does not learn yet')
+    if setup.scanner.get('feedforward.type', 'none') != 'none' or \
+            setup.scanner.get('feedforward.z', 'none') != 'none':
+        raise ScanError('feedforward.type ilc and feedforward.z line run in the offline engine '
+                        '(afm-scan) only: on the graph the scanner does not learn yet')
     if setup.filter_kind == 'none' or setup.z_filter == 'none':
         raise ScanError('--filter none (no hysteresis at all) exists offline only: on the '
                         'graph the stage always has its hysteresis; use model or linear')

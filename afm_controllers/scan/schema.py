@@ -142,6 +142,11 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        high=1e6),
     _P('feedforward.settle_lines', 8, 'lines the learning metrics leave out (its transient)',
        low=0, high=8192),
+    _P('feedforward.z', 'none', 'feedforward of the z loop: none | line (the line before\'s '
+       'command, learned into the tube\'s input; offline, with scan.z_loop)',
+       choices=('none', 'line')),
+    _P('feedforward.z_cutoff', 1000.0, 'the z learning\'s robustness filter Q\'s cut-off '
+       '(below the tube\'s resonance), Hz', low=1.0, high=1e6),
     _P('feedforward.divergence_ratio', 2.0, 'the learning is withdrawn when a line\'s sensor '
        'error RMS exceeds this times the smallest so far, on 2 lines in a row',
        low=1.0, high=1e6),
@@ -405,6 +410,9 @@ class ScanSetup:
         elif z_controller or z_filter:
             raise ScanError('a z controller or filter was given but the z loop is open: set '
                             'scan.z_loop (afm-scan --z-loop)')
+        if values['feedforward.z'] != 'none' and not values['scan.z_loop']:
+            raise ScanError('feedforward.z line learns the z loop\'s command: it needs '
+                            'scan.z_loop true (afm-scan --z-loop)')
         if values['feedforward.type'] != 'none' and values['scan.drive'] != 'feedback':
             raise ScanError('feedforward.type ilc learns into the x loop\'s reference: it needs '
                             'scan.drive feedback (a controller), not the open-loop drive')

@@ -41,9 +41,11 @@ Z_ROWS = ('time', 'deflection', 'free', 'measurement', 'displacement', 'command'
 
 @njit(cache=True, nogil=True)
 def _z_block(h, units, lever, line, lifted, ys, tip, prm, cprm, st, ist, out, ctl_kind, A, b,
-             c, d, g, x, xn, ff, pi, t_fb, t_ib, t_g, t_r, f_kind, f_fb, f_ib, f_g, f_r):
+             c, d, g, x, xn, ff, pi, t_fb, t_ib, t_g, t_r, f_kind, f_fb, f_ib, f_g, f_r,
+             has_zff, zff):
     # One period: the lever reads the cantilever at t_k, the controller answers its
-    # error, the filter and the truth give P, the tube steps, its sensor reads.
+    # error (plus the line-to-line feedforward, when learned), the filter and the truth
+    # give P, the tube steps, its sensor reads.
     period = prm[0]
     white = prm[1]
     setpoint, approach, pull_off, lever_rms = cprm[0], cprm[1], cprm[2], cprm[3]
@@ -78,6 +80,8 @@ def _z_block(h, units, lever, line, lifted, ys, tip, prm, cprm, st, ist, out, ct
             reading = (bend if contact else 0.0) + lever_rms * lever[k]
         u = _command(ctl_kind, sign * (setpoint - reading), k, A, b, c, d, g, x, xn, prm[4],
                      prm[5], ff, pi, ist)
+        if has_zff:
+            u = u + zff[k]
         if not math.isfinite(u):
             amp, det, contact = amp0, det0, contact0
             break
@@ -124,12 +128,14 @@ def z_plan(stage: Stage, controller: Any, inverse_filter: Any) -> Optional[Compi
 
 def run_z_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_filter: Any,
                    heights: np.ndarray, lever: np.ndarray, cantilever: np.ndarray,
-                   state: np.ndarray, out: np.ndarray) -> int:
+                   state: np.ndarray, out: np.ndarray,
+                   feedforward: Optional[np.ndarray] = None) -> int:
     """Run ``heights.size`` periods into ``out`` (rows :data:`Z_ROWS`).
 
     ``lever`` holds the lever's unit noise draws, ``cantilever`` the lever's
-    ``kernel_constants``, ``state`` ``[in contact, A, a]`` (updated).  Return the periods
-    done; fewer than asked means the next period needs the Python loop.
+    ``kernel_constants``, ``state`` ``[in contact, A, a]`` (updated), ``feedforward`` the
+    command added to the controller's at each period (:mod:`.z_feedforward`), if any.
+    Return the periods done; fewer than asked means the next period needs the Python loop.
     """
     n = heights.size
     sensor = stage.sensor
@@ -151,7 +157,10 @@ def run_z_compiled(plan: CompiledPlan, stage: Stage, controller: Any, inverse_fi
                     sensor.line_components, act.lifted_step, ys, act.tip_index, prm,
                     np.asarray(cantilever, dtype=float), st, ist, out, plan.controller_kind,
                     A, b, c, d, g, x, xn, packed.feed_forward, packed.pi, truth.fb, truth.ib,
-                    truth.g_tab, truth.r_tab, plan.filter_kind, f_fb, f_ib, f_g, f_r)
+                    truth.g_tab, truth.r_tab, plan.filter_kind, f_fb, f_ib, f_g, f_r,
+                    feedforward is not None,
+                    np.zeros(1) if feedforward is None
+                    else np.ascontiguousarray(feedforward, dtype=float))
     sensor.skip_units(done)
     act.state = ys
     stage.commit_steps(done, polarization=st[1], field=st[2], measurement=st[0],

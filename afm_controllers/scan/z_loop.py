@@ -67,8 +67,12 @@ class ZLoop:
 
     def __init__(self, sections: Dict[str, Dict[str, Any]], cantilever: Probe, *,
                  controller: Optional[str] = None, filter_kind: Optional[str] = None,
-                 engine: str = 'auto') -> None:
-        """Build the tube's loop from the ``/z`` sections; the keywords override types."""
+                 engine: str = 'auto', learner: Any = None) -> None:
+        """Build the tube's loop from the ``/z`` sections; the keywords override types.
+
+        ``learner``: a :class:`~afm_controllers.scan.z_feedforward.ZLineLearner` built for
+        this loop (:meth:`learn_lines`), or None.
+        """
         check_engine(engine)
         check_error_sign(sections['controller'], cantilever.mode)
         try:
@@ -77,6 +81,7 @@ class ZLoop:
         except (ControllerError, AfmStageError) as err:
             raise ScanError(f'axis z: {err}') from err
         self.parts = parts
+        self.sections = sections
         self.cantilever = cantilever
         self.engine = engine
         self.report = f'{parts.report}\n{cantilever.describe()}'
@@ -87,6 +92,18 @@ class ZLoop:
         self._plan = z_plan(parts.stage, parts.controller, parts.inverse_filter) \
             if engine == 'auto' else None
         self._constants = cantilever.kernel_constants(parts.stage.period)
+        self.learner = learner
+        self._k = 0
+
+    def learn_lines(self, values: Dict[str, Any], raster: Any) -> None:
+        """Learn line to line per the ``feedforward.z*`` values, if asked (refused: raises)."""
+        from afm_controllers.scan.z_feedforward import z_line_learner, z_model_loop
+        if values.get('feedforward.z', 'none') == 'none':
+            return
+        self.learner = z_line_learner(values, raster, self.parts,
+                                      z_model_loop(self.sections, self.parts))
+        if self.learner is not None:
+            self.report += '\n' + self.learner.describe()
 
     @property
     def in_contact(self) -> bool:
@@ -94,21 +111,40 @@ class ZLoop:
         return bool(self.state[0] > 0.5)
 
     def run(self, heights: np.ndarray) -> Dict[str, np.ndarray]:
-        """Run one period per height ``h_k`` (m, under the tip at ``t_k``); see :data:`Z_ROWS`."""
+        """Run one period per height ``h_k`` (m, under the tip at ``t_k``); see :data:`Z_ROWS`.
+
+        With a learner the run pauses at each line's end to learn the next line's
+        feedforward.
+        """
         h = np.ascontiguousarray(heights, dtype=float)
         n = h.size
         lever = self._rng.standard_normal(n)
         out = np.empty((len(Z_ROWS), n))
-        done = 0
-        if self._plan is not None and n:
-            p = self.parts
-            done = run_z_compiled(self._plan, p.stage, p.controller, p.inverse_filter, h,
-                                  lever, self._constants, self.state, out)
-        if done < n:
-            self._python(h[done:], lever[done:], out[:, done:])
+        start = self._k
+        ends = [] if self.learner is None else self.learner.boundaries(start, start + n)
+        for end in ends + [start + n]:
+            a, b = self._k - start, end - start
+            if b > a:
+                self._piece(h[a:b], lever[a:b], out[:, a:b])
+                if self.learner is not None:
+                    self.learner.take(self._k, out[5, a:b])
+                self._k = end
         return {name: out[row] for row, name in enumerate(Z_ROWS)}
 
-    def _python(self, h: np.ndarray, lever: np.ndarray, out: np.ndarray) -> None:
+    def _piece(self, h: np.ndarray, lever: np.ndarray, out: np.ndarray) -> None:
+        zff = None if self.learner is None else \
+            self.learner.feedforward[self._k:self._k + h.size]
+        done = 0
+        if self._plan is not None and h.size:
+            p = self.parts
+            done = run_z_compiled(self._plan, p.stage, p.controller, p.inverse_filter, h,
+                                  lever, self._constants, self.state, out, zff)
+        if done < h.size:
+            self._python(h[done:], lever[done:], out[:, done:],
+                         None if zff is None else zff[done:])
+
+    def _python(self, h: np.ndarray, lever: np.ndarray, out: np.ndarray,
+                zff: Optional[np.ndarray]) -> None:
         p = self.parts
         stage, tube = p.stage, p.stage.actuator
         control = p.controller.step
@@ -136,6 +172,8 @@ class ZLoop:
             out[4, k] = z
             out[8, k] = 1.0 if pinned else 0.0
             u = control(sign * (setpoint - reading))
+            if zff is not None:
+                u = u + float(zff[k])
             out[5, k] = u
             if invert is None:
                 out[6, k] = math.nan
