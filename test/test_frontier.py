@@ -49,7 +49,7 @@ def test_the_frontier_tables_every_scheme_and_says_why_a_learning_law_is_refused
     # The model-based law diverged on the stage: withdrawn, and its true x error after the
     # settling lines is really above the scheme's without it.
     learned = 'H-infinity, model inverse, ILC (model)'
-    assert rows[learned][6].startswith('withdrawn after line ')
+    assert rows[learned][6].startswith('x withdrawn after line ')
     nm = {k: float(v[3].split()[0]) for k, v in rows.items() if v[3] != 'refused'}
     assert nm[learned] > nm['H-infinity, model inverse']
     assert rows['PI, linear filter'][6] == '-'

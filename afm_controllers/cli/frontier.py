@@ -3,17 +3,18 @@
 Scans the default grating of ``config/scan.yaml`` offline at each ``--rates`` line rate
 with each scheme of :data:`SCHEMES`: PI and the linear filter; H-infinity and the model
 inverse; the same with the fast axis's iterative learning control
-(:mod:`afm_controllers.scan.feedforward`), model-based and gain-only; and the last with
-the z loop closed in contact mode.  Every figure is measured on the truth over the lines
-after the first ``--settle`` (the learning's transient, and the same lines for the
-schemes that do not learn, :func:`afm_controllers.scan.engine.settled_metrics`): the x
-features' error (95th percentile), the trace-retrace offset, the true x position error's
-RMS and maximum, and, with the z loop, the step height's error and the longest
-parachuting; and whether a learning law was kept or withdrawn when it diverged on the
-stage (:mod:`afm_controllers.scan.feedforward`).  A learning law refused at a rate (its
-verdict calls it divergent, or the line is no whole number of control steps) is a
-refusal in the table, with the reason, not a point; any other error (a file, a line too
-short for its pixels) is the input's.
+(:mod:`afm_controllers.scan.feedforward`), model-based and gain-only; the last with the
+z loop closed in contact mode; and that with the z loop's line-to-line feedforward
+(:mod:`afm_controllers.scan.z_feedforward`).  Every figure is measured on the truth
+over the lines after the first ``--settle`` (the learning's transient, and the same
+lines for the schemes that do not learn,
+:func:`afm_controllers.scan.engine.settled_metrics`): the x features' error (95th
+percentile), the trace-retrace offset, the true x position error's RMS and maximum,
+and, with the z loop, the step height's error and the longest parachuting; and whether
+a learning law was kept or withdrawn when it diverged on the stage.  A learning law
+refused at a rate (its verdict calls it divergent, or the line is no whole number of
+control steps) is a refusal in the table, with the reason, not a point; any other
+error (a file, a line too short for its pixels) is the input's.
 
 Writes ``DIR/frontier.png`` (the figures against line rate), ``DIR/frontier_images.png``
 (each scheme's trace image and ``X error`` channel at ``--image-rate``) and
@@ -38,6 +39,7 @@ __all__ = ['main', 'SCHEMES', 'COLUMNS']
 
 _ILC_MODEL = {'feedforward.type': 'ilc', 'feedforward.learning': 'model'}
 _ILC_GAIN = {'feedforward.type': 'ilc', 'feedforward.learning': 'gain'}
+_Z_LOOP = dict(_ILC_MODEL, **{'scan.z_loop': True, 'scan.mode': 'contact'})
 
 #: (label, controller, filter, scanner overrides) of each scheme.
 SCHEMES: Tuple[Tuple[str, str, str, Dict[str, Any]], ...] = (
@@ -45,8 +47,9 @@ SCHEMES: Tuple[Tuple[str, str, str, Dict[str, Any]], ...] = (
     ('H-infinity, model inverse', 'hinf', 'model', {}),
     ('H-infinity, model inverse, ILC (model)', 'hinf', 'model', _ILC_MODEL),
     ('H-infinity, model inverse, ILC (gain)', 'hinf', 'model', _ILC_GAIN),
-    ('the last with the z loop (contact)', 'hinf', 'model', dict(_ILC_MODEL, **{
-        'scan.z_loop': True, 'scan.mode': 'contact'})),
+    ('the last with the z loop (contact)', 'hinf', 'model', _Z_LOOP),
+    ('the last, z learning line to line', 'hinf', 'model', dict(_Z_LOOP, **{
+        'feedforward.z': 'line'})),
 )
 #: (metric, heading) of the table and the figure's panels; lateral ones over settled lines.
 COLUMNS = (('x_feature_error_p95_m', 'x features, error (95th pct)'),
@@ -71,7 +74,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--output', required=True, help='folder for the figures and table')
     parser.add_argument('--rates', type=float, nargs='+',
                         default=[1.0, 2.0, 5.0, 10.0, 20.0, 50.0], help='line rates, lines/s')
-    parser.add_argument('--lines', type=int, default=64, help='lines of each scan')
+    parser.add_argument('--lines', type=int, default=128, help='lines of each scan')
     parser.add_argument('--pixels', type=int, default=64, help='pixels per line')
     parser.add_argument('--settle', type=int, default=8,
                         help='first lines the figures leave out (the learning\'s transient)')
@@ -102,7 +105,9 @@ def _overrides(scheme: int, rate: float, args: argparse.Namespace) -> Dict[str, 
 
 
 def _learns(scheme: int) -> bool:
-    return SCHEMES[scheme][3].get('feedforward.type', 'none') != 'none'
+    extra = SCHEMES[scheme][3]
+    return extra.get('feedforward.type', 'none') != 'none' or \
+        extra.get('feedforward.z', 'none') != 'none'
 
 
 def _scan(params: str, scheme: int, rate: float, args: argparse.Namespace) -> Cell:
@@ -111,7 +116,7 @@ def _scan(params: str, scheme: int, rate: float, args: argparse.Namespace) -> Ce
     Only a learning scheme is refused (its law's verdict, built with the loop); any other
     error is the input's and propagates.
     """
-    from afm_controllers.scan.engine import run_scan, scan_metrics, settled_metrics
+    from afm_controllers.scan.engine import run_scan, settled_metrics
     from afm_controllers.scan.schema import load_scan
     _, controller, filt, _ = SCHEMES[scheme]
     setup = load_scan(params, overrides=_overrides(scheme, rate, args), controller=controller,
@@ -124,14 +129,13 @@ def _scan(params: str, scheme: int, rate: float, args: argparse.Namespace) -> Ce
             return {'refused': str(err)}
         raise
     wall = time.perf_counter() - start
-    whole = scan_metrics(run, setup)
     cell: Cell = dict(settled_metrics(run, setup, args.settle), wall_s=wall, run=run)
-    for key in ('step_height_error_pct', 'parachuting_max_m'):
-        cell[key] = whole.get(key, math.nan)
-    cell['step_reason'] = whole.get('step_reason', 'no z loop')
-    cell['learning'] = '-' if not _learns(scheme) else (
-        'kept' if run.learning_withdrawn_line < 0
-        else f'withdrawn after line {run.learning_withdrawn_line}')
+    cell.setdefault('step_reason', 'no z loop')
+    said = []
+    for what, line in (('x', run.learning_withdrawn_line), ('z', run.z_learning_withdrawn_line)):
+        if line >= 0:
+            said.append(f'{what} withdrawn after line {line}')
+    cell['learning'] = '-' if not _learns(scheme) else (', '.join(said) or 'kept')
     return cell
 
 
@@ -199,11 +203,14 @@ def _figure(path: str, results: Dict[Tuple[int, float], Cell],
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(2, 3, figsize=(15, 8.4), dpi=80)
     for ax, (key, title) in zip(axes.ravel(), COLUMNS):
+        floor = 0.01 if key.endswith('_pct') else 1e-10
         for i, (label, *_) in enumerate(SCHEMES):
-            points = [(rate, abs(results[(i, rate)][key])) for rate in args.rates
+            # Each scheme its own colour in every panel; a figure below the floor (a
+            # trace-retrace of 0.0 nm) drawn on it, not dropped from a log axis.
+            points = [(rate, max(abs(results[(i, rate)][key]), floor)) for rate in args.rates
                       if math.isfinite(results[(i, rate)].get(key, math.nan))]
             if points:
-                ax.plot(*zip(*points), 'o-', label=label)
+                ax.plot(*zip(*points), 'o-', color=f'C{i}', label=label)
         if key.endswith('_pct'):
             ax.set_ylabel('|error| (%)')
             ax.axhline(3.0, color='0.6', ls=':', lw=1)
@@ -212,7 +219,8 @@ def _figure(path: str, results: Dict[Tuple[int, float], Cell],
         ax.set_xscale('log')
         ax.set_yscale('log')
         ax.set_xlabel('line rate (lines/s)')
-        ax.set_title(f'{title}, lines {args.settle + 1}-{args.lines}', fontsize=10)
+        ax.set_title(f'{title}, lines {args.settle + 1}-{args.lines} (floor {floor:g})',
+                     fontsize=10)
         ax.grid(True, which='both', alpha=0.3)
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
