@@ -62,6 +62,20 @@ def test_a_new_feature_breaks_it_the_line_before_is_carried_onto_a_flat_line():
     assert np.all(_deflection_rms(run.images, after) > 5 * _deflection_rms(plain.images, after))
 
 
+@pytest.mark.slow
+def test_on_a_rough_sample_with_lines_farther_apart_than_its_correlation_it_hurts():
+    # 0.5 um correlation length, 32 lines over 20 um: 0.63 um apart, so unlike.  Measured:
+    # the height RMS error 3.7 nm without, 4.5 nm with (at 256 lines, 78 nm apart, 4.6 and
+    # 4.4 nm: docs/scan.md).
+    rough = {'sample.kind': 'rough', 'scan.lines': 32, 'scan.pixels': 128,
+             'scan.line_rate': 10.0, 'scan.z_loop': True}
+    errors = {}
+    for kind in ('none', 'line'):
+        setup = load_scan(SCAN, overrides=dict(rough, **{'feedforward.z': kind}))
+        errors[kind] = scan_metrics(run_scan(setup, workers=2), setup)['height_rms_error_m']
+    assert errors['line'] > 1.1 * errors['none']
+
+
 def test_the_compiled_z_loop_learns_as_the_python_one_bit_for_bit():
     setup = load_scan(SCAN, overrides=dict(ALIKE, **LINE, **{'scan.lines': 4,
                                                              'scan.pixels': 32}))

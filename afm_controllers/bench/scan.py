@@ -5,7 +5,8 @@ by side) on the same short scan; the full offline scan (``--lines`` x ``--pixels
 default 256 x 256 at 1 line/s, the shipped H-infinity + model inverse) with its image
 metrics; the same scan with the z loop of contact mode closed, against it; the same in
 tapping mode, against contact mode's; the fast axis's learned feedforward against none at 10
-and 20 lines/s; and, unless
+and 20 lines/s, and the z loop's line-to-line feedforward against none at 10 lines/s
+(``--feedforward-only``: these alone); and, unless
 ``--no-graph`` (``--graph-only``: this alone), a 64 x 64 scan at 10 lines/s end to end
 (start to image file) offline, composed in one process (``launch_scan.sh --composed``) and
 as nine processes (``launch_scan.sh``), the images compared.  Prints a Markdown table per part with
@@ -74,6 +75,7 @@ def _z_loop_tables(args: argparse.Namespace, short: dict, full: dict, lateral: f
           f'{m["free_intervals"]} times, {m["free_steps"]} steps |')
     _tapping_table(args, full, wall)
     _feedforward_table(args, full)
+    _z_feedforward_table(args, full)
 
 
 def _feedforward_table(args: argparse.Namespace, full: dict) -> None:
@@ -81,7 +83,7 @@ def _feedforward_table(args: argparse.Namespace, full: dict) -> None:
     import numpy as np
     print(f'\n## Offline: {args.lines} x {args.pixels}, feedforward (ILC) against none\n')
     print('| lines/s | feedforward | wall (s) | ratio | goal | x error after 8 lines, RMS / max '
-          '(nm) | goal | trace-retrace (nm) | goal |')
+          '(nm) | goal | trace-retrace, after 8 lines for ilc (nm) | goal |')
     print('|---|---|---|---|---|---|---|---|---|')
     for rate, goal in ((10.0, 50e-9), (20.0, 100e-9)):
         walls = {}
@@ -100,12 +102,41 @@ def _feedforward_table(args: argparse.Namespace, full: dict) -> None:
                 continue
             rms, peak = m['x_position_error_rms_learned_m'], m['x_position_error_max_learned_m']
             ratio = wall / walls['none']
-            offset = m['trace_retrace_offset_m']
+            offset = m['trace_retrace_offset_learned_m']
             print(f'| {rate:g} ({pixels} px) | ilc | {wall:.1f} | {ratio:.2f} | '
                   f'{_verdict(ratio <= 1.3)} <= 1.3 | {rms * 1e9:.1f} / {peak * 1e9:.1f} | '
                   f'{_verdict(bool(peak <= goal))} max <= {goal * 1e9:.0f} | '
                   f'{offset * 1e9:.1f} | '
                   f'{_verdict(bool(np.abs(offset) <= 25e-9))} within 25 |')
+
+
+def _z_feedforward_table(args: argparse.Namespace, full: dict) -> None:
+    """Print the z loop with the line before's command against without, at 10 lines/s."""
+    from afm_controllers.scan.engine import run_scan, scan_metrics, settled_metrics
+    from afm_controllers.scan.schema import load_scan
+    from afm_stage_sim.io.paths import resolve_path
+    print(f'\n## Offline: {args.lines} x {args.pixels} at 10 lines/s, the z loop with the line '
+          'before\'s command against without (x learning on in both)\n')
+    print('| z feedforward | wall (s) | ratio | step height error after 8 lines (%) | goal '
+          '| parachuting after 8 lines (nm) | goal | whole image: step (%) / parachuting (nm) |')
+    print('|---|---|---|---|---|---|---|---|')
+    walls = {}
+    for kind in ('none', 'line'):
+        setup = load_scan(resolve_path('package://afm_stage/config/scan.yaml'), overrides=dict(
+            full, **{'scan.line_rate': 10.0, 'scan.z_loop': True, 'feedforward.type': 'ilc',
+                     'feedforward.z': kind}))
+        start = time.perf_counter()
+        run = run_scan(setup, workers=2)
+        walls[kind] = time.perf_counter() - start
+        whole, m = scan_metrics(run, setup), settled_metrics(run, setup, 8)
+        dx = setup.raster.pixel_size[0]
+        step, para = m['step_height_error_pct'], m['parachuting_max_m']
+        goals = ('', '') if kind == 'none' else (
+            f'{_verdict(abs(step) <= 3)} within 3', f'{_verdict(para < dx)} < 1 px '
+            f'({dx * 1e9:.0f})')
+        print(f'| {kind} | {walls[kind]:.1f} | {walls[kind] / walls["none"]:.2f} | '
+              f'{step:+.2f} | {goals[0]} | {para * 1e9:.0f} | {goals[1]} | '
+              f'{whole["step_height_error_pct"]:+.2f} / {whole["parachuting_max_m"] * 1e9:.0f} |')
 
 
 def _tapping_table(args: argparse.Namespace, full: dict, contact: float) -> None:
@@ -132,9 +163,16 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--no-graph', action='store_true', help='skip the ROS graph part')
     parser.add_argument('--graph-only', action='store_true',
                         help='only the ROS graph part: offline, composed and nine processes')
+    parser.add_argument('--feedforward-only', action='store_true',
+                        help='only the feedforward parts: x learning, z line to line')
     args = parser.parse_args(argv)
     if args.graph_only:
         graph_table()
+        return 0
+    if args.feedforward_only:
+        full = {'scan.lines': args.lines, 'scan.pixels': args.pixels, 'scan.line_rate': 1.0}
+        _feedforward_table(args, full)
+        _z_feedforward_table(args, full)
         return 0
     short = {'scan.lines': 16, 'scan.pixels': args.pixels, 'scan.line_rate': 1.0}
     # Interleaved, twice each: this host's speed moves by 2x from one block to the next.
