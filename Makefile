@@ -28,8 +28,11 @@ demo: venv
 # Tests that start no ROS process share the two cores; then the ROS ones, two at a time (each
 # on its own ROS_DOMAIN_ID: what relies on discovery must hold on a saturated host); then the
 # few timed against the wall clock (1 kHz ticks), alone. Every part runs; any failing fails.
+# Two workers on two cores: OpenBLAS's own threads could only contend with them (busy-waiting;
+# measured 26% of the wall time of the numerics-heavy tests), so one each unless exported.
 test: venv
-	@$(BIN)/python -m pytest -q -m 'not ros' -n 2; parallel=$$?; \
+	@export OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1}; \
+	$(BIN)/python -m pytest -q -m 'not ros' -n 2; parallel=$$?; \
 	$(BIN)/python -m pytest -q -m 'ros and not alone' -n 2; ros=$$?; \
 	$(BIN)/python -m pytest -q -m 'ros and alone'; alone=$$?; \
 	echo "make test: tests without ROS exit $$parallel, ROS tests exit $$ros, alone $$alone"; \
