@@ -144,7 +144,37 @@ def test_the_ramp_moves_y_one_row_per_line():
     assert np.all(np.diff(y[j]) > 0)
 
 
+def test_a_smooth_turnaround_rounds_the_reversals_outside_the_image_and_keeps_the_image():
+    sharp, smooth = Raster(**RASTER), Raster(**dict(RASTER, turnaround='smooth'))
+    k = np.arange(sharp.steps)
+    (xs, ys), (x, y) = sharp.references(k), smooth.references(k)
+    line, _ = sharp.phase(k)
+    scan = line >= 0
+    # Where the tip is over the image both rasters are the same, step for step.
+    inside = scan & (np.abs(xs - 20e-6) <= 5e-6)
+    assert np.array_equal(x[inside], xs[inside]) and np.array_equal(y[inside], ys[inside])
+    # The reversal reaches 2/pi of the overscan (1 um here), with no corner: the largest
+    # change of velocity a step is the cosine's peak acceleration, pi v / (2 phi_a T) dt^2.
+    reach = 2.0 * 0.1 * 10e-6 / np.pi
+    assert x[scan].max() == pytest.approx(20e-6 + 5e-6 + reach, rel=1e-6)
+    v = 12e-6 / 0.05                                   # the trace's speed, m/s
+    phi_a = 0.1 * 10e-6 / (4.0 * 6e-6)
+    peak = np.pi * v / (2.0 * phi_a / sharp.line_rate) * sharp.period ** 2
+    assert np.abs(np.diff(x[scan], 2)).max() == pytest.approx(peak, rel=0.02)
+    assert np.abs(np.diff(xs[scan], 2)).max() > 10 * peak
+    # The lead-in ends at rest where line 0 begins (the rounded reversal's apex).
+    lead = sharp.lead_in_steps
+    assert x[lead - 1] == pytest.approx(x[lead], abs=1e-12)
+    # The staircase rises from row j to j + 1 out of the image, and only there.
+    rows = 15e-6 - 2e-6 + (np.arange(smooth.lines) + 0.5) * 0.5e-6
+    moving = scan & ~np.isin(y, rows)
+    assert np.all(np.abs(x[moving] - 20e-6) > 5e-6) and np.count_nonzero(moving) > 0
+    assert np.all(np.diff(y[scan]) >= 0)
+
+
 @pytest.mark.parametrize('change, match', [
+    (dict(turnaround='round'), r'scan.turnaround must be one of sharp, smooth'),
+    (dict(turnaround='smooth', overscan=0.0), r'inside the overscan: scan.overscan must be > 0'),
     (dict(lines=0), r'scan.lines must be a whole number >= 2, got 0'),
     (dict(pixels=1), r'scan.pixels must be a whole number >= 2'),
     (dict(line_rate=-1.0), r'scan.line_rate must be a positive finite number \(lines/s\)'),

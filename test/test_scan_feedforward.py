@@ -71,7 +71,7 @@ def test_a_learning_law_that_cannot_run_or_would_diverge_is_refused(overrides, m
 
 def test_the_graph_refuses_a_learning_scan_it_cannot_run():
     setup = load_scan(SCAN, overrides=dict(FAST, **{'feedforward.type': 'ilc'}))
-    with pytest.raises(ScanError, match='runs in the offline engine'):
+    with pytest.raises(ScanError, match='run in the offline engine'):
         graph_parameters(setup)
 
 
@@ -115,3 +115,15 @@ def test_the_settled_figures_of_no_lines_left_out_are_the_whole_images():
     assert later['x_position_error_max_m'] == pytest.approx(float(np.max(np.abs(
         np.concatenate([run.images.x_error_trace[2:], run.images.x_error_retrace[2:]])))))
     assert np.isnan(settled_metrics(run, setup, 6)['x_position_error_rms_m'])
+
+
+@pytest.mark.slow
+def test_rounded_turnarounds_leave_less_y_error_and_no_more_x_error():
+    # Measured at 20 lines/s, 128 px: the y error's maximum 72 -> 46 nm (the staircase's
+    # step rounded out of the image), the x error's 1725 -> 1670 nm.
+    fast = dict(FAST, **{'scan.line_rate': 20.0})
+    m = {kind: scan_metrics(run_scan(setup, workers=2), setup) for kind, setup in (
+        (kind, load_scan(SCAN, overrides=dict(fast, **{'scan.turnaround': kind})))
+        for kind in ('sharp', 'smooth'))}
+    assert m['smooth']['y_position_error_max_m'] < 0.8 * m['sharp']['y_position_error_max_m']
+    assert m['smooth']['x_position_error_max_m'] <= m['sharp']['x_position_error_max_m']

@@ -11,6 +11,16 @@ to the raster's first point.  Line ``j`` occupies ``[lead_in + j T, lead_in + (j
   overscan, outside the image;
 * slow axis ``y``: ``staircase`` holds row ``j``'s centre ``y_j`` for the whole line;
   ``ramp`` moves continuously, ``y_j + dy (phi - 1/2)``;
+* ``turnaround: smooth`` rounds each reversal inside the overscan: over the phases the
+  triangle spends beyond the image, ``2 phi_a`` with ``phi_a = overscan size_x / (4 X)``,
+  the velocity goes from ``+v`` to ``-v`` as ``v cos(pi tau)`` (``tau`` in [0, 1] across
+  the reversal), so the position is ``size_x / 2 + (2 overscan size_x / pi) sin(pi tau)``
+  at the far end (mirrored at the near end): velocity and acceleration continuous, the
+  peak acceleration ``pi v / (2 phi_a T)`` where the triangle's is unbounded, the
+  excursion 2/pi of the overscan, the image's part unchanged (the same speed and the same
+  positions).  The staircase's step is rounded with it: a raised cosine from row ``j``
+  to ``j + 1`` over the last ``phi_a`` of row ``j``'s retrace, out of the image, so that
+  the y loop settles on the new row while x turns;
 * lead-in: a raised-cosine move from 0 to the first point over 70% of ``lead_in``, then
   held (the stages start at rest, displacement 0); with ``lead_in_sweep`` the slow axis
   goes to the last row first and comes back to the first (half the move each), so that
@@ -37,9 +47,11 @@ import numpy as np
 
 from afm_controllers.errors import ScanError
 
-__all__ = ['Raster', 'Y_MOTIONS', 'raised_cosine']
+__all__ = ['Raster', 'Y_MOTIONS', 'TURNAROUNDS', 'raised_cosine']
 
 Y_MOTIONS = ('staircase', 'ramp')
+#: The fast axis's reversals: the triangle's, or rounded inside the overscan.
+TURNAROUNDS = ('sharp', 'smooth')
 #: At most this many control steps in one scan (two float arrays of it per axis).
 MAX_STEPS = 200_000_000
 
@@ -71,6 +83,7 @@ class Raster:
     centre_x: float = 20e-6
     centre_y: float = 20e-6
     lead_in_sweep: bool = False
+    turnaround: str = 'sharp'
 
     def __post_init__(self) -> None:
         """Refuse a raster that cannot be scanned, naming the parameter."""
@@ -92,6 +105,12 @@ class Raster:
         if self.y_motion not in Y_MOTIONS:
             raise ScanError(f'scan.y_motion must be one of {", ".join(Y_MOTIONS)}, '
                             f'got {self.y_motion!r}')
+        if self.turnaround not in TURNAROUNDS:
+            raise ScanError(f'scan.turnaround must be one of {", ".join(TURNAROUNDS)}, '
+                            f'got {self.turnaround!r}')
+        if self.turnaround == 'smooth' and self.overscan <= 0.0:
+            raise ScanError('scan.turnaround smooth rounds the reversals inside the overscan: '
+                            'scan.overscan must be > 0')
         for name in ('centre_x', 'centre_y'):
             if not math.isfinite(getattr(self, name)):
                 raise ScanError(f'scan.{name} must be finite (m)')
@@ -183,9 +202,13 @@ class Raster:
         y = -0.5 * self.size_y + (row + 0.5) * dy
         if self.y_motion == 'ramp':
             y = y + dy * (phi - 0.5)
+        if self.turnaround == 'smooth':
+            self._round(x, y, line, phi, dy)
         lead = line < 0
         if np.any(lead):
-            x0 = -big_x
+            # Line 0's first point: the triangle's apex, or the rounded reversal's.
+            x0 = -big_x if self.turnaround == 'sharp' else \
+                -0.5 * self.size_x - 2.0 * self.overscan * self.size_x / math.pi
             y0 = -0.5 * self.size_y + 0.5 * dy * (1.0 if self.y_motion == 'staircase' else 0.0)
             t = self.times(k[lead])
             move = 0.7 * self.lead_in
@@ -205,6 +228,26 @@ class Raster:
                 x[lead] = -self.centre_x + blend * (x0 + self.centre_x)
                 y[lead] = -self.centre_y + blend * (y0 + self.centre_y)
         return self.centre_x + x, self.centre_y + y
+
+    def _round(self, x: np.ndarray, y: np.ndarray, line: np.ndarray, phi: np.ndarray,
+               dy: float) -> None:
+        """Round the reversals of ``x`` (and the staircase's steps of ``y``) in place."""
+        reach = 2.0 * self.overscan * self.size_x / math.pi       # beyond the image's edge
+        phi_a = self.overscan * self.size_x / (4.0 * self.half_travel_x)
+        edge = 0.5 * self.size_x
+        far = np.abs(phi - 0.5) < phi_a
+        tau = (phi[far] - (0.5 - phi_a)) / (2.0 * phi_a)
+        x[far] = edge + reach * np.sin(np.pi * tau)
+        # The near end straddles two lines: tau from the reversal's start in the line before.
+        near = (phi < phi_a) | (phi > 1.0 - phi_a)
+        tau = np.mod(phi[near] + phi_a, 1.0) / (2.0 * phi_a)
+        x[near] = -edge - reach * np.sin(np.pi * tau)
+        if self.y_motion != 'staircase':
+            return
+        # Row j's last steps, after its retrace left the image, rise to row j + 1, which the
+        # y loop then settles on while x turns (the last line has no row after it).
+        rising = (phi > 1.0 - phi_a) & (line >= 0) & (line < self.lines - 1)
+        y[rising] += dy * raised_cosine((phi[rising] - (1.0 - phi_a)) / phi_a)
 
     def columns(self, x_scan: np.ndarray) -> np.ndarray:
         """Return the image column of scan x coordinates (m); outside: -1 or ``pixels``."""

@@ -22,7 +22,7 @@ from afm_controllers.scan.tapping import Lever, TappingCantilever
 from afm_controllers.scan.gwyddion import read_sample
 from afm_controllers.scan.sample_limits import MAX_PIXELS
 from afm_controllers.scan.imaging import PLACEMENTS, ImageAccumulator
-from afm_controllers.scan.raster import Y_MOTIONS, Raster
+from afm_controllers.scan.raster import TURNAROUNDS, Y_MOTIONS, Raster
 from afm_controllers.scan.samples import (SAMPLE_KINDS, LineGrating, PillarGrating, Sample,
                                           Step, rough_surface)
 from afm_controllers.scan.drift import drift_from, tilt_from
@@ -85,6 +85,9 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _P('scan.overscan', 0.1, 'fast-axis travel beyond the scan at each end, fraction of '
        'size_x', low=0.0, high=1.0),
     _P('scan.y_motion', 'staircase', 'slow axis: staircase | ramp', choices=Y_MOTIONS),
+    _P('scan.turnaround', 'sharp', 'the fast axis\'s reversals: sharp (the triangle) | smooth '
+       '(a cosine velocity through the overscan, and the staircase\'s step with it)',
+       choices=TURNAROUNDS),
     _P('scan.lead_in', 0.5, 'time to move from rest to the first point, s', low=0.0,
        high=60.0),
     _P('scan.lead_in_sweep', False, 'the lead-in takes the slow axis to the last row and back '
@@ -248,7 +251,8 @@ def raster_from(params: Mapping[str, Any]) -> Raster:
                   overscan=float(p['scan.overscan']), y_motion=str(p['scan.y_motion']),
                   lead_in=float(p['scan.lead_in']), centre_x=float(p['scan.centre_x']),
                   centre_y=float(p['scan.centre_y']),
-                  lead_in_sweep=bool(p['scan.lead_in_sweep']))
+                  lead_in_sweep=bool(p['scan.lead_in_sweep']),
+                  turnaround=str(p['scan.turnaround']))
 
 
 def scan_offset(params: Mapping[str, Any], sample: Sample) -> Tuple[float, float]:

@@ -48,6 +48,8 @@ Probe = Union[Cantilever, TappingCantilever]
 #: gives ``e > 0`` and the tube retracts.
 Z_ERROR_SIGN = {'contact': Cantilever.error_sign, 'tapping': TappingCantilever.error_sign}
 
+_COMMAND = Z_ROWS.index('command')
+
 _WHY = {'contact': 'the deflection minus the setpoint',
         'tapping': 'the amplitude setpoint minus the amplitude'}
 
@@ -67,12 +69,8 @@ class ZLoop:
 
     def __init__(self, sections: Dict[str, Dict[str, Any]], cantilever: Probe, *,
                  controller: Optional[str] = None, filter_kind: Optional[str] = None,
-                 engine: str = 'auto', learner: Any = None) -> None:
-        """Build the tube's loop from the ``/z`` sections; the keywords override types.
-
-        ``learner``: a :class:`~afm_controllers.scan.z_feedforward.ZLineLearner` built for
-        this loop (:meth:`learn_lines`), or None.
-        """
+                 engine: str = 'auto') -> None:
+        """Build the tube's loop from the ``/z`` sections; the keywords override types."""
         check_engine(engine)
         check_error_sign(sections['controller'], cantilever.mode)
         try:
@@ -92,7 +90,8 @@ class ZLoop:
         self._plan = z_plan(parts.stage, parts.controller, parts.inverse_filter) \
             if engine == 'auto' else None
         self._constants = cantilever.kernel_constants(parts.stage.period)
-        self.learner = learner
+        #: The line-to-line feedforward (:meth:`learn_lines`), or None.
+        self.learner: Any = None
         self._k = 0
 
     def learn_lines(self, values: Dict[str, Any], raster: Any) -> None:
@@ -127,7 +126,7 @@ class ZLoop:
             if b > a:
                 self._piece(h[a:b], lever[a:b], out[:, a:b])
                 if self.learner is not None:
-                    self.learner.take(self._k, out[5, a:b])
+                    self.learner.take(self._k, out[_COMMAND, a:b])
                 self._k = end
         return {name: out[row] for row, name in enumerate(Z_ROWS)}
 
