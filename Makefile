@@ -25,15 +25,16 @@ lock:
 demo: venv
 	AFM_BIN=$(BIN) bash scripts/demo.sh
 
-# Tests that start no ROS process share the two cores; then the ROS ones, two at a time (each
+# Tests that start no ROS process share the two cores; then the ROS ones, three at a time (each
 # on its own ROS_DOMAIN_ID: what relies on discovery must hold on a saturated host); then the
 # few timed against the wall clock (1 kHz ticks), alone. Every part runs; any failing fails.
-# Two workers on two cores: OpenBLAS's own threads could only contend with them (busy-waiting;
-# measured 26% of the wall time of the numerics-heavy tests), so one each unless exported.
+# Three workers on two cores: with two, subprocess start-ups and discovery left a core idle
+# (the ROS part 556 -> 436 s, the rest 472-500 -> 437 s). OpenBLAS's own threads could only
+# contend with them (busy-waiting), so one each unless exported.
 test: venv
 	@export OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1}; \
-	$(BIN)/python -m pytest -q -m 'not ros' -n 2; parallel=$$?; \
-	$(BIN)/python -m pytest -q -m 'ros and not alone' -n 2; ros=$$?; \
+	$(BIN)/python -m pytest -q -m 'not ros' -n 3; parallel=$$?; \
+	$(BIN)/python -m pytest -q -m 'ros and not alone' -n 3; ros=$$?; \
 	$(BIN)/python -m pytest -q -m 'ros and alone'; alone=$$?; \
 	echo "make test: tests without ROS exit $$parallel, ROS tests exit $$ros, alone $$alone"; \
 	test $$parallel -eq 0 && test $$ros -eq 0 && test $$alone -eq 0
