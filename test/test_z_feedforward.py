@@ -4,9 +4,12 @@ import numpy as np
 import pytest
 
 from afm_controllers.errors import ScanError
+from afm_controllers.loop.ilc import Learner, harmonics, robustness_filter, verdict
 from afm_controllers.scan.engine import run_scan, scan_metrics, settled_metrics
 from afm_controllers.scan.graph import graph_parameters
+from afm_controllers.scan.raster import Raster
 from afm_controllers.scan.schema import load_scan
+from afm_controllers.scan.z_feedforward import ZLineLearner
 from test_tapping_scan import SCAN
 
 #: A line grating (every line alike) at 10 lines/s, where the z loop alone measures the
@@ -101,3 +104,36 @@ def test_a_z_law_that_cannot_run_or_would_diverge_is_refused(overrides, match):
 def test_the_graph_refuses_a_z_learning_scan_it_cannot_run():
     with pytest.raises(ScanError, match='run in the offline engine'):
         graph_parameters(load_scan(SCAN, overrides=dict(ALIKE, **LINE)))
+
+
+def _fed(shares):
+    """Feed a z learner lines whose controller's share is ``shares[j] * sin``; return it."""
+    raster = Raster(pixels=8, lines=len(shares), line_rate=10.0, lead_in=0.01)
+    n = 1000
+    w = harmonics(n, raster.period)
+    Q = robustness_filter(w, 1000.0)
+    Q[0] = 0.0
+    learner = ZLineLearner(raster, Learner(np.ones(Q.shape, dtype=complex), Q, n),
+                           verdict(np.ones(Q.shape, dtype=complex), np.ones(Q.shape), Q, w))
+    shape = np.sin(2 * np.pi * 3 * np.arange(n) / n)
+    for j, size in enumerate(shares):
+        steps = learner.line_steps(j)
+        learner.take(steps.start, learner.feedforward[steps] + size * shape)
+    return learner
+
+
+@pytest.mark.parametrize('shares, withdrawn', [
+    ([1.0, 1.5, 2.25, 3.4, 5.1, 7.6, 11.4, 17.1], 4),      # grows line after line: diverging
+    ([0.0, 0.0, 1.0, 0.5, 0.25, 0.1, 2.0, 1.0, 0.5], -1),  # new features, then learned
+    ([1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7], -1),        # growing, but slower than 2x in 4
+])
+def test_the_z_watch_withdraws_a_share_growing_line_after_line_not_a_new_feature(shares,
+                                                                                 withdrawn):
+    learner = _fed(shares)
+    assert learner.withdrawn_line == withdrawn
+    if withdrawn >= 0:
+        after = learner.line_steps(withdrawn + 1).start
+        assert not np.any(learner.feedforward[after:])
+        assert f'withdrawn from line {withdrawn + 1}' in learner.withdrawal()
+    else:
+        assert learner.withdrawal() == ''

@@ -22,9 +22,9 @@ h_j``) the error of line ``j`` falls by ``|Q S|`` a line, to ``(1 - Q) S h`` whe
 stops learning.  ``Q_0 = 0``: the mean of a line (the tube's creep, a tilt, a drift) stays
 the controller's integral's.  (2) on the z loop's design model is the verdict; a law it
 calls divergent is refused, and the run's watch withdraws a law that diverges on the
-hysteretic tube (:class:`~afm_controllers.scan.feedforward.LineWise`: a feedforward
-whose RMS exceeds ``feedforward.divergence_ratio`` times the largest line's command, its
-mean off, is no line's shape).
+hysteretic tube: the controller's share ``c_j`` (its mean off) growing on each of
+:data:`GROWING_LINES` lines in a row, by ``feedforward.divergence_ratio`` or more over
+them (:meth:`ZLineLearner._growing`).
 
 Where it breaks: a line whose heights differ from the line before (a new feature's edge
 across the slow axis, a rough sample whose correlation length is not long against the
@@ -33,7 +33,7 @@ line spacing) carries the previous line's command as an error the controller mus
 
 from __future__ import annotations
 
-from typing import Any, Dict, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional
 
 import numpy as np
 
@@ -43,10 +43,13 @@ from afm_controllers.loop.ilc import (IlcError, IlcVerdict, Learner, complementa
 from afm_controllers.scan.feedforward import LineWise, period_steps
 from afm_controllers.scan.raster import Raster
 
-__all__ = ['Z_FEEDFORWARD', 'ZLineLearner', 'z_line_learner', 'z_model_loop']
+__all__ = ['Z_FEEDFORWARD', 'GROWING_LINES', 'ZLineLearner', 'z_line_learner', 'z_model_loop']
 
 #: ``feedforward.z``: none, or the command of the line before.
 Z_FEEDFORWARD = ('none', 'line')
+
+#: Lines in a row the controller's share must grow for the z learning to be withdrawn.
+GROWING_LINES = 4
 
 
 class ZLineLearner(LineWise):
@@ -60,23 +63,34 @@ class ZLineLearner(LineWise):
         self.verdict = said
         #: ``v_k`` of every step of the scan (zero until learned), in the command's units.
         self.feedforward = np.zeros(raster.steps)
-        self._largest = 0.0
+        self._shares: List[float] = []
 
     def _learn(self, line: int) -> None:
-        steps = self.line_steps(line)
-        share = self._line - self.feedforward[steps]        # c_j: the controller's answer
-        # Lines differ (the sample's features), so the watch is not on the controller's
-        # share but on what the learning builds: a feedforward beyond any line's command
-        # (without its mean, the integral's) is no line's shape, but the law diverging.
-        self._largest = max(self._largest, float(np.std(self._line)))
         if self.withdrawn_line >= 0:
+            return                                          # the rest stays zero
+        share = self._line - self.feedforward[self.line_steps(line)]     # c_j
+        self._shares.append(float(np.std(share)))          # its mean is the integral's
+        if self._growing(line):
+            self.withdrawn_line = line
             return
         self.learner.learn(share)
-        if self._diverging(line, self.learner.feedforward, self._largest):
-            return                                          # the rest stays zero
         if line + 1 < self.raster.lines:
             nxt = self.line_steps(line + 1)
             self.feedforward[nxt] = self.learner.feedforward
+
+    def _growing(self, line: int) -> bool:
+        """Return whether the controller's share grew on each of the last lines, by the ratio.
+
+        Lines differ with the sample, so no one line is a yardstick: a new feature makes the
+        share jump once, then the learning shrinks it.  A law diverging makes it grow line
+        after line: :data:`GROWING_LINES` lines of growth in a row, by at least
+        ``divergence_ratio`` over them, withdraw it.  (The feedforward itself cannot tell: by
+        (1) it is the line before's command filtered, never larger.)
+        """
+        last = self._shares[-(GROWING_LINES + 1):]
+        return len(last) == GROWING_LINES + 1 and \
+            all(b > a for a, b in zip(last, last[1:])) and \
+            last[-1] > self.divergence_ratio * last[0]
 
     def describe(self) -> str:
         """Return the learning's one-line report."""
@@ -87,9 +101,9 @@ class ZLineLearner(LineWise):
         """Return what the withdrawal says (a warning line), or '' when it never happened."""
         if self.withdrawn_line < 0:
             return ''
-        return (f'the z line-to-line feedforward diverged on the tube: learned after line '
-                f'{self.withdrawn_line}, it exceeded {self.divergence_ratio:g} x the largest '
-                f'line\'s command on 2 lines in a row; withdrawn from line '
+        return (f'the z line-to-line feedforward diverged on the tube: the controller\'s share '
+                f'grew on each of the {GROWING_LINES} lines to line {self.withdrawn_line}, '
+                f'{self.divergence_ratio:g} x or more over them; withdrawn from line '
                 f'{self.withdrawn_line + 1} (lower feedforward.z_cutoff)')
 
 
