@@ -477,6 +477,11 @@ def run_scan(setup: ScanSetup, *, workers: int = 2,
                    else z.learner.withdrawn_line)
 
 
+#: The lateral figures of :func:`settled_metrics` (``metrics.json``'s ``*_learned_m``).
+_SETTLED_LATERAL = ('x_position_error_rms_m', 'x_position_error_max_m', 'trace_retrace_offset_m',
+                    'x_feature_error_p95_m')
+
+
 def settled_metrics(run: ScanRun, setup: ScanSetup, settle: int, *,
                     seen: Optional[Tuple[np.ndarray, ...]] = None) -> Dict[str, Any]:
     """Return the lateral figures (m) of the lines after the first ``settle``.
@@ -492,12 +497,10 @@ def settled_metrics(run: ScanRun, setup: ScanSetup, settle: int, *,
     """
     from afm_controllers.scan.image_metrics import image_metrics
     im = run.images
-    keys = ('x_position_error_rms_m', 'x_position_error_max_m', 'trace_retrace_offset_m',
-            'x_feature_error_p95_m')
     if im.lines_done <= settle:
         why = (f'{im.lines_done} lines scanned: none after the first {settle} '
                '(feedforward.settle_lines)')
-        return dict(dict.fromkeys(keys, math.nan), reason=why, x_features_reason=why,
+        return dict(dict.fromkeys(_SETTLED_LATERAL, math.nan), reason=why, x_features_reason=why,
                     trace_retrace_reason=why)
     s = slice(settle, im.lines_done)
     if seen is None:
@@ -539,8 +542,7 @@ def _learned_errors(run: ScanRun, setup: ScanSetup,
     """Return :func:`settled_metrics` after the learning's transient, as ``*_learned_m``."""
     settled = settled_metrics(run, setup, int(setup.scanner['feedforward.settle_lines']),
                               seen=seen)
-    out: Dict[str, Any] = {k[:-2] + '_learned_m': v for k, v in settled.items()
-                           if k.endswith('_m')}
+    out: Dict[str, Any] = {k[:-2] + '_learned_m': settled[k] for k in _SETTLED_LATERAL}
     out['learned_reason'] = settled['reason']
     return out
 
