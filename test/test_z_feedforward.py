@@ -123,9 +123,12 @@ def _fed(shares):
 
 
 @pytest.mark.parametrize('shares, withdrawn', [
-    ([1.0, 1.5, 2.25, 3.4, 5.1, 7.6, 11.4, 17.1], 4),      # grows line after line: diverging
+    ([1.0, 1.5, 2.25, 3.4, 5.1, 7.6, 11.4, 17.1], 5),      # grows line after line: diverging
     ([0.0, 0.0, 1.0, 0.5, 0.25, 0.1, 2.0, 1.0, 0.5], -1),  # new features, then learned
-    ([1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7], -1),        # growing, but slower than 2x in 4
+    ([1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7], -1),        # growing, but by under 10% a line
+    # The default pillars' first row at 256 lines, measured: flat lines, then the row's
+    # edge over two lines (x636, x3.1), then learned.
+    ([1.5e-7, 1.3e-7, 1.4e-7, 1.7e-7, 1.1e-4, 3.3e-4, 2.2e-4, 1.4e-4, 9.6e-5], -1),
 ])
 def test_the_z_watch_withdraws_a_share_growing_line_after_line_not_a_new_feature(shares,
                                                                                  withdrawn):

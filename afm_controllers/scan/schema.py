@@ -152,7 +152,8 @@ SCANNER_PARAMETERS: Tuple[ParameterSpec, ...] = (
        '(below the tube\'s resonance), Hz', low=1.0, high=1e6),
     _P('feedforward.divergence_ratio', 2.0, 'a learning is withdrawn when (x) a line\'s sensor '
        'error RMS exceeds this times the smallest so far on 2 lines in a row, or (z) the '
-       'controller\'s share grew on 4 lines in a row by this over them', low=1.0, high=1e6),
+       'controller\'s share grew 10% or more on 5 lines in a row, by this over them',
+       low=1.0, high=1e6),
     _P('coupling.y_to_x', 0.0, 'fraction of the y stage\'s displacement the tip moves in x',
        low=-1.0, high=1.0),
     _P('coupling.x_to_y', 0.0, 'fraction of the x stage\'s displacement the tip moves in y',

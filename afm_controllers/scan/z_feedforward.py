@@ -22,9 +22,9 @@ h_j``) the error of line ``j`` falls by ``|Q S|`` a line, to ``(1 - Q) S h`` whe
 stops learning.  ``Q_0 = 0``: the mean of a line (the tube's creep, a tilt, a drift) stays
 the controller's integral's.  (2) on the z loop's design model is the verdict; a law it
 calls divergent is refused, and the run's watch withdraws a law that diverges on the
-hysteretic tube: the controller's share ``c_j`` (its mean off) growing on each of
-:data:`GROWING_LINES` lines in a row, by ``feedforward.divergence_ratio`` or more over
-them (:meth:`ZLineLearner._growing`).
+hysteretic tube: the controller's share ``c_j`` (its mean off) growing by 10% or more on
+each of :data:`GROWING_LINES` lines in a row, by ``feedforward.divergence_ratio`` or more
+over them (:meth:`ZLineLearner._growing`).
 
 Where it breaks: a line whose heights differ from the line before (a new feature's edge
 across the slow axis, a rough sample whose correlation length is not long against the
@@ -43,13 +43,18 @@ from afm_controllers.loop.ilc import (IlcError, IlcVerdict, Learner, complementa
 from afm_controllers.scan.feedforward import LineWise, period_steps
 from afm_controllers.scan.raster import Raster
 
-__all__ = ['Z_FEEDFORWARD', 'GROWING_LINES', 'ZLineLearner', 'z_line_learner', 'z_model_loop']
+__all__ = ['Z_FEEDFORWARD', 'GROWING_LINES', 'GROWTH', 'ZLineLearner', 'z_line_learner',
+           'z_model_loop']
 
 #: ``feedforward.z``: none, or the command of the line before.
 Z_FEEDFORWARD = ('none', 'line')
 
-#: Lines in a row the controller's share must grow for the z learning to be withdrawn.
-GROWING_LINES = 4
+#: Lines in a row the controller's share must grow, each by :data:`GROWTH` at least, for the
+#: z learning to be withdrawn.
+GROWING_LINES = 5
+#: The least growth a line that counts: a flat line's share moves by 0.85-1.21 line to line
+#: (measured on the default pillars), a new feature's edge by 3-640 once or twice.
+GROWTH = 1.1
 
 
 class ZLineLearner(LineWise):
@@ -82,14 +87,15 @@ class ZLineLearner(LineWise):
         """Return whether the controller's share grew on each of the last lines, by the ratio.
 
         Lines differ with the sample, so no one line is a yardstick: a new feature makes the
-        share jump once, then the learning shrinks it.  A law diverging makes it grow line
-        after line: :data:`GROWING_LINES` lines of growth in a row, by at least
-        ``divergence_ratio`` over them, withdraw it.  (The feedforward itself cannot tell: by
-        (1) it is the line before's command filtered, never larger.)
+        share jump once or twice, then the learning shrinks it.  A law diverging makes it
+        grow line after line: :data:`GROWING_LINES` lines in a row each growing by
+        :data:`GROWTH` or more, by ``divergence_ratio`` or more over them, withdraw it (a
+        law growing by less than 10% a line is not caught).  The feedforward itself cannot
+        tell: by (1) it is the line before's command filtered, never larger.
         """
         last = self._shares[-(GROWING_LINES + 1):]
         return len(last) == GROWING_LINES + 1 and \
-            all(b > a for a, b in zip(last, last[1:])) and \
+            all(b > GROWTH * a for a, b in zip(last, last[1:])) and \
             last[-1] > self.divergence_ratio * last[0]
 
     def describe(self) -> str:
@@ -102,7 +108,8 @@ class ZLineLearner(LineWise):
         if self.withdrawn_line < 0:
             return ''
         return (f'the z line-to-line feedforward diverged on the tube: the controller\'s share '
-                f'grew on each of the {GROWING_LINES} lines to line {self.withdrawn_line}, '
+                f'grew by {GROWTH:g}x or more on each of the {GROWING_LINES} lines to line '
+                f'{self.withdrawn_line}, '
                 f'{self.divergence_ratio:g} x or more over them; withdrawn from line '
                 f'{self.withdrawn_line + 1} (lower feedforward.z_cutoff)')
 
