@@ -79,7 +79,8 @@ class LineWise:
     """A raster's steps taken a line at a time: where to pause, and each line's values.
 
     The base of the learners: a subclass's ``_learn(line)`` runs at each line's end with
-    the line's values in ``self._line``; :meth:`_diverging` is the withdrawal's watch.
+    the line's values in ``self._line``, and sets :attr:`withdrawn_line` when its watch
+    withdraws the learning.
     """
 
     def __init__(self, raster: Raster, period_steps: int, divergence_ratio: float) -> None:
@@ -89,8 +90,6 @@ class LineWise:
         self.divergence_ratio = float(divergence_ratio)
         #: The line after which the learning was withdrawn (-1: it never was).
         self.withdrawn_line = -1
-        self._smallest = np.inf
-        self._above = 0
         self._line = np.full(self.period_steps, np.nan)          # the current line's values
 
     def line_of(self, k: int) -> int:
@@ -132,23 +131,6 @@ class LineWise:
     def _learn(self, line: int) -> None:
         raise NotImplementedError
 
-    def _diverging(self, line: int, size: np.ndarray, scale: Optional[float] = None) -> bool:
-        """Watch a line's ``size``; True: withdraw after it (or it was withdrawn before).
-
-        Diverging: ``size``'s RMS above the ratio times ``scale`` (when given), else times
-        the smallest RMS so far, on :data:`DIVERGENT_LINES` lines in a row.
-        """
-        if self.withdrawn_line >= 0:
-            return True
-        rms = float(np.sqrt(np.mean(size ** 2)))
-        bound = self._smallest if scale is None else scale
-        self._above = self._above + 1 if rms > self.divergence_ratio * bound else 0
-        self._smallest = min(self._smallest, rms)
-        if self._above >= DIVERGENT_LINES:
-            self.withdrawn_line = line
-            return True
-        return False
-
 
 class LineLearner(LineWise):
     """The fast axis's learning, fed the loop's measurements as blocks of steps run."""
@@ -161,8 +143,12 @@ class LineLearner(LineWise):
         self.learner = learner
         self.verdict = said
         self._base = np.array(reference.values, copy=True)       # the raster's own r
+        self._smallest = np.inf
+        self._above = 0
 
     def _learn(self, line: int) -> None:
+        if self.withdrawn_line >= 0:
+            return                            # the lines after it hold the raster's r
         error = self._base[self.line_steps(line)] - self._line
         withdrawn = self._diverging(line, error)
         if not withdrawn:
@@ -171,6 +157,20 @@ class LineLearner(LineWise):
             nxt = self.line_steps(line + 1)
             self.reference.set(nxt.start, self._base[nxt] + (
                 0.0 if withdrawn else self.learner.feedforward))
+
+    def _diverging(self, line: int, error: np.ndarray) -> bool:
+        """Watch a line's error; True: withdraw after it.
+
+        Diverging: its RMS above the ratio times the smallest so far, on
+        :data:`DIVERGENT_LINES` lines in a row.
+        """
+        rms = float(np.sqrt(np.mean(error ** 2)))
+        self._above = self._above + 1 if rms > self.divergence_ratio * self._smallest else 0
+        self._smallest = min(self._smallest, rms)
+        if self._above >= DIVERGENT_LINES:
+            self.withdrawn_line = line
+            return True
+        return False
 
     def describe(self) -> str:
         """Return the learning's one-line report."""
